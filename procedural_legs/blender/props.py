@@ -1,0 +1,241 @@
+"""Settings stored on the armature object: ``obj.procedural_legs``.
+
+Names here are a public contract (scripts and presets use them); change them only with a migration.
+"""
+
+import math
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+
+def _settings_changed(self, context):
+    # Any edit of a setting makes cached walks stale; the preview module owns the cache.
+    from . import preview
+
+    preview.invalidate(self.id_data)
+
+
+def _live_preview_toggled(self, context):
+    from . import preview
+
+    preview.live_preview_toggled(self.id_data, context)
+
+
+GAIT_ITEMS = (
+    ("ADAPTIVE", "Adaptive", "Step whichever leg is furthest behind when the legs fall behind the body (trend rule)"),
+    ("TRIPOD", "Tripod", "Alternating triangles of three legs: fast insect gait"),
+    ("RIPPLE", "Ripple", "Legs on each side step in overlapping waves, the two sides half a cycle apart"),
+    ("WAVE", "Wave", "One leg at a time from back to front: slow, very stable"),
+    ("CUSTOM", "Custom", "Each leg steps at its own phase offset"),
+)
+
+SWING_CURVE_ITEMS = (
+    ("SMOOTH", "Smooth", "Ease in and out: the foot lifts and sets down gently"),
+    ("LINEAR", "Linear", "Constant speed along the arc"),
+    ("SHARP", "Sharp", "Quick lift, slow set-down: a deliberate, mechanical step"),
+)
+
+LIMIT_ITEMS = (
+    ("NONE", "None", "Joints bend freely"),
+    ("HINGE", "Hinge", "Interior joints bend about one axis within an angle range, like robot knees"),
+    ("CONE", "Cone", "Interior joints swing at most a given angle from the parent bone"),
+)
+
+SIDE_ITEMS = (
+    ("LEFT", "Left", "Leg on the creature's left side"),
+    ("RIGHT", "Right", "Leg on the creature's right side"),
+    ("CENTER", "Center", "Leg on the middle line, or not mirrored"),
+)
+
+
+class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
+    """One leg: a bone chain counted up from its foot tip."""
+
+    name: StringProperty(name="Name", description="Name shown in the leg list", update=_settings_changed)
+    enabled: BoolProperty(
+        name="Enabled", default=True, description="Walk with this leg; disabled legs keep their pose",
+        update=_settings_changed,
+    )
+    tip_bone: StringProperty(
+        name="Foot Bone", description="The last bone of the leg (the foot or toe tip)", update=_settings_changed
+    )
+    chain_length: IntProperty(
+        name="Chain Length", default=3, min=2, max=8,
+        description="Number of bones in the leg, counted up from the foot bone (foot bone included)",
+        update=_settings_changed,
+    )
+    rest_position: FloatVectorProperty(
+        name="Rest Position", size=3, subtype="TRANSLATION", unit="LENGTH",
+        description="Where the foot rests, in the body's space; captured from the rest pose when the leg is added",
+        update=_settings_changed,
+    )
+    reach: FloatProperty(
+        name="Reach", default=0.3, min=0.001, soft_max=5.0, unit="LENGTH",
+        description="How far the foot may stray from its rest position before it must step (radius)",
+        update=_settings_changed,
+    )
+    step_height: FloatProperty(
+        name="Step Height", default=0.1, min=0.0, soft_max=2.0, unit="LENGTH",
+        description="Height of the foot's arc above the straight line from lift-off to landing",
+        update=_settings_changed,
+    )
+    step_duration: FloatProperty(
+        name="Step Duration", default=0.25, min=0.01, soft_max=5.0, unit="TIME_ABSOLUTE",
+        description="Seconds a foot spends in the air during one step", update=_settings_changed,
+    )
+    swing_curve: EnumProperty(
+        name="Swing Curve", items=SWING_CURVE_ITEMS, default="SMOOTH",
+        description="Timing of the foot along its arc", update=_settings_changed,
+    )
+    upward_bias: FloatProperty(
+        name="Upward Bias", default=0.05, min=0.0, soft_max=1.0, unit="LENGTH",
+        description="Distance the joints are lifted before each solve so knees bend upward every frame "
+        "(more = stiffer, higher knees)",
+        update=_settings_changed,
+    )
+    use_pole: BoolProperty(
+        name="Use Pole", default=False, description="Turn the knees toward a pole point", update=_settings_changed
+    )
+    pole_position: FloatVectorProperty(
+        name="Pole", size=3, subtype="TRANSLATION", unit="LENGTH",
+        description="Point in the body's space the knees turn toward", update=_settings_changed,
+    )
+    limit_mode: EnumProperty(
+        name="Joint Limits", items=LIMIT_ITEMS, default="NONE",
+        description="Optional limit on how the leg's interior joints bend", update=_settings_changed,
+    )
+    limit_min_angle: FloatProperty(
+        name="Min Bend", default=0.0, min=-math.pi, max=math.pi, subtype="ANGLE",
+        description="Smallest bend angle of a hinge joint", update=_settings_changed,
+    )
+    limit_max_angle: FloatProperty(
+        name="Max Bend", default=math.radians(150.0), min=-math.pi, max=math.pi, subtype="ANGLE",
+        description="Largest bend angle of a hinge joint", update=_settings_changed,
+    )
+    limit_cone_angle: FloatProperty(
+        name="Cone Angle", default=math.radians(120.0), min=0.0, max=math.pi, subtype="ANGLE",
+        description="Largest angle a joint may swing away from its parent bone's direction",
+        update=_settings_changed,
+    )
+    phase_offset: FloatProperty(
+        name="Phase Offset", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+        description="Where in the gait cycle this leg lifts (Custom gait)", update=_settings_changed,
+    )
+    side: EnumProperty(name="Side", items=SIDE_ITEMS, default="CENTER", update=_settings_changed)
+    group: IntProperty(
+        name="Pair", default=0, min=0, description="Legs with the same pair number are mirror partners",
+        update=_settings_changed,
+    )
+
+
+class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
+    """Everything the walk needs, stored on the armature object."""
+
+    legs: CollectionProperty(type=PROCEDURAL_LEGS_PG_leg, name="Legs")
+    active_leg_index: IntProperty(name="Active Leg", default=0, min=0)
+
+    body_bone: StringProperty(
+        name="Body Bone",
+        description="Bone that carries the legs; empty: the common ancestor of the leg roots, else the object",
+        update=_settings_changed,
+    )
+    body_height_weight: FloatProperty(
+        name="Body Height", default=1.0, min=0.0, max=1.0, subtype="FACTOR",
+        description="How much the body follows the height of the planted feet (0: exactly as animated)",
+        update=_settings_changed,
+    )
+    body_tilt_weight: FloatProperty(
+        name="Body Tilt", default=1.0, min=0.0, max=1.0, subtype="FACTOR",
+        description="How much the body tilts with the ground under the feet (0: exactly as animated)",
+        update=_settings_changed,
+    )
+    body_smoothing: FloatProperty(
+        name="Smoothing", default=0.15, min=0.0, soft_max=2.0, unit="TIME_ABSOLUTE",
+        description="Time constant of the body's height and tilt changes, in seconds (0: no smoothing)",
+        update=_settings_changed,
+    )
+
+    environment: PointerProperty(
+        type=bpy.types.Collection, name="Environment",
+        description="Collection whose meshes the feet may stand on; empty: every visible mesh outside the rig",
+        update=_settings_changed,
+    )
+    max_ray_distance: FloatProperty(
+        name="Ray Distance", default=5.0, min=0.01, soft_max=100.0, unit="LENGTH",
+        description="How far above and below a foothold the ground is searched", update=_settings_changed,
+    )
+    slope_limit: FloatProperty(
+        name="Slope Limit", default=math.radians(50.0), min=0.0, max=math.radians(90.0), subtype="ANGLE",
+        description="Steepest surface a foot may stand on", update=_settings_changed,
+    )
+    align_feet: BoolProperty(
+        name="Align Feet", default=False, description="Turn each foot bone to the surface it stands on",
+        update=_settings_changed,
+    )
+
+    gait: EnumProperty(name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_settings_changed)
+    duty_factor: FloatProperty(
+        name="Duty Factor", default=0.6, min=0.5, max=0.95, subtype="FACTOR",
+        description="Share of each gait cycle a foot spends on the ground (phase gaits)", update=_settings_changed,
+    )
+    stride: FloatProperty(
+        name="Stride", default=0.4, min=0.01, soft_max=5.0, unit="LENGTH",
+        description="Distance the body travels per gait cycle (phase gaits); faster walking steps more often",
+        update=_settings_changed,
+    )
+    max_airborne: IntProperty(
+        name="Max Legs Up", default=3, min=1, soft_max=32,
+        description="Most legs in the air at once (adaptive gait)", update=_settings_changed,
+    )
+    respect_neighbours: BoolProperty(
+        name="Wait for Neighbours", default=True,
+        description="Never lift a leg while a neighbouring leg is in the air (adaptive gait)",
+        update=_settings_changed,
+    )
+
+    live_preview: BoolProperty(
+        name="Live Preview", default=False,
+        description="Walk the legs in the viewport whenever the frame changes", update=_live_preview_toggled,
+    )
+    preview_walk: BoolProperty(
+        name="Preview Walk", default=False,
+        description="Move the body at the preview velocity from the start frame (for rigs without animation)",
+        update=_settings_changed,
+    )
+    preview_velocity: FloatVectorProperty(
+        name="Velocity", size=3, subtype="VELOCITY", unit="VELOCITY", default=(0.0, 0.5, 0.0),
+        description="Preview walk speed in the body's space, metres per second", update=_settings_changed,
+    )
+    preview_turn_rate: FloatProperty(
+        name="Turn Rate", default=0.0, soft_min=-math.tau, soft_max=math.tau, subtype="ANGLE",
+        description="Preview walk turning speed about the body's up axis, per second", update=_settings_changed,
+    )
+
+    show_rest: BoolProperty(name="Rest Positions", default=True, description="Draw each foot's rest position")
+    show_reach: BoolProperty(name="Reach", default=True, description="Draw each foot's reach circle")
+    show_footholds: BoolProperty(name="Footholds", default=True, description="Draw planned footholds")
+    show_trend: BoolProperty(name="Trend", default=False, description="Draw the adaptive gait's trend vector")
+    show_support: BoolProperty(
+        name="Support Polygon", default=False, description="Draw the polygon of the planted feet"
+    )
+
+
+CLASSES = (PROCEDURAL_LEGS_PG_leg, PROCEDURAL_LEGS_PG_settings)
+
+
+def register_properties():
+    bpy.types.Object.procedural_legs = PointerProperty(type=PROCEDURAL_LEGS_PG_settings)
+
+
+def unregister_properties():
+    del bpy.types.Object.procedural_legs

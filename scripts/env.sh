@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Usage: scripts/env.sh NAME   (NAME: core, blender-5.0, blender-4.2)
+# Prints the path of a virtual environment holding requirements/NAME.txt, creating it when missing.
+# Environments live outside the checkout, keyed by the requirements' content, so a clean clone reuses
+# them on the same machine and a changed pin builds a new one.
+set -euo pipefail
+name=${1:?usage: scripts/env.sh NAME}
+root=$(cd "$(dirname "$0")/.." && pwd)
+req="$root/requirements/$name.txt"
+[ -f "$req" ] || { echo "env.sh: no requirements/$name.txt" >&2; exit 2; }
+python=${PROCEDURAL_LEGS_PYTHON:-python3.11}
+command -v "$python" >/dev/null || python=python3
+key=$(cat "$root/requirements/dev.txt" "$req" | sha256sum | cut -c1-12)
+base=${PROCEDURAL_LEGS_VENVS:-${XDG_CACHE_HOME:-$HOME/.cache}/procedural_legs/venvs}
+venv="$base/$name-$key"
+if [ ! -f "$venv/.complete" ]; then
+    echo "env.sh: creating $venv (first run downloads Blender's bpy module, about 1 GB)" >&2
+    rm -rf "$venv"
+    mkdir -p "$base"
+    "$python" -m venv "$venv" >&2
+    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" >&2
+    touch "$venv/.complete"
+fi
+echo "$venv"

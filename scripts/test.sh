@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Sets up what it needs (first run: three virtual environments, Blender 5.0 and 4.2 as bpy modules) and
+# runs every test: ruff, the core without Blender, then the whole suite on Blender 5.0 and on 4.2 LTS.
+# Extra arguments go to every pytest run (for example -x or -k NAME).
+set -uo pipefail
+cd "$(dirname "$0")/.."
+reports=$(mktemp -d)
+trap 'rm -rf "$reports"' EXIT
+status=0
+
+core=$(scripts/env.sh core) || exit 1
+blender50=$(scripts/env.sh blender-5.0) || exit 1
+blender42=$(scripts/env.sh blender-4.2) || exit 1
+
+echo "== ruff"
+"$core/bin/ruff" check . || status=1
+
+suite() {  # suite NAME PYTHON PATHS...: one pytest run, its results kept for the total
+    local name=$1 python=$2
+    shift 2
+    echo "== $name"
+    "$python" -m pytest -q -p no:cacheprovider --junitxml="$reports/$name.xml" "$@" || status=1
+}
+suite core-without-blender "$core/bin/python" tests/core "$@"
+suite blender-5.0 "$blender50/bin/python" tests "$@"
+suite blender-4.2 "$blender42/bin/python" tests "$@"
+
+# One closing line over all runs; a run that executed no test fails the whole job.
+"$core/bin/python" - "$reports" <<'PY' || status=1
+import sys, pathlib, xml.etree.ElementTree as ET
+passed = failed = skipped = 0
+empty = []
+for report in sorted(pathlib.Path(sys.argv[1]).glob("*.xml")):
+    suites = ET.parse(report).getroot()
+    suites = [suites] if suites.tag == "testsuite" else list(suites)
+    tests = sum(int(s.get("tests", 0)) for s in suites)
+    bad = sum(int(s.get("failures", 0)) + int(s.get("errors", 0)) for s in suites)
+    skip = sum(int(s.get("skipped", 0)) for s in suites)
+    if tests == 0:
+        empty.append(report.stem)
+    passed += tests - bad - skip
+    failed += bad
+    skipped += skip
+for name in empty:
+    print(f"no test ran in {name}")
+print(f"total: {passed} passed, {failed} failed, {skipped} skipped")
+sys.exit(1 if failed or empty or passed == 0 else 0)
+PY
+exit $status

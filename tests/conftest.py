@@ -1,0 +1,24 @@
+"""Shared by every test run, with or without Blender."""
+
+import os
+import sys
+
+import pytest
+
+_exit_status = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _exit_status["value"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    # bpy 4.2 as a module crashes while the interpreter shuts down once any property with an update
+    # callback was registered (seen with a one-property PropertyGroup; 5.0 does not). Everything is
+    # reported by now, so leave with pytest's own status instead of the crash's.
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and bpy.app.version < (4, 3, 0):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_exit_status.get("value", 1))
