@@ -59,6 +59,14 @@ def _draw():
     gpu.state.blend_set("NONE")
 
 
+def register_extra():
+    add_draw_handler()
+
+
+def unregister_extra():
+    remove_draw_handler()
+
+
 def add_draw_handler():
     remove_draw_handler()
     if bpy.app.background:

@@ -45,6 +45,14 @@ def on_undo_redo(*_args):
     invalidate()
 
 
+def register_extra():
+    add_handlers()
+
+
+def unregister_extra():
+    remove_handlers()
+
+
 def add_handlers():
     handlers.add("frame_change_post", on_frame_change)
     handlers.add("load_post", on_file_load)

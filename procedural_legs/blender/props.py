@@ -233,9 +233,9 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
 CLASSES = (PROCEDURAL_LEGS_PG_leg, PROCEDURAL_LEGS_PG_settings)
 
 
-def register_properties():
+def register_extra():
     bpy.types.Object.procedural_legs = PointerProperty(type=PROCEDURAL_LEGS_PG_settings)
 
 
-def unregister_properties():
+def unregister_extra():
     del bpy.types.Object.procedural_legs

@@ -1,24 +1,29 @@
 """One ordered list of classes, registered in order and unregistered in reverse, plus everything else
-register() adds (the Object property, app handlers, the overlay draw handler), each removed again."""
+register() adds (the Object property, app handlers, the overlay draw handler), each removed again.
+
+Each module in MODULES may define ``CLASSES`` (registered in module order), ``register_extra()`` (run
+after all classes, in module order) and ``unregister_extra()`` (run first, in reverse order).
+"""
 
 import bpy
 
 from . import ops, overlay, preview, props, ui
 
-CLASSES = props.CLASSES + ops.CLASSES + ui.CLASSES
+MODULES = (props, ops, ui, overlay, preview)
+CLASSES = tuple(cls for module in MODULES for cls in getattr(module, "CLASSES", ()))
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    props.register_properties()
-    preview.add_handlers()
-    overlay.add_draw_handler()
+    for module in MODULES:
+        if hasattr(module, "register_extra"):
+            module.register_extra()
 
 
 def unregister():
-    overlay.remove_draw_handler()
-    preview.remove_handlers()
-    props.unregister_properties()
+    for module in reversed(MODULES):
+        if hasattr(module, "unregister_extra"):
+            module.unregister_extra()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
