@@ -44,8 +44,10 @@ def _leg_bones(prefix, suffix, hip, outward, segments, parent, connected, roll):
 
 
 def insect_bones(pairs=3, bones_per_leg=3, *, body_length=0.8, body_width=0.3, body_height=0.3,
-                 leg_span=0.45, connected=True, roll=0.0, splay=math.radians(30.0), name_prefix="leg"):
-    """Bones of an insect-like rig: one body bone, ``pairs`` mirrored legs of ``bones_per_leg`` bones."""
+                 leg_span=0.45, connected=True, roll=0.0, splay=0.5236, name_prefix="leg"):
+    """Bones of an insect-like rig: one body bone, ``pairs`` mirrored legs of ``bones_per_leg`` bones.
+
+    ``splay`` (radians) fans the legs forward at the front and back at the rear."""
     if not 2 <= bones_per_leg <= 5:
         raise ValueError("bones_per_leg must be 2 to 5")
     bones = [BoneSpec("body", (0.0, -body_length / 2, body_height), (0.0, body_length / 2, body_height))]
@@ -70,7 +72,7 @@ def insect_bones(pairs=3, bones_per_leg=3, *, body_length=0.8, body_width=0.3, b
     return bones, legs
 
 
-def quadruped_bones(*, connected=False, roll=math.radians(20.0)):
+def quadruped_bones(*, connected=False, roll=0.35):
     """A dog-like rig: spine chain, shoulders and hips, 3-bone legs with a toe under each foot, a tail
     and a neck/head that do not reach the ground. Unconnected bones and roll by default."""
     height = 0.6
