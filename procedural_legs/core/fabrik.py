@@ -52,6 +52,8 @@ LIMIT_CONE = 2
 # Coordinates and lengths beyond this are treated as degenerate input: squaring them in a norm
 # would overflow to inf, and no rig is a googol metres long.
 _MAX_MAGNITUDE = 1e100
+# Segments shorter than this (absolute, or relative to the chain) count as zero-length.
+_MIN_LENGTH = 1e-100
 # Relative size under which two joints count as coincident, a segment as zero-length, or the
 # target as sitting on the root.
 _COINCIDENT = 1e-9
@@ -61,6 +63,13 @@ _COLLINEAR = 1e-3
 _COLLINEAR_NUDGE = 0.05
 # Tolerance used to accept a previous pose as already obeying the joint limits (radians).
 _LIMIT_SLACK = 1e-9
+# solve() runs batches up to this size (without joint limits) through the per-chain Python-float
+# path: on the 2-core dev VM the numpy batch costs ~0.3 ms whatever its size up to ~30 chains, the
+# loop ~0.025 ms per chain, so they cross at about 12-16 chains (benchmarks/bench_fabrik.py).
+PER_CHAIN_MAX_CHAINS = 12
+# Finished chains are dropped from the working arrays once at least this many (and a quarter of
+# them) have piled up: below that, computing them along costs less than the gathers.
+_COMPACT_MIN = 32
 
 _Z_UP = np.array([0.0, 0.0, 1.0])
 
@@ -105,7 +114,8 @@ class JointLimits:
 class FabrikResult:
     positions: np.ndarray  # (L, J, 3) solved joint positions, world units (metres)
     iterations: np.ndarray  # (L,) int32, 0 when no iteration was needed
-    distance: np.ndarray  # (L,) final tip-to-target distance (inf when the target is not finite)
+    distance: np.ndarray  # (L,) final tip-to-target distance; inf where the target is unusable
+    #                       (not finite or beyond 1e100, i.e. a DEGENERATE chain)
     status: np.ndarray  # (L,) int8 Status values
 
 
@@ -129,21 +139,26 @@ def _rotate(v: np.ndarray, axis: np.ndarray, cos: np.ndarray, sin: np.ndarray) -
     return v * cos + np.cross(axis, v) * sin + axis * (_dot(axis, v)[..., None] * (1.0 - cos))
 
 
-def _perpendicular(v: np.ndarray, preferred: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to the unit vectors v: ``preferred`` with its v part removed
-    when that is usable, else a fixed choice. Deterministic, never NaN."""
-    p = preferred - v * _dot(preferred, v)[..., None]
-    n = _norm(p)
-    bad = ~(n > 1e-6)
-    if bad.any():
+def _perpendicular(v: np.ndarray, *preferred: np.ndarray) -> np.ndarray:
+    """Unit vectors perpendicular to the unit vectors v: the first ``preferred`` vector whose part
+    across v is usable, else a fixed choice. Deterministic, never NaN."""
+    out = np.zeros_like(v)
+    found = np.zeros(v.shape[:-1], bool)
+    for pref in preferred:
+        p = pref - v * _dot(pref, v)[..., None]
+        n = _norm(p)
+        use = ~found & (n > 1e-6 * np.maximum(_norm(pref), 1e-300))
+        out[use] = p[use] / n[use, None]
+        found |= use
+    if not found.all():
         # Cross with the world axis least aligned with v: always well conditioned.
-        vb = v[bad]
+        vb = v[~found]
         helper = np.where(
             (np.abs(vb[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
         )
-        p[bad] = np.cross(vb, helper)
-        n[bad] = _norm(p[bad])
-    return p / n[..., None]
+        c = np.cross(vb, helper)
+        out[~found] = c / _norm(c)[..., None]
+    return out
 
 
 def _wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -221,14 +236,12 @@ class _Limits:
             c = _dot(fixed, free)
             outside = self.is_cone[k] & (c < cos_cone)
             if outside.any():
-                # Swing back to the cone surface inside the plane of the two segments.
-                side = _perpendicular(fixed[outside], free[outside] - fixed[outside] * c[outside, None])
-                side = np.where((_norm(free[outside] - fixed[outside] * c[outside, None]) > 1e-9)[:, None],
-                                side, _perpendicular(fixed[outside], hint[outside]))
-                out = out.copy() if out is free else out
-                out[outside] = (
-                    fixed[outside] * cos_cone[outside, None] + side * self.sin_cone[k][outside, None]
-                )
+                # Swing back onto the cone surface, inside the plane of the two segments (the
+                # nearest allowed direction); the hint decides only when they are antiparallel.
+                f = fixed[outside]
+                side = _perpendicular(f, free[outside], hint[outside])
+                out = out.copy()
+                out[outside] = f * cos_cone[outside, None] + side * self.sin_cone[k][outside, None]
         return out
 
 
@@ -250,33 +263,14 @@ class _Chains:
             self.lengths[:, idx],
             self.roots[idx],
             self.targets[idx],
-            self.hint[idx],
+            None if self.hint is None else self.hint[idx],
             None if self.limits is None else self.limits.take(idx),
         )
 
 
-def _place(anchor, toward, length, d, s, out, guard_hint=None):
-    """out = anchor + unit(toward - anchor) * length, in preallocated buffers d (n, 3), s (n, 1).
-
-    Unguarded, coincident points give NaN: the caller detects it at the tip and retries those
-    chains guarded (guard_hint given), which falls back to the hint direction. This keeps the
-    common path at six numpy calls per joint."""
-    np.subtract(toward, anchor, out=d)
-    np.einsum("ij,ij->i", d, d, out=s[:, 0])
-    if guard_hint is not None:
-        bad = ~(s[:, 0] > 1e-200)
-        if bad.any():
-            d[bad] = guard_hint[bad]
-            s[bad] = 1.0
-    np.sqrt(s, out=s)
-    np.divide(length, s, out=s)
-    np.multiply(d, s, out=d)
-    np.add(anchor, d, out=out)
-
-
 def _place_limited(anchor, toward, length, k, other, free_is_child, limits, hint, guarded, out):
-    """Like _place, but the new segment direction obeys the limit of joint k, whose other
-    segment points along the unit vectors ``other``."""
+    """out = anchor + unit(toward - anchor) * length, the direction projected to obey the limit of
+    joint k, whose other segment points along the unit vectors ``other``."""
     d = toward - anchor
     n = _norm(d)
     if guarded:
@@ -294,18 +288,18 @@ def _place_limited(anchor, toward, length, k, other, free_is_child, limits, hint
 
 
 def _segment_direction(a, b, length):
-    """Unit direction a -> b of a segment whose length is already exact (0 for padding)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (b - a) / length
-    return np.nan_to_num(u, copy=False)
+    """Unit direction a -> b of a segment whose length is already exact (0 for padding: the
+    0/0 = NaN there is zeroed; the caller runs under np.errstate)."""
+    return np.nan_to_num((b - a) / length, copy=False)
 
 
 def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded):
     """Run FABRIK iterations on the working chains (joint-major start pose, (J, n, 3)).
 
-    Each chain stops on its own (tolerance, stall, budget); finished chains are written out and
-    dropped from the working set, so they stop changing and stop costing. Returns positions
-    (J, n, 3), iterations, distance, status, and the rows that produced NaN (only unguarded)."""
+    Each chain stops on its own (tolerance, stall, budget) and is written out at once, so it stops
+    changing. Finished chains keep riding along in the arrays (cheaper than a gather for a few)
+    until enough of them pile up to make dropping them worth it. Returns positions (J, n, 3),
+    iterations, distance, status, and the rows that produced NaN (only unguarded)."""
     J, n = start.shape[:2]
     out_pos = np.empty_like(start)
     out_iter = np.zeros(n, np.int32)
@@ -315,13 +309,17 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
 
     A = start.copy()  # previous iterate (or the start pose)
     B = np.empty_like(A)  # iterate being built
+    alive = np.ones(n, bool)  # working rows not yet written out
     d = np.empty((n, 3))
     s = np.empty((n, 1))
-    prev_dist = _norm(A[-1] - chains.targets)
-    hint = chains.hint if guarded else None
+    s0 = s[:, 0]
+    # The start pose is no valid chain (bias, moved root), so the first iterate is compared with
+    # nothing: it can neither stall nor lose against the start.
+    prev_dist = np.full(n, np.inf)
 
     for it in range(max_iterations):
-        lengths, limits, roots, targets = chains.lengths, chains.limits, chains.roots, chains.targets
+        lengths, limits, targets = chains.lengths, chains.limits, chains.targets
+        hint = chains.hint if guarded else None
         # Forward pass: tip on the target, walk toward the root. Joint 0 is skipped: the backward
         # pass overwrites it with the root anyway.
         B[-1] = targets
@@ -330,33 +328,51 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
             if limits is not None and k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k]):
                 child = _segment_direction(B[k], B[k + 1], lengths[k])
                 _place_limited(B[k], A[i], lengths[i], k, child, False, limits, chains.hint, guarded, B[i])
-            else:
-                _place(B[i + 1], A[i], lengths[i], d, s, B[i], hint)
+                continue
+            # B[i] = B[k] + unit(A[i] - B[k]) * length, six calls with no temporaries.
+            np.subtract(A[i], B[k], out=d)
+            np.einsum("ij,ij->i", d, d, out=s0)
+            if guarded:
+                _guard(d, s, hint)
+            np.sqrt(s, out=s)
+            np.divide(lengths[i], s, out=s)
+            np.multiply(d, s, out=d)
+            np.add(B[k], d, out=B[i])
         # Backward pass: joint 0 on the root, walk out to the tip.
-        B[0] = roots
+        B[0] = chains.roots
         for i in range(J - 1):
             if limits is not None and i >= 1 and (limits.hinge_at[i] or limits.cone_at[i]):
                 parent = _segment_direction(B[i - 1], B[i], lengths[i - 1])
                 _place_limited(B[i], B[i + 1], lengths[i], i, parent, True, limits, chains.hint, guarded,
                                B[i + 1])
-            else:
-                _place(B[i], B[i + 1], lengths[i], d, s, B[i + 1], hint)
+                continue
+            np.subtract(B[i + 1], B[i], out=d)
+            np.einsum("ij,ij->i", d, d, out=s0)
+            if guarded:
+                _guard(d, s, hint)
+            np.sqrt(s, out=s)
+            np.divide(lengths[i], s, out=s)
+            np.multiply(d, s, out=d)
+            np.add(B[i], d, out=B[i + 1])
 
-        dist = _norm(B[-1] - targets)
+        np.subtract(B[-1], targets, out=d)
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
         improvement = prev_dist - dist
         # NaN (a collapsed segment) fails both comparisons, so it stops the chain too.
         keep = (dist > tolerance) & (improvement >= stall_tolerance)
         last = it == max_iterations - 1
-        if last or not keep.all():
-            done = np.flatnonzero(~keep) if not last else np.arange(len(keep))
+        if last:
+            keep[:] = False
+        finishing = alive & ~keep
+        if finishing.any():
+            done = np.flatnonzero(finishing)
             nan = np.isnan(dist[done])
             if nan.any():
                 retry.extend(chains.ids[done[nan]].tolist())
                 done = done[~nan]
             rows = chains.ids[done]
-            # Best pose seen: the previous iterate if this one got worse (not the start pose,
-            # whose first segment may be stretched by a moved root).
-            back = (dist[done] > prev_dist[done]) if it > 0 else np.zeros(len(done), bool)
+            # Best pose seen: the previous iterate if this one got worse.
+            back = dist[done] > prev_dist[done]
             out_pos[:, rows] = np.where(back[None, :, None], A[:, done], B[:, done])
             best = np.where(back, prev_dist[done], dist[done])
             out_dist[rows] = best
@@ -365,16 +381,671 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
             out_status[rows] = np.where(
                 best <= tolerance, Status.SOLVED, np.where(stalled, Status.STALLED, Status.MAX_ITERATIONS)
             )
-            if last or not keep.any():
+            alive &= keep
+            living = np.count_nonzero(alive)
+            if living == 0:
                 break
-            alive = np.flatnonzero(keep)
-            chains = chains.take(alive)
-            B = B[:, alive]
-            dist = dist[alive]
-            A = np.empty_like(B)
-            d = np.empty((len(alive), 3))
-            s = np.empty((len(alive), 1))
-            hint = chains.hint if guarded else None
+            if len(alive) - living >= max(_COMPACT_MIN, len(alive) // 4):
+                keep_rows = np.flatnonzero(alive)
+                chains = chains.take(keep_rows)
+                B = B[:, keep_rows]
+                dist = dist[keep_rows]
+                A = np.empty_like(B)
+                alive = np.ones(living, bool)
+                d = np.empty((living, 3))
+                s = np.empty((living, 1))
+                s0 = s[:, 0]
         A, B = B, A
         prev_dist = dist
     return out_pos, out_iter, out_dist, out_status, np.array(retry, dtype=np.intp)
+
+
+def _guard(d, s, hint):
+    """Replace zero-length step vectors by the hint direction (the guarded retry only)."""
+    bad = ~(s[:, 0] > 1e-200)
+    if bad.any():
+        d[bad] = hint[bad]
+        s[bad] = 1.0
+
+
+# --------------------------------------------------------------------------------------------
+# Input handling
+# --------------------------------------------------------------------------------------------
+
+
+def _array(value, shape, name) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != shape:
+        try:
+            a = np.broadcast_to(a, shape)
+        except ValueError:
+            raise ValueError(f"{name} must have shape {shape}, got {np.shape(value)}") from None
+    return a
+
+
+def _bounded(a: np.ndarray, axes) -> np.ndarray:
+    """Finite and not absurdly large, per chain (NaN fails the comparison too)."""
+    return (np.abs(a) <= _MAX_MAGNITUDE).all(axis=axes)
+
+
+def _interior_mask(counts: np.ndarray, J: int) -> np.ndarray:
+    """(L, J) True on joints 1 .. count - 2, the only ones a limit can act on."""
+    j = np.arange(J)
+    return (j >= 1) & (j[None, :] <= (counts - 2)[:, None])
+
+
+def _effective_limits(limits: JointLimits, L: int, J: int, counts: np.ndarray):
+    """Limits with padded/root/tip entries switched off, unit axes, and a per-chain flag saying
+    whether the limit data itself is usable."""
+    kind = np.asarray(limits.kind)
+    if kind.shape != (L, J):
+        raise ValueError(f"limits.kind must have shape {(L, J)}, got {kind.shape}")
+    axis = _array(limits.axis, (L, J, 3), "limits.axis")
+    lo = _array(limits.min_angle, (L, J), "limits.min_angle")
+    hi = _array(limits.max_angle, (L, J), "limits.max_angle")
+    cone = _array(limits.cone_angle, (L, J), "limits.cone_angle")
+    interior = _interior_mask(counts, J)
+    is_hinge = interior & (kind == LIMIT_HINGE)
+    is_cone = interior & (kind == LIMIT_CONE)
+    axis_len = _norm(axis)
+    hinge_ok = (axis_len > 1e-12) & (axis_len <= _MAX_MAGNITUDE) & (np.abs(lo) <= 1e3) & (np.abs(hi) <= 1e3)
+    hinge_ok &= lo <= hi
+    cone_ok = (cone >= 0.0) & (cone <= math.pi)
+    usable = (~is_hinge | hinge_ok).all(axis=1) & (~is_cone | cone_ok).all(axis=1)
+    unit_axis = np.where(hinge_ok[..., None], axis / np.where(hinge_ok, axis_len, 1.0)[..., None], _Z_UP)
+    return is_hinge, is_cone, unit_axis, lo, hi, np.where(cone_ok, cone, math.pi), usable
+
+
+def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray:
+    """Largest violation (radians) over the limited joints of each chain."""
+    seg = P[:, 1:] - P[:, :-1]
+    n = _norm(seg)
+    unit = seg / np.where(n > 0, n, 1.0)[..., None]
+    parent, child = unit[:, :-1], unit[:, 1:]  # joints 1 .. J-2
+    worst = np.zeros(P.shape[0])
+    h = is_hinge[:, 1:-1]
+    if h.any():
+        ax = axis[:, 1:-1]
+        theta = _hinge_angle(parent, child, ax)
+        l, u = lo[:, 1:-1], hi[:, 1:-1]
+        # Smallest violation over the 2*pi aliases of the angle.
+        over = np.min(
+            [np.maximum(np.maximum(l - (theta + s), (theta + s) - u), 0.0) for s in (-2 * math.pi, 0.0, 2 * math.pi)],
+            axis=0,
+        )
+        off_plane = np.abs(_dot(child, ax) - _dot(parent, ax))
+        worst = np.maximum(worst, np.where(h, np.maximum(over, off_plane), 0.0).max(axis=1))
+    c = is_cone[:, 1:-1]
+    if c.any():
+        ang = np.arccos(np.clip(_dot(parent, child), -1.0, 1.0))
+        worst = np.maximum(worst, np.where(c, np.maximum(ang - cone[:, 1:-1], 0.0), 0.0).max(axis=1))
+    return worst
+
+
+def limit_violation(positions, limits: JointLimits, joint_counts=None) -> np.ndarray:
+    """(L,) largest limit violation in radians of each chain's pose (0 when all limits hold).
+
+    Hinge joints count both the angle outside [min_angle, max_angle] and the child leaving the
+    hinge plane (difference of the two segments' components along the axis)."""
+    P = np.asarray(positions, dtype=np.float64)
+    L, J = P.shape[:2]
+    counts = np.full(L, J) if joint_counts is None else np.asarray(joint_counts)
+    is_hinge, is_cone, axis, lo, hi, cone, _ = _effective_limits(limits, L, J, counts)
+    with np.errstate(all="ignore"):
+        return _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone)
+
+
+# --------------------------------------------------------------------------------------------
+# Pole
+# --------------------------------------------------------------------------------------------
+
+
+def _apply_pole(P, pole, interior):
+    """Turn the interior joints of each chain about its root->tip axis so that their mean
+    sideways offset points at the pole. A rigid turn about that axis keeps root, tip, segment
+    lengths and the angles between segments (so cone limits still hold)."""
+    root, tip = P[:, :1], P[:, -1:]
+    axis = tip - root
+    axis_len = _norm(axis)
+    a = axis / np.where(axis_len > 0, axis_len, 1.0)[..., None]
+    V = P - root
+    perp = V - a * _dot(V, a)[..., None]
+    bend = np.where(interior[..., None], perp, 0.0).sum(axis=1)
+    to_pole = pole - root[:, 0]
+    to_pole -= a[:, 0] * _dot(to_pole, a[:, 0])[..., None]
+    sin = _dot(np.cross(bend, to_pole), a[:, 0])
+    cos = _dot(bend, to_pole)
+    scale = _norm(bend) * _norm(to_pole)
+    usable = (axis_len[:, 0] > 0) & (scale > 1e-12 * np.maximum(axis_len[:, 0], 1e-300) ** 2)
+    angle = np.where(usable, np.arctan2(sin, cos), 0.0)
+    turned = root + _rotate(V, a, np.cos(angle)[:, None].repeat(P.shape[1], 1),
+                            np.sin(angle)[:, None].repeat(P.shape[1], 1))
+    return np.where((interior & usable[:, None])[..., None], turned, P)
+
+
+# --------------------------------------------------------------------------------------------
+# solve
+# --------------------------------------------------------------------------------------------
+
+
+def solve(
+    positions,
+    lengths,
+    roots,
+    targets,
+    *,
+    joint_counts=None,
+    up=None,
+    bias=0.0,
+    pole=None,
+    limits: JointLimits | None = None,
+    tolerance: float = 1e-4,
+    max_iterations: int = 16,
+    stall_tolerance: float = 1e-7,
+) -> FabrikResult:
+    """Solve L chains at once. See the module docstring for conventions and padding.
+
+    positions (L, J, 3): current/previous pose, the starting guess. lengths (L, J-1). roots (L, 3):
+    where joint 0 must sit. targets (L, 3): tip goals. up (L, 3) unit vectors (default +Z), bias
+    scalar or (L,): pre-solve lift of the non-root joints. pole (L, 3) world points or None (rows
+    with NaN: no pole): after solving, the interior joints are turned about the root->tip axis
+    toward the pole (chains with hinge limits are left alone: their hinge axes fix the bend plane).
+
+    Per chain, iteration stops at ``tolerance`` (metres), when an iteration improves the distance
+    by less than ``stall_tolerance``, or after ``max_iterations``; the best pose seen is returned.
+    A chain whose pose already reaches its target from its root (lengths intact, limits obeyed)
+    returns unchanged with 0 iterations. A target at or beyond the total length gives the straight
+    chain pointing at it (UNREACHABLE). Degenerate chains (non-finite or huge values, zero-length
+    or negative segment, coincident input joints, target on the root, unusable limit data) get
+    status DEGENERATE and their input pose back, or a straight rest pose along ``up`` from the
+    root when the input pose is not finite. Outputs are always finite, except ``distance`` = inf
+    where the target is unusable. Inputs are never modified.
+    """
+    args = _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
+                   stall_tolerance)
+    settings = (float(tolerance), int(max_iterations), float(stall_tolerance))
+    if limits is None and len(args[0]) <= PER_CHAIN_MAX_CHAINS:
+        # A few chains: numpy's per-call cost outweighs the work, Python floats are faster.
+        return _solve_per_chain(*args, *settings)
+    with np.errstate(all="ignore"):
+        return _solve_batch(*args, limits, *settings)
+
+
+def _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
+            stall_tolerance):
+    """Shape-check and convert the arguments (wrong shapes are caller bugs: ValueError; bad values
+    are per-chain data problems, handled as DEGENERATE later)."""
+    if max_iterations < 1:
+        raise ValueError("max_iterations must be >= 1")
+    if not tolerance >= 0 or not stall_tolerance >= 0:
+        raise ValueError("tolerance and stall_tolerance must be >= 0")
+    P = np.asarray(positions, dtype=np.float64)
+    if P.ndim != 3 or P.shape[2] != 3 or P.shape[1] < 2:
+        raise ValueError(f"positions must have shape (L, J, 3) with J >= 2, got {P.shape}")
+    L, J = P.shape[:2]
+    lengths = _array(lengths, (L, J - 1), "lengths")
+    roots = _array(roots, (L, 3), "roots")
+    targets = _array(targets, (L, 3), "targets")
+    bias = _array(bias, (L,), "bias")
+    up = None if up is None else _array(up, (L, 3), "up")
+    pole = None if pole is None else _array(pole, (L, 3), "pole")
+    counts = None
+    if joint_counts is not None:
+        counts = np.asarray(joint_counts)
+        if counts.shape != (L,) or not np.issubdtype(counts.dtype, np.integer):
+            raise ValueError(f"joint_counts must be an integer array of shape {(L,)}")
+        if L and (counts.min() < 2 or counts.max() > J):
+            raise ValueError(f"joint_counts must lie in [2, {J}]")
+    return P, lengths, roots, targets, counts, up, bias, pole
+
+
+def _solve_batch(P, lengths, roots, targets, joint_counts, up, bias, pole, limits,
+                 tolerance, max_iterations, stall_tolerance) -> FabrikResult:
+    L, J = P.shape[:2]
+
+    # Padding: zero-length padded segments make padded joints follow the real tip in both passes.
+    if joint_counts is None:
+        counts = np.full(L, J)
+        padded = False
+    else:
+        counts = joint_counts
+        padded = bool((counts != J).any())
+    if padded:
+        lengths = np.where(np.arange(J - 1) < (counts - 1)[:, None], lengths, 0.0)
+        real_tip = P[np.arange(L), counts - 1]
+        P = np.where((np.arange(J) < counts[:, None])[..., None], P, real_tip[:, None])
+
+    if up is None:
+        up_unit = np.broadcast_to(_Z_UP, (L, 3))
+        up_ok = np.ones(L, bool)
+    else:
+        up_len = _norm(up)
+        up_ok = (up_len > 1e-12) & (up_len <= _MAX_MAGNITUDE)
+        up_unit = np.where(up_ok[:, None], up / np.where(up_ok, up_len, 1.0)[:, None], _Z_UP)
+
+    # --- which chains are usable -------------------------------------------------------------
+    roots_ok = _bounded(roots, 1)
+    targets_ok = _bounded(targets, 1)
+    pose_ok = _bounded(P, (1, 2))
+    real_segment = np.arange(J - 1) < (counts - 1)[:, None] if padded else np.ones((L, J - 1), bool)
+    total = lengths.sum(axis=1)
+    long_enough = lengths > np.maximum(_MIN_LENGTH, _COINCIDENT * total)[:, None]
+    lengths_ok = ((lengths <= _MAX_MAGNITUDE) & (long_enough | ~real_segment)).all(axis=1)
+    in_segments = _norm(P[:, 1:] - P[:, :-1])
+    coincident = ((in_segments <= _COINCIDENT * lengths) & real_segment).any(axis=1)
+    to_target = targets - roots
+    reach = _norm(to_target)
+    valid = roots_ok & targets_ok & pose_ok & lengths_ok & up_ok & (np.abs(bias) <= _MAX_MAGNITUDE)
+    valid &= ~coincident & ~(reach <= _COINCIDENT * total)
+
+    lim = None
+    straight_ok = np.ones(L, bool)
+    if limits is not None:
+        lim = _effective_limits(limits, L, J, counts)
+        is_hinge, _, _, lo, hi, _, usable = lim
+        valid &= usable
+        # The straight pose is a hinge angle of 0: only allowed where 0 is inside every range.
+        straight_ok = (~is_hinge | ((lo <= 0) & (hi >= 0))).all(axis=1)
+
+    # --- nothing moved: the pose already solves this frame ----------------------------------
+    fast = valid & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
+    fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
+    if lim is not None and fast.any():
+        fast &= _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
+
+    unreachable = valid & ~fast & (reach >= total)
+    straight = unreachable & straight_ok
+    iterate = valid & ~fast & ~straight
+
+    # --- outputs, starting from the degenerate answer ------------------------------------------
+    if pose_ok.all():
+        out = P.copy()
+    else:
+        base = np.where(roots_ok[:, None], roots, 0.0)
+        safe_lengths = np.where((lengths > 0) & (lengths <= _MAX_MAGNITUDE), lengths, 0.0)
+        along = np.concatenate([np.zeros((L, 1)), np.cumsum(safe_lengths, axis=1)], axis=1)
+        rest = base[:, None] + up_unit[:, None] * along[..., None]
+        out = np.where(pose_ok[:, None, None], P, rest)
+    iterations = np.zeros(L, np.int32)
+    status = np.full(L, Status.DEGENERATE, np.int8)
+    status[fast] = Status.SOLVED
+    status[straight] = Status.UNREACHABLE
+
+    if straight.any():
+        idx = np.flatnonzero(straight)
+        direction = to_target[idx] / reach[idx, None]
+        along = np.concatenate([np.zeros((len(idx), 1)), np.cumsum(lengths[idx], axis=1)], axis=1)
+        out[idx] = roots[idx, None] + direction[:, None] * along[..., None]
+
+    if iterate.any():
+        idx = np.flatnonzero(iterate)
+        whole = len(idx) == L
+        pick = (lambda a: a) if whole else (lambda a: a[idx])
+        pos, its, sts, failed = _solve_iteratively(
+            pick(P), pick(lengths), pick(roots), pick(targets), pick(counts) if padded else None,
+            pick(up_unit), pick(bias),
+            None if pole is None else pick(pole),
+            None if lim is None else [pick(x) for x in lim[:6]],
+            pick(total), pick(to_target), pick(reach), tolerance, max_iterations, stall_tolerance,
+        )
+        out[idx] = np.where(failed[:, None, None], out[idx], pos)
+        iterations[idx] = its
+        status[idx] = np.where(failed, Status.DEGENERATE, sts)
+        # Unreachable chains iterated only because a hinge forbids the straight pose.
+        status[idx] = np.where(unreachable[idx] & ~failed, Status.UNREACHABLE, status[idx])
+
+    if pole is not None:
+        with_pole = _bounded(pole, 1) & (status != Status.DEGENERATE)
+        if lim is not None:
+            with_pole &= ~lim[0].any(axis=1)
+        if with_pole.any() and J > 2:
+            idx = np.flatnonzero(with_pole)
+            out[idx] = _apply_pole(out[idx], pole[idx], _interior_mask(counts[idx], J))
+
+    gap = out[:, -1] - targets
+    distance = np.hypot(np.hypot(gap[:, 0], gap[:, 1]), gap[:, 2])  # hypot: no overflow for huge targets
+    distance[~targets_ok] = np.inf
+    return FabrikResult(positions=out, iterations=iterations, distance=distance, status=status)
+
+
+def _solve_iteratively(P, lengths, roots, targets, counts, up, bias, pole, lim, total, to_target, reach,
+                       tolerance, max_iterations, stall_tolerance):
+    """FABRIK on the chains that need it (all valid). Returns (n, J, 3) positions, iterations,
+    statuses, and a flag for chains that could not be solved without NaN (never seen so far)."""
+    n, J = P.shape[:2]
+    start = P.transpose(1, 0, 2).copy()  # joint-major: start[j] is joint j of every chain
+    start[0] = roots
+    if bias.any():
+        start[1:] += (bias[:, None] * up)[None]
+
+    line = to_target / reach[:, None]
+    preferences = []  # bend sides across the root->target line, best first
+    if lim is not None:
+        preferences.append(_hinge_bend_side(line, *lim[:5]))
+    if pole is not None:
+        preferences.append(np.where(_bounded(pole, 1)[:, None], pole - roots, 0.0))
+    preferences.append(up)
+
+    def bend_hint(rows):
+        return _perpendicular(line[rows], *[p[rows] for p in preferences])
+
+    if J > 2:
+        _bow_out_collinear(start, roots, line, total, counts, bend_hint)
+
+    limits = None
+    if lim is not None:
+        is_hinge, is_cone, axis, lo, hi, cone = lim
+        theta = _hinge_references(P, axis, lo, hi)
+        _prebend_straight_hinges(start, lengths, theta, reach < total * (1 - 1e-9), *lim[:5])
+        limits = _Limits(is_hinge.T.copy(), is_cone.T.copy(), axis.transpose(1, 0, 2).copy(), lo.T.copy(),
+                         hi.T.copy(), np.cos(cone).T.copy(), np.sin(cone).T.copy(), theta.T.copy())
+
+    # The hint is only needed by limits (antiparallel cone fallback) and by the guarded retry.
+    hint = None if limits is None else bend_hint(slice(None))
+    chains = _Chains(np.arange(n), lengths.T[..., None].copy(), roots, targets, hint, limits)
+    pos, its, dist, sts, retry = _iterate(start, chains, tolerance, max_iterations, stall_tolerance, False)
+    failed = np.zeros(n, bool)
+    if len(retry):
+        # Some segment collapsed onto a point (a joint exactly on the target, say): redo those
+        # chains with the guarded step, which falls back to the hint direction.
+        sub = chains.take(retry)
+        sub.ids = np.arange(len(retry))
+        sub.hint = bend_hint(retry)
+        if limits is not None:
+            sub.limits.theta = theta.T[:, retry].copy()  # the first run moved the references on
+        rpos, rits, _, rsts, again = _iterate(start[:, retry], sub, tolerance, max_iterations, stall_tolerance,
+                                              True)
+        pos[:, retry] = rpos
+        its[retry] = rits
+        sts[retry] = rsts
+        failed[retry[again]] = True
+        bad = ~np.isfinite(pos).all(axis=(0, 2))
+        failed |= bad
+    return pos.transpose(1, 0, 2), its, sts, failed
+
+
+def _bow_out_collinear(start, roots, line, total, counts, bend_hint):
+    """A chain lying on the root->target line stays on it forever (every pass keeps it there), so
+    bow its interior joints out sideways: on the side it already leans to if any (keeps frames
+    continuous), else on the hint side. Works in place on the joint-major start pose."""
+    J = start.shape[0]
+    V = start[1:-1] - roots
+    across = V - line * _dot(V, line)[..., None]
+    offset = _norm(across)
+    if counts is not None:
+        offset = np.where(_interior_mask(counts, J)[:, 1:-1].T, offset, 0.0)
+    collinear = offset.max(axis=0) <= _COLLINEAR * total
+    if collinear.any():
+        c = np.flatnonzero(collinear)
+        lean = across[:, c].sum(axis=0)
+        lean = np.where((_norm(lean) > 1e-9 * total[c])[:, None], lean, 0.0)
+        side = _perpendicular(line[c], lean, bend_hint(c))
+        start[1:-1, c] += side * (_COLLINEAR_NUDGE * total[c])[:, None]
+
+
+def _hinge_bend_side(line, is_hinge, is_cone, axis, lo, hi):
+    """(n, 3) side the first hinge of each chain bends its knee to when it moves toward the middle
+    of its range (0 where there is no hinge or the range is centred on straight)."""
+    first = np.argmax(is_hinge, axis=1)
+    rows = np.arange(len(line))
+    a = axis[rows, first]
+    mid = 0.5 * (lo[rows, first] + hi[rows, first])
+    # Turning the child by +theta about a pushes the joint out along line x a.
+    side = np.sign(mid)[:, None] * np.cross(line, a)
+    return np.where(is_hinge.any(axis=1)[:, None], side, 0.0)
+
+
+def _hinge_references(P, axis, lo, hi):
+    """(n, J) hinge angles of the previous pose, brought into range: the references that keep each
+    joint on the side of its range it was on."""
+    n, J = P.shape[:2]
+    seg = P[:, 1:] - P[:, :-1]
+    theta = np.zeros((n, J))
+    theta[:, 1:-1] = _hinge_angle(seg[:, :-1], seg[:, 1:], axis[:, 1:-1])
+    return _nearest_in_range(theta, lo, hi)
+
+
+def _prebend_straight_hinges(start, lengths, theta, needs_bend, is_hinge, is_cone, axis, lo, hi):
+    """A hinge resting on a boundary of its range (typically a straight knee whose range allows
+    bending one way only) is a trap: FABRIK's next proposal often lies past that boundary, the
+    clamp puts it back, and the chain never bends. When the target asks for bending, turn such
+    joints a little into their range in the start pose (and move their references along).
+    Works in place on the joint-major start pose and on theta (n, J)."""
+    span = hi - lo
+    near_lo = theta - lo <= 1e-6
+    near_hi = hi - theta <= 1e-6
+    trapped = is_hinge & (near_lo | near_hi) & (span > 1e-6) & needs_bend[:, None]
+    if not trapped.any():
+        return
+    step = np.minimum(0.1, 0.25 * span)
+    goal = np.where(near_lo, lo + step, hi - step)
+    for k in range(1, start.shape[0] - 1):
+        rows = np.flatnonzero(trapped[:, k])
+        if not len(rows):
+            continue
+        parent = start[k, rows] - start[k - 1, rows]
+        parent_len = _norm(parent)
+        parent = parent / np.where(parent_len > 0, parent_len, 1.0)[:, None]
+        g = goal[rows, k]
+        child = _rotate(parent, axis[rows, k], np.cos(g), np.sin(g))
+        moved = start[k, rows] + child * lengths[rows, k][:, None]
+        start[k + 1 :, rows] += moved - start[k + 1, rows]  # the rest of the chain follows rigidly
+        theta[rows, k] = g
+
+
+# --------------------------------------------------------------------------------------------
+# Per-chain reference: the same algorithm in plain Python floats, one chain at a time
+# --------------------------------------------------------------------------------------------
+
+
+def solve_reference(
+    positions,
+    lengths,
+    roots,
+    targets,
+    *,
+    joint_counts=None,
+    up=None,
+    bias=0.0,
+    pole=None,
+    limits: JointLimits | None = None,
+    tolerance: float = 1e-4,
+    max_iterations: int = 16,
+    stall_tolerance: float = 1e-7,
+) -> FabrikResult:
+    """``solve`` written as a plain loop over chains with Python floats (no joint limits).
+
+    It is the peer the vectorised solver is benchmarked against and the oracle the tests compare
+    it with. Only where a segment collapses onto a point do the two differ: this one falls back
+    to the hint direction at once, ``solve`` reruns the chain from its start pose."""
+    if limits is not None:
+        raise NotImplementedError("solve_reference has no joint limits")
+    args = _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
+                   stall_tolerance)
+    return _solve_per_chain(*args, float(tolerance), int(max_iterations), float(stall_tolerance))
+
+
+def _solve_per_chain(P, lengths, roots, targets, counts, up, bias, pole, tolerance, max_iterations,
+                     stall_tolerance) -> FabrikResult:
+    L, J = P.shape[:2]
+    lengths = lengths.tolist()
+    roots = roots.tolist()
+    targets = targets.tolist()
+    bias = bias.tolist()
+    ups = [[0.0, 0.0, 1.0]] * L if up is None else up.tolist()
+    poles = [None] * L if pole is None else pole.tolist()
+    counts = [J] * L if counts is None else counts.tolist()
+    pose = P.tolist()
+    out = np.empty((L, J, 3))
+    iterations = np.zeros(L, np.int32)
+    distance = np.empty(L)
+    status = np.empty(L, np.int8)
+    for l in range(L):
+        n = counts[l]
+        chain, its, st = _solve_chain(
+            pose[l][:n], lengths[l][: n - 1], roots[l], targets[l], ups[l], bias[l], poles[l],
+            tolerance, max_iterations, stall_tolerance,
+        )
+        chain = chain + [chain[-1]] * (J - n)
+        out[l] = chain
+        iterations[l] = its
+        status[l] = st
+        t = targets[l]
+        if _ok(t):
+            distance[l] = math.hypot(chain[-1][0] - t[0], chain[-1][1] - t[1], chain[-1][2] - t[2])
+        else:
+            distance[l] = math.inf
+    return FabrikResult(positions=out, iterations=iterations, distance=distance, status=status)
+
+
+def _dist(a, b) -> float:
+    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
+def _ok(values) -> bool:
+    return all(abs(x) <= _MAX_MAGNITUDE for x in values)
+
+
+def _perp_scalar(v, preferences):
+    for p in preferences:
+        if p is None:
+            continue
+        k = p[0] * v[0] + p[1] * v[1] + p[2] * v[2]
+        q = [p[0] - k * v[0], p[1] - k * v[1], p[2] - k * v[2]]
+        nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)
+        if nq > 1e-6 * max(math.sqrt(p[0] ** 2 + p[1] ** 2 + p[2] ** 2), 1e-300):
+            return [q[0] / nq, q[1] / nq, q[2] / nq]
+    h = [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0]
+    c = [v[1] * h[2] - v[2] * h[1], v[2] * h[0] - v[0] * h[2], v[0] * h[1] - v[1] * h[0]]
+    nc = math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2)
+    return [c[0] / nc, c[1] / nc, c[2] / nc]
+
+
+def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, stall):
+    """One chain: returns (joint list, iterations, status)."""
+    n = len(pos)
+    sqrt = math.sqrt
+    up_len = sqrt(up[0] ** 2 + up[1] ** 2 + up[2] ** 2) if _ok(up) else 0.0
+    up_ok = 1e-12 < up_len <= _MAX_MAGNITUDE
+    up = [c / up_len for c in up] if up_ok else [0.0, 0.0, 1.0]
+    pose_ok = all(_ok(p) for p in pos)
+    lens_ok = all(_MIN_LENGTH < x <= _MAX_MAGNITUDE for x in lens)
+    total = sum(lens) if lens_ok else 0.0
+    lens_ok = lens_ok and all(x > _COINCIDENT * total for x in lens)
+    valid = _ok(root) and _ok(target) and pose_ok and lens_ok and up_ok and abs(bias) <= _MAX_MAGNITUDE
+    if valid:
+        seg_in = [_dist(pos[i], pos[i + 1]) for i in range(n - 1)]
+        reach = _dist(root, target)
+        valid = all(s > _COINCIDENT * x for s, x in zip(seg_in, lens, strict=True))
+        valid = valid and reach > _COINCIDENT * total
+    if not valid:
+        if pose_ok:
+            return [list(p) for p in pos], 0, Status.DEGENERATE
+        base = list(root) if _ok(root) else [0.0, 0.0, 0.0]
+        chain, along = [base], 0.0
+        for x in lens:
+            along += x if 0 < x <= _MAX_MAGNITUDE else 0.0
+            chain.append([base[0] + up[0] * along, base[1] + up[1] * along, base[2] + up[2] * along])
+        return chain, 0, Status.DEGENERATE
+
+    if (list(pos[0]) == list(root) and _dist(pos[-1], target) <= tol
+            and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))):
+        chain = [list(p) for p in pos]
+        return _pole_scalar(chain, pole), 0, Status.SOLVED
+
+    line = [(target[k] - root[k]) / reach for k in range(3)]
+    if reach >= total:
+        chain, along = [list(root)], 0.0
+        for x in lens:
+            along += x
+            chain.append([root[k] + line[k] * along for k in range(3)])
+        return chain, 0, Status.UNREACHABLE
+
+    A = [list(root)] + [[p[k] + bias * up[k] for k in range(3)] for p in pos[1:]]
+    toward_pole = [pole[k] - root[k] for k in range(3)] if pole is not None and _ok(pole) else None
+    hint = _perp_scalar(line, [toward_pole, up])
+    if n > 2:
+        lean, far = [0.0, 0.0, 0.0], 0.0
+        for p in A[1:-1]:
+            v = [p[k] - root[k] for k in range(3)]
+            a = v[0] * line[0] + v[1] * line[1] + v[2] * line[2]
+            q = [v[k] - a * line[k] for k in range(3)]
+            far = max(far, sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2))
+            lean = [lean[k] + q[k] for k in range(3)]
+        if far <= _COLLINEAR * total:
+            lean_len = sqrt(lean[0] ** 2 + lean[1] ** 2 + lean[2] ** 2)
+            side = _perp_scalar(line, [lean if lean_len > 1e-9 * total else None, hint])
+            push = _COLLINEAR_NUDGE * total
+            for p in A[1:-1]:
+                for k in range(3):
+                    p[k] += side[k] * push
+
+    def place(anchor, toward, length):
+        dx, dy, dz = toward[0] - anchor[0], toward[1] - anchor[1], toward[2] - anchor[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
+        s = length / sqrt(d2)
+        return [anchor[0] + dx * s, anchor[1] + dy * s, anchor[2] + dz * s]
+
+    prev = math.inf  # the start pose is no valid chain: the first iterate is compared with nothing
+    for it in range(max_iterations):
+        B = [None] * n
+        B[-1] = list(target)
+        for i in range(n - 2, 0, -1):
+            B[i] = place(B[i + 1], A[i], lens[i])
+        B[0] = list(root)
+        for i in range(n - 1):
+            B[i + 1] = place(B[i], B[i + 1], lens[i])
+        dist = _dist(B[-1], target)
+        improvement = prev - dist
+        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
+            back = dist > prev
+            best, best_dist = (A, prev) if back else (B, dist)
+            if best_dist <= tol:
+                st = Status.SOLVED
+            elif not improvement >= stall:
+                st = Status.STALLED
+            else:
+                st = Status.MAX_ITERATIONS
+            return _pole_scalar(best, pole), it + 1, st
+        A, prev = B, dist
+    raise AssertionError("unreachable")
+
+
+def _pole_scalar(chain, pole):
+    """Same rigid turn about root->tip as _apply_pole."""
+    n = len(chain)
+    if pole is None or not _ok(pole) or n < 3:
+        return chain
+    root, tip = chain[0], chain[-1]
+    axis = [tip[k] - root[k] for k in range(3)]
+    axis_len = math.sqrt(sum(c * c for c in axis))
+    if not axis_len > 0:
+        return chain
+    a = [c / axis_len for c in axis]
+
+    def across(p):
+        v = [p[k] - root[k] for k in range(3)]
+        t = sum(v[k] * a[k] for k in range(3))
+        return [v[k] - t * a[k] for k in range(3)]
+
+    bend = [sum(c) for c in zip(*[across(p) for p in chain[1:-1]], strict=True)]
+    to_pole = across(pole)
+    cross = [bend[1] * to_pole[2] - bend[2] * to_pole[1], bend[2] * to_pole[0] - bend[0] * to_pole[2],
+             bend[0] * to_pole[1] - bend[1] * to_pole[0]]
+    sin_part = sum(cross[k] * a[k] for k in range(3))
+    cos_part = sum(bend[k] * to_pole[k] for k in range(3))
+    scale = math.sqrt(sum(c * c for c in bend)) * math.sqrt(sum(c * c for c in to_pole))
+    if not scale > 1e-12 * axis_len**2:
+        return chain
+    angle = math.atan2(sin_part, cos_part)
+    c, s = math.cos(angle), math.sin(angle)
+    out = [chain[0]]
+    for p in chain[1:-1]:
+        v = [p[k] - root[k] for k in range(3)]
+        axv = [a[1] * v[2] - a[2] * v[1], a[2] * v[0] - a[0] * v[2], a[0] * v[1] - a[1] * v[0]]
+        av = sum(a[k] * v[k] for k in range(3))
+        out.append([root[k] + v[k] * c + axv[k] * s + a[k] * av * (1 - c) for k in range(3)])
+    out.append(chain[-1])
+    return out

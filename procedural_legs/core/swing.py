@@ -1,8 +1,11 @@
 """Foot trajectory while a foot is in the air (vectorised over legs, pure numpy).
 
 A swing goes from ``start`` (lift-off) to ``target`` (the foothold) as ``progress`` runs 0 -> 1. The path is
-fixed at lift-off: the straight segment start -> target raised by ``apex * arc(s)`` along ``up`` (world +Z),
-where ``s = ease(progress)`` is the eased path parameter. The curve chooses both:
+fixed at lift-off and parametrised by ``s = ease(progress)``: the foot rises by ``apex * arc(s)`` along
+``up`` (world +Z) while it travels the straight segment start -> target by the horizontal fraction
+``travel(s)``, which stays 0 for the first ``LIFT`` of the path and reaches 1 at ``1 - LIFT`` (smoothstep in
+between): the foot lifts before it moves and comes down onto the foothold from above, so a riser right
+next to either foot is cleared too. The curve chooses timing and arc shape:
 
 =========  ======================  =====================================
 curve      timing ``ease(p)``      shape ``arc(s)`` (1 at s = 0.5)
@@ -55,6 +58,15 @@ def arc(s: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return np.where(codes == 2, np.sqrt(par), par)
 
 
+LIFT = 0.12  # fraction of the path spent rising before moving (and descending after), each end
+
+
+def travel(s: np.ndarray) -> np.ndarray:
+    """Horizontal fraction of the start -> target segment covered at path parameter s (0 -> 0, 1 -> 1)."""
+    x = np.clip((np.asarray(s, dtype=float) - LIFT) / (1.0 - 2.0 * LIFT), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def position(start: np.ndarray, target: np.ndarray, progress: np.ndarray, height: np.ndarray,
              codes: np.ndarray, up: np.ndarray = UP, clearance: np.ndarray | None = None) -> np.ndarray:
     """Foot positions (L,3) along each swing.
@@ -71,42 +83,47 @@ def position(start: np.ndarray, target: np.ndarray, progress: np.ndarray, height
         apex = apex + np.asarray(clearance, dtype=float)
     s = ease(p, codes)
     lift = apex * arc(s, codes)
-    pos = start + (target - start) * s[:, None] + np.asarray(up, dtype=float) * lift[:, None]
+    pos = start + (target - start) * travel(s)[:, None] + np.asarray(up, dtype=float) * lift[:, None]
     pos = np.where((p >= 1.0)[:, None], target, pos)
     return np.where((p <= 0.0)[:, None], start, pos)
 
 
 def sample_params(count: int) -> np.ndarray:
-    """Path parameters (count,) of interior clearance samples, evenly spaced strictly inside (0, 1)."""
-    return np.arange(1, count + 1) / (count + 1.0)
+    """Path parameters (count,) of the clearance samples: their ``travel`` is evenly spaced, k / (count+1)."""
+    h = np.arange(1, count + 1) / (count + 1.0)
+    x = 0.5 - np.sin(np.arcsin(1.0 - 2.0 * h) / 3.0)  # inverse smoothstep
+    return LIFT + (1.0 - 2.0 * LIFT) * x
+
+
+def sample_points(start: np.ndarray, target: np.ndarray, count: int) -> np.ndarray:
+    """Points (L,count,3) on the start -> target segment under the clearance samples (cast rays there)."""
+    f = travel(sample_params(count))
+    start = np.asarray(start, dtype=float)
+    return start[:, None, :] + (np.asarray(target, dtype=float) - start)[:, None, :] * f[None, :, None]
 
 
 def clearance_apex(start: np.ndarray, target: np.ndarray, heights: np.ndarray, height: np.ndarray,
                    codes: np.ndarray, margin: float = 0.0, max_apex: np.ndarray | float = np.inf) -> np.ndarray:
-    """Apex (L,) >= ``height`` such that the path clears ground ``heights`` (L,K) sampled (world z) at the
-    interior path parameters ``sample_params(K)`` by ``margin``.
+    """Apex (L,) >= ``height`` such that the path clears ground ``heights`` (L,K) (world z, -inf = none)
+    sampled under ``sample_points(start, target, K)`` by ``margin``.
 
-    Between samples the ground is taken as the higher of its two neighbouring samples (exact for stairs
-    and boxes whose edges fall between samples; conservative for smooth ground) and the segment and arc
-    as their lower end, so the whole path clears. The result is capped at ``max_apex``; rows of
-    ``heights`` may be -inf (no ground there).
+    Between two samples (``1 / (K+1)`` of the step apart) the ground is taken as the higher of the two
+    (exact for stairs and for boxes wider than the sample spacing) and the path as its lowest point
+    there (the lower arc end and the lower segment end), so the whole path clears; the foot is over its
+    own start / target for the first and last ``LIFT``. The result is capped at ``max_apex``.
     """
     start = np.asarray(start, dtype=float)
     target = np.asarray(target, dtype=float)
     h_in = np.asarray(heights, dtype=float)
     n, k = h_in.shape
-    s = np.concatenate([[0.0], sample_params(k), [1.0]])  # (K+2,)
+    s = np.concatenate([[LIFT], sample_params(k), [1.0 - LIFT]])  # (K+2,)
     ground = np.concatenate([start[:, 2:3], h_in, target[:, 2:3]], axis=1)  # (L,K+2)
-    line = start[:, 2:3] + (target[:, 2:3] - start[:, 2:3]) * s[None, :]
+    line = start[:, 2:3] + (target[:, 2:3] - start[:, 2:3]) * travel(s)[None, :]
     a = arc(np.broadcast_to(s, (n, k + 2)), np.broadcast_to(np.asarray(codes)[:, None], (n, k + 2)))
     seg_ground = np.maximum(ground[:, :-1], ground[:, 1:])
     seg_line = np.minimum(line[:, :-1], line[:, 1:])
     seg_arc = np.minimum(a[:, :-1], a[:, 1:])
-    # the end segments touch the feet (arc 0): use their inner end's arc instead
-    seg_arc[:, 0] = a[:, 1]
-    seg_arc[:, -1] = a[:, -2]
     need = seg_ground - seg_line + margin
-    with np.errstate(divide="ignore", invalid="ignore"):
-        req = np.where(need > 0.0, need / np.maximum(seg_arc, 1e-9), 0.0)
+    req = np.where(need > 0.0, need / np.maximum(seg_arc, 1e-9), 0.0)
     apex = np.maximum(np.asarray(height, dtype=float), req.max(axis=1))
     return np.minimum(apex, max_apex)

@@ -119,7 +119,18 @@ def rotation_between(a, b) -> np.ndarray:
 
 def rotvec_between(a, b) -> np.ndarray:
     """Rotation vector of the smallest rotation taking direction ``a`` onto ``b``."""
-    return rotation_to_vector(rotation_between(a, b))
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a = a / max(np.linalg.norm(a), _EPS)
+    b = b / max(np.linalg.norm(b), _EPS)
+    c = np.cross(a, b)
+    s = float(np.sqrt(c @ c))
+    d = float(a @ b)
+    if s < 1e-9:
+        if d > 0.0:
+            return c  # tiny (or zero) rotation: first order
+        return rotation_to_vector(rotation_between(a, b))
+    return c * (np.arctan2(s, d) / s)
 
 
 def yaw(m: np.ndarray, forward=(0.0, 1.0, 0.0)) -> float:

@@ -53,19 +53,30 @@ def test_extra_clearance_raises_apex():
 
 
 @pytest.mark.parametrize("curve", [0, 1, 2])
-def test_clearance_apex_clears_a_step_between_samples(curve):
-    # stepping up a 0.25 m riser that sits anywhere along the path
+@pytest.mark.parametrize("rise", [0.25, -0.25, 0.0])
+def test_clearance_apex_clears_a_step_anywhere_along_the_path(curve, rise):
+    # a riser (up, down, or a 0.25 m box edge when rise == 0) anywhere between the feet, even touching one
     k = 8
-    s_samples = swing.sample_params(k)
-    for riser in np.linspace(0.05, 0.95, 19):
+    for riser in np.linspace(0.0, 1.0, 41)[1:-1]:
+        if rise == 0 and min(riser, 1 - riser) < 0.07:
+            continue  # the box would be under a foot
         start = np.array([[0.0, 0.0, 0.0]])
-        target = np.array([[1.0, 0.0, 0.25]])
-        heights = np.where(s_samples >= riser, 0.25, 0.0)[None]
+        target = np.array([[1.0, 0.0, max(rise, 0.0)]])
+        if rise < 0:
+            start, target = np.array([[0.0, 0.0, 0.25]]), np.array([[1.0, 0.0, 0.0]])
+
+        def ground_at(x, riser=riser):
+            if rise > 0:
+                return np.where(x >= riser, 0.25, 0.0)
+            if rise < 0:
+                return np.where(x < riser, 0.25, 0.0)
+            return np.where(np.abs(x - riser) < 0.06, 0.25, 0.0)
+
+        xs = swing.sample_points(start, target, k)[0, :, 0]
+        heights = ground_at(xs)[None]
         apex = swing.clearance_apex(start, target, heights, np.array([0.05]), np.array([curve]), margin=0.01)
-        fine = np.linspace(0, 1, 2001)
-        # the path as a function of the path parameter s (timing does not change the path)
-        z = fine * 0.25 + apex[0] * swing.arc(fine, np.full_like(fine, curve, dtype=int))
-        ground = np.where(fine >= riser, 0.25, 0.0)
-        seg = (fine > s_samples[0]) & (fine < s_samples[-1])  # end segments are approximate by design
-        assert (z[seg] >= ground[seg] - 1e-12).all(), riser
+        p = np.linspace(0, 1, 4001)
+        path = swing.position(np.repeat(start, len(p), 0), np.repeat(target, len(p), 0), p,
+                              np.full(len(p), apex[0]), np.full(len(p), curve))
+        assert (path[:, 2] >= ground_at(path[:, 0]) - 1e-12).all(), (riser, apex)
         assert apex[0] >= 0.05

@@ -105,3 +105,12 @@ def test_transforms_roundtrip():
     v, w = tf.body_velocity(m0, m1, 0.1)
     np.testing.assert_allclose(v, [0.2, 0, 0])
     np.testing.assert_allclose(w, [0, 0, 0.5], atol=1e-12)
+
+
+def test_rotvec_between_matches_matrix_form():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        a, b = tf.normalize(rng.normal(size=(2, 3)))
+        np.testing.assert_allclose(tf.rotation_from_vector(tf.rotvec_between(a, b)) @ a, b, atol=1e-12)
+    assert (tf.rotvec_between([0, 0, 1], [0, 0, 1]) == 0).all()
+    np.testing.assert_allclose(np.linalg.norm(tf.rotvec_between([0, 0, 1], [0, 0, -1])), np.pi)

@@ -1,0 +1,543 @@
+"""The walk simulation: ``new_state = step(config, state, inputs, dt, ground)`` (pure numpy).
+
+One frame does, in order:
+
+1. advance the feet in the air (``progress += dt / duration``); a swing reaching 1 lands exactly on its
+   foothold;
+2. plan lifts (``gait.plan``: trend rule or phase gait, neighbours, max airborne, support polygon);
+3. find footholds for the lifting legs: one batch of straight-down rays from above the aimed foothold,
+   then from points nearer the rest point (a shortened step); a hit is accepted if it is on a surface no
+   steeper than ``slope_limit`` and within ``reach_limit`` x the chain length of where the hip will be at
+   landing. A leg with no acceptable hit stays planted. A second batch of rays samples the ground along
+   each new swing so its apex clears what lies between (stairs, boxes);
+4. move the feet in the air along their arcs (``swing.position``); planted feet are copied bit-for-bit;
+5. body height/tilt offset from the planted feet (``body.update``), on top of the animated body, lowered
+   again if the added height would pull a planted foot out of reach;
+6. FABRIK (``fabrik.solve``) for every chain from its rest pose under the final body, biased along the
+   body's up, so the result depends only on this frame's body and feet: no jitter, no drift.
+
+World +Z is up (rays go straight down). ``ground(origins (N,3), directions (N,3), max_distance) -> (hit
+(N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world. Nothing is global,
+nothing random; the input state is never modified (its arrays are read-only) and the same inputs give a
+bit-identical state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import body as body_mod
+from . import fabrik, gait, swing
+from .transforms import UP, apply, apply_vectors, body_velocity
+
+Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+_DOWN = np.array([0.0, 0.0, -1.0])
+_RETRY_FRACTIONS = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])  # aim -> rest point
+
+
+def _frozen(a, dtype=float) -> np.ndarray:
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+# -- configuration -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LegSpec:
+    """One leg, in body space (metres). Only ``joints`` is required.
+
+    joints: (n,3) rest joint positions, hip first, foot last (n >= 2: n-1 bones).
+    rest: body-space foot rest position (default: the foot joint).
+    reach: how far (m) the foot may stray from rest before it wants to step (default 0.25 x leg length).
+    step_height: swing apex (m) (default 0.12 x leg length); step_duration: seconds in the air.
+    swing_curve: 'LINEAR' | 'SMOOTH' | 'SHARP'. up_bias: FABRIK upward bias (m) (default 0.1 x length).
+    pole: body-space point the knee bends toward (None: no pole). phase_offset: lift phase for CUSTOM.
+    """
+
+    joints: Sequence
+    rest: Sequence | None = None
+    reach: float | None = None
+    step_height: float | None = None
+    step_duration: float = 0.25
+    swing_curve: str = "SMOOTH"
+    up_bias: float | None = None
+    pole: Sequence | None = None
+    phase_offset: float | None = None
+    name: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class WalkerConfig:
+    """Immutable per-rig constants; arrays are per leg (L legs, J = max joint count), body space.
+
+    Build it with ``WalkerConfig.from_legs``; fields may be replaced with ``dataclasses.replace`` (the
+    derived gait parameters are recomputed)."""
+
+    names: tuple[str, ...]
+    rest: np.ndarray  # (L,3) foot rest positions
+    reach: np.ndarray  # (L,)
+    step_height: np.ndarray  # (L,)
+    step_duration: np.ndarray  # (L,)
+    swing_curve: np.ndarray  # (L,) int8 codes (swing.CURVES)
+    hips: np.ndarray  # (L,3) chain roots
+    chain_rest: np.ndarray  # (L,J,3) rest joint positions; padded joints repeat the foot
+    joint_counts: np.ndarray  # (L,) int64
+    lengths: np.ndarray  # (L,J-1) segment lengths, padded with 0
+    up_bias: np.ndarray  # (L,) metres
+    pole: np.ndarray  # (L,3) body-space pole points, NaN rows = none
+    neighbours: np.ndarray  # (L,K) int64, -1 padded
+    phase_offsets: np.ndarray  # (L,) lift phases in [0,1)
+    limits: fabrik.JointLimits | None = None  # body-space axes (rotated with the body every frame)
+    gait: str = gait.ADAPTIVE
+    duty_factor: float = 0.5
+    max_airborne: int = 3
+    height_weight: float = 1.0
+    tilt_weight: float = 1.0
+    smoothing: float = 0.1  # body time constant (s)
+    max_ray_distance: float = 1.0  # how far below the ray origin a foothold may be (m)
+    ray_height: float = 1.0  # rays start this far above the aimed foothold (m)
+    slope_limit: float = np.radians(50.0)  # steepest surface a foot may land on (radians)
+    reach_limit: float = 0.98  # footholds within this fraction of the chain length from the hip
+    keep_support: bool = True
+    trend_threshold: float = 1.0
+    settle_threshold: float = 0.1  # in reaches: standing feet displaced more than this step back
+    standing_speed: float = 1e-3  # m/s: slower rest points count as standing
+    ahead: float = 1.0  # adaptive steps land ahead * reach beyond the predicted rest point
+    clearance_samples: int = 8
+    clearance_margin: float = 0.02  # m above sampled ground along a swing
+    max_apex: np.ndarray | None = None  # (L,) cap on the raised apex (default 0.6 x leg length)
+    forward: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    ik_tolerance: float = 1e-4
+    ik_iterations: int = 16
+    gait_params: gait.GaitParams = field(init=False, repr=False)
+    total_length: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        mode = gait.check_gait(self.gait)
+        object.__setattr__(self, "gait", mode)
+        n = len(self.rest)
+        total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
+        object.__setattr__(self, "total_length", total)
+        if self.max_apex is None:
+            object.__setattr__(self, "max_apex", _frozen(0.6 * total))
+        if not 0.0 < self.duty_factor < 1.0:
+            raise ValueError("duty_factor must be in (0, 1)")
+        max_air = int(self.max_airborne)
+        if n > 1:
+            max_air = min(max_air, n - 1)  # never all legs up
+        max_air = max(max_air, 1 if n else 0)
+        smin, smax, t_nom = gait.stride_params(self.reach, self.step_duration, self.duty_factor)
+        gp = gait.GaitParams(
+            mode=mode, reach=self.reach, step_duration=self.step_duration, neighbours=self.neighbours,
+            phase_offsets=np.mod(self.phase_offsets, 1.0), duty=float(self.duty_factor),
+            max_airborne=max_air, keep_support=bool(self.keep_support),
+            trend_threshold=float(self.trend_threshold), settle_threshold=float(self.settle_threshold),
+            standing_speed=float(self.standing_speed), ahead=float(self.ahead),
+            stride_min=smin, stride_max=smax, cycle_time=t_nom)
+        object.__setattr__(self, "gait_params", gp)
+
+    @property
+    def legs(self) -> int:
+        return len(self.rest)
+
+    @property
+    def body_params(self) -> body_mod.BodyParams:
+        return body_mod.BodyParams(self.height_weight, self.tilt_weight, self.smoothing)
+
+    @classmethod
+    def from_legs(cls, legs: Sequence[LegSpec], *, gait: str = "ADAPTIVE", duty_factor: float | None = None,
+                  max_airborne: int | None = None, neighbours=None, phase_offsets=None,
+                  limits: fabrik.JointLimits | None = None, forward=(0.0, 1.0, 0.0), **options) -> WalkerConfig:
+        """Config from per-leg specs. ``neighbours``: (L,K) table (-1 padded) or None for the default from
+        the layout (front/back on the same side + nearest on the other side). ``phase_offsets``: (L,)
+        lift phases (default from the gait and the layout; LegSpec.phase_offset overrides per leg).
+        ``duty_factor`` defaults per gait (TRIPOD 0.5, RIPPLE 1 - 1/legs per side, WAVE 1 - 1/legs,
+        ADAPTIVE/CUSTOM 0.75); ``max_airborne`` defaults to half the legs (at least 1, below all legs).
+        ``options``: any other WalkerConfig field (height_weight, smoothing, slope_limit, ...);
+        ``ray_height`` and ``max_ray_distance`` default to the longest leg's length."""
+        from . import gait as gait_mod
+
+        mode = gait_mod.check_gait(gait)
+        n = len(legs)
+        chains = [np.asarray(leg.joints, dtype=float).reshape(-1, 3) for leg in legs]
+        if any(len(c) < 2 for c in chains):
+            raise ValueError("every leg needs at least 2 joints (1 bone)")
+        counts = np.array([len(c) for c in chains], dtype=np.int64)
+        J = int(counts.max()) if n else 2
+        chain_rest = np.zeros((n, J, 3))
+        lengths = np.zeros((n, J - 1))
+        for i, c in enumerate(chains):
+            chain_rest[i, : len(c)] = c
+            chain_rest[i, len(c):] = c[-1]
+            lengths[i, : len(c) - 1] = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        if np.any(lengths[np.arange(J - 1)[None, :] < (counts[:, None] - 1)] <= 0.0):
+            raise ValueError("zero-length bone in a leg chain")
+        total = lengths.sum(axis=1)
+        rest = np.array([leg.rest if leg.rest is not None else c[-1] for leg, c in zip(legs, chains, strict=True)],
+                        dtype=float).reshape(n, 3)
+
+        def per_leg(attr, default_factor):
+            return np.array([getattr(leg, attr) if getattr(leg, attr) is not None else default_factor * t
+                             for leg, t in zip(legs, total, strict=True)], dtype=float)
+
+        reach = per_leg("reach", 0.25)
+        step_height = per_leg("step_height", 0.12)
+        up_bias = per_leg("up_bias", 0.1)
+        step_duration = np.array([leg.step_duration for leg in legs], dtype=float)
+        curves = np.array([swing.curve_code(leg.swing_curve) for leg in legs], dtype=np.int8)
+        pole = np.array([leg.pole if leg.pole is not None else (np.nan,) * 3 for leg in legs],
+                        dtype=float).reshape(n, 3)
+        if neighbours is None:
+            neighbours = gait_mod.default_neighbours(rest, forward) if n else np.zeros((0, 3), np.int64)
+        neighbours = np.asarray(neighbours, dtype=np.int64).reshape(n, -1)
+        if phase_offsets is None:
+            phase_offsets = gait_mod.default_phase_offsets(mode, rest, forward)
+        phase_offsets = np.array(phase_offsets, dtype=float).reshape(n)
+        for i, leg in enumerate(legs):
+            if leg.phase_offset is not None:
+                phase_offsets[i] = leg.phase_offset
+        if duty_factor is None:
+            duty_factor = gait_mod.default_duty(mode, rest, forward)
+        if max_airborne is None:
+            max_airborne = max(1, n // 2)
+        longest = float(total.max()) if n else 1.0
+        options.setdefault("ray_height", longest)
+        options.setdefault("max_ray_distance", longest)
+        names = tuple(leg.name or f"leg{i}" for i, leg in enumerate(legs))
+        return cls(
+            names=names, rest=_frozen(rest), reach=_frozen(reach), step_height=_frozen(step_height),
+            step_duration=_frozen(step_duration), swing_curve=_frozen(curves, np.int8),
+            hips=_frozen(chain_rest[:, 0]), chain_rest=_frozen(chain_rest),
+            joint_counts=_frozen(counts, np.int64), lengths=_frozen(lengths), up_bias=_frozen(up_bias),
+            pole=_frozen(pole), neighbours=_frozen(neighbours, np.int64),
+            phase_offsets=_frozen(np.mod(phase_offsets, 1.0)), limits=limits, gait=mode,
+            duty_factor=float(duty_factor), max_airborne=int(max_airborne),
+            forward=tuple(float(x) for x in forward), **options)
+
+
+# -- inputs and state --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BodyInput:
+    """The animated body this frame: world matrix (4,4), linear velocity of its origin (3,) m/s and
+    angular velocity (3,) rad/s, both world."""
+
+    matrix: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True, eq=False)
+class WalkerState:
+    """Everything that carries from one frame to the next. All arrays are small and read-only (so states
+    can share them safely); world space, metres, seconds.
+
+    Per leg: feet (L,3) current foot positions (planted: the foothold, bit-identical while planted);
+    swing_start / swing_target (L,3); progress (L,) in [0,1], 1 = planted; swing_duration (L,) s;
+    swing_apex (L,) m; normals (L,3) surface normal under each foothold; lift_cycle (L,) int64 (phase
+    gaits); steps (L,) int64 lifts so far; joints (L,J,3) solved chain; ik_status (L,) int8
+    (fabrik.Status). Per creature: time, phase in [0,1), cycle, body_height, body_tilt (3,) rotation
+    vector (smoothed body offset), body_matrix (4,4) final body (offset @ animated).
+
+    For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 192 bytes of
+    per-creature data (``nbytes``, ``bytes_per_leg``).
+    """
+
+    time: float
+    feet: np.ndarray
+    swing_start: np.ndarray
+    swing_target: np.ndarray
+    progress: np.ndarray
+    swing_duration: np.ndarray
+    swing_apex: np.ndarray
+    normals: np.ndarray
+    phase: float
+    cycle: int
+    lift_cycle: np.ndarray
+    body_height: float
+    body_tilt: np.ndarray
+    joints: np.ndarray
+    steps: np.ndarray
+    ik_status: np.ndarray
+    body_matrix: np.ndarray
+
+    @property
+    def planted(self) -> np.ndarray:
+        return self.progress >= 1.0
+
+    @property
+    def airborne(self) -> np.ndarray:
+        return self.progress < 1.0
+
+    def _arrays(self):
+        return [getattr(self, f.name) for f in dataclasses.fields(self) if isinstance(getattr(self, f.name),
+                                                                                     np.ndarray)]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by this state's arrays plus its scalars (8 bytes each)."""
+        return sum(a.nbytes for a in self._arrays()) + 8 * 5
+
+    @property
+    def bytes_per_leg(self) -> float:
+        legs = len(self.feet)
+        per_creature = self.body_tilt.nbytes + self.body_matrix.nbytes + 8 * 5
+        return (self.nbytes - per_creature) / max(legs, 1)
+
+    def copy(self) -> WalkerState:
+        """Deep copy (a few kilobytes at most). States never mutate their arrays, so sharing is also safe."""
+        return dataclasses.replace(self, **{f.name: _frozen(getattr(self, f.name), getattr(self, f.name).dtype)
+                                            for f in dataclasses.fields(self)
+                                            if isinstance(getattr(self, f.name), np.ndarray)})
+
+    def equals(self, other: WalkerState) -> bool:
+        """Bit-identical comparison of every field (NaN-aware)."""
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray):
+                if a.shape != b.shape or a.dtype != b.dtype or a.tobytes() != b.tobytes():
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+# -- helpers ------------------------------------------------------------------------------------------
+
+def _world_limits(limits: fabrik.JointLimits | None, m: np.ndarray) -> fabrik.JointLimits | None:
+    if limits is None:
+        return None
+    return dataclasses.replace(limits, axis=apply_vectors(m, limits.axis))
+
+
+def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
+    seed = apply(m, config.chain_rest)
+    roots = seed[:, 0]
+    up = np.broadcast_to(m[:3, 2] / np.linalg.norm(m[:3, 2]), roots.shape)
+    pole = apply(m, config.pole)
+    has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
+    return fabrik.solve(seed, config.lengths, roots, feet, joint_counts=config.joint_counts, up=up,
+                        bias=config.up_bias, pole=pole if has_pole else None,
+                        limits=_world_limits(config.limits, m), tolerance=config.ik_tolerance,
+                        max_iterations=config.ik_iterations)
+
+
+def _cast_down(ground: Ground, points: np.ndarray, above: np.ndarray, distance: np.ndarray | float):
+    """Straight-down rays from ``above`` metres over ``points`` (N,3); returns hit, points, normals, and
+    filters hits farther than ``distance`` below the origin."""
+    origins = points + np.asarray(above, dtype=float).reshape(-1, 1) * UP
+    dirs = np.broadcast_to(_DOWN, origins.shape).copy()
+    max_d = float(np.max(distance)) if np.size(distance) else 0.0
+    hit, pts, nrm = ground(origins, dirs, max_d)
+    hit = np.asarray(hit, dtype=bool) & (origins[:, 2] - pts[:, 2] <= distance + 1e-12)
+    return hit, np.asarray(pts, dtype=float), np.asarray(nrm, dtype=float)
+
+
+def _body_offset(config, feet, planted, rest_world, pivot, height, tilt, dt):
+    return body_mod.update(config.body_params, feet[planted], rest_world[planted], pivot, height, tilt, dt)
+
+
+def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, planted: np.ndarray,
+                   height: float) -> np.ndarray:
+    """Lower the body by up to the height offset it was given so no planted foot ends up beyond
+    ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight)."""
+    if height <= 0.0 or not planted.any():
+        return final
+    hips = apply(final, config.hips[planted])
+    f = feet[planted]
+    limit = config.reach_limit * config.total_length[planted]
+    dxy2 = np.sum((f[:, :2] - hips[:, :2]) ** 2, axis=1)
+    ok = dxy2 < limit * limit
+    if not ok.any():
+        return final
+    bound = f[ok, 2] + np.sqrt(limit[ok] ** 2 - dxy2[ok])
+    excess = float(np.max(hips[ok, 2] - bound))
+    if excess <= 0.0:
+        return final
+    out = np.array(final, copy=True)
+    out[2, 3] -= min(excess, height)
+    return out
+
+
+# -- init / step ----------------------------------------------------------------------------------------
+
+def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, time: float = 0.0) -> WalkerState:
+    """Feet planted at their rest points projected straight down onto the ground (rest point kept where
+    no ground is found), body offset settled at once, chains solved."""
+    m = np.asarray(body_matrix, dtype=float)
+    n = config.legs
+    rest_w = apply(m, config.rest)
+    above = np.full(n, config.ray_height)
+    hit, pts, nrm = _cast_down(ground, rest_w, above, config.ray_height + config.max_ray_distance)
+    feet = np.where(hit[:, None], pts, rest_w)
+    normals = np.where(hit[:, None], nrm, UP)
+    bp = dataclasses.replace(config.body_params, time_constant=0.0)
+    h, tilt, offset = body_mod.update(bp, feet, rest_w, m[:3, 3], 0.0, np.zeros(3), 1.0)
+    final = body_mod.apply_offset(offset, m)
+    res = _solve(config, final, feet)
+    return WalkerState(
+        time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
+        progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
+        swing_apex=_frozen(config.step_height), normals=_frozen(normals), phase=0.0, cycle=0,
+        lift_cycle=_frozen(gait.initial_lift_cycle(config.gait_params), np.int64), body_height=float(h),
+        body_tilt=_frozen(tilt), joints=_frozen(res.positions), steps=_frozen(np.zeros(n), np.int64),
+        ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final))
+
+
+def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
+               hip_landing: np.ndarray, ground: Ground):
+    """For lifting legs ``idx``: (ok (m,), points (m,3), normals (m,3)); tries the aim, then points
+    nearer the rest point."""
+    m = len(idx)
+    k = len(_RETRY_FRACTIONS)
+    cand = aim[:, None, :] + (rest_w[idx][:, None, :] - aim[:, None, :]) * _RETRY_FRACTIONS[None, :, None]
+    cand = cand.reshape(m * k, 3)
+    hit, pts, nrm = _cast_down(ground, cand, np.full(m * k, config.ray_height),
+                               config.ray_height + config.max_ray_distance)
+    hit = hit.reshape(m, k)
+    pts = pts.reshape(m, k, 3)
+    nrm = nrm.reshape(m, k, 3)
+    flat_enough = nrm[..., 2] >= np.cos(config.slope_limit) - 1e-12
+    limit = (config.reach_limit * config.total_length[idx])[:, None]
+    near = np.linalg.norm(pts - hip_landing[:, None, :], axis=2) <= limit
+    good = hit & flat_enough & near & np.isfinite(pts).all(axis=2)
+    ok = good.any(axis=1)
+    first = np.argmax(good, axis=1)
+    rows = np.arange(m)
+    return ok, pts[rows, first], nrm[rows, first]
+
+
+def _clearance(config: WalkerConfig, idx: np.ndarray, start: np.ndarray, target: np.ndarray, ground: Ground):
+    k = int(config.clearance_samples)
+    if k <= 0:
+        return config.step_height[idx]
+    pts = swing.sample_points(start, target, k)
+    top = np.maximum(start[:, 2], target[:, 2])
+    pts = pts.reshape(-1, 3)
+    above = (np.repeat(top, k) - pts[:, 2]) + config.ray_height
+    hit, hp, _ = _cast_down(ground, pts, above, above + 2.0 * config.max_ray_distance)
+    heights = np.where(hit, hp[:, 2], -np.inf).reshape(len(idx), k)
+    return swing.clearance_apex(start, target, heights, config.step_height[idx], config.swing_curve[idx],
+                                margin=config.clearance_margin, max_apex=config.max_apex[idx])
+
+
+def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground) -> WalkerState:
+    """Advance the walk by ``dt`` seconds. Pure: returns a new state, never modifies ``state``."""
+    m = np.asarray(inputs.matrix, dtype=float)
+    v = np.asarray(inputs.velocity, dtype=float)
+    w = np.asarray(inputs.angular_velocity, dtype=float)
+    dt = float(dt)
+    origin = m[:3, 3]
+    rest_w = apply(m, config.rest)
+
+    # 1. advance swings
+    was_air = state.progress < 1.0
+    progress = np.where(was_air, np.minimum(state.progress + dt / state.swing_duration, 1.0), 1.0)
+    air = progress < 1.0
+    feet_plan = np.where(air[:, None], state.swing_target, state.feet)
+    landed = was_air & ~air
+    feet_now = np.where(landed[:, None], state.swing_target, state.feet)
+
+    # 2. plan
+    pl = gait.plan(config.gait_params, rest_world=rest_w, feet=feet_plan, airborne=air, body_origin=origin,
+                   velocity=v, angular_velocity=w, dt=dt, phase=state.phase, cycle=state.cycle,
+                   lift_cycle=state.lift_cycle)
+    swing_start = state.swing_start
+    swing_target = state.swing_target
+    duration = state.swing_duration
+    apex = state.swing_apex
+    normals = state.normals
+    steps = state.steps
+    lift_cycle = pl.lift_cycle
+    lift = pl.lift
+    if lift.any():
+        idx = np.flatnonzero(lift)
+        dur = pl.duration[idx]
+        hips_w = apply(m, config.hips[idx])
+        hip_landing = hips_w + (v + np.cross(w, hips_w - origin)) * dur[:, None]
+        ok, pts, nrm = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground)
+        cancelled = idx[~ok]
+        if len(cancelled):
+            lift = lift.copy()
+            lift[cancelled] = False
+            lift_cycle = lift_cycle.copy()
+            lift_cycle[cancelled] = state.lift_cycle[cancelled]
+        idx, dur, pts, nrm = idx[ok], dur[ok], pts[ok], nrm[ok]
+        if len(idx):
+            start = feet_now[idx]
+            swing_start = np.array(swing_start, copy=True)
+            swing_target = np.array(swing_target, copy=True)
+            duration = np.array(duration, copy=True)
+            apex = np.array(apex, copy=True)
+            normals = np.array(normals, copy=True)
+            steps = np.array(steps, copy=True)
+            swing_start[idx] = start
+            swing_target[idx] = pts
+            duration[idx] = dur
+            apex[idx] = _clearance(config, idx, start, pts, ground)
+            normals[idx] = nrm
+            steps[idx] += 1
+            progress = progress.copy()
+            progress[idx] = 0.0
+            air = progress < 1.0
+
+    # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
+    feet = feet_now
+    moving = np.flatnonzero(air & (progress > 0.0))
+    if len(moving):
+        feet = np.array(feet_now, copy=True)
+        feet[moving] = swing.position(swing_start[moving], swing_target[moving], progress[moving],
+                                      apex[moving], config.swing_curve[moving])
+
+    # 4. body offset from the planted feet
+    planted = ~air
+    h, tilt, offset = _body_offset(config, feet, planted, rest_w, origin, state.body_height, state.body_tilt, dt)
+    final = _keep_in_reach(config, body_mod.apply_offset(offset, m), feet, planted, h)
+
+    # 5. legs
+    res = _solve(config, final, feet)
+    return WalkerState(
+        time=state.time + dt, feet=_frozen(feet), swing_start=_frozen(swing_start),
+        swing_target=_frozen(swing_target), progress=_frozen(progress), swing_duration=_frozen(duration),
+        swing_apex=_frozen(apex), normals=_frozen(normals), phase=pl.phase, cycle=pl.cycle,
+        lift_cycle=_frozen(lift_cycle, np.int64), body_height=float(h), body_tilt=_frozen(tilt),
+        joints=_frozen(res.positions), steps=_frozen(steps, np.int64), ik_status=_frozen(res.status, np.int8),
+        body_matrix=_frozen(final))
+
+
+def velocities(body_matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame (F,3) linear and angular velocities from consecutive matrices (backward differences;
+    frame 0 copies frame 1's, a single frame is at rest)."""
+    mats = np.asarray(body_matrices, dtype=float)
+    f = len(mats)
+    v = np.zeros((f, 3))
+    w = np.zeros((f, 3))
+    for i in range(1, f):
+        v[i], w[i] = body_velocity(mats[i - 1], mats[i], dt)
+    if f > 1:
+        v[0], w[0] = v[1], w[1]
+    return v, w
+
+
+def simulate(config: WalkerConfig, body_matrices: np.ndarray, dt: float, ground: Ground,
+             state: WalkerState | None = None) -> list[WalkerState]:
+    """Run a whole animation: one state per frame (F states). Frame 0 is ``init_state`` (or ``step`` from
+    the given ``state``); velocities are finite differences of consecutive matrices."""
+    mats = np.asarray(body_matrices, dtype=float)
+    v, w = velocities(mats, dt)
+    states = []
+    if state is None:
+        state = init_state(config, mats[0], ground)
+    else:
+        state = step(config, state, BodyInput(mats[0], v[0], w[0]), dt, ground)
+    states.append(state)
+    for i in range(1, len(mats)):
+        state = step(config, state, BodyInput(mats[i], v[i], w[i]), dt, ground)
+        states.append(state)
+    return states

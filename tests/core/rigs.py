@@ -1,0 +1,97 @@
+"""Test rigs and body paths for the walker tests (no bpy). The Blender side builds similar configs.
+
+Conventions: body space +Y forward, +X right, +Z up; the body origin rides ``BODY_HEIGHT`` above the
+ground and the feet rest on the ground under it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from procedural_legs.core import transforms as tf
+from procedural_legs.core.walker import LegSpec, WalkerConfig
+
+BODY_HEIGHT = 0.3
+LEG_Y = (0.25, 0.0, -0.25)  # front, middle, back
+
+
+def hexapod_legs(scale: float = 1.0, **leg_options) -> list[LegSpec]:
+    """Six 3-bone legs (coxa, femur, tibia), ordered L1, R1, L2, R2, L3, R3 (front to back)."""
+    legs = []
+    for row, y in enumerate(LEG_Y):
+        for side, sx in (("L", -1.0), ("R", 1.0)):
+            joints = np.array([
+                [0.12 * sx, y, 0.0],  # hip
+                [0.20 * sx, y, 0.02],  # coxa end
+                [0.34 * sx, y, 0.12],  # knee
+                [0.42 * sx, y, -BODY_HEIGHT],  # foot
+            ]) * scale
+            legs.append(LegSpec(joints=joints, reach=0.12 * scale, step_height=0.06 * scale,
+                                step_duration=0.2, name=f"{side}{row + 1}", **leg_options))
+    return legs
+
+
+def hexapod(gait: str = "ADAPTIVE", scale: float = 1.0, leg_options=None, **options) -> WalkerConfig:
+    return WalkerConfig.from_legs(hexapod_legs(scale, **(leg_options or {})), gait=gait, **options)
+
+
+def many_hexapods(count: int, spacing: float = 1.5, gait: str = "ADAPTIVE", **options) -> WalkerConfig:
+    """``count`` hexapods side by side merged into one config (one shared body): a benchmark load."""
+    legs = []
+    neighbours = []
+    for c in range(count):
+        off = np.array([0.0, 0.0, 0.0])
+        off[0] = (c - (count - 1) / 2.0) * spacing
+        for leg in hexapod_legs():
+            legs.append(LegSpec(joints=np.asarray(leg.joints) + off, reach=leg.reach,
+                                step_height=leg.step_height, step_duration=leg.step_duration, name=leg.name))
+    single = hexapod().neighbours
+    for c in range(count):
+        neighbours.append(np.where(single >= 0, single + 6 * c, -1))
+    return WalkerConfig.from_legs(legs, gait=gait, neighbours=np.concatenate(neighbours),
+                                  max_airborne=3 * count, keep_support=False, **options)
+
+
+def body(x=0.0, y=0.0, yaw=0.0, z=BODY_HEIGHT) -> np.ndarray:
+    return tf.compose(tf.yaw_matrix(yaw), [x, y, z])
+
+
+def straight_path(frames: int, speed: float, dt: float, heading=0.0, z=BODY_HEIGHT, start=(0.0, 0.0)):
+    """Body matrices moving forward (+Y rotated by ``heading``) at ``speed`` m/s."""
+    t = np.arange(frames) * dt
+    fwd = np.array([-np.sin(heading), np.cos(heading)])
+    xy = np.asarray(start) + np.outer(t * speed, fwd)
+    return np.array([body(p[0], p[1], heading, z) for p in xy])
+
+
+def turn_path(frames: int, rate: float, dt: float, z=BODY_HEIGHT):
+    """Turning in place at ``rate`` rad/s."""
+    return np.array([body(0.0, 0.0, rate * i * dt, z) for i in range(frames)])
+
+
+def stop_and_go(segments, dt: float, z=BODY_HEIGHT):
+    """Piecewise path: ``segments`` = [(frames, speed m/s), ...] along +Y."""
+    mats = []
+    y = 0.0
+    for frames, speed in segments:
+        for _ in range(frames):
+            mats.append(body(0.0, y, 0.0, z))
+            y += speed * dt
+    return np.array(mats)
+
+
+def terrain_following(mats: np.ndarray, height_at, z=BODY_HEIGHT) -> np.ndarray:
+    """Same path with the body's z riding ``z`` above the ground under its origin."""
+    out = np.array(mats, copy=True)
+    out[:, 2, 3] = height_at(out[:, :2, 3]) + z
+    return out
+
+
+def circle_path(frames: int, speed: float, radius: float, dt: float, z=BODY_HEIGHT):
+    """Walking forward around a circle (counter-clockwise), heading along the path."""
+    mats = []
+    for i in range(frames):
+        a = speed * i * dt / radius
+        x, y = radius * np.cos(a) - radius, radius * np.sin(a)
+        mats.append(body(x, y, a, z))
+    return np.array(mats)

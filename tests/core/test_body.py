@@ -1,0 +1,66 @@
+"""Body height / tilt offset from the planted feet."""
+
+import numpy as np
+import pytest
+
+from procedural_legs.core import body
+from procedural_legs.core import transforms as tf
+
+REST = np.array([[-0.4, 0.3, 0.0], [0.4, 0.3, 0.0], [-0.4, -0.3, 0.0], [0.4, -0.3, 0.0], [0.0, 0.5, 0.0]])
+PIVOT = np.array([0.0, 0.0, 0.3])
+
+
+def test_weight_zero_is_exact_identity():
+    p = body.BodyParams(0.0, 0.0, 0.1)
+    feet = REST + [0, 0, 0.2]
+    h, t, off = body.update(p, feet, REST, PIVOT, 0.0, np.zeros(3), 1 / 30)
+    assert (off == np.eye(4)).all() and h == 0.0 and (t == 0).all()
+    rng = np.random.default_rng(0)
+    animated = tf.compose(tf.rotation_from_vector(rng.normal(size=3)), rng.normal(size=3))
+    assert body.apply_offset(off, animated).tobytes() == animated.tobytes()
+
+
+def test_height_follows_mean_foot_height_with_weight():
+    p = body.BodyParams(0.5, 0.0, 0.0)
+    feet = REST + [0, 0, 0.2]
+    h, t, off = body.update(p, feet, REST, PIVOT, 0.0, np.zeros(3), 1 / 30)
+    assert h == pytest.approx(0.1)
+    np.testing.assert_allclose(off, tf.translation([0, 0, 0.1]))
+
+
+def test_tilt_matches_the_feet_plane():
+    p = body.BodyParams(0.0, 1.0, 0.0)
+    angle = np.radians(15)
+    feet = REST.copy()
+    feet[:, 2] = np.tan(angle) * feet[:, 1]  # a slope rising along +y
+    h, t, off = body.update(p, feet, REST, PIVOT, 0.0, np.zeros(3), 1 / 30)
+    np.testing.assert_allclose(tf.apply_vectors(off, [0, 0, 1.0]), [0, -np.sin(angle), np.cos(angle)], atol=1e-12)
+    np.testing.assert_allclose(tf.apply(off, PIVOT), PIVOT, atol=1e-12)  # about the body origin
+    # half weight, half angle
+    p = body.BodyParams(0.0, 0.5, 0.0)
+    _, t2, _ = body.update(p, feet, REST, PIVOT, 0.0, np.zeros(3), 1 / 30)
+    assert np.linalg.norm(t2) == pytest.approx(angle / 2)
+
+
+def test_collinear_or_too_few_feet_keep_previous_tilt():
+    p = body.BodyParams(1.0, 1.0, 0.0)
+    prev = np.array([0.1, 0.0, 0.0])
+    line = np.array([[0, 0, 0.0], [0, 1, 0.1], [0, 2, 0.2]])
+    _, t, _ = body.update(p, line, line * [1, 1, 0], PIVOT, 0.0, prev, 0.1)
+    np.testing.assert_array_equal(t, prev)
+    h, t, _ = body.update(p, REST[:0], REST[:0], PIVOT, 0.25, prev, 0.1)
+    assert h == 0.25
+    np.testing.assert_array_equal(t, prev)
+
+
+def test_smoothing_is_frame_rate_independent_and_settles_exactly():
+    tau = 0.2
+    a = body.smooth(0.0, 1.0, 0.1, tau)
+    b = body.smooth(body.smooth(0.0, 1.0, 0.05, tau), 1.0, 0.05, tau)
+    assert a == pytest.approx(b, rel=1e-12)
+    assert a == pytest.approx(1 - np.exp(-0.5))
+    x = 0.0
+    for _ in range(2000):
+        x = body.smooth(x, 0.3, 1 / 30, tau)
+    assert x == 0.3  # bit-exact rest, no endless creeping
+    assert body.smooth(0.0, 0.3, 1 / 30, 0.0) == 0.3
