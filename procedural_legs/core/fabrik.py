@@ -17,12 +17,28 @@ Conventions
   are ignored (padded lengths are taken as 0, padded joints start at the real tip), which makes the
   padded joints ride along on the tip, so every output has them equal to the real tip, and
   ``distance`` is measured from the real tip. Limits on padded joints are ignored.
+  ``joint_counts`` must be integers in [2, J] (ValueError otherwise); None means all J.
 * The upward bias of the write-up: before solving, the non-root joints are moved by
   ``bias[l] * up[l]``, so the knees start every solve from the same side and bend the same way
   frame after frame (a larger bias makes the leg look stiffer).
 * Limits are per joint: joint ``j`` relates the parent segment (``j - 1 -> j``) and the child
   segment (``j -> j + 1``), so only interior joints ``1 .. count - 2`` can carry one; entries on the
-  root and tip are ignored.
+  root and tip are ignored. They are applied in both passes, as a projection of the segment being
+  placed onto the nearest allowed direction. A hinge keeps its current angle (read from the input
+  pose, then carried from step to step) as a reference and unwraps every new angle next to it
+  before clamping, so an over-bent knee stays on the boundary it crossed instead of flipping to the
+  other end of its range, within a solve and from frame to frame.
+* Straight chains lying on the root->target line cannot bend by themselves; they are bowed out
+  toward (in order of preference) the bend side of their first one-sided hinge, the pole, up.
+  A hinge resting on the end of its range (a straight knee that may bend one way only) is turned
+  a little into its range before the solve. Caveat: a bias whose ``up`` pushes knees against their
+  hinge range can still pin a leg straight (status STALLED): point ``up`` to the side knees bend.
+
+Speed: the numpy batch costs ~20 us per iteration whatever the batch size up to a few hundred
+chains (more with limits), a Python-float loop ~7 us per chain and iteration. ``solve``
+therefore hands batches of up to ``PER_CHAIN_MAX_CHAINS`` chains to the per-chain
+implementation ``solve_reference``, which computes the same thing (agreement to ~1e-14, same
+statuses and iteration counts, is tested).
 """
 
 from __future__ import annotations
@@ -63,9 +79,9 @@ _COLLINEAR = 1e-3
 _COLLINEAR_NUDGE = 0.05
 # Tolerance used to accept a previous pose as already obeying the joint limits (radians).
 _LIMIT_SLACK = 1e-9
-# solve() runs batches up to this size (without joint limits) through the per-chain Python-float
-# path: on the 2-core dev VM the numpy batch costs ~0.3 ms whatever its size up to ~30 chains, the
-# loop ~0.025 ms per chain, so they cross at about 12-16 chains (benchmarks/bench_fabrik.py).
+# solve() runs batches up to this size through the per-chain Python-float path: on the 2-core dev
+# VM the numpy batch costs ~0.3 ms whatever its size up to ~30 chains, the loop ~0.025 ms per
+# chain, so they cross at about 12-16 chains (benchmarks/bench_fabrik.py).
 PER_CHAIN_MAX_CHAINS = 12
 # Finished chains are dropped from the working arrays once at least this many (and a quarter of
 # them) have piled up: below that, computing them along costs less than the gathers.
@@ -87,8 +103,12 @@ class JointLimits:
     """Per-joint limits, arrays shaped (L, J) (``axis``: (L, J, 3)).
 
     ``kind``: LIMIT_NONE, LIMIT_HINGE or LIMIT_CONE.
-    Hinge: the child segment is the parent segment rotated about the world-space unit ``axis`` by
-    a signed angle (right-handed about ``axis``) within [``min_angle``, ``max_angle``].
+    Hinge: the child segment is the parent segment turned by a signed angle within
+    [``min_angle``, ``max_angle``] (right-handed) about the world-space unit ``axis`` made
+    perpendicular to the parent, as a knee's axis is to its thigh; the walker should pass the
+    rig's current knee axis each frame. (Turning about the raw axis instead would copy the
+    thigh's along-axis part into the shin, and a free hip then lets the leg drift along the axis
+    frame after frame until the hinge loses its grip.)
     Cone: the child segment may swing at most ``cone_angle`` away from the parent's direction.
     """
 
@@ -125,6 +145,8 @@ class FabrikResult:
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if a.ndim == 2 and b.ndim == 2:
+        return np.einsum("ij,ij->i", a, b)  # the explicit form parses faster than "..."
     return np.einsum("...i,...i->...", a, b)
 
 
@@ -132,11 +154,19 @@ def _norm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(_dot(a, a))
 
 
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis; np.cross costs ~20 us per call in argument handling alone."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
+
 def _rotate(v: np.ndarray, axis: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """Rodrigues rotation of v about the unit axis (angle given by its cos and sin, shaped (...))."""
     cos = cos[..., None]
-    sin = sin[..., None]
-    return v * cos + np.cross(axis, v) * sin + axis * (_dot(axis, v)[..., None] * (1.0 - cos))
+    return v * cos + _cross(axis, v) * sin[..., None] + axis * (_dot(axis, v)[..., None] * (1.0 - cos))
 
 
 def _perpendicular(v: np.ndarray, *preferred: np.ndarray) -> np.ndarray:
@@ -153,10 +183,8 @@ def _perpendicular(v: np.ndarray, *preferred: np.ndarray) -> np.ndarray:
     if not found.all():
         # Cross with the world axis least aligned with v: always well conditioned.
         vb = v[~found]
-        helper = np.where(
-            (np.abs(vb[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-        )
-        c = np.cross(vb, helper)
+        helper = np.where((np.abs(vb[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+        c = _cross(vb, helper)
         out[~found] = c / _norm(c)[..., None]
     return out
 
@@ -165,11 +193,19 @@ def _wrap_angle(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _bend_normal(axis: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """The hinge axis made perpendicular to a segment (unit vectors): a knee's axis always is
+    perpendicular to the thigh, whichever way the free hip turned the thigh. Always a unit
+    vector perpendicular to the segment (so turning about it keeps lengths exact); where the
+    segment lies along the axis, any such vector (the hinge has no say there)."""
+    return _perpendicular(segment, axis)
+
+
 def _hinge_angle(parent: np.ndarray, child: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Signed angle about axis from parent to child, both projected on the plane normal to axis."""
-    pp = parent - axis * _dot(parent, axis)[..., None]
-    cp = child - axis * _dot(child, axis)[..., None]
-    return np.arctan2(_dot(np.cross(pp, cp), axis), _dot(pp, cp))
+    """Signed bend angle from parent to child about the hinge axis made perpendicular to the
+    parent (child projected onto the bend plane)."""
+    normal = _bend_normal(axis, parent)
+    return np.arctan2(_dot(_cross(parent, child), normal), _dot(parent, child))
 
 
 def _nearest_in_range(angle: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -201,6 +237,7 @@ class _Limits:
         # joint pushed past a boundary stays on that boundary instead of jumping to the other one.
         self.theta = theta
         self.hinge_at = [bool(x) for x in is_hinge.any(axis=1)]
+        self.hinge_everywhere = [bool(x) for x in is_hinge.all(axis=1)]
         self.cone_at = [bool(x) for x in is_cone.any(axis=1)]
 
     def take(self, idx: np.ndarray) -> _Limits:
@@ -220,17 +257,25 @@ class _Limits:
         its limit; ``fixed`` is the unit direction of the other segment at that joint."""
         out = free
         if self.hinge_at[k]:
-            axis = self.axis[k]
-            phi = _hinge_angle(fixed, free, axis)  # from fixed to free
+            # Bend about the axis made perpendicular to the fixed segment; the two segments then
+            # span the bend plane. (In the backward pass fixed is the parent, as in the
+            # definition; the forward pass uses the child, the nearest it can know.)
+            normal = _bend_normal(self.axis[k], fixed)
+            side = _cross(normal, fixed)  # fixed turned by +90 degrees in the bend plane
+            phi = np.arctan2(_dot(free, side), _dot(free, fixed))  # fixed -> free, projected
             theta = phi if free_is_child else -phi  # the joint angle runs parent -> child
             ref = self.theta[k]
             theta = np.clip(ref + _wrap_angle(theta - ref), self.lo[k], self.hi[k])
             rot = theta if free_is_child else -theta
-            # A hinge child is its parent turned about the axis: rebuild free from fixed.
-            hinge_dir = _rotate(fixed, axis, np.cos(rot), np.sin(rot))
-            is_hinge = self.is_hinge[k]
-            out = np.where(is_hinge[:, None], hinge_dir, out)
-            self.theta[k] = np.where(is_hinge, theta, ref)
+            # Rebuild free as fixed turned by the clamped angle inside the bend plane.
+            hinge_dir = fixed * np.cos(rot)[:, None] + side * np.sin(rot)[:, None]
+            if self.hinge_everywhere[k]:  # the usual case: every leg has its knee there
+                out = hinge_dir
+                self.theta[k] = theta
+            else:
+                is_hinge = self.is_hinge[k]
+                out = np.where(is_hinge[:, None], hinge_dir, out)
+                self.theta[k] = np.where(is_hinge, theta, ref)
         if self.cone_at[k]:
             cos_cone = self.cos_cone[k]
             c = _dot(fixed, free)
@@ -239,7 +284,13 @@ class _Limits:
                 # Swing back onto the cone surface, inside the plane of the two segments (the
                 # nearest allowed direction); the hint decides only when they are antiparallel.
                 f = fixed[outside]
-                side = _perpendicular(f, free[outside], hint[outside])
+                side = free[outside] - f * c[outside, None]
+                side_len = _norm(side)
+                flat = ~(side_len > 1e-9)
+                if flat.any():  # antiparallel: any side is as near, take the hint's
+                    side[flat] = _perpendicular(f[flat], hint[outside][flat])
+                    side_len[flat] = 1.0
+                side /= side_len[:, None]
                 out = out.copy()
                 out[outside] = f * cos_cone[outside, None] + side * self.sin_cone[k][outside, None]
         return out
@@ -249,9 +300,12 @@ class _Chains:
     """Per-chain constants of the working set. Lengths are (J-1, n, 1) so they broadcast
     against (n, 1) buffers without a reshape per call."""
 
-    def __init__(self, ids, lengths, roots, targets, hint, limits):
+    def __init__(self, ids, lengths, roots, targets, hint, limits, inverse_lengths=None):
         self.ids = ids  # row of each working chain in the caller's subset
         self.lengths = lengths
+        if inverse_lengths is None and limits is not None:
+            inverse_lengths = np.divide(1.0, lengths, out=np.zeros_like(lengths), where=lengths > 0)
+        self.inverse_lengths = inverse_lengths
         self.roots = roots
         self.targets = targets
         self.hint = hint  # unit vector across the root->target line: the preferred bend side
@@ -265,6 +319,7 @@ class _Chains:
             self.targets[idx],
             None if self.hint is None else self.hint[idx],
             None if self.limits is None else self.limits.take(idx),
+            None if self.inverse_lengths is None else self.inverse_lengths[:, idx],
         )
 
 
@@ -287,10 +342,10 @@ def _place_limited(anchor, toward, length, k, other, free_is_child, limits, hint
     np.add(anchor, u * length, out=out)
 
 
-def _segment_direction(a, b, length):
-    """Unit direction a -> b of a segment whose length is already exact (0 for padding: the
-    0/0 = NaN there is zeroed; the caller runs under np.errstate)."""
-    return np.nan_to_num((b - a) / length, copy=False)
+def _segment_direction(a, b, inverse_length):
+    """Unit direction a -> b of a segment whose length is already exact (1/length is 0 for
+    padding, whose direction is never used)."""
+    return (b - a) * inverse_length
 
 
 def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded):
@@ -326,7 +381,7 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
         for i in range(J - 2, 0, -1):
             k = i + 1  # joint whose limit relates segment i (being placed) and segment k
             if limits is not None and k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k]):
-                child = _segment_direction(B[k], B[k + 1], lengths[k])
+                child = _segment_direction(B[k], B[k + 1], chains.inverse_lengths[k])
                 _place_limited(B[k], A[i], lengths[i], k, child, False, limits, chains.hint, guarded, B[i])
                 continue
             # B[i] = B[k] + unit(A[i] - B[k]) * length, six calls with no temporaries.
@@ -342,9 +397,8 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
         B[0] = chains.roots
         for i in range(J - 1):
             if limits is not None and i >= 1 and (limits.hinge_at[i] or limits.cone_at[i]):
-                parent = _segment_direction(B[i - 1], B[i], lengths[i - 1])
-                _place_limited(B[i], B[i + 1], lengths[i], i, parent, True, limits, chains.hint, guarded,
-                               B[i + 1])
+                parent = _segment_direction(B[i - 1], B[i], chains.inverse_lengths[i - 1])
+                _place_limited(B[i], B[i + 1], lengths[i], i, parent, True, limits, chains.hint, guarded, B[i + 1])
                 continue
             np.subtract(B[i + 1], B[i], out=d)
             np.einsum("ij,ij->i", d, d, out=s0)
@@ -473,7 +527,7 @@ def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray
             [np.maximum(np.maximum(l - (theta + s), (theta + s) - u), 0.0) for s in (-2 * math.pi, 0.0, 2 * math.pi)],
             axis=0,
         )
-        off_plane = np.abs(_dot(child, ax) - _dot(parent, ax))
+        off_plane = np.abs(_dot(child, _bend_normal(ax, parent)))  # child out of the bend plane
         worst = np.maximum(worst, np.where(h, np.maximum(over, off_plane), 0.0).max(axis=1))
     c = is_cone[:, 1:-1]
     if c.any():
@@ -486,7 +540,7 @@ def limit_violation(positions, limits: JointLimits, joint_counts=None) -> np.nda
     """(L,) largest limit violation in radians of each chain's pose (0 when all limits hold).
 
     Hinge joints count both the angle outside [min_angle, max_angle] and the child leaving the
-    hinge plane (difference of the two segments' components along the axis)."""
+    bend plane (its component along the axis made perpendicular to the parent)."""
     P = np.asarray(positions, dtype=np.float64)
     L, J = P.shape[:2]
     counts = np.full(L, J) if joint_counts is None else np.asarray(joint_counts)
@@ -513,13 +567,14 @@ def _apply_pole(P, pole, interior):
     bend = np.where(interior[..., None], perp, 0.0).sum(axis=1)
     to_pole = pole - root[:, 0]
     to_pole -= a[:, 0] * _dot(to_pole, a[:, 0])[..., None]
-    sin = _dot(np.cross(bend, to_pole), a[:, 0])
+    sin = _dot(_cross(bend, to_pole), a[:, 0])
     cos = _dot(bend, to_pole)
     scale = _norm(bend) * _norm(to_pole)
     usable = (axis_len[:, 0] > 0) & (scale > 1e-12 * np.maximum(axis_len[:, 0], 1e-300) ** 2)
     angle = np.where(usable, np.arctan2(sin, cos), 0.0)
-    turned = root + _rotate(V, a, np.cos(angle)[:, None].repeat(P.shape[1], 1),
-                            np.sin(angle)[:, None].repeat(P.shape[1], 1))
+    turned = root + _rotate(
+        V, a, np.cos(angle)[:, None].repeat(P.shape[1], 1), np.sin(angle)[:, None].repeat(P.shape[1], 1)
+    )
     return np.where((interior & usable[:, None])[..., None], turned, P)
 
 
@@ -543,36 +598,42 @@ def solve(
     max_iterations: int = 16,
     stall_tolerance: float = 1e-7,
 ) -> FabrikResult:
-    """Solve L chains at once. See the module docstring for conventions and padding.
+    """Solve L chains at once. See the module docstring for conventions, padding and limits.
 
     positions (L, J, 3): current/previous pose, the starting guess. lengths (L, J-1). roots (L, 3):
     where joint 0 must sit. targets (L, 3): tip goals. up (L, 3) unit vectors (default +Z), bias
     scalar or (L,): pre-solve lift of the non-root joints. pole (L, 3) world points or None (rows
-    with NaN: no pole): after solving, the interior joints are turned about the root->tip axis
-    toward the pole (chains with hinge limits are left alone: their hinge axes fix the bend plane).
+    with NaN: no pole): after solving, the interior joints are turned rigidly about the root->tip
+    axis until their mean sideways offset points at the pole (a 3-joint leg gets its knee into the
+    root-tip-pole plane, on the pole's side); lengths, root and tip do not change. Chains with
+    hinge limits are left alone: their hinge axes already fix the bend plane.
 
     Per chain, iteration stops at ``tolerance`` (metres), when an iteration improves the distance
-    by less than ``stall_tolerance``, or after ``max_iterations``; the best pose seen is returned.
+    by less than ``stall_tolerance`` (from the second iteration on: the biased start pose is not a
+    valid chain to compare with), or after ``max_iterations``; the best pose seen is returned.
     A chain whose pose already reaches its target from its root (lengths intact, limits obeyed)
-    returns unchanged with 0 iterations. A target at or beyond the total length gives the straight
-    chain pointing at it (UNREACHABLE). Degenerate chains (non-finite or huge values, zero-length
-    or negative segment, coincident input joints, target on the root, unusable limit data) get
-    status DEGENERATE and their input pose back, or a straight rest pose along ``up`` from the
-    root when the input pose is not finite. Outputs are always finite, except ``distance`` = inf
-    where the target is unusable. Inputs are never modified.
+    returns unchanged with 0 iterations (no bias added; the pole still applies). A target at or
+    beyond the total length gives the straight chain pointing at it (UNREACHABLE). Degenerate
+    chains (non-finite or huge values, zero-length or negative segment, coincident input joints,
+    target on the root, unusable limit data) get status DEGENERATE and their input pose back, or a
+    straight rest pose along ``up`` from the root when the input pose is not finite. Outputs are
+    always finite, except ``distance`` = inf where the target is unusable. Inputs are never
+    modified.
     """
-    args = _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
-                   stall_tolerance)
+    args = _inputs(
+        positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance, stall_tolerance
+    )
     settings = (float(tolerance), int(max_iterations), float(stall_tolerance))
-    if limits is None and len(args[0]) <= PER_CHAIN_MAX_CHAINS:
+    if len(args[0]) <= PER_CHAIN_MAX_CHAINS:
         # A few chains: numpy's per-call cost outweighs the work, Python floats are faster.
-        return _solve_per_chain(*args, *settings)
+        return _solve_per_chain(*args, limits, *settings)
     with np.errstate(all="ignore"):
         return _solve_batch(*args, limits, *settings)
 
 
-def _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
-            stall_tolerance):
+def _inputs(
+    positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance, stall_tolerance
+):
     """Shape-check and convert the arguments (wrong shapes are caller bugs: ValueError; bad values
     are per-chain data problems, handled as DEGENERATE later)."""
     if max_iterations < 1:
@@ -599,8 +660,9 @@ def _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, ma
     return P, lengths, roots, targets, counts, up, bias, pole
 
 
-def _solve_batch(P, lengths, roots, targets, joint_counts, up, bias, pole, limits,
-                 tolerance, max_iterations, stall_tolerance) -> FabrikResult:
+def _solve_batch(
+    P, lengths, roots, targets, joint_counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
+) -> FabrikResult:
     L, J = P.shape[:2]
 
     # Padding: zero-length padded segments make padded joints follow the real tip in both passes.
@@ -682,11 +744,21 @@ def _solve_batch(P, lengths, roots, targets, joint_counts, up, bias, pole, limit
         whole = len(idx) == L
         pick = (lambda a: a) if whole else (lambda a: a[idx])
         pos, its, sts, failed = _solve_iteratively(
-            pick(P), pick(lengths), pick(roots), pick(targets), pick(counts) if padded else None,
-            pick(up_unit), pick(bias),
+            pick(P),
+            pick(lengths),
+            pick(roots),
+            pick(targets),
+            pick(counts) if padded else None,
+            pick(up_unit),
+            pick(bias),
             None if pole is None else pick(pole),
             None if lim is None else [pick(x) for x in lim[:6]],
-            pick(total), pick(to_target), pick(reach), tolerance, max_iterations, stall_tolerance,
+            pick(total),
+            pick(to_target),
+            pick(reach),
+            tolerance,
+            max_iterations,
+            stall_tolerance,
         )
         out[idx] = np.where(failed[:, None, None], out[idx], pos)
         iterations[idx] = its
@@ -708,8 +780,23 @@ def _solve_batch(P, lengths, roots, targets, joint_counts, up, bias, pole, limit
     return FabrikResult(positions=out, iterations=iterations, distance=distance, status=status)
 
 
-def _solve_iteratively(P, lengths, roots, targets, counts, up, bias, pole, lim, total, to_target, reach,
-                       tolerance, max_iterations, stall_tolerance):
+def _solve_iteratively(
+    P,
+    lengths,
+    roots,
+    targets,
+    counts,
+    up,
+    bias,
+    pole,
+    lim,
+    total,
+    to_target,
+    reach,
+    tolerance,
+    max_iterations,
+    stall_tolerance,
+):
     """FABRIK on the chains that need it (all valid). Returns (n, J, 3) positions, iterations,
     statuses, and a flag for chains that could not be solved without NaN (never seen so far)."""
     n, J = P.shape[:2]
@@ -737,8 +824,16 @@ def _solve_iteratively(P, lengths, roots, targets, counts, up, bias, pole, lim, 
         is_hinge, is_cone, axis, lo, hi, cone = lim
         theta = _hinge_references(P, axis, lo, hi)
         _prebend_straight_hinges(start, lengths, theta, reach < total * (1 - 1e-9), *lim[:5])
-        limits = _Limits(is_hinge.T.copy(), is_cone.T.copy(), axis.transpose(1, 0, 2).copy(), lo.T.copy(),
-                         hi.T.copy(), np.cos(cone).T.copy(), np.sin(cone).T.copy(), theta.T.copy())
+        limits = _Limits(
+            is_hinge.T.copy(),
+            is_cone.T.copy(),
+            axis.transpose(1, 0, 2).copy(),
+            lo.T.copy(),
+            hi.T.copy(),
+            np.cos(cone).T.copy(),
+            np.sin(cone).T.copy(),
+            theta.T.copy(),
+        )
 
     # The hint is only needed by limits (antiparallel cone fallback) and by the guarded retry.
     hint = None if limits is None else bend_hint(slice(None))
@@ -753,8 +848,7 @@ def _solve_iteratively(P, lengths, roots, targets, counts, up, bias, pole, lim, 
         sub.hint = bend_hint(retry)
         if limits is not None:
             sub.limits.theta = theta.T[:, retry].copy()  # the first run moved the references on
-        rpos, rits, _, rsts, again = _iterate(start[:, retry], sub, tolerance, max_iterations, stall_tolerance,
-                                              True)
+        rpos, rits, _, rsts, again = _iterate(start[:, retry], sub, tolerance, max_iterations, stall_tolerance, True)
         pos[:, retry] = rpos
         its[retry] = rits
         sts[retry] = rsts
@@ -791,7 +885,7 @@ def _hinge_bend_side(line, is_hinge, is_cone, axis, lo, hi):
     a = axis[rows, first]
     mid = 0.5 * (lo[rows, first] + hi[rows, first])
     # Turning the child by +theta about a pushes the joint out along line x a.
-    side = np.sign(mid)[:, None] * np.cross(line, a)
+    side = np.sign(mid)[:, None] * _cross(line, a)
     return np.where(is_hinge.any(axis=1)[:, None], side, 0.0)
 
 
@@ -800,6 +894,8 @@ def _hinge_references(P, axis, lo, hi):
     joint on the side of its range it was on."""
     n, J = P.shape[:2]
     seg = P[:, 1:] - P[:, :-1]
+    seg_len = _norm(seg)
+    seg = seg / np.where(seg_len > 0, seg_len, 1.0)[..., None]  # padded segments stay 0
     theta = np.zeros((n, J))
     theta[:, 1:-1] = _hinge_angle(seg[:, :-1], seg[:, 1:], axis[:, 1:-1])
     return _nearest_in_range(theta, lo, hi)
@@ -827,7 +923,7 @@ def _prebend_straight_hinges(start, lengths, theta, needs_bend, is_hinge, is_con
         parent_len = _norm(parent)
         parent = parent / np.where(parent_len > 0, parent_len, 1.0)[:, None]
         g = goal[rows, k]
-        child = _rotate(parent, axis[rows, k], np.cos(g), np.sin(g))
+        child = _rotate(parent, _bend_normal(axis[rows, k], parent), np.cos(g), np.sin(g))
         moved = start[k, rows] + child * lengths[rows, k][:, None]
         start[k + 1 :, rows] += moved - start[k + 1, rows]  # the rest of the chain follows rigidly
         theta[rows, k] = g
@@ -853,21 +949,43 @@ def solve_reference(
     max_iterations: int = 16,
     stall_tolerance: float = 1e-7,
 ) -> FabrikResult:
-    """``solve`` written as a plain loop over chains with Python floats (no joint limits).
+    """``solve`` written as a plain loop over chains with Python floats, same arguments.
 
-    It is the peer the vectorised solver is benchmarked against and the oracle the tests compare
-    it with. Only where a segment collapses onto a point do the two differ: this one falls back
-    to the hint direction at once, ``solve`` reruns the chain from its start pose."""
-    if limits is not None:
-        raise NotImplementedError("solve_reference has no joint limits")
-    args = _inputs(positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance,
-                   stall_tolerance)
-    return _solve_per_chain(*args, float(tolerance), int(max_iterations), float(stall_tolerance))
+    It is the peer the vectorised solver is benchmarked against, the oracle the tests compare it
+    with, and what ``solve`` itself runs for small batches. Only where a segment collapses onto a
+    point do the two differ: this one falls back to the hint direction at once, the batch reruns
+    the chain from its start pose."""
+    args = _inputs(
+        positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance, stall_tolerance
+    )
+    return _solve_per_chain(*args, limits, float(tolerance), int(max_iterations), float(stall_tolerance))
 
 
-def _solve_per_chain(P, lengths, roots, targets, counts, up, bias, pole, tolerance, max_iterations,
-                     stall_tolerance) -> FabrikResult:
+def _solve_per_chain(
+    P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
+) -> FabrikResult:
     L, J = P.shape[:2]
+    chain_limits = [None] * L
+    if limits is not None:
+        full_counts = np.full(L, J) if counts is None else counts
+        lim = _effective_limits(limits, L, J, full_counts)
+        is_hinge, is_cone, axis, lo, hi, cone, usable = lim
+        with np.errstate(all="ignore"):
+            obeyed = _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
+        straight_ok = (~is_hinge | ((lo <= 0) & (hi >= 0))).all(axis=1)
+        for l in range(L):
+            n = int(full_counts[l])
+            chain_limits[l] = _ChainLimits(
+                is_hinge[l, :n].tolist(),
+                is_cone[l, :n].tolist(),
+                axis[l, :n].tolist(),
+                lo[l, :n].tolist(),
+                hi[l, :n].tolist(),
+                cone[l, :n].tolist(),
+                bool(usable[l]),
+                bool(obeyed[l]),
+                bool(straight_ok[l]),
+            )
     lengths = lengths.tolist()
     roots = roots.tolist()
     targets = targets.tolist()
@@ -883,8 +1001,17 @@ def _solve_per_chain(P, lengths, roots, targets, counts, up, bias, pole, toleran
     for l in range(L):
         n = counts[l]
         chain, its, st = _solve_chain(
-            pose[l][:n], lengths[l][: n - 1], roots[l], targets[l], ups[l], bias[l], poles[l],
-            tolerance, max_iterations, stall_tolerance,
+            pose[l][:n],
+            lengths[l][: n - 1],
+            roots[l],
+            targets[l],
+            ups[l],
+            bias[l],
+            poles[l],
+            tolerance,
+            max_iterations,
+            stall_tolerance,
+            chain_limits[l],
         )
         chain = chain + [chain[-1]] * (J - n)
         out[l] = chain
@@ -921,8 +1048,8 @@ def _perp_scalar(v, preferences):
     return [c[0] / nc, c[1] / nc, c[2] / nc]
 
 
-def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, stall):
-    """One chain: returns (joint list, iterations, status)."""
+def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, stall, limits=None):
+    """One chain: returns (joint list, iterations, status). ``limits``: a _ChainLimits or None."""
     n = len(pos)
     sqrt = math.sqrt
     up_len = sqrt(up[0] ** 2 + up[1] ** 2 + up[2] ** 2) if _ok(up) else 0.0
@@ -933,6 +1060,7 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
     total = sum(lens) if lens_ok else 0.0
     lens_ok = lens_ok and all(x > _COINCIDENT * total for x in lens)
     valid = _ok(root) and _ok(target) and pose_ok and lens_ok and up_ok and abs(bias) <= _MAX_MAGNITUDE
+    valid = valid and (limits is None or limits.usable)
     if valid:
         seg_in = [_dist(pos[i], pos[i + 1]) for i in range(n - 1)]
         reach = _dist(root, target)
@@ -948,13 +1076,19 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
             chain.append([base[0] + up[0] * along, base[1] + up[1] * along, base[2] + up[2] * along])
         return chain, 0, Status.DEGENERATE
 
-    if (list(pos[0]) == list(root) and _dist(pos[-1], target) <= tol
-            and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))):
+    has_hinge = limits is not None and any(limits.hinge)
+    if (
+        list(pos[0]) == list(root)
+        and _dist(pos[-1], target) <= tol
+        and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))
+        and (limits is None or limits.obeyed)
+    ):
         chain = [list(p) for p in pos]
-        return _pole_scalar(chain, pole), 0, Status.SOLVED
+        return (chain if has_hinge else _pole_scalar(chain, pole)), 0, Status.SOLVED
 
     line = [(target[k] - root[k]) / reach for k in range(3)]
-    if reach >= total:
+    unreachable = reach >= total
+    if unreachable and (limits is None or limits.straight_ok):
         chain, along = [list(root)], 0.0
         for x in lens:
             along += x
@@ -963,7 +1097,8 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
 
     A = [list(root)] + [[p[k] + bias * up[k] for k in range(3)] for p in pos[1:]]
     toward_pole = [pole[k] - root[k] for k in range(3)] if pole is not None and _ok(pole) else None
-    hint = _perp_scalar(line, [toward_pole, up])
+    hinge_side = limits.bend_side(line) if limits is not None else None
+    hint = _perp_scalar(line, [hinge_side, toward_pole, up])
     if n > 2:
         lean, far = [0.0, 0.0, 0.0], 0.0
         for p in A[1:-1]:
@@ -979,6 +1114,18 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
             for p in A[1:-1]:
                 for k in range(3):
                     p[k] += side[k] * push
+    if limits is not None:
+        limits.read_references(pos)
+        if reach < total * (1 - 1e-9):
+            limits.prebend(A, lens)
+
+    def unit_toward(anchor, toward):
+        dx, dy, dz = toward[0] - anchor[0], toward[1] - anchor[1], toward[2] - anchor[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return hint
+        s = 1.0 / sqrt(d2)
+        return [dx * s, dy * s, dz * s]
 
     def place(anchor, toward, length):
         dx, dy, dz = toward[0] - anchor[0], toward[1] - anchor[1], toward[2] - anchor[2]
@@ -988,29 +1135,146 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
         s = length / sqrt(d2)
         return [anchor[0] + dx * s, anchor[1] + dy * s, anchor[2] + dz * s]
 
+    limited = [False] * n if limits is None else [h or c for h, c in zip(limits.hinge, limits.cone, strict=True)]
     prev = math.inf  # the start pose is no valid chain: the first iterate is compared with nothing
     for it in range(max_iterations):
         B = [None] * n
         B[-1] = list(target)
         for i in range(n - 2, 0, -1):
-            B[i] = place(B[i + 1], A[i], lens[i])
+            k = i + 1
+            if k <= n - 2 and limited[k]:
+                child = [(B[k + 1][c] - B[k][c]) / lens[k] for c in range(3)]
+                u = unit_toward(B[k], A[i])
+                parent = limits.constrain(k, child, [-u[0], -u[1], -u[2]], False, hint)
+                B[i] = [B[k][c] - parent[c] * lens[i] for c in range(3)]
+            else:
+                B[i] = place(B[i + 1], A[i], lens[i])
         B[0] = list(root)
         for i in range(n - 1):
-            B[i + 1] = place(B[i], B[i + 1], lens[i])
+            if i >= 1 and limited[i]:
+                parent = [(B[i][c] - B[i - 1][c]) / lens[i - 1] for c in range(3)]
+                child = limits.constrain(i, parent, unit_toward(B[i], B[i + 1]), True, hint)
+                B[i + 1] = [B[i][c] + child[c] * lens[i] for c in range(3)]
+            else:
+                B[i + 1] = place(B[i], B[i + 1], lens[i])
         dist = _dist(B[-1], target)
         improvement = prev - dist
         if dist <= tol or not improvement >= stall or it == max_iterations - 1:
             back = dist > prev
             best, best_dist = (A, prev) if back else (B, dist)
-            if best_dist <= tol:
+            if unreachable:
+                st = Status.UNREACHABLE
+            elif best_dist <= tol:
                 st = Status.SOLVED
             elif not improvement >= stall:
                 st = Status.STALLED
             else:
                 st = Status.MAX_ITERATIONS
-            return _pole_scalar(best, pole), it + 1, st
+            return (best if has_hinge else _pole_scalar(best, pole)), it + 1, st
         A, prev = B, dist
     raise AssertionError("unreachable")
+
+
+def _v_dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _v_cross(a, b) -> list:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _v_unit_or_zero(v) -> list:
+    n = math.sqrt(_v_dot(v, v))
+    return [c / n for c in v] if n > 0 else [0.0, 0.0, 0.0]
+
+
+class _ChainLimits:
+    """One chain's joint limits in Python floats, for the per-chain path; the same rules as
+    _Limits and the helpers around it (see there for the why)."""
+
+    def __init__(self, hinge, cone, axis, lo, hi, cone_angle, usable, obeyed, straight_ok):
+        self.hinge = hinge
+        self.cone = cone
+        self.axis = axis
+        self.lo = lo
+        self.hi = hi
+        self.cos_cone = [math.cos(c) for c in cone_angle]
+        self.sin_cone = [math.sin(c) for c in cone_angle]
+        self.usable = usable  # limit data fit to use
+        self.obeyed = obeyed  # the input pose obeys the limits (fast path allowed)
+        self.straight_ok = straight_ok  # the straight pose obeys the hinges
+        self.theta = [0.0] * len(hinge)
+
+    def bend_side(self, line):
+        """Side the first hinge bends its knee to (see _hinge_bend_side), or None."""
+        if not any(self.hinge):
+            return None
+        j = self.hinge.index(True)
+        mid = 0.5 * (self.lo[j] + self.hi[j])
+        sign = (mid > 0) - (mid < 0)
+        return [sign * c for c in _v_cross(line, self.axis[j])]
+
+    def read_references(self, pos):
+        """Hinge angles of the previous pose, brought into range (see _hinge_references)."""
+        n = len(pos)
+        for j in range(n):
+            theta = 0.0
+            if 1 <= j <= n - 2:
+                parent = _v_unit_or_zero([pos[j][c] - pos[j - 1][c] for c in range(3)])
+                child = _v_unit_or_zero([pos[j + 1][c] - pos[j][c] for c in range(3)])
+                normal = _perp_scalar(parent, [self.axis[j]])
+                theta = math.atan2(_v_dot(_v_cross(parent, child), normal), _v_dot(parent, child))
+            lo, hi = self.lo[j], self.hi[j]
+            if not lo <= theta <= hi:
+                to_lo = abs((theta - lo + math.pi) % (2 * math.pi) - math.pi)
+                to_hi = abs((theta - hi + math.pi) % (2 * math.pi) - math.pi)
+                theta = lo if to_lo <= to_hi else hi
+            self.theta[j] = theta
+
+    def prebend(self, start, lens):
+        """Turn hinges resting on a range end a little into the range (see
+        _prebend_straight_hinges). In place on the start pose."""
+        for k in range(1, len(start) - 1):
+            lo, hi, theta = self.lo[k], self.hi[k], self.theta[k]
+            span = hi - lo
+            near_lo = theta - lo <= 1e-6
+            if not (self.hinge[k] and span > 1e-6 and (near_lo or hi - theta <= 1e-6)):
+                continue
+            step = min(0.1, 0.25 * span)
+            goal = lo + step if near_lo else hi - step
+            parent = _v_unit_or_zero([start[k][c] - start[k - 1][c] for c in range(3)])
+            normal = _perp_scalar(parent, [self.axis[k]])
+            cos, sin = math.cos(goal), math.sin(goal)
+            side = _v_cross(normal, parent)
+            along = _v_dot(normal, parent)
+            child = [parent[c] * cos + side[c] * sin + normal[c] * along * (1 - cos) for c in range(3)]
+            shift = [start[k][c] + child[c] * lens[k] - start[k + 1][c] for c in range(3)]
+            for j in range(k + 1, len(start)):
+                start[j] = [start[j][c] + shift[c] for c in range(3)]
+            self.theta[k] = goal
+
+    def constrain(self, k, fixed, free, free_is_child, hint):
+        """Same projection as _Limits.constrain for one chain."""
+        if self.hinge[k]:
+            normal = _perp_scalar(fixed, [self.axis[k]])
+            side = _v_cross(normal, fixed)
+            phi = math.atan2(_v_dot(free, side), _v_dot(free, fixed))
+            theta = phi if free_is_child else -phi
+            ref = self.theta[k]
+            theta = ref + ((theta - ref + math.pi) % (2 * math.pi) - math.pi)
+            theta = min(max(theta, self.lo[k]), self.hi[k])
+            self.theta[k] = theta
+            rot = theta if free_is_child else -theta
+            cos, sin = math.cos(rot), math.sin(rot)
+            return [fixed[c] * cos + side[c] * sin for c in range(3)]
+        if self.cone[k]:
+            c = _v_dot(fixed, free)
+            if c < self.cos_cone[k]:
+                side = [free[i] - fixed[i] * c for i in range(3)]
+                side_len = math.sqrt(_v_dot(side, side))
+                side = [x / side_len for x in side] if side_len > 1e-9 else _perp_scalar(fixed, [hint])
+                return [fixed[i] * self.cos_cone[k] + side[i] * self.sin_cone[k] for i in range(3)]
+        return free
 
 
 def _pole_scalar(chain, pole):
@@ -1032,8 +1296,11 @@ def _pole_scalar(chain, pole):
 
     bend = [sum(c) for c in zip(*[across(p) for p in chain[1:-1]], strict=True)]
     to_pole = across(pole)
-    cross = [bend[1] * to_pole[2] - bend[2] * to_pole[1], bend[2] * to_pole[0] - bend[0] * to_pole[2],
-             bend[0] * to_pole[1] - bend[1] * to_pole[0]]
+    cross = [
+        bend[1] * to_pole[2] - bend[2] * to_pole[1],
+        bend[2] * to_pole[0] - bend[0] * to_pole[2],
+        bend[0] * to_pole[1] - bend[1] * to_pole[0],
+    ]
     sin_part = sum(cross[k] * a[k] for k in range(3))
     cos_part = sum(bend[k] * to_pole[k] for k in range(3))
     scale = math.sqrt(sum(c * c for c in bend)) * math.sqrt(sum(c * c for c in to_pole))

@@ -108,8 +108,16 @@ def test_lengths_and_root_kept_and_reachable_targets_reached(seed, legs, joints,
     targets = targets - roots + moved_roots
     tol = 1e-5 * scale
     for solver_fn in SOLVERS.values():
-        r = solver_fn(pose, lengths, moved_roots, targets, bias=bias * scale, tolerance=tol,
-                      max_iterations=1000, stall_tolerance=0.0)
+        r = solver_fn(
+            pose,
+            lengths,
+            moved_roots,
+            targets,
+            bias=bias * scale,
+            tolerance=tol,
+            max_iterations=1000,
+            stall_tolerance=0.0,
+        )
         assert_valid_chains(r, lengths, moved_roots)
         if joints == 2:
             continue  # a single segment reaches only its own sphere
@@ -136,6 +144,29 @@ def test_batch_and_per_chain_paths_agree(seed, legs, joints):
     np.testing.assert_allclose(a.distance, b.distance, atol=1e-9)
 
 
+@HYPOTHESIS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    legs=st.integers(1, 12),
+    joints=st.integers(3, 6),
+    kinds=st.sampled_from([(LIMIT_HINGE,), (LIMIT_CONE,), (LIMIT_HINGE, LIMIT_CONE)]),
+)
+def test_batch_and_per_chain_paths_agree_with_limits(seed, legs, joints, kinds):
+    rng = np.random.default_rng(seed)
+    pose, lengths, roots = hinge_pose(rng, legs, joints)
+    limits = random_limits(rng, pose, kinds)
+    targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
+    counts = rng.integers(2, joints + 1, legs)
+    kwargs = dict(bias=0.05, joint_counts=counts, limits=limits, pole=roots + rng.normal(size=roots.shape))
+    a = batch_solve(pose, lengths, roots, targets, **kwargs)
+    b = solve_reference(pose, lengths, roots, targets, **kwargs)
+    # Rounding differs (1e-16) between the two; a chain stopping right at a threshold may stop
+    # one iteration apart, so compare statuses/poses where no stop sits on such a knife edge.
+    same = (a.status == b.status) & (a.iterations == b.iterations)
+    assert same.mean() >= 0.9
+    np.testing.assert_allclose(a.positions[same], b.positions[same], atol=1e-9)
+
+
 finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
 wild = st.one_of(finite_or_not, st.floats(-10, 10), st.sampled_from([0.0, 1.0, -1.0, 1e-300, 1e300]))
 
@@ -158,15 +189,16 @@ def test_never_nan_whatever_the_input(data, legs, joints, with_limits, with_pole
     limits = None
     if with_limits:
         limits = JointLimits(
-            kind=np.array(data.draw(st.lists(st.integers(0, 2), min_size=legs * joints, max_size=legs * joints)),
-                          np.int8).reshape(legs, joints),
+            kind=np.array(
+                data.draw(st.lists(st.integers(0, 2), min_size=legs * joints, max_size=legs * joints)), np.int8
+            ).reshape(legs, joints),
             axis=arr((legs, joints, 3)),
             min_angle=arr((legs, joints)),
             max_angle=arr((legs, joints)),
             cone_angle=arr((legs, joints)),
         )
     kwargs = dict(joint_counts=counts, up=up, bias=bias, pole=pole if with_pole else None, limits=limits)
-    solvers = [solve, batch_solve] if with_limits else list(SOLVERS.values())
+    solvers = list(SOLVERS.values())
     for solver_fn in solvers:
         r = solver_fn(pose, lengths, roots, targets, **kwargs)
         assert np.isfinite(r.positions).all()
@@ -176,8 +208,13 @@ def test_never_nan_whatever_the_input(data, legs, joints, with_limits, with_pole
         assert set(r.status.tolist()) <= {int(s) for s in Status}
         # Exact lengths only where float resolution allows it: lengths not drowned in coordinates.
         span = np.nanmax(np.abs(np.where(np.isfinite(pose), pose, 0)), axis=(1, 2))
-        span = np.maximum.reduce([span, np.abs(np.where(np.isfinite(roots), roots, 0)).max(axis=1),
-                                  np.abs(np.where(np.isfinite(targets), targets, 0)).max(axis=1)])
+        span = np.maximum.reduce(
+            [
+                span,
+                np.abs(np.where(np.isfinite(roots), roots, 0)).max(axis=1),
+                np.abs(np.where(np.isfinite(targets), targets, 0)).max(axis=1),
+            ]
+        )
         sane = (np.abs(lengths) >= 1e-4 * np.maximum(span, 1.0)[:, None]).all(axis=1) & (span < 1e50)
         ok = (r.status != Status.DEGENERATE) & sane
         if ok.any():
@@ -226,9 +263,13 @@ def hinge_pose(rng, legs, joints):
 
 
 @HYPOTHESIS
-@given(seed=st.integers(0, 2**32 - 1), legs=st.integers(1, 16), joints=st.integers(3, 6),
-       kinds=st.sampled_from([(LIMIT_HINGE,), (LIMIT_CONE,), (LIMIT_HINGE, LIMIT_CONE)]),
-       bias=st.floats(0, 0.2))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    legs=st.integers(1, 16),
+    joints=st.integers(3, 6),
+    kinds=st.sampled_from([(LIMIT_HINGE,), (LIMIT_CONE,), (LIMIT_HINGE, LIMIT_CONE)]),
+    bias=st.floats(0, 0.2),
+)
 def test_limits_respected_after_solving(seed, legs, joints, kinds, bias):
     rng = np.random.default_rng(seed)
     pose, lengths, roots = hinge_pose(rng, legs, joints)
@@ -344,8 +385,9 @@ def test_mixed_joint_counts_in_one_call(solver):
     r = solver(pose, lengths, roots, targets, joint_counts=counts, bias=0.05)
     assert (r.status == Status.SOLVED).all()
     for l, n in enumerate(counts):
-        alone = solver(pose[l : l + 1, :n], lengths[l : l + 1, : n - 1], roots[l : l + 1], targets[l : l + 1],
-                       bias=0.05)
+        alone = solver(
+            pose[l : l + 1, :n], lengths[l : l + 1, : n - 1], roots[l : l + 1], targets[l : l + 1], bias=0.05
+        )
         np.testing.assert_allclose(r.positions[l, :n], alone.positions[0], atol=1e-12)
         assert np.array_equal(r.positions[l, n:], np.repeat(r.positions[l, n - 1 : n], J - n, axis=0))
         np.testing.assert_allclose(segment_lengths(r.positions[l : l + 1, :n])[0], lengths[l, : n - 1], rtol=1e-9)
@@ -447,8 +489,20 @@ def test_inputs_are_not_mutated():
     pole = rng.normal(size=roots.shape)
     counts = np.array([4, 3] * 10)
     limits = random_limits(rng, pose)
-    arrays = [pose, lengths, roots, targets, up, pole, counts, limits.kind, limits.axis, limits.min_angle,
-              limits.max_angle, limits.cone_angle]
+    arrays = [
+        pose,
+        lengths,
+        roots,
+        targets,
+        up,
+        pole,
+        counts,
+        limits.kind,
+        limits.axis,
+        limits.min_angle,
+        limits.max_angle,
+        limits.cone_angle,
+    ]
     copies = [a.copy() for a in arrays]
     for a in arrays:
         a.flags.writeable = False  # any write raises
@@ -572,6 +626,37 @@ def test_pole_leaves_hinged_chains_alone():
     assert np.array_equal(with_pole.positions, without.positions)
 
 
+def test_hinged_legs_keep_up_with_a_walk():
+    # Six legs around a body walking along +X, feet swinging along the walk (out of the knees'
+    # planes for the side legs), knee hinge axes fixed in world space for the whole walk, ankle
+    # cones. Each frame starts from the last one. The hinge turns about its axis made
+    # perpendicular to the thigh; with the raw axis the side legs drifted along it frame after
+    # frame until they could not reach any more (most frames STALLED, 0.1-0.5 m off).
+    legs = 6
+    angle = np.arange(legs) * (2 * np.pi / legs) + 0.3
+    out = np.stack([np.cos(angle), np.sin(angle), np.zeros(legs)], axis=1)
+    hips = out * 0.3 + [0.0, 0.0, 0.6]
+    pose = np.stack([hips, hips + out * 0.2 + [0, 0, 0.15], hips + out * 0.45 + [0, 0, -0.2], out * 0.8], axis=1)
+    lengths = np.tile([0.25, 0.45, 0.55], (legs, 1))
+    axis = np.cross(out, [0.0, 0.0, 1.0])
+    limits = JointLimits.empty(legs, 4)
+    limits.kind[:, 1] = LIMIT_HINGE
+    limits.axis[:, 1] = axis
+    limits.min_angle[:, 1] = -2.6
+    limits.max_angle[:, 1] = 0.1
+    limits.kind[:, 2] = LIMIT_CONE
+    limits.cone_angle[:, 2] = 1.5
+    solved = 0
+    for frame in range(90):
+        shift = np.array([frame / 60.0, 0.0, 0.0])
+        swing = np.sin(frame / 60.0 * 2 * np.pi * 1.5 + angle)[:, None] * [0.12, 0.0, 0.0]
+        r = solve(pose, lengths, hips + shift, out * 0.8 + shift + swing, limits=limits, bias=0.02)
+        assert (limit_violation(r.positions, limits) <= 1e-9).all()
+        pose = r.positions
+        solved += int((r.status == Status.SOLVED).sum())
+    assert solved >= 0.95 * 90 * legs
+
+
 def test_hinge_limit_excluding_straight_keeps_unreachable_chains_bent():
     pose = np.array([[[0, 0, 0], [0.5, 0, -0.8], [0.0, 0.0, -1.6]]])
     lengths = np.linalg.norm(np.diff(pose, axis=1), axis=2)
@@ -637,8 +722,6 @@ def test_bad_shapes_raise():
         solve(pose, lengths, roots, roots, tolerance=-1.0)
     with pytest.raises(ValueError):
         solve(pose, lengths, roots, roots, limits=JointLimits.empty(1, 3))
-    with pytest.raises(NotImplementedError):
-        solve_reference(pose, lengths, roots, roots, limits=JointLimits.empty(1, 4))
 
 
 def test_empty_batch():
