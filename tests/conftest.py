@@ -4,6 +4,13 @@ import os
 import sys
 
 import pytest
+from hypothesis import settings
+
+# CI must not depend on luck: the same examples every run (and no deadline on a loaded 2-core VM).
+# Locally, HYPOTHESIS_PROFILE=explore searches new examples.
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 _exit_status = {}
 
