@@ -43,11 +43,21 @@ def _leg_bones(prefix, suffix, hip, outward, segments, parent, connected, roll):
     return bones
 
 
+# How insect_bones names the bones of a leg: (prefix, suffix) from (name_prefix, pair, side, leg index).
+SIDE_STYLES = {
+    "DOT": lambda p, pair, side, i: (f"{p}{pair}_", f".{side}"),  # leg1_2.L
+    "LOWER": lambda p, pair, side, i: (f"{p}{pair}_", f"_{side.lower()}"),  # leg1_2_l
+    "WORD": lambda p, pair, side, i: (f"{'Left' if side == 'L' else 'Right'}{p.title()}{pair}_", ""),  # LeftLeg1_2
+    "NONE": lambda p, pair, side, i: (f"{p}{i + 1}_", ""),  # leg3_2: numbered, no side in the name
+}
+
+
 def insect_bones(pairs=3, bones_per_leg=3, *, body_length=0.8, body_width=0.3, body_height=0.3,
-                 leg_span=0.45, connected=True, roll=0.0, splay=0.5236, name_prefix="leg"):
+                 leg_span=0.45, connected=True, roll=0.0, splay=0.5236, name_prefix="leg", side_style="DOT"):
     """Bones of an insect-like rig: one body bone, ``pairs`` mirrored legs of ``bones_per_leg`` bones.
 
-    ``splay`` (radians) fans the legs forward at the front and back at the rear."""
+    ``splay`` (radians) fans the legs forward at the front and back at the rear. ``side_style`` (a key
+    of ``SIDE_STYLES``) chooses how bone names carry the side."""
     if not 2 <= bones_per_leg <= 5:
         raise ValueError("bones_per_leg must be 2 to 5")
     bones = [BoneSpec("body", (0.0, -body_length / 2, body_height), (0.0, body_length / 2, body_height))]
@@ -66,7 +76,8 @@ def insect_bones(pairs=3, bones_per_leg=3, *, body_length=0.8, body_width=0.3, b
         for side, sx in (("L", 1.0), ("R", -1.0)):
             outward = np.array([sx * math.cos(angle), math.sin(angle), 0.0])
             hip = (sx * body_width / 2, y, body_height)
-            leg = _leg_bones(f"{name_prefix}{pair + 1}_", f".{side}", hip, outward, segments, "body", connected, roll)
+            prefix, suffix = SIDE_STYLES[side_style](name_prefix, pair + 1, side, len(legs))
+            leg = _leg_bones(prefix, suffix, hip, outward, segments, "body", connected, roll)
             bones += leg
             legs.append(LegSpec(tuple(b.name for b in leg), side))
     return bones, legs

@@ -1,9 +1,9 @@
 """Operators: ``bpy.ops.procedural_legs.*``. Each reports what it did, or why not, and supports undo."""
 
 import bpy
-from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
-from . import rig
+from . import detect, presets, rig
 from .rig import RigError
 
 
@@ -14,11 +14,16 @@ def _armature(context):
 
 class _ArmatureOperator:
     bl_options = {"REGISTER", "UNDO"}
+    reads_bones = False  # Edit Mode keeps bone changes away from the armature until it is left
 
     @classmethod
     def poll(cls, context):
-        if _armature(context) is None:
+        obj = _armature(context)
+        if obj is None:
             cls.poll_message_set("Select an armature")
+            return False
+        if cls.reads_bones and obj.mode == "EDIT":
+            cls.poll_message_set("Leave Edit Mode first")
             return False
         return True
 
@@ -60,6 +65,67 @@ def add_leg(armature, tip_bone, chain_length):
     return leg
 
 
+def detect_legs(armature, replace=True):
+    """Find the legs of ``armature`` (``detect.detect``) and add them; returns (detection, added names,
+    [(DetectedLeg, reason)] refused). With ``replace`` the old legs go first, only when legs were found."""
+    detection = detect.detect(armature)
+    settings = armature.procedural_legs
+    added, refused = [], []
+    if not detection.legs:
+        return detection, added, refused
+    if replace:
+        settings.legs.clear()
+    for found in detection.legs:
+        try:
+            leg = add_leg(armature, found.tip_bone, found.chain_length)
+        except RigError as error:
+            refused.append((found, str(error)))
+            continue
+        leg.side = found.side
+        leg.group = found.group
+        added.append(leg.name)
+    settings.active_leg_index = 0
+    return detection, added, refused
+
+
+def capture_rest(armature, indices=None):
+    """Set the rest position of the legs ``indices`` (all when None) to where their feet are in the
+    current pose (in body space); returns (captured names, [(name, reason)] not captured)."""
+    settings = armature.procedural_legs
+    captured, failed = [], []
+    for index, leg in enumerate(settings.legs):
+        if indices is not None and index not in indices:
+            continue
+        try:
+            rig.chain_bone_names(armature, leg.tip_bone, leg.chain_length)
+            leg.rest_position = tuple(rig.tip_from_pose(armature, leg.tip_bone))
+        except RigError as error:
+            failed.append((leg.name, str(error)))
+            continue
+        captured.append(leg.name)
+    return captured, failed
+
+
+def copy_setup(source, target, rest_from_target=True):
+    """Copy every leg setting of ``source`` to ``target``; raises RigError when ``target`` lacks a bone.
+
+    ``rest_from_target``: rest positions come from the target's own rest pose (right for a rig of other
+    proportions with the same bone names); otherwise they are copied."""
+    data = presets.settings_to_dict(source.procedural_legs)
+    missing = [name for name in presets.bone_names(source) if name not in target.data.bones]
+    if missing:
+        raise RigError(f"'{target.name}' has no bone '{missing[0]}'" + (
+            f" (and {len(missing) - 1} more missing)" if len(missing) > 1 else ""))
+    settings = target.procedural_legs
+    settings.live_preview = False
+    presets.apply_dict(settings, data)
+    settings.environment = source.procedural_legs.environment
+    if rest_from_target:
+        for leg in settings.legs:
+            chain = rig.read_chain(target, leg.tip_bone, leg.chain_length)
+            leg.rest_position = tuple(chain.joints[-1])
+    return len(settings.legs)
+
 
 def _chain_from_selection(context):
     """(tip bone, chain length) from the selected pose bones: the active bone is the foot tip."""
@@ -79,6 +145,7 @@ class PROCEDURAL_LEGS_OT_add_leg(_ArmatureOperator, bpy.types.Operator):
 
     bl_idname = "procedural_legs.add_leg"
     bl_label = "Add Leg"
+    reads_bones = True
 
     tip_bone: StringProperty(name="Foot Bone", description="Last bone of the leg; empty: the active pose bone")
     chain_length: IntProperty(
@@ -118,7 +185,10 @@ class PROCEDURAL_LEGS_OT_remove_leg(_ArmatureOperator, bpy.types.Operator):
             return {"CANCELLED"}
         name = settings.legs[index].name
         settings.legs.remove(index)
-        settings.active_leg_index = max(0, min(index, len(settings.legs) - 1))
+        active = settings.active_leg_index
+        if index < active:
+            active -= 1
+        settings.active_leg_index = max(0, min(active, len(settings.legs) - 1))
         self.report({"INFO"}, f"Removed leg '{name}'")
         return {"FINISHED"}
 
@@ -144,7 +214,7 @@ class PROCEDURAL_LEGS_OT_move_leg(_ArmatureOperator, bpy.types.Operator):
 
 
 class PROCEDURAL_LEGS_OT_reset(_ArmatureOperator, bpy.types.Operator):
-    """Remove every leg and return all walk settings to their defaults"""
+    """Remove every leg and return all walk settings to their defaults (a bake's bookkeeping is kept)"""
 
     bl_idname = "procedural_legs.reset"
     bl_label = "Reset Legs"
@@ -157,15 +227,129 @@ class PROCEDURAL_LEGS_OT_reset(_ArmatureOperator, bpy.types.Operator):
         count = len(settings.legs)
         settings.live_preview = False
         for key in list(settings.bl_rna.properties.keys()):
-            if key not in {"rna_type", "name"}:
+            if key not in {"rna_type", "name"} and not key.startswith(presets.BOOKKEEPING_PREFIXES):
                 settings.property_unset(key)
         settings.legs.clear()
         self.report({"INFO"}, f"Removed {count} legs and reset the settings")
         return {"FINISHED"}
 
 
+class PROCEDURAL_LEGS_OT_detect_legs(_ArmatureOperator, bpy.types.Operator):
+    """Find the legs of the armature from its rest pose: chains that come down to the ground, paired by
+    their mirrored names or positions; tails, heads and arms that stay above the ground are skipped"""
+
+    bl_idname = "procedural_legs.detect_legs"
+    bl_label = "Detect Legs"
+    reads_bones = True
+
+    replace: BoolProperty(
+        name="Replace", default=True,
+        description="Remove the current legs first (only when legs were found); otherwise only add new ones",
+    )
+
+    def execute(self, context):
+        armature = _armature(context)
+        detection, added, refused = detect_legs(armature, self.replace)
+        skipped = ", ".join(f"{s.bone} ({s.reason})" for s in detection.skipped[:6])
+        if len(detection.skipped) > 6:
+            skipped += f" and {len(detection.skipped) - 6} more"
+        if not detection.legs:
+            self.report({"WARNING"}, "No bone chain comes down to the ground" + (
+                f"; skipped: {skipped}" if skipped else ""))
+            return {"CANCELLED"}
+        if not added:
+            self.report({"WARNING"}, f"Found {len(detection.legs)} legs, all already set up: "
+                        + "; ".join(reason for _, reason in refused[:3]))
+            return {"CANCELLED"}
+        pairs = len({leg.group for leg in detection.legs if sum(
+            other.group == leg.group for other in detection.legs) == 2})
+        message = f"Found {len(added)} legs ({pairs} mirrored pairs): {', '.join(added)}"
+        if refused:
+            message += f"; not added: {', '.join(found.tip_bone for found, _ in refused)}"
+        if skipped:
+            message += f"; skipped: {skipped}"
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
+class PROCEDURAL_LEGS_OT_capture_rest(_ArmatureOperator, bpy.types.Operator):
+    """Use where the feet are in the current pose as their rest positions"""
+
+    bl_idname = "procedural_legs.capture_rest"
+    bl_label = "Capture Rest Positions"
+    reads_bones = True
+
+    all_legs: BoolProperty(name="All Legs", default=True, description="Every leg; off: only the active leg")
+
+    def execute(self, context):
+        armature = _armature(context)
+        settings = armature.procedural_legs
+        if not settings.legs:
+            self.report({"ERROR"}, "No legs to capture: add or detect legs first")
+            return {"CANCELLED"}
+        context.view_layer.update()
+        indices = None if self.all_legs else {settings.active_leg_index}
+        captured, failed = capture_rest(armature, indices)
+        if not captured:
+            self.report({"ERROR"}, "; ".join(f"{name}: {reason}" for name, reason in failed) or "No leg captured")
+            return {"CANCELLED"}
+        if failed:
+            self.report({"WARNING"}, f"Captured {len(captured)} legs; not: "
+                        + "; ".join(f"{name}: {reason}" for name, reason in failed))
+        else:
+            self.report({"INFO"}, f"Captured the rest positions of {len(captured)} legs from the current pose")
+        return {"FINISHED"}
+
+
+class PROCEDURAL_LEGS_OT_copy_setup(_ArmatureOperator, bpy.types.Operator):
+    """Copy the active armature's legs and walk settings to the other selected armatures with the same
+    bone names"""
+
+    bl_idname = "procedural_legs.copy_setup"
+    bl_label = "Copy to Selected"
+    reads_bones = True
+
+    rest_from_target: BoolProperty(
+        name="Rest From Target", default=True,
+        description="Take each target's rest positions from its own rest pose instead of copying them",
+    )
+
+    def execute(self, context):
+        source = _armature(context)
+        if not source.procedural_legs.legs:
+            self.report({"ERROR"}, f"'{source.name}' has no legs to copy")
+            return {"CANCELLED"}
+        targets = [o for o in context.selected_objects if o.type == "ARMATURE" and o != source]
+        if not targets:
+            self.report({"ERROR"}, "Select the armatures to copy to, and the one to copy from last (active)")
+            return {"CANCELLED"}
+        copied, refused = [], []
+        for target in targets:
+            if target.mode == "EDIT":
+                refused.append(f"{target.name}: in Edit Mode")
+                continue
+            try:
+                copy_setup(source, target, self.rest_from_target)
+            except RigError as error:
+                refused.append(str(error))
+                continue
+            copied.append(target.name)
+        if not copied:
+            self.report({"ERROR"}, "Nothing copied: " + "; ".join(refused))
+            return {"CANCELLED"}
+        message = f"Copied {len(source.procedural_legs.legs)} legs to {', '.join(copied)}"
+        if refused:
+            self.report({"WARNING"}, message + "; not to: " + "; ".join(refused))
+        else:
+            self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
 CLASSES = (
     PROCEDURAL_LEGS_OT_add_leg,
+    PROCEDURAL_LEGS_OT_detect_legs,
+    PROCEDURAL_LEGS_OT_capture_rest,
+    PROCEDURAL_LEGS_OT_copy_setup,
     PROCEDURAL_LEGS_OT_remove_leg,
     PROCEDURAL_LEGS_OT_move_leg,
     PROCEDURAL_LEGS_OT_reset,

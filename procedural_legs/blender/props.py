@@ -25,6 +25,20 @@ def _settings_changed(self, context):
     preview.invalidate(self.id_data)
 
 
+CHAIN_SEPARATOR = "\n"
+
+
+def _chain_changed(self, context):
+    # Remember the chain's bone names: after a bone is renamed or deleted the problems box can name it.
+    from . import rig
+
+    try:
+        self.chain_bones = CHAIN_SEPARATOR.join(rig.chain_bone_names(self.id_data, self.tip_bone, self.chain_length))
+    except rig.RigError:
+        pass  # keep the last chain that was whole
+    _settings_changed(self, context)
+
+
 def _live_preview_toggled(self, context):
     from . import preview
 
@@ -67,12 +81,17 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
         update=_settings_changed,
     )
     tip_bone: StringProperty(
-        name="Foot Bone", description="The last bone of the leg (the foot or toe tip)", update=_settings_changed
+        name="Foot Bone", description="The last bone of the leg (the foot or toe tip)", update=_chain_changed
     )
     chain_length: IntProperty(
         name="Chain Length", default=3, min=2, max=8,
         description="Number of bones in the leg, counted up from the foot bone (foot bone included)",
-        update=_settings_changed,
+        update=_chain_changed,
+    )
+    chain_bones: StringProperty(
+        name="Chain Bones",
+        description="Names of the leg's bones (root first, one per line) when it was last whole: bookkeeping "
+        "that lets the problems box name a renamed or deleted bone",
     )
     rest_position: FloatVectorProperty(
         name="Rest Position", size=3, subtype="TRANSLATION", unit="LENGTH",
@@ -131,7 +150,10 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
         name="Phase Offset", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
         description="Where in the gait cycle this leg lifts (Custom gait)", update=_settings_changed,
     )
-    side: EnumProperty(name="Side", items=SIDE_ITEMS, default="CENTER", update=_settings_changed)
+    side: EnumProperty(
+        name="Side", items=SIDE_ITEMS, default="CENTER", update=_settings_changed,
+        description="Which side of the body the leg is on (set by Detect Legs from the name or position)",
+    )
     group: IntProperty(
         name="Pair", default=0, min=0, description="Legs with the same pair number are mirror partners",
         update=_settings_changed,
@@ -142,7 +164,7 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     """Everything the walk needs, stored on the armature object."""
 
     legs: CollectionProperty(type=PROCEDURAL_LEGS_PG_leg, name="Legs")
-    active_leg_index: IntProperty(name="Active Leg", default=0, min=0)
+    active_leg_index: IntProperty(name="Active Leg", default=0, min=0, description="The leg shown and edited below")
 
     body_bone: StringProperty(
         name="Body Bone",
@@ -183,7 +205,10 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         update=_settings_changed,
     )
 
-    gait: EnumProperty(name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_settings_changed)
+    gait: EnumProperty(
+        name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_settings_changed,
+        description="How the legs take turns stepping",
+    )
     duty_factor: FloatProperty(
         name="Duty Factor", default=0.6, min=0.5, max=0.95, subtype="FACTOR",
         description="Share of each gait cycle a foot spends on the ground (phase gaits)", update=_settings_changed,
@@ -227,6 +252,22 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     show_trend: BoolProperty(name="Trend", default=False, description="Draw the adaptive gait's trend vector")
     show_support: BoolProperty(
         name="Support Polygon", default=False, description="Draw the polygon of the planted feet"
+    )
+
+    # Bake bookkeeping (blender/bake.py). The pointers are users: the action the rig had before its
+    # bake is never orphaned (it survives save and reload) and restore_action can put it back.
+    bake_previous_action: PointerProperty(
+        type=bpy.types.Action, name="Action Before Bake",
+        description="The action the armature played before its walk was baked (kept for Restore)",
+    )
+    bake_previous_slot: StringProperty(
+        name="Slot Before Bake", description="Identifier of the action slot the armature used before the bake"
+    )
+    bake_action: PointerProperty(type=bpy.types.Action, name="Baked Action", description="The last baked walk")
+    bake_nla_track: StringProperty(name="Bake NLA Track", description="NLA track holding the last bake, if any")
+    bake_static_values: StringProperty(
+        name="Pose Before Bake", options={"HIDDEN"},
+        description="JSON of the un-animated channels the bake keys, as the user had them (put back on Restore)",
     )
 
 

@@ -76,3 +76,65 @@ def common_ancestor(armature, bone_names):
             break
         common = level[0]
     return common
+
+
+def leg_root_parent(armature, tip_bone, chain_length):
+    """Name of the bone the leg's chain hangs from (None: the chain starts at a root bone)."""
+    names = chain_bone_names(armature, tip_bone, chain_length)
+    parent = armature.data.bones[names[0]].parent
+    return parent.name if parent is not None else None
+
+
+def body_bone_name(obj):
+    """The bone that carries the legs of armature ``obj``, or None for the object itself.
+
+    ``settings.body_bone`` when set (None when that bone does not exist: the problems box says so);
+    otherwise the common ancestor of the bones the leg chains hang from, or None when a chain starts at a
+    root bone or the chains share no ancestor. Legs whose bones are missing are left out."""
+    settings = obj.procedural_legs
+    bones = obj.data.bones
+    if settings.body_bone:
+        return settings.body_bone if settings.body_bone in bones else None
+    parents = []
+    for leg in settings.legs:
+        try:
+            parent = leg_root_parent(obj, leg.tip_bone, leg.chain_length)
+        except RigError:
+            continue
+        if parent is None:
+            return None
+        parents.append(parent)
+    return common_ancestor(obj, parents) if parents else None
+
+
+def body_rest_matrix(obj):
+    """4x4 armature-space rest matrix of the body (identity when the object is the body)."""
+    name = body_bone_name(obj)
+    if name is None:
+        return np.eye(4)
+    return np.array(obj.data.bones[name].matrix_local, dtype=np.float64)
+
+
+def body_pose_matrix(obj):
+    """4x4 armature-space matrix of the body in the current pose (identity when the object is the body)."""
+    name = body_bone_name(obj)
+    if name is None:
+        return np.eye(4)
+    return np.array(obj.pose.bones[name].matrix, dtype=np.float64)
+
+
+def body_offset_matrix(obj):
+    """Body pose relative to its rest: maps body-space points (``rest_position``) to armature space now."""
+    return body_pose_matrix(obj) @ np.linalg.inv(body_rest_matrix(obj))
+
+
+def tip_from_pose(obj, tip_bone):
+    """Body-space position of ``tip_bone``'s tail in the current pose: what ``capture_rest`` stores.
+
+    Body space is the armature's rest space carried by the body: a point here moves with the body bone
+    (or the object) as it moves away from its rest pose."""
+    pose_bone = obj.pose.bones.get(tip_bone)
+    if pose_bone is None:
+        raise RigError(f"Bone '{tip_bone}' is not in armature '{obj.name}'")
+    tail = np.append(np.array(pose_bone.tail, dtype=np.float64), 1.0)
+    return (np.linalg.inv(body_offset_matrix(obj)) @ tail)[:3]

@@ -2,12 +2,19 @@
 
 import bpy
 
+from . import presets, problems
+
+MAX_PROBLEMS_SHOWN = 12
+
 
 class PROCEDURAL_LEGS_UL_legs(bpy.types.UIList):
     def draw_item(self, context, layout, data, leg, icon, active_data, active_property, index=0, flt_flag=0):
         row = layout.row(align=True)
         row.prop(leg, "enabled", text="")
         row.prop(leg, "name", text="", emboss=False)
+        obj = data.id_data
+        if leg.tip_bone not in obj.data.bones:
+            row.label(text="", icon="ERROR")
         row.label(text=f"{leg.chain_length} bones")
 
 
@@ -26,8 +33,13 @@ class PROCEDURAL_LEGS_PT_main(_LegsPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        settings = context.object.procedural_legs
+        obj = context.object
+        settings = obj.procedural_legs
         layout.prop(settings, "live_preview", toggle=True, icon="PLAY")
+        row = layout.row(align=True)
+        row.menu("PROCEDURAL_LEGS_MT_presets", text=presets.PROCEDURAL_LEGS_MT_presets.bl_label)
+        row.operator("procedural_legs.preset_add", text="", icon="ADD")
+        row.operator("procedural_legs.preset_add", text="", icon="REMOVE").remove_active = True
         row = layout.row()
         row.template_list("PROCEDURAL_LEGS_UL_legs", "", settings, "legs", settings, "active_leg_index", rows=4)
         column = row.column(align=True)
@@ -36,7 +48,21 @@ class PROCEDURAL_LEGS_PT_main(_LegsPanel, bpy.types.Panel):
         column.separator()
         column.operator("procedural_legs.move_leg", icon="TRIA_UP", text="").direction = "UP"
         column.operator("procedural_legs.move_leg", icon="TRIA_DOWN", text="").direction = "DOWN"
-        layout.operator("procedural_legs.reset", icon="TRASH")
+        row = layout.row(align=True)
+        row.operator("procedural_legs.detect_legs", icon="VIEWZOOM")
+        row.operator("procedural_legs.capture_rest", icon="POSE_HLT", text="Capture Rest")
+        row = layout.row(align=True)
+        row.operator("procedural_legs.copy_setup", icon="PASTEDOWN")
+        row.operator("procedural_legs.reset", icon="TRASH")
+        found = problems.find_problems(obj, context.view_layer)
+        if found:
+            box = layout.box()
+            box.label(text=f"Problems ({len(found)})", icon="ERROR")
+            column = box.column(align=True)
+            for problem in found[:MAX_PROBLEMS_SHOWN]:
+                column.label(text=problem.message, icon="DOT")
+            if len(found) > MAX_PROBLEMS_SHOWN:
+                column.label(text=f"... and {len(found) - MAX_PROBLEMS_SHOWN} more")
 
 
 class PROCEDURAL_LEGS_PT_leg(_LegsPanel, bpy.types.Panel):

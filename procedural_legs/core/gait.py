@@ -37,8 +37,29 @@ Rules for every gait
       the current velocity), unless it is already outside (``keep_support``);
     - a planted leg displaced more than its reach (``|d_i| > 1``) and not ahead of the motion steps
       regardless of trend or phase (a foot landed ahead comes back within reach by itself);
+    - over-stretch prediction (when the walker passes ``hips`` and ``hip_velocity``): see below;
     - standing (all ``|u_i| < standing_speed``): no trend or phase steps; legs displaced by more than
       ``settle_threshold`` reaches step back to rest one after another, then nothing moves at all.
+
+Over-stretch prediction (planted feet never farther from their hip than the chain can reach)
+    For each planted leg, with the hip moving at ``hip_velocity`` (the body's current linear and angular
+    velocity; the foot stays put), ``t_soft`` / ``t_hard`` are the times until the hip-to-foot distance
+    passes ``R_soft = stretch_limit x length`` / ``R_hard = hard_stretch x length`` (0 when already past;
+    both are raised to clear the rest pose's own hip-to-foot distance, so a rig that stands straight-legged
+    does not step forever). Then, in every gait, moving or standing, for legs displaced from their rest
+    point by more than ``settle_threshold`` reaches (so a step can help):
+
+    - DUE: ``t_soft <= horizon`` (the longest step duration among the leg and its neighbours, plus a
+      frame: a neighbour lifting now would block it that long). Due legs are lifted before any other
+      candidate, the soonest first, even when neither trend nor phase asks for it, under the normal
+      neighbour / max-airborne / support rules. While a due leg waits, no leg that is not due itself may
+      lift if that would block it: a neighbour of a waiting due leg stays planted, and the free
+      ``max_airborne`` slots are kept for the waiting due legs.
+    - CRITICAL: ``t_hard <= dt`` (the foot passes the hard limit by the next frame, or already has: a
+      teleport, a body faster than its legs). A critical leg lifts first of all and overrides the neighbour
+      rule, ``max_airborne`` and the support polygon, the alternative being a planted foot its chain cannot
+      reach; it never makes all legs airborne. (If the walker then finds no foothold for it, the foot stays
+      planted and out of reach, which its IK status shows: see walker.)
 """
 
 from __future__ import annotations
@@ -189,6 +210,47 @@ class GaitParams:
     stride_min: float = 0.0
     stride_max: float = 0.0
     cycle_time: float = 0.0  # nominal cycle time T_nominal (s)
+    # over-stretch prediction (used when ``plan`` gets ``hips`` and ``hip_velocity``); radii in metres
+    stretch_soft: np.ndarray | None = None  # (L,) R_soft per leg
+    stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
+    horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
+
+
+def stretch_radii(total_length: np.ndarray, rest_distance: np.ndarray, stretch_limit: float,
+                  hard_stretch: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R_soft, R_hard) per leg (m): ``stretch_limit`` / ``hard_stretch`` x chain length, raised where the rest
+    pose itself stands farther out (R_hard to 2 % past the rest distance, R_soft halfway from the rest
+    distance to R_hard), so standing at rest is never over-stretched."""
+    total = np.asarray(total_length, dtype=float)
+    rest_d = np.asarray(rest_distance, dtype=float)
+    hard = np.maximum(hard_stretch * total, 1.02 * rest_d)
+    soft = np.minimum(np.maximum(stretch_limit * total, rest_d + 0.5 * (hard - rest_d)), hard)
+    return soft, hard
+
+
+def step_horizon(step_duration: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """(L,) longest step duration among each leg and its neighbours (-1 entries ignored)."""
+    dur = np.asarray(step_duration, dtype=float)
+    if not len(dur) or not np.size(neighbours):
+        return dur.copy()
+    nb = np.asarray(neighbours)
+    ext = np.concatenate([dur, [0.0]])
+    return np.maximum(dur, ext[np.where(nb >= 0, nb, len(dur))].max(axis=1))
+
+
+def time_to_leave(offset: np.ndarray, velocity: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(L,) smallest t >= 0 with |offset + velocity t| >= radius (0 when already there, inf when never)."""
+    a = np.asarray(offset, dtype=float)
+    u = np.asarray(velocity, dtype=float)
+    r2 = np.asarray(radius, dtype=float) ** 2
+    aa = np.einsum("ij,ij->i", a, a)
+    au = np.einsum("ij,ij->i", a, u)
+    uu = np.einsum("ij,ij->i", u, u)
+    inside = aa < r2
+    moving = uu > 1e-18
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (-au + np.sqrt(np.maximum(au * au + uu * (r2 - aa), 0.0))) / uu
+    return np.where(inside, np.where(moving, np.maximum(t, 0.0), np.inf), 0.0)
 
 
 def stride_params(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> tuple[float, float, float]:
@@ -202,12 +264,15 @@ def stride_params(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> 
 
 def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airborne: np.ndarray,
          body_origin: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, dt: float,
-         phase: float, cycle: int, lift_cycle: np.ndarray) -> Plan:
+         phase: float, cycle: int, lift_cycle: np.ndarray, hips: np.ndarray | None = None,
+         hip_velocity: np.ndarray | None = None) -> Plan:
     """Decide this frame's lifts.
 
     rest_world: (L,3) rest points under the animated body; feet: (L,3) planted feet, or swing targets for
     legs in the air; airborne: (L,) legs mid-swing; body_origin (3,), velocity (3,) m/s, angular_velocity
-    (3,) rad/s (world); phase/cycle/lift_cycle: the gait clock from the previous frame.
+    (3,) rad/s (world); phase/cycle/lift_cycle: the gait clock from the previous frame. hips (L,3) and
+    hip_velocity (L,3) (world, m and m/s): the chain roots and their velocity, for the over-stretch
+    prediction (needs ``params.stretch_soft`` / ``stretch_hard`` / ``horizon``; off when any is None).
     """
     p = params
     n = len(rest_world)
@@ -247,6 +312,23 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
         if not standing:
             scheduled = ~air & (local < 0.5 * window) & (leg_cycle > lift_cycle)
 
+    # over-stretch prediction: seconds until each planted foot passes the soft / hard radius from its hip
+    due = np.zeros(n, dtype=bool)
+    critical = np.zeros(n, dtype=bool)
+    t_soft = np.full(n, np.inf)
+    t_hard = np.full(n, np.inf)
+    predict = (hips is not None and hip_velocity is not None and p.stretch_soft is not None
+               and p.stretch_hard is not None and p.horizon is not None and n > 0)
+    if predict:
+        offset = np.asarray(hips, dtype=float) - np.asarray(feet, dtype=float)
+        hv = np.asarray(hip_velocity, dtype=float)
+        t_soft = time_to_leave(offset, hv, p.stretch_soft)
+        t_hard = time_to_leave(offset, hv, p.stretch_hard)
+        helps = ~air & (np.linalg.norm(d, axis=1) > p.settle_threshold)  # a step would move the foot
+        critical = helps & (t_hard <= dt)
+        due = helps & ~critical & (t_soft <= p.horizon + dt)
+    max_air_hard = max(n - 1, 1) if n > 1 else n  # never all legs up, whatever overrides
+
     centre = np.asarray(body_origin, dtype=float)[:2]
     blocked = np.zeros(n, dtype=bool)
     air_ext = np.zeros(n + 1, dtype=bool)
@@ -281,13 +363,36 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
         else:
             # phase gaits: scheduled legs first, the most overdue (largest local phase) first
             score = np.where(scheduled & ~lift & ~emergency, 5.0 + local, score)
+        if predict:
+            # due legs first (the soonest to over-stretch first), critical ones before everything
+            due_now = due & ~air & ~blocked
+            crit_now = critical & ~air
+            score = np.where(due_now, 20.0 + 1.0 / (1.0 + t_soft / np.maximum(p.horizon, 1e-9)), score)
+            score = np.where(crit_now, 40.0 - t_hard / max(dt, 1e-9), score)
+            support_needed |= due_now
         air_ext[:n] = air
         nb_air = air_ext[params.neighbours].any(axis=1) if params.neighbours.size else np.zeros(n, bool)
         ok = np.isfinite(score) & ~air & ~blocked & ~nb_air
-        if air.sum() >= p.max_airborne or not ok.any():
+        if predict:
+            waiting = due & ~air & ~blocked  # due legs that have not lifted (yet)
+            if waiting.any():
+                # reserve for them: their planted neighbours stay down, and the free slots stay free
+                reserved = np.zeros(n + 1, dtype=bool)
+                nbw = params.neighbours[waiting]
+                reserved[nbw[nbw >= 0]] = True
+                slots = p.max_airborne - int(air.sum()) - int((waiting & nb_air).sum())
+                ok &= due | critical | (~reserved[:n] & (slots > 0))
+            crit_ok = critical & ~air
+            ok |= crit_ok  # critical legs override the neighbour rule
+        n_air = int(air.sum())
+        if not ok.any() or n_air >= max_air_hard:
             break
+        if n_air >= p.max_airborne:
+            ok &= critical  # only critical legs may pass max_airborne
+            if not ok.any():
+                break
         k = int(np.argmax(np.where(ok, score, -np.inf)))
-        if p.keep_support and support_needed[k] and not (p.mode != ADAPTIVE and scheduled[k]):
+        if p.keep_support and support_needed[k] and not (p.mode != ADAPTIVE and scheduled[k]) and not critical[k]:
             # the centre must stay inside now and where it will be when the foot lands
             planted = ~air
             later = centre + np.asarray(velocity, dtype=float)[:2] * p.step_duration[k]

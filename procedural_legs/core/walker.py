@@ -103,7 +103,12 @@ class WalkerConfig:
     max_ray_distance: float = 1.0  # how far below the ray origin a foothold may be (m)
     ray_height: float = 1.0  # rays start this far above the aimed foothold (m)
     slope_limit: float = np.radians(50.0)  # steepest surface a foot may land on (radians)
-    reach_limit: float = 0.98  # footholds within this fraction of the chain length from the hip
+    reach_limit: float = 0.98  # footholds within this fraction of the chain length from the hip; also the
+    #                            hard limit of a planted foot (gait: CRITICAL, a forced step)
+    stretch_limit: float = 0.9  # planted feet predicted past this fraction of the chain length get priority
+    ik_retry_iterations: int = 64  # planted chains left unsolved get this many more iterations (0 = off)
+    ledge_search: bool = True  # wall / ledge search when the planned foothold is unusable
+    wall_margin: float = 0.02  # m kept between a foothold and a wall in front of it
     keep_support: bool = True
     trend_threshold: float = 1.0
     settle_threshold: float = 0.1  # in reaches: standing feet displaced more than this step back
@@ -117,6 +122,7 @@ class WalkerConfig:
     ik_iterations: int = 16
     gait_params: gait.GaitParams = field(init=False, repr=False)
     total_length: np.ndarray = field(init=False, repr=False)
+    rest_distance: np.ndarray = field(init=False, repr=False)  # (L,) |rest - hip|, body space
 
     def __post_init__(self):
         mode = gait.check_gait(self.gait)
@@ -133,13 +139,17 @@ class WalkerConfig:
             max_air = min(max_air, n - 1)  # never all legs up
         max_air = max(max_air, 1 if n else 0)
         smin, smax, t_nom = gait.stride_params(self.reach, self.step_duration, self.duty_factor)
+        rest_d = _frozen(np.linalg.norm(np.asarray(self.rest) - np.asarray(self.hips), axis=1)) if n else total
+        object.__setattr__(self, "rest_distance", rest_d)
+        soft, hard = gait.stretch_radii(total, rest_d, float(self.stretch_limit), float(self.reach_limit))
         gp = gait.GaitParams(
             mode=mode, reach=self.reach, step_duration=self.step_duration, neighbours=self.neighbours,
             phase_offsets=np.mod(self.phase_offsets, 1.0), duty=float(self.duty_factor),
             max_airborne=max_air, keep_support=bool(self.keep_support),
             trend_threshold=float(self.trend_threshold), settle_threshold=float(self.settle_threshold),
             standing_speed=float(self.standing_speed), ahead=float(self.ahead),
-            stride_min=smin, stride_max=smax, cycle_time=t_nom)
+            stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
+            stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)))
         object.__setattr__(self, "gait_params", gp)
 
     @property
@@ -316,16 +326,51 @@ def _world_limits(limits: fabrik.JointLimits | None, m: np.ndarray) -> fabrik.Jo
     return dataclasses.replace(limits, axis=apply_vectors(m, limits.axis))
 
 
-def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
+_RETRY_STATUS = (int(fabrik.Status.MAX_ITERATIONS), int(fabrik.Status.STALLED))
+
+
+def _take_limits(limits: fabrik.JointLimits | None, rows: np.ndarray) -> fabrik.JointLimits | None:
+    if limits is None:
+        return None
+    return fabrik.JointLimits(kind=limits.kind[rows], axis=limits.axis[rows], min_angle=limits.min_angle[rows],
+                              max_angle=limits.max_angle[rows], cone_angle=limits.cone_angle[rows])
+
+
+def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None):
+    """FABRIK for every chain from its rest pose under body ``m``. Planted chains that end MAX_ITERATIONS
+    or STALLED (a foot near full extension converges slowly) are solved again from that result with
+    ``ik_retry_iterations`` more iterations and no bias; the better of the two is kept."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
     up = np.broadcast_to(m[:3, 2] / np.linalg.norm(m[:3, 2]), roots.shape)
     pole = apply(m, config.pole)
     has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
-    return fabrik.solve(seed, config.lengths, roots, feet, joint_counts=config.joint_counts, up=up,
-                        bias=config.up_bias, pole=pole if has_pole else None,
-                        limits=_world_limits(config.limits, m), tolerance=config.ik_tolerance,
-                        max_iterations=config.ik_iterations)
+    limits = _world_limits(config.limits, m)
+    res = fabrik.solve(seed, config.lengths, roots, feet, joint_counts=config.joint_counts, up=up,
+                       bias=config.up_bias, pole=pole if has_pole else None, limits=limits,
+                       tolerance=config.ik_tolerance, max_iterations=config.ik_iterations)
+    if planted is None or config.ik_retry_iterations <= 0:
+        return res
+    rows = np.flatnonzero(planted & np.isin(res.status, _RETRY_STATUS))
+    if not len(rows):
+        return res
+    again = fabrik.solve(res.positions[rows], config.lengths[rows], roots[rows], feet[rows],
+                         joint_counts=config.joint_counts[rows], up=up[rows], bias=0.0,
+                         pole=pole[rows] if has_pole else None, limits=_take_limits(limits, rows),
+                         tolerance=config.ik_tolerance, max_iterations=int(config.ik_retry_iterations))
+    better = again.distance < res.distance[rows]
+    if not better.any():
+        return res
+    use = rows[better]
+    positions = np.array(res.positions, copy=True)
+    iterations = np.array(res.iterations, copy=True)
+    distance = np.array(res.distance, copy=True)
+    status = np.array(res.status, copy=True)
+    positions[use] = again.positions[better]
+    iterations[use] += again.iterations[better]
+    distance[use] = again.distance[better]
+    status[use] = again.status[better]
+    return fabrik.FabrikResult(positions, iterations, distance, status)
 
 
 def _cast_down(ground: Ground, points: np.ndarray, above: np.ndarray, distance: np.ndarray | float):
@@ -377,6 +422,11 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     hit, pts, nrm = _cast_down(ground, rest_w, above, config.ray_height + config.max_ray_distance)
     feet = np.where(hit[:, None], pts, rest_w)
     normals = np.where(hit[:, None], nrm, UP)
+    if n:
+        # the same search a step does (slope limit, walls, ledges); a plain down-cast where it finds nothing
+        ok, fp, fn = _footholds(config, np.arange(n), rest_w, rest_w, apply(m, config.hips), ground)
+        feet = np.where(ok[:, None], fp, feet)
+        normals = np.where(ok[:, None], fn, normals)
     bp = dataclasses.replace(config.body_params, time_constant=0.0)
     h, tilt, offset = body_mod.update(bp, feet, rest_w, m[:3, 3], 0.0, np.zeros(3), 1.0)
     final = body_mod.apply_offset(offset, m)
@@ -390,27 +440,124 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final))
 
 
+_INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
+_OUTWARD = np.array([0.1, 0.2])  # aim -> past the aim
+
+
+def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, distance: np.ndarray):
+    """One ground call for rays with per-ray lengths ``distance`` (hits farther away are dropped)."""
+    if not len(origins):
+        return np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))
+    hit, pts, nrm = ground(origins, directions, float(np.max(distance)))
+    hit = np.asarray(hit, dtype=bool)
+    pts = np.asarray(pts, dtype=float)
+    nrm = np.asarray(nrm, dtype=float)
+    along = np.einsum("ij,ij->i", pts - origins, directions)
+    hit = hit & np.isfinite(pts).all(axis=1) & (along <= distance + 1e-12)
+    return hit, pts, nrm
+
+
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
-               hip_landing: np.ndarray, ground: Ground):
-    """For lifting legs ``idx``: (ok (m,), points (m,3), normals (m,3)); tries the aim, then points
-    nearer the rest point."""
+               hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None):
+    """Footholds for lifting legs ``idx`` (aims (m,3), hips at landing (m,3)): (ok (m,), points, normals).
+
+    1. a down-cast from ``ray_height`` above the aim (and, with ``ledge_search``, a horizontal cast from the
+       hip at landing toward it: a wall in between rejects it);
+    2. for legs where that fails (miss, too steep, out of reach, behind a wall): in this order, the first
+       good one of: in front of the wall that was hit (``wall_margin`` before it, cast down there); the
+       shortened step toward the rest point (1/3, 2/3, all the way); the rest point at landing; with
+       ``ledge_search`` inward from the aim toward the hip (a ledge nearer the body) and a little outward
+       past the aim. Every candidate is checked like the aim (slope, reach, wall)."""
     m = len(idx)
-    k = len(_RETRY_FRACTIONS)
-    cand = aim[:, None, :] + (rest_w[idx][:, None, :] - aim[:, None, :]) * _RETRY_FRACTIONS[None, :, None]
-    cand = cand.reshape(m * k, 3)
-    hit, pts, nrm = _cast_down(ground, cand, np.full(m * k, config.ray_height),
-                               config.ray_height + config.max_ray_distance)
-    hit = hit.reshape(m, k)
-    pts = pts.reshape(m, k, 3)
-    nrm = nrm.reshape(m, k, 3)
-    flat_enough = nrm[..., 2] >= np.cos(config.slope_limit) - 1e-12
-    limit = (config.reach_limit * config.total_length[idx])[:, None]
-    near = np.linalg.norm(pts - hip_landing[:, None, :], axis=2) <= limit
-    good = hit & flat_enough & near & np.isfinite(pts).all(axis=2)
-    ok = good.any(axis=1)
-    first = np.argmax(good, axis=1)
+    lens = config.total_length[idx]
+
+    def probe(cand, rows):
+        return _probe(config, cand, rows, hip_landing, lens, ground)
+
     rows = np.arange(m)
-    return ok, pts[rows, first], nrm[rows, first]
+    good, pts, nrm, wall, wall_pts = probe(aim, rows)
+    ok = good.copy()
+    out_p = np.where(good[:, None], pts, 0.0)
+    out_n = np.where(good[:, None], nrm, 0.0)
+    retry = np.flatnonzero(~good)
+    if not len(retry):
+        return ok, out_p, out_n
+    a = aim[retry]
+    hl = hip_landing[retry]
+    across = a - hl
+    across[:, 2] = 0.0
+    rest = rest_w[idx[retry]]
+    groups = []
+    # in front of a wall hit on the way out
+    wdir = across / np.maximum(np.linalg.norm(across, axis=1), 1e-9)[:, None]
+    front = wall_pts[retry] - wdir * config.wall_margin
+    front[:, 2] = a[:, 2]
+    groups.append((front, wall[retry]))
+    for f in _RETRY_FRACTIONS[1:]:
+        groups.append((a + (rest - a) * f, np.ones(len(retry), bool)))
+    if rest_landing is not None:
+        groups.append((rest_landing[retry], np.ones(len(retry), bool)))
+    if config.ledge_search:
+        for f in _INWARD:
+            groups.append((a - across * f, np.ones(len(retry), bool)))
+        for f in _OUTWARD:
+            groups.append((a + across * f, np.ones(len(retry), bool)))
+    k = len(groups)
+    cand = np.stack([g[0] for g in groups], axis=1)  # (r,k,3)
+    valid = np.stack([g[1] for g in groups], axis=1)  # (r,k)
+    flat_rows = np.repeat(retry, k)
+    sel = valid.reshape(-1)
+    g2 = np.zeros(len(retry) * k, dtype=bool)
+    p2 = np.zeros((len(retry) * k, 3))
+    n2 = np.zeros((len(retry) * k, 3))
+    if sel.any():
+        gg, pp, nn, _, _ = probe(cand.reshape(-1, 3)[sel], flat_rows[sel])
+        g2[sel], p2[sel], n2[sel] = gg, pp, nn
+    g2 = g2.reshape(len(retry), k)
+    first = np.argmax(g2, axis=1)
+    found = g2.any(axis=1)
+    r = np.arange(len(retry))
+    ok[retry] = found
+    out_p[retry] = np.where(found[:, None], p2.reshape(len(retry), k, 3)[r, first], 0.0)
+    out_n[retry] = np.where(found[:, None], n2.reshape(len(retry), k, 3)[r, first], 0.0)
+    return ok, out_p, out_n
+
+
+def _probe(config: WalkerConfig, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
+           lengths: np.ndarray, ground: Ground):
+    """Down-casts at candidate footholds ``cand`` (N,3) of the legs in rows ``rows`` of ``hip_landing`` /
+    ``lengths`` and, with ``ledge_search``, one horizontal cast each from the hip (at landing) toward the
+    candidate. Returns (good (N,), points, normals, wall (N,): a surface steeper than the slope limit lies
+    between hip and candidate, wall points (N,3)). Good: the down-cast hits a surface no steeper than
+    ``slope_limit`` within ``reach_limit`` x the chain length of the hip, with no wall in between (a
+    foothold behind or inside a wall is none)."""
+    n = len(cand)
+    cos_lim = np.cos(config.slope_limit) - 1e-12
+    origins = cand + config.ray_height * UP
+    down = np.broadcast_to(_DOWN, origins.shape)
+    d_down = np.full(n, config.ray_height + config.max_ray_distance)
+    hips = hip_landing[rows]
+    wall = np.zeros(n, dtype=bool)
+    wall_pts = np.zeros((n, 3))
+    if config.ledge_search:
+        across = cand - hips
+        across[:, 2] = 0.0
+        span = np.linalg.norm(across, axis=1)
+        side = np.flatnonzero(span > 1e-9)
+        dirs = across[side] / span[side, None]
+        o = np.concatenate([origins, hips[side]])
+        dd = np.concatenate([down, dirs])
+        dist = np.concatenate([d_down, span[side]])
+        hit_all, pts_all, nrm_all = _cast_many(ground, o, dd, dist)
+        hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+        wall[side] = hit_all[n:] & (nrm_all[n:, 2] < cos_lim)
+        wall_pts[side] = pts_all[n:]
+    else:
+        hit, pts, nrm = _cast_many(ground, origins, np.array(down), d_down)
+    flat_enough = nrm[:, 2] >= cos_lim
+    near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * lengths[rows]
+    good = hit & flat_enough & near & ~wall
+    return good, pts, nrm, wall, wall_pts
 
 
 def _clearance(config: WalkerConfig, idx: np.ndarray, start: np.ndarray, target: np.ndarray, ground: Ground):
@@ -444,10 +591,13 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     landed = was_air & ~air
     feet_now = np.where(landed[:, None], state.swing_target, state.feet)
 
-    # 2. plan
+    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
+    body_est = body_mod.apply_offset(body_mod.offset_matrix(state.body_height, state.body_tilt, origin), m)
+    hips_est = apply(body_est, config.hips)
+    hip_vel = v + np.cross(w, hips_est - origin)
     pl = gait.plan(config.gait_params, rest_world=rest_w, feet=feet_plan, airborne=air, body_origin=origin,
                    velocity=v, angular_velocity=w, dt=dt, phase=state.phase, cycle=state.cycle,
-                   lift_cycle=state.lift_cycle)
+                   lift_cycle=state.lift_cycle, hips=hips_est, hip_velocity=hip_vel)
     swing_start = state.swing_start
     swing_target = state.swing_target
     duration = state.swing_duration
@@ -459,9 +609,10 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     if lift.any():
         idx = np.flatnonzero(lift)
         dur = pl.duration[idx]
-        hips_w = apply(m, config.hips[idx])
-        hip_landing = hips_w + (v + np.cross(w, hips_w - origin)) * dur[:, None]
-        ok, pts, nrm = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground)
+        hips_w = hips_est[idx]
+        hip_landing = hips_w + hip_vel[idx] * dur[:, None]
+        rest_landing = rest_w[idx] + (v + np.cross(w, rest_w[idx] - origin)) * dur[:, None]
+        ok, pts, nrm = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground, rest_landing)
         cancelled = idx[~ok]
         if len(cancelled):
             lift = lift.copy()
@@ -501,7 +652,7 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     final = _keep_in_reach(config, body_mod.apply_offset(offset, m), feet, planted, h)
 
     # 5. legs
-    res = _solve(config, final, feet)
+    res = _solve(config, final, feet, planted)
     return WalkerState(
         time=state.time + dt, feet=_frozen(feet), swing_start=_frozen(swing_start),
         swing_target=_frozen(swing_target), progress=_frozen(progress), swing_duration=_frozen(duration),

@@ -7,7 +7,8 @@ from blender_process import REPO, run_blender
 from extension_cli import build, validate
 
 MODULE = "bl_ext.user_default.procedural_legs"
-OPERATORS = ["add_leg", "remove_leg", "move_leg", "reset"]
+OPERATORS = ["add_leg", "remove_leg", "move_leg", "reset", "bake", "restore_action", "detect_legs",
+             "capture_rest", "copy_setup", "preset_add", "preset_load"]
 PANELS = ["PROCEDURAL_LEGS_PT_main", "PROCEDURAL_LEGS_PT_leg", "PROCEDURAL_LEGS_PT_walk"]
 
 

@@ -1,0 +1,1020 @@
+"""Bake the walk into a new Action: ``bpy.ops.procedural_legs.bake`` and ``restore_action``.
+
+The bake plays the rig's walk frame by frame exactly as the live preview shows it (a *driver* poses the
+rig for each frame), samples every channel the walk moves plus every channel the user's own action
+animates, and writes them into a NEW action named after the rig, assigned to the armature (or put on
+an NLA track). Keys go in through ``keyframe_points.add`` + ``foreach_set`` (never ``keyframe_insert``)
+through ``action_api`` (legacy actions on 4.2/4.3, layered/slotted ones on 4.4+).
+
+Non-destructive: the user's previous action is never written into; it is kept alive by a pointer on the
+settings (``bake_previous_action``) and ``restore_action`` puts it back. Nothing is half-written: the new
+action is complete before it is assigned, and an error or a cancel removes it and restores the rig.
+
+The pieces, usable from scripts and tests:
+
+* ``bake_channels(obj, frames, channel_values, ...)``: the seam; writes given per-frame values of
+  channels into a new action (does not assign it).
+* ``BakeJob``: the whole bake (validate, sample, build, install, verify) as a generator for progress and
+  cancel; ``bake(obj, ...)`` runs one to the end.
+"""
+
+import contextlib
+import json
+import re
+import time
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
+
+from . import action_api, rig
+from .rig import RigError
+
+# The walk reproduces the preview within this (metres, world space): checked by the tests.
+EXACT_TOLERANCE = 1e-4
+DEFAULT_TOLERANCE = 1e-3
+
+ROTATION_PROPERTY = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
+EULER = ("rotation_euler", 3)
+SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
+OBJECT_GROUP = "Object Transforms"
+
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
+
+
+class BakeError(Exception):
+    """A bake that cannot start or could not finish; the message is shown to the user as is."""
+
+
+class BakeCancelled(BakeError):
+    pass
+
+
+def rotation_property(rotation_mode):
+    return ROTATION_PROPERTY.get(rotation_mode, EULER)
+
+
+def bone_path(bone, prop):
+    return f'pose.bones["{bpy.utils.escape_identifier(bone)}"].{prop}'
+
+
+def _unescape(name):
+    return re.sub(r"\\(.)", r"\1", name)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One animatable property: ``data_path`` on the armature object, ``size`` array items."""
+
+    data_path: str
+    size: int
+    group: str = ""
+    bone: str = ""  # pose bone name for pose-bone transform channels
+    prop: str = ""  # location / rotation_* / scale for transform channels (bone or object)
+
+    @classmethod
+    def of_bone(cls, bone, prop):
+        return cls(bone_path(bone, prop), SIZES[prop], bone, bone, prop)
+
+    @classmethod
+    def of_object(cls, prop):
+        return cls(prop, SIZES[prop], OBJECT_GROUP, "", prop)
+
+    @classmethod
+    def from_path(cls, obj, data_path, indices=(), group=""):
+        match = _BONE_PATH.match(data_path)
+        if match and match.group(2) in SIZES:
+            return cls.of_bone(_unescape(match.group(1)), match.group(2))
+        if data_path in SIZES:
+            return cls.of_object(data_path)
+        try:
+            value = obj.path_resolve(data_path)
+        except (ValueError, AttributeError):
+            return None
+        if isinstance(value, (bool, int, float)):
+            return cls(data_path, 1, group)
+        try:
+            items = [float(v) for v in value]
+        except (TypeError, ValueError):
+            return None  # not a number or an array of numbers: nothing to key
+        return cls(data_path, len(items), group) if items else None
+
+
+# -- which legs, which bones, which channels --------------------------------------------------------
+
+
+@dataclass
+class LegBones:
+    name: str
+    bones: tuple  # root first; the last one is the foot
+    tip: str
+
+
+def leg_chains(obj):
+    """The enabled legs' bone chains; raises BakeError on a setup that cannot walk."""
+    settings = obj.procedural_legs
+    legs, used = [], {}
+    for leg in settings.legs:
+        if not leg.enabled:
+            continue
+        try:
+            chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
+        except RigError as error:
+            raise BakeError(f"Leg '{leg.name}': {error}") from error
+        for bone in chain.bones:
+            if bone in used:
+                raise BakeError(f"Bone '{bone}' belongs to legs '{used[bone]}' and '{leg.name}'")
+            used[bone] = leg.name
+        legs.append(LegBones(leg.name, chain.bones, chain.bones[-1]))
+    if not legs:
+        raise BakeError(f"'{obj.name}' has no legs to walk with: add legs first")
+    return legs
+
+
+def body_bone(obj, legs):
+    """The bone that carries the legs (settings.body_bone, else the common ancestor of the leg roots);
+    '' when the object itself is the body."""
+    if hasattr(rig, "body_bone_name"):  # the preview's own rule, when present
+        name = rig.body_bone_name(obj)
+        if name is None and obj.procedural_legs.body_bone:
+            raise BakeError(f"Body bone '{obj.procedural_legs.body_bone}' is not in armature '{obj.name}'")
+        return name or ""
+    name = obj.procedural_legs.body_bone
+    if name:
+        if name not in obj.data.bones:
+            raise BakeError(f"Body bone '{name}' is not in armature '{obj.name}'")
+        return name
+    parents = []
+    for leg in legs:
+        parent = obj.data.bones[leg.bones[0]].parent
+        if parent is None:
+            return ""
+        parents.append(parent.name)
+    return rig.common_ancestor(obj, parents) or ""
+
+
+def walk_channels(obj, legs=None):
+    """Every channel the walk writes: each leg bone's location and rotation (in its rotation mode), and
+    the body bone's (or, without one, the object's) location and rotation."""
+    try:  # the preview's own list, when it provides one, is the authority
+        from . import pose
+
+        channels = pose.walk_channels(obj)
+    except (ImportError, AttributeError):
+        channels = None
+    if channels is not None:
+        return [c if isinstance(c, Channel) else Channel.of_bone(*c) if c[0] else Channel.of_object(c[1])
+                for c in channels]
+    legs = leg_chains(obj) if legs is None else legs
+    result = []
+    body = body_bone(obj, legs)
+    bones = [body] if body else []
+    bones += [bone for leg in legs for bone in leg.bones]
+    if not body:
+        result += [Channel.of_object("location"), Channel.of_object(rotation_property(obj.rotation_mode)[0]),
+                   Channel.of_object("scale")]
+    for name in bones:
+        pose_bone = obj.pose.bones[name]
+        rotation = rotation_property(pose_bone.rotation_mode)[0]
+        result += [Channel.of_bone(name, "location"), Channel.of_bone(name, rotation)]
+        if name == body:  # the preview writes the body's whole basis
+            result.append(Channel.of_bone(name, "scale"))
+    return result
+
+
+def capture_static(obj, channels, animated_paths):
+    """[bone, prop, values] of the transform channels in ``channels`` no action animates: what the user
+    has in the pose now (their values must come back when the bake is taken off)."""
+    result = []
+    for channel in channels:
+        if channel.prop and channel.data_path not in animated_paths:
+            owner = obj.pose.bones[channel.bone] if channel.bone else obj
+            result.append([channel.bone, channel.prop, list(getattr(owner, channel.prop))])
+    return result
+
+
+def apply_static(obj, values):
+    """Write back what ``capture_static`` returned (bones that no longer exist are skipped)."""
+    for bone, prop, value in values:
+        owner = obj.pose.bones.get(bone) if bone else obj
+        if owner is not None:
+            setattr(owner, prop, value)
+    obj.update_tag()
+
+
+def animated_channels(obj, target):
+    """Channels the action ``target`` animates on ``obj`` (they must go on playing after the bake)."""
+    paths = {}
+    for fcurve in action_api.fcurves(target):
+        if fcurve.mute:
+            continue
+        group = fcurve.group.name if fcurve.group is not None else ""
+        paths.setdefault(fcurve.data_path, group)
+    result = []
+    for path, group in paths.items():
+        channel = Channel.from_path(obj, path, group=group)
+        if channel is not None:
+            result.append(channel)
+    return result
+
+
+def merge_channels(*lists):
+    seen, result = set(), []
+    for channels in lists:
+        for channel in channels:
+            if channel.data_path not in seen:
+                seen.add(channel.data_path)
+                result.append(channel)
+    return result
+
+
+# -- reading the posed rig ---------------------------------------------------------------------------
+
+
+class ChannelReader:
+    """Reads the current values of many channels at once: one ``foreach_get`` per bone property."""
+
+    def __init__(self, obj, channels):
+        self.obj_name = obj.name
+        self.channels = list(channels)
+        self.offsets = np.cumsum([0] + [c.size for c in self.channels])
+        bone_index = {name: i for i, name in enumerate(obj.pose.bones.keys())}
+        self.bone_props = {}  # prop -> (channel numbers, bone indices)
+        self.others = []
+        for number, channel in enumerate(self.channels):
+            if channel.bone and channel.prop:
+                numbers, indices = self.bone_props.setdefault(channel.prop, ([], []))
+                numbers.append(number)
+                indices.append(bone_index[channel.bone])
+            else:
+                self.others.append(number)
+        self.bone_count = len(bone_index)
+
+    @property
+    def width(self):
+        return int(self.offsets[-1])
+
+    def read(self, obj, out):
+        bones = obj.pose.bones
+        for prop, (numbers, indices) in self.bone_props.items():
+            size = SIZES[prop]
+            buffer = np.empty(self.bone_count * size, dtype=np.float32)
+            bones.foreach_get(prop, buffer)
+            buffer = buffer.reshape(-1, size)
+            for number, index in zip(numbers, indices, strict=True):
+                out[self.offsets[number]:self.offsets[number + 1]] = buffer[index]
+        for number in self.others:
+            channel = self.channels[number]
+            value = getattr(obj, channel.prop) if channel.prop else obj.path_resolve(channel.data_path)
+            out[self.offsets[number]:self.offsets[number + 1]] = np.asarray(value, dtype=np.float64).ravel()
+        return out
+
+
+def foot_positions(obj, tips, depsgraph=None):
+    """World positions (L, 3) of the foot tips (tails of the tip bones) as evaluated now."""
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    bones = evaluated.pose.bones
+    tails = np.array([tuple(bones[name].tail) for name in tips], dtype=np.float64).reshape(-1, 3)
+    matrix = np.array(evaluated.matrix_world, dtype=np.float64)
+    return tails @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+# -- drivers: what poses the rig for a frame ------------------------------------------------------
+
+
+class FrameSetDriver:
+    """Poses the rig for a frame the way the viewport does: ``scene.frame_set`` with live preview on runs
+    the preview's frame-change handler, so the bake is what the preview shows, by construction."""
+
+    def __init__(self, scene, obj):
+        self.scene_name = scene.name
+        self.obj_name = obj.name
+
+    def start(self, obj):
+        obj.procedural_legs.live_preview = True
+        self._check(obj, bpy.data.scenes[self.scene_name].frame_current)
+
+    def pose(self, frame):
+        bpy.data.scenes[self.scene_name].frame_set(frame)
+        self._check(bpy.data.objects[self.obj_name], frame)
+
+    @staticmethod
+    def _check(obj, frame):
+        """The preview switches itself off for a rig whose walk fails: then the bake must fail too."""
+        from . import preview
+
+        message = preview.status(obj) if hasattr(preview, "status") else None
+        if message or not obj.procedural_legs.live_preview:
+            raise BakeError(f"The walk failed at frame {frame}: {message or 'live preview switched off'}")
+
+    def finish(self, obj):
+        obj.procedural_legs.live_preview = False
+
+
+def default_driver(scene, obj):
+    """The driver the operator uses (tests may replace this function)."""
+    return FrameSetDriver(scene, obj)
+
+
+# -- keys --------------------------------------------------------------------------------------------
+
+
+def make_continuous(channel, values):
+    """Remove sign flips (quaternions) and 2 pi jumps (Euler) between frames so interpolation is short."""
+    values = np.array(values, dtype=np.float64)
+    if channel.prop == "rotation_quaternion" and len(values) > 1:
+        for i in range(1, len(values)):
+            if np.dot(values[i], values[i - 1]) < 0.0:
+                values[i] = -values[i]
+    elif channel.prop == "rotation_euler" and len(values) > 1:
+        values = np.unwrap(values, axis=0)
+    return values
+
+
+def reduce_keys(values, tolerance):
+    """Indices of the frames to key so that linear interpolation between them stays within ``tolerance``
+    (per component, max over components) of every sample (Ramer-Douglas-Peucker on the frame axis)."""
+    count = len(values)
+    if count <= 2:
+        return np.arange(count)
+    values = values.reshape(count, -1)
+    keep = np.zeros(count, dtype=bool)
+    keep[0] = keep[-1] = True
+    stack = [(0, count - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        t = np.linspace(0.0, 1.0, b - a + 1)[:, None]
+        line = values[a] + (values[b] - values[a]) * t
+        error = np.abs(values[a:b + 1] - line).max(axis=1)
+        worst = int(np.argmax(error))
+        if error[worst] > tolerance:
+            keep[a + worst] = True
+            stack.append((a, a + worst))
+            stack.append((a + worst, b))
+    return np.flatnonzero(keep)
+
+
+def _handle_value(name):
+    return bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items[name].value
+
+
+def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
+    """Fill an empty F-curve with one key per frame in one go (no keyframe_insert)."""
+    count = len(frames)
+    fcurve.keyframe_points.add(count)
+    co = np.empty(2 * count, dtype=np.float32)
+    co[0::2] = frames
+    co[1::2] = values
+    points = fcurve.keyframe_points
+    points.foreach_set("co", co)
+    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION[interpolation], dtype=np.int32))
+    if interpolation == "BEZIER":
+        handles = np.full(count, _handle_value("AUTO_CLAMPED"), dtype=np.int32)
+        points.foreach_set("handle_left_type", handles)
+        points.foreach_set("handle_right_type", handles)
+    fcurve.update()
+
+
+def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None):
+    """Write per-frame channel values into a NEW action for ``obj`` and return its ``action_api.Target``.
+
+    ``frames``: (F,) frame numbers. ``channel_values``: {data_path or Channel: (F, size) array}; bone
+    transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
+    {data_path: frame indices to key} (default: every frame). The action is not assigned: the caller
+    decides (``install``); on any error it is removed again, so nothing is left half-written."""
+    frames = np.asarray(frames, dtype=np.float64)
+    target = action_api.new_action(name or f"{obj.name}Walk", id_type="OBJECT", id_name=obj.name)
+    try:
+        for key, values in channel_values.items():
+            channel = key if isinstance(key, Channel) else Channel.from_path(obj, key) or Channel(key, 1)
+            values = np.asarray(values, dtype=np.float64).reshape(len(frames), -1)
+            chosen = np.arange(len(frames)) if keys is None else np.asarray(keys[channel.data_path])
+            group = (groups or {}).get(channel.data_path, channel.group)
+            for index in range(values.shape[1]):
+                fcurve = action_api.new_fcurve(target, channel.data_path, index, group)
+                write_fcurve(fcurve, frames[chosen], values[chosen, index], interpolation)
+    except BaseException:
+        action_api.remove_action(target)
+        raise
+    return target
+
+
+# -- the whole bake ----------------------------------------------------------------------------------
+
+
+@dataclass
+class BakeResult:
+    action_name: str = ""
+    frames: int = 0
+    channels: int = 0
+    fcurves: int = 0
+    keys: int = 0
+    max_foot_error: float = 0.0  # metres, world space, measured on the installed action (when verified)
+    verified: bool = False  # measured, and every foot within the tolerance on every frame
+    nla_track: str = ""
+    attempts: list = field(default_factory=list)  # largest foot error of each verification pass
+    seconds: dict = field(default_factory=dict)
+
+
+def check_bakeable(obj, frame_start, frame_end):
+    """Raise BakeError with the reason when ``obj`` cannot be baked over the range."""
+    if obj is None or obj.type != "ARMATURE":
+        raise BakeError("Select an armature to bake")
+    if obj.library is not None or not obj.is_editable:
+        raise BakeError(f"'{obj.name}' is linked from a library and cannot be changed: make it local or override it")
+    if obj.mode == "EDIT":
+        raise BakeError("Leave Edit Mode before baking")
+    if frame_end < frame_start:
+        raise BakeError(f"Empty frame range {frame_start}-{frame_end}: the end comes before the start")
+    legs = leg_chains(obj)
+    body_bone(obj, legs)
+    for problem in setup_problems(obj):
+        raise BakeError(f"Cannot bake '{obj.name}': {problem}")
+    return legs
+
+
+def setup_problems(obj):
+    """Messages of the setup problems the panel shows (rig-wide, and of the enabled legs)."""
+    try:
+        from . import problems
+    except ImportError:
+        return []
+    enabled = {i for i, leg in enumerate(obj.procedural_legs.legs) if leg.enabled}
+    return [p.message for p in problems.find_problems(obj) if p.leg_index is None or p.leg_index in enabled]
+
+
+class BakeJob:
+    """One bake as a generator: ``for fraction in job.steps(): ...``; ``cancel()`` between steps undoes
+    everything. ``run()`` does it all at once and returns a BakeResult."""
+
+    def __init__(self, scene, obj, frame_start, frame_end, *, mode="EVERY", step=1, tolerance=DEFAULT_TOLERANCE,
+                 use_nla=False, interpolation="LINEAR", driver=None, verify=None, action_name=None):
+        if mode not in {"EVERY", "STEP", "REDUCE"}:
+            raise ValueError(f"unknown key mode {mode!r}")
+        self.scene_name, self.obj_name = scene.name, obj.name
+        self.frame_start, self.frame_end = int(frame_start), int(frame_end)
+        self.mode, self.step_size, self.tolerance = mode, max(1, int(step)), float(tolerance)
+        self.use_nla, self.interpolation = use_nla, interpolation
+        self.driver = driver or default_driver(scene, obj)
+        self.verify = (mode == "REDUCE") if verify is None else verify
+        self.action_name = action_name
+        self.result = BakeResult()
+        # first per-channel tolerance as a share of the foot tolerance (then verified in world space);
+        # measured best on a walking hexapod
+        self.guess = 0.5 if interpolation == "LINEAR" else 1.0
+        self._undo = []  # callables restoring the rig, newest last
+        self._created = None
+        self._done = False
+
+    # bpy references are looked up fresh each time: nothing is held across steps
+    @property
+    def scene(self):
+        return bpy.data.scenes[self.scene_name]
+
+    @property
+    def obj(self):
+        return bpy.data.objects[self.obj_name]
+
+    def run(self):
+        for _ in self.steps():
+            pass
+        return self.result
+
+    def steps(self):
+        """Yields progress in [0, 1]; raises BakeError (after rolling back) when it cannot finish."""
+        try:
+            yield from self._steps()
+        except BaseException:
+            self.rollback()
+            raise
+        self._done = True
+
+    def cancel(self):
+        if not self._done:
+            self.rollback()
+
+    def rollback(self):
+        while self._undo:
+            undo = self._undo.pop()
+            with contextlib.suppress(Exception):
+                undo()
+        if self._created is not None:
+            with contextlib.suppress(Exception):
+                action_api.remove_action(self._created)
+            self._created = None
+
+    def _steps(self):
+        clock = time.perf_counter()
+        obj, scene = self.obj, self.scene
+        legs = check_bakeable(obj, self.frame_start, self.frame_end)
+        settings = obj.procedural_legs
+        frames = np.arange(self.frame_start, self.frame_end + 1)
+        tips = [leg.tip for leg in legs]
+
+        # Remember everything we may change, to put it back on error or cancel (undone newest first).
+        original_frame = scene.frame_current
+        original = action_api.assigned(obj)
+        original_slot = original.slot_identifier if original else ""
+        was_preview = settings.live_preview
+        self._undo.append(lambda: self.scene.frame_set(original_frame))
+        self._undo.append(lambda: setattr(self.obj.procedural_legs, "live_preview", was_preview))
+        self._undo.append(lambda: self._reassign(original.action if original else None, original_slot))
+
+        # The walk is sampled over the user's own pose and animation: the preview's writes and a previous
+        # bake are taken off first (preview off restores the user's channels; a bake's are stored).
+        if was_preview:
+            settings.live_preview = False
+        source = self._source_target(obj, original)
+        muted = self._mute_old_bake_tracks(obj)
+        self.rebaking = self._is_our_bake(obj, original, muted)
+        if self.rebaking and settings.bake_static_values:
+            apply_static(obj, json.loads(settings.bake_static_values))
+        if (source.action if source else None) != (original.action if original else None):
+            action_api.assign(obj, source)
+
+        channels = merge_channels(walk_channels(obj, legs), animated_channels(obj, source))
+        animated_paths = {fc.data_path for fc in action_api.fcurves(source) if not fc.mute}
+        self.static_values = capture_static(obj, channels, animated_paths)
+        reader = ChannelReader(obj, channels)
+        samples = np.empty((len(frames), reader.width), dtype=np.float64)
+        feet = np.empty((len(frames), len(tips), 3), dtype=np.float64)
+
+        # 1. sample the walk frame by frame
+        self.driver.start(obj)
+        sample_share = 0.8 if self.verify else 0.95
+        for number, frame in enumerate(frames):
+            self.driver.pose(int(frame))
+            obj = self.obj
+            reader.read(obj, samples[number])
+            feet[number] = foot_positions(obj, tips)
+            if number % 10 == 0:
+                yield sample_share * (number + 1) / len(frames)
+        self.driver.finish(obj)
+        self.result.seconds["sample"] = time.perf_counter() - clock
+
+        # 2. build the action, complete, before anything points at it
+        clock = time.perf_counter()
+        values = {}
+        for number, channel in enumerate(channels):
+            column = samples[:, reader.offsets[number]:reader.offsets[number + 1]]
+            values[channel] = make_continuous(channel, column)
+        keys, tolerances = self._choose_keys(channels, values, frames, obj, legs)
+        self._build(obj, frames, values, keys)
+        if tolerances and self.interpolation != "LINEAR":  # RDP already bounds linear interpolation
+            keys = self._fit_channels(frames, values, keys, tolerances)
+        self.result.seconds["build"] = time.perf_counter() - clock
+        yield sample_share
+
+        # 3. install it, keeping the user's action alive
+        self._install(obj, original, muted)
+
+        # 4. reduced keys are verified in world space on the installed action; failing frames get keys
+        if self.verify:
+            clock = time.perf_counter()
+            bound = self.tolerance if self.mode == "REDUCE" else EXACT_TOLERANCE
+            for attempt in range(9):
+                errors = np.empty((len(frames), len(tips)))
+                for number, frame in enumerate(frames):
+                    self.scene.frame_set(int(frame))
+                    errors[number] = np.linalg.norm(foot_positions(self.obj, tips) - feet[number], axis=1)
+                    if number % 25 == 0:
+                        yield sample_share + (1.0 - sample_share) * (number + 1) / len(frames) / 2
+                self.result.max_foot_error = float(errors.max()) if errors.size else 0.0
+                self.result.attempts.append(self.result.max_foot_error)
+                bad = np.argwhere(errors > bound * 0.999)
+                if self.mode != "REDUCE" or len(bad) == 0 or attempt == 8:
+                    break
+                if attempt < 7:
+                    keys = self._refine(keys, channels, legs, bad, len(frames))
+                else:  # last resort: a key on every frame (measured once more)
+                    keys = {c.data_path: np.arange(len(frames)) for c in channels}
+                self._rebuild(frames, values, keys)
+            self.result.verified = bool(len(bad) == 0)
+            self.result.seconds["verify"] = time.perf_counter() - clock
+
+        self.scene.frame_set(original_frame)
+        self.result.frames = len(frames)
+        self.result.channels = len(channels)
+        self.result.action_name = self._created.action.name
+        self.result.fcurves = len(action_api.fcurves(self._created))
+        self.result.keys = sum(len(fc.keyframe_points) for fc in action_api.fcurves(self._created))
+        self._created = None  # installed: no longer ours to remove
+        self._undo.clear()
+        yield 1.0
+
+    # -- helpers -------------------------------------------------------------------------------------
+
+    def _reassign(self, action, slot_identifier):
+        obj = self.obj
+        if action is None:
+            action_api.assign(obj, None)
+        else:
+            action_api.assign(obj, action_api.Target(action, action_api.find_slot(action, slot_identifier)))
+
+    def _source_target(self, obj, original):
+        settings = obj.procedural_legs
+        baked = settings.bake_action
+        if original is not None and baked is not None and original.action == baked:
+            previous = settings.bake_previous_action
+            if previous is None:
+                return None
+            return action_api.Target(previous, action_api.find_slot(previous, settings.bake_previous_slot))
+        if original is None and baked is not None and settings.bake_nla_track:
+            previous = settings.bake_previous_action
+            if previous is not None:
+                return action_api.Target(previous, action_api.find_slot(previous, settings.bake_previous_slot))
+        return original
+
+    def _mute_old_bake_tracks(self, obj):
+        """Mute NLA tracks holding earlier bakes of this rig during sampling (returns their names)."""
+        settings = obj.procedural_legs
+        anim = obj.animation_data
+        if anim is None or settings.bake_action is None:
+            return []
+        muted = []
+        for track in anim.nla_tracks:
+            if not track.mute and any(strip.action == settings.bake_action for strip in track.strips):
+                track.mute = True
+                muted.append(track.name)
+        name = obj.name
+
+        def unmute():
+            tracks = bpy.data.objects[name].animation_data.nla_tracks
+            for track_name in muted:
+                if track_name in tracks:
+                    tracks[track_name].mute = False
+
+        self._undo.append(unmute)
+        return muted
+
+    def _choose_keys(self, channels, values, frames, obj, legs):
+        count = len(frames)
+        if self.mode == "EVERY":
+            return {c.data_path: np.arange(count) for c in channels}, None
+        if self.mode == "STEP":
+            chosen = np.unique(np.append(np.arange(0, count, self.step_size), count - 1))
+            return {c.data_path: chosen for c in channels}, None
+        # REDUCE: a first guess per channel from how far a value error moves a foot, verified later
+        scale = float(np.max(np.abs(np.array(obj.matrix_world.to_scale())))) or 1.0
+        longest = max(float(rig.read_chain(obj, leg.tip, len(leg.bones)).lengths.sum()) for leg in legs)
+        span = max(longest, self._body_span(obj, legs)) * scale
+        keys, tolerances = {}, {}
+        for channel in channels:
+            if channel.prop.startswith("rotation"):
+                tolerance = self.guess * self.tolerance / span
+            elif channel.prop in {"location", "scale"}:
+                tolerance = self.guess * self.tolerance / scale
+            else:
+                tolerance = 1e-6
+            keys[channel.data_path] = reduce_keys(values[channel], tolerance)
+            tolerances[channel.data_path] = tolerance
+        return keys, tolerances
+
+    def _fit_channels(self, frames, values, keys, tolerances):
+        """Evaluate the written curves (whatever their interpolation) and key the worst frame of every run
+        of frames off by more than the channel's tolerance, until every channel fits."""
+        curves = {(fc.data_path, fc.array_index): fc for fc in action_api.fcurves(self._created)}
+        keys = dict(keys)
+        for _attempt in range(30):
+            changed = False
+            for channel, column in values.items():
+                path = channel.data_path
+                played = np.array([[curves[(path, i)].evaluate(float(f)) for i in range(column.shape[1])]
+                                   for f in frames])
+                error = np.abs(played - column).max(axis=1)
+                bad = error > tolerances[path]
+                if not bad.any():
+                    continue
+                # one new key at the worst frame of each run of bad frames
+                edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+                extra = [start + int(np.argmax(error[start:end])) for start, end in zip(edges[0::2], edges[1::2],
+                                                                                         strict=True)]
+                keys[path] = np.unique(np.concatenate([keys[path], extra]))
+                for index in range(column.shape[1]):
+                    fcurve = curves[(path, index)]
+                    fcurve.keyframe_points.clear()
+                    write_fcurve(fcurve, frames[keys[path]], column[keys[path], index], self.interpolation)
+                changed = True
+            if not changed:
+                break
+        return keys
+
+    @staticmethod
+    def _body_span(obj, legs):
+        bones = obj.data.bones
+        heads = np.array([tuple(bones[leg.bones[0]].head_local) for leg in legs])
+        tails = np.array([tuple(bones[leg.tip].tail_local) for leg in legs])
+        return float(np.linalg.norm(tails, axis=1).max()) + float(np.linalg.norm(heads, axis=1).max())
+
+    def _refine(self, keys, channels, legs, bad, count):
+        """Key the failing frames (and their neighbours) on every channel that moves the failing feet."""
+        leg_bones = [set(leg.bones) for leg in legs]
+        all_leg_bones = set().union(*leg_bones)
+        new = dict(keys)
+        for channel in channels:
+            if channel.bone in all_leg_bones:
+                relevant = [i for i, bones in enumerate(leg_bones) if channel.bone in bones]
+                failing = bad[np.isin(bad[:, 1], relevant), 0]
+            else:
+                failing = bad[:, 0]
+            if len(failing):
+                # an interpolation error spreads over the whole gap: key the neighbours too
+                extra = np.concatenate([failing - 1, failing, failing + 1])
+                extra = extra[(extra >= 0) & (extra < count)]
+                new[channel.data_path] = np.unique(np.concatenate([keys[channel.data_path], extra]))
+        return new
+
+    def _build(self, obj, frames, values, keys):
+        name = self.action_name or f"{obj.name}Walk"
+        self._created = bake_channels(obj, frames, values, name=name, keys=keys, interpolation=self.interpolation)
+
+    def _rebuild(self, frames, values, keys):
+        """Replace the keys of the installed (still ours) action in place."""
+        target = self._created
+        curves = {(fc.data_path, fc.array_index): fc for fc in action_api.fcurves(target)}
+        for channel, column in values.items():
+            chosen = keys[channel.data_path]
+            for index in range(column.shape[1]):
+                fcurve = curves[(channel.data_path, index)]
+                fcurve.keyframe_points.clear()
+                write_fcurve(fcurve, frames[chosen], column[chosen, index], self.interpolation)
+        self.obj.update_tag()
+
+    @staticmethod
+    def _is_our_bake(obj, original, muted):
+        baked = obj.procedural_legs.bake_action
+        return baked is not None and ((original is not None and original.action == baked) or
+                                      (original is None and bool(muted)))
+
+    def _install(self, obj, original, muted):
+        settings = obj.procedural_legs
+        target = self._created
+        old_previous = (settings.bake_previous_action, settings.bake_previous_slot, settings.bake_action,
+                        settings.bake_nla_track, settings.bake_static_values)
+        name = obj.name
+
+        def restore_settings():
+            s = bpy.data.objects[name].procedural_legs
+            (s.bake_previous_action, s.bake_previous_slot, s.bake_action, s.bake_nla_track,
+             s.bake_static_values) = old_previous
+
+        self._undo.append(restore_settings)
+        if not self.rebaking:  # the user's own action (or none): keep it alive through the settings pointer
+            settings.bake_previous_action = original.action if original else None
+            settings.bake_previous_slot = original.slot_identifier if original else ""
+        settings.bake_static_values = json.dumps(self.static_values)
+        settings.bake_action = target.action
+        settings.bake_nla_track = ""
+        if self.use_nla:
+            action_api.assign(obj, None)
+            track = action_api.push_to_nla(obj, target, target.action.name, self.frame_start)
+            track_name = track.name
+
+            def remove_track():
+                tracks = bpy.data.objects[name].animation_data.nla_tracks
+                if track_name in tracks:
+                    tracks.remove(tracks[track_name])
+
+            self._undo.append(remove_track)
+            settings.bake_nla_track = track_name
+            self.result.nla_track = track_name
+        else:
+            action_api.assign(obj, target)
+        obj.procedural_legs.live_preview = False
+
+
+def bake(obj, frame_start=None, frame_end=None, *, scene=None, **options):
+    """Bake ``obj``'s walk (default: the scene's frame range); returns a BakeResult, raises BakeError."""
+    scene = scene or bpy.context.scene
+    start = scene.frame_start if frame_start is None else frame_start
+    end = scene.frame_end if frame_end is None else frame_end
+    return BakeJob(scene, obj, start, end, **options).run()
+
+
+def bake_many(objects, frame_start=None, frame_end=None, *, scene=None, **options):
+    """Bake several rigs one after the other (each with only its own preview running); returns their
+    BakeResults. Raises BakeError on the first rig that cannot be baked (the ones before stay baked)."""
+    return [bake(obj, frame_start, frame_end, scene=scene, **options) for obj in objects]
+
+
+def restore_previous_action(obj):
+    """Put back the action the rig had before its last bake; returns its name ('' for none)."""
+    settings = obj.procedural_legs
+    if settings.bake_action is None:
+        raise BakeError(f"'{obj.name}' has no bake to undo")
+    previous = settings.bake_previous_action
+    anim = obj.animation_data
+    if settings.bake_static_values:  # the user's un-animated pose, as it was before the bake
+        apply_static(obj, json.loads(settings.bake_static_values))
+    if settings.bake_nla_track and anim is not None and settings.bake_nla_track in anim.nla_tracks:
+        anim.nla_tracks[settings.bake_nla_track].mute = True
+    if previous is None:
+        action_api.assign(obj, None)
+    else:
+        action_api.assign(obj, action_api.Target(previous, action_api.find_slot(previous, settings.bake_previous_slot)))
+    # The baked action stays alive through bake_action (it can be assigned again by hand); forget the
+    # previous pointer only once the action is back in use.
+    settings.bake_previous_action = None
+    settings.bake_previous_slot = ""
+    settings.bake_nla_track = ""
+    settings.bake_static_values = ""
+    return previous.name if previous is not None else ""
+
+
+# -- operators ---------------------------------------------------------------------------------------
+
+
+def _armature(context):
+    obj = context.object
+    return obj if obj is not None and obj.type == "ARMATURE" else None
+
+
+KEY_MODE_ITEMS = (
+    ("EVERY", "Every Frame", "A key on every frame: plays back exactly as the preview"),
+    ("STEP", "Every N Frames", "A key every N frames (and on the last frame)"),
+    ("REDUCE", "Reduced", "As few keys as keep every foot within the tolerance of the preview (checked)"),
+)
+INTERPOLATION_ITEMS = (
+    ("LINEAR", "Linear", "Straight lines between keys"),
+    ("BEZIER", "Bezier", "Smooth curves between keys (auto-clamped handles)"),
+)
+
+
+class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
+    """Bake the walk into a new action on the armature (the previous action is kept and can be restored)"""
+
+    bl_idname = "procedural_legs.bake"
+    bl_label = "Bake Walk"
+    bl_options = {"REGISTER", "UNDO"}
+
+    frame_start: IntProperty(name="Start", description="First frame to bake (default: the scene's start)")
+    frame_end: IntProperty(name="End", description="Last frame to bake (default: the scene's end)")
+    key_mode: EnumProperty(name="Keys", items=KEY_MODE_ITEMS, default="EVERY")
+    step: IntProperty(name="Every", default=2, min=1, soft_max=100, description="Frames between keys (Every N)")
+    tolerance: FloatProperty(
+        name="Tolerance", default=DEFAULT_TOLERANCE, min=1e-6, soft_max=0.05, unit="LENGTH", precision=4,
+        description="Largest distance a foot may be from the preview's with reduced keys",
+    )
+    interpolation: EnumProperty(name="Interpolation", items=INTERPOLATION_ITEMS, default="LINEAR")
+    use_nla: BoolProperty(
+        name="NLA Track", default=False,
+        description="Put the bake on a new NLA track instead of making it the active action",
+    )
+
+    _job = None
+    _steps = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        if _armature(context) is None:
+            cls.poll_message_set("Select an armature")
+            return False
+        return True
+
+    def _make_job(self, context):
+        scene = context.scene
+        start = self.frame_start if self.properties.is_property_set("frame_start") else scene.frame_start
+        end = self.frame_end if self.properties.is_property_set("frame_end") else scene.frame_end
+        return BakeJob(scene, _armature(context), start, end, mode=self.key_mode, step=self.step,
+                       tolerance=self.tolerance, use_nla=self.use_nla, interpolation=self.interpolation)
+
+    def _finished(self, job):
+        r = job.result
+        where = f"NLA track '{r.nla_track}'" if r.nla_track else "the active action"
+        checked = f", feet within {r.max_foot_error * 1000:.2f} mm" if r.verified else ""
+        if r.attempts and not r.verified:
+            self.report({"WARNING"}, f"Feet up to {r.max_foot_error * 1000:.2f} mm from the walk (the walk does not "
+                                     "repeat exactly)")
+        self.report({"INFO"}, f"Baked {r.frames} frames of '{job.obj_name}' into '{r.action_name}' ({where}): "
+                              f"{r.keys} keys on {r.fcurves} curves{checked}")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        obj = _armature(context)
+        try:
+            check_bakeable(obj, 0, 0)
+            job = self._make_job(context)
+        except BakeError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        try:
+            for fraction in job.steps():
+                wm.progress_update(int(fraction * 1000))
+        except BakeError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        except Exception as error:  # a bug or a fault in a dependency: rolled back, reported, not raised
+            self.report({"ERROR"}, f"Bake failed, nothing was changed: {type(error).__name__}: {error}")
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        return self._finished(job)
+
+    def invoke(self, context, event):
+        # Interactive: run in steps from a timer so Esc can cancel a long bake.
+        try:
+            check_bakeable(_armature(context), 0, 0)
+            self._job = self._make_job(context)
+        except BakeError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if bpy.app.background or context.window is None or len(self._job_frames()) < 200:
+            return self.execute(context)
+        self._steps = self._job.steps()
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _job_frames(self):
+        return range(self._job.frame_start, self._job.frame_end + 1)
+
+    def _stop(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._job.cancel()
+            self._stop(context)
+            self.report({"WARNING"}, "Bake cancelled: nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        deadline = time.perf_counter() + 0.1
+        try:
+            while time.perf_counter() < deadline:
+                fraction = next(self._steps)
+                context.window_manager.progress_update(int(fraction * 1000))
+        except StopIteration:
+            self._stop(context)
+            return self._finished(self._job)
+        except Exception as error:
+            self._stop(context)
+            self.report({"ERROR"}, str(error) if isinstance(error, BakeError) else f"Bake failed: {error}")
+            return {"CANCELLED"}
+        return {"RUNNING_MODAL"}
+
+
+class PROCEDURAL_LEGS_OT_restore_action(bpy.types.Operator):
+    """Put back the action the armature had before the last bake (the baked action is kept)"""
+
+    bl_idname = "procedural_legs.restore_action"
+    bl_label = "Restore Previous Action"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = _armature(context)
+        if obj is None or obj.procedural_legs.bake_action is None:
+            cls.poll_message_set("Bake the walk first")
+            return False
+        return True
+
+    def execute(self, context):
+        obj = _armature(context)
+        if obj.library is not None or not obj.is_editable:
+            self.report({"ERROR"}, f"'{obj.name}' is linked from a library and cannot be changed")
+            return {"CANCELLED"}
+        try:
+            name = restore_previous_action(obj)
+        except BakeError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Restored action '{name}'" if name else "Removed the baked action from the rig")
+        return {"FINISHED"}
+
+
+class PROCEDURAL_LEGS_PT_bake(bpy.types.Panel):
+    bl_label = "Bake"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Legs"
+    bl_parent_id = "PROCEDURAL_LEGS_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return _armature(context) is not None
+
+    def draw(self, context):
+        settings = context.object.procedural_legs
+        column = self.layout.column(align=True)
+        column.operator("procedural_legs.bake", icon="REC")
+        column.operator("procedural_legs.restore_action", icon="LOOP_BACK")
+        if settings.bake_action is not None:
+            column.label(text=f"Baked: {settings.bake_action.name}", icon="ACTION")
+
+
+CLASSES = (PROCEDURAL_LEGS_OT_bake, PROCEDURAL_LEGS_OT_restore_action, PROCEDURAL_LEGS_PT_bake)

@@ -1,0 +1,342 @@
+"""Ground under the feet: one BVH over the environment's evaluated meshes, in world space.
+
+The walk core asks the ground through a plain function (``procedural_legs.core`` never sees bpy)::
+
+    ground(origins (N,3), directions (N,3) unit, max_distance) -> hit (N,) bool, points (N,3), normals (N,3)
+
+``Ground`` is that function over a ``mathutils.bvhtree.BVHTree``. The tree is built from the evaluated
+meshes (modifiers applied) of the rig's environment: ``settings.environment`` when set, else every
+mesh the depsgraph shows that is not part of any walking rig (the armature itself, its children, meshes
+skinned to it or parented to its bones). Trees are cached by the environment's content signature (object
+names, world matrices, evaluated vertex/face counts and a hash of the evaluated vertices), so a tree is
+built once and rebuilt only when the environment changes; rigs sharing an environment share one tree.
+
+Footholds (``Ground.footholds``): a downward cast from above the planned foothold; when it misses or
+lands on a surface steeper than the slope limit, further casts look for a ledge or a wall: from the
+body outward along the leg toward the foothold (a wall in between pulls the foothold back in front of
+it), then down-casts stepping inward toward the body and a little outward past the foothold. The first
+surface within the slope limit wins; none gives a miss, and the core keeps the foot where it is.
+"""
+
+import math
+import zlib
+
+import numpy as np
+from mathutils import Vector
+from mathutils.bvhtree import BVHTree
+
+# Evaluated meshes up to this many vertices are hashed whole for the signature; larger ones are sampled.
+_FULL_HASH_VERTICES = 200_000
+# How many trees to keep (one per distinct environment in use).
+_MAX_TREES = 8
+# Geometry types that can be turned into a mesh for raycasting.
+_GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
+# Fallback search: fractions of the way from the planned foothold back toward the body, and past it.
+_INWARD_STEPS = (0.1, 0.2, 0.3, 0.45, 0.6, 0.75)
+_OUTWARD_STEPS = (0.1, 0.2)
+# Distance kept between a foothold pulled back from a wall and the wall.
+WALL_MARGIN = 0.02
+_DOWN = (0.0, 0.0, -1.0)
+
+_trees = {}  # signature -> _Tree, insertion ordered (oldest first)
+# (environment collection name or None, depsgraph mode, frame) -> (signature, bvh): one environment scan
+# per frame however many rigs share it (``begin_frame`` clears it).
+_frame_memo = {}
+stats = {"builds": 0, "hits": 0}
+
+
+class _Tree:
+    __slots__ = ("bvh", "triangles", "objects")
+
+    def __init__(self, bvh, triangles, objects):
+        self.bvh = bvh
+        self.triangles = triangles
+        self.objects = objects
+
+
+# --------------------------------------------------------------------------------------------------
+# Which objects are the environment
+# --------------------------------------------------------------------------------------------------
+
+
+def belongs_to_rig(obj, rig_names):
+    """True when ``obj`` (original) is one of the armatures, descends from one, or is skinned to one."""
+    if obj.name in rig_names:
+        return True
+    parent = obj.parent
+    while parent is not None:
+        if parent.name in rig_names:
+            return True
+        parent = parent.parent
+    for modifier in getattr(obj, "modifiers", ()):
+        if modifier.type == "ARMATURE" and modifier.object is not None and modifier.object.name in rig_names:
+            return True
+    return False
+
+
+def walking_rigs(scene):
+    """Armatures in ``scene`` that carry leg settings (every one of them is left out of default grounds)."""
+    return [o for o in scene.objects if o.type == "ARMATURE" and len(o.procedural_legs.legs)]
+
+
+def environment_objects(rig, depsgraph):
+    """Original objects whose surfaces the feet of ``rig`` stand on, sorted by name."""
+    settings = rig.procedural_legs
+    rigs = walking_rigs(depsgraph.scene) if depsgraph is not None else []
+    rig_names = {r.name for r in rigs} | {rig.name}
+    if settings.environment is not None:
+        candidates = settings.environment.all_objects
+    else:
+        candidates = [o.original for o in depsgraph.objects]
+    result = {}
+    for obj in candidates:
+        if obj.type in _GEOMETRY_TYPES and not belongs_to_rig(obj, rig_names):
+            result[obj.name] = obj
+    return [result[name] for name in sorted(result)]
+
+
+# --------------------------------------------------------------------------------------------------
+# Signature and tree building
+# --------------------------------------------------------------------------------------------------
+
+
+def _evaluated_mesh(obj, depsgraph):
+    """(evaluated object, mesh, owned): a mesh with modifiers applied; ``owned`` means call to_mesh_clear."""
+    evaluated = obj.evaluated_get(depsgraph) if depsgraph is not None else obj
+    if evaluated.type == "MESH":
+        return evaluated, evaluated.data, False
+    try:
+        mesh = evaluated.to_mesh()
+    except RuntimeError:
+        return evaluated, None, False
+    return evaluated, mesh, True
+
+
+def _vertex_array(mesh):
+    count = len(mesh.vertices)
+    co = np.empty(count * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    return co.reshape(count, 3)
+
+
+def _object_signature(obj, depsgraph):
+    evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
+    try:
+        matrix = tuple(round(v, 9) for row in evaluated.matrix_world for v in row)
+        if mesh is None:
+            return (obj.name, matrix, 0, 0, 0)
+        count = len(mesh.vertices)
+        if count <= _FULL_HASH_VERTICES:
+            digest = zlib.crc32(_vertex_array(mesh).tobytes())
+        else:
+            step = max(1, count // 4096)
+            digest = zlib.crc32(
+                np.array([tuple(mesh.vertices[i].co) for i in range(0, count, step)], np.float32).tobytes()
+            )
+        return (obj.name, matrix, count, len(mesh.polygons), digest)
+    finally:
+        if owned:
+            evaluated.to_mesh_clear()
+
+
+def environment_signature(objects, depsgraph):
+    """A hashable value that changes when the environment's meshes or transforms change."""
+    return tuple(_object_signature(obj, depsgraph) for obj in objects)
+
+
+def _world_triangles(obj, depsgraph):
+    """(vertices (V,3) world, triangles (T,3) int) of one environment object."""
+    evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
+    try:
+        if mesh is None or len(mesh.vertices) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        mesh.calc_loop_triangles()
+        co = _vertex_array(mesh).astype(np.float64)
+        tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        m = np.array(evaluated.matrix_world, dtype=np.float64)
+        world = co @ m[:3, :3].T + m[:3, 3]
+        return world, tris.reshape(-1, 3)
+    finally:
+        if owned:
+            evaluated.to_mesh_clear()
+
+
+def build_tree(objects, depsgraph):
+    """A BVHTree over the world-space triangles of ``objects`` (None when there are none)."""
+    vertices, triangles, offset = [], [], 0
+    for obj in objects:
+        v, t = _world_triangles(obj, depsgraph)
+        if len(t):
+            vertices.append(v)
+            triangles.append(t + offset)
+            offset += len(v)
+    if not triangles:
+        return None, 0
+    v = np.concatenate(vertices)
+    t = np.concatenate(triangles)
+    bvh = BVHTree.FromPolygons(v.tolist(), t.tolist(), all_triangles=True)
+    return bvh, len(t)
+
+
+def begin_frame():
+    """Start sharing environment scans between rigs until ``end_frame`` (one frame change)."""
+    _frame_memo.clear()
+    _frame_memo["active"] = True
+
+
+def end_frame():
+    _frame_memo.clear()
+
+
+def tree_for(rig, depsgraph):
+    """(signature, BVHTree or None) of ``rig``'s environment, built only when the signature is new.
+
+    Between ``begin_frame`` calls, rigs with the same environment setting share one scan (the default
+    environment leaves out every walking rig, so it is the same for all of them)."""
+    environment = rig.procedural_legs.environment
+    memo_key = (environment.name if environment is not None else None, depsgraph.mode if depsgraph else None)
+    memo = _frame_memo.get(memo_key)
+    if memo is not None:
+        return memo
+    objects = environment_objects(rig, depsgraph)
+    signature = environment_signature(objects, depsgraph)
+    tree = _trees.get(signature)
+    if tree is None:
+        bvh, count = build_tree(objects, depsgraph)
+        tree = _Tree(bvh, count, tuple(o.name for o in objects))
+        _trees[signature] = tree
+        stats["builds"] += 1
+        while len(_trees) > _MAX_TREES:
+            _trees.pop(next(iter(_trees)))
+    else:
+        stats["hits"] += 1
+    if _frame_memo.get("active"):
+        _frame_memo[memo_key] = (signature, tree.bvh)
+    return signature, tree.bvh
+
+
+def clear():
+    _trees.clear()
+    _frame_memo.clear()
+
+
+# --------------------------------------------------------------------------------------------------
+# The core's ground function
+# --------------------------------------------------------------------------------------------------
+
+
+class Ground:
+    """The core's ground query over a BVH (``__call__``: plain casts), plus ``footholds``: the search with
+    a slope limit (radians, or None) and ledge/wall fallbacks starting from ``body_origin`` (a world point
+    or None; the walk driver sets it before every step).
+
+    Plain casts stay plain because the core also casts straight down to sample the ground under a swing,
+    where a substituted point would be wrong; the core applies its own slope limit to footholds.
+    """
+
+    def __init__(self, bvh, slope_limit=None, body_origin=None):
+        self.bvh = bvh
+        self.slope_limit = slope_limit
+        self.cos_limit = math.cos(slope_limit) - 1e-9 if slope_limit is not None else None
+        self.body_origin = None if body_origin is None else np.asarray(body_origin, dtype=np.float64)
+        self.casts = 0
+
+    # Plain casts -----------------------------------------------------------------------------------
+
+    def cast(self, origin, direction, max_distance):
+        """One ray: (point (3,), normal (3,) facing the ray) or None."""
+        self.casts += 1
+        if self.bvh is None:
+            return None
+        location, normal, _index, _distance = self.bvh.ray_cast(Vector(origin), Vector(direction), max_distance)
+        if location is None:
+            return None
+        n = np.array(normal, dtype=np.float64)
+        if n @ np.asarray(direction, dtype=np.float64) > 0.0:
+            n = -n
+        return np.array(location, dtype=np.float64), n
+
+    def raw(self, origins, directions, max_distance):
+        """Plain casts in the core's format."""
+        origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
+        directions = np.broadcast_to(np.atleast_2d(np.asarray(directions, dtype=np.float64)), origins.shape)
+        n = len(origins)
+        hit = np.zeros(n, dtype=bool)
+        points = np.zeros((n, 3))
+        normals = np.zeros((n, 3))
+        for i in range(n):
+            found = self.cast(origins[i], directions[i], float(max_distance))
+            if found is not None:
+                hit[i] = True
+                points[i], normals[i] = found
+        return hit, points, normals
+
+    __call__ = raw
+
+    # Footholds -------------------------------------------------------------------------------------
+
+    def standable(self, normal):
+        return self.cos_limit is None or normal[2] >= self.cos_limit
+
+    def _down(self, origin, max_distance):
+        found = self.cast(origin, _DOWN, max_distance)
+        if found is not None and self.standable(found[1]):
+            return found
+        return None
+
+    def footholds(self, origins, max_distance, body_origin=None):
+        """Foothold search for points above planned footholds, in the core's ground format."""
+        origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
+        n = len(origins)
+        hit = np.zeros(n, dtype=bool)
+        points = np.zeros((n, 3))
+        normals = np.zeros((n, 3))
+        for i in range(n):
+            found = self.foothold(origins[i], float(max_distance), body_origin)
+            if found is not None:
+                hit[i] = True
+                points[i], normals[i] = found
+        return hit, points, normals
+
+    def foothold(self, origin, max_distance, body_origin=None):
+        """Where a foot planned under ``origin`` (a point above the foothold) can stand, or None."""
+        origin = np.asarray(origin, dtype=np.float64)
+        found = self._down(origin, max_distance)
+        if found is not None:
+            return found
+        body = self.body_origin if body_origin is None else np.asarray(body_origin, dtype=np.float64)
+        if body is None:
+            return None
+        # Along the leg, from the body outward at the foothold's cast height: a wall in between means
+        # the foothold lies behind it; stand in front of the wall instead.
+        start = np.array([body[0], body[1], origin[2]])
+        across = origin - start
+        across[2] = 0.0
+        span = float(np.linalg.norm(across))
+        if span > 1e-9:
+            direction = across / span
+            wall = self.cast(start, direction, span)
+            if wall is not None and not self.standable(wall[1]):
+                pulled = wall[0] - direction * WALL_MARGIN
+                found = self._down(np.array([pulled[0], pulled[1], origin[2]]), max_distance)
+                if found is not None:
+                    return found
+            # Inward toward the body (a ledge nearer the body), then a little outward past the foothold.
+            for fraction in _INWARD_STEPS:
+                p = origin - across * fraction
+                found = self._down(p, max_distance)
+                if found is not None:
+                    return found
+            for fraction in _OUTWARD_STEPS:
+                p = origin + across * fraction
+                found = self._down(p, max_distance)
+                if found is not None:
+                    return found
+        return None
+
+
+def ground_for(rig, depsgraph, body_origin=None):
+    """(signature, Ground) for ``rig``: its environment's tree and its slope limit."""
+    signature, bvh = tree_for(rig, depsgraph)
+    return signature, Ground(bvh, rig.procedural_legs.slope_limit, body_origin)

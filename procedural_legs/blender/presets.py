@@ -1,0 +1,205 @@
+"""Leg setup presets through Blender's preset system, and the settings <-> plain data conversion that
+presets and ``copy_setup`` share.
+
+A preset is a ``.py`` file in ``<user scripts>/presets/procedural_legs/``. It holds the setup as one
+literal ``DATA`` dict (legs by bone names, every walk setting) followed by a few lines that apply it to
+the active armature, so Blender's own ``script.execute_preset`` can run it. Our menu loads presets with
+``procedural_legs.preset_load`` instead, which reads ``DATA`` with ``ast.literal_eval`` (nothing in the
+file is executed) and is undoable.
+
+Not stored: bookkeeping of other features (``bake_*``), ``live_preview`` (a preset never starts a walk),
+``active_leg_index`` and ``environment`` (a collection of the scene, not of the creature).
+"""
+
+import ast
+import os
+import pprint
+
+import bpy
+from bl_operators.presets import AddPresetBase
+from bpy.props import StringProperty
+
+from . import problems
+
+PRESET_SUBDIR = "procedural_legs"
+FORMAT = 1
+_SKIP_SETTINGS = {"rna_type", "name", "legs", "active_leg_index", "live_preview", "environment"}
+_SKIP_LEG = {"rna_type", "chain_bones"}  # chain_bones follows tip_bone and chain_length by itself
+# Settings other features keep for themselves (the bake's previous action...): never saved, copied or reset.
+BOOKKEEPING_PREFIXES = ("bake_",)
+_VALUE_TYPES = {"BOOLEAN", "INT", "FLOAT", "STRING", "ENUM"}
+
+
+def _values(group, skip):
+    values = {}
+    for prop in group.bl_rna.properties:
+        key = prop.identifier
+        if key in skip or key.startswith(BOOKKEEPING_PREFIXES) or prop.type not in _VALUE_TYPES or prop.is_readonly:
+            continue
+        value = getattr(group, key)
+        if getattr(prop, "is_array", False):
+            value = tuple(value)
+        elif prop.type == "ENUM" and prop.is_enum_flag:
+            value = sorted(value)
+        values[key] = value
+    return values
+
+
+def settings_to_dict(settings):
+    """Plain data (literals only) of a ``procedural_legs`` settings group: legs by bone names."""
+    return {
+        "format": FORMAT,
+        "settings": _values(settings, _SKIP_SETTINGS),
+        "legs": [_values(leg, _SKIP_LEG) for leg in settings.legs],
+    }
+
+
+def _assign(group, values, problems):
+    for key, value in values.items():
+        if key not in group.bl_rna.properties:
+            problems.append(f"unknown setting '{key}'")
+            continue
+        try:
+            setattr(group, key, set(value) if group.bl_rna.properties[key].type == "ENUM"
+                    and group.bl_rna.properties[key].is_enum_flag else value)
+        except (TypeError, ValueError, AttributeError) as error:
+            problems.append(f"{key}: {error}")
+
+
+def apply_dict(settings, data):
+    """Replace the legs and settings of ``settings`` with ``data`` (from ``settings_to_dict``).
+
+    Unknown or invalid values are skipped; returns the list of what was skipped."""
+    problems = []
+    _assign(settings, data.get("settings", {}), problems)
+    settings.legs.clear()
+    for values in data.get("legs", ()):
+        _assign(settings.legs.add(), values, problems)
+    settings.active_leg_index = 0
+    return problems
+
+
+def bone_names(obj):
+    """Every bone name the setup of ``obj`` refers to (the legs' chains, the body bone), sorted."""
+    from . import rig
+
+    names = set()
+    settings = obj.procedural_legs
+    for leg in settings.legs:
+        try:
+            names.update(rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length))
+        except rig.RigError:
+            names.add(leg.tip_bone)
+    if settings.body_bone:
+        names.add(settings.body_bone)
+    return sorted(n for n in names if n)
+
+
+_APPLY = '''
+obj = bpy.context.object
+if obj is None or obj.type != "ARMATURE":
+    raise RuntimeError("Select an armature to load a leg preset")
+settings = obj.procedural_legs
+settings.live_preview = False
+for key, value in DATA["settings"].items():
+    if key in settings.bl_rna.properties:
+        setattr(settings, key, value)
+settings.legs.clear()
+for values in DATA["legs"]:
+    leg = settings.legs.add()
+    for key, value in values.items():
+        if key in leg.bl_rna.properties:
+            setattr(leg, key, value)
+settings.active_leg_index = 0
+'''
+
+
+def preset_source(data):
+    """Text of a preset file holding ``data``."""
+    text = pprint.pformat(data, sort_dicts=True, width=110)
+    return "# Procedural Legs leg setup preset\nimport bpy\n\nDATA = " + text + "\n" + _APPLY
+
+
+def write_preset(filepath, data):
+    with open(filepath, "w", encoding="utf-8") as file:
+        file.write(preset_source(data))
+
+
+def read_preset(filepath):
+    """The ``DATA`` dict of a preset file, read without running the file; raises ValueError."""
+    with open(filepath, encoding="utf-8") as file:
+        tree = ast.parse(file.read(), filename=filepath)
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "DATA" for t in node.targets):
+            data = ast.literal_eval(node.value)
+            if not isinstance(data, dict) or "legs" not in data:
+                break
+            return data
+    raise ValueError(f"'{os.path.basename(filepath)}' is not a Procedural Legs preset")
+
+
+def preset_directory(create=False):
+    return bpy.utils.user_resource("SCRIPTS", path=os.path.join("presets", PRESET_SUBDIR), create=create)
+
+
+class PROCEDURAL_LEGS_MT_presets(bpy.types.Menu):
+    bl_label = "Leg Presets"
+    preset_subdir = PRESET_SUBDIR
+    preset_operator = "procedural_legs.preset_load"
+    preset_extensions = {".py"}
+    draw = bpy.types.Menu.draw_preset
+
+
+class PROCEDURAL_LEGS_OT_preset_add(AddPresetBase, bpy.types.Operator):
+    """Save the leg setup as a preset, or remove the chosen preset"""
+
+    bl_idname = "procedural_legs.preset_add"
+    bl_label = "Add Leg Preset"
+    preset_menu = "PROCEDURAL_LEGS_MT_presets"
+    preset_subdir = PRESET_SUBDIR
+    preset_values = []  # unused: add() writes the file
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.type == "ARMATURE"
+
+    def add(self, context, filepath):
+        write_preset(filepath, settings_to_dict(context.object.procedural_legs))
+
+
+class PROCEDURAL_LEGS_OT_preset_load(bpy.types.Operator):
+    """Load a leg setup preset onto the active armature (legs by bone names)"""
+
+    bl_idname = "procedural_legs.preset_load"
+    bl_label = "Load Leg Preset"
+    bl_options = {"REGISTER", "UNDO", "INTERNAL"}
+
+    filepath: StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    menu_idname: StringProperty(options={"SKIP_SAVE", "HIDDEN"})
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.type == "ARMATURE"
+
+    def execute(self, context):
+        try:
+            data = read_preset(self.filepath)
+        except (OSError, SyntaxError, ValueError) as error:
+            self.report({"ERROR"}, f"Cannot read the preset: {error}")
+            return {"CANCELLED"}
+        obj = context.object
+        settings = obj.procedural_legs
+        settings.live_preview = False
+        skipped = apply_dict(settings, data)
+        label = bpy.path.display_name(os.path.basename(self.filepath), title_case=False)
+        PROCEDURAL_LEGS_MT_presets.bl_label = label
+        missing = [p.message for p in problems.find_problems(obj) if p.code == "MISSING_BONE"]
+        message = f"Loaded {len(settings.legs)} legs from preset '{label}'"
+        if skipped or missing:
+            self.report({"WARNING"}, message + "; " + "; ".join((skipped + missing)[:4]))
+        else:
+            self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
+CLASSES = (PROCEDURAL_LEGS_MT_presets, PROCEDURAL_LEGS_OT_preset_add, PROCEDURAL_LEGS_OT_preset_load)

@@ -1,0 +1,181 @@
+"""What is wrong with a leg setup, found before anything fails: the panel's problems box lists it, and
+the live preview and the bake refuse a leg with the same message (``leg_problems``).
+
+Every message names its leg, so it reads the same in the panel, an operator report or a log.
+"""
+
+import math
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from . import props, rig
+from .rig import RigError
+
+# Codes, for scripts and tests; the message is what the user reads.
+MISSING_BONE = "MISSING_BONE"  # a bone named by the setup is not in the armature (renamed or deleted)
+BAD_CHAIN = "BAD_CHAIN"  # chain longer than the hierarchy, zero-length bone, no foot bone set
+SHARED_BONE = "SHARED_BONE"  # two legs use the same bone
+NOT_ATTACHED = "NOT_ATTACHED"  # the chain does not hang from the body bone
+UNREACHABLE = "UNREACHABLE"  # the rest position is farther from the hip than the leg is long
+NOT_FINITE = "NOT_FINITE"  # a setting is NaN (FloatProperty limits clamp inf but let NaN through)
+NO_ENVIRONMENT = "NO_ENVIRONMENT"  # no mesh for the feet to stand on
+NO_LEGS = "NO_LEGS"
+NOT_ARMATURE = "NOT_ARMATURE"
+
+# Slack on the reach test: a leg exactly as long as the distance is fine.
+_REACH_SLACK = 1e-4
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with the setup; ``leg_index`` None: the whole rig."""
+
+    leg_index: int | None
+    message: str
+    code: str = ""
+
+
+def _not_finite(group):
+    """Names of the float settings of ``group`` that are NaN or infinite."""
+    bad = []
+    for prop in group.bl_rna.properties:
+        if prop.type != "FLOAT":
+            continue
+        value = getattr(group, prop.identifier)
+        values = tuple(value) if getattr(prop, "is_array", False) else (value,)
+        if not all(math.isfinite(v) for v in values):
+            bad.append(prop.name or prop.identifier)
+    return bad
+
+
+def _geometry_types():
+    try:
+        from . import ground
+
+        return ground._GEOMETRY_TYPES
+    except (ImportError, AttributeError):
+        return {"MESH"}
+
+
+def _belongs_to(obj, rig_names):
+    try:
+        from . import ground
+
+        return ground.belongs_to_rig(obj, rig_names)
+    except (ImportError, AttributeError):
+        parent = obj
+        while parent is not None:
+            if parent.name in rig_names:
+                return True
+            parent = parent.parent
+        return False
+
+
+def environment_objects(obj, view_layer=None):
+    """Objects the feet of ``obj`` may stand on: the meshes of ``settings.environment``, or (when it is
+    empty) every visible mesh of the view layer that is not part of a walking rig."""
+    settings = obj.procedural_legs
+    types = _geometry_types()
+    rig_names = {obj.name}
+    if settings.environment is not None:
+        candidates = list(settings.environment.all_objects)
+    else:
+        # scene.objects: a view layer's object list lags behind until the next update.
+        view_layer = view_layer or bpy.context.view_layer
+        objects = bpy.context.scene.objects
+        candidates = [o for o in objects if o.visible_get(view_layer=view_layer)]
+        rig_names |= {o.name for o in objects if o.type == "ARMATURE" and len(o.procedural_legs.legs)}
+    return [o for o in candidates if o.type in types and not _belongs_to(o, rig_names)]
+
+
+def _ancestors(bone):
+    bone = bone.parent
+    while bone is not None:
+        yield bone.name
+        bone = bone.parent
+
+
+def _leg_problems(obj, index, leg, body, used):
+    name = leg.name or leg.tip_bone or f"#{index + 1}"
+    found = []
+    bad = _not_finite(leg)
+    if bad:
+        found.append(Problem(index, f"Leg '{name}': {', '.join(bad)} is not a number", NOT_FINITE))
+    bones = obj.data.bones
+    remembered = [n for n in leg.chain_bones.split(props.CHAIN_SEPARATOR) if n]
+    gone = [n for n in remembered if n not in bones]
+    if gone:
+        found.append(Problem(index, f"Leg '{name}': bone '{gone[0]}' is missing (renamed or deleted?)", MISSING_BONE))
+        return found
+    if not leg.tip_bone:
+        found.append(Problem(index, f"Leg '{name}' has no foot bone", BAD_CHAIN))
+        return found
+    if leg.tip_bone not in bones:
+        found.append(Problem(index, f"Leg '{name}': bone '{leg.tip_bone}' is missing (renamed or deleted?)",
+                             MISSING_BONE))
+        return found
+    try:
+        chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
+    except RigError as error:
+        found.append(Problem(index, f"Leg '{name}': {error}", BAD_CHAIN))
+        return found
+    if remembered and list(chain.bones) != remembered:
+        found.append(Problem(index, f"Leg '{name}': its chain is now {', '.join(chain.bones)}, not "
+                             f"{', '.join(remembered)} as set up (bones reparented?)", BAD_CHAIN))
+    for bone in chain.bones:
+        if bone in used:
+            found.append(Problem(index, f"Leg '{name}': bone '{bone}' also belongs to leg '{used[bone]}'",
+                                 SHARED_BONE))
+            break
+    for bone in chain.bones:
+        used.setdefault(bone, name)
+    if body is not None:
+        if body in chain.bones:
+            found.append(Problem(index, f"Leg '{name}': the body bone '{body}' is part of the leg", NOT_ATTACHED))
+        elif body not in _ancestors(bones[chain.bones[0]]):
+            found.append(Problem(index, f"Leg '{name}': chain is not attached to the body bone '{body}'",
+                                 NOT_ATTACHED))
+    length = float(chain.lengths.sum())
+    distance = float(np.linalg.norm(np.array(leg.rest_position) - chain.joints[0]))
+    if math.isfinite(distance) and distance > length * (1.0 + _REACH_SLACK) + 1e-9:
+        found.append(Problem(
+            index, f"Leg '{name}': rest position is {distance:.3g} m from the hip, farther than the leg's "
+            f"length {length:.3g} m (the foot can never reach it)", UNREACHABLE))
+    return found
+
+
+def find_problems(obj, view_layer=None):
+    """Everything wrong with the leg setup of armature ``obj``: a list of Problem, rig-wide first."""
+    if obj is None or obj.type != "ARMATURE":
+        return [Problem(None, "Not an armature", NOT_ARMATURE)]
+    settings = obj.procedural_legs
+    found = []
+    bad = _not_finite(settings)
+    if bad:
+        found.append(Problem(None, f"{', '.join(bad)} is not a number", NOT_FINITE))
+    if settings.body_bone and settings.body_bone not in obj.data.bones:
+        found.append(Problem(None, f"Body bone '{settings.body_bone}' is missing (renamed or deleted?)",
+                             MISSING_BONE))
+    if not settings.legs:
+        found.append(Problem(None, "No legs yet: detect them or add them from selected bones", NO_LEGS))
+    elif not environment_objects(obj, view_layer):
+        where = (f"Collection '{settings.environment.name}' has" if settings.environment is not None
+                 else "The scene has")
+        found.append(Problem(None, f"{where} no visible mesh for the feet to stand on", NO_ENVIRONMENT))
+    body = rig.body_bone_name(obj)
+    used = {}
+    for index, leg in enumerate(settings.legs):
+        found += _leg_problems(obj, index, leg, body, used)
+    return found
+
+
+def leg_problems(obj, index):
+    """Problems of leg ``index`` alone (the preview and the bake refuse the leg with these messages)."""
+    return [p for p in find_problems(obj) if p.leg_index == index]
+
+
+def rig_problems(obj):
+    """Problems of the whole rig (leg_index None)."""
+    return [p for p in find_problems(obj) if p.leg_index is None]

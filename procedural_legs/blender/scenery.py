@@ -1,0 +1,818 @@
+"""Scene building shared by the sample scenes, the demo, the tests and the benchmarks.
+
+Terrain meshes from numpy heightfields, boxes, walls, ramps and stairs; smooth paths in numpy with a
+curve object the body follows (Follow Path) or keyframes sampled along them; a simple hard-surface robot
+mesh parented to an armature's bones; materials, a camera, a sun and render settings.
+
+Everything here is plain bpy data creation (no operators, no context beyond the scene) and works the
+same on Blender 4.2 LTS and 5.0. Geometry is made from numpy arrays with ``foreach_set``, so even large
+terrains build in milliseconds and the result is reproducible bit for bit from the same arguments.
+"""
+
+import math
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+# ---------------------------------------------------------------------------------------------- meshes
+
+
+def mesh_from_arrays(name, vertices, faces, *, collection=None, material=None, smooth=False):
+    """A mesh object from ``vertices`` (V,3) and ``faces``: an (F,K) int array or a list of index lists.
+
+    Returns the object, linked to ``collection`` (default: the scene's master collection)."""
+    vertices = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
+    if isinstance(faces, np.ndarray) and faces.ndim == 2:
+        sizes = np.full(len(faces), faces.shape[1], dtype=np.int32)
+        flat = faces.astype(np.int32).ravel()
+    else:
+        sizes = np.array([len(f) for f in faces], dtype=np.int32)
+        flat = np.array([i for f in faces for i in f], dtype=np.int32)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", vertices.ravel())
+    mesh.loops.add(len(flat))
+    mesh.loops.foreach_set("vertex_index", flat)
+    mesh.polygons.add(len(sizes))
+    mesh.polygons.foreach_set("loop_start", np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int32))
+    mesh.polygons.foreach_set("use_smooth", np.full(len(sizes), bool(smooth)))
+    mesh.update(calc_edges=True)
+    if mesh.validate(verbose=False):
+        raise ValueError(f"mesh '{name}' had invalid geometry")
+    if material is not None:
+        mesh.materials.append(material)
+    obj = bpy.data.objects.new(name, mesh)
+    (collection or bpy.context.scene.collection).objects.link(obj)
+    return obj
+
+
+def prism_from_profile(profile, offset):
+    """Vertices and faces of a solid extruded from the convex 2-D ``profile`` polygon.
+
+    ``profile`` is a list of 3-D points (one side); the other side is ``profile + offset``."""
+    a = np.asarray(profile, dtype=np.float64)
+    n = len(a)
+    vertices = np.concatenate([a, a + np.asarray(offset, dtype=np.float64)])
+    faces = [list(range(n)), list(range(2 * n - 1, n - 1, -1))]
+    faces += [[k, n + k, n + (k + 1) % n, (k + 1) % n] for k in range(n)]
+    return vertices, faces
+
+
+def grid_faces(nx, ny):
+    """Quad faces (F,4) of an nx by ny vertex grid laid out row by row (x fastest), counter-clockwise."""
+    i = np.arange(nx - 1)
+    j = np.arange(ny - 1)
+    a = (j[:, None] * nx + i[None, :]).ravel()
+    return np.column_stack([a, a + 1, a + nx + 1, a + nx])
+
+
+def heightfield_grid(height, size, resolution, center=(0.0, 0.0)):
+    """Vertices (V,3) and faces of a heightfield over a ``size`` = (sx, sy) rectangle.
+
+    ``height`` is a callable ``xy (N,2) -> z (N,)`` (e.g. ``procedural_legs.core.terrain.noise(...).height_at``)
+    or an (ny, nx) array of heights sampled on the grid. ``resolution`` is the vertex spacing in metres
+    (ignored for an array, whose shape fixes the grid)."""
+    sx, sy = (float(s) for s in size)
+    cx, cy = (float(c) for c in center)
+    if callable(height):
+        nx = max(2, int(round(sx / resolution)) + 1)
+        ny = max(2, int(round(sy / resolution)) + 1)
+    else:
+        heights = np.asarray(height, dtype=np.float64)
+        ny, nx = heights.shape
+    xs = np.linspace(cx - sx / 2, cx + sx / 2, nx)
+    ys = np.linspace(cy - sy / 2, cy + sy / 2, ny)
+    gx, gy = np.meshgrid(xs, ys)
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    z = np.asarray(height(xy), dtype=np.float64) if callable(height) else heights.ravel()
+    return np.column_stack([xy, z]), grid_faces(nx, ny)
+
+
+def terrain(name, height, *, size=(10.0, 10.0), resolution=0.1, center=(0.0, 0.0), collection=None,
+            material=None):
+    """A terrain mesh object from a heightfield (callable or array, see ``heightfield_grid``)."""
+    vertices, faces = heightfield_grid(height, size, resolution, center)
+    return mesh_from_arrays(name, vertices, faces, collection=collection, material=material, smooth=True)
+
+
+_BOX_FACES = np.array(
+    [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]], dtype=np.int32
+)
+
+
+def box_vertices(lo, hi):
+    """The 8 corners of the axis-aligned box ``lo``..``hi``: bottom face first, counter-clockwise."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    return np.array(
+        [[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+         [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]],
+        dtype=np.float64,
+    )
+
+
+def boxes_arrays(los, his):
+    """Vertices and faces of several boxes in one mesh."""
+    los, his = np.atleast_2d(los), np.atleast_2d(his)
+    vertices = np.concatenate([box_vertices(lo, hi) for lo, hi in zip(los, his, strict=True)])
+    faces = np.concatenate([_BOX_FACES + 8 * k for k in range(len(los))])
+    return vertices, faces
+
+
+def box(name, center, size, *, rotation_z=0.0, collection=None, material=None):
+    """A box mesh object of ``size`` (sx, sy, sz) centred at ``center``, turned ``rotation_z`` radians."""
+    half = np.asarray(size, dtype=np.float64) / 2
+    vertices, faces = boxes_arrays(-half, half)
+    obj = mesh_from_arrays(name, vertices, faces, collection=collection, material=material)
+    obj.location = center
+    obj.rotation_euler = (0.0, 0.0, rotation_z)
+    return obj
+
+
+def wall(name, start, end, *, height=1.0, thickness=0.1, base=0.0, collection=None, material=None):
+    """A wall from the xy point ``start`` to ``end``, standing on z = ``base`` (its outer face along the line)."""
+    start, end = np.asarray(start, dtype=np.float64)[:2], np.asarray(end, dtype=np.float64)[:2]
+    along = end - start
+    length = float(np.linalg.norm(along))
+    mid = (start + end) / 2
+    return box(name, (mid[0], mid[1], base + height / 2), (length, thickness, height),
+               rotation_z=math.atan2(along[1], along[0]), collection=collection, material=material)
+
+
+def ramp(name, start, *, direction=(0.0, 1.0), length=1.5, width=1.0, rise=0.3, flat=0.0, base=-0.2,
+         collection=None, material=None):
+    """A ramp starting at the xy point ``start`` rising ``rise`` over ``length`` along ``direction``,
+    followed by a flat top ``flat`` metres long; a solid down to z = ``base`` (below the ground)."""
+    u = np.asarray(direction, dtype=np.float64)[:2]
+    u = u / np.linalg.norm(u)
+    side = np.array([-u[1], u[0], 0.0]) * width
+    s = np.array([*np.asarray(start, dtype=np.float64)[:2], 0.0]) - side / 2
+    u3 = np.array([u[0], u[1], 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    # Profile in the vertical plane along the ramp: foot of the slope, its top, (flat top end,) down to base.
+    profile = [s, s + u3 * length + up * rise]
+    if flat > 0:
+        profile.append(s + u3 * (length + flat) + up * rise)
+    profile += [s + u3 * (length + max(flat, 0.0)) + up * base, s + up * base]
+    vertices, faces = prism_from_profile(profile, side)
+    obj = mesh_from_arrays(name, vertices, faces, collection=collection, material=material)
+    _recalc_normals(obj)
+    return obj
+
+
+def stairs(name, start, *, direction=(0.0, 1.0), count=4, rise=0.06, depth=0.35, width=1.0, top_depth=0.0,
+           base=-0.2, collection=None, material=None):
+    """Stairs from the xy point ``start`` going up along ``direction``: ``count`` steps of ``rise`` and
+    ``depth`` (the last one ``top_depth`` longer), each a solid box down to z = ``base``."""
+    u = np.asarray(direction, dtype=np.float64)[:2]
+    u = u / np.linalg.norm(u)
+    s = np.asarray(start, dtype=np.float64)[:2]
+    angle = math.atan2(u[1], u[0]) - math.pi / 2  # local +Y along the stairs
+    los, his = [], []
+    for k in range(count):
+        far = (k + 1) * depth + (top_depth if k == count - 1 else 0.0)
+        los.append([-width / 2, k * depth, base])
+        his.append([width / 2, far, (k + 1) * rise])
+    vertices, faces = boxes_arrays(np.array(los), np.array(his))
+    obj = mesh_from_arrays(name, vertices, faces, collection=collection, material=material)
+    obj.location = (s[0], s[1], 0.0)
+    obj.rotation_euler = (0.0, 0.0, angle)
+    return obj
+
+
+def _recalc_normals(obj):
+    """Make the normals of a closed mesh point outward, without operators (bmesh works headless)."""
+    import bmesh
+
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.recalc_face_normals(bm, faces=bm.faces)
+    bm.to_mesh(obj.data)
+    bm.free()
+    obj.data.update()
+
+
+# ----------------------------------------------------------------------------------------------- paths
+
+
+def smooth_path(points, *, spacing=0.05, closed=False):
+    """A Catmull-Rom curve through the xy(z) ``points``, resampled every ``spacing`` metres of arc length.
+
+    Returns (P,3) points; z defaults to 0 for 2-D input. Even spacing makes a curve's parameter match
+    its arc length, so a Follow Path animation keyed linearly moves at constant speed."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape[1] == 2:
+        pts = np.column_stack([pts, np.zeros(len(pts))])
+    if closed:
+        ext = np.concatenate([pts[-1:], pts, pts[:2]])
+    else:
+        ext = np.concatenate([2 * pts[:1] - pts[1:2], pts, 2 * pts[-1:] - pts[-2:-1]])
+    t = np.linspace(0.0, 1.0, 64, endpoint=False)[:, None]
+    dense = []
+    for k in range(len(ext) - 3):
+        p0, p1, p2, p3 = ext[k:k + 4]
+        dense.append(0.5 * ((2 * p1) + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t**2
+                            + (-p0 + 3 * p1 - 3 * p2 + p3) * t**3))
+    dense.append((ext[1] if closed else ext[-2])[None])
+    dense = np.concatenate(dense)
+    return resample(dense, spacing)
+
+
+def resample(points, spacing):
+    """``points`` (P,3) resampled at equal arc-length steps of about ``spacing`` (ends kept)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    count = max(2, int(math.ceil(s[-1] / spacing)) + 1)
+    target = np.linspace(0.0, s[-1], count)
+    return np.column_stack([np.interp(target, s, points[:, i]) for i in range(3)])
+
+
+def path_length(points):
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def path_curve(name, points, *, collection=None, closed=False):
+    """A POLY curve object through ``points`` (P,3) (for Follow Path, or just to show the route)."""
+    points = np.asarray(points, dtype=np.float64)
+    curve = bpy.data.curves.new(name, type="CURVE")
+    curve.dimensions = "3D"
+    spline = curve.splines.new("POLY")
+    spline.points.add(len(points) - 1)
+    co = np.column_stack([points, np.ones(len(points))]).astype(np.float32)
+    spline.points.foreach_set("co", co.ravel())
+    spline.use_cyclic_u = closed
+    obj = bpy.data.objects.new(name, curve)
+    (collection or bpy.context.scene.collection).objects.link(obj)
+    return obj
+
+
+def headings(points):
+    """Yaw (radians about +Z, 0 = facing +Y) along ``points`` (P,3), unwrapped (no 2*pi jumps)."""
+    d = np.gradient(np.asarray(points, dtype=np.float64)[:, :2], axis=0)
+    return np.unwrap(np.arctan2(-d[:, 0], d[:, 1]))
+
+
+def _eased_distance(t, duration, ease):
+    """Distance along a walk of speed 1 lasting ``duration`` (ramping up and down over ``ease`` each)."""
+    ease = min(ease, duration / 2)
+    t = np.clip(t, 0.0, duration)
+    if ease <= 0:
+        return t
+
+    def ramp(x):  # integral of the cosine speed ramp (1 - cos(pi x / ease)) / 2
+        return x / 2 - ease / (2 * math.pi) * np.sin(math.pi * x / ease)
+
+    up = np.minimum(t, ease)
+    down = np.clip(t - (duration - ease), 0.0, ease)
+    return ramp(up) + np.clip(t - ease, 0.0, duration - 2 * ease) + (down - ramp(down))
+
+
+def choreograph(moves, *, fps=24, ease=0.5):
+    """Per-frame body motion (locations (F,3), yaws (F,), kinds (F,) 'hold'/'walk'/'turn') from a list of
+    ``moves``, frame by frame:
+
+    - ``("hold", frames)``: stand still;
+    - ``("walk", points (P,3), speed)``: walk along ``points`` at ``speed`` m/s, facing along the path,
+      accelerating and braking smoothly over ``ease`` seconds at each end;
+    - ``("turn", angle, frames)``: turn in place by ``angle`` radians (counter-clockwise seen from above).
+
+    The first move's first frame is the rest pose. Walk headings are unwrapped to continue from the yaw
+    reached so far, so a walk must start facing along its path (within a turn's worth of 2*pi)."""
+    locations, yaws, kinds = [], [], []
+    here, yaw = None, 0.0
+    for move in moves:
+        kind = move[0]
+        if kind == "walk":
+            points, speed = np.asarray(move[1], dtype=np.float64), float(move[2])
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+            path_yaw = headings(points)
+            path_yaw += 2 * math.pi * round((yaw - path_yaw[0]) / (2 * math.pi)) if here is not None else 0.0
+            cruise = s[-1] / speed
+            duration = cruise + ease  # the two ramps together cost half of each ramp's time
+            count = max(1, int(math.ceil(duration * fps))) if s[-1] > 1e-3 else 0
+            t = np.arange(1 if here is not None else 0, count + 1) / fps
+            where = np.clip(_eased_distance(t, duration, ease) * speed, 0.0, s[-1])
+            if len(t):
+                where[-1] = s[-1]
+            loc = np.column_stack([np.interp(where, s, points[:, i]) for i in range(3)])
+            locations.append(loc)
+            yaws.append(np.interp(where, s, path_yaw))
+            kinds += ["walk" if s[-1] > 1e-3 else "hold"] * len(loc)
+            here, yaw = loc[-1], float(yaws[-1][-1])
+        elif kind == "turn":
+            angle, frames = float(move[1]), int(move[2])
+            if here is None:
+                raise ValueError("a turn cannot be the first move: start with a hold or a walk")
+            u = np.arange(1, frames + 1) / frames
+            locations.append(np.repeat(here[None], frames, axis=0))
+            yaws.append(yaw + angle * (0.5 - 0.5 * np.cos(math.pi * u)))
+            kinds += ["turn"] * frames
+            yaw += angle
+        elif kind == "hold":
+            frames = int(move[1])
+            if here is None:
+                raise ValueError("a hold cannot be the first move without a position: start with a walk")
+            locations.append(np.repeat(here[None], frames, axis=0))
+            yaws.append(np.full(frames, yaw))
+            kinds += ["hold"] * frames
+        else:
+            raise ValueError(f"unknown move {kind!r}")
+    return np.concatenate(locations), np.concatenate(yaws), np.array(kinds)
+
+
+def start_at(position, yaw=0.0):
+    """Moves helper: a zero-length 'walk' placing the body at ``position`` facing ``yaw``."""
+    p = np.asarray(position, dtype=np.float64)
+    forward = np.array([-math.sin(yaw), math.cos(yaw), 0.0]) * 1e-6
+    return ("walk", np.array([p, p + forward]), 1.0)
+
+
+def key_motion(obj, frame_start, locations, yaws, *, bone=None):
+    """Keyframe the body motion (world locations (F,3) and yaws (F,) of the armature's origin, one per
+    frame from ``frame_start``); returns the last frame.
+
+    Without ``bone`` the object itself is keyed (location, Z rotation). With ``bone`` (a root bone, e.g.
+    the body) the object stays put and the bone is keyed so it moves exactly as if the object did: its
+    pose basis is ``rest^-1 @ motion @ rest`` (location and quaternion). The object must then sit at the
+    world origin, unrotated and unscaled."""
+    frames = frame_start + np.arange(len(locations))
+    locations = np.asarray(locations, dtype=np.float64)
+    yaws = np.asarray(yaws, dtype=np.float64)
+    if bone is None:
+        key_transforms(obj, frames, locations, yaws)
+        return int(frames[-1])
+    rest = np.array(obj.data.bones[bone].matrix_local, dtype=np.float64)
+    rest_inverse = np.linalg.inv(rest)
+    values = {("location", i): [] for i in range(3)}
+    values.update({("rotation_quaternion", i): [] for i in range(4)})
+    previous = None
+    for p, yaw in zip(locations, yaws, strict=True):
+        c, s = math.cos(yaw), math.sin(yaw)
+        motion = np.array([[c, -s, 0.0, p[0]], [s, c, 0.0, p[1]], [0.0, 0.0, 1.0, p[2]], [0.0, 0.0, 0.0, 1.0]])
+        basis = Matrix((rest_inverse @ motion @ rest).tolist())
+        q = basis.to_quaternion()
+        if previous is not None and q.dot(previous) < 0.0:
+            q.negate()
+        previous = q
+        for i in range(3):
+            values[("location", i)].append(basis.translation[i])
+        for i in range(4):
+            values[("rotation_quaternion", i)].append(q[i])
+    pose_bone = obj.pose.bones[bone]
+    pose_bone.rotation_mode = "QUATERNION"
+    prefix = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
+    key_channels(obj, frames, {(prefix + path, i): np.array(v) for (path, i), v in values.items()}, group=bone)
+    pose_bone.location = [values[("location", i)][0] for i in range(3)]
+    pose_bone.rotation_quaternion = [values[("rotation_quaternion", i)][0] for i in range(4)]
+    return int(frames[-1])
+
+
+def environment_height(collection, xy, *, top=50.0, depsgraph=None):
+    """Height (N,) of the highest surface of ``collection``'s meshes above each xy (NaN where none)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    vertices, triangles = [], []
+    offset = 0
+    for obj in collection.all_objects:
+        if obj.type != "MESH":
+            continue
+        evaluated = obj.evaluated_get(depsgraph)
+        mesh = evaluated.to_mesh()
+        mesh.calc_loop_triangles()
+        co = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        co = co.reshape(-1, 3) @ np.array(evaluated.matrix_world)[:3, :3].T + np.array(evaluated.matrix_world)[:3, 3]
+        tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", tris)
+        vertices.append(co)
+        triangles.append(tris.reshape(-1, 3) + offset)
+        offset += len(co)
+        evaluated.to_mesh_clear()
+    xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+    out = np.full(len(xy), np.nan)
+    if not vertices:
+        return out
+    tree = BVHTree.FromPolygons(np.concatenate(vertices).tolist(), np.concatenate(triangles).tolist())
+    down = Vector((0.0, 0.0, -1.0))
+    for i, (x, y) in enumerate(xy):
+        hit = tree.ray_cast(Vector((x, y, top)), down, 2 * top)
+        if hit[0] is not None:
+            out[i] = hit[0].z
+    return out
+
+
+def drape(points, collection, *, window=0.5, offset=0.0):
+    """``points`` (P,3) with z set to the environment's height under them, averaged over ``window``
+    metres of path (so the body rides over bumps rather than following each), plus ``offset``."""
+    points = np.array(points, dtype=np.float64)
+    z = environment_height(collection, points[:, :2])
+    z = np.where(np.isfinite(z), z, 0.0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    smooth = np.array([z[np.abs(s - si) <= window / 2].mean() for si in s])
+    points[:, 2] = smooth + offset
+    return points
+
+
+def _channelbag_fcurves(obj, action):
+    """The F-curve collection of ``obj``'s ``action``: the slotted channelbag on 4.4+, else action.fcurves."""
+    if hasattr(action, "slots") and hasattr(action, "layers"):
+        slot = obj.animation_data.action_slot
+        if slot is None:
+            slot = action.slots.new(id_type="OBJECT", name=obj.name)
+            obj.animation_data.action_slot = slot
+        layer = action.layers[0] if action.layers else action.layers.new("Layer")
+        strip = layer.strips[0] if layer.strips else layer.strips.new(type="KEYFRAME")
+        return strip.channelbag(slot, ensure=True).fcurves, True
+    return action.fcurves, False
+
+
+def key_channels(obj, frames, channels, *, group="Object Transforms"):
+    """Linear keys on ``frames`` for each ``(data_path, index) -> values`` of ``obj``'s action (created
+    when missing; slotted on 4.4+, legacy on 4.2), replacing existing F-curves of those channels."""
+    animation = obj.animation_data or obj.animation_data_create()
+    action = animation.action
+    if action is None:
+        action = bpy.data.actions.new(f"{obj.name}Motion")
+        animation.action = action
+    fcurves, slotted = _channelbag_fcurves(obj, action)
+    frames = np.asarray(frames, dtype=np.float64)
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    for (path, index), values in channels.items():
+        existing = fcurves.find(path, index=index)
+        if existing is not None:
+            fcurves.remove(existing)
+        fcurve = (fcurves.new(path, index=index, group_name=group) if slotted
+                  else fcurves.new(path, index=index, action_group=group))
+        fcurve.keyframe_points.add(len(frames))
+        co = np.column_stack([frames, np.asarray(values, dtype=np.float64)]).astype(np.float32)
+        fcurve.keyframe_points.foreach_set("co", co.ravel())
+        fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), linear, dtype=np.int32))
+        fcurve.update()
+    return action
+
+
+def key_transforms(obj, frames, locations, yaws):
+    """Linear keys on every given frame for location (x, y, z) and rotation_euler z of ``obj``."""
+    obj.rotation_mode = "XYZ"
+    channels = {("location", i): locations[:, i] for i in range(3)}
+    channels[("rotation_euler", 2)] = yaws
+    key_channels(obj, frames, channels)
+    obj.location = locations[0]
+    obj.rotation_euler = (0.0, 0.0, float(yaws[0]))
+
+
+def follow_path(obj, curve_obj, walk_start, walk_end):
+    """Make ``obj`` follow ``curve_obj`` with a Follow Path constraint (facing +Y along the curve, Z up),
+    standing at the curve's start until ``walk_start`` and at its end from ``walk_end`` (eased between).
+
+    ``obj``'s own transform becomes an offset from the path: clear it."""
+    curve = curve_obj.data
+    curve.use_path = True
+    curve.path_duration = 1000
+    constraint = obj.constraints.new("FOLLOW_PATH")
+    constraint.target = curve_obj
+    constraint.use_curve_follow = True
+    constraint.forward_axis = "FORWARD_Y"
+    constraint.up_axis = "UP_Z"
+    curve.eval_time = 0.0
+    curve.keyframe_insert("eval_time", frame=walk_start)
+    curve.eval_time = float(curve.path_duration)
+    curve.keyframe_insert("eval_time", frame=walk_end)
+    curve.eval_time = 0.0
+    return constraint
+
+
+# ------------------------------------------------------------------------------------------- materials
+
+
+def material(name, color, *, roughness=0.5, metallic=0.0, checker=None):
+    """A Principled BSDF material with base ``color`` (r, g, b); reused if it already exists.
+
+    ``checker`` = (scale, darker color): a world-space checker pattern, so motion and relief read in renders."""
+    existing = bpy.data.materials.get(name)
+    if existing is not None:
+        return existing
+    mat = bpy.data.materials.new(name)
+    mat.diffuse_color = (*color, 1.0)
+    if bpy.app.version < (5, 0, 0):  # always node-based from 5.0 on (use_nodes is deprecated there)
+        mat.use_nodes = True
+    nodes = mat.node_tree.nodes
+    bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+        bsdf.inputs["Roughness"].default_value = roughness
+        bsdf.inputs["Metallic"].default_value = metallic
+        if checker is not None:
+            scale, dark = checker
+            coordinates = nodes.new("ShaderNodeTexCoord")
+            pattern = nodes.new("ShaderNodeTexChecker")
+            pattern.inputs["Scale"].default_value = scale
+            pattern.inputs["Color1"].default_value = (*color, 1.0)
+            pattern.inputs["Color2"].default_value = (*dark, 1.0)
+            links = mat.node_tree.links
+            links.new(coordinates.outputs["Object"], pattern.inputs["Vector"])
+            links.new(pattern.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+# ---------------------------------------------------------------------------------------- robot meshes
+
+
+def prism_arrays(length, width, depth, *, sides=6, taper=1.0):
+    """A ``sides``-sided prism along +Y from y = -length to 0 (bone space: the tail at the origin)."""
+    angles = np.linspace(0.0, 2 * math.pi, sides, endpoint=False) + math.pi / sides
+    ring = np.column_stack([np.cos(angles) * width / 2, np.sin(angles) * depth / 2])
+    head = np.column_stack([ring[:, 0], np.full(sides, -length), ring[:, 1]])
+    tail = np.column_stack([ring[:, 0] * taper, np.zeros(sides), ring[:, 1] * taper])
+    vertices = np.concatenate([head, tail])
+    k = np.arange(sides)
+    sides_f = np.column_stack([k, (k + 1) % sides, (k + 1) % sides + sides, k + sides])
+    # Caps as triangle fans would mix face sizes; close them with quads of a (sides/2)-strip instead.
+    caps = []
+    for offset, flip in ((0, True), (sides, False)):
+        for a in range(1, sides // 2):
+            quad = [offset + a - 1, offset + a, offset + sides - a - 1, offset + (sides - a) % sides]
+            caps.append(quad[::-1] if flip else quad)
+    return vertices, np.concatenate([sides_f, np.array(caps, dtype=np.int64).reshape(-1, 4)])
+
+
+def bone_parented_mesh(name, armature, bone_name, vertices, faces, *, collection=None, material=None):
+    """A mesh object parented to ``bone_name``; ``vertices`` are in the bone's space with the origin at
+    its tail (Blender's bone-parent space), so the part follows the bone exactly."""
+    obj = mesh_from_arrays(name, vertices, faces, collection=collection, material=material)
+    obj.parent = armature
+    obj.parent_type = "BONE"
+    obj.parent_bone = bone_name
+    obj.matrix_parent_inverse = Matrix.Identity(4)
+    _recalc_normals(obj)
+    return obj
+
+
+def robot_mesh(armature, legs, *, body_bone="body", collection=None, scale=1.0):
+    """A simple hard-surface robot on ``armature``: two body plates and a deck on the body bone and a
+    hexagonal segment (with a joint cap) on every leg bone, each parented to its bone.
+
+    ``legs`` are ``creatures.LegSpec``s. Returns the created mesh objects."""
+    collection = collection or armature.users_collection[0]
+    plate = material("Robot Plate", (0.75, 0.42, 0.08), roughness=0.35, metallic=0.6)
+    dark = material("Robot Frame", (0.08, 0.08, 0.09), roughness=0.45, metallic=0.8)
+    light = material("Robot Leg", (0.82, 0.82, 0.8), roughness=0.3, metallic=0.5)
+    bones = armature.data.bones
+    body = bones[body_bone]
+    length = body.length
+    width = max(abs(bones[leg.bones[0]].head_local.x) for leg in legs) * 2 if legs else length / 2
+    parts = []
+    # Body-bone space has its origin at the tail (the front), y running back to -length at the head.
+    for part, (w, d, z, mat) in {
+        "Body Lower Plate": (width * 1.05, 0.05, -0.045, dark),
+        "Body Upper Plate": (width * 0.95, 0.04, 0.02, plate),
+        "Body Deck": (width * 0.55, 0.06, 0.07, plate),
+    }.items():
+        shrink = 0.08 if part == "Body Deck" else 0.0
+        lo = np.array([-w / 2, -length * (1.0 - shrink) - 0.03, z - d / 2])
+        hi = np.array([w / 2, -length * shrink + 0.03, z + d / 2])
+        vertices, faces = boxes_arrays(lo * scale, hi * scale)
+        parts.append(bone_parented_mesh(f"{armature.name} {part}", armature, body_bone, vertices, faces,
+                                        collection=collection, material=mat))
+    for leg in legs:
+        for index, bone_name in enumerate(leg.bones):
+            bone = bones[bone_name]
+            thick = 0.05 * scale * (1.0 - 0.15 * index)
+            vertices, faces = prism_arrays(bone.length, thick, thick, taper=0.75 if index == len(leg.bones) - 1
+                                           else 0.9)
+            mat = light if index % 2 else plate
+            parts.append(bone_parented_mesh(f"{armature.name} {bone_name}", armature, bone_name, vertices, faces,
+                                            collection=collection, material=mat))
+            joint_v, joint_f = boxes_arrays(np.array([-thick * 0.7, -bone.length - thick * 0.5, -thick * 0.7]),
+                                            np.array([thick * 0.7, -bone.length + thick * 0.5, thick * 0.7]))
+            parts.append(bone_parented_mesh(f"{armature.name} {bone_name} joint", armature, bone_name, joint_v,
+                                            joint_f, collection=collection, material=dark))
+    return parts
+
+
+# ------------------------------------------------------------------------------------- scene and camera
+
+
+def new_collection(name, parent=None):
+    collection = bpy.data.collections.new(name)
+    (parent or bpy.context.scene.collection).children.link(collection)
+    return collection
+
+
+def setup_scene(scene=None, *, frame_start=1, frame_end=240, fps=24):
+    scene = scene or bpy.context.scene
+    scene.frame_start, scene.frame_end = frame_start, frame_end
+    scene.render.fps = fps
+    scene.frame_set(frame_start)
+    return scene
+
+
+def camera_looking_at(name, location, target, *, lens=35.0, scene=None, collection=None):
+    """A camera at ``location`` aimed at ``target`` (also made the scene camera)."""
+    from mathutils import Vector
+
+    scene = scene or bpy.context.scene
+    data = bpy.data.cameras.new(name)
+    data.lens = lens
+    obj = bpy.data.objects.new(name, data)
+    (collection or scene.collection).objects.link(obj)
+    obj.location = location
+    direction = Vector(target) - Vector(location)
+    obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    scene.camera = obj
+    return obj
+
+
+def track_to(obj, target, bone=""):
+    """Keep ``obj`` (a camera) aimed at ``target`` (an object, or its ``bone``) as it moves."""
+    constraint = obj.constraints.new("TRACK_TO")
+    constraint.target = target
+    constraint.subtarget = bone
+    constraint.track_axis = "TRACK_NEGATIVE_Z"
+    constraint.up_axis = "UP_Y"
+    return constraint
+
+
+def sun(name="Sun", *, rotation=(0.75, 0.2, 0.9), energy=2.5, scene=None, collection=None):
+    scene = scene or bpy.context.scene
+    data = bpy.data.lights.new(name, "SUN")
+    data.energy = energy
+    data.angle = 0.2
+    obj = bpy.data.objects.new(name, data)
+    (collection or scene.collection).objects.link(obj)
+    obj.rotation_euler = rotation
+    return obj
+
+
+def world(color=(0.5, 0.6, 0.75), strength=0.45, scene=None):
+    scene = scene or bpy.context.scene
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    scene.world.color = color
+    if bpy.app.version < (5, 0, 0):
+        scene.world.use_nodes = True
+    background = next((n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND"), None)
+    if background is not None:
+        background.inputs["Color"].default_value = (*color, 1.0)
+        background.inputs["Strength"].default_value = strength
+    return scene.world
+
+
+def quick_cycles(scene=None, *, width=320, height=180, samples=8):
+    """Tiny, quick CPU Cycles settings: a few samples, no denoising, few bounces."""
+    scene = scene or bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_denoising = False
+    if hasattr(scene.cycles, "use_adaptive_sampling"):
+        scene.cycles.use_adaptive_sampling = False
+    scene.cycles.max_bounces = 3
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.film_transparent = False
+    return scene
+
+
+# ------------------------------------------------------------------------------------------ rigs & legs
+
+
+def setup_legs(armature, legs, *, environment=None, gait=None, **leg_settings):
+    """Mark every generated leg (``creatures.LegSpec``) on ``armature`` through the add-on's own
+    ``ops.add_leg`` (so defaults come from the rig), then apply ``leg_settings`` to each leg and choose
+    the ``environment`` collection. Legs of a mirrored pair share a pair number. Returns the settings."""
+    from . import ops
+
+    settings = armature.procedural_legs
+    pairs = {}
+    for spec in legs:
+        leg = ops.add_leg(armature, spec.bones[-1], len(spec.bones))
+        leg.side = {"L": "LEFT", "R": "RIGHT"}.get(spec.side, "CENTER")
+        base = spec.bones[-1].rsplit(".", 1)[0]
+        leg.group = pairs.setdefault(base.split("_")[0], len(pairs) + 1)
+        for key, value in leg_settings.items():
+            setattr(leg, key, value)
+    settings.active_leg_index = 0
+    if environment is not None:
+        settings.environment = environment
+    if gait is not None:
+        settings.gait = gait
+    return settings
+
+
+class SampleScene:
+    """What a sample scene script built: names (never bpy references) and its timeline.
+
+    ``standing``: (first, last) frame ranges in which the body stands still (after ``settle`` frames at
+    the start of each, the creature must not step); ``walking``: frame ranges in which it moves."""
+
+    def __init__(self, name, rig, environment, frame_start, frame_end, *, standing=(), walking=(), settle=0,
+                 description=""):
+        self.name = name
+        self.rig = rig
+        self.environment = environment
+        self.frame_start = int(frame_start)
+        self.frame_end = int(frame_end)
+        self.standing = tuple(standing)
+        self.walking = tuple(walking)
+        self.settle = int(settle)
+        self.description = description
+
+    def as_dict(self):
+        return dict(vars(self))
+
+
+def frame_ranges(kinds, frame_start, kind):
+    """(first, last) frame ranges where the per-frame ``kinds`` (from ``choreograph``) equal ``kind``."""
+    mask = np.asarray(kinds) == kind
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return tuple((frame_start + int(a), frame_start + int(b) - 1) for a, b in zip(edges[::2], edges[1::2],
+                                                                                   strict=True))
+
+
+def chase_camera(target, offset=(-1.9, -2.2, 1.35), *, bone="", lens=32.0, scene=None, collection=None):
+    """A scene camera that keeps ``offset`` (world axes) from ``target`` (or its ``bone``: the bone's
+    head) and looks at it."""
+    scene = scene or bpy.context.scene
+    camera = camera_looking_at("Chase Camera", offset, (0.0, 0.0, 0.0), lens=lens, scene=scene,
+                               collection=collection)
+    follow = camera.constraints.new("COPY_LOCATION")
+    follow.target = target
+    follow.subtarget = bone
+    follow.use_offset = True
+    track_to(camera, target, bone)
+    return camera
+
+
+# --------------------------------------------------------------------------------------- sample scripts
+
+
+def ensure_registered():
+    """Register the add-on from this source tree unless it (or an installed copy) already is."""
+    if not hasattr(bpy.types.Object, "procedural_legs"):
+        from .. import register
+
+        register()
+
+
+def run_sample_script(build, default_output, argv=None, description=""):
+    """The body of every ``sample_scenes/*.py``: start from an empty file, build, save the .blend.
+
+    ``python sample_scenes/NAME.py [--output FILE.blend]`` (with Blender's bpy module) or
+    ``blender -b --python sample_scenes/NAME.py -- [--output FILE.blend]``."""
+    import argparse
+    import sys
+
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--output", default=str(default_output), help="where to save the .blend (default: %(default)s)")
+    args = parser.parse_args(argv)
+    ensure_registered()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    sample = build()
+    save_blend(args.output)
+    print(f"{sample.name}: saved {args.output}", flush=True)
+    if bpy.app.version < (4, 3, 0):  # bpy 4.2 as a module can crash while the interpreter shuts down
+        import os
+
+        sys.stderr.flush()
+        os._exit(0)
+    return sample
+
+
+def save_blend(path):
+    """Save the current file compressed (sample scenes stay small), keeping it the current file."""
+    import os
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(str(path)), compress=True)
+    return path
+
+
+def hinge_rolls(armature, legs):
+    """Roll every leg bone so its X axis is the normal of the leg's vertical plane (outward x up): the
+    knees of a planar leg then all bend about their bones' X axes, as hinge limits expect."""
+    view_layer = bpy.context.view_layer
+    previous = view_layer.objects.active
+    view_layer.objects.active = armature
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        edit_bones = armature.data.edit_bones
+        for spec in legs:
+            first = edit_bones[spec.bones[0]]
+            outward = np.array(edit_bones[spec.bones[-1]].tail - first.head)
+            outward[2] = 0.0
+            normal = np.cross(outward / np.linalg.norm(outward), [0.0, 0.0, 1.0])
+            for name in spec.bones:
+                bone = edit_bones[name]
+                direction = np.array(bone.tail - bone.head)
+                direction /= np.linalg.norm(direction)
+                bone.align_roll(tuple(np.cross(normal, direction)))
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+        if previous is not None:
+            view_layer.objects.active = previous

@@ -1,0 +1,138 @@
+"""The sample scenes: each script builds its scene headless from an empty file, the walk meets the
+issue's thresholds over every frame (planted feet slide < 1 mm, nothing sinks > 1 mm, never all feet in
+the air, no steps while standing), the posed rig matches the walk, and the saved files stay small."""
+
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from procedural_legs import demo
+from procedural_legs.blender import bake
+
+WALKING = ["hexapod_robot", "spider", "centipede"]
+ALL = [*WALKING, "plain_rig"]
+MAX_BLEND_BYTES = 2 * 1024 * 1024
+
+
+@pytest.fixture(scope="module")
+def walks():
+    """Each walking scene built and simulated once for the module: (sample, record, metrics summary)."""
+    out = {}
+    for name in WALKING:
+        sample = demo.build_sample(name)
+        obj = bpy.data.objects[sample.rig]
+        record = demo.record_walk(obj, bpy.context.scene)
+        out[name] = (sample, record, demo.measure(record)[1])
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return out
+
+
+@pytest.mark.parametrize("name", WALKING)
+def test_sample_walk_meets_the_metrics(walks, name):
+    sample, record, m = walks[name]
+    assert m["frames"] == sample.frame_end - sample.frame_start + 1 > 200
+    assert m["slide_max"] < demo.MAX_SLIDE
+    assert m["penetration_max"] < demo.MAX_PENETRATION
+    assert m["all_legs_up_frames"] == 0
+    assert m["airborne_max"] < m["legs"]
+    assert m["steps_min"] >= 5, "every leg walks"
+    assert m["unstable_frames"] == 0, "the body stays over its support polygon"
+    assert m["segment_error_max"] < 1e-6
+    standing = demo.steps_while_standing(record, sample.standing, sample.settle)
+    assert len(standing) >= 2, "the scene stands before and after walking"
+    assert all(steps == 0 for _range, steps in standing), standing
+
+
+def test_spider_turns_in_place_and_climbs(walks):
+    sample, record, _m = walks["spider"]
+    bodies = np.array([s.body_matrix for s in record.states])
+    yaw = np.unwrap(np.arctan2(-bodies[:, 0, 1], bodies[:, 1, 1]))
+    still = np.linalg.norm(np.diff(bodies[:, :2, 3], axis=0), axis=1) < 2e-3
+    assert np.abs(np.diff(yaw))[still].sum() > np.radians(150), "it turns in place"
+    assert bodies[:, 2, 3].max() - bodies[0, 2, 3] > 0.2, "up the ramp onto the plateau"
+    steps = record.states[-1].steps - record.states[0].steps
+    assert steps.min() >= 10
+
+
+def test_centipede_is_the_scale_case(walks):
+    _sample, record, m = walks["centipede"]
+    assert m["legs"] >= 40
+    bodies = np.array([s.body_matrix for s in record.states])
+    heading = np.arctan2(-bodies[:, 0, 1], bodies[:, 1, 1])
+    assert np.ptp(heading) > np.radians(20), "the path winds"
+
+
+def test_hexapod_robot_has_a_bone_parented_mesh_boxes_and_a_wall():
+    sample = demo.build_sample("hexapod_robot")
+    obj = bpy.data.objects[sample.rig]
+    parts = [o for o in bpy.data.objects if o.type == "MESH" and o.parent == obj]
+    assert len(parts) >= 3 + 6 * 3
+    assert all(o.parent_type == "BONE" and o.parent_bone in obj.data.bones for o in parts)
+    environment = bpy.data.collections[sample.environment]
+    assert obj.procedural_legs.environment == environment
+    names = {o.name for o in environment.all_objects}
+    assert "Wall" in names and sum(n.startswith("Box") for n in names) >= 3
+    assert not set(o.name for o in parts) & names, "the robot's own mesh is not ground"
+    assert len(obj.procedural_legs.legs) == 6
+    assert all(leg.chain_length == 3 for leg in obj.procedural_legs.legs)
+
+
+def test_posed_hexapod_feet_stay_put_and_on_the_ground():
+    """The live preview's pose of the real bones (not only the core's state): foot tips of planted
+    feet do not slide and no foot tip goes below the ground."""
+    sample = demo.build_sample("hexapod_robot")
+    scene = bpy.context.scene
+    obj = bpy.data.objects[sample.rig]
+    frames = range(sample.frame_start, min(sample.frame_end, sample.frame_start + 260))
+    record = demo.record_walk(obj, scene, frames.start, frames.stop - 1)
+    tips = [leg.tip_bone for leg in obj.procedural_legs.legs if leg.enabled]
+    assert obj.procedural_legs.live_preview
+    feet = []
+    for frame in frames:
+        scene.frame_set(frame)
+        feet.append(bake.foot_positions(obj, tips))
+    feet = np.array(feet)
+    planted = record.contacts
+    both = planted[1:] & planted[:-1]
+    slide = np.linalg.norm(np.diff(feet, axis=0), axis=2)[both]
+    assert slide.max() < demo.MAX_SLIDE
+    ground = record.height_at(feet.reshape(-1, 3)[:, :2]).reshape(len(feet), -1)
+    assert (ground - feet[..., 2]).max() < demo.MAX_PENETRATION
+
+
+def test_plain_rig_has_nothing_set_up():
+    sample = demo.build_sample("plain_rig")
+    obj = bpy.data.objects[sample.rig]
+    settings = obj.procedural_legs
+    assert obj.type == "ARMATURE" and len(obj.data.bones) > 10
+    assert len(settings.legs) == 0 and settings.environment is None and not settings.live_preview
+    assert obj.animation_data is None
+
+
+def test_sample_scripts_run_headless_and_save_small_files(tmp_path):
+    """Every script as a user runs it (its own process), then the saved file opened again."""
+    outputs = {}
+    for name in ALL:
+        path = tmp_path / f"{name}.blend"
+        done = subprocess.run([sys.executable, str(demo.SAMPLES / f"{name}.py"), "--output", str(path)],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+        assert path.exists() and 0 < path.stat().st_size < MAX_BLEND_BYTES
+        outputs[name] = path
+    for name in WALKING:
+        bpy.ops.wm.open_mainfile(filepath=str(outputs[name]))
+        armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+        assert len(armatures) == 1
+        settings = armatures[0].procedural_legs
+        assert len(settings.legs) >= 6 and settings.environment is not None and settings.live_preview
+        assert bpy.context.scene.frame_end > 200
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_committed_sample_blend_is_small(name):
+    path = demo.SAMPLES / f"{name}.blend"
+    assert path.exists(), f"run: python sample_scenes/{name}.py"
+    assert path.stat().st_size < MAX_BLEND_BYTES
