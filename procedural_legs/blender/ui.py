@@ -117,10 +117,23 @@ class PROCEDURAL_LEGS_PT_walk(_LegsPanel, bpy.types.Panel):
         layout.prop(settings, "environment")
         for name in ("max_ray_distance", "slope_limit", "align_feet"):
             layout.prop(settings, name)
+
+
+class PROCEDURAL_LEGS_PT_preview(_LegsPanel, bpy.types.Panel):
+    bl_label = "Preview"
+    bl_parent_id = "PROCEDURAL_LEGS_PT_main"
+
+    def draw(self, context):
+        from . import preview
+
+        layout = self.layout
+        layout.use_property_split = True
+        settings = context.object.procedural_legs
         layout.prop(settings, "preview_walk")
         if settings.preview_walk:
             layout.prop(settings, "preview_velocity")
             layout.prop(settings, "preview_turn_rate")
+        preview.draw_preview_section(layout, context)
 
 
 class PROCEDURAL_LEGS_PT_overlay(_LegsPanel, bpy.types.Panel):
@@ -140,5 +153,6 @@ CLASSES = (
     PROCEDURAL_LEGS_PT_main,
     PROCEDURAL_LEGS_PT_leg,
     PROCEDURAL_LEGS_PT_walk,
+    PROCEDURAL_LEGS_PT_preview,
     PROCEDURAL_LEGS_PT_overlay,
 )

@@ -9,7 +9,7 @@ from extension_cli import build, validate
 MODULE = "bl_ext.user_default.procedural_legs"
 OPERATORS = ["add_leg", "remove_leg", "move_leg", "reset", "bake", "restore_action", "detect_legs",
              "capture_rest", "copy_setup", "preset_add", "preset_load"]
-PANELS = ["PROCEDURAL_LEGS_PT_main", "PROCEDURAL_LEGS_PT_leg", "PROCEDURAL_LEGS_PT_walk"]
+PANELS = ["PROCEDURAL_LEGS_PT_main", "PROCEDURAL_LEGS_PT_leg", "PROCEDURAL_LEGS_PT_walk", "PROCEDURAL_LEGS_PT_preview"]
 
 
 @pytest.fixture(scope="module")

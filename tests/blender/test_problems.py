@@ -134,5 +134,6 @@ def test_panel_lists_the_problems(rig):
     ui.PROCEDURAL_LEGS_PT_main.draw(panel, bpy.context)
     assert "Problems (1)" in labels
     assert any("'leg1_3.L' is missing" in text for text in labels)
-    for cls in (ui.PROCEDURAL_LEGS_PT_leg, ui.PROCEDURAL_LEGS_PT_walk, ui.PROCEDURAL_LEGS_PT_overlay):
+    for cls in (ui.PROCEDURAL_LEGS_PT_leg, ui.PROCEDURAL_LEGS_PT_walk, ui.PROCEDURAL_LEGS_PT_preview,
+                ui.PROCEDURAL_LEGS_PT_overlay):
         cls.draw(type("Panel", (), {"layout": _Layout([])})(), bpy.context)
