@@ -68,7 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .transforms import UP, horizontal, normalize
+from .transforms import UP, cross, horizontal, normalize
 
 GAITS = ("ADAPTIVE", "TRIPOD", "RIPPLE", "WAVE", "CUSTOM")
 ADAPTIVE, TRIPOD, RIPPLE, WAVE, CUSTOM = GAITS
@@ -238,19 +238,22 @@ def step_horizon(step_duration: np.ndarray, neighbours: np.ndarray) -> np.ndarra
     return np.maximum(dur, ext[np.where(nb >= 0, nb, len(dur))].max(axis=1))
 
 
-def time_to_leave(offset: np.ndarray, velocity: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """(L,) smallest t >= 0 with |offset + velocity t| >= radius (0 when already there, inf when never)."""
+def time_to_leave(offset: np.ndarray, velocity: np.ndarray, *radii: np.ndarray) -> np.ndarray | tuple:
+    """(L,) smallest t >= 0 with |offset + velocity t| >= radius (0 when already there, inf when never), for
+    each of the given (L,) ``radii`` (one array, or a tuple of them for several radii)."""
     a = np.asarray(offset, dtype=float)
     u = np.asarray(velocity, dtype=float)
-    r2 = np.asarray(radius, dtype=float) ** 2
     aa = np.einsum("ij,ij->i", a, a)
     au = np.einsum("ij,ij->i", a, u)
     uu = np.einsum("ij,ij->i", u, u)
-    inside = aa < r2
     moving = uu > 1e-18
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (-au + np.sqrt(np.maximum(au * au + uu * (r2 - aa), 0.0))) / uu
-    return np.where(inside, np.where(moving, np.maximum(t, 0.0), np.inf), 0.0)
+    safe_uu = np.where(moving, uu, 1.0)
+    out = []
+    for radius in radii:
+        r2 = np.asarray(radius, dtype=float) ** 2
+        t = (-au + np.sqrt(np.maximum(au * au + uu * (r2 - aa), 0.0))) / safe_uu
+        out.append(np.where(aa < r2, np.where(moving, np.maximum(t, 0.0), np.inf), 0.0))
+    return out[0] if len(out) == 1 else tuple(out)
 
 
 def stride_params(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> tuple[float, float, float]:
@@ -277,7 +280,7 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
     p = params
     n = len(rest_world)
     reach = p.reach
-    u = horizontal(velocity + np.cross(angular_velocity, rest_world - body_origin))
+    u = horizontal(velocity + cross(angular_velocity, rest_world - body_origin))
     speed_i = np.linalg.norm(u, axis=1)
     speed = float(speed_i.max()) if n else 0.0
     standing = speed < p.standing_speed
@@ -322,11 +325,11 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
     if predict:
         offset = np.asarray(hips, dtype=float) - np.asarray(feet, dtype=float)
         hv = np.asarray(hip_velocity, dtype=float)
-        t_soft = time_to_leave(offset, hv, p.stretch_soft)
-        t_hard = time_to_leave(offset, hv, p.stretch_hard)
+        t_soft, t_hard = time_to_leave(offset, hv, p.stretch_soft, p.stretch_hard)
         helps = ~air & (np.linalg.norm(d, axis=1) > p.settle_threshold)  # a step would move the foot
         critical = helps & (t_hard <= dt)
         due = helps & ~critical & (t_soft <= p.horizon + dt)
+        predict = bool(due.any() or critical.any())
     max_air_hard = max(n - 1, 1) if n > 1 else n  # never all legs up, whatever overrides
 
     centre = np.asarray(body_origin, dtype=float)[:2]

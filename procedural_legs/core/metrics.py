@@ -14,7 +14,11 @@ not measured (reported as NaN). Units: metres; frames are the states' order.
   support polygon of the planted feet (negative outside; with fewer than three feet, minus the
   distance to the segment or point they form; -inf with none);
 - segment error: max |solved segment length - configured length| (needs ``config``);
-- reach error: max distance from a solved chain tip to its foot (needs ``config``).
+- reach error: max distance from a solved chain tip to its foot (needs ``config``);
+- stretch: per frame, the largest |planted foot - hip| / chain length (hip = solved joint 0; needs
+  ``config``; NaN otherwise); ``overstretched_frames`` counts frames where it exceeds 1 (a planted foot
+  its chain cannot reach), ``unsolved_planted`` the planted (leg, frame) pairs whose IK status is not
+  SOLVED (tip off its foothold by more than the solver's tolerance).
 """
 
 from __future__ import annotations
@@ -85,6 +89,8 @@ class WalkMetrics:
     segment_error: float  # max |length error|, m (NaN without config)
     reach_error: float  # max tip-to-foot distance, m (NaN without config)
     landings: int
+    stretch: np.ndarray | None = None  # (F,) max planted |foot - hip| / length (NaN without config)
+    unsolved_planted: int = 0  # planted (leg, frame) pairs with an IK status other than SOLVED
 
     def summary(self) -> dict:
         steps = self.steps
@@ -108,6 +114,10 @@ class WalkMetrics:
             "unstable_frames": int((self.stability < 0).sum()),
             "segment_error_max": float(self.segment_error),
             "reach_error_max": float(self.reach_error),
+            "stretch_max": float(np.nanmax(self.stretch)) if self.stretch is not None and self.frames
+            and np.isfinite(self.stretch).any() else float("nan"),
+            "overstretched_frames": int((self.stretch > 1.0 + 1e-9).sum()) if self.stretch is not None else 0,
+            "unsolved_planted": int(self.unsolved_planted),
         }
 
 
@@ -145,6 +155,8 @@ def measure(states, config=None, height_at=None) -> WalkMetrics:
 
     seg_err = float("nan")
     reach_err = float("nan")
+    stretch = np.full(f, np.nan)
+    unsolved = int(sum(int((s.planted & (s.ik_status != 0)).sum()) for s in states))
     if config is not None and f:
         joints = np.array([s.joints for s in states])  # (F,L,J,3)
         seg = np.linalg.norm(np.diff(joints, axis=2), axis=3)  # (F,L,J-1)
@@ -152,5 +164,9 @@ def measure(states, config=None, height_at=None) -> WalkMetrics:
         seg_err = float(np.max(np.abs(seg - config.lengths)[:, real])) if real.any() else 0.0
         tips = joints[:, np.arange(legs), np.asarray(config.joint_counts) - 1]
         reach_err = float(np.linalg.norm(tips - feet, axis=2).max())
+        total = np.asarray(config.total_length, dtype=float)
+        ratio = np.linalg.norm(feet - joints[:, :, 0], axis=2) / np.maximum(total, 1e-300)
+        ratio = np.where(planted, ratio, -np.inf).max(axis=1)
+        stretch = np.where(np.isfinite(ratio), ratio, 0.0)
     return WalkMetrics(f, legs, slide_max, slide_total, penetration, landing_error, airborne, steps,
-                       stability, seg_err, reach_err, int(landed.sum()))
+                       stability, seg_err, reach_err, int(landed.sum()), stretch, unsolved)

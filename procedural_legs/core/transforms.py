@@ -196,6 +196,16 @@ def quat_multiply(a, b) -> np.ndarray:
     ])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (broadcasting, e.g. (3,) x (N,3)); np.cross's argument handling costs
+    tens of microseconds per call, this a few."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def horizontal(v: np.ndarray) -> np.ndarray:
     """Copy of vectors (..., 3) with the world Z component zeroed."""
     h = np.array(v, dtype=float, copy=True)

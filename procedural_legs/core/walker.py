@@ -4,17 +4,33 @@ One frame does, in order:
 
 1. advance the feet in the air (``progress += dt / duration``); a swing reaching 1 lands exactly on its
    foothold;
-2. plan lifts (``gait.plan``: trend rule or phase gait, neighbours, max airborne, support polygon);
-3. find footholds for the lifting legs: one batch of straight-down rays from above the aimed foothold,
-   then from points nearer the rest point (a shortened step); a hit is accepted if it is on a surface no
-   steeper than ``slope_limit`` and within ``reach_limit`` x the chain length of where the hip will be at
-   landing. A leg with no acceptable hit stays planted. A second batch of rays samples the ground along
-   each new swing so its apex clears what lies between (stairs, boxes);
+2. plan lifts (``gait.plan``: trend rule or phase gait, neighbours, max airborne, support polygon), with
+   the over-stretch prediction: the walker passes the hips (under this frame's body and last frame's
+   offset) and their velocity, so a planted foot about to leave ``stretch_limit`` x its chain length within
+   about a step duration lifts first, and one about to pass ``reach_limit`` x its chain length is forced
+   up past the neighbour / max-airborne / support rules (never all legs; see gait.py);
+3. find footholds for the lifting legs (``_footholds``, one ground call per stage): a down-cast from
+   ``ray_height`` above the aimed foothold, a horizontal cast from the hip (where it will be at landing)
+   toward it, and down-casts along the swing. It is accepted on a surface no steeper than ``slope_limit``,
+   within ``reach_limit`` x the chain length of the hip at landing, with no wall (a surface steeper than the
+   slope limit) between hip and foothold, and with nothing on the way the swing apex cannot clear up to
+   ``max_apex``. Otherwise the search tries, in order: in front of the wall that was hit, the shortened
+   step toward the rest point, the rest point at landing, inward toward the body (a ledge) and a little
+   outward. A leg with no acceptable foothold stays planted. The swing apex is raised to clear the
+   ground sampled along the way (stairs, boxes); ``normals`` keeps each foothold's surface normal;
 4. move the feet in the air along their arcs (``swing.position``); planted feet are copied bit-for-bit;
 5. body height/tilt offset from the planted feet (``body.update``), on top of the animated body, lowered
    again if the added height would pull a planted foot out of reach;
 6. FABRIK (``fabrik.solve``) for every chain from its rest pose under the final body, biased along the
-   body's up, so the result depends only on this frame's body and feet: no jitter, no drift.
+   body's up, so the result depends only on this frame's body and feet: no jitter, no drift. A planted
+   chain left MAX_ITERATIONS / STALLED (a foot near full extension converges slowly) gets
+   ``ik_retry_iterations`` more from where it stopped. With joint limits and ``limit_frame = "LEG"`` each
+   leg's rest chain and limit axes are first turned about the body's up by the hip's yaw toward the foot
+   (a robot leg's hip yaw joint turning its knee axes), and hinged legs get no upward bias.
+
+A planted foot genuinely beyond its chain's reach (a teleport, a body faster than its legs, no foothold
+anywhere for the forced step) is not dragged: it stays on its foothold, its chain points straight at it
+and ``ik_status`` says UNREACHABLE until the foot lifts (``metrics`` counts such frames).
 
 World +Z is up (rays go straight down). ``ground(origins (N,3), directions (N,3), max_distance) -> (hit
 (N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world. Nothing is global,
@@ -32,11 +48,12 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocity
+from .transforms import UP, apply, apply_vectors, body_velocity, cross, horizontal, normalize
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 _DOWN = np.array([0.0, 0.0, -1.0])
+LIMIT_FRAMES = ("BODY", "LEG")
 _RETRY_FRACTIONS = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])  # aim -> rest point
 
 
@@ -94,6 +111,7 @@ class WalkerConfig:
     neighbours: np.ndarray  # (L,K) int64, -1 padded
     phase_offsets: np.ndarray  # (L,) lift phases in [0,1)
     limits: fabrik.JointLimits | None = None  # body-space axes (rotated with the body every frame)
+    limit_frame: str = "BODY"  # hinge/cone axes fixed in the body, or "LEG": turned with each leg's hip yaw
     gait: str = gait.ADAPTIVE
     duty_factor: float = 0.5
     max_airborne: int = 3
@@ -127,6 +145,10 @@ class WalkerConfig:
     def __post_init__(self):
         mode = gait.check_gait(self.gait)
         object.__setattr__(self, "gait", mode)
+        frame = str(self.limit_frame).upper()
+        if frame not in LIMIT_FRAMES:
+            raise ValueError(f"limit_frame must be one of {LIMIT_FRAMES}, got {self.limit_frame!r}")
+        object.__setattr__(self, "limit_frame", frame)
         n = len(self.rest)
         total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
         object.__setattr__(self, "total_length", total)
@@ -326,6 +348,41 @@ def _world_limits(limits: fabrik.JointLimits | None, m: np.ndarray) -> fabrik.Jo
     return dataclasses.replace(limits, axis=apply_vectors(m, limits.axis))
 
 
+def _leg_yaw(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
+    """Per leg (L,3,3): the rotation about the body's up axis turning the rest chain's hip -> tip direction
+    toward hip -> foot (both projected across the body's up; identity where either is too short)."""
+    up = m[:3, 2] / np.linalg.norm(m[:3, 2])
+    hips = apply(m, config.hips)
+    tips = apply(m, config.chain_rest[np.arange(config.legs), config.joint_counts - 1])
+
+    def across(v):
+        return v - np.outer(v @ up, up)
+
+    a = across(tips - hips)
+    b = across(np.asarray(feet, dtype=float) - hips)
+    na = np.linalg.norm(a, axis=1)
+    nb = np.linalg.norm(b, axis=1)
+    use = (na > 1e-6 * config.total_length) & (nb > 1e-6 * config.total_length)
+    sin = np.where(use, np.cross(a, b) @ up, 0.0)
+    cos = np.where(use, np.einsum("ij,ij->i", a, b), 1.0)
+    theta = np.arctan2(sin, cos)
+    k = np.array([[0.0, -up[2], up[1]], [up[2], 0.0, -up[0]], [-up[1], up[0], 0.0]])
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3)[None] + s * k[None] + (1.0 - c) * (k @ k)[None]
+
+
+def limits_in_world(config: WalkerConfig, body_matrix: np.ndarray, feet: np.ndarray) -> fabrik.JointLimits | None:
+    """The joint limits with the world axes the walker solves with for this body and these feet (for
+    checking a state's joints: ``fabrik.limit_violation(state.joints, limits_in_world(config,
+    state.body_matrix, state.feet), config.joint_counts)``). None without limits."""
+    m = np.asarray(body_matrix, dtype=float)
+    limits = _world_limits(config.limits, m)
+    if limits is None or config.limit_frame != "LEG":
+        return limits
+    r = _leg_yaw(config, m, feet)
+    return dataclasses.replace(limits, axis=np.einsum("lij,lkj->lki", r, limits.axis))
+
+
 _RETRY_STATUS = (int(fabrik.Status.MAX_ITERATIONS), int(fabrik.Status.STALLED))
 
 
@@ -337,21 +394,33 @@ def _take_limits(limits: fabrik.JointLimits | None, rows: np.ndarray) -> fabrik.
 
 
 def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None):
-    """FABRIK for every chain from its rest pose under body ``m``. Planted chains that end MAX_ITERATIONS
-    or STALLED (a foot near full extension converges slowly) are solved again from that result with
-    ``ik_retry_iterations`` more iterations and no bias; the better of the two is kept."""
+    """FABRIK for every chain from its rest pose under body ``m`` (with ``limit_frame`` LEG the rest chain
+    and its limit axes first turned about the body's up with the hip's yaw toward the foot, and no upward
+    bias on hinged legs). Planted
+    chains that end MAX_ITERATIONS or STALLED (a foot near full extension converges slowly) are solved
+    again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
+    is kept."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
     up = np.broadcast_to(m[:3, 2] / np.linalg.norm(m[:3, 2]), roots.shape)
     pole = apply(m, config.pole)
     has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
     limits = _world_limits(config.limits, m)
+    bias = config.up_bias
+    if limits is not None and config.limit_frame == "LEG":
+        # a hip yaw turns the leg's plane (and its knee axes) toward the foot: seed and axes alike. The
+        # turned rest pose already bends its hinges the right way, so hinged legs get no upward bias (a
+        # bias across a hinge's range can pin the leg straight: fabrik's caveat)
+        r = _leg_yaw(config, m, feet)
+        seed = roots[:, None, :] + np.einsum("lij,lkj->lki", r, seed - roots[:, None, :])
+        limits = dataclasses.replace(limits, axis=np.einsum("lij,lkj->lki", r, limits.axis))
+        bias = np.where((limits.kind == fabrik.LIMIT_HINGE).any(axis=1), 0.0, bias)
     res = fabrik.solve(seed, config.lengths, roots, feet, joint_counts=config.joint_counts, up=up,
-                       bias=config.up_bias, pole=pole if has_pole else None, limits=limits,
+                       bias=bias, pole=pole if has_pole else None, limits=limits,
                        tolerance=config.ik_tolerance, max_iterations=config.ik_iterations)
     if planted is None or config.ik_retry_iterations <= 0:
         return res
-    rows = np.flatnonzero(planted & np.isin(res.status, _RETRY_STATUS))
+    rows = np.flatnonzero(planted & ((res.status == _RETRY_STATUS[0]) | (res.status == _RETRY_STATUS[1])))
     if not len(rows):
         return res
     again = fabrik.solve(res.positions[rows], config.lengths[rows], roots[rows], feet[rows],
@@ -424,7 +493,7 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     normals = np.where(hit[:, None], nrm, UP)
     if n:
         # the same search a step does (slope limit, walls, ledges); a plain down-cast where it finds nothing
-        ok, fp, fn = _footholds(config, np.arange(n), rest_w, rest_w, apply(m, config.hips), ground)
+        ok, fp, fn, _ = _footholds(config, np.arange(n), rest_w, rest_w, apply(m, config.hips), ground)
         feet = np.where(ok[:, None], fp, feet)
         normals = np.where(ok[:, None], fn, normals)
     bp = dataclasses.replace(config.body_params, time_constant=0.0)
@@ -458,120 +527,136 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 
 
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
-               hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None):
-    """Footholds for lifting legs ``idx`` (aims (m,3), hips at landing (m,3)): (ok (m,), points, normals).
+               hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
+               start: np.ndarray | None = None):
+    """Footholds for lifting legs ``idx``: aims (m,3), rest points (L,3), hips at landing (m,3), rest points
+    at landing (m,3) or None, swing starts (m,3) or None (no swing: init). Returns (ok (m,), points (m,3),
+    normals (m,3), apex (m,): the swing apex clearing the ground on the way, see ``_probe``).
 
-    1. a down-cast from ``ray_height`` above the aim (and, with ``ledge_search``, a horizontal cast from the
-       hip at landing toward it: a wall in between rejects it);
-    2. for legs where that fails (miss, too steep, out of reach, behind a wall): in this order, the first
-       good one of: in front of the wall that was hit (``wall_margin`` before it, cast down there); the
-       shortened step toward the rest point (1/3, 2/3, all the way); the rest point at landing; with
-       ``ledge_search`` inward from the aim toward the hip (a ledge nearer the body) and a little outward
-       past the aim. Every candidate is checked like the aim (slope, reach, wall)."""
-    m = len(idx)
-    lens = config.total_length[idx]
-
-    def probe(cand, rows):
-        return _probe(config, cand, rows, hip_landing, lens, ground)
-
-    rows = np.arange(m)
-    good, pts, nrm, wall, wall_pts = probe(aim, rows)
+    1. a down-cast from ``ray_height`` above the aim (checked by ``_probe``: slope, reach, wall, swing path);
+    2. where that fails (a miss, too steep, out of reach, behind a wall, over an obstacle the arc cannot
+       clear), the first good one of, in this order: in front of the wall the aim is behind
+       (``wall_margin`` before it); the shortened step toward the rest point (1/3, 2/3, all the way); the
+       rest point at landing; with ``ledge_search``, inward from the aim toward the hip (a ledge nearer
+       the body) and a little outward past the aim. Each is checked like the aim. None: not ok (the leg
+       stays planted)."""
+    rows = np.arange(len(idx))
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = _probe(config, idx, aim, rows, hip_landing, start, ground)
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
     out_n = np.where(good[:, None], nrm, 0.0)
+    out_a = np.where(good, apex, 0.0)
     retry = np.flatnonzero(~good)
     if not len(retry):
-        return ok, out_p, out_n
+        return ok, out_p, out_n, out_a
+    r = len(retry)
     a = aim[retry]
-    hl = hip_landing[retry]
-    across = a - hl
+    across = a - hip_landing[retry]
     across[:, 2] = 0.0
     rest = rest_w[idx[retry]]
+    yes = np.ones(r, dtype=bool)
     groups = []
-    # in front of a wall hit on the way out
-    wdir = across / np.maximum(np.linalg.norm(across, axis=1), 1e-9)[:, None]
-    front = wall_pts[retry] - wdir * config.wall_margin
+    # off the wall along its (horizontal) normal, or back along the leg where it has none
+    away = horizontal(wall_nrm[retry])
+    back = -across / np.maximum(np.linalg.norm(across, axis=1), 1e-9)[:, None]
+    away = np.where((np.linalg.norm(away, axis=1) > 1e-6)[:, None], normalize(away), back)
+    front = wall_pts[retry] + away * config.wall_margin
     front[:, 2] = a[:, 2]
     groups.append((front, wall[retry]))
     for f in _RETRY_FRACTIONS[1:]:
-        groups.append((a + (rest - a) * f, np.ones(len(retry), bool)))
+        groups.append((a + (rest - a) * f, yes))
     if rest_landing is not None:
-        groups.append((rest_landing[retry], np.ones(len(retry), bool)))
+        groups.append((rest_landing[retry], yes))
     if config.ledge_search:
         for f in _INWARD:
-            groups.append((a - across * f, np.ones(len(retry), bool)))
+            groups.append((a - across * f, yes))
         for f in _OUTWARD:
-            groups.append((a + across * f, np.ones(len(retry), bool)))
+            groups.append((a + across * f, yes))
     k = len(groups)
-    cand = np.stack([g[0] for g in groups], axis=1)  # (r,k,3)
-    valid = np.stack([g[1] for g in groups], axis=1)  # (r,k)
-    flat_rows = np.repeat(retry, k)
-    sel = valid.reshape(-1)
-    g2 = np.zeros(len(retry) * k, dtype=bool)
-    p2 = np.zeros((len(retry) * k, 3))
-    n2 = np.zeros((len(retry) * k, 3))
-    if sel.any():
-        gg, pp, nn, _, _ = probe(cand.reshape(-1, 3)[sel], flat_rows[sel])
-        g2[sel], p2[sel], n2[sel] = gg, pp, nn
-    g2 = g2.reshape(len(retry), k)
+    cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
+    valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k)
+    cand_rows = np.repeat(retry, k)
+    sel = np.flatnonzero(valid & np.isfinite(cand).all(axis=1))
+    g2 = np.zeros(r * k, dtype=bool)
+    p2 = np.zeros((r * k, 3))
+    n2 = np.zeros((r * k, 3))
+    a2 = np.zeros(r * k)
+    if len(sel):
+        gg, pp, nn, aa, _, _, _ = _probe(config, idx, cand[sel], cand_rows[sel], hip_landing, start, ground)
+        g2[sel], p2[sel], n2[sel], a2[sel] = gg, pp, nn, aa
+    g2 = g2.reshape(r, k)
     first = np.argmax(g2, axis=1)
     found = g2.any(axis=1)
-    r = np.arange(len(retry))
+    pick = np.arange(r) * k + first
     ok[retry] = found
-    out_p[retry] = np.where(found[:, None], p2.reshape(len(retry), k, 3)[r, first], 0.0)
-    out_n[retry] = np.where(found[:, None], n2.reshape(len(retry), k, 3)[r, first], 0.0)
-    return ok, out_p, out_n
+    out_p[retry] = np.where(found[:, None], p2[pick], 0.0)
+    out_n[retry] = np.where(found[:, None], n2[pick], 0.0)
+    out_a[retry] = np.where(found, a2[pick], 0.0)
+    return ok, out_p, out_n, out_a
 
 
-def _probe(config: WalkerConfig, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           lengths: np.ndarray, ground: Ground):
-    """Down-casts at candidate footholds ``cand`` (N,3) of the legs in rows ``rows`` of ``hip_landing`` /
-    ``lengths`` and, with ``ledge_search``, one horizontal cast each from the hip (at landing) toward the
-    candidate. Returns (good (N,), points, normals, wall (N,): a surface steeper than the slope limit lies
-    between hip and candidate, wall points (N,3)). Good: the down-cast hits a surface no steeper than
-    ``slope_limit`` within ``reach_limit`` x the chain length of the hip, with no wall in between (a
-    foothold behind or inside a wall is none)."""
+def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
+           start: np.ndarray | None, ground: Ground):
+    """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
+    ``hip_landing`` (m,3) / ``start`` (m,3)), all in one ground call:
+
+    - a down-cast from ``ray_height`` above the candidate: it must hit a surface no steeper than
+      ``slope_limit`` within ``reach_limit`` x the chain length of the hip at landing;
+    - with ``ledge_search``, a horizontal cast from the hip at landing toward the candidate: a surface
+      steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
+    - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
+      (``swing.clearance_apex``): an obstacle the arc cannot clear even at ``max_apex`` rejects it (land
+      before it instead).
+
+    Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
+    normals (N,3))."""
     n = len(cand)
+    legs = idx[rows]
     cos_lim = np.cos(config.slope_limit) - 1e-12
-    origins = cand + config.ray_height * UP
-    down = np.broadcast_to(_DOWN, origins.shape)
-    d_down = np.full(n, config.ray_height + config.max_ray_distance)
+    origins = [cand + config.ray_height * UP]
+    dirs = [np.broadcast_to(_DOWN, (n, 3))]
+    dists = [np.full(n, config.ray_height + config.max_ray_distance)]
     hips = hip_landing[rows]
+    ks = int(config.clearance_samples) if start is not None else 0
+    if ks > 0:
+        st = start[rows]
+        sp = swing.sample_points(st, cand, ks).reshape(-1, 3)
+        top = np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks)
+        above = (top - sp[:, 2]) + config.ray_height
+        origins.append(sp + above[:, None] * UP)
+        dirs.append(np.broadcast_to(_DOWN, sp.shape))
+        dists.append(above + 2.0 * config.max_ray_distance)
+    # down-casts in one call; the horizontal casts (short, and not straight down: a heightfield marches
+    # them, so their own max_distance keeps that cheap) in another
+    hit_all, pts_all, nrm_all = _cast_many(ground, np.concatenate(origins), np.concatenate(dirs),
+                                           np.concatenate(dists))
+    hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
     wall = np.zeros(n, dtype=bool)
     wall_pts = np.zeros((n, 3))
+    wall_nrm = np.zeros((n, 3))
     if config.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
         span = np.linalg.norm(across, axis=1)
         side = np.flatnonzero(span > 1e-9)
-        dirs = across[side] / span[side, None]
-        o = np.concatenate([origins, hips[side]])
-        dd = np.concatenate([down, dirs])
-        dist = np.concatenate([d_down, span[side]])
-        hit_all, pts_all, nrm_all = _cast_many(ground, o, dd, dist)
-        hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
-        wall[side] = hit_all[n:] & (nrm_all[n:, 2] < cos_lim)
-        wall_pts[side] = pts_all[n:]
-    else:
-        hit, pts, nrm = _cast_many(ground, origins, np.array(down), d_down)
+        if len(side):
+            w_hit, w_pts, w_nrm = _cast_many(ground, hips[side], across[side] / span[side, None], span[side])
+            wall[side] = w_hit & (w_nrm[:, 2] < cos_lim)
+            wall_pts[side] = w_pts
+            wall_nrm[side] = w_nrm
     flat_enough = nrm[:, 2] >= cos_lim
-    near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * lengths[rows]
+    near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * config.total_length[legs]
     good = hit & flat_enough & near & ~wall
-    return good, pts, nrm, wall, wall_pts
-
-
-def _clearance(config: WalkerConfig, idx: np.ndarray, start: np.ndarray, target: np.ndarray, ground: Ground):
-    k = int(config.clearance_samples)
-    if k <= 0:
-        return config.step_height[idx]
-    pts = swing.sample_points(start, target, k)
-    top = np.maximum(start[:, 2], target[:, 2])
-    pts = pts.reshape(-1, 3)
-    above = (np.repeat(top, k) - pts[:, 2]) + config.ray_height
-    hit, hp, _ = _cast_down(ground, pts, above, above + 2.0 * config.max_ray_distance)
-    heights = np.where(hit, hp[:, 2], -np.inf).reshape(len(idx), k)
-    return swing.clearance_apex(start, target, heights, config.step_height[idx], config.swing_curve[idx],
-                                margin=config.clearance_margin, max_apex=config.max_apex[idx])
+    apex = config.step_height[legs].astype(float)
+    if ks > 0:
+        heights = np.where(hit_all[n:], pts_all[n:, 2], -np.inf).reshape(n, ks)
+        target = np.where(hit[:, None], pts, cand)
+        need = swing.clearance_apex(start[rows], target, heights, config.step_height[legs],
+                                    config.swing_curve[legs], margin=config.clearance_margin)
+        cap = config.max_apex[legs]
+        good &= need <= cap + 1e-12
+        apex = np.minimum(need, cap)
+    return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
 
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground) -> WalkerState:
@@ -594,7 +679,7 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
     body_est = body_mod.apply_offset(body_mod.offset_matrix(state.body_height, state.body_tilt, origin), m)
     hips_est = apply(body_est, config.hips)
-    hip_vel = v + np.cross(w, hips_est - origin)
+    hip_vel = v + cross(w, hips_est - origin)
     pl = gait.plan(config.gait_params, rest_world=rest_w, feet=feet_plan, airborne=air, body_origin=origin,
                    velocity=v, angular_velocity=w, dt=dt, phase=state.phase, cycle=state.cycle,
                    lift_cycle=state.lift_cycle, hips=hips_est, hip_velocity=hip_vel)
@@ -611,15 +696,16 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
         dur = pl.duration[idx]
         hips_w = hips_est[idx]
         hip_landing = hips_w + hip_vel[idx] * dur[:, None]
-        rest_landing = rest_w[idx] + (v + np.cross(w, rest_w[idx] - origin)) * dur[:, None]
-        ok, pts, nrm = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground, rest_landing)
+        rest_landing = rest_w[idx] + (v + cross(w, rest_w[idx] - origin)) * dur[:, None]
+        ok, pts, nrm, apx = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground, rest_landing,
+                                       start=feet_now[idx])
         cancelled = idx[~ok]
         if len(cancelled):
             lift = lift.copy()
             lift[cancelled] = False
             lift_cycle = lift_cycle.copy()
             lift_cycle[cancelled] = state.lift_cycle[cancelled]
-        idx, dur, pts, nrm = idx[ok], dur[ok], pts[ok], nrm[ok]
+        idx, dur, pts, nrm, apx = idx[ok], dur[ok], pts[ok], nrm[ok], apx[ok]
         if len(idx):
             start = feet_now[idx]
             swing_start = np.array(swing_start, copy=True)
@@ -631,7 +717,7 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
             swing_start[idx] = start
             swing_target[idx] = pts
             duration[idx] = dur
-            apex[idx] = _clearance(config, idx, start, pts, ground)
+            apex[idx] = apx
             normals[idx] = nrm
             steps[idx] += 1
             progress = progress.copy()

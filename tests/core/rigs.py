@@ -95,3 +95,61 @@ def circle_path(frames: int, speed: float, radius: float, dt: float, z=BODY_HEIG
         x, y = radius * np.cos(a) - radius, radius * np.sin(a)
         mats.append(body(x, y, a, z))
     return np.array(mats)
+
+
+# -- the rig the Blender live preview builds ---------------------------------------------------------------
+
+PREVIEW_FPS = 24
+
+
+def preview_hexapod_legs(float32: bool = False) -> list[LegSpec]:
+    """The legs ``walk_setup.RigSetup.build`` makes for ``creatures.build_creature("HEXAPOD")`` with
+    ``ops.add_leg`` defaults, in the core's body space (origin at the centre of the hips, Blender's +X =
+    the creature's left): 3-bone legs of 0.73 m, reach 0.35 x leg length, step height 0.25 x leg length,
+    step duration 0.25 s, upward bias 0.05 m. ``float32`` rounds the numbers as Blender's properties do."""
+    body_length, body_width, body_height, span, splay = 0.8, 0.3, 0.3, 0.45, 0.5236
+    segments = [(0.2 * span, 0.0), (0.45 * span, 0.2 * span), (0.35 * span, None)]
+    chains = []
+    for pair in range(3):
+        y = body_length / 2 - body_length * (pair + 0.5) / 3
+        angle = splay * (1.0 - 2.0 * (pair + 0.5) / 3)
+        for sx in (1.0, -1.0):
+            out = np.array([sx * np.cos(angle), np.sin(angle), 0.0])
+            head = np.array([sx * body_width / 2, y, body_height])
+            joints = [head]
+            for out_len, up in segments:
+                tail = head + out * out_len + np.array([0.0, 0.0, up if up is not None else 0.0])
+                if up is None:
+                    tail[2] = 0.0
+                joints.append(tail)
+                head = tail
+            chains.append(np.array(joints))
+    centre = np.mean([c[0] for c in chains], axis=0)
+    legs = []
+    for i, c in enumerate(chains):
+        c = c - centre
+        if float32:
+            c = c.astype(np.float32).astype(float)
+        total = float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum())
+        values = [0.35 * total, 0.25 * total, 0.25, 0.05]
+        if float32:
+            values = [float(np.float32(v)) for v in values]
+        reach, height, duration, bias = values
+        legs.append(LegSpec(joints=c, rest=c[-1], reach=reach, step_height=height, step_duration=duration,
+                            up_bias=bias, name=f"leg{i // 2 + 1}_3.{'LR'[i % 2]}"))
+    return legs
+
+
+def preview_hexapod(float32: bool = False, **options) -> WalkerConfig:
+    """``preview_hexapod_legs`` with the settings' defaults as ``walk_setup`` passes them."""
+    settings = dict(gait="ADAPTIVE", duty_factor=0.6, max_airborne=3, height_weight=1.0, tilt_weight=1.0,
+                    smoothing=0.15, slope_limit=np.radians(50.0), max_ray_distance=5.0, ray_height=5.0,
+                    ik_tolerance=1e-5)
+    settings.update(options)
+    return WalkerConfig.from_legs(preview_hexapod_legs(float32), **settings)
+
+
+def preview_walk(frames: int, speed: float, dt: float = 1.0 / PREVIEW_FPS, z: float = BODY_HEIGHT) -> np.ndarray:
+    """The preview walk: the body moves along +Y at ``speed`` at a constant height (it does not follow the
+    ground; the core's body offset does)."""
+    return np.array([body(0.0, speed * i * dt, 0.0, z) for i in range(frames)])

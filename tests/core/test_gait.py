@@ -209,3 +209,66 @@ def test_stride_scales_with_speed_then_cadence():
     assert stride[0] < stride[1] < stride[2] <= p.stride_max + 1e-12
     assert stride[3] == pytest.approx(p.stride_max)
     assert rates[3] > rates[2]
+
+
+def _stretch(cfg, p, rest, m, leg, t_soft, behind=0.3, v=0.3):
+    """A foot for ``leg`` ``behind`` reaches behind its rest point and dropped so that, with the hip moving
+    at ``v`` along +y, it passes the soft stretch radius in ``t_soft`` seconds."""
+    hip = tf.apply(m, cfg.hips)[leg]
+    foot = rest[leg] - np.array([0.0, behind * cfg.reach[leg], 0.0])
+    r = p.stretch_soft[leg]
+    # |hip + u t - foot| = r at t = t_soft: solve for the drop dz (foot lower)
+    a_xy = (hip - foot)[:2] + np.array([0.0, v * t_soft])
+    dz = np.sqrt(r * r - a_xy @ a_xy) - (hip[2] - foot[2])
+    foot[2] -= dz
+    return foot
+
+
+def _plan_hips(cfg, p, rest, feet, m, air=None, v=(0, 0.3, 0), **kw):
+    hips = tf.apply(m, cfg.hips)
+    return _plan(p, rest, feet, air=air, v=v, **kw), gait.plan(
+        p, rest_world=rest, feet=feet, airborne=np.zeros(6, bool) if air is None else air,
+        body_origin=np.array([0, 0, rigs.BODY_HEIGHT], float), velocity=np.array(v, float),
+        angular_velocity=np.zeros(3), dt=1 / 30, phase=0.0, cycle=0, lift_cycle=gait.initial_lift_cycle(p),
+        hips=hips, hip_velocity=np.broadcast_to(np.array(v, float), hips.shape), **kw)
+
+
+def test_a_leg_about_to_overstretch_lifts_before_the_trend_leg():
+    cfg, p, m, rest = _setup()
+    amounts = np.array([0.15, 0.15, 0.15, 0.5, 0.15, 0.15])  # trend 1.25: R2 is the trend's leg
+    feet = _displaced(rest, cfg.reach, amounts)
+    feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.1)  # L3 will be over-stretched in 0.1 s
+    hips = tf.apply(m, cfg.hips)
+    t_hard = gait.time_to_leave((hips - feet)[[L3]], np.array([[0, 0.3, 0]]), p.stretch_hard[[L3]])[0]
+    assert t_hard > 1 / 30  # due, not critical
+    plain, predicted = _plan_hips(cfg, p, rest, feet, m)
+    assert not plain.lift[L3] and plain.lift[R2]
+    assert predicted.lift[L3]  # the predicted over-stretch goes first
+    # a leg that will only over-stretch in more than its step duration does not
+    feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.6)
+    assert not _plan_hips(cfg, p, rest, feet, m)[1].lift[L3]
+
+
+def test_neighbours_of_a_waiting_overstretching_leg_stay_down():
+    cfg, p, m, rest = _setup()
+    amounts = np.array([0.0, 0.0, 0.0, 0.0, 0.3, 0.6])  # trend 0.9 + ...
+    feet = _displaced(rest, cfg.reach, amounts)
+    feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.1)
+    air = np.zeros(6, bool)
+    air[L2] = True  # L3 waits for its front neighbour; R3 (its other neighbour) would block it longer
+    p = dataclasses.replace(p, trend_threshold=0.5)
+    plain, predicted = _plan_hips(cfg, p, rest, feet, m, air=air)
+    assert plain.lift[R3]
+    assert not predicted.lift[R3] and not predicted.lift[L3]
+
+
+def test_critical_legs_override_neighbours_and_max_airborne_but_never_lift_all():
+    cfg, p, m, rest = _setup()
+    hips = tf.apply(m, cfg.hips)
+    feet = rest - np.array([0.0, 0.8, 0.0])  # the body jumped 0.8 m: every foot beyond its chain
+    assert (np.linalg.norm(hips - feet, axis=1) > p.stretch_hard).all()
+    air = np.zeros(6, bool)
+    air[[L1, R2, L3]] = True  # max_airborne (3) legs in the air, neighbours of all the others
+    plain, predicted = _plan_hips(cfg, p, rest, feet, m, air=air)
+    assert not plain.lift.any()
+    assert predicted.lift.sum() == 2 and (predicted.lift | air).sum() == cfg.legs - 1

@@ -31,6 +31,8 @@ def _check_walk(cfg, states, m, *, stable=True):
     assert s["all_legs_up_frames"] == 0
     assert s["airborne_max"] <= cfg.gait_params.max_airborne
     assert s["segment_error_max"] < 1e-9
+    assert s["overstretched_frames"] == 0  # no planted foot beyond its chain's length
+    assert s["unsolved_planted"] == 0  # every planted chain's tip on its foothold (IK SOLVED)
     if stable:
         assert s["unstable_frames"] == 0
     # footholds within the chain's length of the hip when they land
@@ -233,3 +235,102 @@ def test_ten_thousand_frames_keep_rhythm(gait):
         late = lifts[-3000:]
         assert late.sum(axis=1).max() <= 2
         assert s["stability_min"] > 0
+
+
+def _inside(points, lo, hi, eps=1e-9):
+    return np.all((points > np.asarray(lo) + eps) & (points < np.asarray(hi) - eps), axis=-1)
+
+
+def test_feet_never_inside_a_tall_wall_beside_the_walk():
+    # A wall taller than the rays start (ray_height = leg length) whose inner face is 2 cm inside the right
+    # feet's rest points: a plain down-cast from inside it would find the floor in the wall. The walker's
+    # cast from the hip along the leg finds the wall and puts the foot in front of it.
+    lo, hi = (0.40, -5.0, -0.5), (0.60, 10.0, 1.2)
+    g = terrain.union(terrain.flat(), terrain.boxes([lo], [hi]))
+    cfg = rigs.hexapod()
+    assert cfg.ray_height < hi[2]
+    mats = rigs.straight_path(180, 0.3, DT)
+    states, m = _walk(cfg, g, mats)
+    s = _check_walk(cfg, states, m, stable=False)
+    assert s["steps_min"] >= 5
+    for st in states:  # planted or in the air, no foot is ever inside the wall
+        assert not _inside(st.feet, lo, hi).any()
+    right = [1, 3, 5]
+    for st in states[1:]:
+        planted = st.planted[right]
+        assert (st.feet[right][planted, 0] <= lo[0] - cfg.wall_margin + 1e-9).all()
+    # the straight-down casts alone put the feet inside it
+    plain = dataclasses.replace(cfg, ledge_search=False)
+    assert _inside(walker.simulate(plain, mats[:30], DT, g)[-1].feet, lo, hi).any()
+
+
+@pytest.mark.parametrize("beyond", ["cliff", "too_steep"])
+def test_a_foot_finds_the_ledge_top_when_its_rest_point_has_no_footing(beyond):
+    # The walk runs along the edge of a platform (top z = 0, edge at x = 0.36); the right feet rest at
+    # x = 0.42, beyond it: over a drop deeper than the rays reach, or on a 60 degree rise (steeper than the
+    # 50 degree slope limit). Searching inward from the planned foothold finds the ledge top.
+    edge = 0.36
+    platform = terrain.boxes([[-5.0, -5.0, -1.0]], [[edge, 10.0, 0.0]])
+    if beyond == "cliff":
+        g = platform
+    else:
+        g = terrain.union(platform, terrain.slope(np.radians(60.0), (1.0, 0.0), z=-np.tan(np.radians(60.0)) * edge))
+    cfg = rigs.hexapod()
+    mats = rigs.straight_path(180, 0.3, DT)
+    states, m = _walk(cfg, g, mats)
+    _check_walk(cfg, states, m, stable=False)
+    right = [1, 3, 5]
+    assert (states[-1].steps[right] >= 5).all()  # the right legs keep walking, on the ledge
+    for st in states:
+        feet = st.feet[right][st.planted[right]]
+        assert (feet[:, 0] <= edge + 1e-9).all() and (feet[:, 2] == 0.0).all()
+        assert (st.normals[st.planted, 2] >= np.cos(cfg.slope_limit) - 1e-12).all()
+
+
+def _hinge_knees(lo_hi=((-15.0, 15.0), (-20.0, 20.0))):
+    """Robot-style hinges on the hexapod: joint 1 (coxa-femur) and joint 2 (the knee) bend about the leg's
+    plane normal only, within the given degrees around their rest angles (one-sided knees)."""
+    legs = rigs.hexapod_legs()
+    limits = fabrik.JointLimits.empty(len(legs), 4)
+    for i, leg in enumerate(legs):
+        j = np.asarray(leg.joints, dtype=float)
+        axis = np.array([0.0, 1.0 if j[-1, 0] > 0 else -1.0, 0.0])  # the leg plane's normal (body space)
+        seg = np.diff(j, axis=0)
+        for k, (lo, hi) in zip((1, 2), lo_hi, strict=True):
+            rest = np.arctan2(np.cross(seg[k - 1], seg[k]) @ axis, seg[k - 1] @ seg[k])
+            limits.kind[i, k] = fabrik.LIMIT_HINGE
+            limits.axis[i, k] = axis
+            limits.min_angle[i, k] = rest + np.radians(lo)
+            limits.max_angle[i, k] = rest + np.radians(hi)
+    return legs, limits
+
+
+def _hinge_angle(joints, axes, k):
+    p = joints[:, k] - joints[:, k - 1]
+    c = joints[:, k + 1] - joints[:, k]
+    pn = tf.normalize(p)
+    a = tf.normalize(axes[:, k] - np.einsum("ij,ij->i", axes[:, k], pn)[:, None] * pn)  # made normal to the parent
+    return np.arctan2(np.einsum("ij,ij->i", np.cross(p, c), a), np.einsum("ij,ij->i", p, c))
+
+
+@pytest.mark.parametrize("path", ["straight_noise", "circle_flat"])
+def test_hinge_knees_are_respected_every_frame_and_feet_still_land(path):
+    legs, limits = _hinge_knees()
+    cfg = walker.WalkerConfig.from_legs(legs, limits=limits, limit_frame="LEG")
+    g = GROUNDS["noise"] if path == "straight_noise" else terrain.flat()
+    mats = rigs.straight_path(150, 0.3, DT) if path == "straight_noise" else rigs.circle_path(150, 0.3, 1.5, DT)
+    states, m = _walk(cfg, g, rigs.terrain_following(mats, g.height_at))
+    s = _check_walk(cfg, states, m)
+    assert s["steps_min"] >= 3 and s["unsolved_planted"] == 0
+    closest = np.inf
+    for st in states:
+        world = walker.limits_in_world(cfg, st.body_matrix, st.feet)
+        assert fabrik.limit_violation(st.joints, world, cfg.joint_counts).max() <= 1e-9
+        for k in (1, 2):
+            ang = _hinge_angle(st.joints, world.axis, k)
+            closest = min(closest, float(np.min(np.minimum(ang - world.min_angle[:, k], world.max_angle[:, k] - ang))))
+        tips = st.joints[np.arange(cfg.legs), cfg.joint_counts - 1]
+        assert (np.linalg.norm(tips - st.feet, axis=1)[st.planted] <= cfg.ik_tolerance).all()  # feet reached
+    assert closest > -1e-9  # the same, measured directly: every hinge angle within its range...
+    if path == "circle_flat":
+        assert closest < 1e-6  # ...and on the circle the limits were actually reached
