@@ -13,13 +13,25 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
   disabling the add-on, or switching off after a save and reload puts back exactly what the user had;
 - a status message: a failure inside the handler is caught, printed once with its traceback, kept
   for the panel (``status``), and the preview is switched off for that rig only.
+
+Bodies moved by constraints (Follow Path...), drivers, NLA or an animated parent walk on a body track
+(``walk_setup.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
+(frame_set there crashes Blender). The handler suppresses itself while a track is sampled. When it finds
+no valid track it shows the rig standing at the current frame (feet on the ground under the body as it
+is now, not walking, nothing cached) and asks for one: switching the preview on, the Sample Motion
+button and the clear-cache button sample at once; in an interactive session a one-shot
+``bpy.app.timers`` callback (``sample_pending``) samples right after the frame change. Background
+sessions have no event loop for timers: call ``walk_setup.ensure_body_track`` (the bake does), or
+``sample_pending``. ``track_status`` says which it is for the panel.
 """
 
 import traceback
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
+from ..core import walker
 from . import ground, handlers, pose, walk_setup
 from .rig import RigError
 
@@ -31,7 +43,11 @@ _caches = {}  # session_uid -> walk_setup.Walk
 _snapshots = {}  # session_uid -> pose.Snapshot
 _status = {}  # session_uid -> message of the failure that switched the preview off
 _last = {}  # session_uid -> (frame, WalkerState) last shown, for the overlay
-_stats = {"frames": 0}
+_stats = {"frames": 0, "suppressed": 0, "standing": 0}
+_pending = {}  # session_uid -> scene name: rigs whose body track the timer should sample
+# Whether the handler schedules the one-shot sampling timer (None: in interactive sessions only; background
+# sessions have no event loop to run it). Tests set it.
+AUTO_SAMPLE = None
 
 # Tests inject faults here: called with the object before each rig is walked.
 fault_hook = None
@@ -45,6 +61,28 @@ def invalidate(obj=None):
     else:
         _caches.pop(obj.session_uid, None)
         _last.pop(obj.session_uid, None)
+
+
+def snapshot_of(obj):
+    """The preview's snapshot of ``obj``'s channels (the user's values), or None when it touched nothing."""
+    snapshot = _snapshots.get(obj.session_uid)
+    if snapshot is None and isinstance(obj.get(SNAPSHOT_PROPERTY), str):
+        snapshot = pose.Snapshot.from_json(obj[SNAPSHOT_PROPERTY])
+    return snapshot
+
+
+def track_status(obj, scene=None):
+    """A line for the panel on the rig's body track, or None when its body needs none."""
+    walk = walk_of(obj)
+    if walk is None or not walk.needs_track:
+        return None
+    scene = scene or bpy.context.scene
+    track = walk_setup.valid_track(obj, scene, snapshot_of(obj)) if scene is not None else None
+    if track is not None:
+        return f"Body motion sampled: {len(track)} frames ({track.seconds * 1000:.0f} ms)"
+    if obj.session_uid in _pending and _auto_sample():
+        return "Body motion not sampled yet: sampling..."
+    return "Body motion not sampled: the rig stands still; press Sample Motion"
 
 
 def cached_rigs():
@@ -107,7 +145,8 @@ def restore(obj, scene=None):
 
 def _walk_for(obj):
     walk = _caches.get(obj.session_uid)
-    if walk is not None and walk.setup.key == walk_setup.setup_key(obj) and walk.name == obj.name:
+    if (walk is not None and walk.setup.key == walk_setup.setup_key(obj) and walk.name == obj.name
+            and walk.motion_key == walk_setup.motion_key(obj, walk.setup.body_bone)):
         return walk
     walk = walk_setup.Walk(obj)
     _caches[obj.session_uid] = walk
@@ -128,17 +167,98 @@ def drive(obj, scene, depsgraph, frame=None):
     signature, surface = ground.ground_for(obj, depsgraph)
     animated = pose.animated_channels(obj)
     snapshot.sync(obj, animated)
+    if walk.needs_track:
+        track = walk_setup.valid_track(obj, scene, snapshot)
+        walk.track = track
+        if track is None:
+            walk.reset()  # states walked on a stale track are stale too
+            walk.key = None
+            return _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame)
+        _pending.pop(obj.session_uid, None)
     inputs = walk.inputs_key(obj, scene, depsgraph, snapshot, animated)
     if walk.key != inputs or walk.ground_signature != signature:
         walk.reset()
         walk.key, walk.ground_signature = inputs, signature
     joints, body, state = walk_setup.state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, surface)
     normals = state.normals if obj.procedural_legs.align_feet else None
+    if not walk.setup.writes_body:
+        body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.setup.body_frame, animated=animated, foot_normals=normals)
     _store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
+
+
+def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
+    """No body track yet: pose the rig standing under its body as evaluated now (feet at their rest points
+    on the ground, nothing cached) and ask for the track to be sampled."""
+    _request_sampling(obj, scene)
+    evaluated = obj.evaluated_get(depsgraph)
+    owner, *_ = pose.user_body_world(obj, evaluated, snapshot, walk.setup.body_bone, frame, animated)
+    m = owner @ walk.setup.body_frame
+    m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)
+    surface.body_origin = m[:3, 3]
+    state = walker.init_state(walk.setup.config, m, surface)
+    body = state.body_matrix if walk.setup.writes_body else None
+    normals = state.normals if obj.procedural_legs.align_feet else None
+    pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
+               body_frame=walk.setup.body_frame, animated=animated, foot_normals=normals)
+    _store_snapshot(obj, snapshot)
+    _last[obj.session_uid] = (frame, state)
+    _stats["standing"] += 1
+    return state
+
+
+def _auto_sample():
+    return (not bpy.app.background) if AUTO_SAMPLE is None else bool(AUTO_SAMPLE)
+
+
+def _request_sampling(obj, scene):
+    _pending[obj.session_uid] = scene.name
+    if _auto_sample() and not bpy.app.timers.is_registered(sample_pending):
+        bpy.app.timers.register(sample_pending, first_interval=0.0)
+
+
+def pending_samples():
+    """session_uids of the rigs waiting for their body track."""
+    return set(_pending)
+
+
+def sample_pending():
+    """Sample the body track of every rig that asked for one (the one-shot timer; callable directly where
+    no timer runs). Returns None (the timer is not repeated)."""
+    pending = dict(_pending)
+    _pending.clear()
+    for uid, scene_name in pending.items():
+        scene = bpy.data.scenes.get(scene_name)
+        if scene is None:
+            continue
+        obj = next((o for o in scene.objects if o.session_uid == uid), None)
+        if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
+            continue
+        try:
+            walk_setup.ensure_body_track(obj, scene)
+        except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
+            _fail(obj, error)
+    return None
+
+
+def ensure_tracks(scene, objects=None):
+    """Sample the missing body tracks of ``objects`` (default: every rig of ``scene`` with preview on),
+    outside any handler. Returns how many rigs have a valid track afterwards."""
+    count = 0
+    names = [o.name for o in (objects if objects is not None else scene.objects)]
+    for name in names:
+        obj = bpy.data.objects.get(name)
+        if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
+            continue
+        try:
+            if walk_setup.ensure_body_track(obj, scene) is not None:
+                count += 1
+        except Exception as error:  # noqa: BLE001
+            _fail(obj, error)
+    return count
 
 
 def _fail(obj, error):
@@ -195,6 +315,10 @@ def live_preview_toggled(obj, context):
         invalidate(obj)
         if scene is not None and obj.name in scene.objects:
             try:
+                if not walk_setup.in_handler():
+                    # Outside any handler: sample a body track now when the body needs one (this goes back
+                    # to the current frame, which walks the rig already).
+                    walk_setup.ensure_body_track(obj, scene)
                 drive(obj, scene, bpy.context.evaluated_depsgraph_get())
             except Exception as error:  # noqa: BLE001
                 _fail(obj, error)
@@ -206,13 +330,19 @@ def live_preview_toggled(obj, context):
 def on_frame_change(scene, depsgraph=None):
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
+    if walk_setup.sampling():
+        _stats["suppressed"] += 1  # a body track is being sampled: the frames it steps are not walked
+        return
     _stats["frames"] += 1
-    walk_rigs(scene, depsgraph)
+    with walk_setup.handler_scope():
+        walk_rigs(scene, depsgraph)
 
 
 @persistent
 def on_file_load(*_args):
     invalidate()
+    walk_setup.clear_tracks()
+    _pending.clear()
     _snapshots.clear()
     _status.clear()
     ground.clear()
@@ -224,6 +354,7 @@ def on_undo_redo(*_args):
     # snapshot stored beside it (SNAPSHOT_PROPERTY): that stored snapshot is the one that matches the
     # data now, so the in-memory ones (and what they remember writing) are dropped with every cache.
     invalidate()
+    walk_setup.clear_tracks()
     _snapshots.clear()
     ground.clear()
 
@@ -253,8 +384,6 @@ def latest_overlay_data(obj):
     entry = _last.get(obj.session_uid)
     if entry is None:
         return None
-    import numpy as np
-
     _frame, state = entry
     planted = state.progress >= 1.0
     feet = np.asarray(state.feet)[planted]
@@ -277,12 +406,41 @@ class PROCEDURAL_LEGS_OT_clear_cache(bpy.types.Operator):
         obj = context.object
         if obj is not None and obj.type == "ARMATURE":
             invalidate(obj)
+            walk_setup.clear_tracks(obj)
             _status.pop(obj.session_uid, None)
         else:
             invalidate()
+            walk_setup.clear_tracks()
         ground.clear()
         if context.scene is not None:
+            ensure_tracks(context.scene)
             walk_rigs(context.scene, context.evaluated_depsgraph_get())
+        return {"FINISHED"}
+
+
+class PROCEDURAL_LEGS_OT_sample_motion(bpy.types.Operator):
+    bl_idname = "procedural_legs.sample_motion"
+    bl_label = "Sample Motion"
+    bl_description = ("Sample the body's motion (constraints such as Follow Path, drivers, NLA, animated parents) "
+                      "on every frame of the scene, so the live preview and the bake can walk it")
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        return obj is not None and obj.type == "ARMATURE" and context.scene is not None
+
+    def execute(self, context):
+        obj, scene = context.object, context.scene
+        try:
+            track = walk_setup.ensure_body_track(obj, scene, force=True)
+        except RigError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if track is None:
+            self.report({"INFO"}, "The body moves by its own keyframes only: nothing to sample")
+        else:
+            self.report({"INFO"}, f"Sampled {len(track)} frames of the body's motion")
         return {"FINISHED"}
 
 
@@ -301,6 +459,11 @@ def draw_preview_section(layout, context):
     if walk is not None and walk.notice:
         for line in _wrap(walk.notice, 60):
             layout.label(text=line, icon="INFO")
+    line = track_status(obj, context.scene)
+    if line is not None:
+        row = layout.row(align=True)
+        row.label(text=line, icon="CURVE_PATH")
+        row.operator(PROCEDURAL_LEGS_OT_sample_motion.bl_idname, text="", icon="FILE_REFRESH")
     row = layout.row(align=True)
     if walk is not None and walk.states:
         row.label(text=f"Cached {len(walk.states)} frames, {walk.nbytes() / 1024:.0f} KiB", icon="FILE_CACHE")
@@ -322,7 +485,7 @@ def _wrap(text, width):
     return lines or [text]
 
 
-CLASSES = (PROCEDURAL_LEGS_OT_clear_cache,)
+CLASSES = (PROCEDURAL_LEGS_OT_clear_cache, PROCEDURAL_LEGS_OT_sample_motion)
 
 
 def register_extra():
@@ -343,4 +506,8 @@ def add_handlers():
 
 def remove_handlers():
     handlers.remove_all()
+    if bpy.app.timers.is_registered(sample_pending):
+        bpy.app.timers.unregister(sample_pending)
+    _pending.clear()
     invalidate()
+    walk_setup.clear_tracks()

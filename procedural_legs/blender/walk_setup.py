@@ -13,14 +13,32 @@ frame, so a frame is reached from the nearest earlier cached frame: the same inp
 states whatever order frames are visited in. The cache is bounded (``max_bytes``): when full, frames
 are thinned to checkpoints (every 2nd, 4th, ... frame kept), which costs re-simulation, never accuracy.
 
+Bodies moved by anything but their own F-curves (constraints such as Follow Path, drivers, NLA strips,
+an animated parent) are walked from a *body track*: the body's evaluated world matrix (without the
+preview's own body offset) on every frame of the scene's range, sampled by stepping the frames with
+``scene.frame_set`` while the preview's handler is suppressed (``ensure_body_track``). ``frame_set`` is
+never called from inside the frame-change handler: doing so crashes Blender (a segfault on 4.2 and 5.0,
+measured here), so the handler only asks for a track (see ``preview``). Tracks live in this module keyed
+by (scene name, object session_uid), are checked against a digest of everything that moves the body
+(``track_key``: its animation, drivers, constraints and their targets' animation and data, parents, the
+frame range) and are bounded in memory (``TRACK_BUDGET``). Pure-F-curve bodies keep the analytic path.
+
+When the body's own channels are driven, or constrained in a way that overrides them, the preview cannot
+put its height/tilt offset on them: such a rig walks with the body exactly as Blender evaluates it (the
+core's body offset is off, ``RigSetup.writes_body`` False).
+
 The walk is the bake's source too: ``simulate_range`` gives per-frame solved joints and body matrices,
 and ``frame_channels`` the bone channel values the preview would write.
 """
 
+import contextlib
+import itertools
 import math
+import time
 import zlib
 from dataclasses import dataclass
 
+import bpy
 import numpy as np
 from mathutils import Matrix
 
@@ -57,6 +75,7 @@ class RigSetup:
     body_frame: np.ndarray  # owner world @ body_frame = core body matrix
     scale: float
     key: tuple
+    writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
 
     @classmethod
     def build(cls, obj):
@@ -79,7 +98,9 @@ class RigSetup:
                     pass
         head = np.mean(roots, axis=0) if roots else rest_body[:3, 3].copy()
         world = np.array(obj.matrix_world, dtype=np.float64)
-        scale = float(abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0)) or 1.0
+        # Rounded: the world matrix is float32 and, on a rotating body (a path, keys), its determinant
+        # wobbles by ~1e-7 from frame to frame; the walk must not depend on the frame it was built on.
+        scale = float(f"{abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0):.6g}") or 1.0
         body_frame = pose.inverse(rest_body) @ transforms.translation(head) @ np.diag([1 / scale] * 3 + [1.0])
         to_body_rotation = np.eye(3)  # body space axes are the armature's rest axes
 
@@ -119,18 +140,22 @@ class RigSetup:
                     limits.min_angle[leg, j] = lo
                     limits.max_angle[leg, j] = hi
                     limits.cone_angle[leg, j] = cone
+        writes_body = body_writable(obj, body_bone)
+        height_weight = settings.body_height_weight if writes_body else 0.0
+        tilt_weight = settings.body_tilt_weight if writes_body else 0.0
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
         config = walker.WalkerConfig.from_legs(
             specs, gait=settings.gait, duty_factor=settings.duty_factor, max_airborne=settings.max_airborne,
             neighbours=neighbours, limits=limits,
-            height_weight=settings.body_height_weight, tilt_weight=settings.body_tilt_weight,
+            height_weight=height_weight, tilt_weight=tilt_weight,
             smoothing=settings.body_smoothing, slope_limit=settings.slope_limit,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
             ik_tolerance=IK_TOLERANCE,
         )
-        return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj))
+        return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
+                   writes_body)
 
 
 def settings_key(obj):
@@ -162,7 +187,7 @@ def setup_key(obj):
     bones.foreach_get("head_local", rest[: count * 3])
     bones.foreach_get("tail_local", rest[count * 3: count * 6])
     bones.foreach_get("matrix_local", rest[count * 6:])
-    scale = tuple(round(v, 9) for v in obj.matrix_world.to_scale())
+    scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
     return (count, zlib.crc32(rest.tobytes()), scale, len(obj.procedural_legs.legs))
 
 
@@ -200,13 +225,24 @@ class Walk:
         self.max_bytes = DEFAULT_MAX_BYTES
         self.stride = 1  # cache checkpoint spacing once thinned
         self.simulated_steps = 0  # for tests and benchmarks
-        self.notice = sampling_notice(obj, self.setup.body_bone)
+        self._state_bytes = None
+        # What moves the body besides its own F-curves: when anything does, the walk needs a body track.
+        self.motion_sources = tuple(body_motion_sources(obj, self.setup.body_bone))
+        self.motion_key = motion_key(obj, self.setup.body_bone)
+        self.needs_track = bool(self.motion_sources)
+        self.track = None  # the BodyTrack the states were built from (set by the caller each frame)
+        self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
 
     # Inputs ------------------------------------------------------------------------------------------
 
     def inputs_key(self, obj, scene, depsgraph, snapshot, animated):
         """What the cached states depend on beyond the setup: frame range and rate, body animation,
-        parents of the body as evaluated now."""
+        parents of the body as evaluated now (analytic path), or the body track it walks on."""
+        statics = _static_channels(obj, self.setup.body_bone, snapshot, animated)
+        if self.needs_track:
+            track = self.track
+            return (scene.frame_start, scene.render.fps, scene.render.fps_base,
+                    track.serial if track is not None else None, statics)
         evaluated = obj.evaluated_get(depsgraph)
         relevant = []
         prefixes = [f'pose.bones["{n}"].' for n in self._body_chain(obj)]
@@ -219,16 +255,8 @@ class Walk:
             bone = obj.data.bones[self.setup.body_bone]
             if bone.parent is not None:
                 parent = _round(pose.posed_matrix(obj, evaluated, bone.parent.name, {}, {}))
-        statics = []
-        for bone_name in [None, self.setup.body_bone] if self.setup.body_bone else [None]:
-            if snapshot is not None and snapshot.covers(bone_name):
-                entry = snapshot.values[bone_name]
-                statics.append(tuple(entry[p] for p in ("rotation_mode", *pose.CHANNELS)))
-            else:
-                owner = obj if bone_name is None else obj.pose.bones[bone_name]
-                statics.append((owner.rotation_mode, *(tuple(getattr(owner, p)) for p in pose.CHANNELS)))
         return (scene.frame_start, scene.render.fps, scene.render.fps_base, _fcurve_digest(relevant),
-                _round(base), parent, tuple(statics))
+                _round(base), parent, statics)
 
     def _body_chain(self, obj):
         if not self.setup.body_bone:
@@ -241,7 +269,13 @@ class Walk:
         cached = self.bodies.get(frame)
         if cached is not None:
             return cached
-        owner, *_ = pose.user_body_world(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+        if self.needs_track:
+            if self.track is None:
+                raise RigError(f"The body of '{obj.name}' moves by {', '.join(self.motion_sources)}: its motion "
+                               "must be sampled first (walk_setup.ensure_body_track)")
+            owner = self.track.matrix(frame)
+        else:
+            owner, *_ = pose.user_body_world(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
         m = owner @ self.setup.body_frame
         m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)  # rigid (drops residual shear/scale)
         settings = obj.procedural_legs
@@ -305,38 +339,528 @@ class Walk:
                 break
 
     def nbytes(self):
+        """Bytes held by the cached states (every state of a rig has the same size) and body matrices."""
         if not self.states:
             return 0
-        one = next(iter(self.states.values())).nbytes
-        return one * len(self.states) + 128 * len(self.bodies)
+        if self._state_bytes is None:
+            self._state_bytes = next(iter(self.states.values())).nbytes
+        return self._state_bytes * len(self.states) + 128 * len(self.bodies)
 
     @property
     def bytes_per_frame(self):
         return next(iter(self.states.values())).nbytes if self.states else 0
 
 
-def sampling_notice(obj, body_bone):
-    """A note for the panel when the body moves by something the preview does not sample (it reads the
-    body's keyframes only), else None."""
-    owners = [("object", obj)]
-    if body_bone:
-        owners.append((f"bone '{body_bone}'", obj.pose.bones[body_bone]))
+# --------------------------------------------------------------------------------------------------
+# What moves the body
+# --------------------------------------------------------------------------------------------------
+
+_TRANSFORM_PROPS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+_OBJECT_PROPS = _TRANSFORM_PROPS + ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion",
+                                    "delta_scale")
+# Object constraints that act like a parent (world = their matrix @ the object's own): the preview can
+# still put its body offset into the object's channels underneath them.
+PARENT_LIKE_CONSTRAINTS = {"FOLLOW_PATH", "CHILD_OF"}
+_MAX_DEPTH = 4  # how far constraint targets / driver targets / parents are followed for the track key
+
+
+def _active_constraints(owner):
+    return [c for c in owner.constraints if not c.mute and c.influence > 0.0]
+
+
+def _body_chain_names(obj, body_bone):
+    if not body_bone:
+        return []
+    bone = obj.data.bones[body_bone]
+    return [bone.name] + [p.name for p in bone.parent_recursive]
+
+
+def _is_body_path(path, bones):
+    if path in _OBJECT_PROPS:
+        return True
+    return any(path.startswith(f'pose.bones["{b}"].') and path.rsplit(".", 1)[-1] in _TRANSFORM_PROPS
+               for b in bones)
+
+
+def _nla_in_use(anim):
+    if anim is None:
+        return False
+    if anim.action is not None and (anim.action_influence < 1.0 or anim.action_blend_type != "REPLACE"):
+        return True
+    return anim.use_nla and any(not t.mute and len(t.strips) for t in anim.nla_tracks)
+
+
+def _id_animated(id_):
+    anim = getattr(id_, "animation_data", None)
+    return anim is not None and (anim.action is not None or len(anim.drivers) > 0 or _nla_in_use(anim))
+
+
+def _parent_moves(obj):
+    parent = obj.parent
+    depth = 0
+    while parent is not None and depth < 32:
+        if _id_animated(parent) or _active_constraints(parent):
+            return True
+        if parent.type == "CURVE" and getattr(parent.data, "use_path", False) and _id_animated(parent.data):
+            return True
+        parent = parent.parent
+        depth += 1
+    return False
+
+
+def body_motion_sources(obj, body_bone):
+    """What moves the body besides its own F-curves (a list of phrases for the panel; empty: the analytic
+    path, F-curves evaluated directly, is exact)."""
     found = []
-    for label, owner in owners:
-        if any(not c.mute and c.influence > 0.0 for c in owner.constraints):
-            found.append(f"constraints on the {label}")
+    if _active_constraints(obj):
+        found.append("constraints on the object")
+    bones = _body_chain_names(obj, body_bone)
+    for name in bones:
+        if _active_constraints(obj.pose.bones[name]):
+            found.append(f"constraints on bone '{name}'")
     anim = obj.animation_data
     if anim is not None:
-        for driver in anim.drivers:
-            path = driver.data_path
-            if (body_bone and path.startswith(f'pose.bones["{body_bone}"].')) or path in (
-                    "location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale"):
-                found.append("drivers on the body")
-                break
-    if not found:
-        return None
-    return f"The walk follows the body's keyframes only: {', '.join(found)} are not seen by the preview"
+        if any(not d.mute and _is_body_path(d.data_path, bones) for d in anim.drivers):
+            found.append("drivers on the body")
+        if _nla_in_use(anim):
+            found.append("NLA strips or action blending")
+    if _parent_moves(obj):
+        found.append("an animated parent")
+    return found
 
+
+def _driven_owner(obj, body_bone):
+    anim = obj.animation_data
+    if anim is None:
+        return False
+    if body_bone is None:
+        return any(not d.mute and d.data_path in _OBJECT_PROPS for d in anim.drivers)
+    return any(not d.mute and _is_body_path(d.data_path, [body_bone]) and d.data_path.startswith("pose.")
+               for d in anim.drivers)
+
+
+def body_writable(obj, body_bone):
+    """Whether the preview can put its body offset into the body's channels: not when they are driven
+    (the driver overwrites them) or overridden by a constraint (any on a body bone, and on the object any
+    but the parent-like ones)."""
+    if _driven_owner(obj, body_bone):
+        return False
+    if body_bone is None:
+        return all(c.type in PARENT_LIKE_CONSTRAINTS for c in _active_constraints(obj))
+    return not _active_constraints(obj.pose.bones[body_bone])
+
+
+def motion_key(obj, body_bone):
+    """Cheap per-frame check that what moves the body is still of the same kind (else the walk is rebuilt)."""
+    return (tuple(body_motion_sources(obj, body_bone)), body_writable(obj, body_bone))
+
+
+def sampling_notice(obj, body_bone, sources=None, writes_body=True):
+    """A note for the panel on how the body's motion is read (None for plain keyframes)."""
+    sources = body_motion_sources(obj, body_bone) if sources is None else sources
+    if not sources:
+        return None
+    text = f"The body moves by {', '.join(sources)}: its motion is sampled frame by frame (Sample Motion)"
+    if not writes_body:
+        text += "; its channels are driven or constrained, so the body height/tilt offset is off"
+    return text
+
+
+# --------------------------------------------------------------------------------------------------
+# Digest of everything that moves the body (the body track's key)
+# --------------------------------------------------------------------------------------------------
+
+
+def _floats(values):
+    return tuple(round(float(v), 9) for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def _rna_digest(struct, animated, prefix, deps):
+    """Values of the simple RNA properties of ``struct`` (constraint settings), animated ones left out;
+    pointers to objects are named and collected in ``deps``."""
+    out = []
+    for prop in struct.bl_rna.properties:
+        ident = prop.identifier
+        if ident == "rna_type" or prefix + ident in animated:
+            continue
+        try:
+            value = getattr(struct, ident)
+        except (AttributeError, RuntimeError):
+            continue
+        kind = prop.type
+        if kind == "POINTER":
+            if isinstance(value, bpy.types.ID):
+                if isinstance(value, bpy.types.Object):
+                    deps.append(value)
+                value = value.name
+            elif value is not None:
+                continue
+        elif kind == "COLLECTION":
+            value = len(value)
+        elif kind == "FLOAT":
+            value = _floats(value) if getattr(prop, "is_array", False) or not isinstance(value, float) else round(
+                value, 9)
+        elif kind == "ENUM" and getattr(prop, "is_enum_flag", False):
+            value = tuple(sorted(value))
+        elif getattr(prop, "is_array", False):
+            value = tuple(np.asarray(value).ravel().tolist())
+        out.append((ident, value))
+    return tuple(out)
+
+
+def _action_fcurves(action, slot=None):
+    if action is None:
+        return []
+    if "slots" in action.bl_rna.properties:
+        result = []
+        for layer in action.layers:
+            for strip in layer.strips:
+                if strip.type != "KEYFRAME":
+                    continue
+                for bag in strip.channelbags:
+                    if slot is None or bag.slot == slot:
+                        result.extend(bag.fcurves)
+        return result
+    return list(action.fcurves)
+
+
+def _driver_digest(fcurve, deps):
+    driver = fcurve.driver
+    variables = []
+    for var in driver.variables:
+        targets = []
+        for target in var.targets:
+            id_ = target.id
+            if isinstance(id_, bpy.types.Object):
+                deps.append(id_)
+            targets.append((id_.name if id_ is not None else None, target.data_path, target.bone_target,
+                            target.transform_type, target.transform_space, target.rotation_mode))
+        variables.append((var.name, var.type, tuple(targets)))
+    return (fcurve.data_path, fcurve.array_index, fcurve.mute, driver.type, driver.expression, driver.use_self,
+            tuple(variables), _fcurve_digest([fcurve]))
+
+
+def _anim_digest(id_, deps, keep=None):
+    """(digest, animated paths) of an ID's action, drivers and NLA; ``keep(path)`` filters channels."""
+    anim = getattr(id_, "animation_data", None)
+    if anim is None:
+        return None, set()
+    keep = keep or (lambda _path: True)
+    fcurves = [f for f in pose.action_fcurves(id_) if keep(f.data_path)]
+    drivers = [d for d in anim.drivers if keep(d.data_path)]
+    animated = {f.data_path for f in fcurves} | {d.data_path for d in drivers}
+    nla = []
+    for track in anim.nla_tracks:
+        strips = []
+        for strip in track.strips:
+            curves = [f for f in _action_fcurves(strip.action) if keep(f.data_path)]
+            animated |= {f.data_path for f in curves}
+            strips.append((strip.name, strip.action.name if strip.action else None, _floats(
+                (strip.frame_start, strip.frame_end, strip.action_frame_start, strip.action_frame_end,
+                 strip.influence, strip.repeat, strip.scale, strip.blend_in, strip.blend_out)),
+                strip.blend_type, strip.extrapolation, strip.mute, strip.use_reverse,
+                strip.use_animated_influence, strip.use_animated_time, _fcurve_digest(curves)))
+        nla.append((track.name, track.mute, track.is_solo, tuple(strips)))
+    digest = (anim.action.name if anim.action else None, _fcurve_digest(fcurves),
+              tuple(_driver_digest(d, deps) for d in drivers), anim.use_nla, round(anim.action_influence, 9),
+              anim.action_blend_type, anim.action_extrapolation, tuple(nla))
+    return digest, animated
+
+
+def _points_crc(collection, attribute, width):
+    values = np.empty(len(collection) * width, dtype=np.float32)
+    if len(collection):
+        collection.foreach_get(attribute, values)
+    return zlib.crc32(values.tobytes())
+
+
+_CURVE_PROPS = ("use_path", "path_duration", "eval_time", "use_path_follow", "use_path_clamp", "use_radius",
+                "use_stretch", "use_deform_bounds", "twist_mode", "twist_smooth", "dimensions", "resolution_u")
+
+
+def _data_digest(data, deps):
+    if isinstance(data, bpy.types.Curve):
+        anim, animated = _anim_digest(data, deps)
+        props = tuple((p, getattr(data, p)) for p in _CURVE_PROPS if hasattr(data, p) and p not in animated)
+        splines = []
+        for spline in data.splines:
+            if spline.type == "BEZIER":
+                points = spline.bezier_points
+                shape = tuple(_points_crc(points, a, 3) for a in ("co", "handle_left", "handle_right")) + tuple(
+                    _points_crc(points, a, 1) for a in ("radius", "tilt"))
+            else:
+                points = spline.points
+                shape = (_points_crc(points, "co", 4),) + tuple(_points_crc(points, a, 1) for a in ("radius", "tilt"))
+            splines.append((spline.type, spline.use_cyclic_u, spline.use_endpoint_u, spline.use_bezier_u,
+                            spline.order_u, spline.resolution_u, len(points), shape))
+        return ("CURVE", data.name, anim, props, tuple(splines))
+    if isinstance(data, bpy.types.Mesh):
+        return ("MESH", data.name, len(data.vertices), len(data.polygons), _points_crc(data.vertices, "co", 3))
+    return None
+
+
+def _object_digest(obj, seen, depth, keep=None, extra=()):
+    """Everything of ``obj`` that can move it or what depends on it (recursively: parents, constraint and
+    driver targets, up to ``_MAX_DEPTH``)."""
+    if obj.name in seen or depth > _MAX_DEPTH:
+        return (obj.name,)
+    seen.add(obj.name)
+    deps = []
+    anim, animated = _anim_digest(obj, deps, keep)
+    statics = tuple((p, _floats(getattr(obj, p))) for p in _OBJECT_PROPS if p not in animated)
+    constraints = tuple(_rna_digest(c, animated, f'constraints["{c.name}"].', deps) for c in obj.constraints)
+    bone_constraints = []
+    for name in extra:
+        pose_bone = obj.pose.bones[name]
+        prefix = f'pose.bones["{name}"].constraints'
+        bone_constraints.append((name, tuple(_rna_digest(c, animated, f'{prefix}["{c.name}"].', deps)
+                                             for c in pose_bone.constraints)))
+    parent = None
+    if obj.parent is not None:
+        parent = (obj.parent_type, obj.parent_bone, _floats(obj.matrix_parent_inverse),
+                  _object_digest(obj.parent, seen, depth + 1))
+    data = _data_digest(obj.data, deps) if obj.type in ("CURVE", "MESH") and depth > 0 else None
+    others = tuple(_object_digest(d, seen, depth + 1) for d in {d.name: d for d in deps}.values())
+    return (obj.name, obj.type, obj.rotation_mode, anim, statics, constraints, tuple(bone_constraints), parent,
+            data, others)
+
+
+def _static_channels(obj, body_bone, snapshot, animated):
+    """The user's static (not animated, not driven) channel values of the object and the body bone: from
+    the snapshot where the preview writes them, else as they are."""
+    anim = obj.animation_data
+    driven = {(d.data_path, d.array_index) for d in anim.drivers if not d.mute} if anim is not None else set()
+    out = []
+    for bone_name in [None, body_bone] if body_bone else [None]:
+        if snapshot is not None and snapshot.covers(bone_name):
+            entry = snapshot.values[bone_name]
+            mode = entry["rotation_mode"]
+            values = {p: entry[p] for p in pose.CHANNELS}
+        else:
+            owner = obj if bone_name is None else obj.pose.bones[bone_name]
+            mode = owner.rotation_mode
+            values = {p: tuple(getattr(owner, p)) for p in pose.CHANNELS}
+        row = [mode]
+        for prop in pose.CHANNELS:
+            path = prop if bone_name is None else pose.bone_path(bone_name, prop)
+            curves = animated.get(path, {})
+            row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(values[prop])))
+        out.append(tuple(row))
+    return tuple(out)
+
+
+def track_key(obj, scene, snapshot=None, body_bone=None, animated=None):
+    """Digest of everything the body track of ``obj`` depends on: the frame range, the body's own channels
+    (static values, animation, drivers, NLA), its constraints and their targets (their animation and, for
+    curves and meshes, their data), parents; never changes from frame to frame on its own."""
+    animated = pose.animated_channels(obj) if animated is None else animated
+    bones = _body_chain_names(obj, body_bone)
+
+    def relevant(path):
+        return not path.startswith("pose.") or any(path.startswith(f'pose.bones["{b}"].') for b in bones)
+
+    digest = _object_digest(obj, set(), 0, keep=relevant, extra=bones)
+    return (scene.name, scene.frame_start, scene.frame_end, body_bone, digest,
+            _static_channels(obj, body_bone, snapshot, animated), body_writable(obj, body_bone))
+
+
+# --------------------------------------------------------------------------------------------------
+# Body track: the body's evaluated world matrix on every frame, sampled with frame_set
+# --------------------------------------------------------------------------------------------------
+
+# Memory for every rig's body tracks together (128 bytes per frame each); oldest tracks are dropped first.
+TRACK_BUDGET = 64 * 1024 * 1024
+_tracks = {}  # (scene name, session_uid) -> BodyTrack, oldest first
+_guard = {"sampling": 0, "handler": 0}
+_serials = itertools.count(1)
+stats = {"samplings": 0, "frames_sampled": 0}
+
+
+class BodyTrack:
+    """World matrices (F,4,4) of a body owner (the object, or the object @ the body bone's pose) for the
+    frames ``frame_start``..``frame_start + F - 1``, without the preview's body offset."""
+
+    __slots__ = ("frame_start", "matrices", "key", "serial", "seconds", "name")
+
+    def __init__(self, frame_start, matrices, key, name, seconds=0.0):
+        self.frame_start = int(frame_start)
+        self.matrices = np.asarray(matrices, dtype=np.float64)
+        self.key = key
+        self.serial = next(_serials)
+        self.seconds = seconds
+        self.name = name
+
+    @property
+    def frame_end(self):
+        return self.frame_start + len(self.matrices) - 1
+
+    def __len__(self):
+        return len(self.matrices)
+
+    def matrix(self, frame):
+        """The body owner's world matrix at integer ``frame`` (held at the ends outside the range)."""
+        index = min(max(int(frame) - self.frame_start, 0), len(self.matrices) - 1)
+        return self.matrices[index].copy()
+
+    @property
+    def nbytes(self):
+        return self.matrices.nbytes
+
+
+def sampling():
+    """True while a body track is being sampled (the preview's handler must then do nothing)."""
+    return _guard["sampling"] > 0
+
+
+def in_handler():
+    return _guard["handler"] > 0
+
+
+@contextlib.contextmanager
+def handler_scope():
+    """The preview's frame-change handler runs inside this: no sampling (no frame_set) from in there."""
+    _guard["handler"] += 1
+    try:
+        yield
+    finally:
+        _guard["handler"] -= 1
+
+
+def _track_id(obj, scene):
+    return (scene.name, obj.session_uid)
+
+
+def stored_track(obj, scene):
+    """The rig's body track as last sampled (valid or not), or None."""
+    return _tracks.get(_track_id(obj, scene))
+
+
+def valid_track(obj, scene, snapshot=None, key=None):
+    """The rig's body track when it still matches what moves the body (``track_key``), else None (a stale
+    track is dropped)."""
+    ident = _track_id(obj, scene)
+    track = _tracks.get(ident)
+    if track is None:
+        return None
+    if key is None:
+        snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+        key = track_key(obj, scene, snapshot, rig.body_bone_name(obj))
+    if track.key != key:
+        del _tracks[ident]
+        return None
+    return track
+
+
+def clear_tracks(obj=None):
+    """Forget body tracks (of ``obj`` in any scene; every one when None)."""
+    if obj is None:
+        _tracks.clear()
+        return
+    for ident in [i for i in _tracks if i[1] == obj.session_uid]:
+        del _tracks[ident]
+
+
+def tracks_bytes():
+    return sum(t.nbytes for t in _tracks.values())
+
+
+def _store_track(ident, track):
+    _tracks.pop(ident, None)
+    if track.nbytes > TRACK_BUDGET:
+        raise RigError(f"The frame range is too long to sample the body's motion ({len(track)} frames)")
+    while _tracks and tracks_bytes() + track.nbytes > TRACK_BUDGET:
+        del _tracks[next(iter(_tracks))]
+    _tracks[ident] = track
+
+
+def _default_snapshot(obj):
+    try:
+        from . import preview
+    except ImportError:
+        return None
+    return preview.snapshot_of(obj) if hasattr(preview, "snapshot_of") else None
+
+
+def _owner_world(obj, depsgraph, body_bone):
+    evaluated = obj.evaluated_get(depsgraph)
+    world = np.array(evaluated.matrix_world, dtype=np.float64)
+    if body_bone:
+        world = world @ np.array(evaluated.pose.bones[body_bone].matrix, dtype=np.float64)
+    return world
+
+
+def _depsgraph(scene):
+    context_scene = getattr(bpy.context, "scene", None)
+    if context_scene is not None and context_scene == scene:
+        return bpy.context.evaluated_depsgraph_get()
+    return scene.view_layers[0].depsgraph
+
+
+def sample_body_track(obj, scene, snapshot=None):
+    """Sample the body owner's evaluated world matrix on every frame of the scene's range by stepping the
+    frames (the preview's handler suppressed), then go back to the frame the scene was on (which walks
+    the rig with the new track). Returns the BodyTrack. Never call it from a frame-change handler."""
+    if in_handler():
+        raise RuntimeError("the body's motion cannot be sampled from inside a frame-change handler "
+                           "(scene.frame_set there crashes Blender)")
+    snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+    body_bone = rig.body_bone_name(obj)
+    obj_name = obj.name
+    key = track_key(obj, scene, snapshot, body_bone)
+    start, end = scene.frame_start, scene.frame_end
+    if end < start:
+        raise RigError(f"Scene '{scene.name}' has an empty frame range")
+    if (end - start + 1) * 128 > TRACK_BUDGET:
+        raise RigError(f"The frame range is too long to sample the body's motion ({end - start + 1} frames)")
+    frame, subframe = scene.frame_current, scene.frame_subframe
+    # The body channels hold the preview's offset: put the user's values back while sampling (animated
+    # ones are re-evaluated by every frame_set anyway; the walk writes the offset again afterwards).
+    if snapshot is not None and snapshot.covers(body_bone):
+        owner = obj if body_bone is None else obj.pose.bones[body_bone]
+        entry = snapshot.values[body_bone]
+        owner.rotation_mode = entry["rotation_mode"]
+        for prop in pose.CHANNELS:
+            setattr(owner, prop, entry[prop])
+    clock = time.perf_counter()
+    matrices = np.empty((end - start + 1, 4, 4), dtype=np.float64)
+    track = None
+    try:
+        _guard["sampling"] += 1
+        try:
+            for index, f in enumerate(range(start, end + 1)):
+                scene.frame_set(f)
+                matrices[index] = _owner_world(bpy.data.objects[obj_name], _depsgraph(scene), body_bone)
+        finally:
+            _guard["sampling"] -= 1
+        obj = bpy.data.objects[obj_name]
+        track = BodyTrack(start, matrices, key, obj_name, time.perf_counter() - clock)
+        _store_track(_track_id(obj, scene), track)
+        stats["samplings"] += 1
+        stats["frames_sampled"] += len(matrices)
+    finally:
+        scene.frame_set(frame, subframe=subframe)
+    obj = bpy.data.objects[obj_name]
+    if track_key(obj, scene, _default_snapshot(obj) if snapshot is None else snapshot, body_bone) != key:
+        _tracks.pop(_track_id(obj, scene), None)
+        raise RigError(f"What moves the body of '{obj_name}' changes from frame to frame (something it depends "
+                       "on is not animated in a way the preview can follow): its motion cannot be cached")
+    return track
+
+
+def ensure_body_track(obj, scene=None, *, snapshot=None, force=False):
+    """The valid body track of ``obj`` (sampled now when missing or stale, or when ``force``), or None when
+    the body moves by its own F-curves only (the analytic path needs none). Call it outside frame-change
+    handlers, e.g. before a bake: it steps the scene's frames and goes back to the current one."""
+    scene = scene or bpy.context.scene
+    body_bone = rig.body_bone_name(obj)
+    if not body_motion_sources(obj, body_bone):
+        return None
+    snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+    if not force:
+        track = valid_track(obj, scene, snapshot)
+        if track is not None:
+            return track
+    return sample_body_track(obj, scene, snapshot)
 
 def fps(scene):
     return scene.render.fps / scene.render.fps_base
@@ -373,7 +897,16 @@ def simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=None, sna
     """[(frame, state)] for every integer frame in [frame_start, frame_end], simulated from the scene's start
     frame as the preview does (a fresh walk unless ``walk`` is given)."""
     walk = walk or Walk(obj)
-    snapshot = snapshot or pose.Snapshot()
+    snapshot = snapshot or _default_snapshot(obj) or pose.Snapshot()
+    if walk.needs_track:
+        track = valid_track(obj, scene, snapshot)
+        if track is None and not in_handler():
+            track = sample_body_track(obj, scene, snapshot)
+            obj = bpy.data.objects[walk.name]
+            depsgraph = _depsgraph(scene)
+        if walk.track is not track:
+            walk.reset()
+            walk.track = track
     _, ground = ground_for(obj, depsgraph)
     return [(f, walk.state_at(obj, scene, depsgraph, snapshot, f, ground)) for f in range(frame_start, frame_end + 1)]
 
@@ -390,4 +923,5 @@ def state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, ground):
     return joints, body, a
 
 
-__all__ = ["RigSetup", "Walk", "simulate_range", "preview_walk_matrix", "interpolate", "RigError"]
+__all__ = ["RigSetup", "Walk", "BodyTrack", "simulate_range", "ensure_body_track", "sample_body_track",
+           "valid_track", "clear_tracks", "preview_walk_matrix", "interpolate", "RigError"]

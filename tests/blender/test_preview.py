@@ -380,10 +380,9 @@ def test_on_terrain_planted_feet_sit_on_the_surface_and_the_pose_is_the_cores(ki
     assert m["tip_gap_solved"] < 1e-3 and m["tip_slide_solved"] < 1e-3
 
 
-@pytest.mark.xfail(reason="core gait: a rear leg is sometimes lifted too late and over-stretches (IK not SOLVED) "
-                          "for a few frames, dragging its planted tip; reported to the core", strict=False)
 @pytest.mark.parametrize("kind", ["slope", "steps", "noise"])
 def test_on_terrain_planted_tips_never_slide(kind):
+    # Every planted chain solved (no over-stretched leg dragging its tip), tips fixed within 1 mm.
     field = _terrain(kind)
     _, _, m, _ = _walk_on(field.height_at)
     assert m["unsolved_planted_frames"] == 0
@@ -437,3 +436,19 @@ def test_feet_land_only_on_surfaces_within_the_slope_limit(limit_degrees):
     assert steepest <= limit_degrees + 1e-6
     if limit_degrees > 60.0:
         assert steepest > 55.0  # the bank is used when allowed
+
+
+def test_simulate_range_gives_the_previews_states():
+    from procedural_legs.blender import walk_setup
+
+    plane()
+    s = scene()
+    obj, _ = hexapod()
+    frames = walk_setup.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), 5, 20)
+    assert [f for f, _ in frames] == list(range(5, 21))
+    obj.procedural_legs.live_preview = True
+    s.frame_set(20)
+    walk = preview.walk_of(obj)
+    for f, state in frames:
+        s.frame_set(f)
+        assert state.equals(walk.states[f])
