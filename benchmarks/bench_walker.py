@@ -1,10 +1,14 @@
-"""Per-frame cost of ``walker.step`` for 1, 10 and 100 hexapods (6, 60, 600 legs).
+"""Per-frame cost of ``walker.step`` for 1, 10 and 100 hexapods (6, 60, 600 legs), and of 100 separate
+hexapod rigs stepped one by one (``step`` per rig, as the live preview did) against ``walker.step_many``.
 
-Run: ``python benchmarks/bench_walker.py`` from the repository root (prints a markdown table);
-``main()`` returns the rows. Each case walks straight at 0.3 m/s on flat ground and on rolling noise
-ground; the 10 and 100 hexapod cases are one WalkerConfig whose legs are 10 or 100 hexapods side by side
-under one shared body (the neighbour table keeps each hexapod's own legs as neighbours, support checks
-off). Times are medians of per-frame wall-clock times after a warm-up, on this machine.
+Run: ``python benchmarks/bench_walker.py`` from the repository root (prints markdown tables);
+``main()`` returns the rows (``rigs`` rows: ``kind`` "merged" / "one_by_one" / "step_many", the last two
+with ``ratio`` = one-by-one time / this row's time, measured on the same frames in the same run). Each
+case walks straight at 0.3 m/s on flat ground and on rolling noise ground; the 10 and 100 hexapod
+"merged" cases are one WalkerConfig whose legs are 10 or 100 hexapods side by side under one shared body
+(the neighbour table keeps each hexapod's own legs as neighbours, support checks off). The 100-rig cases
+are 100 ordinary hexapod configs with their own bodies, paths (speeds 0.25-0.35 m/s) and states, all on
+one ground object. Times are medians of per-frame wall-clock times after a warm-up, on this machine.
 """
 
 from __future__ import annotations
@@ -42,9 +46,47 @@ def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTI
             lifts += int((new.steps - state.steps).sum())
         state = new
     ms = float(np.median(times)) * 1e3
-    return {"hexapods": count, "legs": cfg.legs, "ground": getattr(ground, "name", "?"), "gait": gait,
+    return {"kind": "merged", "rigs": 1, "hexapods": count, "legs": cfg.legs,
+            "ground": getattr(ground, "name", "?"), "gait": gait,
             "ms_per_frame": ms, "ms_per_leg": ms / cfg.legs, "mean_ms": float(np.mean(times)) * 1e3,
             "lifts_per_frame": lifts / len(times), "bytes_per_leg": state.bytes_per_leg}
+
+
+def _rigs_case(count: int, ground, frames: int, warmup: int = 20) -> list[dict]:
+    """``count`` separate hexapods: ``step`` per rig vs ``step_many`` (one WalkerBatch), same frames."""
+    cfgs = [rigs.hexapod() for _ in range(count)]
+    paths = [rigs.terrain_following(rigs.straight_path(frames + warmup, 0.25 + 0.1 * r / max(count - 1, 1), DT,
+                                                       start=(2.0 * r, 0.05 * r)), ground.height_at)
+             for r in range(count)]
+    vel = [walker.velocities(p, DT) for p in paths]
+    one = [walker.init_state(c, p[0], ground) for c, p in zip(cfgs, paths, strict=True)]
+    many = list(one)
+    batch = walker.WalkerBatch(cfgs)
+    t_one, t_many = [], []
+    lifts = 0
+    for i in range(1, frames + warmup):
+        inputs = [walker.BodyInput(p[i], v[i], w[i]) for p, (v, w) in zip(paths, vel, strict=True)]
+        t0 = time.perf_counter()
+        new = [walker.step(c, s, x, DT, ground) for c, s, x in zip(cfgs, one, inputs, strict=True)]
+        t1 = time.perf_counter()
+        new_many = walker.step_many(batch, many, inputs, DT, ground)
+        t2 = time.perf_counter()
+        if i > warmup:
+            t_one.append(t1 - t0)
+            t_many.append(t2 - t1)
+            lifts += sum(int((b.steps - a.steps).sum()) for a, b in zip(many, new_many, strict=True))
+        one, many = new, new_many
+    same = all(a.feet.tobytes() == b.feet.tobytes() for a, b in zip(one, many, strict=True))
+    base = float(np.median(t_one)) * 1e3
+    rows = []
+    for kind, times in (("one_by_one", t_one), ("step_many", t_many)):
+        ms = float(np.median(times)) * 1e3
+        rows.append({"kind": kind, "rigs": count, "hexapods": count, "legs": 6 * count,
+                     "ground": getattr(ground, "name", "?"), "gait": "ADAPTIVE", "ms_per_frame": ms,
+                     "ms_per_leg": ms / (6 * count), "mean_ms": float(np.mean(times)) * 1e3,
+                     "lifts_per_frame": lifts / len(times), "ratio": base / ms, "same_feet": same,
+                     "bytes_per_leg": many[0].bytes_per_leg})
+    return rows
 
 
 def main(frames: int | None = None) -> list[dict]:
@@ -53,15 +95,20 @@ def main(frames: int | None = None) -> list[dict]:
         for count, n in ((1, 300), (10, 200), (100, 60)):
             rows.append(_case(count, ground, frames or n))
     rows.append(_case(1, terrain.flat(), frames or 300, gait="TRIPOD"))
+    for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
+        rows.extend(_rigs_case(100, ground, frames or 60))
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| legs | ground | gait | ms/frame (median) | ms per leg | mean ms/frame | lifts/frame |",
-           "|---:|---|---|---:|---:|---:|---:|"]
+    out = ["| case | rigs | legs | ground | gait | ms/frame (median) | ms per leg | mean ms/frame | lifts/frame "
+           "| speed-up vs one by one |",
+           "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
-        out.append(f"| {r['legs']} | {r['ground']} | {r['gait']} | {r['ms_per_frame']:.3f} | "
-                   f"{r['ms_per_leg']:.4f} | {r['mean_ms']:.3f} | {r['lifts_per_frame']:.2f} |")
+        ratio = f"{r['ratio']:.2f}x" if "ratio" in r else ""
+        out.append(f"| {r['kind']} | {r['rigs']} | {r['legs']} | {r['ground']} | {r['gait']} | "
+                   f"{r['ms_per_frame']:.3f} | {r['ms_per_leg']:.4f} | {r['mean_ms']:.3f} | "
+                   f"{r['lifts_per_frame']:.2f} | {ratio} |")
     return "\n".join(out)
 
 

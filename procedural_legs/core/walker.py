@@ -41,6 +41,7 @@ bit-identical state.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -48,7 +49,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocity, cross, horizontal, normalize
+from .transforms import UP, apply, apply_vectors, body_velocity, cross, horizontal, normalize, rotvec_between
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -400,11 +401,20 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
     chains that end MAX_ITERATIONS or STALLED (a foot near full extension converges slowly) are solved
     again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
     is kept."""
+    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet)
+    return _solve_with(config, seed, config.lengths, config.joint_counts, roots, feet, up, pole, limits, bias, planted)
+
+
+def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
+    """(seed, roots, up, pole or None, limits or None, bias) of ``_solve`` for body ``m``."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
     up = np.broadcast_to(m[:3, 2] / np.linalg.norm(m[:3, 2]), roots.shape)
-    pole = apply(m, config.pole)
-    has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
+    has_pole = config.__dict__.get("_has_pole")
+    if has_pole is None:
+        has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
+        object.__setattr__(config, "_has_pole", has_pole)
+    pole = apply(m, config.pole) if has_pole else None
     limits = _world_limits(config.limits, m)
     bias = config.up_bias
     if limits is not None and config.limit_frame == "LEG":
@@ -415,17 +425,21 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
         seed = roots[:, None, :] + np.einsum("lij,lkj->lki", r, seed - roots[:, None, :])
         limits = dataclasses.replace(limits, axis=np.einsum("lij,lkj->lki", r, limits.axis))
         bias = np.where((limits.kind == fabrik.LIMIT_HINGE).any(axis=1), 0.0, bias)
-    res = fabrik.solve(seed, config.lengths, roots, feet, joint_counts=config.joint_counts, up=up,
-                       bias=bias, pole=pole if has_pole else None, limits=limits,
+    return seed, roots, up, pole, limits, bias
+
+
+def _solve_with(config: WalkerConfig, seed, lengths, counts, roots, feet, up, pole, limits, bias, planted):
+    res = fabrik.solve(seed, lengths, roots, feet, joint_counts=counts, up=up,
+                       bias=bias, pole=pole, limits=limits,
                        tolerance=config.ik_tolerance, max_iterations=config.ik_iterations)
     if planted is None or config.ik_retry_iterations <= 0:
         return res
     rows = np.flatnonzero(planted & ((res.status == _RETRY_STATUS[0]) | (res.status == _RETRY_STATUS[1])))
     if not len(rows):
         return res
-    again = fabrik.solve(res.positions[rows], config.lengths[rows], roots[rows], feet[rows],
-                         joint_counts=config.joint_counts[rows], up=up[rows], bias=0.0,
-                         pole=pole[rows] if has_pole else None, limits=_take_limits(limits, rows),
+    again = fabrik.solve(res.positions[rows], lengths[rows], roots[rows], feet[rows],
+                         joint_counts=counts[rows], up=up[rows], bias=0.0,
+                         pole=pole[rows] if pole is not None else None, limits=_take_limits(limits, rows),
                          tolerance=config.ik_tolerance, max_iterations=int(config.ik_retry_iterations))
     better = again.distance < res.distance[rows]
     if not better.any():
@@ -440,6 +454,28 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
     distance[use] = again.distance[better]
     status[use] = again.status[better]
     return fabrik.FabrikResult(positions, iterations, distance, status)
+
+
+def _solve_group(configs: list, finals: list, feet: list, planted: list):
+    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``."""
+    ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
+    seed = np.concatenate([x[0] for x in ins])
+    roots = np.concatenate([x[1] for x in ins])
+    up = np.concatenate([x[2] for x in ins])
+    pole = None
+    if any(x[3] is not None for x in ins):
+        pole = np.concatenate([x[3] if x[3] is not None else np.full((c.legs, 3), np.nan)
+                               for x, c in zip(ins, configs, strict=True)])
+    limits = None
+    if ins[0][4] is not None:
+        limits = fabrik.JointLimits(*(np.concatenate([getattr(x[4], f.name) for x in ins])
+                                      for f in dataclasses.fields(fabrik.JointLimits)))
+    bias = np.concatenate([np.broadcast_to(np.asarray(x[5], dtype=float), (c.legs,))
+                           for x, c in zip(ins, configs, strict=True)])
+    lengths = np.concatenate([c.lengths for c in configs])
+    counts = np.concatenate([c.joint_counts for c in configs])
+    return _solve_with(configs[0], seed, lengths, counts, roots, np.concatenate(feet), up, pole, limits, bias,
+                       np.concatenate(planted))
 
 
 def _cast_down(ground: Ground, points: np.ndarray, above: np.ndarray, distance: np.ndarray | float):
@@ -529,6 +565,13 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                start: np.ndarray | None = None):
+    """``_footholds_gen`` run on its own (see there)."""
+    return _run_casts([_footholds_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start)])[0]
+
+
+def _footholds_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
+                   hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
+                   start: np.ndarray | None = None):
     """Footholds for lifting legs ``idx``: aims (m,3), rest points (L,3), hips at landing (m,3), rest points
     at landing (m,3) or None, swing starts (m,3) or None (no swing: init). Returns (ok (m,), points (m,3),
     normals (m,3), apex (m,): the swing apex clearing the ground on the way, see ``_probe``).
@@ -539,9 +582,13 @@ def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: n
        (``wall_margin`` before it); the shortened step toward the rest point (1/3, 2/3, all the way); the
        rest point at landing; with ``ledge_search``, inward from the aim toward the hip (a ledge nearer
        the body) and a little outward past the aim. Each is checked like the aim. None: not ok (the leg
-       stays planted)."""
+       stays planted).
+
+    A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
+    the queries of many rigs sharing a ground go out as one call."""
     rows = np.arange(len(idx))
-    good, pts, nrm, apex, wall, wall_pts, wall_nrm = _probe(config, idx, aim, rows, hip_landing, start, ground)
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(config, idx, aim, rows, hip_landing, start,
+                                                                       ground)
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
     out_n = np.where(good[:, None], nrm, 0.0)
@@ -582,7 +629,8 @@ def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: n
     n2 = np.zeros((r * k, 3))
     a2 = np.zeros(r * k)
     if len(sel):
-        gg, pp, nn, aa, _, _, _ = _probe(config, idx, cand[sel], cand_rows[sel], hip_landing, start, ground)
+        gg, pp, nn, aa, _, _, _ = yield from _probe(config, idx, cand[sel], cand_rows[sel], hip_landing, start,
+                                                    ground)
         g2[sel], p2[sel], n2[sel], a2[sel] = gg, pp, nn, aa
     g2 = g2.reshape(r, k)
     first = np.argmax(g2, axis=1)
@@ -609,7 +657,7 @@ def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.nda
       before it instead).
 
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
-    normals (N,3))."""
+    normals (N,3)). A generator like ``_footholds_gen``."""
     n = len(cand)
     legs = idx[rows]
     cos_lim = np.cos(config.slope_limit) - 1e-12
@@ -628,22 +676,26 @@ def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.nda
         dists.append(above + 2.0 * config.max_ray_distance)
     # down-casts in one call; the horizontal casts (short, and not straight down: a heightfield marches
     # them, so their own max_distance keeps that cheap) in another
-    hit_all, pts_all, nrm_all = _cast_many(ground, np.concatenate(origins), np.concatenate(dirs),
-                                           np.concatenate(dists))
-    hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
-    wall = np.zeros(n, dtype=bool)
-    wall_pts = np.zeros((n, 3))
-    wall_nrm = np.zeros((n, 3))
+    requests = [(ground, "down", np.concatenate(origins), np.concatenate(dirs), np.concatenate(dists))]
+    side = np.zeros(0, dtype=np.intp)
     if config.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
         span = np.linalg.norm(across, axis=1)
         side = np.flatnonzero(span > 1e-9)
         if len(side):
-            w_hit, w_pts, w_nrm = _cast_many(ground, hips[side], across[side] / span[side, None], span[side])
-            wall[side] = w_hit & (w_nrm[:, 2] < cos_lim)
-            wall_pts[side] = w_pts
-            wall_nrm[side] = w_nrm
+            requests.append((ground, "side", hips[side], across[side] / span[side, None], span[side]))
+    results = yield requests
+    hit_all, pts_all, nrm_all = results[0]
+    hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+    wall = np.zeros(n, dtype=bool)
+    wall_pts = np.zeros((n, 3))
+    wall_nrm = np.zeros((n, 3))
+    if len(side):
+        w_hit, w_pts, w_nrm = results[1]
+        wall[side] = w_hit & (w_nrm[:, 2] < cos_lim)
+        wall_pts[side] = w_pts
+        wall_nrm[side] = w_nrm
     flat_enough = nrm[:, 2] >= cos_lim
     near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * config.total_length[legs]
     good = hit & flat_enough & near & ~wall
@@ -659,70 +711,439 @@ def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.nda
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
 
+def _run_casts(gens: list) -> list:
+    """Drive foothold searches (``_footholds_gen``): each round, the ground queries of every search go out as
+    one call per (ground, kind) (down-casts, horizontal casts), then each search gets its own rows back.
+    Returns the searches' results in order."""
+    out = [None] * len(gens)
+    pending = []
+    for i, g in enumerate(gens):
+        try:
+            pending.append((i, g, g.send(None)))
+        except StopIteration as stop:
+            out[i] = stop.value
+    while pending:
+        groups: dict = {}
+        for slot, (_, _, requests) in enumerate(pending):
+            for k, (ground, kind, o, d, dist) in enumerate(requests):
+                groups.setdefault((id(ground), kind), (ground, []))[1].append((slot, k, o, d, dist))
+        answers = [[None] * len(req) for _, _, req in pending]
+        for ground, items in groups.values():
+            if len(items) == 1:
+                slot, k, o, d, dist = items[0]
+                answers[slot][k] = _cast_many(ground, o, d, dist)
+                continue
+            hit, pts, nrm = _cast_many(ground, np.concatenate([it[2] for it in items]),
+                                       np.concatenate([it[3] for it in items]),
+                                       np.concatenate([it[4] for it in items]))
+            at = 0
+            for slot, k, o, _, _ in items:
+                n = len(o)
+                answers[slot][k] = (hit[at:at + n], pts[at:at + n], nrm[at:at + n])
+                at += n
+        nxt = []
+        for (i, g, _), ans in zip(pending, answers, strict=True):
+            try:
+                nxt.append((i, g, g.send(ans)))
+            except StopIteration as stop:
+                out[i] = stop.value
+        pending = nxt
+    return out
+
+
+# -- per-rig scalar helpers (Python floats: a rig's body is 3 numbers, numpy's per-call cost dominates) ------
+
+def _rotation_f(x: float, y: float, z: float):
+    """``transforms.rotation_from_vector`` in Python floats: rows of the (3,3) rotation, or None for identity."""
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-12:
+        if theta == 0.0:
+            return None
+        return ((1.0, -z, y), (z, 1.0, -x), (-y, x, 1.0))
+    x, y, z = x / theta, y / theta, z / theta
+    s, c = math.sin(theta), 1.0 - math.cos(theta)
+    return ((1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z),
+            (s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z),
+            (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
+
+
+def _offset_body(height: float, tilt, m: np.ndarray) -> np.ndarray:
+    """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity."""
+    tx, ty, tz = (float(t) for t in tilt)
+    if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
+        return m
+    r = _rotation_f(tx, ty, tz)
+    px, py, pz = float(m[0, 3]), float(m[1, 3]), float(m[2, 3])
+    off = np.eye(4)
+    if r is not None:
+        off[:3, :3] = r
+        off[0, 3] = px - (r[0][0] * px + r[0][1] * py + r[0][2] * pz)
+        off[1, 3] = py - (r[1][0] * px + r[1][1] * py + r[1][2] * pz)
+        off[2, 3] = pz - (r[2][0] * px + r[2][1] * py + r[2][2] * pz) + height
+    else:
+        off[2, 3] = height
+    return off @ m
+
+
+def _plane_f(xs, ys, zs):
+    """``body.plane_normal`` in Python floats (None when fewer than 3 points or collinear in xy)."""
+    n = len(xs)
+    if n < 3:
+        return None
+    mx, my, mz = sum(xs) / n, sum(ys) / n, sum(zs) / n
+    x = [a - mx for a in xs]
+    y = [a - my for a in ys]
+    z = [a - mz for a in zs]
+    sxx = sum(a * a for a in x)
+    syy = sum(a * a for a in y)
+    sxy = sum(a * b for a, b in zip(x, y, strict=True))
+    det = sxx * syy - sxy * sxy
+    if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
+        return None
+    sxz = sum(a * b for a, b in zip(x, z, strict=True))
+    syz = sum(a * b for a, b in zip(y, z, strict=True))
+    a = (syy * sxz - sxy * syz) / det
+    b = (sxx * syz - sxy * sxz) / det
+    s = math.sqrt(a * a + b * b + 1.0)
+    return (-a / s, -b / s, 1.0 / s)
+
+
+def _rotvec_between_f(a, b):
+    """``transforms.rotvec_between`` for unit vectors, Python floats."""
+    c = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    s = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if s < 1e-9:
+        if d > 0.0:
+            return c
+        return tuple(float(x) for x in rotvec_between(np.array(a), np.array(b)))
+    k = math.atan2(s, d) / s
+    return (c[0] * k, c[1] * k, c[2] * k)
+
+
+def _body_update_f(params: body_mod.BodyParams, feet: np.ndarray, rest: np.ndarray, height: float, tilt,
+                   dt: float):
+    """``body.update``'s smoothed (height, tilt) in Python floats (feet / rest: the planted legs, (k,3))."""
+    hw, tw, tau = params.height_weight, params.tilt_weight, params.time_constant
+    if hw == 0.0 and tw == 0.0:
+        return 0.0, (0.0, 0.0, 0.0)
+    th, tt = height, tuple(float(t) for t in tilt)
+    if len(feet):
+        fx, fy, fz = feet.T.tolist()
+        rx, ry, rz = rest.T.tolist()
+        th = hw * (sum(f - r for f, r in zip(fz, rz, strict=True)) / len(fz)) if hw != 0.0 else 0.0
+        if tw != 0.0:
+            nf = _plane_f(fx, fy, fz)
+            nr = _plane_f(rx, ry, rz)
+            if nf is not None and nr is not None:
+                tt = tuple(tw * c for c in _rotvec_between_f(nr, nf))
+        else:
+            tt = (0.0, 0.0, 0.0)
+    alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / tau)
+
+    def smooth(cur, tgt):
+        out = cur + alpha * (tgt - cur)
+        return tgt if abs(tgt - out) <= body_mod._SNAP else out
+
+    return smooth(height, th), tuple(smooth(float(c), t) for c, t in zip(tilt, tt, strict=True))
+
+
+def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (n,3) each transformed by its own 4x4 matrix (n,4,4); elementwise, so a row's result does not
+    depend on the other rows (one rig stepped alone or in a batch gives bit-identical numbers)."""
+    r = mats[:, :3]
+    return (r[:, :, 0] * points[:, 0:1] + r[:, :, 1] * points[:, 1:2]) + (r[:, :, 2] * points[:, 2:3] + r[:, :, 3])
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return cross(a, b)
+
+
+# -- batches ----------------------------------------------------------------------------------------------
+
+class WalkerBatch:
+    """Several rigs stepped together (``step_many``): every rig's legs stacked, with a per-leg rig index.
+    Build it once from the configs (it only reads them) and pass it to ``step_many`` every frame."""
+
+    def __init__(self, configs: Sequence[WalkerConfig]):
+        self.configs = tuple(configs)
+        cfgs = self.configs
+        R = len(cfgs)
+        counts = np.array([c.legs for c in cfgs], dtype=np.int64)
+        self.counts = counts
+        self.starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.slices = [slice(int(a), int(b)) for a, b in zip(self.starts[:-1], self.starts[1:], strict=True)]
+        self.rig = np.repeat(np.arange(R), counts)
+        self.legs = int(self.starts[-1])
+
+        def cat(get, dtype=float, width=None):
+            parts = [np.asarray(get(c), dtype=dtype) for c in cfgs]
+            if not parts:
+                return np.zeros((0,) if width is None else (0, width), dtype)
+            return np.concatenate(parts)
+
+        def per_leg(get, dtype=float):
+            return np.repeat(np.array([get(c) for c in cfgs], dtype=dtype), counts)
+
+        self.rest = cat(lambda c: c.rest, width=3)
+        self.hips = cat(lambda c: c.hips, width=3)
+        self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
+        gp = [c.gait_params for c in cfgs]
+        self.reach = cat(lambda c: c.gait_params.reach)
+        self.phase_offsets = cat(lambda c: c.gait_params.phase_offsets)
+        self.stretch_soft = cat(lambda c: c.gait_params.stretch_soft)
+        self.stretch_hard = cat(lambda c: c.gait_params.stretch_hard)
+        self.horizon = cat(lambda c: c.gait_params.horizon)
+        self.settle_leg = per_leg(lambda c: c.gait_params.settle_threshold)
+        self.adaptive = np.array([p.mode == gait.ADAPTIVE for p in gp], dtype=bool)
+        self.adaptive_leg = np.repeat(self.adaptive, counts)
+        self.standing_speed = np.array([p.standing_speed for p in gp], dtype=float)
+        self.cycle_time = np.array([p.cycle_time for p in gp], dtype=float)
+        self.stride_min = np.array([p.stride_min for p in gp], dtype=float)
+        self.stride_max = np.array([p.stride_max for p in gp], dtype=float)
+        self.trend_threshold = np.array([p.trend_threshold for p in gp], dtype=float)
+        self.half_window_leg = per_leg(lambda c: 0.5 * (1.0 - c.gait_params.duty))
+        self.empty = counts == 0
+        # neighbour table in stacked leg indices, -1 -> the sentinel row ``legs`` (never airborne)
+        k = max([c.neighbours.shape[1] for c in cfgs if c.legs] + [0])
+        nb = np.full((self.legs, k), self.legs, dtype=np.int64)
+        for c, a in zip(cfgs, self.starts[:-1], strict=True):
+            t = np.asarray(c.neighbours, dtype=np.int64)
+            if c.legs and t.size:
+                nb[a:a + c.legs, : t.shape[1]] = np.where(t >= 0, t + a, self.legs)
+        self.neighbours = nb
+        self.max_airborne = np.array([p.max_airborne for p in gp], dtype=np.int64)
+        self.max_air_hard = np.array([max(n - 1, 1) if n > 1 else n for n in counts.tolist()], dtype=np.int64)
+        # FABRIK: rigs whose chains can share one solve (same settings and joint count)
+        groups: dict = {}
+        for r, c in enumerate(cfgs):
+            if not c.legs:
+                continue
+            key = (float(c.ik_tolerance), int(c.ik_iterations), int(c.ik_retry_iterations), c.chain_rest.shape[1],
+                   c.limits is None, c.limit_frame)
+            groups.setdefault(key, []).append(r)
+        self.solve_groups = list(groups.values())
+
+
+def _single_batch(config: WalkerConfig) -> WalkerBatch:
+    b = config.__dict__.get("_batch")
+    if b is None:
+        b = WalkerBatch([config])
+        object.__setattr__(config, "_batch", b)
+    return b
+
+
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground) -> WalkerState:
     """Advance the walk by ``dt`` seconds. Pure: returns a new state, never modifies ``state``."""
-    m = np.asarray(inputs.matrix, dtype=float)
-    v = np.asarray(inputs.velocity, dtype=float)
-    w = np.asarray(inputs.angular_velocity, dtype=float)
+    return _step_batch(_single_batch(config), [state], [inputs], dt, [ground])[0]
+
+
+_BATCH_CACHE: list = []
+
+
+def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[WalkerState],
+              inputs: Sequence[BodyInput], dt: float, grounds: Sequence[Ground] | Ground) -> list[WalkerState]:
+    """``step`` for many rigs at once: ``[step(c, s, i, dt, g) for ...]`` with the same results (everything
+    bit-identical except ``joints``, within about 1e-14 m: all chains go through one ``fabrik.solve``, whose
+    numpy batch path agrees with its per-chain path to that level), in one set of numpy calls.
+
+    ``configs``: the rigs' configs, or a ``WalkerBatch`` built from them once (faster: a list of configs is
+    stacked on first use and reused while the same configs are passed). ``grounds``: one ground for all
+    rigs or one per rig; rigs sharing a ground object share its ray batches (one call per ground and
+    kind of cast per foothold-search round)."""
+    if isinstance(configs, WalkerBatch):
+        batch = configs
+    else:
+        configs = tuple(configs)
+        batch = None
+        for b in _BATCH_CACHE:
+            if len(b.configs) == len(configs) and all(x is y for x, y in zip(b.configs, configs, strict=True)):
+                batch = b
+                break
+        if batch is None:
+            batch = WalkerBatch(configs)
+            _BATCH_CACHE[:] = [batch, *_BATCH_CACHE[:3]]
+    R = len(batch.configs)
+    if len(states) != R or len(inputs) != R:
+        raise ValueError(f"step_many: {R} configs, {len(states)} states, {len(inputs)} inputs")
+    if callable(grounds):
+        grounds = [grounds] * R
+    elif len(grounds) != R:
+        raise ValueError(f"step_many: {R} configs but {len(grounds)} grounds")
+    if not R:
+        return []
+    return _step_batch(batch, list(states), list(inputs), dt, list(grounds))
+
+
+def _gather(states, name):
+    if len(states) == 1:
+        return getattr(states[0], name)
+    return np.concatenate([getattr(s, name) for s in states])
+
+
+def _plan_batch(b: WalkerBatch, states, rest_w, feet_plan, air, origin_l, v_l, w_l, vel_r, dt, lift_cycle,
+                hips_est, hip_vel):
+    """Which rigs may lift a leg this frame, and the gait clock of all of them.
+
+    The checks mirror ``gait.plan``'s first round exactly (same operations, row by row): a rig none of whose
+    legs is an emergency, settle, trend, phase, due or critical candidate lifts nothing, and its plan is
+    (no lift, the new phase / cycle, lift cycles unchanged) with no call to ``gait.plan``. The trend sums
+    are compared with a margin (their summation order differs), erring toward calling ``gait.plan``.
+    Returns (maybe (R,) bool, new_phase (R,), new_cycle (R,) int)."""
+    R = len(states)
+    ri = b.rig
+    u = horizontal(v_l + cross(w_l, rest_w - origin_l))
+    speed_i = np.linalg.norm(u, axis=1)
+    speed = np.zeros(R)
+    if b.legs:
+        speed = np.full(R, -np.inf)
+        np.maximum.at(speed, ri, speed_i)
+        speed[b.empty] = 0.0
+    standing = speed < b.standing_speed
+    phase = np.array([s.phase for s in states], dtype=float)
+    cycle = np.array([s.cycle for s in states], dtype=np.int64)
+    clocked = ~standing & ~b.adaptive
+    if clocked.any():
+        with np.errstate(all="ignore"):
+            stride = np.minimum(np.maximum(speed * b.cycle_time, b.stride_min), b.stride_max)
+            period = stride / speed
+            dphase = np.where(clocked, np.minimum(dt / period, 0.999), 0.0)
+        new_phase = phase + dphase
+    else:
+        new_phase = phase + 0.0
+    wrap = np.floor(new_phase)
+    new_phase = new_phase - wrap
+    new_cycle = cycle + wrap.astype(np.int64)
+    if not b.legs:
+        return np.zeros(R, bool), new_phase, new_cycle
+    planted = ~air
+    d = horizontal(rest_w - feet_plan) / b.reach[:, None]
+    dn = np.linalg.norm(d, axis=1)
+    behind = np.einsum("ij,ij->i", d, u) >= 0.0
+    standing_l = standing[ri]
+    cand = planted & (dn > 1.0) & behind
+    cand |= planted & standing_l & (dn > b.settle_leg)
+    if clocked.any():
+        ph_l = new_phase[ri]
+        local = np.mod(ph_l - b.phase_offsets, 1.0)
+        leg_cycle = new_cycle[ri] + np.floor(ph_l - b.phase_offsets).astype(np.int64)
+        cand |= planted & clocked[ri] & (local < b.half_window_leg) & (leg_cycle > lift_cycle)
+    t_soft, t_hard = gait.time_to_leave(hips_est - feet_plan, hip_vel, b.stretch_soft, b.stretch_hard)
+    helps = planted & (dn > b.settle_leg)
+    critical = helps & (t_hard <= dt)
+    cand |= helps & (t_soft <= b.horizon + dt)
+    trending = ~standing & b.adaptive
+    if trending.any():
+        margin = 1e-9 * (1.0 + b.trend_threshold)
+        tx = np.bincount(ri, weights=d[:, 0], minlength=R)
+        ty = np.bincount(ri, weights=d[:, 1], minlength=R)
+        lag = np.einsum("ij,ij->i", d, normalize(u))
+        lag_sum = np.bincount(ri, weights=lag, minlength=R)
+        big_t = (trending & (np.sqrt(tx * tx + ty * ty) > b.trend_threshold - margin))[ri]
+        big_l = (trending & (lag_sum > b.trend_threshold - margin))[ri]
+        # gait.plan's candidates: along the trend (d . T > 0, with slack for the summation order) or lagging
+        along = d[:, 0] * tx[ri] + d[:, 1] * ty[ri]
+        slack = 1e-9 * dn * np.sqrt(tx * tx + ty * ty)[ri]
+        cand |= planted & behind & ((big_t & (along > -slack)) | (big_l & (lag > 0.0)))
+    # gait.plan's first round: a candidate lifts only with no neighbour in the air (critical legs override
+    # that), below max_airborne (critical legs may pass it) and below the hard limit (never all legs up)
+    if b.neighbours.shape[1]:
+        air_ext = np.append(air, False)
+        cand &= ~air_ext[b.neighbours].any(axis=1)
+    n_air = np.bincount(ri, weights=air, minlength=R)
+    crit_rig = np.bincount(ri, weights=critical, minlength=R) > 0
+    any_cand = np.bincount(ri, weights=cand, minlength=R) > 0
+    maybe = (any_cand & (n_air < b.max_airborne)) | crit_rig
+    maybe &= n_air < b.max_air_hard
+    return maybe, new_phase, new_cycle
+
+
+def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list) -> list:
+    R = len(states)
+    cfgs = b.configs
+    ri = b.rig
+    sl = b.slices
     dt = float(dt)
-    origin = m[:3, 3]
-    rest_w = apply(m, config.rest)
+    ms = [np.asarray(x.matrix, dtype=float) for x in inputs]
+    vs = [np.asarray(x.velocity, dtype=float) for x in inputs]
+    ws = [np.asarray(x.angular_velocity, dtype=float) for x in inputs]
+    if R == 1:
+        mats = ms[0][None]
+        vel_r, ang_r = vs[0][None], ws[0][None]
+    else:
+        mats, vel_r, ang_r = np.array(ms), np.array(vs), np.array(ws)
+    mats_l = mats[ri]
+    origin_l = mats_l[:, :3, 3]
+    v_l, w_l = vel_r[ri], ang_r[ri]
+    rest_w = _apply_rows(mats_l, b.rest)
 
     # 1. advance swings
-    was_air = state.progress < 1.0
-    progress = np.where(was_air, np.minimum(state.progress + dt / state.swing_duration, 1.0), 1.0)
+    s_progress = _gather(states, "progress")
+    s_target = _gather(states, "swing_target")
+    s_feet = _gather(states, "feet")
+    was_air = s_progress < 1.0
+    progress = np.where(was_air, np.minimum(s_progress + dt / _gather(states, "swing_duration"), 1.0), 1.0)
     air = progress < 1.0
-    feet_plan = np.where(air[:, None], state.swing_target, state.feet)
+    feet_plan = np.where(air[:, None], s_target, s_feet)
     landed = was_air & ~air
-    feet_now = np.where(landed[:, None], state.swing_target, state.feet)
+    feet_now = np.where(landed[:, None], s_target, s_feet) if landed.any() else s_feet
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
-    body_est = body_mod.apply_offset(body_mod.offset_matrix(state.body_height, state.body_tilt, origin), m)
-    hips_est = apply(body_est, config.hips)
-    hip_vel = v + cross(w, hips_est - origin)
-    pl = gait.plan(config.gait_params, rest_world=rest_w, feet=feet_plan, airborne=air, body_origin=origin,
-                   velocity=v, angular_velocity=w, dt=dt, phase=state.phase, cycle=state.cycle,
-                   lift_cycle=state.lift_cycle, hips=hips_est, hip_velocity=hip_vel)
-    swing_start = state.swing_start
-    swing_target = state.swing_target
-    duration = state.swing_duration
-    apex = state.swing_apex
-    normals = state.normals
-    steps = state.steps
-    lift_cycle = pl.lift_cycle
-    lift = pl.lift
-    if lift.any():
-        idx = np.flatnonzero(lift)
+    body_est = [_offset_body(s.body_height, s.body_tilt, m) for s, m in zip(states, ms, strict=True)]
+    est = body_est[0][None] if R == 1 else np.array(body_est)
+    hips_est = _apply_rows(est[ri], b.hips)
+    hip_vel = v_l + cross(w_l, hips_est - origin_l)
+    s_lift_cycle = _gather(states, "lift_cycle")
+    maybe, new_phase, new_cycle = _plan_batch(b, states, rest_w, feet_plan, air, origin_l, v_l, w_l, vel_r, dt,
+                                              s_lift_cycle, hips_est, hip_vel)
+    phases = new_phase.tolist()
+    cycles = new_cycle.tolist()
+    lift_cycle = s_lift_cycle
+    swing_start, swing_target = _gather(states, "swing_start"), s_target
+    duration, apex = _gather(states, "swing_duration"), _gather(states, "swing_apex")
+    normals, steps = _gather(states, "normals"), _gather(states, "steps")
+    searches = []
+    for r in np.flatnonzero(maybe).tolist():
+        cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
+        origin = m[:3, 3]
+        pl = gait.plan(cfg.gait_params, rest_world=rest_w[s], feet=feet_plan[s], airborne=air[s], body_origin=origin,
+                       velocity=vs[r], angular_velocity=ws[r], dt=dt, phase=st.phase, cycle=st.cycle,
+                       lift_cycle=st.lift_cycle, hips=hips_est[s], hip_velocity=hip_vel[s])
+        phases[r], cycles[r] = pl.phase, pl.cycle
+        if not pl.lift.any():
+            continue
+        if lift_cycle is s_lift_cycle:
+            lift_cycle = np.array(s_lift_cycle, copy=True)
+        lift_cycle[s] = pl.lift_cycle
+        idx = np.flatnonzero(pl.lift)
         dur = pl.duration[idx]
-        hips_w = hips_est[idx]
-        hip_landing = hips_w + hip_vel[idx] * dur[:, None]
-        rest_landing = rest_w[idx] + (v + cross(w, rest_w[idx] - origin)) * dur[:, None]
-        ok, pts, nrm, apx = _footholds(config, idx, pl.target[idx], rest_w, hip_landing, ground, rest_landing,
-                                       start=feet_now[idx])
-        cancelled = idx[~ok]
-        if len(cancelled):
-            lift = lift.copy()
-            lift[cancelled] = False
-            lift_cycle = lift_cycle.copy()
-            lift_cycle[cancelled] = state.lift_cycle[cancelled]
-        idx, dur, pts, nrm, apx = idx[ok], dur[ok], pts[ok], nrm[ok], apx[ok]
-        if len(idx):
-            start = feet_now[idx]
-            swing_start = np.array(swing_start, copy=True)
-            swing_target = np.array(swing_target, copy=True)
-            duration = np.array(duration, copy=True)
-            apex = np.array(apex, copy=True)
-            normals = np.array(normals, copy=True)
-            steps = np.array(steps, copy=True)
-            swing_start[idx] = start
-            swing_target[idx] = pts
-            duration[idx] = dur
-            apex[idx] = apx
-            normals[idx] = nrm
-            steps[idx] += 1
-            progress = progress.copy()
-            progress[idx] = 0.0
-            air = progress < 1.0
+        rw = rest_w[s]
+        hip_landing = hips_est[s][idx] + hip_vel[s][idx] * dur[:, None]
+        rest_landing = rw[idx] + (vs[r] + cross(ws[r], rw[idx] - origin)) * dur[:, None]
+        gen = _footholds_gen(cfg, idx, pl.target[idx], rw, hip_landing, grounds[r], rest_landing,
+                             start=feet_now[s][idx])
+        searches.append((r, idx, dur, gen))
+    if searches:
+        found = _run_casts([x[3] for x in searches])
+        progress = progress.copy()
+        swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
+        duration, apex = np.array(duration, copy=True), np.array(apex, copy=True)
+        normals, steps = np.array(normals, copy=True), np.array(steps, copy=True)
+        for (r, idx, dur, _), (ok, pts, nrm, apx) in zip(searches, found, strict=True):
+            base = int(b.starts[r])
+            cancelled = idx[~ok]
+            if len(cancelled):
+                lift_cycle[base + cancelled] = states[r].lift_cycle[cancelled]
+            legs = base + idx[ok]
+            if len(legs):
+                swing_start[legs] = feet_now[legs]
+                swing_target[legs] = pts[ok]
+                duration[legs] = dur[ok]
+                apex[legs] = apx[ok]
+                normals[legs] = nrm[ok]
+                steps[legs] += 1
+                progress[legs] = 0.0
+        air = progress < 1.0
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -730,22 +1151,68 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     if len(moving):
         feet = np.array(feet_now, copy=True)
         feet[moving] = swing.position(swing_start[moving], swing_target[moving], progress[moving],
-                                      apex[moving], config.swing_curve[moving])
+                                      apex[moving], b.swing_curve[moving])
 
     # 4. body offset from the planted feet
     planted = ~air
-    h, tilt, offset = _body_offset(config, feet, planted, rest_w, origin, state.body_height, state.body_tilt, dt)
-    final = _keep_in_reach(config, body_mod.apply_offset(offset, m), feet, planted, h)
+    heights, tilts, finals = [], [], []
+    for r in range(R):
+        cfg, st, s = cfgs[r], states[r], sl[r]
+        p = planted[s]
+        h, tilt = _body_update_f(cfg.body_params, feet[s][p], rest_w[s][p], st.body_height, st.body_tilt, dt)
+        final = _offset_body(h, tilt, ms[r])
+        if final is ms[r]:
+            final = np.array(final, copy=True)
+        heights.append(h)
+        tilts.append(tilt)
+        finals.append(_keep_in_reach(cfg, final, feet[s], p, h))
 
     # 5. legs
-    res = _solve(config, final, feet, planted)
-    return WalkerState(
-        time=state.time + dt, feet=_frozen(feet), swing_start=_frozen(swing_start),
-        swing_target=_frozen(swing_target), progress=_frozen(progress), swing_duration=_frozen(duration),
-        swing_apex=_frozen(apex), normals=_frozen(normals), phase=pl.phase, cycle=pl.cycle,
-        lift_cycle=_frozen(lift_cycle, np.int64), body_height=float(h), body_tilt=_frozen(tilt),
-        joints=_frozen(res.positions), steps=_frozen(steps, np.int64), ik_status=_frozen(res.status, np.int8),
-        body_matrix=_frozen(final))
+    joints, status = _solve_rigs(b, finals, feet, planted)
+    out = []
+    if R == 1:
+        parts = [[feet, swing_start, swing_target, progress, duration, apex, normals, lift_cycle, steps]]
+    else:
+        big = [_frozen(a, a.dtype) for a in (feet, swing_start, swing_target, progress, duration, apex, normals,
+                                              lift_cycle, steps)]
+        parts = [[a[s] for a in big] for s in sl]
+    for r in range(R):
+        f, ss, stt, pr, du, ap, nr, lc, sp = parts[r]
+        out.append(WalkerState(
+            time=states[r].time + dt, feet=_frozen(f), swing_start=_frozen(ss), swing_target=_frozen(stt),
+            progress=_frozen(pr), swing_duration=_frozen(du), swing_apex=_frozen(ap), normals=_frozen(nr),
+            phase=float(phases[r]), cycle=int(cycles[r]), lift_cycle=_frozen(lc, np.int64),
+            body_height=float(heights[r]), body_tilt=_frozen(tilts[r]), joints=joints[r],
+            steps=_frozen(sp, np.int64), ik_status=status[r], body_matrix=_frozen(finals[r])))
+    return out
+
+
+def _solve_rigs(b: WalkerBatch, finals: list, feet: np.ndarray, planted: np.ndarray):
+    """FABRIK for every rig: rigs with the same IK settings and joint count share one ``fabrik.solve``."""
+    R = len(finals)
+    joints, status = [None] * R, [None] * R
+    for r in range(R):
+        if not b.configs[r].legs:
+            joints[r] = _frozen(np.zeros((0, b.configs[r].chain_rest.shape[1], 3)))
+            status[r] = _frozen(np.zeros(0, np.int8), np.int8)
+    for rigs in b.solve_groups:
+        if len(rigs) == 1:
+            r = rigs[0]
+            s = b.slices[r]
+            res = _solve(b.configs[r], finals[r], feet[s], planted[s])
+            joints[r] = _frozen(res.positions)
+            status[r] = _frozen(res.status, np.int8)
+            continue
+        res = _solve_group([b.configs[r] for r in rigs], [finals[r] for r in rigs],
+                           [feet[b.slices[r]] for r in rigs], [planted[b.slices[r]] for r in rigs])
+        pos = _frozen(res.positions)
+        st = _frozen(res.status, np.int8)
+        at = 0
+        for r in rigs:
+            n = b.configs[r].legs
+            joints[r], status[r] = pos[at:at + n], st[at:at + n]
+            at += n
+    return joints, status
 
 
 def velocities(body_matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
