@@ -117,7 +117,8 @@ def _batch_only(*args, **kwargs):
 
 def main(leg_counts=LEG_COUNTS) -> list[dict]:
     """One row per leg count. ``vectorised_ms`` is fabrik.solve as shipped (it hands batches of
-    up to PER_CHAIN_MAX_CHAINS chains to its per-chain path), ``batch_ms`` the numpy batch path
+    up to PER_CHAIN_MAX_CHAINS chains to its optimised per-chain path, bit-identical to
+    fabrik.solve_reference but not sharing its code), ``batch_ms`` the numpy batch path
     forced, ``loop_ms`` the per-chain Python loop (fabrik.solve_reference), ``limits_ms``
     fabrik.solve with a knee hinge and an ankle cone on every leg."""
     rows = []

@@ -36,9 +36,11 @@ Conventions
 
 Speed: the numpy batch costs ~20 us per iteration whatever the batch size up to a few hundred
 chains (more with limits), a Python-float loop ~7 us per chain and iteration. ``solve``
-therefore hands batches of up to ``PER_CHAIN_MAX_CHAINS`` chains to the per-chain
-implementation ``solve_reference``, which computes the same thing (agreement to ~1e-14, same
-statuses and iteration counts, is tested).
+therefore hands batches of up to ``PER_CHAIN_MAX_CHAINS`` chains to a per-chain Python-float
+path (``_solve_small``: the float operations of ``solve_reference`` in the same order, with the
+setup flattened and 4-joint chains unrolled; bit-identical to ``solve_reference``, tested; chains
+with limits go through the reference code itself). ``solve_reference`` stays the plain loop that
+the batch path agrees with to ~1e-14 (same statuses and iteration counts, tested).
 """
 
 from __future__ import annotations
@@ -626,7 +628,7 @@ def solve(
     settings = (float(tolerance), int(max_iterations), float(stall_tolerance))
     if len(args[0]) <= PER_CHAIN_MAX_CHAINS:
         # A few chains: numpy's per-call cost outweighs the work, Python floats are faster.
-        return _solve_per_chain(*args, limits, *settings)
+        return _solve_small(*args, limits, *settings)
     with np.errstate(all="ignore"):
         return _solve_batch(*args, limits, *settings)
 
@@ -951,8 +953,9 @@ def solve_reference(
 ) -> FabrikResult:
     """``solve`` written as a plain loop over chains with Python floats, same arguments.
 
-    It is the peer the vectorised solver is benchmarked against, the oracle the tests compare it
-    with, and what ``solve`` itself runs for small batches. Only where a segment collapses onto a
+    It is the peer the vectorised solver is benchmarked against and the oracle the tests compare
+    it with; ``solve`` runs a flattened copy of it (``_solve_small``, same bits) for small
+    batches. Only where a segment collapses onto a
     point do the two differ: this one falls back to the hint direction at once, the batch reruns
     the chain from its start pose."""
     args = _inputs(
@@ -1023,6 +1026,382 @@ def _solve_per_chain(
         else:
             distance[l] = math.inf
     return FabrikResult(positions=out, iterations=iterations, distance=distance, status=status)
+
+
+# --------------------------------------------------------------------------------------------
+# Small batches: solve()'s fast per-chain path (unlimited chains)
+# --------------------------------------------------------------------------------------------
+
+
+def _solve_small(
+    P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
+) -> FabrikResult:
+    """What ``solve`` runs for batches of up to PER_CHAIN_MAX_CHAINS chains: the per-chain
+    algorithm of ``_solve_chain`` with the float operations in the same order (so the results are
+    bit-identical), flattened for speed: one list conversion per input array, coordinates as
+    local floats (4-joint chains fully unrolled), the hint computed only when needed, the outputs
+    built as one flat list.
+
+    Chains with limits, and any chain whose data is not plainly usable (non-finite or huge
+    values, bad lengths, coincident joints, target on the root), go through ``_solve_chain``."""
+    L, J = P.shape[:2]
+    if limits is not None or L == 0:
+        return _solve_per_chain(
+            P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
+        )
+    sqrt = math.sqrt
+    M = _MAX_MAGNITUDE
+    pose = P.reshape(L, J * 3).tolist()
+    lens_all = lengths.tolist()
+    roots_l = roots.tolist()
+    targets_l = targets.tolist()
+    bias_l = bias.tolist()
+    ups = None if up is None else up.tolist()
+    poles = None if pole is None else pole.tolist()
+    counts_l = None if counts is None else counts.tolist()
+    solved, unreachable_st = int(Status.SOLVED), int(Status.UNREACHABLE)
+    out = []  # output positions: per chain J x, J y, then J z coordinates
+    iterations = [0] * L
+    status = [solved] * L
+    distance = [0.0] * L
+
+    def emit(l, X, Y, Z, its, st, tx, ty, tz, pl):
+        n = len(X)
+        if pl is not None and n > 2 and st != unreachable_st:  # the straight chain gets no pole turn
+            chain = _pole_scalar([[X[j], Y[j], Z[j]] for j in range(n)], pl)
+            X = [p[0] for p in chain]
+            Y = [p[1] for p in chain]
+            Z = [p[2] for p in chain]
+        ex, ey, ez = X[n - 1], Y[n - 1], Z[n - 1]
+        if n < J:
+            X, Y, Z = X + [ex] * (J - n), Y + [ey] * (J - n), Z + [ez] * (J - n)
+        out.extend(X)
+        out.extend(Y)
+        out.extend(Z)
+        iterations[l] = its
+        status[l] = st
+        distance[l] = math.hypot(ex - tx, ey - ty, ez - tz)
+
+    for l in range(L):
+        n = J if counts_l is None else counts_l[l]
+        row = pose[l]
+        lens = lens_all[l][: n - 1] if n < J else lens_all[l]
+        rx, ry, rz = roots_l[l]
+        tx, ty, tz = targets_l[l]
+        b = bias_l[l]
+        ux, uy, uz = (0.0, 0.0, 1.0) if ups is None else ups[l]
+        pl = None if poles is None else poles[l]
+        if n == 4:
+            done = _small_chain4(
+                row, lens, rx, ry, rz, tx, ty, tz, b, ux, uy, uz, tolerance, max_iterations, stall_tolerance
+            )
+            if done is not None:
+                X, Y, Z, its, st = done
+                emit(l, X, Y, Z, its, int(st), tx, ty, tz, pl)
+                continue
+        # Usable data (conservative: a sum of magnitudes bounds each one, NaN fails); anything
+        # else goes the reference way, which sorts out what exactly is wrong.
+        ok = (
+            sum(map(abs, row)) + abs(rx) + abs(ry) + abs(rz) + abs(tx) + abs(ty) + abs(tz) + abs(b)
+            + abs(ux) + abs(uy) + abs(uz)
+        ) <= M
+        if ok:
+            up_len = sqrt(ux**2 + uy**2 + uz**2)
+            ok = 1e-12 < up_len <= M
+            total = 0.0
+            for x in lens:
+                if not _MIN_LENGTH < x <= M:
+                    ok = False
+                    break
+            if ok:
+                total = sum(lens)
+                floor = _COINCIDENT * total
+                for x in lens:
+                    if not x > floor:
+                        ok = False
+                        break
+        if ok:
+            X = row[0 : 3 * n : 3]
+            Y = row[1 : 3 * n : 3]
+            Z = row[2 : 3 * n : 3]
+            seg_in = [
+                sqrt((px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2)
+                for px, qx, py, qy, pz, qz in zip(X, X[1:], Y, Y[1:], Z, Z[1:], strict=False)
+            ]
+            reach = sqrt((rx - tx) ** 2 + (ry - ty) ** 2 + (rz - tz) ** 2)
+            ok = reach > _COINCIDENT * total and all(s > _COINCIDENT * x for s, x in zip(seg_in, lens, strict=True))
+        if not ok:
+            chain, its, st = _solve_chain(
+                P[l, :n].tolist(),
+                lengths[l, : n - 1].tolist(),
+                roots_l[l],
+                targets_l[l],
+                [0.0, 0.0, 1.0] if ups is None else ups[l],
+                b,
+                pl,
+                tolerance,
+                max_iterations,
+                stall_tolerance,
+                None,
+            )
+            chain = chain + [chain[-1]] * (J - n)
+            out.extend([p[0] for p in chain])
+            out.extend([p[1] for p in chain])
+            out.extend([p[2] for p in chain])
+            iterations[l] = its
+            status[l] = int(st)
+            tip = chain[-1]
+            distance[l] = math.hypot(tip[0] - tx, tip[1] - ty, tip[2] - tz) if _ok(targets_l[l]) else math.inf
+            continue
+
+        its = 0
+        if (  # nothing moved: the pose already solves this frame
+            X[0] == rx
+            and Y[0] == ry
+            and Z[0] == rz
+            and sqrt((X[-1] - tx) ** 2 + (Y[-1] - ty) ** 2 + (Z[-1] - tz) ** 2) <= tolerance
+            and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))
+        ):
+            st = solved
+        else:
+            lx, ly, lz = (tx - rx) / reach, (ty - ry) / reach, (tz - rz) / reach
+            if reach >= total:  # unreachable (no limits: the straight chain is allowed)
+                st = unreachable_st
+                X, Y, Z = [rx], [ry], [rz]
+                along = 0.0
+                for x in lens:
+                    along += x
+                    X.append(rx + lx * along)
+                    Y.append(ry + ly * along)
+                    Z.append(rz + lz * along)
+            else:
+                ux, uy, uz = ux / up_len, uy / up_len, uz / up_len
+                bx, by, bz = b * ux, b * uy, b * uz
+                AX = [x + bx for x in X]
+                AY = [y + by for y in Y]
+                AZ = [z + bz for z in Z]
+                AX[0], AY[0], AZ[0] = rx, ry, rz
+                hint = None
+                if n > 2:
+                    far = 0.0
+                    for j in range(1, n - 1):
+                        vx, vy, vz = AX[j] - rx, AY[j] - ry, AZ[j] - rz
+                        a = vx * lx + vy * ly + vz * lz
+                        f = sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2)
+                        if f > far:
+                            far = f
+                    if far <= _COLLINEAR * total:
+                        hint = _small_hint((lx, ly, lz), pl, (rx, ry, rz), (ux, uy, uz))
+                        _small_bow_out(AX, AY, AZ, (rx, ry, rz), (lx, ly, lz), total, hint)
+                X, Y, Z, its, st = _small_iterate(
+                    AX, AY, AZ, lens, rx, ry, rz, tx, ty, tz, tolerance, max_iterations, stall_tolerance, hint,
+                    (lx, ly, lz), pl, (ux, uy, uz)
+                )
+        emit(l, X, Y, Z, its, st, tx, ty, tz, pl)
+    return FabrikResult(
+        positions=np.array(out).reshape(L, 3, J).transpose(0, 2, 1).copy(),
+        iterations=np.array(iterations, np.int32),
+        distance=np.array(distance),
+        status=np.array(status, np.int8),
+    )
+
+
+def _small_chain4(row, lens, rx, ry, rz, tx, ty, tz, b, ux, uy, uz, tol, max_iterations, stall):
+    """``_solve_chain`` for one unlimited 4-joint chain (3-bone leg, the usual case), unrolled
+    into local floats with the float operations in the same order. Returns (X, Y, Z, iterations,
+    status), or None for anything out of the ordinary (unusable data, a chain lying on the
+    root->target line, a step of zero length), which the general path then does from scratch."""
+    sqrt = math.sqrt
+    x0, y0, z0, x1, y1, z1, x2, y2, z2, x3, y3, z3 = row[:12]
+    l0, l1, l2 = lens
+    M = _MAX_MAGNITUDE
+    # Conservative: a sum of magnitudes bounds each of them (NaN fails).
+    if not (
+        sum(map(abs, row)) + abs(rx) + abs(ry) + abs(rz) + abs(tx) + abs(ty) + abs(tz) + abs(b)
+        + abs(ux) + abs(uy) + abs(uz)
+    ) <= M:
+        return None
+    up_len = sqrt(ux**2 + uy**2 + uz**2)
+    if not (1e-12 < up_len <= M and _MIN_LENGTH < l0 <= M and _MIN_LENGTH < l1 <= M and _MIN_LENGTH < l2 <= M):
+        return None
+    total = l0 + l1 + l2  # = sum(lens)
+    floor = _COINCIDENT * total
+    s0 = sqrt((x0 - x1) ** 2 + (y0 - y1) ** 2 + (z0 - z1) ** 2)
+    s1 = sqrt((x1 - x2) ** 2 + (y1 - y2) ** 2 + (z1 - z2) ** 2)
+    s2 = sqrt((x2 - x3) ** 2 + (y2 - y3) ** 2 + (z2 - z3) ** 2)
+    reach = sqrt((rx - tx) ** 2 + (ry - ty) ** 2 + (rz - tz) ** 2)
+    if not (
+        l0 > floor
+        and l1 > floor
+        and l2 > floor
+        and s0 > _COINCIDENT * l0
+        and s1 > _COINCIDENT * l1
+        and s2 > _COINCIDENT * l2
+        and reach > floor
+    ):
+        return None
+    if (
+        x0 == rx
+        and y0 == ry
+        and z0 == rz
+        and sqrt((x3 - tx) ** 2 + (y3 - ty) ** 2 + (z3 - tz) ** 2) <= tol
+        and abs(s0 - l0) <= 1e-9 * l0
+        and abs(s1 - l1) <= 1e-9 * l1
+        and abs(s2 - l2) <= 1e-9 * l2
+    ):  # nothing moved: the pose already solves this frame
+        return [x0, x1, x2, x3], [y0, y1, y2, y3], [z0, z1, z2, z3], 0, Status.SOLVED
+    lx, ly, lz = (tx - rx) / reach, (ty - ry) / reach, (tz - rz) / reach
+    if reach >= total:  # unlimited: the straight chain is the answer
+        a1, a2 = l0, l0 + l1
+        return (
+            [rx, rx + lx * a1, rx + lx * a2, rx + lx * total],
+            [ry, ry + ly * a1, ry + ly * a2, ry + ly * total],
+            [rz, rz + lz * a1, rz + lz * a2, rz + lz * total],
+            0,
+            Status.UNREACHABLE,
+        )
+    ux, uy, uz = ux / up_len, uy / up_len, uz / up_len
+    bx, by, bz = b * ux, b * uy, b * uz
+    a1x, a1y, a1z = x1 + bx, y1 + by, z1 + bz
+    a2x, a2y, a2z = x2 + bx, y2 + by, z2 + bz
+    a3x, a3y, a3z = x3 + bx, y3 + by, z3 + bz
+    vx, vy, vz = a1x - rx, a1y - ry, a1z - rz
+    a = vx * lx + vy * ly + vz * lz
+    far = sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2)
+    vx, vy, vz = a2x - rx, a2y - ry, a2z - rz
+    a = vx * lx + vy * ly + vz * lz
+    far = max(far, sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2))
+    if far <= _COLLINEAR * total:
+        return None  # needs the sideways nudge
+    prev = math.inf
+    for it in range(max_iterations):
+        # Forward: tip on the target, then joints 2 and 1.
+        dx, dy, dz = a2x - tx, a2y - ty, a2z - tz
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return None
+        s = l2 / sqrt(d2)
+        b2x, b2y, b2z = tx + dx * s, ty + dy * s, tz + dz * s
+        dx, dy, dz = a1x - b2x, a1y - b2y, a1z - b2z
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return None
+        s = l1 / sqrt(d2)
+        b1x, b1y, b1z = b2x + dx * s, b2y + dy * s, b2z + dz * s
+        # Backward: joint 0 on the root, then joints 1, 2, 3.
+        dx, dy, dz = b1x - rx, b1y - ry, b1z - rz
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return None
+        s = l0 / sqrt(d2)
+        b1x, b1y, b1z = rx + dx * s, ry + dy * s, rz + dz * s
+        dx, dy, dz = b2x - b1x, b2y - b1y, b2z - b1z
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return None
+        s = l1 / sqrt(d2)
+        b2x, b2y, b2z = b1x + dx * s, b1y + dy * s, b1z + dz * s
+        dx, dy, dz = tx - b2x, ty - b2y, tz - b2z
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 > 1e-200:
+            return None
+        s = l2 / sqrt(d2)
+        b3x, b3y, b3z = b2x + dx * s, b2y + dy * s, b2z + dz * s
+        dist = sqrt((b3x - tx) ** 2 + (b3y - ty) ** 2 + (b3z - tz) ** 2)
+        improvement = prev - dist
+        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
+            if dist > prev:  # got worse: keep the previous iterate
+                best = prev
+                b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z = a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z
+            else:
+                best = dist
+            if best <= tol:
+                st = Status.SOLVED
+            elif not improvement >= stall:
+                st = Status.STALLED
+            else:
+                st = Status.MAX_ITERATIONS
+            return [rx, b1x, b2x, b3x], [ry, b1y, b2y, b3y], [rz, b1z, b2z, b3z], it + 1, st
+        a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z = b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z
+        prev = dist
+    raise AssertionError("unreachable")
+
+
+def _small_hint(line, pole, root, up):
+    """The hint of ``_solve_chain`` (bend side across the line: pole, else up)."""
+    toward_pole = [pole[k] - root[k] for k in range(3)] if pole is not None and _ok(pole) else None
+    return _perp_scalar(line, [toward_pole, up])
+
+
+def _small_bow_out(AX, AY, AZ, root, line, total, hint):
+    """The collinear nudge of ``_solve_chain``, in place on the start pose."""
+    n = len(AX)
+    lean = [0.0, 0.0, 0.0]
+    for j in range(1, n - 1):
+        v = [AX[j] - root[0], AY[j] - root[1], AZ[j] - root[2]]
+        a = v[0] * line[0] + v[1] * line[1] + v[2] * line[2]
+        q = [v[k] - a * line[k] for k in range(3)]
+        lean = [lean[k] + q[k] for k in range(3)]
+    lean_len = math.sqrt(lean[0] ** 2 + lean[1] ** 2 + lean[2] ** 2)
+    side = _perp_scalar(line, [lean if lean_len > 1e-9 * total else None, hint])
+    push = _COLLINEAR_NUDGE * total
+    for j in range(1, n - 1):
+        AX[j] += side[0] * push
+        AY[j] += side[1] * push
+        AZ[j] += side[2] * push
+
+
+def _small_iterate(AX, AY, AZ, lens, rx, ry, rz, tx, ty, tz, tol, max_iterations, stall, hint, line, pole, up):
+    """FABRIK iterations of ``_solve_chain`` (no limits) on coordinate lists. Returns the best
+    pose as X, Y, Z lists, the iteration count and the status."""
+    sqrt = math.sqrt
+    n = len(AX)
+    last = n - 1
+    BX, BY, BZ = [rx] * n, [ry] * n, [rz] * n
+    forward = range(n - 2, 0, -1)
+    backward = range(1, n)
+    prev = math.inf
+    for it in range(max_iterations):
+        cx, cy, cz = tx, ty, tz
+        BX[last], BY[last], BZ[last] = tx, ty, tz
+        for i in forward:
+            dx, dy, dz = AX[i] - cx, AY[i] - cy, AZ[i] - cz
+            d2 = dx * dx + dy * dy + dz * dz
+            if not d2 > 1e-200:
+                if hint is None:
+                    hint = _small_hint(line, pole, (rx, ry, rz), up)
+                dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
+            s = lens[i] / sqrt(d2)
+            cx, cy, cz = cx + dx * s, cy + dy * s, cz + dz * s
+            BX[i], BY[i], BZ[i] = cx, cy, cz
+        cx, cy, cz = rx, ry, rz
+        for j in backward:
+            dx, dy, dz = BX[j] - cx, BY[j] - cy, BZ[j] - cz
+            d2 = dx * dx + dy * dy + dz * dz
+            if not d2 > 1e-200:
+                if hint is None:
+                    hint = _small_hint(line, pole, (rx, ry, rz), up)
+                dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
+            s = lens[j - 1] / sqrt(d2)
+            cx, cy, cz = cx + dx * s, cy + dy * s, cz + dz * s
+            BX[j], BY[j], BZ[j] = cx, cy, cz
+        dist = sqrt((cx - tx) ** 2 + (cy - ty) ** 2 + (cz - tz) ** 2)
+        improvement = prev - dist
+        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
+            if dist > prev:
+                X, Y, Z, best = AX, AY, AZ, prev
+            else:
+                X, Y, Z, best = BX, BY, BZ, dist
+            if best <= tol:
+                st = Status.SOLVED
+            elif not improvement >= stall:
+                st = Status.STALLED
+            else:
+                st = Status.MAX_ITERATIONS
+            return X, Y, Z, it + 1, int(st)
+        AX, BX, AY, BY, AZ, BZ = BX, AX, BY, AY, BZ, AZ
+        prev = dist
+    raise AssertionError("unreachable")
 
 
 def _dist(a, b) -> float:

@@ -144,6 +144,62 @@ def test_batch_and_per_chain_paths_agree(seed, legs, joints):
     np.testing.assert_allclose(a.distance, b.distance, atol=1e-9)
 
 
+
+def assert_identical(a, b):
+    for field in ("positions", "iterations", "distance", "status"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.dtype == y.dtype and x.shape == y.shape, field
+        assert x.tobytes() == y.tobytes(), (field, x, y)
+
+
+@HYPOTHESIS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    legs=st.integers(1, fabrik.PER_CHAIN_MAX_CHAINS),
+    joints=st.integers(2, 6),
+    with_pole=st.booleans(),
+    with_up=st.booleans(),
+)
+def test_small_batch_path_is_bit_identical_to_the_reference(seed, legs, joints, with_pole, with_up):
+    """solve's fast small-batch path (unrolled 4-joint chains, lazy hint, shared validity
+    checks) does exactly the float operations of solve_reference: same bits, including the
+    chains it hands to the reference (bad data) and the ones that start over (collinear, zero
+    steps), padded chains, poles, straight/unreachable chains and the nothing-moved exit."""
+    rng = np.random.default_rng(seed)
+    pose, lengths, roots = random_chains(rng, legs, joints)
+    targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
+    kind = rng.integers(0, 8, legs)
+    for l in range(legs):
+        if kind[l] == 1:  # straight along the line to the target: collinear nudge
+            u = targets[l] - roots[l]
+            u /= np.linalg.norm(u)
+            pose[l] = roots[l] + np.concatenate([[0.0], np.cumsum(lengths[l])])[:, None] * u
+            targets[l] = roots[l] + u * lengths[l].sum() * 0.5
+        elif kind[l] == 2:  # out of reach
+            targets[l] = roots[l] + (targets[l] - roots[l]) * 10.0
+        elif kind[l] == 3:  # bad data
+            pose[l, rng.integers(joints)] = rng.choice([np.nan, np.inf, 1e200])
+        elif kind[l] == 4:  # target on the root
+            targets[l] = roots[l]
+        elif kind[l] == 5 and joints > 2:  # a joint exactly on the target
+            targets[l] = pose[l, 1]
+    counts = rng.integers(2, joints + 1, legs)
+    kwargs = dict(
+        joint_counts=counts if rng.random() < 0.5 else None,
+        bias=rng.uniform(0, 0.1, legs),
+        up=rng.normal(size=roots.shape) if with_up else None,
+        pole=np.where(rng.random((legs, 1)) < 0.3, np.nan, rng.normal(size=roots.shape) * 3) if with_pole else None,
+        tolerance=1e-5,
+    )
+    a = solve(pose, lengths, roots, targets, **kwargs)
+    assert_identical(a, solve_reference(pose, lengths, roots, targets, **kwargs))
+    # Next frame from the solution: the nothing-moved exit for the solved chains.
+    kwargs["bias"] = 0.0
+    again = solve(a.positions, lengths, roots, targets, **kwargs)
+    assert_identical(again, solve_reference(a.positions, lengths, roots, targets, **kwargs))
+    assert (again.iterations[a.status == Status.SOLVED] == 0).all()
+
+
 @HYPOTHESIS
 @given(
     seed=st.integers(0, 2**32 - 1),
