@@ -8,7 +8,8 @@ without the constraints (floor: what ``frame_set`` costs anyway, the empties' an
 Measured per frame (medians over the frames, best of ``RUNS`` runs):
 
 - ``handler``: time inside the preview's frame-change handler (plan, raycasts, FABRIK, write-back) on
-  frames never seen before (the walk is simulated one step per frame), and on frames already cached
+  frames never seen before (the walk is simulated one step per frame, every rig in one ``step_many``;
+  "of which core step" is the time in ``walker.step`` / ``step_many``), and on frames already cached
   (scrubbing back: look-up and write-back only);
 - ``frame_set``: the whole ``scene.frame_set`` with the preview on, with IK constraints, and with
   neither (floor). IK's own cost is ``IK frame_set - floor``.
@@ -98,27 +99,33 @@ def _time_frames(scene, frames):
 
 
 class _StepTimer:
-    """Times the core's ``walker.step`` calls (the simulation inside the handler)."""
+    """Times the core's ``walker.step`` and ``walker.step_many`` calls (the simulation inside the handler;
+    rigs advancing in the same frame change are stepped together by one ``step_many``)."""
 
     def __init__(self):
         from procedural_legs.core import walker
 
         self.walker = walker
         self.total = 0.0
-        self.original = walker.step
+        self.originals = {name: getattr(walker, name) for name in ("step", "step_many")}
 
     def __enter__(self):
+        for name, original in self.originals.items():
+            setattr(self.walker, name, self._timed(original))
+        return self
+
+    def _timed(self, original):
         def timed(*args, **kwargs):
             start = time.perf_counter()
-            result = self.original(*args, **kwargs)
+            result = original(*args, **kwargs)
             self.total += time.perf_counter() - start
             return result
 
-        self.walker.step = timed
-        return self
+        return timed
 
     def __exit__(self, *exc):
-        self.walker.step = self.original
+        for name, original in self.originals.items():
+            setattr(self.walker, name, original)
 
 
 class _HandlerTimer:

@@ -43,7 +43,7 @@ _caches = {}  # session_uid -> walk_setup.Walk
 _snapshots = {}  # session_uid -> pose.Snapshot
 _status = {}  # session_uid -> message of the failure that switched the preview off
 _last = {}  # session_uid -> (frame, WalkerState) last shown, for the overlay
-_stats = {"frames": 0, "suppressed": 0, "standing": 0}
+_stats = {"frames": 0, "suppressed": 0, "standing": 0, "batched": 0}
 _pending = {}  # session_uid -> scene name: rigs whose body track the timer should sample
 # Whether the handler schedules the one-shot sampling timer (None: in interactive sessions only; background
 # sessions have no event loop to run it). Tests set it.
@@ -158,13 +158,48 @@ def _walk_for(obj):
 
 def drive(obj, scene, depsgraph, frame=None):
     """Pose ``obj`` for ``frame`` (default: the scene's current frame and sub-frame)."""
+    job = _prepare(obj, scene, depsgraph, frame)
+    if isinstance(job, _Job):
+        walk_setup.advance([job.run] if job.run is not None else [])
+        return _finish(job, scene, depsgraph)
+    return job
+
+
+class _Job:
+    """One rig on its way to a frame: what ``_prepare`` found, the ``walk_setup.Run`` still to step (None when
+    the states it needs are cached), and ``_finish`` writes the pose."""
+
+    __slots__ = ("obj", "walk", "snapshot", "surface", "animated", "frame", "run")
+
+    def __init__(self, obj, walk, snapshot, surface, animated, frame, run):
+        self.obj, self.walk, self.snapshot, self.surface = obj, walk, snapshot, surface
+        self.animated, self.frame, self.run = animated, frame, run
+
+
+def _surface(obj, depsgraph, shared):
+    """(signature, Ground) of the rig's environment; rigs on the same tree with the same slope limit get the
+    same Ground object from ``shared`` (one frame's dict), so ``step_many`` sends their rays as one batch."""
+    signature, bvh = ground.tree_for(obj, depsgraph)
+    slope = obj.procedural_legs.slope_limit
+    if shared is None:
+        return signature, ground.Ground(bvh, slope)
+    key = (id(bvh), slope)
+    surface = shared.get(key)
+    if surface is None:
+        surface = shared[key] = ground.Ground(bvh, slope)
+    return signature, surface
+
+
+def _prepare(obj, scene, depsgraph, frame=None, shared=None):
+    """Everything of ``drive`` up to the stepping: the cache checks, then a ``_Job`` (or, for a rig standing
+    while its body track is missing, the state it was posed with)."""
     if fault_hook is not None:
         fault_hook(obj)
     if frame is None:
         frame = scene.frame_current + scene.frame_subframe
     walk = _walk_for(obj)
     snapshot = _snapshot(obj)
-    signature, surface = ground.ground_for(obj, depsgraph)
+    signature, surface = _surface(obj, depsgraph, shared)
     animated = pose.animated_channels(obj)
     snapshot.sync(obj, animated)
     if walk.needs_track:
@@ -179,7 +214,17 @@ def drive(obj, scene, depsgraph, frame=None):
     if walk.key != inputs or walk.ground_signature != signature:
         walk.reset()
         walk.key, walk.ground_signature = inputs, signature
-    joints, body, state = walk_setup.state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, surface)
+    run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated)
+    return _Job(obj, walk, snapshot, surface, animated, frame, run)
+
+
+def _finish(job, scene, depsgraph):
+    """Write the pose of a prepared rig whose states are now cached (``walk_setup.advance``)."""
+    if job.run is not None and job.run.error is not None:
+        raise job.run.error
+    obj, walk, snapshot, animated, frame = job.obj, job.walk, job.snapshot, job.animated, job.frame
+    joints, body, state = walk_setup.state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, job.surface,
+                                                           animated)
     normals = state.normals if obj.procedural_legs.align_feet else None
     if not walk.setup.writes_body:
         body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
@@ -288,10 +333,17 @@ def _safe_restore(obj, scene=None):
 
 
 def walk_rigs(scene, depsgraph):
-    """Walk every rig of ``scene`` with live preview on; returns how many were posed."""
+    """Walk every rig of ``scene`` with live preview on; returns how many were posed.
+
+    Each rig is checked and prepared on its own (``_prepare``), then every rig that needs new frames is
+    stepped together (``walk_setup.advance``: one ``step_many`` per frame for all of them, rigs on one
+    environment sharing one Ground), then each pose is written (``_finish``). A failure at any stage stops
+    the preview of that rig only."""
     posed = 0
     ground.begin_frame()
     try:
+        jobs = []
+        shared = {}
         for obj in scene.objects:
             if obj.type != "ARMATURE":
                 continue
@@ -299,10 +351,22 @@ def walk_rigs(scene, depsgraph):
             if settings is None or not settings.live_preview:
                 continue
             try:
-                drive(obj, scene, depsgraph)
-                posed += 1
+                job = _prepare(obj, scene, depsgraph, shared=shared)
             except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
                 _fail(obj, error)
+                continue
+            if isinstance(job, _Job):
+                jobs.append(job)
+            else:
+                posed += 1  # standing, already posed
+        _stats["batched"] = sum(job.run is not None for job in jobs)
+        walk_setup.advance([job.run for job in jobs if job.run is not None])
+        for job in jobs:
+            try:
+                _finish(job, scene, depsgraph)
+                posed += 1
+            except Exception as error:  # noqa: BLE001
+                _fail(job.obj, error)
     finally:
         ground.end_frame()
     return posed

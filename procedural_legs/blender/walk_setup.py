@@ -32,6 +32,7 @@ and ``frame_channels`` the bone channel values the preview would write.
 """
 
 import contextlib
+import dataclasses
 import itertools
 import math
 import time
@@ -292,37 +293,42 @@ class Walk:
         self.bodies.clear()
         self.stride = 1
 
-    def state_at(self, obj, scene, depsgraph, snapshot, frame, ground):
+    def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
         """The walker state at integer ``frame`` (frames before the start frame hold the start state)."""
+        run = self.run_to(obj, scene, depsgraph, snapshot, frame, ground, animated)
+        if run is None:
+            return self.states[max(int(frame), scene.frame_start)]
+        advance([run])
+        if run.error is not None:
+            raise run.error
+        return run.state
+
+    def run_to(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
+        """None when the state at integer ``frame`` is cached, else a ``Run`` from the nearest earlier cached
+        frame (the start state made and cached first when there is none) that ``advance`` steps to it."""
         start = scene.frame_start
         frame = max(int(frame), start)
-        state = self.states.get(frame)
-        if state is not None:
-            return state
-        animated = pose.animated_channels(obj)
+        if frame in self.states:
+            return None
+        if animated is None:
+            animated = pose.animated_channels(obj)
         evaluated = obj.evaluated_get(depsgraph)
-        earlier = [f for f in self.states if f < frame]
-        dt = 1.0 / fps(scene)
-        if earlier:
-            f = max(earlier)
+        if frame - 1 in self.states:  # playback: the previous frame (no scan of the whole cache)
+            f = frame - 1
             state = self.states[f]
         else:
-            f = start
-            m = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
-            ground.body_origin = m[:3, 3]
-            state = walker.init_state(self.setup.config, m, ground)
-            self._store(f, state, start)
+            earlier = [f for f in self.states if f < frame]
+            if earlier:
+                f = max(earlier)
+                state = self.states[f]
+            else:
+                f = start
+                m = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
+                ground.body_origin = m[:3, 3]
+                state = walker.init_state(self.setup.config, m, ground)
+                self._store(f, state, start)
         previous = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
-        while f < frame:
-            f += 1
-            m = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
-            v, w = transforms.body_velocity(previous, m, dt)
-            ground.body_origin = m[:3, 3]
-            state = walker.step(self.setup.config, state, walker.BodyInput(m, v, w), dt, ground)
-            self.simulated_steps += 1
-            self._store(f, state, start)
-            previous = m
-        return state
+        return Run(self, obj, evaluated, snapshot, animated, scene, ground, f, frame, state, previous)
 
     def _store(self, frame, state, start):
         self.states[frame] = state
@@ -349,6 +355,91 @@ class Walk:
     @property
     def bytes_per_frame(self):
         return next(iter(self.states.values())).nbytes if self.states else 0
+
+
+class Run:
+    """One rig's walk from cached frame ``frame`` (``state``, body ``previous``) to frame ``target``; ``advance``
+    steps it (and caches every state on the way). ``error``: what stopped it, if anything."""
+
+    __slots__ = ("walk", "obj", "evaluated", "snapshot", "animated", "scene", "ground", "frame", "target", "state",
+                 "previous", "dt", "start", "error")
+
+    def __init__(self, walk, obj, evaluated, snapshot, animated, scene, ground, frame, target, state, previous):
+        self.walk, self.obj, self.evaluated, self.snapshot = walk, obj, evaluated, snapshot
+        self.animated, self.scene, self.ground = animated, scene, ground
+        self.frame, self.target, self.state, self.previous = frame, target, state, previous
+        self.dt = 1.0 / fps(scene)
+        self.start = scene.frame_start
+        self.error = None
+
+
+def _owned(state):
+    """``state`` holding no view into arrays shared with other rigs (``step_many`` returns some: the solved
+    joints of every rig come out of one solve). Cached as a view, one rig's state would keep the whole batch's
+    arrays alive, and the cache's byte count (``nbytes`` counts the views) would be wrong."""
+    shared = {}
+    for name in _ARRAY_FIELDS:
+        value = getattr(state, name)
+        if value.base is not None:
+            own = value.copy()
+            own.setflags(write=False)
+            shared[name] = own
+    return dataclasses.replace(state, **shared) if shared else state
+
+
+_ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(walker.WalkerState)
+                      if f.type in ("np.ndarray", np.ndarray))
+
+
+def advance(runs):
+    """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
+    still short of its target goes through one ``walker.step_many`` call (rigs sharing a ground object share
+    its ray casts), which gives the states ``walker.step`` gives rig by rig (bit-identical but for the solved
+    joints, within ~1e-14 m; joints never feed the next step), so a frame's pose does not depend on which
+    rigs were walked with it. A rig whose step fails gets ``error`` set and stops; the others go on."""
+    active = [r for r in runs if r.frame < r.target and r.error is None]
+    while active:
+        groups = {}
+        for r in active:
+            groups.setdefault(r.dt, []).append(r)
+        for dt, group in groups.items():
+            inputs, ready = [], []
+            for r in group:
+                try:
+                    m = r.walk.body_matrix(r.obj, r.evaluated, r.snapshot, r.frame + 1, r.animated, r.scene)
+                    v, w = transforms.body_velocity(r.previous, m, dt)
+                except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
+                    r.error = error
+                    continue
+                inputs.append((m, walker.BodyInput(m, v, w)))
+                ready.append(r)
+            if not ready:
+                continue
+            states = None
+            if len(ready) > 1:
+                try:
+                    states = walker.step_many([r.walk.setup.config for r in ready], [r.state for r in ready],
+                                              [i for _, i in inputs], dt, [r.ground for r in ready])
+                    states = [_owned(s) for s in states]
+                except Exception:  # noqa: BLE001 - find the failing rig(s) one by one below
+                    states = None
+            if states is None:
+                states = []
+                for r, (m, i) in zip(ready, inputs, strict=True):
+                    try:
+                        r.ground.body_origin = m[:3, 3]
+                        states.append(walker.step(r.walk.setup.config, r.state, i, dt, r.ground))
+                    except Exception as error:  # noqa: BLE001
+                        r.error = error
+                        states.append(None)
+            for r, (m, _), state in zip(ready, inputs, states, strict=True):
+                if state is None:
+                    continue
+                r.frame += 1
+                r.state, r.previous = state, m
+                r.walk.simulated_steps += 1
+                r.walk._store(r.frame, state, r.start)
+        active = [r for r in active if r.frame < r.target and r.error is None]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -911,17 +1002,25 @@ def simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=None, sna
     return [(f, walk.state_at(obj, scene, depsgraph, snapshot, f, ground)) for f in range(frame_start, frame_end + 1)]
 
 
-def state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, ground):
+def frames_needed(frame, scene):
+    """The last integer frame whose state a (possibly fractional) ``frame`` needs."""
+    lower = math.floor(frame)
+    if frame - lower <= 1e-9 or lower < scene.frame_start:
+        return lower
+    return lower + 1
+
+
+def state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
     """Joints (L,J,3) and body (4,4) at a possibly fractional ``frame`` (sub-frames interpolate)."""
     lower = math.floor(frame)
     alpha = frame - lower
-    a = walk.state_at(obj, scene, depsgraph, snapshot, lower, ground)
+    a = walk.state_at(obj, scene, depsgraph, snapshot, lower, ground, animated)
     if alpha <= 1e-9 or lower < scene.frame_start:
         return a.joints, a.body_matrix, a
-    b = walk.state_at(obj, scene, depsgraph, snapshot, lower + 1, ground)
+    b = walk.state_at(obj, scene, depsgraph, snapshot, lower + 1, ground, animated)
     joints, body = interpolate(a, b, alpha)
     return joints, body, a
 
 
-__all__ = ["RigSetup", "Walk", "BodyTrack", "simulate_range", "ensure_body_track", "sample_body_track",
-           "valid_track", "clear_tracks", "preview_walk_matrix", "interpolate", "RigError"]
+__all__ = ["RigSetup", "Walk", "Run", "advance", "BodyTrack", "simulate_range", "ensure_body_track",
+           "sample_body_track", "valid_track", "clear_tracks", "preview_walk_matrix", "interpolate", "RigError"]
