@@ -31,7 +31,7 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from ..core import walker
+from ..core import gait, transforms, walker
 from . import ground, handlers, pose, walk_setup
 from .rig import RigError
 
@@ -444,7 +444,8 @@ def latest_overlay_data(obj):
     """What the viewport overlay draws from ``obj``'s latest walked frame, or None (nothing walked yet).
 
     ``{"footholds": (N, 3) planned footholds (swing targets of legs in the air, feet of planted legs),
-    "support": (K, 3) planted feet around their centre, in order}`` (world space; no "trend" yet)."""
+    "support": (K, 3) planted feet around their centre, in order, "trend": (origin, vector): the adaptive
+    gait's trend from the body, one reach long per unit of trend}`` (world space)."""
     entry = _last.get(obj.session_uid)
     if entry is None:
         return None
@@ -457,7 +458,14 @@ def latest_overlay_data(obj):
         order = np.argsort(np.arctan2(feet[:, 1] - centre[1], feet[:, 0] - centre[0]))
         support = feet[order]
     footholds = np.where(planted[:, None], state.feet, state.swing_target)
-    return {"footholds": np.array(footholds), "support": np.array(support)}
+    data = {"footholds": np.array(footholds), "support": np.array(support)}
+    walk = walk_of(obj)
+    if walk is not None and len(state.feet):
+        config = walk.setup.config
+        body = np.asarray(state.body_matrix)
+        vector = gait.trend(transforms.apply(body, config.rest), state.feet, config.reach)
+        data["trend"] = (body[:3, 3].copy(), vector * float(np.mean(config.reach)))
+    return data
 
 
 class PROCEDURAL_LEGS_OT_clear_cache(bpy.types.Operator):

@@ -265,6 +265,16 @@ def stride_params(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> 
     return 0.25 * r, 1.8 * r, t_nom
 
 
+
+def displacements(rest_world, feet, reach):
+    """Each foot's horizontal offset from its rest point, in reaches: the terms of the trend."""
+    return horizontal(np.asarray(rest_world) - np.asarray(feet)) / np.asarray(reach)[:, None]
+
+
+def trend(rest_world, feet, reach):
+    """The write-up's trend: the sum of the feet's displacements from rest, in reaches (> 1 asks for a step)."""
+    return displacements(rest_world, feet, reach).sum(axis=0)
+
 def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airborne: np.ndarray,
          body_origin: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, dt: float,
          phase: float, cycle: int, lift_cycle: np.ndarray, hips: np.ndarray | None = None,
@@ -299,7 +309,7 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
     new_cycle = cycle + wrap
     lift_cycle = np.array(lift_cycle, dtype=np.int64, copy=True)
 
-    d = horizontal(rest_world - feet) / reach[:, None]
+    d = displacements(rest_world, feet, reach)
     air = np.array(airborne, dtype=bool, copy=True)
     lift = np.zeros(n, dtype=bool)
     target = np.array(feet, dtype=float, copy=True)

@@ -307,6 +307,9 @@ def test_clear_cache_operator_and_panel_section():
     assert callable(preview.draw_preview_section)
     data = preview.latest_overlay_data(obj)
     assert data["footholds"].shape == (6, 3) and data["support"].shape[1] == 3
+    origin, vector = data["trend"]
+    assert np.all(np.isfinite(origin)) and np.all(np.isfinite(vector))
+    assert vector[1] > 0.0  # walking forward, the feet lag behind their rest points: the trend points ahead
 
 
 def _walk_on(height_at, frames=72, velocity=(0.0, 0.4, 0.0), turn=0.0, x=0.0, name="Hex"):

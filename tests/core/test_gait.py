@@ -272,3 +272,10 @@ def test_critical_legs_override_neighbours_and_max_airborne_but_never_lift_all()
     plain, predicted = _plan_hips(cfg, p, rest, feet, m, air=air)
     assert not plain.lift.any()
     assert predicted.lift.sum() == 2 and (predicted.lift | air).sum() == cfg.legs - 1
+
+
+def test_trend_sums_horizontal_displacements_in_reaches():
+    rest = np.array([[0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [2.0, 1.0, 0.5]])
+    feet = rest - np.array([[0.0, 0.2, 0.3], [0.0, 0.1, -0.3], [0.1, 0.0, 0.0]])
+    reach = np.array([0.2, 0.1, 0.1])
+    np.testing.assert_allclose(gait.trend(rest, feet, reach), [1.0, 2.0, 0.0])  # height differences ignored
