@@ -2,8 +2,9 @@
 
 For 1 hexapod and for 100 hexapods (600 legs), over 1000 frames:
 
-* ours: ``procedural_legs.bake`` of the walking rigs (preview walk at 0.6 m/s over a ground plane: the
-  walk is simulated, raycast and solved on every frame, then keyed with foreach_set);
+* ours: ``bake.bake_many`` (what the CLI runs: one pass over the frames walks every rig) of the rigs
+  walking by the preview walk at 0.6 m/s over a ground plane: the walk is simulated, raycast and
+  solved on every frame, then keyed with foreach_set;
 * preview playback: the same frames played with live preview on and nothing keyed (the walk's own
   cost, which the bake cannot go below since it replays the preview); ours minus this is the bake's
   overhead (reading channels and feet, building and assigning the action);
@@ -57,14 +58,15 @@ def ours(count, frames):
             ops.add_leg(obj, leg.bones[-1], len(leg.bones))
         obj.procedural_legs.preview_velocity = (0.0, 0.6, 0.0)
         obj.procedural_legs.preview_walk = True
-    # What the live preview alone costs over the same frames (the walk the bake replays), per rig as the
-    # bake runs it: the bake's own overhead is the difference.
+    # What the live preview alone costs over the same frames (the walk the bake replays), all rigs
+    # walking at once as the bake runs them: the bake's own overhead is the difference.
     scene = bpy.context.scene
     start = time.perf_counter()
     for obj, _ in rigs:
         obj.procedural_legs.live_preview = True
-        for frame in range(1, frames + 1):
-            scene.frame_set(frame)
+    for frame in range(1, frames + 1):
+        scene.frame_set(frame)
+    for obj, _ in rigs:
         obj.procedural_legs.live_preview = False
     playback = time.perf_counter() - start
     start = time.perf_counter()

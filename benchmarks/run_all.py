@@ -151,6 +151,7 @@ def main(argv=None):
     print("\n".join(header), flush=True)
     report, status = list(header), 0
     for path in paths:
+        print(f"(running {path.name} ...)", file=sys.stderr, flush=True)
         text, seconds, ok = run_one(path)
         status |= 0 if ok else 1
         block = [f"### {path.stem} ({seconds:.0f} s)", "", text, ""]

@@ -159,29 +159,36 @@ def bake_file(args, source, target, say):
     rigs = _rigs(bpy, args.object)
     mode = "REDUCE" if args.reduce is not None else "STEP" if args.step else "EVERY"
     start, end = args.frames or (scene.frame_start, scene.frame_end)
-    code, baked = OK, 0
-    for obj in rigs:
+    code, ready = OK, []
+    for obj in rigs:  # every rig checked first; the good ones are baked together in one pass
         if obj.name not in scene.objects:
             say(f"{source}: '{obj.name}' is not in scene '{scene.name}'", error=True)
             code = max(code, NO_RIG)
             continue
         try:
-            result = bake.BakeJob(scene, obj, start, end, mode=mode, step=args.step or 1,
-                                  tolerance=args.reduce or bake.DEFAULT_TOLERANCE, use_nla=args.nla).run()
+            bake.check_bakeable(obj, start, end)
         except bake.BakeError as error:
             say(f"{source}: '{obj.name}': {error}", error=True)
             code = max(code, BAKE_FAILED)
             continue
-        except Exception as error:  # an error in the walk: reported per rig, the file goes on
-            say(f"{source}: '{obj.name}': bake failed: {type(error).__name__}: {error}", error=True)
-            code = max(code, BAKE_FAILED)
-            continue
-        baked += 1
-        checked = f", feet within {result.max_foot_error * 1000:.2f} mm" if result.verified else ""
-        if result.attempts and not result.verified:
-            checked = f", WARNING: feet up to {result.max_foot_error * 1000:.2f} mm from the walk"
-        say(f"{source}: baked '{obj.name}' frames {start}-{end} into action '{result.action_name}'"
-            f"{' (NLA track)' if result.nla_track else ''}: {result.keys} keys{checked}")
+        ready.append(obj)
+    baked = 0
+    if ready:
+        job = bake.BakeJob(scene, ready, start, end, mode=mode, step=args.step or 1,
+                           tolerance=args.reduce or bake.DEFAULT_TOLERANCE, use_nla=args.nla)
+        try:
+            job.run()
+        except Exception as error:  # an error in the walk: nothing of this file is baked
+            detail = str(error) if isinstance(error, bake.BakeError) else f"{type(error).__name__}: {error}"
+            say(f"{source}: bake failed, nothing changed: {detail}", error=True)
+            return max(code, BAKE_FAILED)
+        for obj_name, result in zip([o.name for o in ready], job.results, strict=True):
+            baked += 1
+            checked = f", feet within {result.max_foot_error * 1000:.2f} mm" if result.verified else ""
+            if result.attempts and not result.verified:
+                checked = f", WARNING: feet up to {result.max_foot_error * 1000:.2f} mm from the walk"
+            say(f"{source}: baked '{obj_name}' frames {start}-{end} into action '{result.action_name}'"
+                f"{' (NLA track)' if result.nla_track else ''}: {result.keys} keys{checked}")
     if baked:  # a file where every bake failed is not written
         target.parent.mkdir(parents=True, exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=str(target), check_existing=False, copy=False)

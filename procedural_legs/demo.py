@@ -80,12 +80,14 @@ class WalkRecord:
     def contacts(self):
         return np.array([state.progress >= 1.0 for state in self.states])
 
-    def body_height(self):
-        """Height (F,) of the body (the mean of the hips) above the ground right under it."""
+    def body_heights(self):
+        """(body z, ground z under it) per frame, world metres; the body point is the centre of the hips."""
         hips = np.asarray(self.config.hips, dtype=np.float64).mean(axis=0)
         points = np.array([state.body_matrix[:3, :3] @ hips + state.body_matrix[:3, 3] for state in self.states])
-        ground = np.asarray(self.height_at(points[:, :2]), dtype=np.float64) if self.height_at else 0.0
-        return points[:, 2] - np.where(np.isfinite(ground), ground, 0.0)
+        if self.height_at is None:
+            return points[:, 2], None
+        ground = np.asarray(self.height_at(points[:, :2]), dtype=np.float64)
+        return points[:, 2], np.where(np.isfinite(ground), ground, np.nan)
 
 
 class GroundHeight:
@@ -213,11 +215,14 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
         log(f"baked in {timings['bake']:.2f} s" if bake_result else "bake not available: skipped")
 
     t = time.perf_counter()
-    gait_png = plots.gait_diagram(record.contacts, output / "hexapod_gait.png", leg_names=record.leg_names,
+    order = leg_order(record.leg_names)
+    gait_png = plots.gait_diagram(record.contacts[:, order], output / "hexapod_gait.png",
+                                  leg_names=[record.leg_names[i] for i in order],
                                   frames=record.frames, fps=record.fps, title="Hexapod robot: gait diagram")
-    time_png = plots.time_plot(walk_metrics.airborne, walk_metrics.stability, record.body_height(),
-                               output / "hexapod_over_time.png", frames=record.frames, legs=len(record.leg_names),
-                               fps=record.fps, title="Hexapod robot: legs in the air, stability, body height")
+    body_z, ground_z = record.body_heights()
+    time_png = plots.time_plot(walk_metrics.airborne, walk_metrics.stability, body_z, output / "hexapod_over_time.png",
+                               frames=record.frames, legs=len(record.leg_names), fps=record.fps, ground_height=ground_z,
+                               title="Hexapod robot: legs in the air, stability, body height")
     timings["plots"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -253,6 +258,18 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
     return report
 
 
+def leg_order(names):
+    """Indices of legs named like L1/R1 ordered left side front to back, then right side (the usual
+    order of a gait diagram); other names keep their order, after those."""
+    import re
+
+    def key(index):
+        match = re.fullmatch(r"([LR])(\d+)", names[index])
+        return (0, match.group(1), int(match.group(2))) if match else (1, "", index)
+
+    return sorted(range(len(names)), key=key)
+
+
 def pick_render_frames(record, sample, count):
     """``count`` frames spread over the walk (the boxes, the turn, the wall), for renders."""
     if count <= 0:
@@ -269,7 +286,7 @@ def bake_walk(obj, scene):
         from .blender import bake
     except ImportError:
         return None
-    result = bake.bake(obj, scene.frame_start, scene.frame_end, scene=scene)
+    result = bake.bake(obj, scene.frame_start, scene.frame_end, scene=scene, verify=True)
     return {
         "action": result.action_name, "keys": int(result.keys), "fcurves": int(result.fcurves),
         "max_foot_error_m": float(result.max_foot_error), "verified": bool(result.verified),
@@ -304,9 +321,9 @@ def format_report(report):
     ]
     bake = report.get("bake")
     if bake:
-        lines += ["Bake", f"  action {bake['action']}: {bake['fcurves']} F-curves, {bake['keys']} keys; baked feet "
-                  f"within {bake['max_foot_error_m'] * 1000:.4f} mm of the preview" + ("" if bake["verified"] else
-                                                                                      " (not verified)")]
+        check = (f"baked feet within {bake['max_foot_error_m'] * 1000:.4f} mm of the preview" if bake["verified"]
+                 else "not checked against the preview")
+        lines += ["Bake", f"  action {bake['action']}: {bake['fcurves']} F-curves, {bake['keys']} keys; {check}"]
     else:
         lines += ["Bake", "  not run"]
     lines += ["Timings"]

@@ -72,12 +72,13 @@ def gait_diagram(contacts, path, *, leg_names=None, frames=None, fps=None, title
     return path
 
 
-def time_plot(airborne, stability, body_height, path, *, frames=None, legs=None, fps=None,
+def time_plot(airborne, stability, body_height, path, *, frames=None, legs=None, fps=None, ground_height=None,
               title="Walk over time"):
     """Three stacked plots over time: legs in the air, static stability margin, body height.
 
     ``airborne`` (F,) int, ``stability`` (F,) metres (negative: the body's centre is outside the support
-    polygon; -inf with no foot down), ``body_height`` (F,) metres. ``legs`` draws the all-legs line."""
+    polygon; -inf with no foot down), ``body_height`` (F,) metres (world z). ``ground_height`` (F,), when
+    given, is drawn under it (the ground right below the body). ``legs`` draws the all-legs line."""
     airborne = np.asarray(airborne, dtype=np.float64)
     stability = np.asarray(stability, dtype=np.float64)
     body_height = np.asarray(body_height, dtype=np.float64)
@@ -93,7 +94,7 @@ def time_plot(airborne, stability, body_height, path, *, frames=None, legs=None,
         top.axhline(legs, color="#555555", linestyle="--", linewidth=1, label=f"all {legs} legs")
     top.set_ylabel("legs in the air")
     top.set_ylim(-0.3, (legs or max(1.0, airborne.max(initial=1.0))) + 0.6)
-    top.legend(loc="upper right", fontsize=8)
+    top.legend(loc="upper left", fontsize=8, ncol=2)
 
     shown = np.where(np.isfinite(stability), stability, np.nan) * 1000.0
     middle.plot(x, shown, color="#2471a3", label="stability margin")
@@ -101,12 +102,21 @@ def time_plot(airborne, stability, body_height, path, *, frames=None, legs=None,
     middle.fill_between(x, shown, 0.0, where=np.nan_to_num(shown, nan=0.0) < 0, color="#c0392b", alpha=0.3,
                         label="unstable")
     middle.set_ylabel("margin (mm)")
-    middle.legend(loc="upper right", fontsize=8)
+    middle.legend(loc="upper left", fontsize=8, ncol=3)
+    finite = shown[np.isfinite(shown)]
+    if finite.size:
+        middle.set_ylim(min(0.0, finite.min()) - 10.0, finite.max() * 1.25 + 10.0)
 
-    bottom.plot(x, body_height, color="#1e8449", label="body height")
+    bottom.plot(x, body_height, color="#1e8449", label="body (centre of the hips)")
+    if ground_height is not None:
+        ground = np.asarray(ground_height, dtype=np.float64)
+        ground = np.where(np.isfinite(ground), ground, np.nan)
+        bottom.plot(x, ground, color="#8e6e4e", linestyle="--", label="ground under the body")
+        bottom.fill_between(x, ground, np.nanmin(ground) - 0.02 if np.isfinite(ground).any() else 0.0,
+                            color="#8e6e4e", alpha=0.15)
     bottom.set_ylabel("height (m)")
     bottom.set_xlabel(xlabel)
-    bottom.legend(loc="upper right", fontsize=8)
+    bottom.legend(loc="center right", fontsize=8, ncol=2)
     for axes in (top, middle, bottom):
         axes.grid(True, alpha=0.3)
     figure.suptitle(title)

@@ -51,6 +51,9 @@ def build(*, speed=SPEED, pairs=PAIRS, ground_seed=11):
                     collection=environment, material=ground_material)
 
     armature, legs = creatures.build_creature("CENTIPEDE", "Centipede", collection=creature, pairs=pairs)
+    scenery.robot_mesh(armature, legs, collection=creature, scale=0.5, name="Centipede",
+                       palette={"plate": (0.45, 0.1, 0.04), "frame": (0.1, 0.04, 0.02), "leg": (0.85, 0.55, 0.2),
+                                "metallic": 0.0})
     scenery.setup_legs(armature, legs, environment=environment, gait="RIPPLE")
     armature.procedural_legs.stride = 0.18
     armature.procedural_legs.max_airborne = pairs  # half the legs may swing at once
@@ -62,7 +65,7 @@ def build(*, speed=SPEED, pairs=PAIRS, ground_seed=11):
     locations, yaws, kinds = scenery.choreograph(moves, fps=FPS)
     scene.frame_end = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
 
-    scenery.chase_camera(armature, bone=BODY_BONE, offset=(3.0, -3.2, 2.4), collection=guides)
+    scenery.chase_camera(armature, bone=BODY_BONE, offset=(-2.0, -2.3, 1.5), collection=guides)
     scenery.sun(collection=guides)
     scenery.world()
     scenery.quick_cycles(scene)

@@ -59,6 +59,9 @@ def build(*, speed=SPEED, ground_seed=3):
                    material=stone)
 
     armature, legs = creatures.build_creature("SPIDER", "Spider", collection=creature)
+    scenery.robot_mesh(armature, legs, collection=creature, scale=0.8, name="Spider",
+                       palette={"plate": (0.12, 0.07, 0.05), "frame": (0.5, 0.1, 0.05), "leg": (0.2, 0.13, 0.08),
+                                "metallic": 0.0})
     scenery.setup_legs(armature, legs, environment=environment)
 
     start = np.array([0.0, -3.4, 0.0])

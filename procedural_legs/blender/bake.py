@@ -285,37 +285,37 @@ def foot_positions(obj, tips, depsgraph=None):
 
 
 class FrameSetDriver:
-    """Poses the rig for a frame the way the viewport does: ``scene.frame_set`` with live preview on runs
-    the preview's frame-change handler, so the bake is what the preview shows, by construction."""
+    """Poses rigs for a frame the way the viewport does: ``scene.frame_set`` with live preview on runs
+    the preview's frame-change handler, so the bake is what the preview shows, by construction. Several
+    rigs are posed by one ``frame_set``."""
 
-    def __init__(self, scene, obj):
+    def __init__(self, scene, objects=()):
         self.scene_name = scene.name
-        self.obj_name = obj.name
 
     def start(self, obj):
         obj.procedural_legs.live_preview = True
-        self._check(obj, bpy.data.scenes[self.scene_name].frame_current)
+        self.check(obj, bpy.data.scenes[self.scene_name].frame_current)
 
     def pose(self, frame):
         bpy.data.scenes[self.scene_name].frame_set(frame)
-        self._check(bpy.data.objects[self.obj_name], frame)
 
     @staticmethod
-    def _check(obj, frame):
+    def check(obj, frame):
         """The preview switches itself off for a rig whose walk fails: then the bake must fail too."""
         from . import preview
 
         message = preview.status(obj) if hasattr(preview, "status") else None
         if message or not obj.procedural_legs.live_preview:
-            raise BakeError(f"The walk failed at frame {frame}: {message or 'live preview switched off'}")
+            raise BakeError(f"'{obj.name}': the walk failed at frame {frame}: "
+                            f"{message or 'live preview switched off'}")
 
     def finish(self, obj):
         obj.procedural_legs.live_preview = False
 
 
-def default_driver(scene, obj):
+def default_driver(scene, objects):
     """The driver the operator uses (tests may replace this function)."""
-    return FrameSetDriver(scene, obj)
+    return FrameSetDriver(scene, objects)
 
 
 # -- keys --------------------------------------------------------------------------------------------
@@ -448,36 +448,45 @@ def setup_problems(obj):
 
 
 class BakeJob:
-    """One bake as a generator: ``for fraction in job.steps(): ...``; ``cancel()`` between steps undoes
-    everything. ``run()`` does it all at once and returns a BakeResult."""
+    """One bake of one or several rigs as a generator: ``for fraction in job.steps(): ...``; ``cancel()``
+    between steps undoes everything. ``run()`` does it all at once and returns the (first) BakeResult.
+
+    All rigs are checked before anything changes, then sampled together (one ``frame_set`` per frame
+    walks every rig), so baking many rigs costs one pass over the frames, not one per rig."""
 
     def __init__(self, scene, obj, frame_start, frame_end, *, mode="EVERY", step=1, tolerance=DEFAULT_TOLERANCE,
                  use_nla=False, interpolation="LINEAR", driver=None, verify=None, action_name=None):
         if mode not in {"EVERY", "STEP", "REDUCE"}:
             raise ValueError(f"unknown key mode {mode!r}")
-        self.scene_name, self.obj_name = scene.name, obj.name
+        objects = list(obj) if isinstance(obj, (list, tuple)) else [obj]
+        self.scene_name = scene.name
         self.frame_start, self.frame_end = int(frame_start), int(frame_end)
         self.mode, self.step_size, self.tolerance = mode, max(1, int(step)), float(tolerance)
         self.use_nla, self.interpolation = use_nla, interpolation
-        self.driver = driver or default_driver(scene, obj)
+        self.driver = driver or default_driver(scene, objects)
         self.verify = (mode == "REDUCE") if verify is None else verify
-        self.action_name = action_name
-        self.result = BakeResult()
         # first per-channel tolerance as a share of the foot tolerance (then verified in world space);
         # measured best on a walking hexapod
         self.guess = 0.5 if interpolation == "LINEAR" else 1.0
-        self._undo = []  # callables restoring the rig, newest last
-        self._created = None
+        self.rigs = [_RigBake(self, o.name, action_name if len(objects) == 1 else None) for o in objects]
+        self._undo = []
         self._done = False
 
-    # bpy references are looked up fresh each time: nothing is held across steps
     @property
     def scene(self):
         return bpy.data.scenes[self.scene_name]
 
     @property
-    def obj(self):
-        return bpy.data.objects[self.obj_name]
+    def result(self):
+        return self.rigs[0].result
+
+    @property
+    def results(self):
+        return [r.result for r in self.rigs]
+
+    @property
+    def obj_name(self):
+        return self.rigs[0].obj_name
 
     def run(self):
         for _ in self.steps():
@@ -498,6 +507,100 @@ class BakeJob:
             self.rollback()
 
     def rollback(self):
+        for rig_bake in reversed(self.rigs):
+            rig_bake.rollback()
+        while self._undo:
+            with contextlib.suppress(Exception):
+                self._undo.pop()()
+
+    def _steps(self):
+        clock = time.perf_counter()
+        scene = self.scene
+        for rig_bake in self.rigs:  # every rig checked before anything changes
+            rig_bake.legs = check_bakeable(rig_bake.obj, self.frame_start, self.frame_end)
+        names = [r.obj_name for r in self.rigs]
+        if len(set(names)) != len(names):
+            raise BakeError("The same armature is listed twice")
+        frames = np.arange(self.frame_start, self.frame_end + 1)
+        original_frame = scene.frame_current
+        self._undo.append(lambda: self.scene.frame_set(original_frame))
+        for rig_bake in self.rigs:
+            rig_bake.prepare(frames)
+
+        # 1. sample the walk frame by frame: one frame_set walks every rig
+        for rig_bake in self.rigs:
+            self.driver.start(rig_bake.obj)
+        sample_share = 0.8 if self.verify else 0.95
+        for number, frame in enumerate(frames):
+            self.driver.pose(int(frame))
+            for rig_bake in self.rigs:
+                obj = rig_bake.obj
+                self.driver.check(obj, int(frame))
+                rig_bake.sample(obj, number)
+            if number % 10 == 0:
+                yield sample_share * (number + 1) / len(frames)
+        for rig_bake in self.rigs:
+            self.driver.finish(rig_bake.obj)
+        seconds = time.perf_counter() - clock
+
+        # 2. build every action, complete, before anything points at it; 3. install them
+        for rig_bake in self.rigs:
+            rig_bake.result.seconds["sample"] = seconds
+            rig_bake.build(frames)
+        yield sample_share
+        for rig_bake in self.rigs:
+            rig_bake.install()
+
+        # 4. reduced keys are verified in world space on the installed actions; failing frames get keys
+        if self.verify:
+            clock = time.perf_counter()
+            pending = list(self.rigs)
+            for attempt in range(9):
+                for rig_bake in pending:
+                    rig_bake.errors = np.empty((len(frames), len(rig_bake.tips)))
+                for number, frame in enumerate(frames):
+                    scene.frame_set(int(frame))
+                    for rig_bake in pending:
+                        rig_bake.measure(number)
+                    if number % 25 == 0:
+                        yield sample_share + (1.0 - sample_share) * (number + 1) / len(frames) / 2
+                pending = [r for r in pending if not r.refine(frames, attempt)]
+                if not pending:
+                    break
+            for rig_bake in self.rigs:
+                rig_bake.result.seconds["verify"] = time.perf_counter() - clock
+
+        scene.frame_set(original_frame)
+        for rig_bake in self.rigs:
+            rig_bake.finalize(frames)
+        self._undo.clear()
+        yield 1.0
+
+
+class _RigBake:
+    """The part of a BakeJob that concerns one rig (holds names, never bpy references across steps)."""
+
+    def __init__(self, job, obj_name, action_name):
+        self.job, self.obj_name, self.action_name = job, obj_name, action_name
+        self.result = BakeResult()
+        self._undo = []  # callables restoring the rig, newest last
+        self._created = None
+        self.legs = []
+
+    @property
+    def obj(self):
+        return bpy.data.objects[self.obj_name]
+
+    # the job's options
+    mode = property(lambda self: self.job.mode)
+    step_size = property(lambda self: self.job.step_size)
+    tolerance = property(lambda self: self.job.tolerance)
+    use_nla = property(lambda self: self.job.use_nla)
+    interpolation = property(lambda self: self.job.interpolation)
+    guess = property(lambda self: self.job.guess)
+    frame_start = property(lambda self: self.job.frame_start)
+
+    def rollback(self):
         while self._undo:
             undo = self._undo.pop()
             with contextlib.suppress(Exception):
@@ -507,104 +610,88 @@ class BakeJob:
                 action_api.remove_action(self._created)
             self._created = None
 
-    def _steps(self):
-        clock = time.perf_counter()
-        obj, scene = self.obj, self.scene
-        legs = check_bakeable(obj, self.frame_start, self.frame_end)
+    def prepare(self, frames):
+        obj = self.obj
         settings = obj.procedural_legs
-        frames = np.arange(self.frame_start, self.frame_end + 1)
-        tips = [leg.tip for leg in legs]
-
+        self.tips = [leg.tip for leg in self.legs]
         # Remember everything we may change, to put it back on error or cancel (undone newest first).
-        original_frame = scene.frame_current
         original = action_api.assigned(obj)
         original_slot = original.slot_identifier if original else ""
         was_preview = settings.live_preview
-        self._undo.append(lambda: self.scene.frame_set(original_frame))
         self._undo.append(lambda: setattr(self.obj.procedural_legs, "live_preview", was_preview))
         self._undo.append(lambda: self._reassign(original.action if original else None, original_slot))
+        self.original = original
 
         # The walk is sampled over the user's own pose and animation: the preview's writes and a previous
         # bake are taken off first (preview off restores the user's channels; a bake's are stored).
         if was_preview:
             settings.live_preview = False
         source = self._source_target(obj, original)
-        muted = self._mute_old_bake_tracks(obj)
-        self.rebaking = self._is_our_bake(obj, original, muted)
+        self.muted = self._mute_old_bake_tracks(obj)
+        self.rebaking = self._is_our_bake(obj, original, self.muted)
         if self.rebaking and settings.bake_static_values:
             apply_static(obj, json.loads(settings.bake_static_values))
         if (source.action if source else None) != (original.action if original else None):
             action_api.assign(obj, source)
 
-        channels = merge_channels(walk_channels(obj, legs), animated_channels(obj, source))
+        self.channels = merge_channels(walk_channels(obj, self.legs), animated_channels(obj, source))
         animated_paths = {fc.data_path for fc in action_api.fcurves(source) if not fc.mute}
-        self.static_values = capture_static(obj, channels, animated_paths)
-        reader = ChannelReader(obj, channels)
-        samples = np.empty((len(frames), reader.width), dtype=np.float64)
-        feet = np.empty((len(frames), len(tips), 3), dtype=np.float64)
+        self.static_values = capture_static(obj, self.channels, animated_paths)
+        self.reader = ChannelReader(obj, self.channels)
+        self.samples = np.empty((len(frames), self.reader.width), dtype=np.float64)
+        self.feet = np.empty((len(frames), len(self.tips), 3), dtype=np.float64)
 
-        # 1. sample the walk frame by frame
-        self.driver.start(obj)
-        sample_share = 0.8 if self.verify else 0.95
-        for number, frame in enumerate(frames):
-            self.driver.pose(int(frame))
-            obj = self.obj
-            reader.read(obj, samples[number])
-            feet[number] = foot_positions(obj, tips)
-            if number % 10 == 0:
-                yield sample_share * (number + 1) / len(frames)
-        self.driver.finish(obj)
-        self.result.seconds["sample"] = time.perf_counter() - clock
+    def sample(self, obj, number):
+        self.reader.read(obj, self.samples[number])
+        self.feet[number] = foot_positions(obj, self.tips)
 
-        # 2. build the action, complete, before anything points at it
+    def build(self, frames):
         clock = time.perf_counter()
+        obj, channels, reader = self.obj, self.channels, self.reader
         values = {}
         for number, channel in enumerate(channels):
-            column = samples[:, reader.offsets[number]:reader.offsets[number + 1]]
+            column = self.samples[:, reader.offsets[number]:reader.offsets[number + 1]]
             values[channel] = make_continuous(channel, column)
-        keys, tolerances = self._choose_keys(channels, values, frames, obj, legs)
+        keys, tolerances = self._choose_keys(channels, values, frames, obj, self.legs)
         self._build(obj, frames, values, keys)
         if tolerances and self.interpolation != "LINEAR":  # RDP already bounds linear interpolation
             keys = self._fit_channels(frames, values, keys, tolerances)
+        self.values, self.keys = values, keys
         self.result.seconds["build"] = time.perf_counter() - clock
-        yield sample_share
 
-        # 3. install it, keeping the user's action alive
-        self._install(obj, original, muted)
+    def install(self):
+        self._install(self.obj, self.original, self.muted)
 
-        # 4. reduced keys are verified in world space on the installed action; failing frames get keys
-        if self.verify:
-            clock = time.perf_counter()
-            bound = self.tolerance if self.mode == "REDUCE" else EXACT_TOLERANCE
-            for attempt in range(9):
-                errors = np.empty((len(frames), len(tips)))
-                for number, frame in enumerate(frames):
-                    self.scene.frame_set(int(frame))
-                    errors[number] = np.linalg.norm(foot_positions(self.obj, tips) - feet[number], axis=1)
-                    if number % 25 == 0:
-                        yield sample_share + (1.0 - sample_share) * (number + 1) / len(frames) / 2
-                self.result.max_foot_error = float(errors.max()) if errors.size else 0.0
-                self.result.attempts.append(self.result.max_foot_error)
-                bad = np.argwhere(errors > bound * 0.999)
-                if self.mode != "REDUCE" or len(bad) == 0 or attempt == 8:
-                    break
-                if attempt < 7:
-                    keys = self._refine(keys, channels, legs, bad, len(frames))
-                else:  # last resort: a key on every frame (measured once more)
-                    keys = {c.data_path: np.arange(len(frames)) for c in channels}
-                self._rebuild(frames, values, keys)
-            self.result.verified = bool(len(bad) == 0)
-            self.result.seconds["verify"] = time.perf_counter() - clock
+    def measure(self, number):
+        self.errors[number] = np.linalg.norm(foot_positions(self.obj, self.tips) - self.feet[number], axis=1)
 
-        self.scene.frame_set(original_frame)
+    def refine(self, frames, attempt):
+        """After a measuring pass: True when done (within the bound, or nothing more to try)."""
+        errors = self.errors
+        bound = self.tolerance if self.mode == "REDUCE" else EXACT_TOLERANCE
+        self.result.max_foot_error = float(errors.max()) if errors.size else 0.0
+        self.result.attempts.append(self.result.max_foot_error)
+        bad = np.argwhere(errors > bound * 0.999)
+        self.result.verified = bool(len(bad) == 0)
+        if self.mode != "REDUCE" or len(bad) == 0 or attempt == 8:
+            return True
+        if attempt < 7:
+            self.keys = self._refine(self.keys, self.channels, self.legs, bad, len(frames))
+        else:  # last resort: a key on every frame (measured once more)
+            self.keys = {c.data_path: np.arange(len(frames)) for c in self.channels}
+        self._rebuild(frames, self.values, self.keys)
+        return False
+
+    def finalize(self, frames):
         self.result.frames = len(frames)
-        self.result.channels = len(channels)
+        self.result.channels = len(self.channels)
         self.result.action_name = self._created.action.name
-        self.result.fcurves = len(action_api.fcurves(self._created))
-        self.result.keys = sum(len(fc.keyframe_points) for fc in action_api.fcurves(self._created))
+        curves = action_api.fcurves(self._created)
+        self.result.fcurves = len(curves)
+        self.result.keys = sum(len(fc.keyframe_points) for fc in curves)
         self._created = None  # installed: no longer ours to remove
         self._undo.clear()
-        yield 1.0
+        self.samples = self.values = None
 
     # -- helpers -------------------------------------------------------------------------------------
 
@@ -796,9 +883,14 @@ def bake(obj, frame_start=None, frame_end=None, *, scene=None, **options):
 
 
 def bake_many(objects, frame_start=None, frame_end=None, *, scene=None, **options):
-    """Bake several rigs one after the other (each with only its own preview running); returns their
-    BakeResults. Raises BakeError on the first rig that cannot be baked (the ones before stay baked)."""
-    return [bake(obj, frame_start, frame_end, scene=scene, **options) for obj in objects]
+    """Bake several rigs in one pass over the frames; returns their BakeResults. All or nothing: raises
+    BakeError (and changes nothing) when any rig cannot be baked."""
+    scene = scene or bpy.context.scene
+    start = scene.frame_start if frame_start is None else frame_start
+    end = scene.frame_end if frame_end is None else frame_end
+    job = BakeJob(scene, list(objects), start, end, **options)
+    job.run()
+    return job.results
 
 
 def restore_previous_action(obj):

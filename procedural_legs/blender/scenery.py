@@ -415,42 +415,29 @@ def drape(points, collection, *, window=0.5, offset=0.0):
     return points
 
 
-def _channelbag_fcurves(obj, action):
-    """The F-curve collection of ``obj``'s ``action``: the slotted channelbag on 4.4+, else action.fcurves."""
-    if hasattr(action, "slots") and hasattr(action, "layers"):
-        slot = obj.animation_data.action_slot
-        if slot is None:
-            slot = action.slots.new(id_type="OBJECT", name=obj.name)
-            obj.animation_data.action_slot = slot
-        layer = action.layers[0] if action.layers else action.layers.new("Layer")
-        strip = layer.strips[0] if layer.strips else layer.strips.new(type="KEYFRAME")
-        return strip.channelbag(slot, ensure=True).fcurves, True
-    return action.fcurves, False
-
-
 def key_channels(obj, frames, channels, *, group="Object Transforms"):
-    """Linear keys on ``frames`` for each ``(data_path, index) -> values`` of ``obj``'s action (created
-    when missing; slotted on 4.4+, legacy on 4.2), replacing existing F-curves of those channels."""
-    animation = obj.animation_data or obj.animation_data_create()
-    action = animation.action
-    if action is None:
-        action = bpy.data.actions.new(f"{obj.name}Motion")
-        animation.action = action
-    fcurves, slotted = _channelbag_fcurves(obj, action)
+    """Linear keys on ``frames`` for each ``(data_path, index) -> values`` of ``obj``, in the action it
+    plays (a new one named ``<obj>Motion`` when it has none); the channels must not be keyed yet. Both
+    Action APIs through ``action_api`` (slotted on 4.4+, legacy on 4.2)."""
+    from . import action_api
+
+    target = action_api.assigned(obj)
+    if target is None:
+        target = action_api.new_action(f"{obj.name}Motion", id_name=obj.name)
+        action_api.assign(obj, target)
     frames = np.asarray(frames, dtype=np.float64)
-    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    linear = action_api.INTERPOLATION["LINEAR"]
+    keyed = {(fc.data_path, fc.array_index) for fc in action_api.fcurves(target)}
     for (path, index), values in channels.items():
-        existing = fcurves.find(path, index=index)
-        if existing is not None:
-            fcurves.remove(existing)
-        fcurve = (fcurves.new(path, index=index, group_name=group) if slotted
-                  else fcurves.new(path, index=index, action_group=group))
+        if (path, index) in keyed:
+            raise ValueError(f"{obj.name}: {path}[{index}] is keyed already")
+        fcurve = action_api.new_fcurve(target, path, index, group)
         fcurve.keyframe_points.add(len(frames))
         co = np.column_stack([frames, np.asarray(values, dtype=np.float64)]).astype(np.float32)
         fcurve.keyframe_points.foreach_set("co", co.ravel())
         fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), linear, dtype=np.int32))
         fcurve.update()
-    return action
+    return target.action
 
 
 def key_transforms(obj, frames, locations, yaws):
@@ -482,6 +469,29 @@ def follow_path(obj, curve_obj, walk_start, walk_end):
     curve.keyframe_insert("eval_time", frame=walk_end)
     curve.eval_time = 0.0
     return constraint
+
+
+def keys_from_follow_path(obj, frame_start, frame_end, *, bone=None, scene=None):
+    """Turn ``obj``'s Follow Path motion into keys the live preview follows (it reads keyframes, not
+    constraints): sample the evaluated location and heading on every frame, remove the object's Follow
+    Path constraints, and key the motion on the object (or on ``bone``, see ``key_motion``).
+
+    Returns (locations (F,3), yaws (F,))."""
+    scene = scene or bpy.context.scene
+    locations, yaws = [], []
+    for frame in range(frame_start, frame_end + 1):
+        scene.frame_set(frame)
+        matrix = np.array(obj.matrix_world, dtype=np.float64)
+        locations.append(matrix[:3, 3])
+        yaws.append(math.atan2(-matrix[0, 1], matrix[1, 1]))
+    for constraint in [c for c in obj.constraints if c.type == "FOLLOW_PATH"]:
+        obj.constraints.remove(constraint)
+    obj.location = (0.0, 0.0, 0.0)
+    obj.rotation_euler = (0.0, 0.0, 0.0)
+    locations, yaws = np.array(locations), np.unwrap(np.array(yaws))
+    key_motion(obj, frame_start, locations, yaws, bone=bone)
+    scene.frame_set(frame_start)
+    return locations, yaws
 
 
 # ------------------------------------------------------------------------------------------- materials
@@ -550,15 +560,22 @@ def bone_parented_mesh(name, armature, bone_name, vertices, faces, *, collection
     return obj
 
 
-def robot_mesh(armature, legs, *, body_bone="body", collection=None, scale=1.0):
-    """A simple hard-surface robot on ``armature``: two body plates and a deck on the body bone and a
+ROBOT_PALETTE = {"plate": (0.75, 0.42, 0.08), "frame": (0.08, 0.08, 0.09), "leg": (0.82, 0.82, 0.8), "metallic": 0.6}
+
+
+def robot_mesh(armature, legs, *, body_bone="body", collection=None, scale=1.0, palette=None, name="Robot"):
+    """A simple hard-surface body on ``armature``: two body plates and a deck on the body bone and a
     hexagonal segment (with a joint cap) on every leg bone, each parented to its bone.
 
-    ``legs`` are ``creatures.LegSpec``s. Returns the created mesh objects."""
+    ``legs`` are ``creatures.LegSpec``s; ``palette``: colours of the "plate", "frame" and "leg" parts and
+    their "metallic" factor (default ``ROBOT_PALETTE``); ``scale`` thickens or thins the parts. Returns
+    the created mesh objects."""
     collection = collection or armature.users_collection[0]
-    plate = material("Robot Plate", (0.75, 0.42, 0.08), roughness=0.35, metallic=0.6)
-    dark = material("Robot Frame", (0.08, 0.08, 0.09), roughness=0.45, metallic=0.8)
-    light = material("Robot Leg", (0.82, 0.82, 0.8), roughness=0.3, metallic=0.5)
+    colors = {**ROBOT_PALETTE, **(palette or {})}
+    metallic = colors["metallic"]
+    plate = material(f"{name} Plate", colors["plate"], roughness=0.35, metallic=metallic)
+    dark = material(f"{name} Frame", colors["frame"], roughness=0.45, metallic=min(1.0, metallic + 0.2))
+    light = material(f"{name} Leg", colors["leg"], roughness=0.3, metallic=max(0.0, metallic - 0.1))
     bones = armature.data.bones
     body = bones[body_bone]
     length = body.length
@@ -571,9 +588,9 @@ def robot_mesh(armature, legs, *, body_bone="body", collection=None, scale=1.0):
         "Body Deck": (width * 0.55, 0.06, 0.07, plate),
     }.items():
         shrink = 0.08 if part == "Body Deck" else 0.0
-        lo = np.array([-w / 2, -length * (1.0 - shrink) - 0.03, z - d / 2])
-        hi = np.array([w / 2, -length * shrink + 0.03, z + d / 2])
-        vertices, faces = boxes_arrays(lo * scale, hi * scale)
+        lo = np.array([-w / 2, -length * (1.0 - shrink) - 0.03, (z - d / 2) * scale])
+        hi = np.array([w / 2, -length * shrink + 0.03, (z + d / 2) * scale])
+        vertices, faces = boxes_arrays(lo, hi)
         parts.append(bone_parented_mesh(f"{armature.name} {part}", armature, body_bone, vertices, faces,
                                         collection=collection, material=mat))
     for leg in legs:
@@ -639,7 +656,7 @@ def sun(name="Sun", *, rotation=(0.75, 0.2, 0.9), energy=2.5, scene=None, collec
     scene = scene or bpy.context.scene
     data = bpy.data.lights.new(name, "SUN")
     data.energy = energy
-    data.angle = 0.2
+    data.angle = 0.03  # nearly hard shadows: little noise at a few samples
     obj = bpy.data.objects.new(name, data)
     (collection or scene.collection).objects.link(obj)
     obj.rotation_euler = rotation
@@ -683,7 +700,8 @@ def quick_cycles(scene=None, *, width=320, height=180, samples=8):
 def setup_legs(armature, legs, *, environment=None, gait=None, **leg_settings):
     """Mark every generated leg (``creatures.LegSpec``) on ``armature`` through the add-on's own
     ``ops.add_leg`` (so defaults come from the rig), then apply ``leg_settings`` to each leg and choose
-    the ``environment`` collection. Legs of a mirrored pair share a pair number. Returns the settings."""
+    the ``environment`` collection. Legs of a mirrored pair share a pair number; legs are named by side
+    and pair, front to back (L1, R1, L2, ...). Returns the settings."""
     from . import ops
 
     settings = armature.procedural_legs
@@ -693,6 +711,7 @@ def setup_legs(armature, legs, *, environment=None, gait=None, **leg_settings):
         leg.side = {"L": "LEFT", "R": "RIGHT"}.get(spec.side, "CENTER")
         base = spec.bones[-1].rsplit(".", 1)[0]
         leg.group = pairs.setdefault(base.split("_")[0], len(pairs) + 1)
+        leg.name = f"{spec.side or 'C'}{leg.group}"  # L1 = front left, R3 = third right, ...
         for key, value in leg_settings.items():
             setattr(leg, key, value)
     settings.active_leg_index = 0

@@ -290,12 +290,12 @@ def test_an_error_half_way_leaves_nothing_behind(monkeypatch):
 def test_an_error_after_install_is_rolled_back_too(monkeypatch):
     obj = make_rig()
     before = _state(obj)
-    real = bake.BakeJob._refine
+    real = bake._RigBake._refine
 
     def failing(*args):
         raise ValueError("refine failed")
 
-    monkeypatch.setattr(bake.BakeJob, "_refine", failing)
+    monkeypatch.setattr(bake._RigBake, "_refine", failing)
     monkeypatch.setattr(bake, "reduce_keys", lambda values, tolerance: np.array([0, len(values) - 1]))
     with pytest.raises(RuntimeError, match="refine failed"):
         run_bake(key_mode="REDUCE")
@@ -363,10 +363,30 @@ def test_invoke_in_background_bakes_at_once():
 
 
 def test_reduction_that_cannot_converge_falls_back_to_every_frame(monkeypatch):
-    monkeypatch.setattr(bake.BakeJob, "_refine", lambda self, keys, *args: keys)
+    monkeypatch.setattr(bake._RigBake, "_refine", lambda self, keys, *args: keys)
     monkeypatch.setattr(bake, "reduce_keys", lambda values, tolerance: np.array([0, len(values) - 1]))
     obj = make_rig(frames=(1, 30))
     result = bake.bake(obj, mode="REDUCE")
     assert len(result.attempts) == 9 and result.attempts[0] > 0.001
     assert result.verified and result.max_foot_error < bake.EXACT_TOLERANCE
     assert result.keys == result.fcurves * 30
+
+
+def test_many_rigs_bake_in_one_pass_all_or_nothing():
+    first = make_rig(name="First")
+    second = make_rig(name="Second")
+    second.location.x = 3.0
+    preview = {o.name: record_feet(o, FRAMES, preview=True) for o in (first, second)}
+    for obj in (first, second):
+        obj.procedural_legs.live_preview = False
+    results = bake.bake_many([first, second])
+    assert [r.action_name for r in results] == ["FirstWalk", "SecondWalk"]
+    for obj in (first, second):
+        assert np.abs(record_feet(obj, FRAMES, preview=False) - preview[obj.name]).max() < bake.EXACT_TOLERANCE
+    # one rig that cannot be baked: nothing changes on the other either
+    third = make_rig(name="Third")
+    third.procedural_legs.legs.clear()
+    actions = sorted(a.name for a in bpy.data.actions)
+    with pytest.raises(bake.BakeError, match="no legs"):
+        bake.bake_many([first, third])
+    assert sorted(a.name for a in bpy.data.actions) == actions

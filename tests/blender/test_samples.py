@@ -132,7 +132,37 @@ def test_sample_scripts_run_headless_and_save_small_files(tmp_path):
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_committed_sample_blend_is_small(name):
+def test_committed_sample_blend_is_small_and_opens_here(name):
+    """The committed files are saved by Blender 4.2 (5.0's files do not open in 4.2): they open on every
+    supported version with their setup."""
     path = demo.SAMPLES / f"{name}.blend"
-    assert path.exists(), f"run: python sample_scenes/{name}.py"
+    assert path.exists(), f"run: python sample_scenes/{name}.py (with Blender 4.2's bpy)"
     assert path.stat().st_size < MAX_BLEND_BYTES
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert len(armatures) == 1
+    assert len(armatures[0].procedural_legs.legs) == {"hexapod_robot": 6, "spider": 8, "centipede": 44}.get(name, 0)
+
+
+def test_follow_path_motion_becomes_keys_the_walk_follows():
+    from procedural_legs.blender import creatures, scenery
+
+    scenery.ensure_registered()
+    scene = scenery.setup_scene(frame_end=60)
+    environment = scenery.new_collection("Environment")
+    scenery.terrain("Ground", np.zeros((2, 2)), size=(8.0, 8.0), collection=environment)
+    armature, legs = creatures.build_creature("HEXAPOD", "Hexapod")
+    scenery.setup_legs(armature, legs, environment=environment)
+    route = scenery.smooth_path([(0.0, 0.0), (0.3, 1.0), (1.0, 1.8)], spacing=0.05)
+    curve = scenery.path_curve("Route", route)
+    scenery.follow_path(armature, curve, 10, 50)
+    scene.frame_set(50)
+    end = np.array(armature.matrix_world.translation)
+    locations, _yaws = scenery.keys_from_follow_path(armature, 1, 60, bone="body")
+    assert not armature.constraints
+    np.testing.assert_allclose(locations[49], end, atol=1e-5)
+    np.testing.assert_allclose(locations[-1, :2], route[-1, :2], atol=1e-3)
+    record = demo.record_walk(armature, scene)
+    body_end = record.states[49].body_matrix[:2, 3]
+    assert np.linalg.norm(body_end - end[:2]) < 0.05, "the walk moves with the keyed body"
+    assert demo.measure(record)[1]["steps_total"] > 0
