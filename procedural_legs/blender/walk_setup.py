@@ -150,6 +150,8 @@ class RigSetup:
         config = walker.WalkerConfig.from_legs(
             specs, gait=settings.gait, duty_factor=settings.duty_factor, max_airborne=settings.max_airborne,
             neighbours=neighbours, limits=limits,
+            # Knee hinges turn with each leg's hip yaw, so a foot stepping out of its rest plane stays reachable.
+            limit_frame="LEG" if limits is not None else "BODY",
             height_weight=height_weight, tilt_weight=tilt_weight,
             smoothing=settings.body_smoothing, slope_limit=settings.slope_limit,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
