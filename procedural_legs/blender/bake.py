@@ -271,12 +271,18 @@ class ChannelReader:
         return out
 
 
-def foot_positions(obj, tips, depsgraph=None):
-    """World positions (L, 3) of the foot tips (tails of the tip bones) as evaluated now."""
+def foot_positions(obj, tips, depsgraph=None, indices=None):
+    """World positions (L, 3) of the foot tips (tails of the tip bones) as evaluated now. ``indices``:
+    the tips' indices in ``obj.pose.bones`` (then all tails are read in one ``foreach_get``)."""
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     evaluated = obj.evaluated_get(depsgraph)
     bones = evaluated.pose.bones
-    tails = np.array([tuple(bones[name].tail) for name in tips], dtype=np.float64).reshape(-1, 3)
+    if indices is None:
+        tails = np.array([tuple(bones[name].tail) for name in tips], dtype=np.float64).reshape(-1, 3)
+    else:
+        every = np.empty(len(bones) * 3, dtype=np.float32)
+        bones.foreach_get("tail", every)
+        tails = every.reshape(-1, 3)[indices].astype(np.float64)
     matrix = np.array(evaluated.matrix_world, dtype=np.float64)
     return tails @ matrix[:3, :3].T + matrix[:3, 3]
 
@@ -533,10 +539,11 @@ class BakeJob:
         sample_share = 0.8 if self.verify else 0.95
         for number, frame in enumerate(frames):
             self.driver.pose(int(frame))
+            depsgraph = bpy.context.evaluated_depsgraph_get()
             for rig_bake in self.rigs:
                 obj = rig_bake.obj
                 self.driver.check(obj, int(frame))
-                rig_bake.sample(obj, number)
+                rig_bake.sample(obj, number, depsgraph)
             if number % 10 == 0:
                 yield sample_share * (number + 1) / len(frames)
         for rig_bake in self.rigs:
@@ -560,8 +567,9 @@ class BakeJob:
                     rig_bake.errors = np.empty((len(frames), len(rig_bake.tips)))
                 for number, frame in enumerate(frames):
                     scene.frame_set(int(frame))
+                    depsgraph = bpy.context.evaluated_depsgraph_get()
                     for rig_bake in pending:
-                        rig_bake.measure(number)
+                        rig_bake.measure(number, depsgraph)
                     if number % 25 == 0:
                         yield sample_share + (1.0 - sample_share) * (number + 1) / len(frames) / 2
                 pending = [r for r in pending if not r.refine(frames, attempt)]
@@ -614,6 +622,8 @@ class _RigBake:
         obj = self.obj
         settings = obj.procedural_legs
         self.tips = [leg.tip for leg in self.legs]
+        index = {name: i for i, name in enumerate(obj.pose.bones.keys())}
+        self.tip_indices = np.array([index[name] for name in self.tips], dtype=np.int64)
         # Remember everything we may change, to put it back on error or cancel (undone newest first).
         original = action_api.assigned(obj)
         original_slot = original.slot_identifier if original else ""
@@ -641,9 +651,9 @@ class _RigBake:
         self.samples = np.empty((len(frames), self.reader.width), dtype=np.float64)
         self.feet = np.empty((len(frames), len(self.tips), 3), dtype=np.float64)
 
-    def sample(self, obj, number):
+    def sample(self, obj, number, depsgraph=None):
         self.reader.read(obj, self.samples[number])
-        self.feet[number] = foot_positions(obj, self.tips)
+        self.feet[number] = foot_positions(obj, self.tips, depsgraph, self.tip_indices)
 
     def build(self, frames):
         clock = time.perf_counter()
@@ -662,8 +672,9 @@ class _RigBake:
     def install(self):
         self._install(self.obj, self.original, self.muted)
 
-    def measure(self, number):
-        self.errors[number] = np.linalg.norm(foot_positions(self.obj, self.tips) - self.feet[number], axis=1)
+    def measure(self, number, depsgraph=None):
+        feet = foot_positions(self.obj, self.tips, depsgraph, self.tip_indices)
+        self.errors[number] = np.linalg.norm(feet - self.feet[number], axis=1)
 
     def refine(self, frames, attempt):
         """After a measuring pass: True when done (within the bound, or nothing more to try)."""
