@@ -6,6 +6,7 @@ re-sampled when what moves the body changes."""
 import bpy
 import numpy as np
 import pytest
+from pose_probe import pose_snapshot
 
 from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
 
@@ -63,14 +64,6 @@ def body_world(obj):
     return np.array(obj.matrix_world) @ np.array(obj.pose.bones["body"].matrix)
 
 
-def pose_values(obj):
-    bpy.context.view_layer.update()
-    values = []
-    for pb in obj.pose.bones:
-        values += list(pb.location) + list(pb.rotation_quaternion) + list(pb.rotation_euler) + list(pb.scale)
-    w = np.array(obj.matrix_world)
-    points = np.array([tuple(pb.head) + tuple(pb.tail) for pb in obj.pose.bones]).reshape(-1, 3)
-    return np.concatenate([np.array(values), (points @ w[:3, :3].T + w[:3, 3]).ravel()])
 
 
 def play(s, obj, legs, frames):
@@ -133,16 +126,16 @@ def test_pose_is_identical_played_jumped_or_scrubbed_backward_along_a_curve():
     played = {}
     for f in range(START, END + 1):
         s.frame_set(f)
-        played[f] = pose_values(obj)
+        played[f] = pose_snapshot(obj)
     for frames in ([END, 33, 12, 47], list(range(END, START - 1, -1))):
         preview.invalidate(obj)
         for f in frames:
             s.frame_set(f)
-            np.testing.assert_allclose(pose_values(obj), played[f], atol=1e-6, err_msg=f"frame {f}")
+            np.testing.assert_allclose(pose_snapshot(obj), played[f], atol=1e-6, err_msg=f"frame {f}")
     # A fresh sample gives the same track, hence the same walk.
     walk_setup.ensure_body_track(obj, s, force=True)
     s.frame_set(40)
-    np.testing.assert_allclose(pose_values(obj), played[40], atol=1e-6)
+    np.testing.assert_allclose(pose_snapshot(obj), played[40], atol=1e-6)
 
 
 def test_the_track_is_resampled_when_the_curve_is_edited():
@@ -150,7 +143,7 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     obj.procedural_legs.live_preview = True
     for f in range(START, 41):
         s.frame_set(f)
-    before = pose_values(obj)
+    before = pose_snapshot(obj)
     old = walk_setup.valid_track(obj, s)
     # Edit the curve: bend its far end further to the side.
     points = curve.data.splines[0].points
@@ -170,7 +163,7 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     assert new is not None and new.serial != old.serial
     assert not np.allclose(new.matrices[-1], old.matrices[-1])
     s.frame_set(40)
-    after = pose_values(obj)
+    after = pose_snapshot(obj)
     assert np.abs(after - before).max() > 1e-3
     assert set(preview.walk_of(obj).states) <= set(range(START, 41))
     # And the other triggers: the path's timing (its eval_time keys), a constraint setting, the range.
@@ -196,7 +189,7 @@ def test_without_a_track_the_rig_stands_and_the_handler_never_samples():
     s, obj, legs, _curve = following_hexapod()
     obj.procedural_legs.live_preview = True
     s.frame_set(30)
-    walked = pose_values(obj)
+    walked = pose_snapshot(obj)
     walk_setup.clear_tracks()
     samplings = walk_setup.stats["samplings"]
     s.frame_set(29)
@@ -220,7 +213,7 @@ def test_without_a_track_the_rig_stands_and_the_handler_never_samples():
     finally:
         bpy.app.timers.unregister(preview.sample_pending)
     preview.sample_pending()
-    np.testing.assert_allclose(pose_values(obj), walked, atol=1e-6)
+    np.testing.assert_allclose(pose_snapshot(obj), walked, atol=1e-6)
     assert not preview.pending_samples()
 
 

@@ -6,6 +6,7 @@ import math
 import bpy
 import numpy as np
 import pytest
+from pose_probe import pose_snapshot
 
 from procedural_legs.blender import creatures, ground, ops, pose, preview, scenery
 from procedural_legs.core import terrain
@@ -33,22 +34,13 @@ def scene():
     return s
 
 
-def snapshot_pose(obj):
-    """Every pose channel and the world positions of all bone heads/tails (the thing the user sees)."""
-    bpy.context.view_layer.update()
-    values = []
-    for pb in obj.pose.bones:
-        values += list(pb.location) + list(pb.rotation_quaternion) + list(pb.rotation_euler) + list(pb.scale)
-    w = np.array(obj.matrix_world)
-    points = np.array([tuple(pb.head) + tuple(pb.tail) for pb in obj.pose.bones]).reshape(-1, 3)
-    return np.concatenate([np.array(values), (points @ w[:3, :3].T + w[:3, 3]).ravel()])
 
 
 def visit(s, obj, frames):
     out = {}
     for f in frames:
         s.frame_set(f)
-        out[f] = snapshot_pose(obj)
+        out[f] = pose_snapshot(obj)
     return out
 
 
@@ -272,7 +264,7 @@ def test_cache_memory_is_bounded_and_thinning_keeps_the_result():
     obj, _ = hexapod()
     obj.procedural_legs.live_preview = True
     s.frame_set(120)
-    reference = snapshot_pose(obj)
+    reference = pose_snapshot(obj)
     walk = preview.walk_of(obj)
     per_frame = walk.bytes_per_frame
     assert 0 < per_frame < 4096  # a 6-leg state is a couple of kilobytes
@@ -288,10 +280,10 @@ def test_cache_memory_is_bounded_and_thinning_keeps_the_result():
             assert preview.cache_bytes() <= 30 * per_frame
     finally:
         preview.CACHE_BUDGET = budget
-    np.testing.assert_allclose(snapshot_pose(obj), reference, atol=1e-6)
+    np.testing.assert_allclose(pose_snapshot(obj), reference, atol=1e-6)
     s.frame_set(77)
     s.frame_set(120)
-    np.testing.assert_allclose(snapshot_pose(obj), reference, atol=1e-6)
+    np.testing.assert_allclose(pose_snapshot(obj), reference, atol=1e-6)
 
 
 def test_clear_cache_operator_and_panel_section():

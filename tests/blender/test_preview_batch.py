@@ -8,6 +8,7 @@ import math
 import bpy
 import numpy as np
 import pytest
+from pose_probe import pose_snapshot
 
 from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
 from procedural_legs.core import terrain, walker
@@ -26,15 +27,6 @@ def hexapod(name, x, y=0.0, **settings):
     return obj
 
 
-def pose_of(obj):
-    """Every pose channel of the rig and the world positions of its bones' heads and tails."""
-    bpy.context.view_layer.update()
-    values = []
-    for pb in obj.pose.bones:
-        values += list(pb.location) + list(pb.rotation_quaternion) + list(pb.rotation_euler) + list(pb.scale)
-    w = np.array(obj.matrix_world)
-    points = np.array([tuple(pb.head) + tuple(pb.tail) for pb in obj.pose.bones]).reshape(-1, 3)
-    return np.concatenate([np.array(values), (points @ w[:3, :3].T + w[:3, 3]).ravel()])
 
 
 @pytest.fixture(autouse=True)
@@ -88,7 +80,7 @@ def test_rigs_played_together_pose_as_each_rig_jumped_to_alone(calls):
     for f in range(START, END + 1):
         s.frame_set(f)
         for obj in rigs:
-            played[obj.name][f] = pose_of(obj)
+            played[obj.name][f] = pose_snapshot(obj)
     # Playback stepped the four rigs together: one step_many of all of them per new frame, no lone steps.
     assert calls["step_many"] == [len(rigs)] * (END - START)
     assert calls["step"] == 0
@@ -105,12 +97,12 @@ def test_rigs_played_together_pose_as_each_rig_jumped_to_alone(calls):
         calls["step_many"].clear()
         for f in checked:  # jumps forward from the start frame, rig alone: walker.step only
             s.frame_set(f)
-            np.testing.assert_allclose(pose_of(obj), played[obj.name][f], atol=1e-6, err_msg=f"{obj.name} {f}")
+            np.testing.assert_allclose(pose_snapshot(obj), played[obj.name][f], atol=1e-6, err_msg=f"{obj.name} {f}")
         assert calls["step_many"] == []
         preview.invalidate()
         s.frame_set(END - 1)
         s.frame_set(START + 3)  # backward: cached
-        np.testing.assert_allclose(pose_of(obj), played[obj.name][START + 3], atol=1e-6)
+        np.testing.assert_allclose(pose_snapshot(obj), played[obj.name][START + 3], atol=1e-6)
         for other in rigs:
             other.procedural_legs.live_preview = True
         obj.procedural_legs.live_preview = False
@@ -125,12 +117,12 @@ def test_a_jump_steps_every_rig_together_and_matches_playback(calls):
     calls["step_many"].clear()
     s.frame_set(25)
     assert calls["step_many"] == [len(rigs)] * (25 - START)
-    jumped = {obj.name: pose_of(obj) for obj in rigs}
+    jumped = {obj.name: pose_snapshot(obj) for obj in rigs}
     preview.invalidate()
     for f in range(START, 26):
         s.frame_set(f)
     for obj in rigs:
-        np.testing.assert_allclose(pose_of(obj), jumped[obj.name], atol=1e-6, err_msg=obj.name)
+        np.testing.assert_allclose(pose_snapshot(obj), jumped[obj.name], atol=1e-6, err_msg=obj.name)
 
 
 def test_rigs_at_different_cache_depths_and_subframes_step_together(calls):
@@ -143,7 +135,7 @@ def test_rigs_at_different_cache_depths_and_subframes_step_together(calls):
     for f in (12.5, 20.0):
         preview.invalidate(rigs[1])  # one rig from the start frame, the others from their cached frame
         s.frame_set(int(f), subframe=f - int(f))
-        reference[f] = {obj.name: pose_of(obj) for obj in rigs}
+        reference[f] = {obj.name: pose_snapshot(obj) for obj in rigs}
     assert max(calls["step_many"]) == len(rigs)
     for obj in rigs:
         for other in rigs:
@@ -151,7 +143,7 @@ def test_rigs_at_different_cache_depths_and_subframes_step_together(calls):
         preview.invalidate()
         for f, poses in reference.items():
             s.frame_set(int(f), subframe=f - int(f))
-            np.testing.assert_allclose(pose_of(obj), poses[obj.name], atol=1e-6, err_msg=f"{obj.name} {f}")
+            np.testing.assert_allclose(pose_snapshot(obj), poses[obj.name], atol=1e-6, err_msg=f"{obj.name} {f}")
         for other in rigs:
             other.procedural_legs.live_preview = True
 
