@@ -904,11 +904,23 @@ def bake_many(objects, frame_start=None, frame_end=None, *, scene=None, **option
     return job.results
 
 
+def playing_bake(obj):
+    """Whether ``obj`` still plays its last bake (as its action or on its NLA track), so restoring is safe."""
+    settings = obj.procedural_legs
+    current = action_api.assigned(obj)
+    return bool(settings.bake_nla_track) or (current is not None and current.action == settings.bake_action)
+
+
 def restore_previous_action(obj):
     """Put back the action the rig had before its last bake; returns its name ('' for none)."""
     settings = obj.procedural_legs
     if settings.bake_action is None:
         raise BakeError(f"'{obj.name}' has no bake to undo")
+    if not playing_bake(obj):
+        # Already restored, or the user assigned another action since: replacing it would orphan it.
+        current = action_api.assigned(obj)
+        playing = f"it plays '{current.action.name}'" if current is not None else "it plays no action"
+        raise BakeError(f"'{obj.name}' is not playing its bake ({playing}): nothing to restore")
     previous = settings.bake_previous_action
     anim = obj.animation_data
     if settings.bake_static_values:  # the user's un-animated pose, as it was before the bake
@@ -1082,6 +1094,9 @@ class PROCEDURAL_LEGS_OT_restore_action(bpy.types.Operator):
         obj = _armature(context)
         if obj is None or obj.procedural_legs.bake_action is None:
             cls.poll_message_set("Bake the walk first")
+            return False
+        if not playing_bake(obj):
+            cls.poll_message_set("The armature is not playing its bake")
             return False
         return True
 

@@ -132,7 +132,11 @@ def read_preset(filepath):
     for node in tree.body:
         if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "DATA" for t in node.targets):
             data = ast.literal_eval(node.value)
-            if not isinstance(data, dict) or "legs" not in data:
+            legs = data.get("legs") if isinstance(data, dict) else None
+            # A hand-edited file of the wrong shape is refused here, not half-applied later.
+            if not isinstance(legs, (list, tuple)) or not all(isinstance(leg, dict) for leg in legs):
+                break
+            if not isinstance(data.get("settings", {}), dict):
                 break
             return data
     raise ValueError(f"'{os.path.basename(filepath)}' is not a Procedural Legs preset")

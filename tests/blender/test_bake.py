@@ -390,3 +390,21 @@ def test_many_rigs_bake_in_one_pass_all_or_nothing():
     with pytest.raises(bake.BakeError, match="no legs"):
         bake.bake_many([first, third])
     assert sorted(a.name for a in bpy.data.actions) == actions
+
+
+def test_restore_never_orphans_an_action_the_rig_plays():
+    obj = make_rig()
+    user = obj.animation_data.action
+    run_bake()
+    assert bake.restore_previous_action(obj) == user.name
+    with pytest.raises(bake.BakeError, match="not playing its bake"):
+        bake.restore_previous_action(obj)  # a second restore would take the user's action off again
+    assert obj.animation_data.action == user and user.users >= 1
+    assert not bpy.ops.procedural_legs.restore_action.poll()
+
+    run_bake()
+    other = bpy.data.actions.new("Other")
+    obj.animation_data.action = other  # assigned by hand after the bake
+    with pytest.raises(bake.BakeError, match="plays 'Other'"):
+        bake.restore_previous_action(obj)
+    assert obj.animation_data.action == other and other.users == 1

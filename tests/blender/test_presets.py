@@ -90,3 +90,12 @@ def test_preset_remove_and_bad_files(spider, tmp_path):
     with pytest.raises(RuntimeError, match="not a Procedural Legs preset"):
         bpy.ops.procedural_legs.preset_load(filepath=str(bogus))
     assert len(spider.procedural_legs.legs) == 8  # untouched, and nothing in the file ran
+
+
+@pytest.mark.parametrize("data", ["{'legs': 3}", "{'legs': [1, 2]}", "{'legs': [], 'settings': [1]}", "[1]"])
+def test_preset_of_the_wrong_shape_is_refused_with_a_report(spider, tmp_path, data):
+    odd = tmp_path / "odd.py"
+    odd.write_text(f"DATA = {data}\n")
+    with pytest.raises(RuntimeError, match="not a Procedural Legs preset"):
+        bpy.ops.procedural_legs.preset_load(filepath=str(odd))
+    assert len(spider.procedural_legs.legs) == 8
