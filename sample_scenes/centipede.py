@@ -17,7 +17,6 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from procedural_legs.blender import creatures, scenery  # noqa: E402
@@ -65,16 +64,8 @@ def build(*, speed=SPEED, pairs=PAIRS, ground_seed=11):
     locations, yaws, kinds = scenery.choreograph(moves, fps=FPS)
     scene.frame_end = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
 
-    scenery.chase_camera(armature, bone=BODY_BONE, offset=(-2.0, -2.3, 1.5), collection=guides)
-    scenery.sun(collection=guides)
-    scenery.world()
-    scenery.quick_cycles(scene)
-    armature.procedural_legs.live_preview = True
-    scene.frame_set(scene.frame_start)
-    bpy.context.view_layer.objects.active = armature
-    return scenery.SampleScene(
-        NAME, armature.name, environment.name, scene.frame_start, scene.frame_end,
-        standing=scenery.frame_ranges(kinds, 1, "hold"), walking=scenery.frame_ranges(kinds, 1, "walk"),
+    return scenery.finish_sample(
+        NAME, scene, armature, environment, guides, kinds, camera_offset=(-2.0, -2.3, 1.5), body_bone=BODY_BONE,
         settle=FPS, description=f"centipede: {2 * pairs} legs on a winding path",
     )
 

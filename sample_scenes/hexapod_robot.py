@@ -19,7 +19,6 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 from procedural_legs.blender import creatures, scenery  # noqa: E402
@@ -89,16 +88,8 @@ def build(*, speed=SPEED, ground_seed=7):
     last = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
     scene.frame_end = last
 
-    scenery.chase_camera(armature, bone=BODY_BONE, collection=guides)
-    scenery.sun(collection=guides)
-    scenery.world()
-    scenery.quick_cycles(scene)
-    armature.procedural_legs.live_preview = True
-    scene.frame_set(scene.frame_start)
-    bpy.context.view_layer.objects.active = armature
-    return scenery.SampleScene(
-        NAME, armature.name, environment.name, scene.frame_start, scene.frame_end,
-        standing=scenery.frame_ranges(kinds, 1, "hold"), walking=scenery.frame_ranges(kinds, 1, "walk"),
+    return scenery.finish_sample(
+        NAME, scene, armature, environment, guides, kinds, camera_offset=(-1.9, -2.2, 1.35), body_bone=BODY_BONE,
         settle=FPS, description="hexapod robot: rough ground, boxes, a wall",
     )
 

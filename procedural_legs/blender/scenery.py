@@ -744,6 +744,25 @@ class SampleScene:
         return dict(vars(self))
 
 
+def finish_sample(name, scene, armature, environment, guides, kinds, *, camera_offset, moving=("walk",),
+                  body_bone="body", settle=24, description=""):
+    """The part every sample scene ends with: chase camera, light, world, quick Cycles, live preview on
+    at the first frame, the rig active; returns the SampleScene. ``kinds`` are the per-frame moves from
+    ``choreograph``; ``moving`` the kinds in which the body moves."""
+    chase_camera(armature, camera_offset, bone=body_bone, collection=guides)
+    sun(collection=guides)
+    world()
+    quick_cycles(scene)
+    armature.procedural_legs.live_preview = True
+    scene.frame_set(scene.frame_start)
+    bpy.context.view_layer.objects.active = armature
+    walking = [span for kind in moving for span in frame_ranges(kinds, 1, kind)]
+    return SampleScene(
+        name, armature.name, environment.name, scene.frame_start, scene.frame_end,
+        standing=frame_ranges(kinds, 1, "hold"), walking=walking, settle=settle, description=description,
+    )
+
+
 def frame_ranges(kinds, frame_start, kind):
     """(first, last) frame ranges where the per-frame ``kinds`` (from ``choreograph``) equal ``kind``."""
     mask = np.asarray(kinds) == kind
