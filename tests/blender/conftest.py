@@ -22,7 +22,13 @@ def addon():
 
 @pytest.fixture(autouse=True)
 def clean_file(addon):
-    """An empty file for each test (read_homefile keeps add-ons loaded; factory settings would not)."""
+    """An empty file for each test (read_homefile keeps add-ons loaded; factory settings would not), with
+    no injected preview fault and no ground trees cached from an earlier test."""
+    from procedural_legs.blender import ground, preview
+
+    preview.fault_hook = None
+    ground.clear()
     bpy.ops.wm.read_homefile(use_empty=True)
     yield
+    preview.fault_hook = None
     bpy.ops.wm.read_homefile(use_empty=True)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pose_probe import pose_snapshot
 
-from procedural_legs.blender import creatures, ground, ops, pose, preview, scenery
+from procedural_legs.blender import creatures, ops, pose, preview, scenery
 from procedural_legs.core import terrain
 
 START, END = 1, 48
@@ -32,8 +32,6 @@ def scene():
     s = bpy.context.scene
     s.frame_start, s.frame_end = START, END
     return s
-
-
 
 
 def visit(s, obj, frames):
@@ -60,14 +58,6 @@ def chain_world(obj, legs):
         p = np.array([tuple(b.head) for b in bones] + [tuple(bones[-1].tail)])
         out.append(p @ w[:3, :3].T + w[:3, 3])
     return np.array(out)
-
-
-@pytest.fixture(autouse=True)
-def reset_preview():
-    preview.fault_hook = None
-    ground.clear()
-    yield
-    preview.fault_hook = None
 
 
 def test_preview_walks_and_pose_is_identical_played_jumped_reversed_or_random():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pose_probe import pose_snapshot
 
-from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
+from procedural_legs.blender import creatures, ops, preview, scenery, walk_setup
 from procedural_legs.core import terrain, walker
 
 START, END = 1, 40
@@ -25,16 +25,6 @@ def hexapod(name, x, y=0.0, **settings):
     for key, value in settings.items():
         setattr(obj.procedural_legs, key, value)
     return obj
-
-
-
-
-@pytest.fixture(autouse=True)
-def reset_preview():
-    preview.fault_hook = None
-    ground.clear()
-    yield
-    preview.fault_hook = None
 
 
 @pytest.fixture
