@@ -8,7 +8,13 @@ case walks straight at 0.3 m/s on flat ground and on rolling noise ground; the 1
 "merged" cases are one WalkerConfig whose legs are 10 or 100 hexapods side by side under one shared body
 (the neighbour table keeps each hexapod's own legs as neighbours, support checks off). The 100-rig cases
 are 100 ordinary hexapod configs with their own bodies, paths (speeds 0.25-0.35 m/s) and states, all on
-one ground object. Times are medians of per-frame wall-clock times after a warm-up, on this machine.
+one ground object. ``merged`` rows with ``solve=False`` step without IK (``walker.step(..., solve=False)``);
+the ``solve_later`` rows walk 1000 frames of one hexapod that way and then solve all the chains in one
+``walker.solve_joints`` call: their per-frame times include that call's share, and ``ratio`` is the
+``solve=True`` walk's time over it (the same frames, same run). The ``float path`` / ``numpy path`` rows walk
+1000 frames of one hexapod on noise ground through ``step``'s Python-float small-rig path and through the
+numpy path (``walker._SMALL_LEGS = 0``), ``ratio`` = the numpy path's mean time over this row's. Times are
+medians (and means) of per-frame wall-clock times after a warm-up, on this machine.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from procedural_legs.core import terrain, walker  # noqa: E402
 DT = 1 / 30
 
 
-def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTIVE") -> dict:
+def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTIVE", solve: bool = True) -> dict:
     cfg = rigs.hexapod(gait) if count == 1 else rigs.many_hexapods(count, gait=gait)
     mats = rigs.terrain_following(rigs.straight_path(frames + warmup, 0.3, DT), ground.height_at)
     v, w = walker.velocities(mats, DT)
@@ -39,14 +45,14 @@ def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTI
     lifts = 0
     for i in range(1, len(mats)):
         t0 = time.perf_counter()
-        new = walker.step(cfg, state, walker.BodyInput(mats[i], v[i], w[i]), DT, ground)
+        new = walker.step(cfg, state, walker.BodyInput(mats[i], v[i], w[i]), DT, ground, solve=solve)
         t1 = time.perf_counter()
         if i > warmup:
             times.append(t1 - t0)
             lifts += int((new.steps - state.steps).sum())
         state = new
     ms = float(np.median(times)) * 1e3
-    return {"kind": "merged", "rigs": 1, "hexapods": count, "legs": cfg.legs,
+    return {"kind": "merged" if solve else "merged, solve=False", "rigs": 1, "hexapods": count, "legs": cfg.legs,
             "ground": getattr(ground, "name", "?"), "gait": gait,
             "ms_per_frame": ms, "ms_per_leg": ms / cfg.legs, "mean_ms": float(np.mean(times)) * 1e3,
             "lifts_per_frame": lifts / len(times), "bytes_per_leg": state.bytes_per_leg}
@@ -89,12 +95,88 @@ def _rigs_case(count: int, ground, frames: int, warmup: int = 20) -> list[dict]:
     return rows
 
 
+def _solve_later_case(ground, frames: int = 1000, warmup: int = 30) -> list[dict]:
+    """One hexapod, ``frames`` frames: step(solve=True) per frame vs step(solve=False) + one solve_joints."""
+    cfg = rigs.hexapod()
+    mats = rigs.terrain_following(rigs.straight_path(frames + warmup + 1, 0.3, DT), ground.height_at)
+    v, w = walker.velocities(mats, DT)
+    inputs = [walker.BodyInput(mats[i], v[i], w[i]) for i in range(len(mats))]
+    start = walker.init_state(cfg, mats[0], ground)
+    for i in range(1, warmup + 1):
+        start = walker.step(cfg, start, inputs[i], DT, ground)
+    times = {}
+    walked = {}
+    for solve in (True, False):
+        state, ts, states = start, [], []
+        for i in range(warmup + 1, len(mats)):
+            t0 = time.perf_counter()
+            state = walker.step(cfg, state, inputs[i], DT, ground, solve=solve)
+            ts.append(time.perf_counter() - t0)
+            states.append(state)
+        times[solve], walked[solve] = np.array(ts), states
+    t0 = time.perf_counter()
+    solved = walker.solve_joints([cfg] * len(walked[False]), walked[False])
+    batch = time.perf_counter() - t0
+    err = max(float(np.abs(j - s.joints).max()) for (j, _), s in zip(solved, walked[True], strict=True))
+    lifts = int((walked[True][-1].steps - walked[True][0].steps).sum()) / frames
+    rows = []
+    base_mean = float(np.mean(times[True])) * 1e3
+    for kind, ts, extra in (("solve_later: step(solve=True)", times[True], 0.0),
+                            ("solve_later: step(solve=False) + solve_joints", times[False], batch / frames)):
+        mean = (float(np.mean(ts)) + extra) * 1e3
+        rows.append({"kind": kind, "rigs": 1, "hexapods": 1, "legs": cfg.legs, "ground": getattr(ground, "name", "?"),
+                     "gait": "ADAPTIVE", "ms_per_frame": (float(np.median(ts)) + extra) * 1e3,
+                     "ms_per_leg": mean / cfg.legs, "mean_ms": mean, "lifts_per_frame": lifts,
+                     "ratio": base_mean / mean, "solve_joints_ms": batch * 1e3, "joint_error": err,
+                     "bytes_per_leg": walked[True][-1].bytes_per_leg})
+    return rows
+
+
+def _float_path_case(ground, frames: int = 1000, warmup: int = 30) -> list[dict]:
+    """One hexapod, the same frames through ``step``'s Python-float path (the default for rigs of up to
+    ``walker._SMALL_LEGS`` legs) and through the numpy path every rig took before it (``_SMALL_LEGS = 0``), with and
+    without the IK; ``ratio`` = numpy path time / float path time (means)."""
+    cfg = rigs.hexapod()
+    mats = rigs.terrain_following(rigs.straight_path(frames + warmup + 1, 0.3, DT), ground.height_at)
+    v, w = walker.velocities(mats, DT)
+    inputs = [walker.BodyInput(mats[i], v[i], w[i]) for i in range(len(mats))]
+    start = walker.init_state(cfg, mats[0], ground)
+    rows = []
+    small = walker._SMALL_LEGS
+    for solve in (True, False):
+        times = {}
+        for path, legs in (("numpy path", 0), ("float path", small)):
+            walker._SMALL_LEGS = legs
+            try:
+                state, ts = start, []
+                for i in range(1, len(mats)):
+                    t0 = time.perf_counter()
+                    state = walker.step(cfg, state, inputs[i], DT, ground, solve=solve)
+                    if i > warmup:
+                        ts.append(time.perf_counter() - t0)
+            finally:
+                walker._SMALL_LEGS = small
+            times[path] = np.array(ts)
+        base = float(np.mean(times["numpy path"]))
+        for path, ts in times.items():
+            mean = float(np.mean(ts)) * 1e3
+            rows.append({"kind": f"{path}, solve={solve}", "rigs": 1, "hexapods": 1, "legs": cfg.legs,
+                         "ground": getattr(ground, "name", "?"), "gait": "ADAPTIVE",
+                         "ms_per_frame": float(np.median(ts)) * 1e3, "ms_per_leg": mean / cfg.legs, "mean_ms": mean,
+                         "lifts_per_frame": int(state.steps.sum() - start.steps.sum()) / frames,
+                         "ratio": base / float(np.mean(ts)), "bytes_per_leg": state.bytes_per_leg})
+    return rows
+
+
 def main(frames: int | None = None) -> list[dict]:
     rows = []
     for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
         for count, n in ((1, 300), (10, 200), (100, 60)):
             rows.append(_case(count, ground, frames or n))
+        rows.append(_case(1, ground, frames or 300, solve=False))
     rows.append(_case(1, terrain.flat(), frames or 300, gait="TRIPOD"))
+    rows.extend(_solve_later_case(terrain.noise(0.06, 1.5, seed=2), frames or 1000))
+    rows.extend(_float_path_case(terrain.noise(0.06, 1.5, seed=2), frames or 1000))
     for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
         rows.extend(_rigs_case(100, ground, frames or 60))
     return rows
@@ -102,7 +184,7 @@ def main(frames: int | None = None) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     out = ["| case | rigs | legs | ground | gait | ms/frame (median) | ms per leg | mean ms/frame | lifts/frame "
-           "| speed-up vs one by one |",
+           "| speed-up vs one by one (solve_later: vs solve=True; float/numpy path: vs the numpy path) |",
            "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = f"{r['ratio']:.2f}x" if "ratio" in r else ""
@@ -116,4 +198,8 @@ if __name__ == "__main__":
     t = time.perf_counter()
     result = main()
     print(table(result))
+    later = [r for r in result if "solve_joints_ms" in r]
+    if later:
+        print(f"\nsolve_joints: {later[-1]['solve_joints_ms']:.1f} ms for all frames in one call; largest joint "
+              f"difference to step(solve=True) {later[-1]['joint_error']:.1e} m")
     print(f"\nstate: {result[0]['bytes_per_leg']:.0f} bytes per 3-bone leg; total run {time.perf_counter() - t:.1f} s")

@@ -64,6 +64,7 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -238,14 +239,21 @@ def step_horizon(step_duration: np.ndarray, neighbours: np.ndarray) -> np.ndarra
     return np.maximum(dur, ext[np.where(nb >= 0, nb, len(dur))].max(axis=1))
 
 
+def _dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (L,3) arrays, summed as (x + z) + y: the order numpy's einsum takes for
+    C-ordered rows on x86-64, written out so the result does not depend on the memory layout or the platform
+    and ``time_to_leave_f`` rounds alike."""
+    return (a[:, 0] * b[:, 0] + a[:, 2] * b[:, 2]) + a[:, 1] * b[:, 1]
+
+
 def time_to_leave(offset: np.ndarray, velocity: np.ndarray, *radii: np.ndarray) -> np.ndarray | tuple:
     """(L,) smallest t >= 0 with |offset + velocity t| >= radius (0 when already there, inf when never), for
     each of the given (L,) ``radii`` (one array, or a tuple of them for several radii)."""
     a = np.asarray(offset, dtype=float)
     u = np.asarray(velocity, dtype=float)
-    aa = np.einsum("ij,ij->i", a, a)
-    au = np.einsum("ij,ij->i", a, u)
-    uu = np.einsum("ij,ij->i", u, u)
+    aa = _dot_rows(a, a)
+    au = _dot_rows(a, u)
+    uu = _dot_rows(u, u)
     moving = uu > 1e-18
     safe_uu = np.where(moving, uu, 1.0)
     out = []
@@ -254,6 +262,42 @@ def time_to_leave(offset: np.ndarray, velocity: np.ndarray, *radii: np.ndarray) 
         t = (-au + np.sqrt(np.maximum(au * au + uu * (r2 - aa), 0.0))) / safe_uu
         out.append(np.where(aa < r2, np.where(moving, np.maximum(t, 0.0), np.inf), 0.0))
     return out[0] if len(out) == 1 else tuple(out)
+
+
+def time_to_leave_f(ax: float, ay: float, az: float, ux: float, uy: float, uz: float, radius: float) -> float:
+    """``time_to_leave`` for one leg and one radius in Python floats (same operations, same order)."""
+    aa = (ax * ax + az * az) + ay * ay
+    r2 = radius * radius
+    if not aa < r2:
+        return 0.0
+    uu = (ux * ux + uz * uz) + uy * uy
+    if not uu > 1e-18:
+        return math.inf
+    au = (ax * ux + az * uz) + ay * uy
+    t = (-au + math.sqrt(max(au * au + uu * (r2 - aa), 0.0))) / uu
+    return max(t, 0.0)
+
+
+def leaves_within(ax: float, ay: float, az: float, ux: float, uy: float, uz: float, radius: float,
+                  horizon: float) -> bool:
+    """``time_to_leave_f(...) <= horizon``, mostly without solving for the time: the squared distance from the
+    start grows convexly in time, so (starting inside) the radius is left by ``horizon`` exactly when
+    |a + u horizon| >= radius. Cases within 1e-9 of the radius (far above rounding) take the exact time."""
+    aa = (ax * ax + az * az) + ay * ay
+    r2 = radius * radius
+    if not aa < r2:
+        return 0.0 <= horizon
+    uu = (ux * ux + uz * uz) + uy * uy
+    if not uu > 1e-18:
+        return math.inf <= horizon
+    if horizon >= 0.0:
+        bx, by, bz = ax + ux * horizon, ay + uy * horizon, az + uz * horizon
+        q = bx * bx + by * by + bz * bz
+        if q < r2 * (1.0 - 1e-9):
+            return False
+        if q > r2 * (1.0 + 1e-9):
+            return True
+    return time_to_leave_f(ax, ay, az, ux, uy, uz, radius) <= horizon
 
 
 def stride_params(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> tuple[float, float, float]:
@@ -434,6 +478,322 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
         first_trend = 0.0
     return Plan(lift, target, duration, float(new_phase), int(new_cycle), lift_cycle, bool(standing),
                 first_trend)
+
+
+# -- the planner in Python floats (a few legs) ------------------------------------------------------------
+#
+# For a rig of a few legs numpy's per-call cost is most of ``plan``'s time: ``plan_floats`` runs the same
+# rules on lists, each value with ``plan``'s operations in ``plan``'s order, so the results are bit-identical
+# (tests/core/test_gait_floats.py). Three values numpy rounds its own way (BLAS dot products, a SIMD arctan2):
+# the trend's length, each leg's alignment with the trend and the support polygon's angles. They are decided
+# with a margin far above those few ulps; a decision (or a tie between legs) inside the margin is taken with
+# ``plan``'s own numpy expressions instead.
+
+_TIE = 1e-12  # relative margin of the float decisions above
+
+
+class _PlanFloats:
+    """``GaitParams``' per-leg arrays as Python lists (built once per params object)."""
+
+    def __init__(self, p: GaitParams):
+        n = len(p.reach)
+        self.reach = np.asarray(p.reach, dtype=float).tolist()
+        self.step_duration = np.asarray(p.step_duration, dtype=float).tolist()
+        self.offsets = np.asarray(p.phase_offsets, dtype=float).tolist()
+        self.neighbours = [frozenset(j for j in row if j >= 0)
+                           for row in np.asarray(p.neighbours).reshape(n, -1).tolist()]
+        self.predict = p.stretch_soft is not None and p.stretch_hard is not None and p.horizon is not None
+        if self.predict:
+            self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
+            self.hard = np.asarray(p.stretch_hard, dtype=float).tolist()
+            self.horizon = np.asarray(p.horizon, dtype=float).tolist()
+            self.horizon_floor = np.maximum(p.horizon, 1e-9).tolist()
+            # legs whose soft radius lies clearly inside the hard one (or on it): a foot that does not leave the
+            # soft radius within horizon + dt cannot leave the hard one within dt, whatever the rounding
+            self.nested = [(s == h or s <= h * (1.0 - 1e-9)) and t >= 0.0
+                           for s, h, t in zip(self.soft, self.hard, self.horizon, strict=True)]
+
+
+def _plan_floats_params(p: GaitParams) -> _PlanFloats:
+    f = p.__dict__.get("_floats")
+    if f is None:
+        f = _PlanFloats(p)
+        object.__setattr__(p, "_floats", f)
+    return f
+
+
+def _centre_inside_f(points: list, cx: float, cy: float, eps: float = 1e-9) -> bool:
+    """``centre_inside`` for rows [x, y, ...] and the centre (cx, cy); numpy's arctan2 where the widest angular
+    gap is within rounding of the limit."""
+    if len(points) < 3:
+        return False
+    atan2 = math.atan2
+    ang = sorted([atan2(q[1] - cy, q[0] - cx) for q in points])
+    gap = (ang[0] + 2.0 * np.pi) - ang[-1]
+    for a, b in zip(ang, ang[1:], strict=False):
+        if b - a > gap:
+            gap = b - a
+    limit = np.pi - eps
+    if abs(gap - limit) <= _TIE:
+        return centre_inside(np.array([q[:2] for q in points]), np.array([cx, cy]), eps)
+    return gap < limit
+
+
+def _trend_exact(dx: list, dy: list) -> tuple[float, list]:
+    """``plan``'s numpy trend length and per-leg ``along`` (|d_i| max(0, cos(d_i, T))) for displacements dx, dy."""
+    d = np.array([dx, dy, [0.0] * len(dx)]).T.copy()
+    t_lin = d.sum(axis=0)
+    along = np.linalg.norm(d, axis=1) * np.maximum(0.0, normalize(d) @ normalize(t_lin))
+    return float(np.linalg.norm(t_lin)), along.tolist()
+
+
+def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list, body_origin, velocity,
+                angular_velocity, dt: float, phase: float, cycle: int, lift_cycle: list, hips: list | None = None,
+                hip_velocity: list | None = None) -> tuple:
+    """``plan`` in Python floats, bit-identical: the same arguments as lists ([x, y, z] rows, bools, ints) and
+    floats; returns (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints) (the
+    first six fields of ``plan``'s ``Plan``, without the diagnostic trend)."""
+    p = params
+    c = _plan_floats_params(p)
+    sqrt, inf = math.sqrt, math.inf
+    n = len(rest_world)
+    ox, oy, oz = body_origin
+    vx, vy = velocity[0], velocity[1]
+    wx, wy, wz = angular_velocity
+    reach = c.reach
+    ux, uy, dirx, diry = [], [], [], []
+    speed = -inf if n else 0.0
+    for rx, ry, rz in rest_world:
+        bx, by, bz = rx - ox, ry - oy, rz - oz
+        x = vx + (wy * bz - wz * by)
+        y = vy + (wz * bx - wx * bz)
+        s = sqrt(x * x + y * y)
+        ux.append(x)
+        uy.append(y)
+        if s > 1e-12:
+            dirx.append(x / s)
+            diry.append(y / s)
+        else:
+            dirx.append(0.0)
+            diry.append(0.0)
+        if s > speed or s != s:
+            speed = s
+    standing = speed < p.standing_speed
+    adaptive = p.mode == ADAPTIVE
+
+    # gait clock
+    period = inf
+    dphase = 0.0
+    if not standing and not adaptive:
+        stride = min(max(speed * p.cycle_time, p.stride_min), p.stride_max)
+        period = stride / speed
+        dphase = min(dt / period, 0.999)
+    new_phase = phase + dphase
+    wrap = math.floor(new_phase)
+    new_phase -= wrap
+    new_cycle = cycle + wrap
+    lift_cycle = list(lift_cycle)
+
+    dx = [(r[0] - f[0]) / a for r, f, a in zip(rest_world, feet, reach, strict=True)]
+    dy = [(r[1] - f[1]) / a for r, f, a in zip(rest_world, feet, reach, strict=True)]
+    air = list(airborne)
+    lift = [False] * n
+    target = list(feet)
+    duration = list(c.step_duration)
+
+    scheduled = [False] * n
+    local = [0.0] * n
+    leg_cycle = [0] * n
+    window = 1.0 - p.duty
+    if not adaptive:
+        half = 0.5 * window
+        for i, off in enumerate(c.offsets):
+            x = new_phase - off
+            local[i] = x % 1.0
+            leg_cycle[i] = new_cycle + math.floor(x)
+            if not standing:
+                scheduled[i] = not air[i] and local[i] < half and leg_cycle[i] > lift_cycle[i]
+
+    # over-stretch prediction: the exact times only for the due and critical legs (their scores)
+    due = critical = None
+    t_soft = t_hard = None
+    predict = hips is not None and hip_velocity is not None and c.predict and n > 0
+    if predict:
+        due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
+        settle = p.settle_threshold
+        for i in range(n):
+            if air[i] or not sqrt(dx[i] * dx[i] + dy[i] * dy[i]) > settle:
+                continue  # a step would not move the foot
+            hx, hy, hz = hips[i]
+            fx, fy, fz = feet[i]
+            hvx, hvy, hvz = hip_velocity[i]
+            ax, ay, az = hx - fx, hy - fy, hz - fz
+            soft_by = leaves_within(ax, ay, az, hvx, hvy, hvz, c.soft[i], c.horizon[i] + dt)
+            if not soft_by and c.nested[i]:
+                continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
+            if leaves_within(ax, ay, az, hvx, hvy, hvz, c.hard[i], dt):
+                critical[i] = True
+                t_hard[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, c.hard[i])
+            elif soft_by:
+                due[i] = True
+                t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, c.soft[i])
+        predict = any(due) or any(critical)
+    max_air_hard = max(n - 1, 1) if n > 1 else n
+    crit_score_scale = max(dt, 1e-9)
+    threshold = p.trend_threshold
+    settle = p.settle_threshold
+
+    def scores(legs: list, exact: bool) -> list | None:
+        """(leg, score, support needed, rough: the score is the float trend's alignment) of ``legs``; None where
+        the float trend is too close to a threshold to call (then ``exact``: numpy's trend)."""
+        big_t = big_l = False
+        along = lag = None
+        if adaptive and not standing:
+            lag = [x * a + y * b for x, y, a, b in zip(dx, dy, dirx, diry, strict=True)]
+            tx = ty = 0.0
+            lag_sum = lag[0]
+            for x, y in zip(dx, dy, strict=True):
+                tx += x
+                ty += y
+            for x in lag[1:]:
+                lag_sum += x
+            t_len = sqrt(tx * tx + ty * ty)  # normalize's length of T (plan's own t_mag is a dot: an ulp off)
+            if exact:
+                t_mag, along = _trend_exact(dx, dy)
+                lag_sum = float(np.array(lag).sum())
+            elif (abs(t_len - threshold) <= _TIE * (1.0 + t_len)
+                  or abs(lag_sum - threshold) <= _TIE * (1.0 + sum(map(abs, lag)))):
+                return None
+            else:
+                t_mag = t_len
+            big_t = t_mag > threshold
+            big_l = lag_sum > threshold
+            if big_t and along is None:
+                ntx, nty = (tx / t_len, ty / t_len) if t_len > 1e-12 else (0.0, 0.0)
+        out = []
+        for i in legs:
+            x, y = dx[i], dy[i]
+            dn = sqrt(x * x + y * y)
+            behind = x * ux[i] + y * uy[i] >= 0.0
+            score, support, rough = -inf, False, False
+            if dn > 1.0 and behind:  # emergency
+                score, support = 10.0 + dn, True
+            if standing:
+                if dn > settle:
+                    if score == -inf:
+                        score = dn
+                    support = True
+            elif adaptive:
+                if behind and (big_t or big_l):
+                    along_i = 0.0  # exactly 0 where d_i is (numerically) zero: normalize gives 0
+                    if not big_t:
+                        pass
+                    elif along is not None:
+                        along_i = along[i]
+                    elif dn > 1e-12:
+                        cos = x / dn * ntx + y / dn * nty
+                        if abs(cos) <= _TIE:
+                            return None
+                        along_i = dn * max(0.0, cos)
+                    cand_t = big_t and along_i > 0.0
+                    cand_l = big_l and lag[i] > 0.0
+                    if cand_t or cand_l:
+                        if score == -inf:
+                            score = max(along_i if cand_t else -inf, lag[i] if cand_l else -inf)
+                            rough = cand_t and along is None
+                        support = True
+            elif scheduled[i] and not lift[i] and score == -inf:
+                score = 5.0 + local[i]
+            if predict:
+                if critical[i]:
+                    score, rough = 40.0 - t_hard[i] / crit_score_scale, False
+                elif due[i] and not blocked[i]:
+                    score, rough, support = 20.0 + 1.0 / (1.0 + t_soft[i] / c.horizon_floor[i]), False, True
+            out.append((i, score, support, rough))
+        return out
+
+    blocked = [False] * n
+    neighbours = c.neighbours
+    for _ in range(n):
+        # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
+        n_air = sum(air)
+        if n_air >= max_air_hard:
+            break
+        full = n_air >= p.max_airborne
+        if full:
+            legs = [i for i in range(n) if critical[i] and not air[i]] if predict else []
+        else:
+            up = {i for i in range(n) if air[i]}
+            nb_air = [not up.isdisjoint(nb) for nb in neighbours] if up else [False] * n
+            legs = [i for i in range(n)
+                    if not air[i] and ((not blocked[i] and not nb_air[i]) or (predict and critical[i]))]
+        if not legs:
+            break
+        reserved = slots = None
+        if predict and not full:
+            waiting = [i for i in range(n) if due[i] and not air[i] and not blocked[i]]
+            if waiting:
+                # reserve for them: their planted neighbours stay down, and the free slots stay free
+                reserved = set()
+                for i in waiting:
+                    reserved.update(neighbours[i])
+                slots = p.max_airborne - n_air - sum(nb_air[i] for i in waiting)
+        k = -1
+        for exact in (False, True):
+            scored = scores(legs, exact)
+            if scored is None:
+                continue
+            ok = []
+            for i, score, support, rough in scored:
+                if predict and critical[i]:
+                    ok.append((i, score, support, rough))  # critical legs override the neighbour rule
+                elif -inf < score < inf and not full and (reserved is None or due[i] or (
+                        i not in reserved and slots > 0)):
+                    ok.append((i, score, support, rough))
+            if not ok:
+                break
+            k, best, support_k, rough_k = ok[0]
+            for i, score, support, rough in ok:
+                if score > best:
+                    k, best, support_k, rough_k = i, score, support, rough
+            if not exact and any(r for _, _, _, r in ok):
+                tol = _TIE * (1.0 + abs(best))
+                if any(i != k and abs(score - best) <= tol and (rough or rough_k) for i, score, _, rough in ok):
+                    k = -1
+                    continue  # a tie within the float trend's rounding: numpy's trend decides
+            break
+        if k < 0:
+            break
+        if (p.keep_support and support_k and not (not adaptive and scheduled[k])
+                and not (predict and critical[k])):
+            # the centre must stay inside now and where it will be when the foot lands
+            planted = [f for f, a in zip(feet, air, strict=True) if not a]
+            rest = [f for j, (f, a) in enumerate(zip(feet, air, strict=True)) if not a and j != k]
+            sd = c.step_duration[k]
+            if _centre_inside_f(planted, ox, oy) and not (_centre_inside_f(rest, ox, oy) and _centre_inside_f(
+                    rest, ox + vx * sd, oy + vy * sd)):
+                blocked[k] = True
+                continue
+        # lift leg k
+        air[k] = True
+        lift[k] = True
+        rx, ry, rz = rest_world[k]
+        if standing:
+            aim = [rx, ry, rz]
+        elif adaptive or not scheduled[k]:
+            sd, r, ahead = c.step_duration[k], reach[k], p.ahead
+            aim = [(rx + ux[k] * sd) + (dirx[k] * r) * ahead, (ry + uy[k] * sd) + (diry[k] * r) * ahead,
+                   (rz + 0.0 * sd) + (0.0 * r) * ahead]
+        else:
+            t_mid = (1.0 - 0.5 * p.duty - local[k]) * period
+            duration[k] = max(min(c.step_duration[k], 0.9 * (window - local[k]) * period), min(dt, 1e-3))
+            aim = [rx + ux[k] * t_mid, ry + uy[k] * t_mid, rz + 0.0 * t_mid]
+        if not adaptive and local[k] < window:
+            lift_cycle[k] = max(lift_cycle[k], leg_cycle[k])
+        target[k] = aim
+        dx[k] = (rx - aim[0]) / reach[k]
+        dy[k] = (ry - aim[1]) / reach[k]
+    return lift, target, duration, float(new_phase), int(new_cycle), lift_cycle
 
 
 def initial_lift_cycle(params: GaitParams, phase: float = 0.0, cycle: int = 0) -> np.ndarray:

@@ -24,6 +24,8 @@ few rays along each new swing), which is how a leg steps over a box or up a stai
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 CURVES = {"LINEAR": 0, "SMOOTH": 1, "SHARP": 2}
@@ -127,3 +129,35 @@ def clearance_apex(start: np.ndarray, target: np.ndarray, heights: np.ndarray, h
     req = np.where(need > 0.0, need / np.maximum(seg_arc, 1e-9), 0.0)
     apex = np.maximum(np.asarray(height, dtype=float), req.max(axis=1))
     return np.minimum(apex, max_apex)
+
+
+_CLEARANCE_CONSTANTS: dict = {}
+
+
+def _clearance_constants(count: int, code: int) -> tuple:
+    """(travel of the segment ends (K+2,), floored lowest arc per segment (K+1,)) of ``clearance_apex`` as lists."""
+    key = (count, code)
+    c = _CLEARANCE_CONSTANTS.get(key)
+    if c is None:
+        s = np.concatenate([[LIFT], sample_params(count), [1.0 - LIFT]])
+        a = arc(s[None, :], np.array([[code]]))[0]
+        c = (travel(s).tolist(), np.maximum(np.minimum(a[:-1], a[1:]), 1e-9).tolist())
+        _CLEARANCE_CONSTANTS[key] = c
+    return c
+
+
+def clearance_apex_f(start_z: float, target_z: float, heights: list, height: float, code: int,
+                     margin: float = 0.0) -> float:
+    """``clearance_apex`` for one swing in Python floats (same operations, same order): the start and target
+    heights, the K sampled ground heights (-inf = none), the apex and curve code; no ``max_apex`` cap."""
+    line_t, arc_floor = _clearance_constants(len(heights), code)
+    ground = [start_z, *heights, target_z]
+    rise = target_z - start_z
+    line = [start_z + rise * t for t in line_t]
+    apex = -math.inf
+    for g0, g1, l0, l1, floor in zip(ground, ground[1:], line, line[1:], arc_floor, strict=False):
+        need = (max(g0, g1) - min(l0, l1)) + margin
+        req = need / floor if need > 0.0 else 0.0
+        if req > apex:
+            apex = req
+    return max(height, apex)

@@ -29,7 +29,8 @@ _VERTICAL = 1e-12
 def _as_rays(origins, directions):
     o = np.atleast_2d(np.asarray(origins, dtype=float))
     d = np.atleast_2d(np.asarray(directions, dtype=float))
-    d = np.broadcast_to(d, o.shape)
+    if d.shape != o.shape:
+        d = np.broadcast_to(d, o.shape)
     return o, d
 
 
@@ -48,19 +49,34 @@ class Heightfield:
 
     def normal_at(self, xy) -> np.ndarray:
         xy = np.atleast_2d(np.asarray(xy, dtype=float))[:, :2]
-        g = self._g(xy)
-        n = np.concatenate([-g, np.ones((len(xy), 1))], axis=1)
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.empty((len(xy), 3))
+        np.negative(self._g(xy), out=n[:, :2])
+        n[:, 2] = 1.0
+        return n / np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True))  # np.linalg.norm's arithmetic
 
     def __call__(self, origins, directions, max_distance: float) -> GroundResult:
         o, d = _as_rays(origins, directions)
         n = len(o)
+        down = d[:, 2] < 0.0
+        if n and o.flags.c_contiguous and not d[:, :2].any() and down.all():
+            # the common query (all exactly straight down): the general branch below without its gathers and
+            # scatters; the same arrays (layouts too) go into the height and gradient functions
+            h = self.height_at(o[:, :2])
+            t = (o[:, 2] - h) / -d[:, 2]
+            ok = (t >= 0.0) & (t <= max_distance)
+            if ok.all():
+                p = o.copy()
+                p[:, 2] = h
+                return np.ones(n, dtype=bool), p, self.normal_at(p[:, :2])
         hit = np.zeros(n, dtype=bool)
         pts = np.zeros((n, 3))
         nrm = np.zeros((n, 3))
         if n == 0:
             return hit, pts, nrm
-        vertical = (np.abs(d[:, 0]) < _VERTICAL) & (np.abs(d[:, 1]) < _VERTICAL) & (d[:, 2] < 0.0)
+        if not down.any():  # nothing vertical: all marched
+            self._march(o, d, float(max_distance), np.arange(n), hit, pts, nrm)
+            return hit, pts, nrm
+        vertical = (np.abs(d[:, 0]) < _VERTICAL) & (np.abs(d[:, 1]) < _VERTICAL) & down
         if vertical.any():
             ov = o[vertical]
             h = self.height_at(ov[:, :2])
@@ -71,19 +87,23 @@ class Heightfield:
             hit[idx] = ok
             pts[idx[ok]] = p[ok]
             nrm[idx[ok]] = self.normal_at(p[ok, :2])
+        if not vertical.any():
+            self._march(o, d, float(max_distance), np.arange(n), hit, pts, nrm)
+            return hit, pts, nrm
         rest = np.flatnonzero(~vertical)
         if len(rest):
             self._march(o[rest], d[rest], float(max_distance), rest, hit, pts, nrm)
         return hit, pts, nrm
 
     def _march(self, o, d, max_distance, idx, hit, pts, nrm):
-        steps = max(16, int(np.ceil(max_distance / self.march_step)))
-        ts = np.linspace(0.0, max_distance, steps + 1)
+        ts = _march_distances(max_distance, max(16, int(np.ceil(max_distance / self.march_step))))
         p = o[:, None, :] + d[:, None, :] * ts[None, :, None]  # (R, S, 3)
         f = p[..., 2] - self.height_at(p[..., :2].reshape(-1, 2)).reshape(p.shape[:2])
         below = f <= 0.0
         first = np.argmax(below, axis=1)
         crossed = below[np.arange(len(o)), first] & (first > 0)  # origin above, then at/below
+        if not crossed.any():
+            return
         for r in np.flatnonzero(crossed):
             lo, hi = ts[first[r] - 1], ts[first[r]]
             for _ in range(60):
@@ -106,6 +126,13 @@ class Heightfield:
             else:
                 pts[i] = [q_lo[0], q_lo[1], h_lo]  # snapped onto the surface
                 nrm[i] = self.normal_at(q_lo[None, :2])[0]
+
+
+def _march_distances(max_distance: float, steps: int) -> np.ndarray:
+    """``np.linspace(0.0, max_distance, steps + 1)``: the same numbers, without its argument handling."""
+    ts = np.arange(steps + 1.0) * (max_distance / steps)
+    ts[-1] = max_distance
+    return ts
 
 
 def flat(z: float = 0.0) -> Heightfield:

@@ -44,6 +44,8 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from operator import mul as _mul
+from operator import sub as _sub
 
 import numpy as np
 
@@ -275,8 +277,9 @@ class WalkerState:
     swing_start / swing_target (L,3); progress (L,) in [0,1], 1 = planted; swing_duration (L,) s;
     swing_apex (L,) m; normals (L,3) surface normal under each foothold; lift_cycle (L,) int64 (phase
     gaits); steps (L,) int64 lifts so far; joints (L,J,3) solved chain; ik_status (L,) int8
-    (fabrik.Status). Per creature: time, phase in [0,1), cycle, body_height, body_tilt (3,) rotation
-    vector (smoothed body offset), body_matrix (4,4) final body (offset @ animated).
+    (fabrik.Status); both None when stepped with ``solve=False`` (see ``solve_joints``). Per creature:
+    time, phase in [0,1), cycle, body_height, body_tilt (3,) rotation vector (smoothed body offset),
+    body_matrix (4,4) final body (offset @ animated). Unchanged arrays may be shared with the previous state.
 
     For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 192 bytes of
     per-creature data (``nbytes``, ``bytes_per_leg``).
@@ -295,9 +298,9 @@ class WalkerState:
     lift_cycle: np.ndarray
     body_height: float
     body_tilt: np.ndarray
-    joints: np.ndarray
+    joints: np.ndarray | None
     steps: np.ndarray
-    ik_status: np.ndarray
+    ik_status: np.ndarray | None
     body_matrix: np.ndarray
 
     @property
@@ -330,10 +333,12 @@ class WalkerState:
                                             if isinstance(getattr(self, f.name), np.ndarray)})
 
     def equals(self, other: WalkerState) -> bool:
-        """Bit-identical comparison of every field (NaN-aware)."""
+        """Bit-identical comparison of every field (NaN-aware; unsolved joints equal only unsolved joints)."""
         for f in dataclasses.fields(self):
             a, b = getattr(self, f.name), getattr(other, f.name)
-            if isinstance(a, np.ndarray):
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+                    return False
                 if a.shape != b.shape or a.dtype != b.dtype or a.tobytes() != b.tobytes():
                     return False
             elif a != b:
@@ -342,6 +347,14 @@ class WalkerState:
 
 
 # -- helpers ------------------------------------------------------------------------------------------
+
+def _new_state(**fields) -> WalkerState:
+    """``WalkerState(**fields)`` (every field given) without the frozen dataclass's per-field
+    ``object.__setattr__``, a few microseconds of every step."""
+    state = object.__new__(WalkerState)
+    state.__dict__.update(fields)
+    return state
+
 
 def _world_limits(limits: fabrik.JointLimits | None, m: np.ndarray) -> fabrik.JointLimits | None:
     if limits is None:
@@ -402,14 +415,19 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
     again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
     is kept."""
     seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet)
-    return _solve_with(config, seed, config.lengths, config.joint_counts, roots, feet, up, pole, limits, bias, planted)
+    # np.broadcast_to(up, roots.shape): the same read-only view of the one row, without its checks
+    ups = np.ndarray(roots.shape, float, up, 0, (0, up.strides[0]))
+    ups.setflags(write=False)
+    return _solve_with(config, seed, config.lengths, config.joint_counts, roots, feet, ups, pole, limits, bias,
+                       planted)
 
 
 def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
-    """(seed, roots, up, pole or None, limits or None, bias) of ``_solve`` for body ``m``."""
+    """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m``."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
-    up = np.broadcast_to(m[:3, 2] / np.linalg.norm(m[:3, 2]), roots.shape)
+    z = m[:3, 2].ravel(order="K")  # np.linalg.norm's own steps (a contiguous copy, its dot), without its overhead
+    up = m[:3, 2] / math.sqrt(z.dot(z))
     has_pole = config.__dict__.get("_has_pole")
     if has_pole is None:
         has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
@@ -434,6 +452,10 @@ def _solve_with(config: WalkerConfig, seed, lengths, counts, roots, feet, up, po
                        tolerance=config.ik_tolerance, max_iterations=config.ik_iterations)
     if planted is None or config.ik_retry_iterations <= 0:
         return res
+    if len(res.status) <= 16:
+        codes = res.status.tolist()
+        if _RETRY_STATUS[0] not in codes and _RETRY_STATUS[1] not in codes:
+            return res
     rows = np.flatnonzero(planted & ((res.status == _RETRY_STATUS[0]) | (res.status == _RETRY_STATUS[1])))
     if not len(rows):
         return res
@@ -461,7 +483,7 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list):
     ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])
-    up = np.concatenate([x[2] for x in ins])
+    up = np.repeat(np.array([x[2] for x in ins]), [c.legs for c in configs], axis=0)
     pole = None
     if any(x[3] is not None for x in ins):
         pole = np.concatenate([x[3] if x[3] is not None else np.full((c.legs, 3), np.nan)
@@ -470,8 +492,7 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list):
     if ins[0][4] is not None:
         limits = fabrik.JointLimits(*(np.concatenate([getattr(x[4], f.name) for x in ins])
                                       for f in dataclasses.fields(fabrik.JointLimits)))
-    bias = np.concatenate([np.broadcast_to(np.asarray(x[5], dtype=float), (c.legs,))
-                           for x, c in zip(ins, configs, strict=True)])
+    bias = np.concatenate([x[5] for x in ins])
     lengths = np.concatenate([c.lengths for c in configs])
     counts = np.concatenate([c.joint_counts for c in configs])
     return _solve_with(configs[0], seed, lengths, counts, roots, np.concatenate(feet), up, pole, limits, bias,
@@ -499,6 +520,8 @@ def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, pl
     ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight)."""
     if height <= 0.0 or not planted.any():
         return final
+    if _clearly_in_reach(config, final.tolist(), feet.tolist(), planted.tolist()):
+        return final
     hips = apply(final, config.hips[planted])
     f = feet[planted]
     limit = config.reach_limit * config.total_length[planted]
@@ -513,6 +536,30 @@ def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, pl
     out = np.array(final, copy=True)
     out[2, 3] -= min(excess, height)
     return out
+
+
+def _clearly_in_reach(config: WalkerConfig, final: list, feet: list, planted: list) -> bool:
+    """Whether ``_keep_in_reach`` certainly leaves ``final`` alone: every planted foot clearly beyond the reach
+    radius across (it is not checked) or with its hip clearly below the reach sphere's top over the foot.
+    Python floats (``final``'s rows, feet rows, planted flags as lists), with margins far above the rounding
+    differences to the numpy test (a doubtful leg: False)."""
+    consts = config.__dict__.get("_reach_radii")
+    if consts is None:
+        consts = ((config.reach_limit * config.total_length).tolist(), config.hips.tolist())
+        object.__setattr__(config, "_reach_radii", consts)
+    limits, hips = consts
+    hips = _apply_list(final, hips)
+    for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, limits, strict=True):
+        if not p:
+            continue
+        scale = 1e-9 * (1.0 + abs(hx) + abs(hy) + abs(hz) + abs(fx) + abs(fy) + abs(fz))
+        dxy2 = (fx - hx) ** 2 + (fy - hy) ** 2
+        room = limit * limit - dxy2
+        if room <= -scale:
+            continue  # clearly out of reach across: not a constraint
+        if not (room > 1e3 * scale and hz - (fz + math.sqrt(room)) < -10.0 * scale):
+            return False
+    return True
 
 
 # -- init / step ----------------------------------------------------------------------------------------
@@ -553,7 +600,7 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
     """One ground call for rays with per-ray lengths ``distance`` (hits farther away are dropped)."""
     if not len(origins):
         return np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))
-    hit, pts, nrm = ground(origins, directions, float(np.max(distance)))
+    hit, pts, nrm = ground(origins, directions, float(distance.max()))
     hit = np.asarray(hit, dtype=bool)
     pts = np.asarray(pts, dtype=float)
     nrm = np.asarray(nrm, dtype=float)
@@ -586,9 +633,15 @@ def _footholds_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
     the queries of many rigs sharing a ground go out as one call."""
-    rows = np.arange(len(idx))
-    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(config, idx, aim, rows, hip_landing, start,
-                                                                       ground)
+    first = yield from _probe(config, idx, aim, np.arange(len(idx)), hip_landing, start, ground)
+    return (yield from _retry_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start, first))
+
+
+def _retry_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray, hip_landing: np.ndarray,
+               ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None, first: tuple):
+    """Stage 2 of ``_footholds_gen`` (the fallbacks where the aim failed) given ``first``, ``_probe``'s result
+    for the aims."""
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = first
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
     out_n = np.where(good[:, None], nrm, 0.0)
@@ -715,6 +768,14 @@ def _run_casts(gens: list) -> list:
     """Drive foothold searches (``_footholds_gen``): each round, the ground queries of every search go out as
     one call per (ground, kind) (down-casts, horizontal casts), then each search gets its own rows back.
     Returns the searches' results in order."""
+    if len(gens) == 1:  # one search: its queries go out as they are
+        g = gens[0]
+        try:
+            requests = g.send(None)
+            while True:
+                requests = g.send([_cast_many(ground, o, d, dist) for ground, _, o, d, dist in requests])
+        except StopIteration as stop:
+            return [stop.value]
     out = [None] * len(gens)
     pending = []
     for i, g in enumerate(gens):
@@ -767,22 +828,23 @@ def _rotation_f(x: float, y: float, z: float):
             (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
 
 
-def _offset_body(height: float, tilt, m: np.ndarray) -> np.ndarray:
-    """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity."""
-    tx, ty, tz = (float(t) for t in tilt)
+def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
+    """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity.
+    ``tilt`` and ``origin`` (m's translation) are three Python floats each."""
+    tx, ty, tz = tilt
     if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
         return m
     r = _rotation_f(tx, ty, tz)
-    px, py, pz = float(m[0, 3]), float(m[1, 3]), float(m[2, 3])
-    off = np.eye(4)
-    if r is not None:
-        off[:3, :3] = r
-        off[0, 3] = px - (r[0][0] * px + r[0][1] * py + r[0][2] * pz)
-        off[1, 3] = py - (r[1][0] * px + r[1][1] * py + r[1][2] * pz)
-        off[2, 3] = pz - (r[2][0] * px + r[2][1] * py + r[2][2] * pz) + height
-    else:
-        off[2, 3] = height
-    return off @ m
+    if r is None:
+        return np.array(((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, height), _LAST_ROW)) @ m
+    px, py, pz = origin
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
+    return np.array(((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz)),
+                     (b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz)),
+                     (c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height), _LAST_ROW)) @ m
+
+
+_LAST_ROW = (0.0, 0.0, 0.0, 1.0)
 
 
 def _plane_f(xs, ys, zs):
@@ -794,14 +856,14 @@ def _plane_f(xs, ys, zs):
     x = [a - mx for a in xs]
     y = [a - my for a in ys]
     z = [a - mz for a in zs]
-    sxx = sum(a * a for a in x)
-    syy = sum(a * a for a in y)
-    sxy = sum(a * b for a, b in zip(x, y, strict=True))
+    sxx = sum(map(_mul, x, x))
+    syy = sum(map(_mul, y, y))
+    sxy = sum(map(_mul, x, y))
     det = sxx * syy - sxy * sxy
     if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
         return None
-    sxz = sum(a * b for a, b in zip(x, z, strict=True))
-    syz = sum(a * b for a, b in zip(y, z, strict=True))
+    sxz = sum(map(_mul, x, z))
+    syz = sum(map(_mul, y, z))
     a = (syy * sxz - sxy * syz) / det
     b = (sxx * syz - sxy * sxz) / det
     s = math.sqrt(a * a + b * b + 1.0)
@@ -821,31 +883,32 @@ def _rotvec_between_f(a, b):
     return (c[0] * k, c[1] * k, c[2] * k)
 
 
-def _body_update_f(params: body_mod.BodyParams, feet: np.ndarray, rest: np.ndarray, height: float, tilt,
-                   dt: float):
-    """``body.update``'s smoothed (height, tilt) in Python floats (feet / rest: the planted legs, (k,3))."""
+def _body_update_lists(params: body_mod.BodyParams, feet: list, rest: list, height: float, tilt, dt: float):
+    """``body.update``'s smoothed (height, tilt) in Python floats (feet / rest: the planted legs, lists of
+    [x, y, z]; tilt: three floats)."""
     hw, tw, tau = params.height_weight, params.tilt_weight, params.time_constant
     if hw == 0.0 and tw == 0.0:
         return 0.0, (0.0, 0.0, 0.0)
-    th, tt = height, tuple(float(t) for t in tilt)
+    th, tt = height, tilt
     if len(feet):
-        fx, fy, fz = feet.T.tolist()
-        rx, ry, rz = rest.T.tolist()
-        th = hw * (sum(f - r for f, r in zip(fz, rz, strict=True)) / len(fz)) if hw != 0.0 else 0.0
+        fx, fy, fz = zip(*feet, strict=True)
+        rx, ry, rz = zip(*rest, strict=True)
+        th = hw * (sum(map(_sub, fz, rz)) / len(fz)) if hw != 0.0 else 0.0
         if tw != 0.0:
             nf = _plane_f(fx, fy, fz)
             nr = _plane_f(rx, ry, rz)
             if nf is not None and nr is not None:
-                tt = tuple(tw * c for c in _rotvec_between_f(nr, nf))
+                c0, c1, c2 = _rotvec_between_f(nr, nf)
+                tt = (tw * c0, tw * c1, tw * c2)
         else:
             tt = (0.0, 0.0, 0.0)
     alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / tau)
-
-    def smooth(cur, tgt):
-        out = cur + alpha * (tgt - cur)
-        return tgt if abs(tgt - out) <= body_mod._SNAP else out
-
-    return smooth(height, th), tuple(smooth(float(c), t) for c, t in zip(tilt, tt, strict=True))
+    snap = body_mod._SNAP
+    out = []
+    for cur, tgt in ((height, th), *zip(tilt, tt, strict=True)):  # body.smooth
+        o = cur + alpha * (tgt - cur)
+        out.append(tgt if abs(tgt - o) <= snap else o)
+    return out[0], (out[1], out[2], out[3])
 
 
 def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -917,12 +980,15 @@ class WalkerBatch:
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
         for r, c in enumerate(cfgs):
-            if not c.legs:
-                continue
-            key = (float(c.ik_tolerance), int(c.ik_iterations), int(c.ik_retry_iterations), c.chain_rest.shape[1],
-                   c.limits is None, c.limit_frame)
-            groups.setdefault(key, []).append(r)
+            if c.legs:
+                groups.setdefault(_solve_key(c), []).append(r)
         self.solve_groups = list(groups.values())
+
+
+def _solve_key(c: WalkerConfig) -> tuple:
+    """Configs with equal keys can share one ``fabrik.solve`` (same IK settings and joint count)."""
+    return (float(c.ik_tolerance), int(c.ik_iterations), int(c.ik_retry_iterations), c.chain_rest.shape[1],
+            c.limits is None, c.limit_frame)
 
 
 def _single_batch(config: WalkerConfig) -> WalkerBatch:
@@ -933,16 +999,24 @@ def _single_batch(config: WalkerConfig) -> WalkerBatch:
     return b
 
 
-def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground) -> WalkerState:
-    """Advance the walk by ``dt`` seconds. Pure: returns a new state, never modifies ``state``."""
-    return _step_batch(_single_batch(config), [state], [inputs], dt, [ground])[0]
+def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground, *,
+         solve: bool = True) -> WalkerState:
+    """Advance the walk by ``dt`` seconds. Pure: returns a new state, never modifies ``state``.
+
+    ``solve=False`` skips the IK: the state has ``joints`` / ``ik_status`` None and is otherwise
+    bit-identical (the joints never feed back into the walk); ``solve_joints`` solves them later, many
+    frames in one batch."""
+    if 0 < config.legs <= _SMALL_LEGS:
+        return _step_small(config, state, inputs, float(dt), ground, solve)
+    return _step_batch(_single_batch(config), [state], [inputs], dt, [ground], solve)[0]
 
 
 _BATCH_CACHE: list = []
 
 
 def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[WalkerState],
-              inputs: Sequence[BodyInput], dt: float, grounds: Sequence[Ground] | Ground) -> list[WalkerState]:
+              inputs: Sequence[BodyInput], dt: float, grounds: Sequence[Ground] | Ground, *,
+              solve: bool = True) -> list[WalkerState]:
     """``step`` for many rigs at once: ``[step(c, s, i, dt, g) for ...]`` with the same results (everything
     bit-identical except ``joints``, within about 1e-14 m: all chains go through one ``fabrik.solve``, whose
     numpy batch path agrees with its per-chain path to that level), in one set of numpy calls.
@@ -950,19 +1024,8 @@ def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[Wa
     ``configs``: the rigs' configs, or a ``WalkerBatch`` built from them once (faster: a list of configs is
     stacked on first use and reused while the same configs are passed). ``grounds``: one ground for all
     rigs or one per rig; rigs sharing a ground object share its ray batches (one call per ground and
-    kind of cast per foothold-search round)."""
-    if isinstance(configs, WalkerBatch):
-        batch = configs
-    else:
-        configs = tuple(configs)
-        batch = None
-        for b in _BATCH_CACHE:
-            if len(b.configs) == len(configs) and all(x is y for x, y in zip(b.configs, configs, strict=True)):
-                batch = b
-                break
-        if batch is None:
-            batch = WalkerBatch(configs)
-            _BATCH_CACHE[:] = [batch, *_BATCH_CACHE[:3]]
+    kind of cast per foothold-search round). ``solve=False``: as in ``step``."""
+    batch = _as_batch(configs)
     R = len(batch.configs)
     if len(states) != R or len(inputs) != R:
         raise ValueError(f"step_many: {R} configs, {len(states)} states, {len(inputs)} inputs")
@@ -972,7 +1035,464 @@ def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[Wa
         raise ValueError(f"step_many: {R} configs but {len(grounds)} grounds")
     if not R:
         return []
-    return _step_batch(batch, list(states), list(inputs), dt, list(grounds))
+    return _step_batch(batch, list(states), list(inputs), dt, list(grounds), solve)
+
+
+def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
+    """The WalkerBatch of these configs: the given one, a cached one built for the same config objects, or a
+    new one (cached)."""
+    if isinstance(configs, WalkerBatch):
+        return configs
+    configs = tuple(configs)
+    for b in _BATCH_CACHE:
+        if len(b.configs) == len(configs) and all(x is y for x, y in zip(b.configs, configs, strict=True)):
+            return b
+    batch = WalkerBatch(configs)
+    _BATCH_CACHE[:] = [batch, *_BATCH_CACHE[:3]]
+    return batch
+
+
+# -- one small rig in Python floats (``step``'s fast path) -------------------------------------------------
+#
+# For a rig of a few legs numpy's per-call cost (~1 us) is most of the work of ``_step_batch``: the small path
+# below does the per-leg arithmetic of the batch path in Python floats, each operation in the batch path's
+# order, so its states are bit-identical (test_walker_batch compares step with step_many, tests/core/
+# test_walker_small.py the pieces with their numpy twins and whole walks with the numpy path). The planner
+# (``gait.plan_floats``) and the check of the aimed footholds (``_probe_floats``) have float twins too, which
+# ``step_many`` also uses for its small rigs; the foothold fallbacks, the body matrices and FABRIK are the shared
+# numpy code. ``_SMALL_LEGS = 0`` sends every rig through the numpy code (the tests' reference path).
+
+_SMALL_LEGS = 16  # rigs up to this many legs take the float path
+
+
+class _SmallRig:
+    """Per-config constants of the small path as Python floats and lists."""
+
+    def __init__(self, c: WalkerConfig):
+        gp = c.gait_params
+        self.rest = c.rest.tolist()
+        self.hips = c.hips.tolist()
+        self.reach = gp.reach.tolist()
+        self.offsets = gp.phase_offsets.tolist()
+        self.soft = gp.stretch_soft.tolist()
+        self.hard = gp.stretch_hard.tolist()
+        self.horizon = gp.horizon.tolist()
+        self.nested = gait._plan_floats_params(gp).nested  # soft radius inside the hard one (see there)
+        self.settle = float(gp.settle_threshold)
+        self.half_window = 0.5 * (1.0 - gp.duty)
+        self.adaptive = gp.mode == gait.ADAPTIVE
+        self.standing_speed = float(gp.standing_speed)
+        self.cycle_time, self.stride_min, self.stride_max = gp.cycle_time, gp.stride_min, gp.stride_max
+        self.trend_threshold = float(gp.trend_threshold)
+        self.neighbours = [frozenset(j for j in row if j >= 0) for row in c.neighbours.tolist()]
+        self.max_airborne = gp.max_airborne
+        n = c.legs
+        self.max_air_hard = max(n - 1, 1) if n > 1 else n
+        self.curves = c.swing_curve.tolist()
+        self.body_params = c.body_params
+        # foothold probes (``_probe_floats``)
+        self.cos_limit = float(np.cos(c.slope_limit) - 1e-12)
+        self.reach_radii = (c.reach_limit * c.total_length).tolist()
+        self.step_height = c.step_height.astype(float).tolist()
+        self.max_apex = np.asarray(c.max_apex, dtype=float).tolist()
+        self.clearance_samples = int(c.clearance_samples)
+        self.clearance_travel = (swing.travel(swing.sample_params(self.clearance_samples)).tolist()
+                                 if self.clearance_samples > 0 else [])
+
+
+def _small_rig(config: WalkerConfig) -> _SmallRig:
+    k = config.__dict__.get("_small")
+    if k is None:
+        k = _SmallRig(config)
+        object.__setattr__(config, "_small", k)
+    return k
+
+
+def _apply_list(m, points) -> list:
+    """``_apply_rows`` for one matrix (rows ``m``, nested lists) and points [[x, y, z], ...]."""
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = m[0], m[1], m[2]
+    return [[(a0 * x + a1 * y) + (a2 * z + a3), (b0 * x + b1 * y) + (b2 * z + b3), (c0 * x + c1 * y) + (c2 * z + c3)]
+            for x, y, z in points]
+
+
+def _swing_point(start, target, p: float, apex: float, code: int) -> list:
+    """``swing.position`` for one leg in Python floats (same operations, same order)."""
+    if p >= 1.0:
+        return target
+    if p <= 0.0:
+        return start
+    q = min(max(p, 0.0), 1.0)
+    if code == 0:
+        s = q
+    elif code == 1:
+        s = q * q * (3.0 - 2.0 * q)
+    else:
+        s = q * q * q * (q * (6.0 * q - 15.0) + 10.0)
+    sc = min(max(s, 0.0), 1.0)
+    a = 4.0 * sc * (1.0 - sc)
+    if code == 2:
+        a = math.sqrt(a)
+    lift = apex * a
+    x = min(max((s - swing.LIFT) / _TRAVEL_SPAN, 0.0), 1.0)
+    t = x * x * (3.0 - 2.0 * x)
+    sx, sy, sz = start
+    tx, ty, tz = target
+    return [(sx + (tx - sx) * t) + 0.0 * lift, (sy + (ty - sy) * t) + 0.0 * lift, (sz + (tz - sz) * t) + 1.0 * lift]
+
+
+_TRAVEL_SPAN = 1.0 - 2.0 * swing.LIFT
+
+
+def _down_directions(n: int) -> np.ndarray:
+    """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
+    d = np.zeros((n, 3))
+    d[:, 2] = -1.0
+    return d
+
+
+def _probe_floats(config: WalkerConfig, k: _SmallRig, idx: list, cand: list, hips: list, start: list | None,
+                  ground: Ground):
+    """``_probe`` of the aims ``cand`` of a few lifting legs ``idx`` (hips at landing, swing starts: lists) in
+    Python floats: the same ground queries and operations. A generator like ``_probe``; returns (good, apex:
+    lists, the down-casts' (hit, points, normals) arrays, wall: list, the horizontal casts' rows and arrays or
+    None)."""
+    n = len(cand)
+    rh = config.ray_height
+    up0, up2 = rh * 0.0, rh * 1.0  # ray_height * UP
+    origins = [[x + up0, y + up0, z + up2] for x, y, z in cand]
+    dists = [rh + config.max_ray_distance] * n
+    ks = k.clearance_samples if start is not None else 0
+    if ks > 0:
+        far = 2.0 * config.max_ray_distance
+        for (sx, sy, sz), (cx, cy, cz) in zip(start, cand, strict=True):
+            top = max(sz, cz)
+            ex, ey, ez = cx - sx, cy - sy, cz - sz
+            for f in k.clearance_travel:
+                px, py, pz = sx + ex * f, sy + ey * f, sz + ez * f
+                above = (top - pz) + rh
+                origins.append([px + above * 0.0, py + above * 0.0, pz + above * 1.0])
+                dists.append(above + far)
+    requests = [(ground, "down", np.array(origins), _down_directions(len(origins)), np.array(dists))]
+    side = []
+    if config.ledge_search:
+        side_dirs, spans = [], []
+        for r, ((cx, cy, _), (hx, hy, _)) in enumerate(zip(cand, hips, strict=True)):
+            ax, ay = cx - hx, cy - hy
+            span = math.sqrt(ax * ax + ay * ay)
+            if span > 1e-9:
+                side.append(r)
+                side_dirs.append([ax / span, ay / span, 0.0])
+                spans.append(span)
+        if side:
+            requests.append((ground, "side", np.array([hips[r] for r in side]), np.array(side_dirs), np.array(spans)))
+    results = yield requests
+    hit_all, pts_all, nrm_all = results[0]
+    cos_limit = k.cos_limit
+    wall = [False] * n
+    walls = None
+    if side:
+        walls = (side, *results[1])
+        for r, h, nz in zip(side, results[1][0].tolist(), results[1][2][:, 2].tolist(), strict=True):
+            wall[r] = h and nz < cos_limit
+    hit_l = hit_all.tolist()
+    pts_l = pts_all.tolist()
+    nz_l = nrm_all[:n, 2].tolist()
+    good, apex = [], []
+    inf = math.inf
+    for r in range(n):
+        leg = idx[r]
+        px, py, pz = pts_l[r]
+        hx, hy, hz = hips[r]
+        ex, ey, ez = px - hx, py - hy, pz - hz
+        ok = (hit_l[r] and nz_l[r] >= cos_limit and math.sqrt((ex * ex + ey * ey) + ez * ez) <= k.reach_radii[leg]
+              and not wall[r])
+        a = k.step_height[leg]
+        if ks > 0:
+            at = n + r * ks
+            heights = [pts_l[j][2] if hit_l[j] else -inf for j in range(at, at + ks)]
+            need = swing.clearance_apex_f(start[r][2], pz if hit_l[r] else cand[r][2], heights, a, k.curves[leg],
+                                          config.clearance_margin)
+            cap = k.max_apex[leg]
+            ok = ok and need <= cap + 1e-12
+            a = min(need, cap)
+        good.append(ok)
+        apex.append(a)
+    return good, apex, (hit_all, pts_all, nrm_all), wall, walls
+
+
+def _footholds_floats_gen(config: WalkerConfig, k: _SmallRig, idx: list, aim: list, rest_w: list, hip_landing: list,
+                          ground: Ground, rest_landing: list | None, start: list | None):
+    """``_footholds_gen`` for a few lifting legs, arguments as lists: the aims are checked in Python floats
+    (``_probe_floats``), the fallbacks where one fails (rare) by ``_retry_gen``. Returns the same four results
+    as lists."""
+    good, apex, (_, pts, nrm), wall, walls = yield from _probe_floats(config, k, idx, aim, hip_landing, start, ground)
+    m = len(idx)
+    if all(good):
+        return good, pts[:m].tolist(), nrm[:m].tolist(), apex
+    wall_pts, wall_nrm = np.zeros((m, 3)), np.zeros((m, 3))
+    if walls is not None:
+        side, _, w_pts, w_nrm = walls
+        wall_pts[side] = w_pts
+        wall_nrm[side] = w_nrm
+    first = (np.array(good), pts[:m], nrm[:m], np.array(apex), np.array(wall), wall_pts, wall_nrm)
+    found = yield from _retry_gen(config, np.array(idx, dtype=np.intp), np.array(aim), np.array(rest_w),
+                                  np.array(hip_landing), ground,
+                                  None if rest_landing is None else np.array(rest_landing),
+                                  None if start is None else np.array(start), first)
+    return [a.tolist() for a in found]
+
+
+def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
+                state: WalkerState, hips_est: list, hip_vel: list, feet_now: list, ground: Ground):
+    """``gait.plan_floats`` for one small rig (lists in) and, when it lifts legs, their foothold search: (phase,
+    cycle, the plan's lift cycles (list, or None: no lift), lifting legs, their durations, the search generator)."""
+    lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, state.phase, state.cycle,
+        state.lift_cycle.tolist(), hips_est, hip_vel)
+    idx = [i for i, x in enumerate(lift) if x]
+    if not idx:
+        return phase, cycle, None, idx, [], None
+    vx, vy, vz = v
+    wx, wy, wz = w
+    ox, oy, oz = origin
+    dur, hip_landing, rest_landing = [], [], []
+    for i in idx:
+        du = duration[i]
+        hx, hy, hz = hips_est[i]
+        hvx, hvy, hvz = hip_vel[i]
+        hip_landing.append([hx + hvx * du, hy + hvy * du, hz + hvz * du])
+        rx, ry, rz = rest_w[i]
+        bx, by, bz = rx - ox, ry - oy, rz - oz
+        rest_landing.append([rx + (vx + (wy * bz - wz * by)) * du, ry + (vy + (wz * bx - wx * bz)) * du,
+                             rz + (vz + (wx * by - wy * bx)) * du])
+        dur.append(du)
+    gen = _footholds_floats_gen(cfg, k, idx, [target[i] for i in idx], rest_w, hip_landing, ground, rest_landing,
+                                [feet_now[i] for i in idx])
+    return phase, cycle, lift_cycle, idx, dur, gen
+
+
+def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est,
+                hip_vel):
+    """``_plan_batch`` for one small rig in Python floats: (maybe lift, new phase, new cycle)."""
+    ox, oy, oz = origin
+    vx, vy, _ = v
+    wx, wy, wz = w
+    sqrt = math.sqrt
+    n = len(rest_w)
+    U = []
+    speed = -math.inf
+    for rx, ry, rz in rest_w:
+        bx, by, bz = rx - ox, ry - oy, rz - oz
+        ux = vx + (wy * bz - wz * by)
+        uy = vy + (wz * bx - wx * bz)
+        U.append((ux, uy))
+        s = sqrt(ux * ux + uy * uy)
+        if s > speed:
+            speed = s
+    if not n:
+        speed = 0.0
+    standing = speed < k.standing_speed
+    clocked = not standing and not k.adaptive
+    new_phase = phase + 0.0
+    if clocked:
+        stride = min(max(speed * k.cycle_time, k.stride_min), k.stride_max)
+        period = stride / speed
+        new_phase = phase + min(dt / period, 0.999)
+    wrap = math.floor(new_phase)
+    new_phase = new_phase - wrap
+    new_cycle = cycle + wrap
+    if not n:
+        return False, new_phase, new_cycle
+    # maybe = ((a candidate with no neighbour in the air and n_air < max_airborne) or a critical leg) and
+    # n_air < max_air_hard, decided with the cheap checks first and the over-stretch times last
+    n_air = sum(air)
+    if n_air >= k.max_air_hard:
+        return False, new_phase, new_cycle
+    free = n_air < k.max_airborne
+    up = {i for i in range(n) if air[i]}
+    nb_air = [not up.isdisjoint(nb) for nb in k.neighbours] if up else [False] * n
+    D = []
+    cand = [False] * n
+    helps = []  # planted legs displaced past the settle threshold: a step would move them
+    settle = k.settle
+    for i in range(n):
+        if air[i]:
+            D.append(None)
+            continue
+        rx, ry, _ = rest_w[i]
+        fx, fy, _ = feet_plan[i]
+        reach = k.reach[i]
+        dx, dy = (rx - fx) / reach, (ry - fy) / reach
+        ux, uy = U[i]
+        dn = sqrt(dx * dx + dy * dy)
+        behind = dx * ux + dy * uy >= 0.0
+        D.append((dx, dy, dn, behind))
+        c = (dn > 1.0 and behind) or (standing and dn > settle)
+        if clocked and not c:
+            local = (new_phase - k.offsets[i]) % 1.0
+            leg_cycle = new_cycle + math.floor(new_phase - k.offsets[i])
+            c = local < k.half_window and leg_cycle > lift_cycle[i]
+        if c and free and not nb_air[i]:
+            return True, new_phase, new_cycle
+        cand[i] = c
+        if dn > settle:
+            helps.append(i)
+    if free and not standing and k.adaptive:
+        margin = 1e-9 * (1.0 + k.trend_threshold)
+        tx = ty = lag_sum = 0.0
+        lags = []
+        for i in range(n):
+            # airborne legs count too (their displacement is toward the swing target)
+            rx, ry, _ = rest_w[i]
+            fx, fy, _ = feet_plan[i]
+            reach = k.reach[i]
+            dx, dy = (rx - fx) / reach, (ry - fy) / reach
+            ux, uy = U[i]
+            nu = sqrt(ux * ux + uy * uy)
+            if nu > 1e-12:
+                m = max(nu, 1e-12)
+                lag = dx * (ux / m) + dy * (uy / m)
+            else:
+                lag = dx * 0.0 + dy * 0.0
+            tx += dx
+            ty += dy
+            lag_sum += lag
+            lags.append(lag)
+        t_len = sqrt(tx * tx + ty * ty)
+        big_t = t_len > k.trend_threshold - margin
+        big_l = lag_sum > k.trend_threshold - margin
+        if big_t or big_l:
+            for i in range(n):
+                di = D[i]
+                if di is None or nb_air[i] or not di[3]:
+                    continue
+                dx, dy, dn, _ = di
+                if (big_t and dx * tx + dy * ty > -(1e-9 * dn * t_len)) or (big_l and lags[i] > 0.0):
+                    return True, new_phase, new_cycle
+    # over-stretch prediction: a critical leg lifts past every rule but max_air_hard, a due one like a candidate
+    for i in helps:
+        hx, hy, hz = hips_est[i]
+        fx, fy, fz = feet_plan[i]
+        hvx, hvy, hvz = hip_vel[i]
+        ax, ay, az = hx - fx, hy - fy, hz - fz
+        if gait.leaves_within(ax, ay, az, hvx, hvy, hvz, k.soft[i], k.horizon[i] + dt):
+            if free and not nb_air[i]:
+                return True, new_phase, new_cycle  # due or critical: either lifts
+        elif k.nested[i]:
+            continue  # not due: then not critical either (the hard radius is farther, dt sooner)
+        if gait.leaves_within(ax, ay, az, hvx, hvy, hvz, k.hard[i], dt):
+            return True, new_phase, new_cycle
+    return False, new_phase, new_cycle
+
+
+def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground,
+                solve: bool) -> WalkerState:
+    """``_step_batch`` for one rig of at most ``_SMALL_LEGS`` legs, bit-identical (see above)."""
+    k = _small_rig(cfg)
+    n = cfg.legs
+    m = np.asarray(inputs.matrix, dtype=float)
+    v = np.asarray(inputs.velocity, dtype=float)
+    w = np.asarray(inputs.angular_velocity, dtype=float)
+    ml = m.tolist()
+    vl, wl = v.tolist(), w.tolist()
+    origin = (ml[0][3], ml[1][3], ml[2][3])
+    rest_w = _apply_list(ml, k.rest)
+
+    # 1. advance swings
+    s_progress = state.progress.tolist()
+    s_duration = state.swing_duration.tolist()
+    s_target = state.swing_target.tolist()
+    s_feet = state.feet.tolist()
+    progress = [min(p + dt / d, 1.0) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
+    air = [p < 1.0 for p in progress]
+    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet, air, strict=True)]
+    feet_now = s_feet
+    if any(p < 1.0 and not a for p, a in zip(s_progress, air, strict=True)):  # landed exactly on their targets
+        feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
+                                                                        strict=True)]
+
+    # 2. plan
+    est = _offset_body(state.body_height, state.body_tilt.tolist(), m, origin)
+    hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
+    vx, vy, vz = vl
+    wx, wy, wz = wl
+    ox, oy, oz = origin
+    hip_vel = []
+    for hx, hy, hz in hips_est:
+        bx, by, bz = hx - ox, hy - oy, hz - oz
+        hip_vel.append([vx + (wy * bz - wz * by), vy + (wz * bx - wx * bz), vz + (wx * by - wy * bx)])
+    s_lift_cycle = state.lift_cycle
+    maybe, phase, cycle = _plan_small(k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle,
+                                      s_lift_cycle.tolist(), hips_est, hip_vel)
+    lift_cycle, swing_start, swing_target = s_lift_cycle, state.swing_start, state.swing_target
+    duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
+    starts = targets = apexes = None
+    if maybe:
+        phase, cycle, plan_lift_cycle, idx, dur, search = _lift_small(
+            cfg, k, rest_w, feet_plan, air, origin, vl, wl, dt, state, hips_est, hip_vel, feet_now, ground)
+        if search is not None:
+            ok, pts, nrm, apx = _run_casts([search])[0]
+            if not all(ok):
+                old_lift_cycle = s_lift_cycle.tolist()
+                for i, found in zip(idx, ok, strict=True):
+                    if not found:
+                        plan_lift_cycle[i] = old_lift_cycle[i]
+            lift_cycle = _frozen(plan_lift_cycle, np.int64)
+            if any(ok):
+                ss, tg, du, ap = swing_start.tolist(), swing_target.tolist(), duration.tolist(), apex.tolist()
+                nr, sp = normals.tolist(), steps.tolist()
+                for j, i in enumerate(idx):
+                    if ok[j]:
+                        ss[i], tg[i], du[i], ap[i], nr[i] = feet_now[i], pts[j], dur[j], apx[j], nrm[j]
+                        sp[i] += 1
+                        progress[i] = 0.0
+                        air[i] = True
+                swing_start, swing_target, duration, apex, normals = (_frozen(a) for a in (ss, tg, du, ap, nr))
+                steps = _frozen(sp, np.int64)
+                starts, targets, apexes = ss, tg, ap
+
+    # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
+    feet = feet_now
+    for i in range(n):
+        p = progress[i]
+        if 0.0 < p < 1.0:
+            if feet is feet_now:
+                feet = list(feet_now)
+                if starts is None:
+                    starts, targets, apexes = swing_start.tolist(), swing_target.tolist(), apex.tolist()
+            feet[i] = _swing_point(starts[i], targets[i], p, apexes[i], k.curves[i])
+
+    # 4. body offset from the planted feet
+    planted = [not a for a in air]
+    fp = [f for f, p in zip(feet, planted, strict=True) if p]
+    rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
+    h, tilt = _body_update_lists(k.body_params, fp, rp, state.body_height, state.body_tilt.tolist(), dt)
+    final = _offset_body(h, tilt, m, origin)
+    if final is m:
+        final = np.array(final, copy=True)
+    feet_a = state.feet if feet is s_feet else np.array(feet)
+    planted_a = None
+    if h > 0.0 and fp and not _clearly_in_reach(cfg, final.tolist(), feet, planted):
+        planted_a = np.array(planted)
+        final = _keep_in_reach(cfg, final, feet_a, planted_a, h)
+
+    # 5. legs
+    joints = status = None
+    if solve:
+        if planted_a is None:
+            planted_a = np.array(planted)
+        res = _solve(cfg, final, feet_a, planted_a)
+        joints = _frozen(res.positions)
+        status = _frozen(res.status, np.int8)
+    if feet_a is not state.feet:
+        feet_a.setflags(write=False)
+    final.setflags(write=False)  # always a new array here (never ``m``)
+    return _new_state(
+        time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target,
+        progress=state.progress if progress == s_progress else _frozen(progress), swing_duration=duration,
+        swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle), lift_cycle=lift_cycle,
+        body_height=float(h), body_tilt=_frozen(tilt), joints=joints, steps=steps, ik_status=status,
+        body_matrix=final)
 
 
 def _gather(states, name):
@@ -1058,7 +1578,7 @@ def _plan_batch(b: WalkerBatch, states, rest_w, feet_plan, air, origin_l, v_l, w
     return maybe, new_phase, new_cycle
 
 
-def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list) -> list:
+def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list, solve: bool = True) -> list:
     R = len(states)
     cfgs = b.configs
     ri = b.rig
@@ -1089,7 +1609,9 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     feet_now = np.where(landed[:, None], s_target, s_feet) if landed.any() else s_feet
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
-    body_est = [_offset_body(s.body_height, s.body_tilt, m) for s, m in zip(states, ms, strict=True)]
+    origins = [m[:3, 3].tolist() for m in ms]
+    body_est = [_offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
+                                                                                            strict=True)]
     est = body_est[0][None] if R == 1 else np.array(body_est)
     hips_est = _apply_rows(est[ri], b.hips)
     hip_vel = v_l + cross(w_l, hips_est - origin_l)
@@ -1106,6 +1628,18 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     for r in np.flatnonzero(maybe).tolist():
         cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
         origin = m[:3, 3]
+        if cfg.legs <= _SMALL_LEGS:  # the plan and the aims' checks in Python floats
+            phases[r], cycles[r], plan_lift_cycle, idx, dur, search = _lift_small(
+                cfg, _small_rig(cfg), rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(),
+                vs[r].tolist(), ws[r].tolist(), dt, st, hips_est[s].tolist(), hip_vel[s].tolist(),
+                feet_now[s].tolist(), grounds[r])
+            if search is None:
+                continue
+            if lift_cycle is s_lift_cycle:
+                lift_cycle = np.array(s_lift_cycle, copy=True)
+            lift_cycle[s] = plan_lift_cycle
+            searches.append((r, np.array(idx, dtype=np.intp), np.array(dur), search))
+            continue
         pl = gait.plan(cfg.gait_params, rest_world=rest_w[s], feet=feet_plan[s], airborne=air[s], body_origin=origin,
                        velocity=vs[r], angular_velocity=ws[r], dt=dt, phase=st.phase, cycle=st.cycle,
                        lift_cycle=st.lift_cycle, hips=hips_est[s], hip_velocity=hip_vel[s])
@@ -1129,7 +1663,8 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
         duration, apex = np.array(duration, copy=True), np.array(apex, copy=True)
         normals, steps = np.array(normals, copy=True), np.array(steps, copy=True)
-        for (r, idx, dur, _), (ok, pts, nrm, apx) in zip(searches, found, strict=True):
+        for (r, idx, dur, _), result in zip(searches, found, strict=True):
+            ok, pts, nrm, apx = (np.asarray(a) for a in result)  # the small rigs' searches give lists
             base = int(b.starts[r])
             cancelled = idx[~ok]
             if len(cancelled):
@@ -1156,11 +1691,15 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     # 4. body offset from the planted feet
     planted = ~air
     heights, tilts, finals = [], [], []
+    feet_l, rest_l, planted_l = feet.tolist(), rest_w.tolist(), planted.tolist()
     for r in range(R):
         cfg, st, s = cfgs[r], states[r], sl[r]
         p = planted[s]
-        h, tilt = _body_update_f(cfg.body_params, feet[s][p], rest_w[s][p], st.body_height, st.body_tilt, dt)
-        final = _offset_body(h, tilt, ms[r])
+        on = planted_l[s]
+        h, tilt = _body_update_lists(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
+                                     [f for f, x in zip(rest_l[s], on, strict=True) if x], st.body_height,
+                                     st.body_tilt.tolist(), dt)
+        final = _offset_body(h, tilt, ms[r], origins[r])
         if final is ms[r]:
             final = np.array(final, copy=True)
         heights.append(h)
@@ -1168,22 +1707,22 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         finals.append(_keep_in_reach(cfg, final, feet[s], p, h))
 
     # 5. legs
-    joints, status = _solve_rigs(b, finals, feet, planted)
-    out = []
-    if R == 1:
-        parts = [[feet, swing_start, swing_target, progress, duration, apex, normals, lift_cycle, steps]]
+    if solve:
+        joints, status = _solve_rigs(b, finals, feet, planted)
     else:
-        big = [_frozen(a, a.dtype) for a in (feet, swing_start, swing_target, progress, duration, apex, normals,
-                                              lift_cycle, steps)]
-        parts = [[a[s] for a in big] for s in sl]
+        joints = status = [None] * R
+    out = []
+    # one read-only copy of each stacked array; the rigs' states hold views of it
+    big = [_frozen(a, a.dtype) for a in (feet, swing_start, swing_target, progress, duration, apex, normals,
+                                          lift_cycle, steps)]
+    parts = [big] if R == 1 else [[a[s] for a in big] for s in sl]
     for r in range(R):
         f, ss, stt, pr, du, ap, nr, lc, sp = parts[r]
-        out.append(WalkerState(
-            time=states[r].time + dt, feet=_frozen(f), swing_start=_frozen(ss), swing_target=_frozen(stt),
-            progress=_frozen(pr), swing_duration=_frozen(du), swing_apex=_frozen(ap), normals=_frozen(nr),
-            phase=float(phases[r]), cycle=int(cycles[r]), lift_cycle=_frozen(lc, np.int64),
-            body_height=float(heights[r]), body_tilt=_frozen(tilts[r]), joints=joints[r],
-            steps=_frozen(sp, np.int64), ik_status=status[r], body_matrix=_frozen(finals[r])))
+        out.append(_new_state(
+            time=states[r].time + dt, feet=f, swing_start=ss, swing_target=stt, progress=pr, swing_duration=du,
+            swing_apex=ap, normals=nr, phase=float(phases[r]), cycle=int(cycles[r]), lift_cycle=lc,
+            body_height=float(heights[r]), body_tilt=_frozen(tilts[r]), joints=joints[r], steps=sp,
+            ik_status=status[r], body_matrix=_frozen(finals[r])))
     return out
 
 
@@ -1213,6 +1752,63 @@ def _solve_rigs(b: WalkerBatch, finals: list, feet: np.ndarray, planted: np.ndar
             joints[r], status[r] = pos[at:at + n], st[at:at + n]
             at += n
     return joints, status
+
+
+_SOLVE_CHUNK = 65536  # chains per fabrik.solve in solve_joints (bounds its temporaries to some 100 MB)
+
+
+def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[WalkerState]) -> list[tuple]:
+    """The IK of states stepped with ``solve=False``, all at once: ``[(joints (L,J,3), ik_status (L,) int8),
+    ...]``, one per state, read-only, equal to what ``step(..., solve=True)`` gives (within about 1e-12 m:
+    fabrik's batch path; status equal). The solve depends only on each state's config, ``body_matrix``,
+    ``feet`` and ``planted`` (the chains start from the rest pose, with the planted retry of ``step``).
+
+    ``configs``: one config per state (repeat a rig's config for its frames), or a ``WalkerBatch`` of them.
+    States whose configs share the IK settings and joint count go through one ``fabrik.solve`` (chunks of
+    ``_SOLVE_CHUNK`` chains): 1000 frames of a hexapod are one 6000-chain solve. Attach the result with
+    ``with_joints``."""
+    cfgs = configs.configs if isinstance(configs, WalkerBatch) else tuple(configs)
+    if len(cfgs) != len(states):
+        raise ValueError(f"solve_joints: {len(cfgs)} configs, {len(states)} states")
+    out: list = [None] * len(states)
+    groups: dict = {}
+    keys: dict = {}
+    for i, c in enumerate(cfgs):
+        if not c.legs:
+            out[i] = (_frozen(np.zeros((0, c.chain_rest.shape[1], 3))), _frozen(np.zeros(0, np.int8), np.int8))
+            continue
+        key = keys.get(id(c))
+        if key is None:
+            key = keys[id(c)] = _solve_key(c)
+        groups.setdefault(key, []).append(i)
+    for rows in groups.values():
+        chunk, chains = [], 0
+        for i in [*rows, None]:
+            if i is not None and (not chunk or chains + cfgs[i].legs <= _SOLVE_CHUNK):
+                chunk.append(i)
+                chains += cfgs[i].legs
+                continue
+            if len(chunk) == 1:
+                j = chunk[0]
+                res = _solve(cfgs[j], states[j].body_matrix, states[j].feet, states[j].planted)
+            else:
+                res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
+                                   [states[j].feet for j in chunk], [states[j].planted for j in chunk])
+            pos = _frozen(res.positions)
+            st = _frozen(res.status, np.int8)
+            at = 0
+            for j in chunk:
+                n = cfgs[j].legs
+                out[j] = (pos[at:at + n], st[at:at + n])
+                at += n
+            if i is not None:
+                chunk, chains = [i], cfgs[i].legs
+    return out
+
+
+def with_joints(state: WalkerState, joints: np.ndarray, ik_status: np.ndarray) -> WalkerState:
+    """``state`` with its solved chains (from ``solve_joints``) attached."""
+    return dataclasses.replace(state, joints=_frozen(joints), ik_status=_frozen(ik_status, np.int8))
 
 
 def velocities(body_matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,11 @@ ground and the feet rest on the ground under it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from procedural_legs.core import fabrik
 from procedural_legs.core import transforms as tf
 from procedural_legs.core.walker import LegSpec, WalkerConfig
 
@@ -50,6 +53,61 @@ def many_hexapods(count: int, spacing: float = 1.5, gait: str = "ADAPTIVE", **op
         neighbours.append(np.where(single >= 0, single + 6 * c, -1))
     return WalkerConfig.from_legs(legs, gait=gait, neighbours=np.concatenate(neighbours),
                                   max_airborne=3 * count, keep_support=False, **options)
+
+
+def quadruped(gait="TRIPOD"):
+    """Four 2-bone legs (J = 3): a different joint count, so a different FABRIK group."""
+    legs = []
+    for y in (0.2, -0.2):
+        for sx in (-1.0, 1.0):
+            joints = np.array([[0.1 * sx, y, 0.0], [0.25 * sx, y, 0.12], [0.35 * sx, y, -BODY_HEIGHT]])
+            legs.append(LegSpec(joints=joints, reach=0.1, step_height=0.05, step_duration=0.2))
+    return WalkerConfig.from_legs(legs, gait=gait)
+
+
+def hinged_hexapod():
+    """The hexapod with hinged knees (+-0.35 rad about the rest bend) solved in the LEG limit frame."""
+    legs = hexapod_legs()
+    limits = fabrik.JointLimits.empty(len(legs), 4)
+    for i, leg in enumerate(legs):
+        j = np.asarray(leg.joints, dtype=float)
+        axis = np.array([0.0, 1.0 if j[-1, 0] > 0 else -1.0, 0.0])
+        seg = np.diff(j, axis=0)
+        rest = np.arctan2(np.cross(seg[1], seg[2]) @ axis, seg[1] @ seg[2])
+        limits.kind[i, 2] = fabrik.LIMIT_HINGE
+        limits.axis[i, 2] = axis
+        limits.min_angle[i, 2] = rest - 0.35
+        limits.max_angle[i, 2] = rest + 0.35
+    return WalkerConfig.from_legs(legs, limits=limits, limit_frame="LEG")
+
+
+def mixed_rigs() -> list[WalkerConfig]:
+    """Twelve different rigs (gaits, joint counts, a pole, hinges, a merged rig, repeats) for batch tests."""
+    mixed = hexapod_legs()
+    mixed[1] = dataclasses.replace(mixed[1], pole=(1.0, 0.25, 0.5))
+    return [
+        hexapod(), hexapod("TRIPOD"), hexapod("WAVE"), hexapod("RIPPLE", smoothing=0.05),
+        preview_hexapod(), quadruped(), quadruped("ADAPTIVE"), hinged_hexapod(),
+        WalkerConfig.from_legs(mixed), many_hexapods(3), hexapod(), hexapod(),
+    ]
+
+
+def mixed_paths(frames: int, grounds, dt: float) -> list[np.ndarray]:
+    """One path per rig of ``mixed_rigs``: straight, circling, stop-and-go and turning in place, over ``grounds``."""
+    out = []
+    for r, g in enumerate(grounds):
+        start = (3.0 * r, 0.1 * r)
+        if r % 4 == 3:
+            mats = turn_path(frames, 0.7, dt)
+            mats[:, 0, 3] += start[0]
+        elif r % 4 == 2:
+            mats = stop_and_go([(frames // 2, 0.35), (frames - frames // 2, 0.0)], dt)
+            mats[:, 0, 3] += start[0]
+        else:
+            mats = circle_path(frames, 0.3 + 0.02 * r, 1.5 + 0.1 * r, dt) if r % 2 else \
+                straight_path(frames, 0.3 + 0.03 * r, dt, start=start)
+        out.append(terrain_following(mats, g.height_at))
+    return out
 
 
 def body(x=0.0, y=0.0, yaw=0.0, z=BODY_HEIGHT) -> np.ndarray:

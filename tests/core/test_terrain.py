@@ -114,3 +114,24 @@ def test_rotvec_between_matches_matrix_form():
         np.testing.assert_allclose(tf.rotation_from_vector(tf.rotvec_between(a, b)) @ a, b, atol=1e-12)
     assert (tf.rotvec_between([0, 0, 1], [0, 0, 1]) == 0).all()
     np.testing.assert_allclose(np.linalg.norm(tf.rotvec_between([0, 0, 1], [0, 0, -1])), np.pi)
+
+
+@pytest.mark.parametrize("ground", [terrain.noise(0.06, 1.5, seed=2), terrain.steps(0.08, 0.45, (0, 1)),
+                                    terrain.slope(0.4, (1, 2))], ids=["noise", "steps", "slope"])
+def test_all_down_queries_match_the_general_branch(ground):
+    """A query of only straight-down rays (the walker's common one) takes a shortcut; a non-vertical ray
+    appended sends the same rays through the general branch: bit-identical answers, misses included."""
+    rng = np.random.default_rng(5)
+    side = np.array([[0.0, 0.0, 1.0]])
+    for top, max_d in ((2.0, 5.0), (0.3, 0.35), (0.05, 1.0)):
+        o, d = _down(rng.uniform(-3, 3, (11, 2)), top)
+        fast = ground(o, d, max_d)
+        general = ground(np.concatenate([o, side]), np.concatenate([d, [[1.0, 0.0, 0.0]]]), max_d)
+        for a, b in zip(fast, general, strict=True):
+            assert a.dtype == b.dtype and a.tobytes() == b[:len(o)].tobytes()
+
+
+@pytest.mark.parametrize("distance", [0.0, 1e-9, 0.1, 0.3, 1.0 / 3.0, 2.7, 1e6])
+@pytest.mark.parametrize("steps", [1, 16, 17, 33, 100])
+def test_march_distances_are_linspace(distance, steps):
+    assert terrain._march_distances(distance, steps).tobytes() == np.linspace(0.0, distance, steps + 1).tobytes()
