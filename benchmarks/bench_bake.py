@@ -2,22 +2,25 @@
 
 For 1 hexapod and for 100 hexapods (600 legs), over 1000 frames:
 
-* ours: ``bake.bake_many`` (what the CLI runs: one pass over the frames walks every rig) of the rigs
-  walking by the preview walk at 0.6 m/s over a ground plane: the walk is simulated, raycast and
-  solved on every frame, then keyed with foreach_set;
-* preview playback: the same frames played with live preview on and nothing keyed (the walk's own
-  cost, which the bake cannot go below since it replays the preview); ours minus this is the bake's
-  overhead (reading channels and feet, building and assigning the action);
+* ours: ``bake.bake_many`` (what the CLI runs) of the rigs walking by the preview walk at 0.6 m/s over a
+  ground plane. These rigs take the direct path (``bake.DirectSampler``: every rig walked together without
+  ``frame_set``, the IK of all frames solved in one batch, channels computed for all frames at once), then
+  keyed with foreach_set;
+* ours through frame_set (for reference, 1 hexapod by default): the same bake with ``direct=False``, the
+  path ineligible rigs take (one ``frame_set`` per frame with the live preview posing the rigs);
 * peer: the same armatures with an IK constraint (chain of 3) on every foot bone toward an empty whose
   location is keyframed (a stepping pattern), baked with ``bpy.ops.nla.bake(visual_keying=True,
   bake_types={'POSE'})``, Blender's own "Bake Action".
 
-Run: ``$(scripts/env.sh blender-5.0)/bin/python benchmarks/bench_bake.py [--frames N] [--rigs 1 100]``.
+Each case is built afresh and run ``--repeat`` times (``--repeat-many`` for 50 rigs or more), the three
+measurements interleaved; medians and means are printed. Run:
+``$(scripts/env.sh blender-5.0)/bin/python benchmarks/bench_bake.py [--frames N] [--rigs 1 100]``.
 ``main()`` returns the rows (dicts) it prints. A benchmark, not a test: nothing is asserted.
 """
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -29,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import bpy  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import bake, creatures, ops  # noqa: E402
+from procedural_legs.blender import action_api, bake, creatures, ops  # noqa: E402
 
 
 def _ground():
@@ -51,32 +54,22 @@ def _hexapods(count, frames):
     return rigs
 
 
-def ours(count, frames):
+def ours(count, frames, direct=True):
+    """(seconds, keys, methods) of one ``bake_many`` of ``count`` walking hexapods."""
     rigs = _hexapods(count, frames)
     for obj, legs in rigs:
         for leg in legs:
             ops.add_leg(obj, leg.bones[-1], len(leg.bones))
         obj.procedural_legs.preview_velocity = (0.0, 0.6, 0.0)
         obj.procedural_legs.preview_walk = True
-    # What the live preview alone costs over the same frames (the walk the bake replays), all rigs
-    # walking at once as the bake runs them: the bake's own overhead is the difference.
-    scene = bpy.context.scene
     start = time.perf_counter()
-    for obj, _ in rigs:
-        obj.procedural_legs.live_preview = True
-    for frame in range(1, frames + 1):
-        scene.frame_set(frame)
-    for obj, _ in rigs:
-        obj.procedural_legs.live_preview = False
-    playback = time.perf_counter() - start
-    start = time.perf_counter()
-    results = bake.bake_many([obj for obj, _ in rigs], 1, frames)
+    results = bake.bake_many([obj for obj, _ in rigs], 1, frames, direct=direct)
     seconds = time.perf_counter() - start
-    keys = sum(r.keys for r in results)
-    return seconds, keys, playback
+    return seconds, sum(r.keys for r in results), sorted({r.method for r in results})
 
 
 def peer(count, frames):
+    """(seconds, keys) of ``bpy.ops.nla.bake`` of ``count`` IK-driven hexapods."""
     rigs = _hexapods(count, frames)
     scene = bpy.context.scene
     for obj, legs in rigs:
@@ -104,43 +97,77 @@ def peer(count, frames):
                      clear_constraints=False, use_current_action=False, bake_types={"POSE"})
     seconds = time.perf_counter() - start
     bpy.ops.object.mode_set(mode="OBJECT")
-    keys = 0
-    from procedural_legs.blender import action_api
-
-    for obj, _ in rigs:
-        keys += sum(len(fc.keyframe_points) for fc in action_api.fcurves(action_api.assigned(obj)))
+    keys = sum(sum(len(fc.keyframe_points) for fc in action_api.fcurves(action_api.assigned(obj))) for obj, _ in rigs)
     return seconds, keys
+
+
+def _stats(times):
+    return (statistics.median(times), statistics.fmean(times)) if times else (None, None)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--rigs", type=int, nargs="+", default=[1, 100])
+    parser.add_argument("--frame-set-rigs", type=int, nargs="*", default=[1],
+                        help="rig counts also baked through frame_set (direct=False), for reference")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each case under 50 rigs")
+    parser.add_argument("--repeat-many", type=int, default=1, help="runs of each case with 50 rigs or more")
     args = parser.parse_args(argv)
     procedural_legs.register()
     rows = []
     try:
         for count in args.rigs:
-            our_seconds, our_keys, playback = ours(count, args.frames)
-            peer_seconds, peer_keys = peer(count, args.frames)
+            runs = args.repeat if count < 50 else args.repeat_many
+            direct, frame_set, nla = [], [], []
+            methods, our_keys, peer_keys = set(), 0, 0
+            for _ in range(max(1, runs)):
+                seconds, our_keys, used = ours(count, args.frames)
+                direct.append(seconds)
+                methods.update(used)
+                if count in args.frame_set_rigs:
+                    seconds, _keys, used = ours(count, args.frames, direct=False)
+                    frame_set.append(seconds)
+                seconds, peer_keys = peer(count, args.frames)
+                nla.append(seconds)
+            (ours_s, ours_mean), (fs_s, fs_mean), (nla_s, nla_mean) = _stats(direct), _stats(frame_set), _stats(nla)
             rows.append({
-                "rigs": count, "legs": 6 * count, "frames": args.frames,
-                "ours_s": our_seconds, "ours_keys": our_keys, "preview_playback_s": playback,
-                "nla_bake_s": peer_seconds, "nla_bake_keys": peer_keys,
-                "speedup": peer_seconds / our_seconds if our_seconds else float("inf"),
-                "ours_ms_per_frame": 1000 * our_seconds / args.frames,
-                "nla_bake_ms_per_frame": 1000 * peer_seconds / args.frames,
+                "rigs": count, "legs": 6 * count, "frames": args.frames, "runs": len(direct),
+                "method": "+".join(sorted(methods)),
+                "ours_s": ours_s, "ours_mean_s": ours_mean,
+                "frame_set_s": fs_s, "frame_set_mean_s": fs_mean,
+                "nla_bake_s": nla_s, "nla_bake_mean_s": nla_mean,
+                "speedup": nla_s / ours_s if ours_s else float("inf"),
+                "speedup_of_frame_set": nla_s / fs_s if fs_s else None,
+                "ours_ms_per_frame": 1000 * ours_s / args.frames,
+                "nla_bake_ms_per_frame": 1000 * nla_s / args.frames,
+                "ours_keys": our_keys, "nla_bake_keys": peer_keys,
             })
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
-    print(f"bpy {bpy.app.version_string}, {os.cpu_count()} cores, {args.frames} frames")
-    print(f"{'rigs':>5} {'legs':>5} {'ours s':>9} {'nla.bake s':>11} {'speedup':>8} {'ours/frame':>11} "
-          f"{'nla/frame':>10} {'preview play s':>15} {'bake overhead s':>16} {'our keys':>10} {'nla keys':>10}")
-    for r in rows:
-        print(f"{r['rigs']:>5} {r['legs']:>5} {r['ours_s']:>9.2f} {r['nla_bake_s']:>11.2f} {r['speedup']:>7.2f}x "
-              f"{r['ours_ms_per_frame']:>9.2f}ms {r['nla_bake_ms_per_frame']:>8.2f}ms {r['preview_playback_s']:>15.2f} "
-              f"{r['ours_s'] - r['preview_playback_s']:>16.2f} {r['ours_keys']:>10} {r['nla_bake_keys']:>10}")
+    print(_table(rows))
     return rows
+
+
+def _table(rows):
+    """The rows as text (medians; means in brackets; the frame_set column only where it was measured)."""
+
+    def both(median, mean):
+        return "-" if median is None else f"{median:.2f} ({mean:.2f})"
+
+    lines = [f"bpy {bpy.app.version_string}, {os.cpu_count()} cores, {rows[0]['frames'] if rows else 0} frames; "
+             "seconds: median (mean) of the runs; speedup = nla.bake median / ours median",
+             f"{'rigs':>5} {'legs':>5} {'runs':>4} {'ours (direct) s':>16} {'ours frame_set s':>17} "
+             f"{'nla.bake s':>14} {'speedup':>8} {'frame_set speedup':>18} {'ours/frame':>11} {'our keys':>9} "
+             f"{'nla keys':>9}"]
+    for r in rows:
+        fs_speedup = "-" if r["speedup_of_frame_set"] is None else f"{r['speedup_of_frame_set']:.2f}x"
+        lines.append(
+            f"{r['rigs']:>5} {r['legs']:>5} {r['runs']:>4} {both(r['ours_s'], r['ours_mean_s']):>16} "
+            f"{both(r['frame_set_s'], r['frame_set_mean_s']):>17} {both(r['nla_bake_s'], r['nla_bake_mean_s']):>14} "
+            f"{r['speedup']:>7.2f}x {fs_speedup:>18} {r['ours_ms_per_frame']:>9.2f}ms {r['ours_keys']:>9} "
+            f"{r['nla_bake_keys']:>9}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

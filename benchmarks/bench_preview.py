@@ -5,14 +5,19 @@ preview walk (0.5 m/s). Peers: the same hexapods without the add-on, each tip bo
 constraint (chain of 3) toward its own keyframed empty, and the same hexapods and keyframed empties
 without the constraints (floor: what ``frame_set`` costs anyway, the empties' animation included).
 
-Measured per frame (medians over the frames, best of ``RUNS`` runs):
+Measured per frame (median and mean over the frames, each the best of ``RUNS`` runs):
 
 - ``handler``: time inside the preview's frame-change handler (plan, raycasts, FABRIK, write-back) on
   frames never seen before (the walk is simulated one step per frame, every rig in one ``step_many``;
   "of which core step" is the time in ``walker.step`` / ``step_many``), and on frames already cached
-  (scrubbing back: look-up and write-back only);
-- ``frame_set``: the whole ``scene.frame_set`` with the preview on, with IK constraints, and with
-  neither (floor). IK's own cost is ``IK frame_set - floor``.
+  (scrubbing back: look-up and write-back only). The mean over all new frames is the honest cost (a
+  frame that happens to be cheap, or work moved to other frames, shows in the median only);
+- ``floor handler``: the least any Python ``frame_change_post`` handler pays to pose the same armatures:
+  one ``foreach_set`` of precomputed rotation quaternions per armature (18 leg bones, the body's left as
+  they are) and ``update_tag`` of the pose, timed inside the handler like the preview's. What Python can do at best,
+  next to the C code of Blender's IK;
+- ``frame_set``: the whole ``scene.frame_set`` with the preview on, with IK constraints, with the floor
+  handler, and with none of them (floor). IK's own cost is ``IK frame_set - floor``.
 
     python benchmarks/bench_preview.py        (needs bpy: scripts/env.sh blender-5.0)
 """
@@ -98,6 +103,41 @@ def _time_frames(scene, frames):
     return statistics.median(per_frame) * 1e3
 
 
+class _FloorHandler:
+    """A frame_change_post handler that only writes precomputed rotation quaternions into every armature of
+    the scene (one ``foreach_set`` each, values changing from frame to frame) and tags it for update."""
+
+    def __init__(self, scene, frames):
+        self.rigs = [o for o in scene.objects if o.type == "ARMATURE"]
+        self.values = {}
+        rng = np.random.default_rng(0)
+        for obj in self.rigs:
+            count = len(obj.pose.bones)
+            table = np.zeros((frames + 2, count, 4), dtype=np.float32)
+            table[..., 0] = 1.0
+            legs = [i for i, b in enumerate(obj.pose.bones) if b.parent is not None][:18]
+            q = rng.normal(scale=0.05, size=(frames + 2, len(legs), 4))
+            q[..., 0] += 1.0
+            table[:, legs] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+            self.values[obj.name] = table.reshape(frames + 2, -1)
+        self.samples = []
+
+    def __call__(self, scene, depsgraph=None):
+        start = time.perf_counter()
+        frame = scene.frame_current % len(next(iter(self.values.values())))
+        for obj in self.rigs:
+            obj.pose.bones.foreach_set("rotation_quaternion", self.values[obj.name][frame])
+            obj.update_tag(refresh={"DATA"})  # the cheapest tag that has the pose evaluated
+        self.samples.append(time.perf_counter() - start)
+
+    def __enter__(self):
+        bpy.app.handlers.frame_change_post.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        bpy.app.handlers.frame_change_post.remove(self)
+
+
 class _StepTimer:
     """Times the core's ``walker.step`` and ``walker.step_many`` calls (the simulation inside the handler;
     rigs advancing in the same frame change are stepped together by one ``step_many``)."""
@@ -157,8 +197,14 @@ class _HandlerTimer:
     def median_ms(self):
         return statistics.median(self.samples) * 1e3 if self.samples else float("nan")
 
+    def mean_ms(self):
+        return statistics.fmean(self.samples) * 1e3 if self.samples else float("nan")
+
     def median_step_ms(self):
         return statistics.median(self.step_samples) * 1e3 if self.step_samples else float("nan")
+
+    def mean_step_ms(self):
+        return statistics.fmean(self.step_samples) * 1e3 if self.step_samples else float("nan")
 
 
 def measure(count):
@@ -177,11 +223,14 @@ def measure(count):
         with _StepTimer() as steps, _HandlerTimer(steps) as timer:
             total = _time_frames(scene, range(2, frames + 2))
         keep("preview_new_handler", timer.median_ms())
+        keep("preview_new_handler_mean", timer.mean_ms())
         keep("core_step", timer.median_step_ms())
+        keep("core_step_mean", timer.mean_step_ms())
         keep("preview_new_frame_set", total)
         with _HandlerTimer() as timer:
             total = _time_frames(scene, range(frames, 1, -1))
         keep("preview_cached_handler", timer.median_ms())
+        keep("preview_cached_handler_mean", timer.mean_ms())
         keep("preview_cached_frame_set", total)
         statuses = [preview.status(obj) for obj in rigs if preview.status(obj)]
         if statuses:
@@ -195,6 +244,13 @@ def measure(count):
         scene = build_ik(count, frames, with_ik=False)
         scene.frame_set(1)
         keep("floor_frame_set", _time_frames(scene, range(2, frames + 2)))
+        with _FloorHandler(scene, frames) as floor:
+            scene.frame_set(1)
+            floor.samples.clear()
+            total = _time_frames(scene, range(2, frames + 2))
+        keep("floor_handler", statistics.median(floor.samples) * 1e3)
+        keep("floor_handler_mean", statistics.fmean(floor.samples) * 1e3)
+        keep("floor_handler_frame_set", total)
     best["ik_cost"] = max(best["ik_frame_set"] - best["floor_frame_set"], 1e-9)
     return best
 
@@ -210,14 +266,22 @@ def main(rig_counts=RIG_COUNTS):
                 "legs": 6 * count,
                 "rigs": count,
                 "preview_handler_new_ms": m["preview_new_handler"],
+                "preview_handler_new_mean_ms": m["preview_new_handler_mean"],
                 "preview_handler_cached_ms": m["preview_cached_handler"],
+                "preview_handler_cached_mean_ms": m["preview_cached_handler_mean"],
+                "floor_handler_ms": m["floor_handler"],
+                "floor_handler_mean_ms": m["floor_handler_mean"],
+                "floor_handler_frame_set_ms": m["floor_handler_frame_set"],
                 "core_step_ms": m["core_step"],
+                "core_step_mean_ms": m["core_step_mean"],
                 "preview_frame_set_new_ms": m["preview_new_frame_set"],
                 "preview_frame_set_cached_ms": m["preview_cached_frame_set"],
                 "ik_frame_set_ms": m["ik_frame_set"],
                 "floor_frame_set_ms": m["floor_frame_set"],
                 "ik_cost_ms": m["ik_cost"],
                 "ratio_new_vs_ik": m["preview_new_handler"] / m["ik_cost"],
+                "ratio_new_mean_vs_ik": m["preview_new_handler_mean"] / m["ik_cost"],
+                "ratio_floor_vs_ik": m["floor_handler"] / m["ik_cost"],
                 "ratio_cached_vs_ik": m["preview_cached_handler"] / m["ik_cost"],
                 "ratio_frame_set_new_vs_ik": m["preview_new_frame_set"] / m["ik_frame_set"],
             })
@@ -228,18 +292,26 @@ def main(rig_counts=RIG_COUNTS):
 
 
 def table(rows):
-    head = ("| legs | preview handler, new frame | of which core step | preview handler, cached "
-            "| preview frame_set (new) "
-            "| IK frame_set | floor frame_set | IK cost (IK - floor) | new / IK cost | cached / IK cost "
-            "| frame_set new / IK frame_set |")
-    lines = [f"bpy {bpy.app.version_string}; medians per frame in ms, best of {RUNS} runs", "", head,
-             "|" + "---|" * 11]
+    head = ("| legs | preview handler, new frame: median / mean | of which core step: median / mean "
+            "| preview handler, cached: "
+            "median / mean | floor handler: median / mean | IK cost (IK - floor frame_set) | new / IK cost: "
+            "median / mean | cached / IK cost | floor handler / IK cost |")
+    lines = [f"bpy {bpy.app.version_string}; ms per frame, each the best of {RUNS} runs", "", head, "|" + "---|" * 9]
     for r in rows:
         lines.append(
-            f"| {r['legs']} | {r['preview_handler_new_ms']:.3f} | {r['core_step_ms']:.3f} "
-            f"| {r['preview_handler_cached_ms']:.3f} "
-            f"| {r['preview_frame_set_new_ms']:.3f} | {r['ik_frame_set_ms']:.3f} | {r['floor_frame_set_ms']:.3f} "
-            f"| {r['ik_cost_ms']:.3f} | {r['ratio_new_vs_ik']:.2f}x | {r['ratio_cached_vs_ik']:.2f}x "
+            f"| {r['legs']} | {r['preview_handler_new_ms']:.3f} / {r['preview_handler_new_mean_ms']:.3f} "
+            f"| {r['core_step_ms']:.3f} / {r['core_step_mean_ms']:.3f} "
+            f"| {r['preview_handler_cached_ms']:.3f} / {r['preview_handler_cached_mean_ms']:.3f} "
+            f"| {r['floor_handler_ms']:.3f} / {r['floor_handler_mean_ms']:.3f} | {r['ik_cost_ms']:.3f} "
+            f"| {r['ratio_new_vs_ik']:.2f}x / {r['ratio_new_mean_vs_ik']:.2f}x | {r['ratio_cached_vs_ik']:.2f}x "
+            f"| {r['ratio_floor_vs_ik']:.2f}x |")
+    lines += ["", "Whole frame_set (medians):", "",
+              "| legs | preview (new) | IK constraints | floor handler | floor (no handler, no IK) "
+              "| preview new / IK |", "|" + "---|" * 6]
+    for r in rows:
+        lines.append(
+            f"| {r['legs']} | {r['preview_frame_set_new_ms']:.3f} | {r['ik_frame_set_ms']:.3f} "
+            f"| {r['floor_handler_frame_set_ms']:.3f} | {r['floor_frame_set_ms']:.3f} "
             f"| {r['ratio_frame_set_new_vs_ik']:.2f}x |")
     return "\n".join(lines)
 

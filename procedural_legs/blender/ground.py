@@ -82,16 +82,21 @@ def walking_rigs(scene):
 def environment_objects(rig, depsgraph):
     """Original objects whose surfaces the feet of ``rig`` stand on, sorted by name."""
     settings = rig.procedural_legs
-    rigs = walking_rigs(depsgraph.scene) if depsgraph is not None else []
-    rig_names = {r.name for r in rigs} | {rig.name}
     if settings.environment is not None:
-        candidates = settings.environment.all_objects
+        candidates = [o for o in settings.environment.all_objects if o.type in _GEOMETRY_TYPES]
     else:
-        candidates = [o.original for o in depsgraph.objects]
+        candidates = [o.original for o in depsgraph.objects if o.type in _GEOMETRY_TYPES]
+    rig_names = None  # found only when needed: this runs every frame
     result = {}
     for obj in candidates:
-        if obj.type in _GEOMETRY_TYPES and not belongs_to_rig(obj, rig_names):
-            result[obj.name] = obj
+        # Only a parent or an armature modifier can tie a mesh to a rig (no mesh has an armature's name).
+        if obj.parent is not None or any(m.type == "ARMATURE" for m in getattr(obj, "modifiers", ())):
+            if rig_names is None:
+                rigs = walking_rigs(depsgraph.scene) if depsgraph is not None else []
+                rig_names = {r.name for r in rigs} | {rig.name}
+            if belongs_to_rig(obj, rig_names):
+                continue
+        result[obj.name] = obj
     return [result[name] for name in sorted(result)]
 
 
@@ -122,12 +127,12 @@ def _vertex_array(mesh):
 def _object_signature(obj, depsgraph):
     evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
     try:
-        matrix = tuple(round(v, 9) for row in evaluated.matrix_world for v in row)
+        matrix = (np.round(np.array(evaluated.matrix_world, dtype=np.float64), 9) + 0.0).tobytes()  # + 0.0: no -0.0
         if mesh is None:
             return (obj.name, matrix, 0, 0, 0)
         count = len(mesh.vertices)
         if count <= _FULL_HASH_VERTICES:
-            digest = zlib.crc32(_vertex_array(mesh).tobytes())
+            digest = zlib.crc32(_vertex_array(mesh))
         else:
             step = max(1, count // 4096)
             digest = zlib.crc32(
@@ -249,13 +254,19 @@ class Ground:
         self.casts += 1
         if self.bvh is None:
             return None
+        found = self._cast(np.asarray(origin, dtype=np.float64).tolist(),
+                           np.asarray(direction, dtype=np.float64).tolist(), float(max_distance))
+        return None if found is None else (np.array(found[0]), np.array(found[1]))
+
+    def _cast(self, origin, direction, max_distance):
+        """One ray on plain floats (lists): (point, normal facing the ray) as tuples, or None."""
         location, normal, _index, _distance = self.bvh.ray_cast(Vector(origin), Vector(direction), max_distance)
         if location is None:
             return None
-        n = np.array(normal, dtype=np.float64)
-        if n @ np.asarray(direction, dtype=np.float64) > 0.0:
-            n = -n
-        return np.array(location, dtype=np.float64), n
+        nx, ny, nz = normal
+        if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
+            nx, ny, nz = -nx, -ny, -nz
+        return location[:], (nx, ny, nz)
 
     def raw(self, origins, directions, max_distance):
         """Plain casts in the core's format."""
@@ -265,11 +276,22 @@ class Ground:
         hit = np.zeros(n, dtype=bool)
         points = np.zeros((n, 3))
         normals = np.zeros((n, 3))
-        for i in range(n):
-            found = self.cast(origins[i], directions[i], float(max_distance))
+        self.casts += n
+        if self.bvh is None:
+            return hit, points, normals
+        # Ray by ray on plain floats: numpy's per-call cost would be most of the time here.
+        distance = float(max_distance)
+        rows, found_points, found_normals = [], [], []
+        for i, (origin, direction) in enumerate(zip(origins.tolist(), directions.tolist(), strict=True)):
+            found = self._cast(origin, direction, distance)
             if found is not None:
-                hit[i] = True
-                points[i], normals[i] = found
+                rows.append(i)
+                found_points.append(found[0])
+                found_normals.append(found[1])
+        if rows:
+            hit[rows] = True
+            points[rows] = found_points
+            normals[rows] = found_normals
         return hit, points, normals
 
     __call__ = raw

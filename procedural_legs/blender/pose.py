@@ -19,14 +19,20 @@ included) and, for animated channels, the animation's value at the current frame
 Assumed of leg bones (the Blender defaults): Inherit Rotation on, inherit scale Full, Local Location.
 """
 
+import itertools
 import math
+from typing import NamedTuple
 
 import numpy as np
-from mathutils import Matrix, Quaternion, Vector
+from mathutils import Euler, Matrix, Quaternion, Vector
 
 ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
 _SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
+# ``rotation_mode`` as ``foreach_get`` reads it: the DNA value of QUATERNION (ROT_MODE_QUAT).
+_QUATERNION_MODE = 0
+_UNIT_SCALE = (1.0, 1.0, 1.0)
+_NO_LOCATION = (0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -41,6 +47,12 @@ def _np(matrix):
 def inverse(matrix):
     """Inverse of one 4x4 numpy matrix (mathutils: numpy's linalg costs tens of microseconds per call)."""
     return np.array(Matrix(np.asarray(matrix, dtype=np.float64).tolist()).inverted(), dtype=np.float64)
+
+
+def _matrix(matrix):
+    """mathutils Matrix of a numpy (or nested sequence) matrix; Matrices pass through. The per-frame work on
+    single 4x4 matrices is done with mathutils: a product costs ~0.1 us there against ~1 us in numpy."""
+    return matrix if isinstance(matrix, Matrix) else Matrix(np.asarray(matrix, dtype=np.float64).tolist())
 
 
 def _cross(a, b):
@@ -106,9 +118,9 @@ def _quat_axis_angle(q):
     return np.column_stack([angle, axis])
 
 
-def _channels_matrix(location, quaternion, scale):
-    """4x4 numpy matrix T(location) R(quaternion) S(scale)."""
-    return np.array(Matrix.LocRotScale(Vector(location), Quaternion(quaternion), Vector(scale)), dtype=np.float64)
+def _basis_matrix(mode, location, rotation, scale):
+    """mathutils 4x4 T(location) R(rotation given in ``mode``) S(scale)."""
+    return Matrix.LocRotScale(location, _rotation_quaternion_of(mode, rotation), scale)
 
 
 def _rotation_quaternion_of(mode, values):
@@ -118,13 +130,14 @@ def _rotation_quaternion_of(mode, values):
         return q.normalized() if q.magnitude > 0.0 else Quaternion()
     if mode == "AXIS_ANGLE":
         return Quaternion(values[1:], values[0])
-    from mathutils import Euler
-
     return Euler(values, mode).to_quaternion()
 
 
+_ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+
+
 def rotation_path(mode):
-    return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+    return _ROTATION_PATHS.get(mode, "rotation_euler")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -242,13 +255,9 @@ class Snapshot:
 
     def base(self, obj, bone_name, prop, frame, animated):
         """The user's value of a channel at ``frame``: the animation's where animated, else the snapshot's."""
-        values = list(self.values[bone_name][prop])
+        values = tuple(self.values[bone_name][prop])
         curves = animated.get(_full_path(bone_name, prop))
-        if curves:
-            for index, fcurve in curves.items():
-                if index < len(values):
-                    values[index] = fcurve.evaluate(frame)
-        return tuple(values)
+        return _animated_values(values, curves, frame) if curves else values
 
     def restore(self, obj, frame=None):
         """Write every recorded channel back (animated ones from their F-curves at ``frame``)."""
@@ -322,80 +331,153 @@ class ChainWriter:
             self.scalar.append(rows)
         self.bone_count = len(obj.pose.bones)
         self.pose_index = {name: index[name] for name in self.bone_names}
+        self.bone_set = frozenset(self.bone_names)
+        self._static_channels = None  # (snapshot, locations, scales) of ``user_channels`` without animation
+        # Indices in obj.pose.bones of the chain bones, in ``bone_names`` order (one foreach_set writes them).
+        self.bone_indices = np.array([index[name] for name in self.bone_names], dtype=np.int64)
+
+    def user_channels(self, obj, snapshot, frame, animated):
+        """``user_channels`` of the chain bones. With nothing animated they come from the snapshot's entries of
+        the chain bones, which never change once recorded (only written channels are synced: the body's), so
+        they are read once per snapshot."""
+        if animated or self.bone_set & snapshot.written.keys():
+            return user_channels(obj, snapshot, self.bone_names, frame, animated)
+        if self._static_channels is None or self._static_channels[0] is not snapshot:
+            self._static_channels = (snapshot, *user_channels(obj, snapshot, self.bone_names, frame, animated))
+        return self._static_channels[1:]
 
     def rotations(self, joints_armature, root_parent_matrices, locations, scales, orientations=None):
         """Same as ``rotations_batched`` with mathutils, one bone at a time: for the handful of bones of a
         rig, a few mathutils calls per bone cost far less than numpy's fixed cost per call.
+        ``root_parent_matrices``: numpy matrices or mathutils Matrices.
 
         ``orientations``: {bone name: 3x3 Matrix} armature-space orientations to give those bones instead of
         aiming them at the next joint (foot alignment)."""
         quats = {}
         matrices = {}
+        joints_all = np.asarray(joints_armature, dtype=np.float64).tolist()  # Vector() of a list is cheap
         for leg, rows in enumerate(self.scalar):
-            parent = Matrix(np.asarray(root_parent_matrices[leg], dtype=np.float64).tolist())
-            joints = joints_armature[leg]
+            parent = _matrix(root_parent_matrices[leg])
+            joints = joints_all[leg]
             for k, (name, offset, local_next, connected) in enumerate(rows):
                 base = parent @ offset
-                scale = Vector(scales[name])
-                rotation = base.to_3x3()
+                scale = tuple(scales[name])  # (the same object for a tuple)
+                unit = scale == _UNIT_SCALE  # the usual case: no scaling
                 if not connected:
-                    base.translation = base.translation + rotation @ Vector(locations[name])
-                head = base.translation
+                    location = tuple(locations[name])
+                    if location != _NO_LOCATION:
+                        base.translation = base @ Vector(location)  # the head, moved in the parent's axes
                 if orientations is not None and name in orientations:
-                    q = (rotation.normalized().inverted_safe() @ orientations[name]).to_quaternion()
+                    q = (base.to_3x3().normalized().inverted_safe() @ orientations[name]).to_quaternion()
                 else:
-                    want = rotation.inverted_safe() @ (Vector(joints[k + 1]) - head)
-                    have = Vector((local_next.x * scale.x, local_next.y * scale.y, local_next.z * scale.z))
+                    want = base.inverted_safe() @ Vector(joints[k + 1])  # the joint in the bone's own space
+                    have = local_next if unit else Vector((local_next.x * scale[0], local_next.y * scale[1],
+                                                           local_next.z * scale[2]))
                     q = have.rotation_difference(want)
                 local = q.to_matrix()
-                local[0][0] *= scale.x
-                local[1][0] *= scale.x
-                local[2][0] *= scale.x
-                local[0][1] *= scale.y
-                local[1][1] *= scale.y
-                local[2][1] *= scale.y
-                local[0][2] *= scale.z
-                local[1][2] *= scale.z
-                local[2][2] *= scale.z
+                if not unit:
+                    local = local @ Matrix.Diagonal(scale)  # columns times the bone's own scale
                 pose_matrix = base @ local.to_4x4()
                 quats[name] = tuple(q)
                 matrices[name] = pose_matrix
                 parent = pose_matrix
         return quats, matrices
 
-    def rotations_batched(self, joints_armature, root_parent_matrices, locations, scales):
-        """Local rotation quaternions (one per chain bone, in ``bone_names`` order) and each bone's pose
-        matrix. ``joints_armature`` (L,J,3) in armature space; ``root_parent_matrices`` (L,4,4): the posed
-        armature-space matrix of each chain root's parent (identity for none); ``locations``/``scales``:
-        {bone name: (3,)} of the user's location and scale channels (leg bones keep them)."""
-        L = len(self.chains)
-        parent = np.array(root_parent_matrices, dtype=np.float64).reshape(L, 4, 4).copy()
+    def rotations_batched(self, joints_armature, root_parent_matrices, locations, scales, orientations=None):
+        """``rotations`` for many poses at once, in numpy (the bake: every frame of a rig in one pass).
+
+        ``joints_armature`` (..., L, J, 3) in armature space; ``root_parent_matrices`` (..., L, 4, 4) or
+        (L, 4, 4): the posed armature-space matrix of each chain root's parent (identity for none);
+        ``locations``/``scales``: {bone name: (..., 3) or (3,)} of the user's location and scale channels (leg
+        bones keep them); ``orientations``: {bone name: (..., 3, 3)} armature-space orientations to give those
+        bones instead of aiming them at the next joint (foot alignment; a NaN matrix: aim that pose as usual).
+        Returns {bone: (..., 4)} local rotation quaternions (w >= 0) and {bone: (..., 4, 4)} pose matrices; the
+        leading axes ``...`` are the joints' (none for one pose)."""
+        joints = np.asarray(joints_armature, dtype=np.float64)
+        lead = joints.shape[:-3]
+        joints = joints.reshape(-1, *joints.shape[-3:])
+        count, legs_count = len(joints), len(self.chains)
+        parent = np.broadcast_to(np.asarray(root_parent_matrices, dtype=np.float64), (*lead, legs_count, 4, 4))
+        parent = parent.reshape(count, legs_count, 4, 4).copy()
+
+        def per_pose(values, names, shape):  # (count, bones, *shape)
+            return np.stack([np.broadcast_to(np.asarray(values[n], dtype=np.float64), (*lead, *shape)).reshape(
+                count, *shape) for n in names], axis=1)
+
         quats = {}
         matrices = {}
         for k, level in enumerate(self.levels):
             legs = level["legs"]
             names = level["names"]
-            loc = np.array([locations[n] for n in names], dtype=np.float64)
-            loc[level["connected"]] = 0.0  # connected bones ignore their location
-            scale = np.array([scales[n] for n in names], dtype=np.float64)
-            base = parent[legs] @ level["offset"]  # posed parent @ rest offset: the bone with basis = identity
-            base[:, :3, 3] += np.einsum("nij,nj->ni", base[:, :3, :3], loc)
-            head = base[:, :3, 3]
-            target = joints_armature[legs, k + 1]
+            loc = per_pose(locations, names, (3,))
+            loc[:, level["connected"]] = 0.0  # connected bones ignore their location
+            scale = per_pose(scales, names, (3,))
+            base = parent[:, legs] @ level["offset"]  # posed parent @ rest offset: the bone with basis = identity
+            base[..., :3, 3] += np.einsum("...ij,...j->...i", base[..., :3, :3], loc)
+            rotation = base[..., :3, :3]
             # Both directions in the bone's own (unrotated) space.
-            want = _solve3(base[:, :3, :3], target - head)
+            want = _solve3(rotation.reshape(-1, 3, 3), (joints[:, legs, k + 1] - base[..., :3, 3]).reshape(-1, 3))
             have = level["next"] * scale
-            q = _quat_between(have, want)
-            pose = base.copy()
-            pose[:, :3, :3] = base[:, :3, :3] @ _quat_matrix(q) * scale[:, None, :]
-            parent[legs] = pose
+            q = _quat_between(have.reshape(-1, 3), want).reshape(count, len(legs), 4)
             for i, name in enumerate(names):
-                quats[name] = q[i]
-                matrices[name] = pose[i]
+                if orientations is not None and name in orientations:
+                    target = np.broadcast_to(np.asarray(orientations[name], dtype=np.float64), (*lead, 3, 3))
+                    target = target.reshape(count, 3, 3)
+                    given = ~np.isnan(target[:, 0, 0])
+                    if given.any():  # as rotations: (column-normalised rotation)^-1 @ orientation
+                        own = rotation[given, i] / np.linalg.norm(rotation[given, i], axis=1, keepdims=True)
+                        q[given, i] = matrix_quaternions(np.linalg.inv(own) @ target[given])
+            pose = base.copy()
+            pose[..., :3, :3] = rotation @ _quat_matrix(q.reshape(-1, 4)).reshape(*q.shape[:2], 3, 3) * scale[
+                ..., None, :]
+            parent[:, legs] = pose
+            for i, name in enumerate(names):
+                quats[name] = q[:, i].reshape(*lead, 4)
+                matrices[name] = pose[:, i].reshape(*lead, 4, 4)
         return quats, matrices
 
+    def tip_tails(self, matrices):
+        """(..., L, 3) armature-space tails of the tip bones (the feet) from the pose matrices
+        ``rotations_batched`` gives."""
+        tails = []
+        for leg, chain in enumerate(self.chains):
+            level = self.levels[len(chain) - 1]
+            local = level["next"][int(np.flatnonzero(level["legs"] == leg)[0])]
+            pose = matrices[chain[-1]]
+            tails.append(np.einsum("...ij,j->...i", pose[..., :3, :3], local) + pose[..., :3, 3])
+        return np.stack(tails, axis=-2)
+
     def write(self, obj, quats):
-        """Write quaternions into each bone's own rotation mode; no keyframes."""
+        """Write quaternions into each bone's own rotation mode; no keyframes. With every chain bone in
+        ``quats`` (what ``rotations`` gives), the quaternion bones go in one ``foreach_set``."""
+        bones = obj.pose.bones
+        if len(bones) == self.bone_count and quats.keys() == self.bone_set:
+            modes = np.empty(self.bone_count, dtype=np.int32)
+            bones.foreach_get("rotation_mode", modes)
+            modes = modes[self.bone_indices]
+            values = np.empty((self.bone_count, 4), dtype=np.float32)
+            bones.foreach_get("rotation_quaternion", values.ravel())
+            if not np.count_nonzero(modes):  # every chain bone in quaternion mode (the default)
+                # fromiter over the flat values: numpy converts a list of tuples 3x slower
+                values[self.bone_indices] = np.fromiter(itertools.chain.from_iterable(
+                    [quats[name] for name in self.bone_names]), np.float32, 4 * len(self.bone_names)).reshape(-1, 4)
+                bones.foreach_set("rotation_quaternion", values.ravel())
+            else:
+                quaternion = modes == _QUATERNION_MODE
+                if quaternion.any():
+                    values[self.bone_indices[quaternion]] = [quats[name] for name, is_quaternion
+                                                             in zip(self.bone_names, quaternion, strict=True)
+                                                             if is_quaternion]
+                    bones.foreach_set("rotation_quaternion", values.ravel())
+                self._write_each(obj, {name: quats[name] for name, is_quaternion
+                                       in zip(self.bone_names, quaternion, strict=True) if not is_quaternion})
+        else:
+            self._write_each(obj, quats)
+        # foreach_set runs no update: tag the pose for evaluation, as Blender's own pose-bone updates do (an
+        # untyped tag would also tag the transform and the rest, at twice the cost inside a frame handler).
+        obj.update_tag(refresh={"DATA"})
+
+    def _write_each(self, obj, quats):
         bones = obj.pose.bones
         quaternion_bones = []
         for name, q in quats.items():
@@ -418,29 +500,241 @@ class ChainWriter:
             else:
                 for name, q in quaternion_bones:
                     bones[name].rotation_quaternion = q
-        obj.update_tag()
+
+
+# --------------------------------------------------------------------------------------------------
+# Many frames at once (the bake): ``pose_frames`` is ``apply`` over an array of frames, computing the
+# channel values instead of writing them. Rotation conversions follow mathutils' own conventions, so the
+# values are those the per-frame path writes through mathutils.
+# --------------------------------------------------------------------------------------------------
+
+_EULER_AXES = {"X": 0, "Y": 1, "Z": 2}
+_FLT_EPSILON = 1.1920929e-07
+
+
+def _frame_rows(values, count):
+    """(count, k) float array of a channel's values: a tuple of numbers and (count,) arrays (the animated
+    components), or an array."""
+    if isinstance(values, np.ndarray):
+        return np.broadcast_to(values.astype(np.float64), (count, values.shape[-1]))
+    return np.column_stack([np.broadcast_to(np.asarray(v, dtype=np.float64), (count,)) for v in values])
+
+
+def _quat_multiply(a, b):
+    """(N,4) Hamilton products a b of (N,4) quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.column_stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def quaternions_of(mode, values):
+    """(N,4) unit quaternions of (N,k) values of the rotation channel of ``mode`` (``_rotation_quaternion_of``
+    for many rows)."""
+    values = np.asarray(values, dtype=np.float64)
+    if mode == "QUATERNION":
+        length = np.linalg.norm(values, axis=1, keepdims=True)
+        return np.where(length > 0.0, values / np.maximum(length, 1e-300), [1.0, 0.0, 0.0, 0.0])
+    if mode == "AXIS_ANGLE":
+        length = np.linalg.norm(values[:, 1:], axis=1, keepdims=True)
+        half = 0.5 * values[:, :1]
+        q = np.column_stack([np.cos(half), np.sin(half) * values[:, 1:] / np.maximum(length, 1e-300)])
+        return np.where(length > 0.0, q, [1.0, 0.0, 0.0, 0.0])
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(values), 1))
+    for axis in (_EULER_AXES[a] for a in mode):  # the first axis of the order turns first
+        half = 0.5 * values[:, axis]
+        turn = np.zeros((len(values), 4))
+        turn[:, 0] = np.cos(half)
+        turn[:, axis + 1] = np.sin(half)
+        q = _quat_multiply(turn, q)
+    return q
+
+
+def basis_matrices(count, mode, location, rotation, scale):
+    """(count,4,4) numpy T(location) R(rotation given in ``mode``) S(scale) (``_basis_matrix`` for many
+    frames); each value a tuple of numbers and (count,) arrays."""
+    q = quaternions_of(mode, _frame_rows(rotation, count))
+    m = np.zeros((count, 4, 4))
+    m[:, :3, :3] = _quat_matrix(q) * _frame_rows(scale, count)[:, None, :]
+    m[:, :3, 3] = _frame_rows(location, count)
+    m[:, 3, 3] = 1.0
+    return m
+
+
+def matrix_quaternions(rotations):
+    """(N,4) quaternions (w >= 0) of (N,3,3) rotations, columns normalised first and a mirror taken out
+    (``Matrix.to_quaternion``)."""
+    r = rotations / np.maximum(np.linalg.norm(rotations, axis=1, keepdims=True), 1e-300)
+    r = np.where((np.linalg.det(r) < 0.0)[:, None, None], -r, r)
+    # Shepperd: of the four ways to read a quaternion off the matrix, the one with the largest term is stable.
+    t = np.stack([1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2], 1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2],
+                  1.0 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2], 1.0 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2]], axis=1)
+    d0, d1, d2 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    s01, s02, s12 = r[:, 1, 0] + r[:, 0, 1], r[:, 0, 2] + r[:, 2, 0], r[:, 2, 1] + r[:, 1, 2]
+    ways = np.stack([np.column_stack([t[:, 0], d0, d1, d2]), np.column_stack([d0, t[:, 1], s01, s02]),
+                     np.column_stack([d1, s01, t[:, 2], s12]), np.column_stack([d2, s02, s12, t[:, 3]])], axis=1)
+    q = ways[np.arange(len(r)), np.argmax(t, axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.where(q[:, :1] < 0.0, -q, q)
+
+
+def euler_of(quaternions, mode):
+    """(N,3) Euler angles of order ``mode`` of (N,4) quaternions, as ``Quaternion.to_euler(mode)`` picks them:
+    of the two solutions, the one with the smaller sum of absolute angles."""
+    q = np.asarray(quaternions, dtype=np.float64)
+    r = _quat_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))
+    i, j, k = (_EULER_AXES[a] for a in mode)
+    cy = np.hypot(r[:, i, i], r[:, j, i])
+    first = np.empty((len(q), 3))
+    second = np.empty((len(q), 3))
+    first[:, i] = np.arctan2(r[:, k, j], r[:, k, k])
+    first[:, j] = np.arctan2(-r[:, k, i], cy)
+    first[:, k] = np.arctan2(r[:, j, i], r[:, i, i])
+    second[:, i] = np.arctan2(-r[:, k, j], -r[:, k, k])
+    second[:, j] = np.arctan2(-r[:, k, i], -cy)
+    second[:, k] = np.arctan2(-r[:, j, i], -r[:, i, i])
+    locked = cy <= 16.0 * _FLT_EPSILON  # gimbal lock: one solution, with the last angle 0
+    if locked.any():
+        first[locked, i] = np.arctan2(-r[locked, j, k], r[locked, j, j])
+        first[locked, k] = 0.0
+        second[locked] = first[locked]
+    if (j - i) % 3 != 1:  # odd orders (XZY, YXZ, ZYX)
+        first, second = -first, -second
+    return np.where((np.abs(first).sum(axis=1) > np.abs(second).sum(axis=1))[:, None], second, first)
+
+
+def rotation_values(quaternions, mode):
+    """(N,k) values of the rotation channel of ``mode`` for (N,4) quaternions: what ``ChainWriter.write`` and
+    ``write_body`` put there."""
+    q = np.asarray(quaternions, dtype=np.float64)
+    if mode == "QUATERNION":
+        return q
+    if mode == "AXIS_ANGLE":
+        return _quat_axis_angle(q)
+    return euler_of(q, mode)
+
+
+def decompose_bases(bases, mode):
+    """(location (N,3), rotation (N,k) in ``mode``, scale (N,3)) of (N,4,4) bases, split as ``write_body``
+    splits one (``Matrix.decompose``: a mirror goes into the scale)."""
+    m = np.asarray(bases, dtype=np.float64)
+    scale = np.linalg.norm(m[:, :3, :3], axis=1)
+    scale = np.where((np.linalg.det(m[:, :3, :3]) < 0.0)[:, None], -scale, scale)
+    q = matrix_quaternions(m[:, :3, :3] / scale[:, None, :])
+    return m[:, :3, 3].copy(), rotation_values(q, mode), scale
+
+
+class FramesPose(NamedTuple):
+    """What ``apply`` would write on each of F frames, and where it puts the rig (``pose_frames``)."""
+
+    body: dict | None  # {prop: (F,k)} location / rotation (the owner's mode) / scale of the body owner; None:
+    # the body is left as the user has it
+    quats: dict  # {chain bone: (F,4)} local rotation quaternions
+    matrices: dict  # {chain bone: (F,4,4)} armature-space pose matrices
+    object_world: np.ndarray  # (F,4,4) the armature object's world matrix once posed
+
+
+def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body_bone, frames, *, body_frame,
+                animated, foot_normals=None, owner_world=None):
+    """``apply`` on every frame of ``frames`` at once, writing nothing: ``joints_world`` (F,L,J,3),
+    ``body_world`` (F,4,4) or None, ``foot_normals`` (F,L,3) or None, as ``apply`` takes them per frame.
+    ``snapshot`` must cover the chain bones. Parents are as evaluated now, so nothing above the body and the
+    chain roots may move over the frames, except what ``owner_world`` (F,4,4) gives: the body owner's world
+    with the user's channels on each frame (a body track), when the object itself is carried by something
+    that moves. Returns a ``FramesPose``."""
+    frames = np.asarray(frames, dtype=np.float64)
+    count = len(frames)
+    user = user_body(obj, evaluated, snapshot, body_bone, frames, animated)
+    world, base, basis, object_world = (np.broadcast_to(np.asarray(m, dtype=np.float64), (count, 4, 4))
+                                        for m in (user.world, user.base, user.basis, user.object_world))
+    if owner_world is not None:  # the parents that moved the owner: from its sampled world on each frame
+        carried = np.asarray(owner_world, dtype=np.float64) @ np.linalg.inv(world)
+        world, base, object_world = carried @ world, carried @ base, carried @ object_world
+    overrides = {}
+    body = None
+    if body_world is not None:
+        owner_frame = world @ np.asarray(body_frame, dtype=np.float64)
+        new_basis = body_basis(np.array(basis), np.asarray(body_world, dtype=np.float64) @ np.linalg.inv(
+            owner_frame), base)
+        mode = _owner(obj, body_bone).rotation_mode
+        location, rotation, scale = decompose_bases(new_basis, mode)
+        body = {"location": location, rotation_path(mode): rotation, "scale": scale}
+        if body_bone is None:
+            object_world = base @ new_basis
+        else:
+            overrides[body_bone] = np.asarray(user.base_armature, dtype=np.float64) @ new_basis
+    cache = {}
+    parents = np.stack([np.broadcast_to(np.asarray(posed_matrix(obj, evaluated, p, overrides, cache),
+                                                   dtype=np.float64), (count, 4, 4)) for p in writer.root_parents],
+                       axis=1)
+    to_armature = np.linalg.inv(object_world)
+    joints = np.asarray(joints_world, dtype=np.float64)
+    joints_arm = np.einsum("fij,flkj->flki", to_armature[:, :3, :3], joints) + to_armature[:, None, None, :3, 3]
+    locations, scales = user_channels(obj, snapshot, writer.bone_names, frames, animated)
+    locations = {name: _frame_rows(v, count) for name, v in locations.items()}
+    scales = {name: _frame_rows(v, count) for name, v in scales.items()}
+    orientations = None
+    if foot_normals is not None and body_world is not None:
+        orientations = {chain[-1]: np.full((count, 3, 3), np.nan) for chain in writer.chains}
+        for f in range(count):
+            for name, matrix in foot_orientations(obj, writer, object_world[f], body_world[f],
+                                                  foot_normals[f]).items():
+                orientations[name][f] = matrix
+    quats, matrices = writer.rotations_batched(joints_arm, parents, locations, scales, orientations)
+    return FramesPose(body, quats, matrices, object_world)
 
 
 def user_channels(obj, snapshot, bone_names, frame, animated):
     """{bone: location}, {bone: scale} of the user's own values (animation at ``frame`` or the snapshot)."""
-    locations, scales = {}, {}
-    for name in bone_names:
-        locations[name] = snapshot.base(obj, name, "location", frame, animated)
-        scales[name] = snapshot.base(obj, name, "scale", frame, animated)
+    values = snapshot.values
+    locations = {name: values[name]["location"] for name in bone_names}
+    scales = {name: values[name]["scale"] for name in bone_names}
+    if animated:
+        for name in bone_names:
+            for prop, channel in (("location", locations), ("scale", scales)):
+                curves = animated.get(bone_path(name, prop))
+                if curves:
+                    channel[name] = _animated_values(channel[name], curves, frame)
     return locations, scales
 
 
-def user_rotation(obj, snapshot, bone_name, frame, animated):
-    mode = snapshot.values[bone_name]["rotation_mode"]
-    return _rotation_quaternion_of(mode, snapshot.base(obj, bone_name, rotation_path(mode), frame, animated))
+def _animated_values(values, curves, frame):
+    """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``."""
+    values = list(values)
+    for index, fcurve in curves.items():
+        if index < len(values):
+            values[index] = (fcurve.evaluate(frame) if not isinstance(frame, np.ndarray)  # frames: (F,) values
+                             else np.array([fcurve.evaluate(f) for f in frame.tolist()]))
+    return tuple(values)
+
+
+def user_channel_values(obj, snapshot, bone_name, frame, animated):
+    """(rotation mode, location, rotation in that mode, scale) of a channel owner (a bone, or the object for
+    None) as the user has it at ``frame``: the snapshot's values where the preview writes them, else the
+    owner's current ones; animated components from their F-curves."""
+    if snapshot is not None and bone_name in snapshot.values:
+        entry = snapshot.values[bone_name]
+        mode = entry["rotation_mode"]
+        location, rotation, scale = entry["location"], entry[rotation_path(mode)], entry["scale"]
+    else:
+        owner = _owner(obj, bone_name)
+        mode = owner.rotation_mode
+        location, rotation, scale = owner.location[:], getattr(owner, rotation_path(mode))[:], owner.scale[:]
+    if animated:
+        values = {"location": location, "rotation": rotation, "scale": scale}
+        for key, prop in (("location", "location"), ("rotation", rotation_path(mode)), ("scale", "scale")):
+            curves = animated.get(_full_path(bone_name, prop))
+            if curves:
+                values[key] = _animated_values(values[key], curves, frame)
+        location, rotation, scale = values["location"], values["rotation"], values["scale"]
+    return mode, location, rotation, scale
 
 
 def user_basis(obj, snapshot, bone_name, frame, animated):
-    """4x4 numpy matrix of the user's own location/rotation/scale channels of a bone (or the object)."""
-    q = user_rotation(obj, snapshot, bone_name, frame, animated)
-    loc = snapshot.base(obj, bone_name, "location", frame, animated)
-    scale = snapshot.base(obj, bone_name, "scale", frame, animated)
-    return _channels_matrix(loc, tuple(q), scale)
+    """Numpy 4x4 basis of the user's own location/rotation/scale channels of a bone (or the object); for an
+    array of frames, a (F,4,4) stack."""
+    values = user_channel_values(obj, snapshot, bone_name, frame, animated)
+    return basis_matrices(len(frame), *values) if isinstance(frame, np.ndarray) else _np(_basis_matrix(*values))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -449,28 +743,32 @@ def user_basis(obj, snapshot, bone_name, frame, animated):
 
 
 def _write_channels(owner, basis):
-    """Write a 4x4 numpy basis into an owner's location/rotation/scale in its own rotation mode."""
-    loc, rot, scale = Matrix(basis.tolist()).decompose()
+    """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode."""
+    loc, rot, scale = _matrix(basis).decompose()
     owner.location = loc
     owner.scale = scale
     mode = owner.rotation_mode
     if mode == "QUATERNION":
         owner.rotation_quaternion = rot
-    elif mode == "AXIS_ANGLE":
-        axis, angle = rot.to_axis_angle()
-        owner.rotation_axis_angle = (angle, *axis)
+    elif mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
+        owner.rotation_axis_angle = tuple(_quat_axis_angle(np.array([rot], dtype=np.float64))[0])
     else:
         owner.rotation_euler = rot.to_euler(mode)
 
 
 def body_basis(user_basis_matrix, offset_world, base_world):
-    """New basis so that the owner's world matrix becomes ``offset_world @ (its world with the user's basis)``.
+    """New basis (mathutils) so that the owner's world matrix becomes ``offset_world @ (its world with the
+    user's basis)``.
 
     ``base_world``: the owner's world matrix with an identity basis (for a bone: armature object @
-    posed parent @ rest offset; for an object: parent @ parent inverse)."""
-    if np.array_equal(offset_world, np.eye(4)):
-        return np.array(user_basis_matrix, dtype=np.float64)
-    return inverse(base_world) @ offset_world @ base_world @ user_basis_matrix
+    posed parent @ rest offset; for an object: parent @ parent inverse). Numpy (F,4,4) stacks give a stack."""
+    if isinstance(user_basis_matrix, np.ndarray) and user_basis_matrix.ndim == 3:  # many frames (the bake)
+        return np.linalg.inv(base_world) @ offset_world @ base_world @ user_basis_matrix
+    user_basis_matrix, offset_world = _matrix(user_basis_matrix), _matrix(offset_world)
+    if offset_world == _IDENTITY:
+        return user_basis_matrix.copy()
+    base_world = _matrix(base_world)
+    return base_world.inverted() @ offset_world @ base_world @ user_basis_matrix
 
 
 def write_body(obj, bone_name, basis):
@@ -483,29 +781,31 @@ def write_body(obj, bone_name, basis):
 # Forward kinematics of the bones we do not write
 # --------------------------------------------------------------------------------------------------
 
+_IDENTITY = Matrix.Identity(4)
+
 
 def rest_offset(obj, bone_name):
+    """A bone's rest matrix relative to its parent's rest matrix (numpy)."""
     bone = obj.data.bones[bone_name]
     rest = _np(bone.matrix_local)
     return inverse(_np(bone.parent.matrix_local)) @ rest if bone.parent is not None else rest
 
 
 def posed_matrix(obj, evaluated, bone_name, overrides, cache):
-    """Armature-space pose matrix of ``bone_name``: ``overrides`` for bones we pose, else the evaluated
-    pose when no ancestor is overridden, else forward kinematics from its parent with its own basis."""
+    """Armature-space pose matrix (mathutils) of ``bone_name``: ``overrides`` for bones we pose, else the
+    evaluated pose when no ancestor is overridden, else forward kinematics from its parent with its own basis."""
     if bone_name is None:
-        return np.eye(4)
+        return _IDENTITY.copy()
     if bone_name in overrides:
         return overrides[bone_name]
     if bone_name in cache:
         return cache[bone_name]
     bone = obj.data.bones[bone_name]
-    ancestors = [p.name for p in bone.parent_recursive]
-    if not any(a in overrides for a in ancestors):
-        result = _np(evaluated.pose.bones[bone_name].matrix)
+    if not overrides or not any(p.name in overrides for p in bone.parent_recursive):
+        result = evaluated.pose.bones[bone_name].matrix.copy()
     else:
         parent = posed_matrix(obj, evaluated, bone.parent.name, overrides, cache)
-        result = parent @ rest_offset(obj, bone_name) @ _np(obj.pose.bones[bone_name].matrix_basis)
+        result = parent @ _matrix(rest_offset(obj, bone_name)) @ obj.pose.bones[bone_name].matrix_basis
     cache[bone_name] = result
     return result
 
@@ -521,49 +821,46 @@ def angle_between(a, b):
 # --------------------------------------------------------------------------------------------------
 
 
-def current_basis(obj, bone_name, frame, animated):
-    """The user's basis of a channel owner we do not write: its values now, animated ones at ``frame``."""
-    owner = _owner(obj, bone_name)
-    values = {}
-    for prop in ("location", rotation_path(owner.rotation_mode), "scale"):
-        v = list(getattr(owner, prop))
-        for index, fcurve in animated.get(_full_path(bone_name, prop), {}).items():
-            if index < len(v):
-                v[index] = fcurve.evaluate(frame)
-        values[prop] = v
-    q = _rotation_quaternion_of(owner.rotation_mode, values[rotation_path(owner.rotation_mode)])
-    return _channels_matrix(values["location"], tuple(q), values["scale"])
-
-
 def object_base_world(evaluated):
-    """World matrix of an object with an identity basis (parent @ parent inverse), from its evaluation."""
-    return _np(evaluated.matrix_world) @ inverse(_np(evaluated.matrix_basis))
+    """World matrix (numpy) of an object with an identity basis (parent @ parent inverse), from its evaluation."""
+    return _np(evaluated.matrix_world) @ _np(evaluated.matrix_basis.inverted())
 
 
-def user_body_world(obj, evaluated, snapshot, body_bone, frame, animated):
-    """(world matrix of the body owner with the user's own channels, base world, user basis, parent pose):
-    for the object (body_bone None) or a bone, at ``frame``, without anything the preview added."""
-    def basis_of(bone_name):
-        if snapshot is not None and snapshot.covers(bone_name):
-            return user_basis(obj, snapshot, bone_name, frame, animated)
-        return current_basis(obj, bone_name, frame, animated)
+class UserBody(NamedTuple):
+    """The body owner (the object, or the body bone) as the user has it at one frame, without anything the
+    preview added; numpy 4x4 matrices, world space unless said. Products are taken in float64 from Blender's
+    float32 values: the walk starts from ``world``, and a walk can turn on the last bit of its input."""
 
-    object_basis = basis_of(None)
-    object_world = object_base_world(evaluated) @ object_basis
+    world: np.ndarray  # the owner with the user's own channels
+    base: np.ndarray  # the owner with an identity basis
+    basis: np.ndarray  # the user's basis of the owner
+    object_world: np.ndarray  # the armature object with the user's own channels
+    base_armature: np.ndarray | None  # body bone only: its armature-space matrix with an identity basis
+
+
+def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
+    """The ``UserBody`` of ``obj``'s body owner (the object for ``body_bone`` None, else that bone) at
+    ``frame``: the user's own channels (``user_channel_values``), parents as evaluated now."""
+    object_basis = user_basis(obj, snapshot, None, frame, animated)
+    object_base = object_base_world(evaluated)
+    if isinstance(frame, np.ndarray):  # an array of frames: every matrix a numpy (F,4,4) stack
+        object_base = np.array(object_base)
+    object_world = object_base @ object_basis
     if body_bone is None:
-        return object_world, object_base_world(evaluated), object_basis, None
+        return UserBody(object_world, object_base, object_basis, object_world, None)
     parent = obj.data.bones[body_bone].parent
-    parent_pose = posed_matrix(obj, evaluated, parent.name, {}, {}) if parent is not None else np.eye(4)
-    base_arm = parent_pose @ rest_offset(obj, body_bone)
-    basis = basis_of(body_bone)
-    return object_world @ base_arm @ basis, object_world @ base_arm, basis, (object_world, base_arm)
+    parent_pose = _np(evaluated.pose.bones[parent.name].matrix) if parent is not None else np.eye(4)
+    base_armature = parent_pose @ rest_offset(obj, body_bone)
+    basis = user_basis(obj, snapshot, body_bone, frame, animated)
+    base = object_world @ base_armature
+    return UserBody(base @ basis, base, basis, object_world, base_armature)
 
 
 def foot_orientations(obj, writer, object_world, body_world, normals_world):
     """{tip bone: armature-space 3x3 Matrix}: each tip bone keeps its rest orientation carried by the body,
     tilted by the smallest rotation from the body's up to the surface normal under its foot."""
-    to_armature = Matrix(inverse(object_world).tolist()).to_3x3().normalized()
-    body = to_armature @ Matrix(np.asarray(body_world, dtype=np.float64).tolist()).to_3x3().normalized()
+    to_armature = _matrix(object_world).inverted().to_3x3().normalized()
+    body = to_armature @ _matrix(body_world).to_3x3().normalized()
     up = body @ Vector((0.0, 0.0, 1.0))
     result = {}
     bones = obj.data.bones
@@ -577,42 +874,46 @@ def foot_orientations(obj, writer, object_world, body_world, normals_world):
 
 
 def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone, frame, *, body_frame=None,
-          animated=None, foot_normals=None):
+          animated=None, foot_normals=None, user=None):
     """Pose ``obj`` for one frame. ``joints_world`` (L,J,3) solved joints; ``body_world`` the core's final
     body matrix (world, rigid) or None to leave the body as the user has it; ``body_frame`` maps the
     owner's frame to the core's body frame (``core body = owner world @ body_frame``); ``foot_normals``
-    (L,3) world surface normals to align each tip bone to (``foot_orientations``), or None."""
-    body_frame = np.eye(4) if body_frame is None else np.asarray(body_frame, dtype=np.float64)
+    (L,3) world surface normals to align each tip bone to (``foot_orientations``), or None; ``user``: the
+    body's ``user_body`` at ``frame`` when the caller has it already."""
     if animated is None:
         animated = animated_channels(obj)
         snapshot.sync(obj, animated)
     evaluated = obj.evaluated_get(depsgraph) if depsgraph is not None else obj
-    for name in writer.bone_names:
-        snapshot.record(obj, name)
+    if not writer.bone_set <= snapshot.values.keys():
+        for name in writer.bone_names:
+            snapshot.record(obj, name)
+    if user is None:
+        user = user_body(obj, evaluated, snapshot, body_bone, frame, animated)
+    object_world = _matrix(user.object_world)
     overrides = {}
-    user_world, base_world, basis, bone_parts = user_body_world(obj, evaluated, snapshot, body_bone, frame, animated)
-    object_world = user_world if bone_parts is None else bone_parts[0]
     if body_world is not None:
         snapshot.record(obj, body_bone)
-        offset = np.asarray(body_world, dtype=np.float64) @ inverse(user_world @ body_frame)
-        new_basis = body_basis(basis, offset, base_world)
-        write_body(obj, body_bone, new_basis)
-        snapshot.wrote(obj, body_bone, ("location", rotation_path(_owner(obj, body_bone).rotation_mode), "scale"))
+        body_world = _matrix(body_world)
+        owner_frame = _matrix(user.world) if body_frame is None else _matrix(user.world) @ _matrix(body_frame)
+        new_basis = body_basis(user.basis, body_world @ owner_frame.inverted(), user.base)
+        owner = _owner(obj, body_bone)
+        _write_channels(owner, new_basis)
+        snapshot.wrote(obj, body_bone, ("location", rotation_path(owner.rotation_mode), "scale"))
         if body_bone is None:
-            object_world = base_world @ new_basis
+            object_world = _matrix(user.base) @ new_basis
         else:
-            overrides[body_bone] = bone_parts[1] @ new_basis
+            overrides[body_bone] = _matrix(user.base_armature) @ new_basis
     cache = {}
-    parents = np.array([posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents])
-    to_armature = inverse(object_world)
+    parents = [posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents]
+    to_armature = np.array(object_world.inverted(), dtype=np.float64)
     joints = np.asarray(joints_world, dtype=np.float64)
     joints_arm = joints @ to_armature[:3, :3].T + to_armature[:3, 3]
-    locations, scales = user_channels(obj, snapshot, writer.bone_names, frame, animated)
+    locations, scales = writer.user_channels(obj, snapshot, frame, animated)
     orientations = None
     if foot_normals is not None and body_world is not None:
         orientations = foot_orientations(obj, writer, object_world, body_world, foot_normals)
     quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
-    writer.write(obj, quats)
+    writer.write(obj, quats)  # tags the object for update
     return quats
 
 

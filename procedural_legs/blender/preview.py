@@ -198,6 +198,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     if frame is None:
         frame = scene.frame_current + scene.frame_subframe
     walk = _walk_for(obj)
+    walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
     snapshot = _snapshot(obj)
     signature, surface = _surface(obj, depsgraph, shared)
     animated = pose.animated_channels(obj)
@@ -228,8 +229,10 @@ def _finish(job, scene, depsgraph):
     normals = state.normals if obj.procedural_legs.align_feet else None
     if not walk.setup.writes_body:
         body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
+    user = walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated)
+    walk.user_memo = None
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
-               body_frame=walk.setup.body_frame, animated=animated, foot_normals=normals)
+               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
     _store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
@@ -240,15 +243,15 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     on the ground, nothing cached) and ask for the track to be sampled."""
     _request_sampling(obj, scene)
     evaluated = obj.evaluated_get(depsgraph)
-    owner, *_ = pose.user_body_world(obj, evaluated, snapshot, walk.setup.body_bone, frame, animated)
-    m = owner @ walk.setup.body_frame
-    m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)
+    walk.user_memo = None
+    user = pose.user_body(obj, evaluated, snapshot, walk.setup.body_bone, frame, animated)
+    m = walk.core_body(user.world)
     surface.body_origin = m[:3, 3]
     state = walker.init_state(walk.setup.config, m, surface)
     body = state.body_matrix if walk.setup.writes_body else None
     normals = state.normals if obj.procedural_legs.align_feet else None
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
-               body_frame=walk.setup.body_frame, animated=animated, foot_normals=normals)
+               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
     _store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     _stats["standing"] += 1

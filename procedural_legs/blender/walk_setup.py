@@ -27,12 +27,14 @@ When the body's own channels are driven, or constrained in a way that overrides 
 put its height/tilt offset on them: such a rig walks with the body exactly as Blender evaluates it (the
 core's body offset is off, ``RigSetup.writes_body`` False).
 
-The walk is the bake's source too: ``simulate_range`` gives per-frame solved joints and body matrices,
-and ``frame_channels`` the bone channel values the preview would write.
+The walk is the bake's source too: ``simulate_range`` gives per-frame states; ``RangeWalk`` and ``walk_to``
+step many rigs frame after frame outside the handler (one ``walker.step_many`` per frame, optionally without
+IK), and ``pose.pose_frames`` gives the channel values the preview would write on every frame at once.
 """
 
 import contextlib
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -191,7 +193,7 @@ def setup_key(obj):
     bones.foreach_get("tail_local", rest[count * 3: count * 6])
     bones.foreach_get("matrix_local", rest[count * 6:])
     scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
-    return (count, zlib.crc32(rest.tobytes()), scale, len(obj.procedural_legs.legs))
+    return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
 
 
 def _fcurve_digest(fcurves):
@@ -210,7 +212,8 @@ def _fcurve_digest(fcurves):
 
 
 def _round(matrix):
-    return tuple(round(float(v), 7) for v in np.asarray(matrix).ravel())
+    """A hashable key of a matrix's values rounded to 1e-7 (+ 0.0: -0.0 and 0.0 give the same key)."""
+    return (np.round(np.asarray(matrix, dtype=np.float64), 7) + 0.0).tobytes()
 
 
 class Walk:
@@ -234,6 +237,13 @@ class Walk:
         self.motion_key = motion_key(obj, self.setup.body_bone)
         self.needs_track = bool(self.motion_sources)
         self.track = None  # the BodyTrack the states were built from (set by the caller each frame)
+        # {frame: pose.UserBody} computed during one frame change (``user_body``), for the write-back to reuse;
+        # None (nothing kept) unless the caller (the preview's handler) sets it to {} for that frame change.
+        self.user_memo = None
+        self.body_static = False  # set by ``inputs_key``: no F-curve moves the body, its UserBody is the same
+        self._static_user = None  # on every frame: that one UserBody (dropped by ``reset``)
+        self._static_core = None  # and its core body matrix
+        self.body_frame_matrix = Matrix(self.setup.body_frame.tolist())  # setup.body_frame for mathutils
         self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
 
     # Inputs ------------------------------------------------------------------------------------------
@@ -242,30 +252,56 @@ class Walk:
         """What the cached states depend on beyond the setup: frame range and rate, body animation,
         parents of the body as evaluated now (analytic path), or the body track it walks on."""
         statics = _static_channels(obj, self.setup.body_bone, snapshot, animated)
+        self.body_static = False
         if self.needs_track:
             track = self.track
             return (scene.frame_start, scene.render.fps, scene.render.fps_base,
                     track.serial if track is not None else None, statics)
         evaluated = obj.evaluated_get(depsgraph)
         relevant = []
-        prefixes = [f'pose.bones["{n}"].' for n in self._body_chain(obj)]
-        for path, curves in animated.items():
-            if not path.startswith("pose.") or any(path.startswith(p) for p in prefixes):
-                relevant.extend(curves.values())
+        if animated:
+            prefixes = [f'pose.bones["{n}"].' for n in self._body_chain(obj)]
+            for path, curves in animated.items():
+                if not path.startswith("pose.") or any(path.startswith(p) for p in prefixes):
+                    relevant.extend(curves.values())
         base = pose.object_base_world(evaluated)
         parent = None
         if self.setup.body_bone:
             bone = obj.data.bones[self.setup.body_bone]
             if bone.parent is not None:
                 parent = _round(pose.posed_matrix(obj, evaluated, bone.parent.name, {}, {}))
-        return (scene.frame_start, scene.render.fps, scene.render.fps_base, _fcurve_digest(relevant),
-                _round(base), parent, statics)
+        # Nothing animated moves the body: what it is built from (static channels, parents as evaluated now)
+        # is all in this key, so one UserBody serves every frame while the key holds (``user_body``).
+        self.body_static = not relevant
+        return (scene.frame_start, scene.render.fps, scene.render.fps_base, _fcurve_digest(relevant) if relevant
+                else (), _round(base), parent, statics)
 
     def _body_chain(self, obj):
         if not self.setup.body_bone:
             return []
         bone = obj.data.bones[self.setup.body_bone]
         return [bone.name] + [p.name for p in bone.parent_recursive]
+
+    def user_body(self, obj, evaluated, snapshot, frame, animated):
+        """``pose.user_body`` of the rig at ``frame``. During the preview's frame change (``user_memo`` a dict)
+        each frame's is computed once, and while ``body_static`` one serves every frame until ``reset``."""
+        memo = self.user_memo
+        if memo is None:
+            return pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+        if self.body_static:
+            if self._static_user is None:
+                self._static_user = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+            return self._static_user
+        user = memo.get(frame)
+        if user is None:
+            user = memo[frame] = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+        return user
+
+    def core_body(self, owner_world):
+        """The core's body matrix (world, rigid) of the body owner's world matrix (4x4 numpy)."""
+        m = owner_world @ self.setup.body_frame
+        m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)  # rigid (drops residual shear/scale)
+        return m
 
     def body_matrix(self, obj, evaluated, snapshot, frame, animated, scene):
         """The animated body (core body frame, world, rigid) at an integer ``frame``, preview walk included."""
@@ -277,10 +313,15 @@ class Walk:
                 raise RigError(f"The body of '{obj.name}' moves by {', '.join(self.motion_sources)}: its motion "
                                "must be sampled first (walk_setup.ensure_body_track)")
             owner = self.track.matrix(frame)
+            m = self.core_body(owner)
         else:
-            owner, *_ = pose.user_body_world(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
-        m = owner @ self.setup.body_frame
-        m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)  # rigid (drops residual shear/scale)
+            user = self.user_body(obj, evaluated, snapshot, frame, animated)
+            if user is self._static_user:  # the same body on every frame: its core matrix too
+                if self._static_core is None:
+                    self._static_core = self.core_body(user.world)
+                m = self._static_core.copy()
+            else:
+                m = self.core_body(user.world)
         settings = obj.procedural_legs
         if settings.preview_walk:
             m = m @ preview_walk_matrix(settings.preview_velocity, settings.preview_turn_rate,
@@ -294,6 +335,7 @@ class Walk:
         self.states.clear()
         self.bodies.clear()
         self.stride = 1
+        self._static_user = self._static_core = None
 
     def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
         """The walker state at integer ``frame`` (frames before the start frame hold the start state)."""
@@ -376,29 +418,36 @@ class Run:
 
 
 def _owned(state):
-    """``state`` holding no view into arrays shared with other rigs (``step_many`` returns some: the solved
-    joints of every rig come out of one solve). Cached as a view, one rig's state would keep the whole batch's
-    arrays alive, and the cache's byte count (``nbytes`` counts the views) would be wrong."""
-    shared = {}
+    """``state`` holding no view into arrays shared with other rigs in the fields of ``_ARRAY_FIELDS``. Cached
+    as a view, one rig's state would keep the whole batch's arrays alive, and the cache's byte count (``nbytes``
+    counts the views) would be wrong."""
+    owned = state
     for name in _ARRAY_FIELDS:
         value = getattr(state, name)
-        if value.base is not None:
+        if value is not None and value.base is not None:
             own = value.copy()
             own.setflags(write=False)
-            shared[name] = own
-    return dataclasses.replace(state, **shared) if shared else state
+            if owned is state:  # a shallow copy of the frozen dataclass (dataclasses.replace costs 4x more)
+                owned = object.__new__(type(state))
+                vars(owned).update(vars(state))
+            vars(owned)[name] = own
+    return owned
 
 
+# The state's array fields but the solved joints and their status (``joints``, ``ik_status``): those stay views
+# of the frame's batch (copying them costs ~0.6 ms a frame at 100 rigs), shared by the rigs stepped together, so
+# a batch lives on while any of its rigs keeps that frame cached.
 _ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(walker.WalkerState)
                       if f.type in ("np.ndarray", np.ndarray))
 
 
-def advance(runs):
+def advance(runs, solve=True):
     """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
     still short of its target goes through one ``walker.step_many`` call (rigs sharing a ground object share
     its ray casts), which gives the states ``walker.step`` gives rig by rig (bit-identical but for the solved
     joints, within ~1e-14 m; joints never feed the next step), so a frame's pose does not depend on which
-    rigs were walked with it. A rig whose step fails gets ``error`` set and stops; the others go on."""
+    rigs were walked with it. A rig whose step fails gets ``error`` set and stops; the others go on.
+    ``solve=False`` (the bake) leaves the IK out: the states' joints are None (``walker.solve_joints``)."""
     active = [r for r in runs if r.frame < r.target and r.error is None]
     while active:
         groups = {}
@@ -421,7 +470,7 @@ def advance(runs):
             if len(ready) > 1:
                 try:
                     states = walker.step_many([r.walk.setup.config for r in ready], [r.state for r in ready],
-                                              [i for _, i in inputs], dt, [r.ground for r in ready])
+                                              [i for _, i in inputs], dt, [r.ground for r in ready], solve=solve)
                     states = [_owned(s) for s in states]
                 except Exception:  # noqa: BLE001 - find the failing rig(s) one by one below
                     states = None
@@ -430,7 +479,7 @@ def advance(runs):
                 for r, (m, i) in zip(ready, inputs, strict=True):
                     try:
                         r.ground.body_origin = m[:3, 3]
-                        states.append(walker.step(r.walk.setup.config, r.state, i, dt, r.ground))
+                        states.append(walker.step(r.walk.setup.config, r.state, i, dt, r.ground, solve=solve))
                     except Exception as error:  # noqa: BLE001
                         r.error = error
                         states.append(None)
@@ -732,7 +781,10 @@ def _static_channels(obj, body_bone, snapshot, animated):
         else:
             owner = obj if bone_name is None else obj.pose.bones[bone_name]
             mode = owner.rotation_mode
-            values = {p: tuple(getattr(owner, p)) for p in pose.CHANNELS}
+            values = {p: getattr(owner, p)[:] for p in pose.CHANNELS}
+        if not animated and not driven:  # nothing to leave out: the same row as below, built faster
+            out.append((mode, *(tuple(values[p]) for p in pose.CHANNELS)))
+            continue
         row = [mode]
         for prop in pose.CHANNELS:
             path = prop if bone_name is None else pose.bone_path(bone_name, prop)
@@ -961,17 +1013,22 @@ def fps(scene):
 
 def preview_walk_matrix(velocity, turn_rate, t, scale=1.0):
     """Body-space displacement after ``t`` seconds of walking at ``velocity`` (body space, m/s) while
-    turning at ``turn_rate`` (rad/s) about the body's up axis."""
-    t = max(float(t), 0.0)
+    turning at ``turn_rate`` (rad/s) about the body's up axis (read-only: rigs walking alike share it)."""
     vx, vy, vz = (float(c) for c in velocity)
-    w = float(turn_rate)
+    return _preview_walk(vx, vy, vz, float(turn_rate), max(float(t), 0.0))
+
+
+@functools.lru_cache(maxsize=1024)
+def _preview_walk(vx, vy, vz, w, t):
     a = w * t
     if abs(w) < 1e-12:
         p = np.array([vx * t, vy * t, vz * t])
     else:
         s, c = math.sin(a), math.cos(a)
         p = np.array([(vx * s + vy * (c - 1.0)) / w, (vx * (1.0 - c) + vy * s) / w, vz * t])
-    return transforms.compose(transforms.axis_angle([0.0, 0.0, 1.0], a), p)
+    m = transforms.compose(transforms.axis_angle([0.0, 0.0, 1.0], a), p)
+    m.setflags(write=False)
+    return m
 
 
 def interpolate(a, b, alpha):
@@ -988,20 +1045,17 @@ def ground_for(obj, depsgraph):
 
 def simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=None, snapshot=None):
     """[(frame, state)] for every integer frame in [frame_start, frame_end], simulated from the scene's start
-    frame as the preview does (a fresh walk unless ``walk`` is given)."""
-    walk = walk or Walk(obj)
-    snapshot = snapshot or _default_snapshot(obj) or pose.Snapshot()
-    if walk.needs_track:
-        track = valid_track(obj, scene, snapshot)
-        if track is None and not in_handler():
-            track = sample_body_track(obj, scene, snapshot)
-            obj = bpy.data.objects[walk.name]
-            depsgraph = _depsgraph(scene)
-        if walk.track is not track:
-            walk.reset()
-            walk.track = track
-    _, ground = ground_for(obj, depsgraph)
-    return [(f, walk.state_at(obj, scene, depsgraph, snapshot, f, ground)) for f in range(frame_start, frame_end + 1)]
+    frame as the preview does (a fresh walk unless ``walk`` is given; ``RangeWalk`` and ``walk_to``)."""
+    rig = RangeWalk(obj, scene, depsgraph, walk, snapshot)
+    if rig.sampled:
+        depsgraph = _depsgraph(scene)
+    result = []
+    for frame in range(frame_start, frame_end + 1):
+        (state,) = walk_to([rig], scene, depsgraph, frame)
+        if rig.error is not None:
+            raise rig.error
+        result.append((frame, state))
+    return result
 
 
 def frames_needed(frame, scene):
@@ -1025,4 +1079,67 @@ def state_joints_and_body(walk, obj, scene, depsgraph, snapshot, frame, ground, 
 
 
 __all__ = ["RigSetup", "Walk", "Run", "advance", "BodyTrack", "simulate_range", "ensure_body_track",
-           "sample_body_track", "valid_track", "clear_tracks", "preview_walk_matrix", "interpolate", "RigError"]
+           "sample_body_track", "valid_track", "clear_tracks", "preview_walk_matrix", "interpolate", "RigError",
+           "RangeWalk", "walk_to"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Walking rigs over a range of frames, outside the frame-change handler (simulate_range, the bake)
+# --------------------------------------------------------------------------------------------------
+
+
+class RangeWalk:
+    """One rig walked frame after frame from outside the frame-change handler: its ``Walk`` (a fresh one
+    unless given), the user's channels (``snapshot``: the preview's when it has one; ``animated``), its
+    ground (``ground_for`` unless given) and, when the body needs one, its body track (sampled now when
+    missing or stale; ``sampled`` says so: the scene stepped its frames and came back). ``error``: what
+    stopped the walk in ``walk_to``, if anything. Holds the object's name, never the object."""
+
+    def __init__(self, obj, scene, depsgraph, walk=None, snapshot=None, ground=None):
+        self.name = obj.name
+        self.walk = walk or Walk(obj)
+        self.snapshot = snapshot or _default_snapshot(obj) or pose.Snapshot()
+        self.sampled = False
+        self.error = None
+        if self.walk.needs_track:
+            track = valid_track(obj, scene, self.snapshot)
+            if track is None and not in_handler():
+                track = sample_body_track(obj, scene, self.snapshot)
+                self.sampled = True
+                obj = bpy.data.objects[self.name]
+                depsgraph = _depsgraph(scene)
+            if self.walk.track is not track:
+                self.walk.reset()
+                self.walk.track = track
+        self.ground = ground if ground is not None else ground_for(obj, depsgraph)[1]
+        self.animated = pose.animated_channels(obj)
+        self.walk.inputs_key(obj, scene, depsgraph, self.snapshot, self.animated)  # as the preview: body_static
+
+
+def walk_to(walks, scene, depsgraph, frame, *, solve=True):
+    """Step every ``RangeWalk`` to integer ``frame`` from its latest cached frame, all together (one
+    ``advance``: one ``walker.step_many`` per frame for every rig still short of it); returns their states at
+    ``frame`` (frames before the scene's start hold the start state). A rig whose walk fails gets ``error``
+    and None for a state (and stays stopped); the others go on. ``solve=False``: no IK (``advance``)."""
+    runs = []
+    for each in walks:
+        run = None
+        each.walk.user_memo = {}  # one UserBody per frame, as during one of the preview's frame changes
+        if each.error is None:
+            try:
+                run = each.walk.run_to(bpy.data.objects[each.name], scene, depsgraph, each.snapshot, frame,
+                                       each.ground, each.animated)
+            except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
+                each.error = error
+        runs.append(run)
+    advance([run for run in runs if run is not None], solve=solve)
+    states = []
+    for each, run in zip(walks, runs, strict=True):
+        each.walk.user_memo = None
+        if run is not None and run.error is not None:
+            each.error = run.error
+        if each.error is not None:
+            states.append(None)
+        else:
+            states.append(run.state if run is not None else each.walk.states[max(int(frame), scene.frame_start)])
+    return states

@@ -146,6 +146,38 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     assert set(after) <= set(range(s.frame_start, 21))
 
 
+@pytest.mark.parametrize("edit", ["object_moved", "object_turned", "body_edited", "parent_moved"])
+def test_a_static_body_edited_while_walking_walks_from_its_new_place(edit):
+    # No F-curve moves the body (the preview walk): what it is built from is read once, and an edit of the
+    # user's static channels (the object's, or the body bone's that the preview writes) starts the walk anew.
+    plane()
+    s = scene()
+    obj, _ = hexapod()
+    if edit == "parent_moved":  # parented to an empty the user moves (not animated: no body track)
+        parent = bpy.data.objects.new("Carrier", None)
+        s.collection.objects.link(parent)
+        obj.parent = parent
+    obj.procedural_legs.live_preview = True
+    for f in range(START, 21):
+        s.frame_set(f)
+    old_state = _states(obj)[20]
+    if edit == "object_moved":
+        obj.location.x += 0.5
+    elif edit == "object_turned":
+        obj.rotation_euler.z += 0.3
+    elif edit == "body_edited":
+        obj.pose.bones["body"].rotation_quaternion = (0.98, 0.0, 0.0, 0.2)
+    else:
+        obj.parent.location.y -= 0.4
+    s.frame_set(21)
+    s.frame_set(20)
+    assert not _states(obj)[20].equals(old_state)
+    shown = pose_snapshot(obj)
+    preview.invalidate(obj)  # a fresh walk from the start frame
+    s.frame_set(20)
+    np.testing.assert_allclose(pose_snapshot(obj), shown, atol=1e-6)
+
+
 def test_undo_handler_and_file_load_drop_every_cache():
     plane()
     s = scene()
