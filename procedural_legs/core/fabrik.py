@@ -613,8 +613,9 @@ def solve(
     Per chain, iteration stops at ``tolerance`` (metres), when an iteration improves the distance
     by less than ``stall_tolerance`` (from the second iteration on: the biased start pose is not a
     valid chain to compare with), or after ``max_iterations``; the best pose seen is returned.
-    A chain whose pose already reaches its target from its root (lengths intact, limits obeyed)
-    returns unchanged with 0 iterations (no bias added; the pole still applies). A target at or
+    A chain with no bias whose pose already reaches its target from its root (lengths intact, limits
+    obeyed) returns unchanged with 0 iterations (the pole still applies); a biased chain is always
+    solved from its biased pose, so its shape varies continuously with the target. A target at or
     beyond the total length gives the straight chain pointing at it (UNREACHABLE). Degenerate
     chains (non-finite or huge values, zero-length or negative segment, coincident input joints,
     target on the root, unusable limit data) get status DEGENERATE and their input pose back, or a
@@ -712,7 +713,9 @@ def _solve_batch(
         straight_ok = (~is_hinge | ((lo <= 0) & (hi >= 0))).all(axis=1)
 
     # --- nothing moved: the pose already solves this frame ----------------------------------
-    fast = valid & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
+    # a biased solve always starts from the biased pose: skipping it only where the unbiased pose
+    # happens to reach would snap a leg between two shapes as its foot passes that point
+    fast = valid & (bias == 0) & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
     fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
     if lim is not None and fast.any():
         fast &= _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
@@ -1155,8 +1158,9 @@ def _solve_small(
             continue
 
         its = 0
-        if (  # nothing moved: the pose already solves this frame
-            X[0] == rx
+        if (  # nothing moved: the pose already solves this frame (unbiased solves only, see solve)
+            b == 0
+            and X[0] == rx
             and Y[0] == ry
             and Z[0] == rz
             and sqrt((X[-1] - tx) ** 2 + (Y[-1] - ty) ** 2 + (Z[-1] - tz) ** 2) <= tolerance
@@ -1241,7 +1245,8 @@ def _small_chain4(row, lens, rx, ry, rz, tx, ty, tz, b, ux, uy, uz, tol, max_ite
     ):
         return None
     if (
-        x0 == rx
+        b == 0
+        and x0 == rx
         and y0 == ry
         and z0 == rz
         and sqrt((x3 - tx) ** 2 + (y3 - ty) ** 2 + (z3 - tz) ** 2) <= tol
@@ -1457,7 +1462,8 @@ def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, s
 
     has_hinge = limits is not None and any(limits.hinge)
     if (
-        list(pos[0]) == list(root)
+        bias == 0
+        and list(pos[0]) == list(root)
         and _dist(pos[-1], target) <= tol
         and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))
         and (limits is None or limits.obeyed)

@@ -593,11 +593,29 @@ def test_nothing_moved_costs_no_iteration(solver):
     rng = np.random.default_rng(9)
     pose, lengths, roots = random_chains(rng, 10, 4)
     targets = reachable_targets(rng, roots, lengths)
-    first = solver(pose, lengths, roots, targets, bias=0.05)
-    again = solver(first.positions, lengths, roots, targets, bias=0.05)
+    first = solver(pose, lengths, roots, targets)
+    again = solver(first.positions, lengths, roots, targets)
     assert (again.iterations == 0).all()
     assert (again.status == Status.SOLVED).all()
     assert np.array_equal(again.positions, first.positions)
+
+
+def test_biased_solves_change_shape_continuously_as_the_target_passes_the_start_tip(solver):
+    # The walker solves every frame from the leg's rest pose with a bias. When the planted foot passed
+    # within tolerance of the rest tip, the solver used to return the unbiased rest pose for that one
+    # frame: the knee jumped by ~50 mm and back. A biased solve now always starts from the biased pose.
+    rest = np.array([[[0.0, 0.0, 0.0], [0.2, 0.0, 0.05], [0.35, 0.0, -0.1], [0.45, 0.0, -0.3]]])
+    lengths = np.linalg.norm(np.diff(rest, axis=1), axis=2)
+    roots = rest[:, 0]
+    knees = []
+    for y in np.linspace(-0.01, 0.01, 41):  # 0.5 mm apart, through the rest tip (y = 0)
+        target = rest[:, -1] + np.array([[0.0, y, 0.0]])
+        r = solver(rest, lengths, roots, target, bias=0.05)
+        assert np.linalg.norm(r.positions[0, -1] - target[0]) <= 1e-4
+        assert r.iterations[0] >= 1
+        knees.append(r.positions[0, 1:3])
+    steps = np.linalg.norm(np.diff(np.array(knees), axis=0), axis=2)
+    assert steps.max() < 2e-3, steps.max()  # follows the 0.5 mm target steps, no jump
 
 
 def test_non_finite_pose_falls_back_to_a_rest_pose_along_up(solver):
@@ -745,8 +763,8 @@ def test_nothing_moved_with_limits_costs_no_iteration():
     pose, lengths, roots = hinge_pose(rng, 20, 5)
     limits = random_limits(rng, pose)
     targets = pose[:, -1] + rng.normal(size=roots.shape) * 0.05
-    first = solve(pose, lengths, roots, targets, limits=limits, bias=0.05)
-    again = solve(first.positions, lengths, roots, targets, limits=limits, bias=0.05)
+    first = solve(pose, lengths, roots, targets, limits=limits)
+    again = solve(first.positions, lengths, roots, targets, limits=limits)
     redo = (first.status == Status.SOLVED) & (again.iterations == 0)
     assert redo.sum() == (first.status == Status.SOLVED).sum() > 0
     assert np.array_equal(again.positions[redo], first.positions[redo])

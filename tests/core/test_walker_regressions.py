@@ -138,3 +138,25 @@ def test_fabrik_stall_repro_from_the_walker_author():
                          up=np.tile([0.0, 0.0, 1.0], (count, 1)), bias=0.068)
         assert (r.status == fabrik.Status.SOLVED).all(), (r.status, r.iterations, r.distance)
         assert r.distance.max() < 1e-4
+
+
+@pytest.mark.parametrize("ground", ["flat", "noise"])
+def test_planted_knees_move_smoothly(ground):
+    """Each frame's IK starts from the rest pose with the upward bias. When a planted foot passed within the
+    IK tolerance of its rest tip, FABRIK returned the unbiased rest pose for that frame: the knee jumped by
+    ~55 mm and back, once per stride per leg (seen as popping knees and as jittery baked rotations). A
+    planted leg must bend as smoothly as its hip moves: second differences of every joint stay within a
+    millimetre of the hip's own (flat: 0.07 mm knees, 0.18 mm ankles, 110 mm before the fix; on noise the
+    body's bounce gives the hip 2.3 mm and the knees follow it)."""
+    cfg = rigs.hexapod()
+    g = terrain.flat(0.0) if ground == "flat" else terrain.noise(0.03, 1.5, seed=4)
+    dt = 1.0 / 30
+    mats = rigs.terrain_following(rigs.straight_path(300, 0.3, dt), g.height_at)
+    states = walker.simulate(cfg, mats, dt, g)
+    joints = np.array([s.joints for s in states])
+    planted = np.array([s.planted & (s.steps == states[max(i - 1, 0)].steps) for i, s in enumerate(states)])
+    still = planted[2:] & planted[1:-1] & planted[:-2]
+    accel = np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1)  # (F-2, L, J)
+    assert still.sum() > 500
+    hip = accel[..., 0][still].max()
+    assert accel[still].max() < hip + 1e-3, (accel[still].max(), hip)
