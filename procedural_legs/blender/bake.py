@@ -356,23 +356,23 @@ _TRANSFORM_PROPS = frozenset(("location", "rotation_quaternion", "rotation_axis_
 
 def _object_moves(obj):
     """Why ``obj`` (an environment object or what one depends on) may move over the frames, or None."""
-    if walk_setup._id_animated(obj):
+    if walk_setup.id_animated(obj):
         return "is animated"
-    if walk_setup._active_constraints(obj):
+    if pose.active_constraints(obj):
         return "has constraints"
-    if walk_setup._parent_moves(obj):
+    if walk_setup.parent_moves(obj):
         return "has an animated parent"
     if getattr(obj, "rigid_body", None) is not None:
         return "is a rigid body"
     data = obj.data
     if data is not None and getattr(data, "animation_data", None) is not None:
-        _, paths = walk_setup._anim_digest(data, [])
+        _, paths = walk_setup.anim_digest(data, [])
         if isinstance(data, bpy.types.Curve):
             paths.discard("eval_time")  # where followers are along the path: the curve's shape stays
         if paths:
             return "has animated data"
     keys = getattr(data, "shape_keys", None)
-    if keys is not None and walk_setup._id_animated(keys):
+    if keys is not None and walk_setup.id_animated(keys):
         return "has animated shape keys"
     return None
 
@@ -392,7 +392,7 @@ def _ground_moves(obj, depsgraph):
                 target = getattr(modifier, prop.identifier, None)
                 if isinstance(target, bpy.types.Object) and target != obj and _object_moves(target):
                     return f"the ground '{env.name}' follows '{target.name}', which {_object_moves(target)}"
-                if isinstance(target, bpy.types.ID) and walk_setup._id_animated(target):
+                if isinstance(target, bpy.types.ID) and walk_setup.id_animated(target):
                     return f"the ground '{env.name}' uses '{target.name}', which is animated"
     return None
 
@@ -429,7 +429,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
     Foot alignment is handled."""
     anim = obj.animation_data
     if anim is not None:
-        if walk_setup._nla_in_use(anim):
+        if walk_setup.nla_in_use(anim):
             return "NLA strips or action blending are in use"
         if any(not driver.mute for driver in anim.drivers):
             return "it has drivers"
@@ -448,7 +448,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
     if hanging:  # the preview poses such a leg from the other one's pose of the frame before
         return f"a leg hangs from bone '{sorted(hanging)[0]}' of another leg"
     for name in chain_bones + ([body] if body else []) + carriers:
-        if walk_setup._active_constraints(obj.pose.bones[name]):
+        if pose.active_constraints(obj.pose.bones[name]):
             return f"bone '{name}' has constraints"
         bone = obj.data.bones[name]
         if not (bone.use_inherit_rotation and bone.inherit_scale == "FULL" and bone.use_local_location
@@ -457,7 +457,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
     if not body and walk_setup.body_writable(obj, None):
         # The preview puts its offset under the object's constraints as if they were parents; the direct path
         # needs them to be exactly that (a Child Of leaving channels out is not).
-        for constraint in walk_setup._active_constraints(obj):
+        for constraint in pose.active_constraints(obj):
             if constraint.type == "CHILD_OF" and not all(getattr(constraint, f"use_{kind}_{axis}")
                                                          for kind in ("location", "rotation", "scale")
                                                          for axis in "xyz"):
@@ -524,9 +524,10 @@ class DirectSampler:
                 for name in (walk.setup.body_bone, *walk.writer.bone_names):
                     snapshot.record(obj, name)
                 depsgraph = bpy.context.evaluated_depsgraph_get()
-                _, surface = preview._surface(obj, depsgraph, shared)
+                _, surface = preview.environment_surface(obj, depsgraph, shared)
                 try:
-                    self.walks.append(walk_setup.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface))
+                    self.walks.append(walk_setup.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface,
+                                                           frame_end=int(self.frames[-1])))
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
         finally:
@@ -536,38 +537,35 @@ class DirectSampler:
         """Walk every rig to ``frame`` (the ``number``-th frame of the bake)."""
         from . import preview
 
-        for rig_bake in self.rigs:
-            if preview.fault_hook is not None:  # the preview's test hook: called before each rig is walked
+        if preview.fault_hook is not None:  # the preview's test hook: called before each rig is walked
+            for rig_bake in self.rigs:
                 try:
                     preview.fault_hook(rig_bake.obj)
                 except Exception as error:
                     raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                     f"{_failure(error)}") from error
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-        states = walk_setup.walk_to(self.walks, self.scene, depsgraph, frame, solve=False)
-        for index, (rig_bake, walk, state) in enumerate(zip(self.rigs, self.walks, states, strict=True)):
-            if walk.error is not None:
-                raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
+        states = walk_setup.walk_to(self.walks, self.scene, bpy.context.evaluated_depsgraph_get(), frame, solve=False)
+        for rig_states, walk, state in zip(self.states, self.walks, states, strict=True):
+            if state is None:
+                index = self.walks.index(walk)
+                raise BakeError(f"'{self.rigs[index].obj_name}': the walk failed at frame {frame}: "
                                 f"{_failure(walk.error)}") from walk.error
-            self.states[index][number] = state
+            rig_states[number] = state
 
     def finish(self):
         """Solve the IK of every frame of every rig, then fill each rig's samples and feet (a generator:
         yields after the solve and after each rig)."""
-        configs, unsolved = [], []
-        for index, (walk, states) in enumerate(zip(self.walks, self.states, strict=True)):
-            for number, state in enumerate(states):
-                if state.joints is None:
-                    configs.append(walk.walk.setup.config)
-                    unsolved.append((index, number))
-        solved = walker.solve_joints(configs, [self.states[i][n] for i, n in unsolved]) if unsolved else []
-        joints = {key: result[0] for key, result in zip(unsolved, solved, strict=True)}
+        configs, unsolved = [], []  # the states stepped without IK (the start state has its joints)
+        for walk, states in zip(self.walks, self.states, strict=True):
+            rows = [state for state in states if state.joints is None]
+            configs += [walk.walk.setup.config] * len(rows)
+            unsolved += rows
+        solved = iter(walker.solve_joints(configs, unsolved) if unsolved else ())
+        joints = [[s.joints if s.joints is not None else next(solved)[0] for s in states] for states in self.states]
         yield
         for index, (rig_bake, walk) in enumerate(zip(self.rigs, self.walks, strict=True)):
-            states = self.states[index]
-            self._sample(rig_bake, walk, states, np.stack([joints.get((index, n), s.joints)
-                                                            for n, s in enumerate(states)]))
-            self.states[index] = None
+            self._sample(rig_bake, walk, self.states[index], np.stack(joints[index]))
+            self.states[index] = joints[index] = None
             yield
 
     def _sample(self, rig_bake, walk, states, joints):
@@ -597,7 +595,7 @@ class DirectSampler:
             rig_bake.samples[:, reader.offsets[number]:reader.offsets[number + 1]] = values
         tails = walk.walk.writer.tip_tails(posed.matrices)
         world = posed.object_world
-        rig_bake.feet[:] = np.einsum("fij,flj->fli", world[:, :3, :3], tails) + world[:, None, :3, 3]
+        rig_bake.feet[:] = tails @ world[:, :3, :3].transpose(0, 2, 1) + world[:, None, :3, 3]
 
 
 def _user_values(obj, channel, frames, animated):
@@ -610,8 +608,8 @@ def _user_values(obj, channel, frames, animated):
         current = obj.path_resolve(channel.data_path)
     current = tuple(np.asarray(current, dtype=np.float64).reshape(-1).tolist())
     curves = animated.get(channel.data_path)
-    values = pose._animated_values(current, curves, frames) if curves else current
-    return pose._frame_rows(values, len(frames))
+    values = pose.animated_values(current, curves, frames) if curves else current
+    return pose.frame_rows(values, len(frames))
 
 
 # -- keys --------------------------------------------------------------------------------------------
@@ -659,7 +657,7 @@ def _handle_value(name):
 
 
 def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
-    """Fill an empty F-curve with one key per frame in one go (no keyframe_insert)."""
+    """Fill an empty F-curve with one key per frame (``frames`` increasing) in one go (no keyframe_insert)."""
     count = len(frames)
     fcurve.keyframe_points.add(count)
     co = np.empty(2 * count, dtype=np.float32)
@@ -672,15 +670,15 @@ def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
         handles = np.full(count, _handle_value("AUTO_CLAMPED"), dtype=np.int32)
         points.foreach_set("handle_left_type", handles)
         points.foreach_set("handle_right_type", handles)
-    fcurve.update()
+    points.handles_recalc()  # fcurve.update() without its sort: the keys go in in order
 
 
 def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None):
     """Write per-frame channel values into a NEW action for ``obj`` and return its ``action_api.Target``.
 
-    ``frames``: (F,) frame numbers. ``channel_values``: {data_path or Channel: (F, size) array}; bone
-    transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
-    {data_path: frame indices to key} (default: every frame). The action is not assigned: the caller
+    ``frames``: (F,) increasing frame numbers. ``channel_values``: {data_path or Channel: (F, size) array};
+    bone transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
+    {data_path: increasing frame indices to key} (default: every frame). The action is not assigned: the caller
     decides (``install``); on any error it is removed again, so nothing is left half-written."""
     frames = np.asarray(frames, dtype=np.float64)
     target = action_api.new_action(name or f"{obj.name}Walk", id_type="OBJECT", id_name=obj.name)
@@ -839,15 +837,15 @@ class BakeJob:
         for rig_bake in posed:
             self.driver.start(rig_bake.obj)
         sample_share = 0.8 if self.verify else 0.95
-        for number, frame in enumerate(frames):
-            self.driver.pose(int(frame))
+        for number, frame in enumerate(frames.tolist()):
+            self.driver.pose(frame)
             if sampler is not None:
-                sampler.step(number, int(frame))
+                sampler.step(number, frame)
             if posed:
                 depsgraph = bpy.context.evaluated_depsgraph_get()
                 for rig_bake in posed:
                     obj = rig_bake.obj
-                    self.driver.check(obj, int(frame))
+                    self.driver.check(obj, frame)
                     rig_bake.sample(obj, number, depsgraph)
             if number % 10 == 0:
                 yield sample_share * (number + 1) / len(frames)

@@ -65,14 +65,28 @@ def _cross(a, b):
 
 
 def _solve3(a, b):
-    """Batched a^-1 b for (N,3,3) matrices and (N,3) vectors, by the adjugate (no LAPACK call)."""
-    c0, c1, c2 = a[:, :, 0], a[:, :, 1], a[:, :, 2]
-    r = np.empty((len(a), 3, 3))
-    r[:, 0] = _cross(c1, c2)
-    r[:, 1] = _cross(c2, c0)
-    r[:, 2] = _cross(c0, c1)
-    det = np.einsum("ij,ij->i", c0, r[:, 0])
-    return np.einsum("nij,nj->ni", r, b) / det[:, None]
+    """Batched a^-1 b for (N,3,3) matrices and (N,3) vectors (``inverse3``: no LAPACK call)."""
+    return (inverse3(a) @ b[..., None])[..., 0]
+
+
+def inverse3(a):
+    """Inverses of (..., 3, 3) matrices by the adjugate: no LAPACK call (numpy's linalg.inv wakes OpenBLAS's
+    threads, which then spin on the CPU the walk needs)."""
+    c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
+    rows = np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
+    det = (c0 * rows[..., 0, :]).sum(axis=-1)
+    return rows / det[..., None, None]
+
+
+def affine_inverse(m):
+    """Inverses of (..., 4, 4) affine matrices (last row 0 0 0 1), as ``inverse3`` does it."""
+    m = np.asarray(m, dtype=np.float64)
+    out = np.zeros(m.shape)
+    r = inverse3(m[..., :3, :3])
+    out[..., :3, :3] = r
+    out[..., :3, 3] = -(r @ m[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def _quat_between(a, b):
@@ -257,7 +271,7 @@ class Snapshot:
         """The user's value of a channel at ``frame``: the animation's where animated, else the snapshot's."""
         values = tuple(self.values[bone_name][prop])
         curves = animated.get(_full_path(bone_name, prop))
-        return _animated_values(values, curves, frame) if curves else values
+        return animated_values(values, curves, frame) if curves else values
 
     def restore(self, obj, frame=None):
         """Write every recorded channel back (animated ones from their F-curves at ``frame``)."""
@@ -400,24 +414,30 @@ class ChainWriter:
         parent = np.broadcast_to(np.asarray(root_parent_matrices, dtype=np.float64), (*lead, legs_count, 4, 4))
         parent = parent.reshape(count, legs_count, 4, 4).copy()
 
-        def per_pose(values, names, shape):  # (count, bones, *shape)
-            return np.stack([np.broadcast_to(np.asarray(values[n], dtype=np.float64), (*lead, *shape)).reshape(
-                count, *shape) for n in names], axis=1)
+        def per_pose(values, names, shape):  # (count, bones, *shape), or (bones, *shape): the same for every pose
+            rows = [np.asarray(values[n], dtype=np.float64) for n in names]
+            if all(row.shape == shape for row in rows):
+                return np.array(rows)
+            return np.stack([np.broadcast_to(row, (*lead, *shape)).reshape(count, *shape) for row in rows], axis=1)
 
         quats = {}
         matrices = {}
         for k, level in enumerate(self.levels):
             legs = level["legs"]
             names = level["names"]
+            every_leg = len(legs) == legs_count  # legs is then 0..L-1: no gather, no scatter
             loc = per_pose(locations, names, (3,))
-            loc[:, level["connected"]] = 0.0  # connected bones ignore their location
+            loc[..., level["connected"], :] = 0.0  # connected bones ignore their location
             scale = per_pose(scales, names, (3,))
-            base = parent[:, legs] @ level["offset"]  # posed parent @ rest offset: the bone with basis = identity
-            base[..., :3, 3] += np.einsum("...ij,...j->...i", base[..., :3, :3], loc)
+            unit = bool((scale == 1.0).all())  # the usual case: no scaling (then the products by 1 are left out)
+            base = (parent if every_leg else parent[:, legs]) @ level["offset"]  # the bone with basis = identity
+            if loc.any():
+                base[..., :3, 3] += (base[..., :3, :3] @ loc[..., None])[..., 0]
             rotation = base[..., :3, :3]
             # Both directions in the bone's own (unrotated) space.
-            want = _solve3(rotation.reshape(-1, 3, 3), (joints[:, legs, k + 1] - base[..., :3, 3]).reshape(-1, 3))
-            have = level["next"] * scale
+            ahead = joints[:, :, k + 1] if every_leg else joints[:, legs, k + 1]  # the joint each bone aims at
+            want = _solve3(rotation.reshape(-1, 3, 3), (ahead - base[..., :3, 3]).reshape(-1, 3))
+            have = np.broadcast_to(level["next"] if unit else level["next"] * scale, (count, len(legs), 3))
             q = _quat_between(have.reshape(-1, 3), want).reshape(count, len(legs), 4)
             for i, name in enumerate(names):
                 if orientations is not None and name in orientations:
@@ -426,11 +446,16 @@ class ChainWriter:
                     given = ~np.isnan(target[:, 0, 0])
                     if given.any():  # as rotations: (column-normalised rotation)^-1 @ orientation
                         own = rotation[given, i] / np.linalg.norm(rotation[given, i], axis=1, keepdims=True)
-                        q[given, i] = matrix_quaternions(np.linalg.inv(own) @ target[given])
-            pose = base.copy()
-            pose[..., :3, :3] = rotation @ _quat_matrix(q.reshape(-1, 4)).reshape(*q.shape[:2], 3, 3) * scale[
-                ..., None, :]
-            parent[:, legs] = pose
+                        q[given, i] = matrix_quaternions(inverse3(own) @ target[given])
+            pose = base  # turned in place (the product is made before it is written)
+            pose[..., :3, :3] = rotation @ _quat_matrix(q.reshape(-1, 4)).reshape(*q.shape[:2], 3, 3)
+            if not unit:
+                pose[..., :3, :3] *= scale[..., None, :]  # columns times the bone's own scale
+            if every_leg:
+                parent = pose  # (never written into: the next level's base is a new array)
+            else:
+                parent = parent.copy()  # it may be an earlier level's poses
+                parent[:, legs] = pose
             for i, name in enumerate(names):
                 quats[name] = q[:, i].reshape(*lead, 4)
                 matrices[name] = pose[:, i].reshape(*lead, 4, 4)
@@ -444,7 +469,7 @@ class ChainWriter:
             level = self.levels[len(chain) - 1]
             local = level["next"][int(np.flatnonzero(level["legs"] == leg)[0])]
             pose = matrices[chain[-1]]
-            tails.append(np.einsum("...ij,j->...i", pose[..., :3, :3], local) + pose[..., :3, 3])
+            tails.append(pose[..., :3, :3] @ local + pose[..., :3, 3])
         return np.stack(tails, axis=-2)
 
     def write(self, obj, quats):
@@ -512,7 +537,7 @@ _EULER_AXES = {"X": 0, "Y": 1, "Z": 2}
 _FLT_EPSILON = 1.1920929e-07
 
 
-def _frame_rows(values, count):
+def frame_rows(values, count):
     """(count, k) float array of a channel's values: a tuple of numbers and (count,) arrays (the animated
     components), or an array."""
     if isinstance(values, np.ndarray):
@@ -553,10 +578,10 @@ def quaternions_of(mode, values):
 def basis_matrices(count, mode, location, rotation, scale):
     """(count,4,4) numpy T(location) R(rotation given in ``mode``) S(scale) (``_basis_matrix`` for many
     frames); each value a tuple of numbers and (count,) arrays."""
-    q = quaternions_of(mode, _frame_rows(rotation, count))
+    q = quaternions_of(mode, frame_rows(rotation, count))
     m = np.zeros((count, 4, 4))
-    m[:, :3, :3] = _quat_matrix(q) * _frame_rows(scale, count)[:, None, :]
-    m[:, :3, 3] = _frame_rows(location, count)
+    m[:, :3, :3] = _quat_matrix(q) * frame_rows(scale, count)[:, None, :]
+    m[:, :3, 3] = frame_rows(location, count)
     m[:, 3, 3] = 1.0
     return m
 
@@ -645,17 +670,22 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
     frames = np.asarray(frames, dtype=np.float64)
     count = len(frames)
     user = user_body(obj, evaluated, snapshot, body_bone, frames, animated)
-    world, base, basis, object_world = (np.broadcast_to(np.asarray(m, dtype=np.float64), (count, 4, 4))
-                                        for m in (user.world, user.base, user.basis, user.object_world))
+
+    def one_or_frames(m):  # a matrix the same on every frame stays one (4,4) matrix: inverted once, and so on
+        m = np.asarray(m, dtype=np.float64)
+        return m[0] if m.ndim == 3 and (m == m[:1]).all() else m
+
+    world, base, basis, object_world = (one_or_frames(m) for m in (user.world, user.base, user.basis,
+                                                                   user.object_world))
     if owner_world is not None:  # the parents that moved the owner: from its sampled world on each frame
-        carried = np.asarray(owner_world, dtype=np.float64) @ np.linalg.inv(world)
+        carried = np.asarray(owner_world, dtype=np.float64) @ affine_inverse(world)
         world, base, object_world = carried @ world, carried @ base, carried @ object_world
     overrides = {}
     body = None
     if body_world is not None:
         owner_frame = world @ np.asarray(body_frame, dtype=np.float64)
-        new_basis = body_basis(np.array(basis), np.asarray(body_world, dtype=np.float64) @ np.linalg.inv(
-            owner_frame), base)
+        new_basis = body_basis(np.broadcast_to(basis, (count, 4, 4)), np.asarray(body_world, dtype=np.float64)
+                               @ affine_inverse(owner_frame), base)
         mode = _owner(obj, body_bone).rotation_mode
         location, rotation, scale = decompose_bases(new_basis, mode)
         body = {"location": location, rotation_path(mode): rotation, "scale": scale}
@@ -664,15 +694,28 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
         else:
             overrides[body_bone] = np.asarray(user.base_armature, dtype=np.float64) @ new_basis
     cache = {}
-    parents = np.stack([np.broadcast_to(np.asarray(posed_matrix(obj, evaluated, p, overrides, cache),
-                                                   dtype=np.float64), (count, 4, 4)) for p in writer.root_parents],
-                       axis=1)
-    to_armature = np.linalg.inv(object_world)
+    parents = [np.asarray(posed_matrix(obj, evaluated, p, overrides, cache), dtype=np.float64)
+               for p in writer.root_parents]
+    parents = (np.array(parents) if all(p.ndim == 2 for p in parents) else
+               np.stack([np.broadcast_to(p, (count, 4, 4)) for p in parents], axis=1))
+    to_armature = affine_inverse(object_world)
     joints = np.asarray(joints_world, dtype=np.float64)
-    joints_arm = np.einsum("fij,flkj->flki", to_armature[:, :3, :3], joints) + to_armature[:, None, None, :3, 3]
+    rotation = to_armature[..., :3, :3]
+    if rotation.ndim == 2:
+        joints_arm = joints @ rotation.T + to_armature[:3, 3]
+    else:
+        joints_arm = (joints.reshape(count, -1, 3) @ rotation.transpose(0, 2, 1)).reshape(joints.shape) + \
+            to_armature[:, None, None, :3, 3]
+    object_world = np.broadcast_to(object_world, (count, 4, 4))
     locations, scales = user_channels(obj, snapshot, writer.bone_names, frames, animated)
-    locations = {name: _frame_rows(v, count) for name, v in locations.items()}
-    scales = {name: _frame_rows(v, count) for name, v in scales.items()}
+
+    def rows(values):  # (3,) when not animated, else (F,3) (``rotations_batched`` takes both)
+        if all(not isinstance(v, np.ndarray) for v in values):
+            return np.array(values, dtype=np.float64)
+        return frame_rows(values, count)
+
+    locations = {name: rows(v) for name, v in locations.items()}
+    scales = {name: rows(v) for name, v in scales.items()}
     orientations = None
     if foot_normals is not None and body_world is not None:
         orientations = {chain[-1]: np.full((count, 3, 3), np.nan) for chain in writer.chains}
@@ -694,11 +737,11 @@ def user_channels(obj, snapshot, bone_names, frame, animated):
             for prop, channel in (("location", locations), ("scale", scales)):
                 curves = animated.get(bone_path(name, prop))
                 if curves:
-                    channel[name] = _animated_values(channel[name], curves, frame)
+                    channel[name] = animated_values(channel[name], curves, frame)
     return locations, scales
 
 
-def _animated_values(values, curves, frame):
+def animated_values(values, curves, frame):
     """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``."""
     values = list(values)
     for index, fcurve in curves.items():
@@ -725,7 +768,7 @@ def user_channel_values(obj, snapshot, bone_name, frame, animated):
         for key, prop in (("location", "location"), ("rotation", rotation_path(mode)), ("scale", "scale")):
             curves = animated.get(_full_path(bone_name, prop))
             if curves:
-                values[key] = _animated_values(values[key], curves, frame)
+                values[key] = animated_values(values[key], curves, frame)
         location, rotation, scale = values["location"], values["rotation"], values["scale"]
     return mode, location, rotation, scale
 
@@ -763,7 +806,7 @@ def body_basis(user_basis_matrix, offset_world, base_world):
     ``base_world``: the owner's world matrix with an identity basis (for a bone: armature object @
     posed parent @ rest offset; for an object: parent @ parent inverse). Numpy (F,4,4) stacks give a stack."""
     if isinstance(user_basis_matrix, np.ndarray) and user_basis_matrix.ndim == 3:  # many frames (the bake)
-        return np.linalg.inv(base_world) @ offset_world @ base_world @ user_basis_matrix
+        return affine_inverse(base_world) @ offset_world @ base_world @ user_basis_matrix
     user_basis_matrix, offset_world = _matrix(user_basis_matrix), _matrix(offset_world)
     if offset_world == _IDENTITY:
         return user_basis_matrix.copy()
@@ -821,8 +864,17 @@ def angle_between(a, b):
 # --------------------------------------------------------------------------------------------------
 
 
+def active_constraints(owner):
+    """The constraints of an object or pose bone that act (not muted, some influence)."""
+    return [c for c in owner.constraints if not c.mute and c.influence > 0.0]
+
+
 def object_base_world(evaluated):
-    """World matrix (numpy) of an object with an identity basis (parent @ parent inverse), from its evaluation."""
+    """World matrix (numpy) of an object with an identity basis (parent @ parent inverse), from its evaluation.
+    Exactly the identity for an object with no parent and no constraint: world @ basis^-1 would carry the
+    float32 rounding of the channels the preview wrote on the previous frame into this frame's walk."""
+    if evaluated.parent is None and not active_constraints(evaluated):
+        return np.eye(4)
     return _np(evaluated.matrix_world) @ _np(evaluated.matrix_basis.inverted())
 
 

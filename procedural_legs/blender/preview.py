@@ -14,8 +14,8 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
 - a status message: a failure inside the handler is caught, printed once with its traceback, kept
   for the panel (``status``), and the preview is switched off for that rig only.
 
-Bodies moved by constraints (Follow Path...), drivers, NLA or an animated parent walk on a body track
-(``walk_setup.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
+Bodies moved by constraints (Follow Path...), drivers, NLA, an animated parent or keyed parent bones walk on a
+body track (``walk_setup.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
 (frame_set there crashes Blender). The handler suppresses itself while a track is sampled. When it finds
 no valid track it shows the rig standing at the current frame (feet on the ground under the body as it
 is now, not walking, nothing cached) and asks for one: switching the preview on, the Sample Motion
@@ -176,7 +176,7 @@ class _Job:
         self.animated, self.frame, self.run = animated, frame, run
 
 
-def _surface(obj, depsgraph, shared):
+def environment_surface(obj, depsgraph, shared):
     """(signature, Ground) of the rig's environment; rigs on the same tree with the same slope limit get the
     same Ground object from ``shared`` (one frame's dict), so ``step_many`` sends their rays as one batch."""
     signature, bvh = ground.tree_for(obj, depsgraph)
@@ -200,7 +200,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     walk = _walk_for(obj)
     walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
     snapshot = _snapshot(obj)
-    signature, surface = _surface(obj, depsgraph, shared)
+    signature, surface = environment_surface(obj, depsgraph, shared)
     animated = pose.animated_channels(obj)
     snapshot.sync(obj, animated)
     if walk.needs_track:

@@ -13,15 +13,16 @@ frame, so a frame is reached from the nearest earlier cached frame: the same inp
 states whatever order frames are visited in. The cache is bounded (``max_bytes``): when full, frames
 are thinned to checkpoints (every 2nd, 4th, ... frame kept), which costs re-simulation, never accuracy.
 
-Bodies moved by anything but their own F-curves (constraints such as Follow Path, drivers, NLA strips,
-an animated parent) are walked from a *body track*: the body's evaluated world matrix (without the
-preview's own body offset) on every frame of the scene's range, sampled by stepping the frames with
-``scene.frame_set`` while the preview's handler is suppressed (``ensure_body_track``). ``frame_set`` is
-never called from inside the frame-change handler: doing so crashes Blender (a segfault on 4.2 and 5.0,
-measured here), so the handler only asks for a track (see ``preview``). Tracks live in this module keyed
-by (scene name, object session_uid), are checked against a digest of everything that moves the body
-(``track_key``: its animation, drivers, constraints and their targets' animation and data, parents, the
-frame range) and are bounded in memory (``TRACK_BUDGET``). Pure-F-curve bodies keep the analytic path.
+Bodies moved by anything but their own F-curves (constraints such as Follow Path, drivers, NLA strips, an
+animated parent object, keyed parent bones of the body bone) are walked from a *body track*: the body's
+evaluated world matrix (without the preview's own body offset) on every frame of the scene's range,
+sampled by stepping the frames with ``scene.frame_set`` while the preview's handler is suppressed
+(``ensure_body_track``). ``frame_set`` is never called from inside the frame-change handler: doing so
+crashes Blender (a segfault on 4.2 and 5.0, measured here), so the handler only asks for a track (see
+``preview``). Tracks live in this module keyed by (scene name, object session_uid), are checked against a
+digest of everything that moves the body (``track_key``: its animation, drivers, constraints and their
+targets' animation and data, parents, the frame range) and are bounded in memory (``TRACK_BUDGET``).
+Pure-F-curve bodies keep the analytic path.
 
 When the body's own channels are driven, or constrained in a way that overrides them, the preview cannot
 put its height/tilt offset on them: such a rig walks with the body exactly as Blender evaluates it (the
@@ -56,17 +57,15 @@ DEFAULT_MAX_BYTES = 64 * 1024 * 1024  # per rig
 IK_TOLERANCE = 1e-5
 
 
-def leg_problem(obj, index):
-    """The rig editor's message for leg ``index`` (``problems.leg_problems``), or None."""
-    try:
-        from . import problems
-    except ImportError:
-        return None
-    found = problems.leg_problems(obj, index)
-    if not found:
-        return None
-    first = found[0]
-    return getattr(first, "message", str(first))
+def leg_problem_messages(obj):
+    """{leg index: the rig editor's first message for that leg} (``problems.find_problems``, checked once)."""
+    from . import problems
+
+    messages = {}
+    for problem in problems.find_problems(obj):
+        if problem.leg_index is not None:
+            messages.setdefault(problem.leg_index, problem.message)
+    return messages
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,10 +110,11 @@ class RigSetup:
             return scale * (np.asarray(p, dtype=np.float64) - head)
 
         limits_rows = []
+        messages = leg_problem_messages(obj)
         for index, leg in enumerate(settings.legs):
             if not leg.enabled:
                 continue
-            message = leg_problem(obj, index)
+            message = messages.get(index)
             if message:
                 raise RigError(message)
             chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
@@ -216,6 +216,20 @@ def _round(matrix):
     return (np.round(np.asarray(matrix, dtype=np.float64), 7) + 0.0).tobytes()
 
 
+def _object_base_key(obj, evaluated):
+    """A key of the object's world with an identity basis (``pose.object_base_world``) on the analytic path (no
+    object constraints) from what it is made of: that product carries the float32 rounding of the object's own
+    channels, which change from frame to frame (its keys, or the body offset the preview writes there)."""
+    parent = evaluated.parent
+    if parent is None:
+        return None  # the identity
+    if obj.parent_type == "OBJECT" or (obj.parent_type == "BONE" and obj.parent_bone in parent.pose.bones):
+        bone = _round(parent.pose.bones[obj.parent_bone].matrix) if obj.parent_type == "BONE" else None
+        return (parent.name, obj.parent_type, obj.parent_bone, _round(obj.matrix_parent_inverse),
+                _round(parent.matrix_world), bone)
+    return _round(pose.object_base_world(evaluated))
+
+
 class Walk:
     """One rig's walk from the start frame, with its per-frame state cache. Holds no bpy references."""
 
@@ -264,7 +278,7 @@ class Walk:
             for path, curves in animated.items():
                 if not path.startswith("pose.") or any(path.startswith(p) for p in prefixes):
                     relevant.extend(curves.values())
-        base = pose.object_base_world(evaluated)
+        base = _object_base_key(obj, evaluated)
         parent = None
         if self.setup.body_bone:
             bone = obj.data.bones[self.setup.body_bone]
@@ -274,7 +288,7 @@ class Walk:
         # is all in this key, so one UserBody serves every frame while the key holds (``user_body``).
         self.body_static = not relevant
         return (scene.frame_start, scene.render.fps, scene.render.fps_base, _fcurve_digest(relevant) if relevant
-                else (), _round(base), parent, statics)
+                else (), base, parent, statics)
 
     def _body_chain(self, obj):
         if not self.setup.body_bone:
@@ -287,14 +301,26 @@ class Walk:
         each frame's is computed once, and while ``body_static`` one serves every frame until ``reset``."""
         memo = self.user_memo
         if memo is None:
-            return pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+            return self._user_body(obj, evaluated, snapshot, frame, animated)
         if self.body_static:
             if self._static_user is None:
-                self._static_user = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+                self._static_user = self._user_body(obj, evaluated, snapshot, frame, animated)
             return self._static_user
         user = memo.get(frame)
         if user is None:
-            user = memo[frame] = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+            user = memo[frame] = self._user_body(obj, evaluated, snapshot, frame, animated)
+        return user
+
+    def _user_body(self, obj, evaluated, snapshot, frame, animated):
+        user = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+        track = self.track
+        if (track is not None and self.setup.body_bone is None and self.setup.writes_body and frame == int(frame)
+                and track.frame_start <= frame <= track.frame_end):
+            # The object is the body and carries the preview's offset: its evaluated world has the float32
+            # rounding of whatever offset was written last, so a pose would depend on the frames shown before.
+            # The track holds the object's world with the user's own channels (as the direct bake takes it).
+            world = track.matrix(frame)
+            user = user._replace(world=world, base=world @ pose.affine_inverse(user.basis), object_world=world)
         return user
 
     def core_body(self, owner_world):
@@ -441,6 +467,28 @@ _ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(walker.WalkerState)
                       if f.type in ("np.ndarray", np.ndarray))
 
 
+def step_together(walks, inputs, dt, solve, own=False):
+    """One frame of every walk in ``walks`` (each has ``walk``, ``state``, ``ground``, ``error``) with its
+    ``walker.BodyInput``: all in one ``walker.step_many``; if that raises, rig by rig so that only the failing
+    rigs get ``error`` (and None for a state). ``own``: copy batched states out of the batch (``_owned``)."""
+    if len(walks) > 1:
+        try:
+            states = walker.step_many([w.walk.setup.config for w in walks], [w.state for w in walks], inputs, dt,
+                                      [w.ground for w in walks], solve=solve)
+            return [_owned(s) for s in states] if own else states
+        except Exception:  # noqa: BLE001 - find the failing rig(s) one by one below
+            pass
+    states = []
+    for w, i in zip(walks, inputs, strict=True):
+        try:
+            w.ground.body_origin = i.matrix[:3, 3]
+            states.append(walker.step(w.walk.setup.config, w.state, i, dt, w.ground, solve=solve))
+        except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
+            w.error = error
+            states.append(None)
+    return states
+
+
 def advance(runs, solve=True):
     """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
     still short of its target goes through one ``walker.step_many`` call (rigs sharing a ground object share
@@ -466,23 +514,7 @@ def advance(runs, solve=True):
                 ready.append(r)
             if not ready:
                 continue
-            states = None
-            if len(ready) > 1:
-                try:
-                    states = walker.step_many([r.walk.setup.config for r in ready], [r.state for r in ready],
-                                              [i for _, i in inputs], dt, [r.ground for r in ready], solve=solve)
-                    states = [_owned(s) for s in states]
-                except Exception:  # noqa: BLE001 - find the failing rig(s) one by one below
-                    states = None
-            if states is None:
-                states = []
-                for r, (m, i) in zip(ready, inputs, strict=True):
-                    try:
-                        r.ground.body_origin = m[:3, 3]
-                        states.append(walker.step(r.walk.setup.config, r.state, i, dt, r.ground, solve=solve))
-                    except Exception as error:  # noqa: BLE001
-                        r.error = error
-                        states.append(None)
+            states = step_together(ready, [i for _, i in inputs], dt, solve, own=True)
             for r, (m, _), state in zip(ready, inputs, states, strict=True):
                 if state is None:
                     continue
@@ -506,10 +538,6 @@ PARENT_LIKE_CONSTRAINTS = {"FOLLOW_PATH", "CHILD_OF"}
 _MAX_DEPTH = 4  # how far constraint targets / driver targets / parents are followed for the track key
 
 
-def _active_constraints(owner):
-    return [c for c in owner.constraints if not c.mute and c.influence > 0.0]
-
-
 def _body_chain_names(obj, body_bone):
     if not body_bone:
         return []
@@ -524,7 +552,7 @@ def _is_body_path(path, bones):
                for b in bones)
 
 
-def _nla_in_use(anim):
+def nla_in_use(anim):
     if anim is None:
         return False
     if anim.action is not None and (anim.action_influence < 1.0 or anim.action_blend_type != "REPLACE"):
@@ -532,18 +560,18 @@ def _nla_in_use(anim):
     return anim.use_nla and any(not t.mute and len(t.strips) for t in anim.nla_tracks)
 
 
-def _id_animated(id_):
+def id_animated(id_):
     anim = getattr(id_, "animation_data", None)
-    return anim is not None and (anim.action is not None or len(anim.drivers) > 0 or _nla_in_use(anim))
+    return anim is not None and (anim.action is not None or len(anim.drivers) > 0 or nla_in_use(anim))
 
 
-def _parent_moves(obj):
+def parent_moves(obj):
     parent = obj.parent
     depth = 0
     while parent is not None and depth < 32:
-        if _id_animated(parent) or _active_constraints(parent):
+        if id_animated(parent) or pose.active_constraints(parent):
             return True
-        if parent.type == "CURVE" and getattr(parent.data, "use_path", False) and _id_animated(parent.data):
+        if parent.type == "CURVE" and getattr(parent.data, "use_path", False) and id_animated(parent.data):
             return True
         parent = parent.parent
         depth += 1
@@ -554,19 +582,25 @@ def body_motion_sources(obj, body_bone):
     """What moves the body besides its own F-curves (a list of phrases for the panel; empty: the analytic
     path, F-curves evaluated directly, is exact)."""
     found = []
-    if _active_constraints(obj):
+    if pose.active_constraints(obj):
         found.append("constraints on the object")
     bones = _body_chain_names(obj, body_bone)
     for name in bones:
-        if _active_constraints(obj.pose.bones[name]):
+        if pose.active_constraints(obj.pose.bones[name]):
             found.append(f"constraints on bone '{name}'")
+    if len(bones) > 1:
+        # The analytic path takes the body bone's ancestors as evaluated at the current frame: keyed ones move the
+        # body from frame to frame like an animated parent.
+        keyed = {f.data_path.rsplit(".", 1)[0] for f in pose.action_fcurves(obj)
+                 if not f.mute and f.data_path.rsplit(".", 1)[-1] in _TRANSFORM_PROPS}
+        found.extend(f"keyframes on parent bone '{name}'" for name in bones[1:] if f'pose.bones["{name}"]' in keyed)
     anim = obj.animation_data
     if anim is not None:
         if any(not d.mute and _is_body_path(d.data_path, bones) for d in anim.drivers):
             found.append("drivers on the body")
-        if _nla_in_use(anim):
+        if nla_in_use(anim):
             found.append("NLA strips or action blending")
-    if _parent_moves(obj):
+    if parent_moves(obj):
         found.append("an animated parent")
     return found
 
@@ -588,8 +622,8 @@ def body_writable(obj, body_bone):
     if _driven_owner(obj, body_bone):
         return False
     if body_bone is None:
-        return all(c.type in PARENT_LIKE_CONSTRAINTS for c in _active_constraints(obj))
-    return not _active_constraints(obj.pose.bones[body_bone])
+        return all(c.type in PARENT_LIKE_CONSTRAINTS for c in pose.active_constraints(obj))
+    return not pose.active_constraints(obj.pose.bones[body_bone])
 
 
 def motion_key(obj, body_bone):
@@ -682,7 +716,7 @@ def _driver_digest(fcurve, deps):
             tuple(variables), _fcurve_digest([fcurve]))
 
 
-def _anim_digest(id_, deps, keep=None):
+def anim_digest(id_, deps, keep=None):
     """(digest, animated paths) of an ID's action, drivers and NLA; ``keep(path)`` filters channels."""
     anim = getattr(id_, "animation_data", None)
     if anim is None:
@@ -722,7 +756,7 @@ _CURVE_PROPS = ("use_path", "path_duration", "eval_time", "use_path_follow", "us
 
 def _data_digest(data, deps):
     if isinstance(data, bpy.types.Curve):
-        anim, animated = _anim_digest(data, deps)
+        anim, animated = anim_digest(data, deps)
         props = tuple((p, getattr(data, p)) for p in _CURVE_PROPS if hasattr(data, p) and p not in animated)
         splines = []
         for spline in data.splines:
@@ -741,15 +775,15 @@ def _data_digest(data, deps):
     return None
 
 
-def _object_digest(obj, seen, depth, keep=None, extra=()):
+def _object_digest(obj, seen, depth, keep=None, extra=(), digested=()):
     """Everything of ``obj`` that can move it or what depends on it (recursively: parents, constraint and
-    driver targets, up to ``_MAX_DEPTH``)."""
+    driver targets, up to ``_MAX_DEPTH``); ``digested``: ``obj``'s properties the caller keys itself."""
     if obj.name in seen or depth > _MAX_DEPTH:
         return (obj.name,)
     seen.add(obj.name)
     deps = []
-    anim, animated = _anim_digest(obj, deps, keep)
-    statics = tuple((p, _floats(getattr(obj, p))) for p in _OBJECT_PROPS if p not in animated)
+    anim, animated = anim_digest(obj, deps, keep)
+    statics = tuple((p, _floats(getattr(obj, p))) for p in _OBJECT_PROPS if p not in animated and p not in digested)
     constraints = tuple(_rna_digest(c, animated, f'constraints["{c.name}"].', deps) for c in obj.constraints)
     bone_constraints = []
     for name in extra:
@@ -804,7 +838,9 @@ def track_key(obj, scene, snapshot=None, body_bone=None, animated=None):
     def relevant(path):
         return not path.startswith("pose.") or any(path.startswith(f'pose.bones["{b}"].') for b in bones)
 
-    digest = _object_digest(obj, set(), 0, keep=relevant, extra=bones)
+    # The object's own channels are keyed by ``_static_channels``, from the user's values: for a rig without a
+    # body bone the preview writes its body offset there on every frame.
+    digest = _object_digest(obj, set(), 0, keep=relevant, extra=bones, digested=pose.CHANNELS)
     return (scene.name, scene.frame_start, scene.frame_end, body_bone, digest,
             _static_channels(obj, body_bone, snapshot, animated), body_writable(obj, body_bone))
 
@@ -1046,7 +1082,7 @@ def ground_for(obj, depsgraph):
 def simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=None, snapshot=None):
     """[(frame, state)] for every integer frame in [frame_start, frame_end], simulated from the scene's start
     frame as the preview does (a fresh walk unless ``walk`` is given; ``RangeWalk`` and ``walk_to``)."""
-    rig = RangeWalk(obj, scene, depsgraph, walk, snapshot)
+    rig = RangeWalk(obj, scene, depsgraph, walk, snapshot, frame_end=frame_end)
     if rig.sampled:
         depsgraph = _depsgraph(scene)
     result = []
@@ -1093,9 +1129,15 @@ class RangeWalk:
     unless given), the user's channels (``snapshot``: the preview's when it has one; ``animated``), its
     ground (``ground_for`` unless given) and, when the body needs one, its body track (sampled now when
     missing or stale; ``sampled`` says so: the scene stepped its frames and came back). ``error``: what
-    stopped the walk in ``walk_to``, if anything. Holds the object's name, never the object."""
+    stopped the walk in ``walk_to``, if anything. ``frame_end``: the last frame ``walk_to`` will be asked for
+    (None: not known), so the body inputs computed ahead (``next_input``) go no further. Holds the object's
+    name, never the object."""
 
-    def __init__(self, obj, scene, depsgraph, walk=None, snapshot=None, ground=None):
+    # Frames of body inputs computed together (``next_input``): the body matrices of a run of frames, then their
+    # velocities, then the steps cost some 15% less than the three frame by frame (a hexapod; fewer cache misses).
+    AHEAD = 64
+
+    def __init__(self, obj, scene, depsgraph, walk=None, snapshot=None, ground=None, frame_end=None):
         self.name = obj.name
         self.walk = walk or Walk(obj)
         self.snapshot = snapshot or _default_snapshot(obj) or pose.Snapshot()
@@ -1114,32 +1156,112 @@ class RangeWalk:
         self.ground = ground if ground is not None else ground_for(obj, depsgraph)[1]
         self.animated = pose.animated_channels(obj)
         self.walk.inputs_key(obj, scene, depsgraph, self.snapshot, self.animated)  # as the preview: body_static
+        # Where ``walk_to`` left the walk: the frame, its state and body matrix (frame None: not started).
+        self.frame = self.state = self.body = None
+        self.dt = 1.0 / fps(scene)
+        self.frame_end = frame_end
+        self._ahead, self._next = [], 0  # BodyInputs of the frames after ``frame`` (``next_input``)
+
+    def begin(self, scene, depsgraph, frame):
+        """Put the walk at the latest cached frame at or before integer ``frame`` (the start state when none;
+        ``Walk.run_to``), the scene's start frame for earlier frames."""
+        obj = bpy.data.objects[self.name]
+        walk = self.walk
+        frame = max(int(frame), scene.frame_start)
+        walk.user_memo = {}  # one UserBody per frame, as during one of the preview's frame changes
+        try:
+            run = walk.run_to(obj, scene, depsgraph, self.snapshot, frame, self.ground, self.animated)
+            if run is None:  # cached
+                state = walk.states[frame]
+                body = walk.body_matrix(obj, obj.evaluated_get(depsgraph), self.snapshot, frame, self.animated,
+                                        scene)
+            else:
+                frame, state, body = run.frame, run.state, run.previous
+        finally:
+            walk.user_memo = None
+        self.frame, self.state, self.body = frame, state, body
+        self._ahead, self._next = [], 0
+
+    def next_input(self, scene, depsgraph):
+        """The ``walker.BodyInput`` of the frame after ``frame``: its body matrix (``Walk.body_matrix``) and the
+        velocities from ``body`` (``advance``'s inputs), computed ``AHEAD`` frames at a time; raises what
+        computing it raised. The user's body is taken as evaluated when a run of frames is computed."""
+        if self._next == len(self._ahead):
+            self._compute_ahead(scene, depsgraph)
+        item = self._ahead[self._next]
+        self._next += 1
+        if isinstance(item, Exception):
+            self._next -= 1  # it stays the next input: the walk is stopped there
+            raise item
+        return item
+
+    def _compute_ahead(self, scene, depsgraph):
+        """The next ``AHEAD`` frames' inputs (to ``frame_end``), ending with the error that stopped them, if any."""
+        first = self.frame + 1
+        count = self.AHEAD if self.frame_end is None else min(self.AHEAD, max(1, self.frame_end - self.frame))
+        obj = bpy.data.objects[self.name]
+        evaluated = obj.evaluated_get(depsgraph)
+        walk, snapshot, animated, dt = self.walk, self.snapshot, self.animated, self.dt
+        bodies, failed = [], None
+        walk.user_memo = {}  # as in ``begin``
+        for frame in range(first, first + count):
+            try:
+                bodies.append(walk.body_matrix(obj, evaluated, snapshot, frame, animated, scene))
+            except Exception as error:  # noqa: BLE001 - raised when the walk reaches that frame
+                failed = error
+                break
+        walk.user_memo = None
+        inputs = []
+        previous = self.body
+        for m in bodies:
+            try:
+                v, w = transforms.body_velocity(previous, m, dt)
+            except Exception as error:  # noqa: BLE001
+                failed = error
+                break
+            inputs.append(walker.BodyInput(m, v, w))
+            previous = m
+        if failed is not None:
+            inputs.append(failed)
+        self._ahead, self._next = inputs, 0
 
 
 def walk_to(walks, scene, depsgraph, frame, *, solve=True):
-    """Step every ``RangeWalk`` to integer ``frame`` from its latest cached frame, all together (one
-    ``advance``: one ``walker.step_many`` per frame for every rig still short of it); returns their states at
-    ``frame`` (frames before the scene's start hold the start state). A rig whose walk fails gets ``error``
+    """Step every ``RangeWalk`` to integer ``frame`` from where the last call left it (from its walk's latest
+    cached frame the first time, or when ``frame`` lies before it: ``RangeWalk.begin``), all together; returns
+    their states at ``frame`` (frames before the scene's start hold the start state). Each frame is one
+    ``walker.step_many`` for every rig still short of it, as ``advance`` steps them (the same states), with none
+    of its per-frame bookkeeping: the states are not cached in the walks. A rig whose walk fails gets ``error``
     and None for a state (and stays stopped); the others go on. ``solve=False``: no IK (``advance``)."""
-    runs = []
+    target = max(int(frame), scene.frame_start)
     for each in walks:
-        run = None
-        each.walk.user_memo = {}  # one UserBody per frame, as during one of the preview's frame changes
-        if each.error is None:
+        if each.error is None and (each.frame is None or each.frame > target):
             try:
-                run = each.walk.run_to(bpy.data.objects[each.name], scene, depsgraph, each.snapshot, frame,
-                                       each.ground, each.animated)
+                each.begin(scene, depsgraph, target)
             except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
                 each.error = error
-        runs.append(run)
-    advance([run for run in runs if run is not None], solve=solve)
-    states = []
-    for each, run in zip(walks, runs, strict=True):
-        each.walk.user_memo = None
-        if run is not None and run.error is not None:
-            each.error = run.error
-        if each.error is not None:
-            states.append(None)
-        else:
-            states.append(run.state if run is not None else each.walk.states[max(int(frame), scene.frame_start)])
-    return states
+    active = [each for each in walks if each.error is None and each.frame < target]
+    while active:
+        _step_once(active, scene, depsgraph, solve)
+        active = [each for each in active if each.error is None and each.frame < target]
+    return [each.state if each.error is None else None for each in walks]
+
+
+def _step_once(walks, scene, depsgraph, solve):
+    """Step every ``RangeWalk`` of ``walks`` (one frame rate) one frame, as one iteration of ``advance`` (the
+    states of ``step_many`` stay views of its batch: they are not cached, see ``_owned``)."""
+    ready, inputs = [], []
+    dt = walks[0].dt
+    for each in walks:
+        try:
+            inputs.append(each.next_input(scene, depsgraph))
+        except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
+            each.error = error
+            continue
+        ready.append(each)
+    states = step_together(ready, inputs, dt, solve)
+    for each, i, state in zip(ready, inputs, states, strict=True):
+        if state is not None:
+            each.frame += 1
+            each.state, each.body = state, i.matrix
+            each.walk.simulated_steps += 1

@@ -171,8 +171,7 @@ def test_object_as_the_body_moved_by_its_action():
 
 
 def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
-    # Not compared with frame_set: there the preview's body track goes stale on every frame (its key reads the
-    # object's channels, which the preview itself writes for an object-bodied rig), so the rig stands.
+    # The preview writes its body offset into the object's own channels here: its body track stays valid.
     obj = object_bodied_rig()
     obj.rotation_mode = "XZY"
     curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05))
@@ -180,11 +179,12 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     assert walk_setup.body_writable(obj, None)  # the preview's offset goes under the constraint
     scene = bpy.context.scene
     states = walk_setup.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
+    tips = np.array([state.joints[:, -1] for _, state in states])
+    assert np.ptp(tips[:, :, 1]) > 0.5  # it walks along the path
+    assert_direct_matches_frame_set(obj)
     job = bake.BakeJob(scene, obj, 1, 40)
     job.run()
     assert job.result.method == "direct"
-    tips = np.array([state.joints[:, -1] for _, state in states])
-    assert np.ptp(tips[:, :, 1]) > 0.5  # it walks along the path
     assert np.abs(job.rigs[0].feet - tips).max() < 1e-6
     assert np.abs(record_feet(obj, range(1, 41), preview=False) - tips).max() < bake.EXACT_TOLERANCE
 
@@ -195,6 +195,41 @@ def test_a_bake_range_inside_the_scene_range_walks_from_the_scene_start():
 
 def test_frames_before_the_scene_start_hold_the_start_state():
     assert_direct_matches_frame_set(make_rig(walk="ACTION", frames=(10, 40)), 5, 25)
+
+
+def test_range_walks_give_the_cached_walks_states_in_any_order():
+    # walk_to steps on from where it was (its body inputs computed ahead); a frame behind it starts again from
+    # the walk's cache. Either way: the states Walk.state_at (the preview's path) gives.
+    obj = make_rig(walk="ACTION", frames=(1, 150))
+    scene = bpy.context.scene
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    walk = walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=150)
+    reference = walk_setup.RangeWalk(obj, scene, depsgraph)
+    for frame in (1, 2, 3, 70, 71, 150, 40, 41, 149):
+        (state,) = walk_setup.walk_to([walk], scene, depsgraph, frame)
+        expected = reference.walk.state_at(obj, scene, depsgraph, reference.snapshot, frame, reference.ground,
+                                           reference.animated)
+        assert walk.frame == frame and state.equals(expected), frame
+
+
+def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):
+    obj = make_rig(frames=(1, 40))
+    scene = bpy.context.scene
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    walks = [walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=40)]
+    body_matrix = walks[0].walk.body_matrix
+
+    def failing(obj, evaluated, snapshot, frame, animated, scene):
+        if frame >= 30:
+            raise ValueError(f"no body at frame {frame}")
+        return body_matrix(obj, evaluated, snapshot, frame, animated, scene)
+
+    monkeypatch.setattr(walks[0].walk, "body_matrix", failing)
+    for frame in range(1, 30):  # the inputs computed ahead reach frame 30: the walk goes on up to it
+        assert walk_setup.walk_to(walks, scene, depsgraph, frame)[0] is not None
+    assert walks[0].error is None
+    assert walk_setup.walk_to(walks, scene, depsgraph, 30) == [None]
+    assert "frame 30" in str(walks[0].error) and walks[0].frame == 29
 
 
 def test_direct_feet_are_the_solved_tips():
@@ -315,7 +350,8 @@ def test_bases_split_and_compose_as_mathutils_does():
     assert np.abs(size - [tuple(p[2]) for p in parts]).max() < 1e-6
 
 
-def test_batched_rotations_equal_the_per_frame_ones():
+@pytest.mark.parametrize("channels", ["rest", "moved", "animated"])
+def test_batched_rotations_equal_the_per_frame_ones(channels):
     obj, legs = creatures.build_creature("QUADRUPED")
     chains = [leg.bones for leg in legs]
     writer = pose.ChainWriter(obj, chains)
@@ -326,9 +362,17 @@ def test_batched_rotations_equal_the_per_frame_ones():
     parents = np.array([np.array(obj.data.bones[c[0]].parent.matrix_local) for c in chains])
     ones = {n: (1.0, 1.0, 1.0) for n in writer.bone_names}
     zeros = {n: (0.0, 0.0, 0.0) for n in writer.bone_names}
+    if channels == "moved":  # the user's own location (unconnected bones) and scale, the same on every frame
+        zeros = {n: tuple(0.01 * rng.normal(size=3)) for n in writer.bone_names}
+        ones = {n: tuple(rng.uniform(0.8, 1.2, size=3)) for n in writer.bone_names}
+    elif channels == "animated":  # different on every frame
+        zeros = {n: 0.01 * rng.normal(size=(len(joints), 3)) for n in writer.bone_names}
+        ones = {n: rng.uniform(0.8, 1.2, size=(len(joints), 3)) for n in writer.bone_names}
     quats, matrices = writer.rotations_batched(joints, parents, zeros, ones)
     for f in range(len(joints)):
-        one, one_matrices = writer.rotations(joints[f], parents, zeros, ones)
+        at = {n: v[f] if isinstance(v, np.ndarray) else v for n, v in zeros.items()}
+        scale = {n: tuple(v[f]) if isinstance(v, np.ndarray) else v for n, v in ones.items()}
+        one, one_matrices = writer.rotations(joints[f], parents, at, scale)
         for name in writer.bone_names:
             assert np.abs(quats[name][f] - np.array(one[name])).max() < 1e-5
             assert np.abs(matrices[name][f] - np.array(one_matrices[name])).max() < 1e-5

@@ -3,10 +3,13 @@ parent. The preview walks them from a sampled body track (``walk_setup.ensure_bo
 with the body, planted feet stay put, poses are identical whatever the frame order, and the track is
 re-sampled when what moves the body changes."""
 
+import dataclasses
+
 import bpy
 import numpy as np
 import pytest
 from pose_probe import pose_snapshot
+from test_bake_direct import object_bodied_rig
 
 from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
 
@@ -61,7 +64,9 @@ def tips_world(obj, legs):
 
 def body_world(obj):
     bpy.context.view_layer.update()
-    return np.array(obj.matrix_world) @ np.array(obj.pose.bones["body"].matrix)
+    body = obj.pose.bones.get("body")  # a rig without one: the object is the body
+    world = np.array(obj.matrix_world)
+    return world if body is None else world @ np.array(body.matrix)
 
 
 
@@ -292,6 +297,99 @@ def test_a_body_parented_to_an_animated_empty_walks():
     fcurve.update()
     s.frame_set(END)
     assert walk_setup.valid_track(obj, s) is None
+
+
+def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
+    # The object is the body: the preview writes its body offset into the object's own channels (under the
+    # constraint) on every frame, so the track's key must read the user's values there, not the offset.
+    end = 40
+    obj = object_bodied_rig(frames=(START, end))
+    _bones, legs = creatures.insect_bones(pairs=2)  # the legs object_bodied_rig added, in that order
+    s = scene(end)
+    scenery.follow_path(obj, curve_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2))), START, end)
+    obj.procedural_legs.live_preview = True
+    walk = preview.walk_of(obj)
+    assert walk.needs_track and walk.setup.body_bone is None and walk.setup.writes_body
+    serial = walk_setup.valid_track(obj, s, preview.snapshot_of(obj)).serial
+    standing = preview._stats["standing"]
+    tips, bodies, slide = play(s, obj, legs, range(START, end + 1))
+    assert preview._stats["standing"] == standing and not preview.pending_samples()  # never stood
+    assert preview.walk_of(obj) is walk and walk_setup.valid_track(obj, s).serial == serial
+    assert walk.simulated_steps == end - START  # one step per frame played
+    assert int(walk.states[end].steps.sum()) >= 4
+    assert np.linalg.norm(bodies[-1][:3, 3] - bodies[0][:3, 3]) > 1.0
+    assert np.all(tips[-1][:, 1] - tips[0][:, 1] > 0.5)  # every foot came along
+    assert slide < 1e-3
+    played = {f: pose_snapshot(obj) for f in range(START, end + 1) if s.frame_set(f) is None}
+    preview.invalidate(obj)
+    for f in (end, 27, 9, 33):
+        s.frame_set(f)
+        np.testing.assert_allclose(pose_snapshot(obj), played[f], atol=1e-6, err_msg=f"frame {f}")
+    # The user moving the object off the path (its own channels, under the constraint) makes the track stale.
+    obj.location.x += 0.3
+    s.frame_set(34)
+    assert walk_setup.valid_track(obj, s, preview.snapshot_of(obj)) is None
+    preview.sample_pending()
+    assert walk_setup.valid_track(obj, s, preview.snapshot_of(obj)).serial != serial
+    shown = body_world(obj)[:3, 3]
+    assert np.linalg.norm(shown - bodies[34 - START][:3, 3]) == pytest.approx(0.3, abs=0.02)
+    core_body = preview.walk_of(obj).states[34].body_matrix  # its origin: the hips' centre, above the object's
+    assert np.linalg.norm(core_body[:2, 3] - shown[:2]) < 0.02  # walked from there
+
+
+def rooted_hexapod():
+    """A hexapod whose body bone hangs from a ``root`` bone, and its legs."""
+    bones, legs = creatures.insect_bones(pairs=3, bones_per_leg=3)
+    root = creatures.BoneSpec("root", (0.0, -0.6, 0.3), (0.0, -0.4, 0.3))
+    bones = [root] + [dataclasses.replace(b, parent="root") if b.name == "body" else b for b in bones]
+    obj = creatures.build_armature("Hex", bones)
+    for leg in legs:
+        ops.add_leg(obj, leg.bones[-1], len(leg.bones))
+    obj.procedural_legs.preview_walk = False
+    return obj, legs
+
+
+def test_a_body_under_a_keyed_parent_bone_walks_one_step_per_frame():
+    # The body's parent bone moves by its own keys: the body walks on its track, so going to the next frame
+    # costs one step (the walk is not started anew every frame), and editing those keys starts it anew.
+    plane()
+    s = scene()
+    obj, legs = rooted_hexapod()
+    root = obj.pose.bones["root"]
+    root.keyframe_insert("location", index=1, frame=START)
+    root.location.y = 1.5
+    root.keyframe_insert("location", index=1, frame=END)
+    root.location.y = 0.0
+    s.frame_set(START)
+    obj.procedural_legs.live_preview = True
+    walk = preview.walk_of(obj)
+    assert walk.needs_track and "keyframes on parent bone 'root'" in walk.notice and walk.setup.writes_body
+    frames = 20
+    tips, bodies, slide = play(s, obj, legs, range(START, START + frames))
+    assert preview.walk_of(obj) is walk and walk.simulated_steps == frames - 1
+    assert set(walk.states) == set(range(START, START + frames))
+    last = START + frames - 1
+    fcurve = next(f for f in walk_setup._action_fcurves(obj.animation_data.action)
+                  if f.data_path == 'pose.bones["root"].location')
+    carried = fcurve.evaluate(last) - fcurve.evaluate(START)
+    assert carried > 0.3 and bodies[-1][1, 3] - bodies[0][1, 3] == pytest.approx(carried, abs=0.02)  # by the root
+    assert int(walk.states[last].steps.sum()) >= 3 and slide < 1e-3
+    shown = pose_snapshot(obj)
+    preview.invalidate(obj)
+    s.frame_set(last)  # jumped to: the same pose
+    np.testing.assert_allclose(pose_snapshot(obj), shown, atol=1e-6)
+    # Editing one of the root's keys makes the track stale: the rig stands until it is sampled again.
+    old = preview.walk_of(obj).states[last]
+    fcurve.keyframe_points[-1].co.y = 3.0
+    fcurve.update()
+    s.frame_set(last)
+    assert walk_setup.valid_track(obj, s) is None and obj.session_uid in preview.pending_samples()
+    preview.sample_pending()
+    walk = preview.walk_of(obj)
+    assert walk.states[last].body_matrix[1, 3] > old.body_matrix[1, 3] + 0.2  # the new keys move it further
+    steps = walk.simulated_steps
+    s.frame_set(last + 1)
+    assert walk.simulated_steps == steps + 1
 
 
 def test_keyframed_bodies_keep_the_analytic_path():

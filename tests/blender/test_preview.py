@@ -7,6 +7,7 @@ import bpy
 import numpy as np
 import pytest
 from pose_probe import pose_snapshot
+from test_bake_direct import object_bodied_rig
 
 from procedural_legs.blender import creatures, ops, pose, preview, scenery
 from procedural_legs.core import terrain
@@ -144,6 +145,42 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     assert not after[20].equals(old_state) or trigger == "fps"
     # Only frames from the start to 20 were simulated anew (the old cache is gone).
     assert set(after) <= set(range(s.frame_start, 21))
+
+
+@pytest.mark.parametrize("body", ["bone", "object"])
+def test_an_object_moved_by_its_own_keys_costs_one_step_per_frame(body):
+    # Only the object's keys move the body (no preview walk): the next frame is one step from the cached one.
+    # The object's evaluated world carries the float32 rounding of its channels, which change on every frame
+    # (its keys and, for a rig without a body bone, the body offset the preview writes there): the cache's
+    # key must not change with them.
+    s = scene()
+    if body == "bone":
+        plane()
+        obj, _ = hexapod(walk=False)
+    else:
+        obj = object_bodied_rig(frames=(START, END))
+        obj.procedural_legs.preview_walk = False
+    for frame, y, yaw in ((START, 0.0, 0.0), (END, 1.2, 0.4)):
+        obj.location.y, obj.rotation_euler.z = y, yaw
+        obj.keyframe_insert("location", index=1, frame=frame)
+        obj.keyframe_insert("rotation_euler", index=2, frame=frame)
+    s.frame_set(START)
+    obj.procedural_legs.live_preview = True
+    last = START + 19
+    for f in range(START, last + 1):
+        s.frame_set(f)
+    walk = preview.walk_of(obj)
+    assert not walk.needs_track and (walk.setup.body_bone is None) == (body == "object")
+    assert walk.simulated_steps == last - START and set(walk.states) == set(range(START, last + 1))
+    assert walk.states[last].steps.sum() > 0
+    # Editing one of those keys starts the walk anew.
+    old = walk.states[last]
+    fcurve = next(f for f in pose.action_fcurves(obj) if f.data_path == "location")
+    fcurve.keyframe_points[-1].co.y = 2.0
+    fcurve.update()
+    s.frame_set(last)
+    walk = preview.walk_of(obj)
+    assert set(walk.states) == set(range(START, last + 1)) and not walk.states[last].equals(old)
 
 
 @pytest.mark.parametrize("edit", ["object_moved", "object_turned", "body_edited", "parent_moved"])
