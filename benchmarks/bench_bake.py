@@ -145,28 +145,27 @@ def main(argv=None):
             })
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
-    print(_table(rows))
+    print(table(rows))
     return rows
 
 
-def _table(rows):
-    """The rows as text (medians; means in brackets; the frame_set column only where it was measured)."""
+def table(rows):
+    """The rows as a Markdown table (medians; means in brackets; frame_set only where it was measured)."""
 
     def both(median, mean):
         return "-" if median is None else f"{median:.2f} ({mean:.2f})"
 
     lines = [f"bpy {bpy.app.version_string}, {os.cpu_count()} cores, {rows[0]['frames'] if rows else 0} frames; "
-             "seconds: median (mean) of the runs; speedup = nla.bake median / ours median",
-             f"{'rigs':>5} {'legs':>5} {'runs':>4} {'ours (direct) s':>16} {'ours frame_set s':>17} "
-             f"{'nla.bake s':>14} {'speedup':>8} {'frame_set speedup':>18} {'ours/frame':>11} {'our keys':>9} "
-             f"{'nla keys':>9}"]
+             "seconds: median (mean) of the runs; speedup = nla.bake median / ours median", "",
+             "| rigs | legs | runs | ours (direct) s | ours frame_set s | nla.bake s | speedup | frame_set speedup "
+             "| ours per frame | our keys | nla.bake keys |", "|" + "---|" * 11]
     for r in rows:
         fs_speedup = "-" if r["speedup_of_frame_set"] is None else f"{r['speedup_of_frame_set']:.2f}x"
         lines.append(
-            f"{r['rigs']:>5} {r['legs']:>5} {r['runs']:>4} {both(r['ours_s'], r['ours_mean_s']):>16} "
-            f"{both(r['frame_set_s'], r['frame_set_mean_s']):>17} {both(r['nla_bake_s'], r['nla_bake_mean_s']):>14} "
-            f"{r['speedup']:>7.2f}x {fs_speedup:>18} {r['ours_ms_per_frame']:>9.2f}ms {r['ours_keys']:>9} "
-            f"{r['nla_bake_keys']:>9}")
+            f"| {r['rigs']} | {r['legs']} | {r['runs']} | {both(r['ours_s'], r['ours_mean_s'])} "
+            f"| {both(r['frame_set_s'], r['frame_set_mean_s'])} | {both(r['nla_bake_s'], r['nla_bake_mean_s'])} "
+            f"| {r['speedup']:.2f}x | {fs_speedup} | {r['ours_ms_per_frame']:.2f} ms | {r['ours_keys']} "
+            f"| {r['nla_bake_keys']} |")
     return "\n".join(lines)
 
 

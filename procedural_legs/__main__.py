@@ -188,7 +188,7 @@ def bake_file(args, source, target, say):
             if result.attempts and not result.verified:
                 checked = f", WARNING: feet up to {result.max_foot_error * 1000:.2f} mm from the walk"
             say(f"{source}: baked '{obj_name}' frames {start}-{end} into action '{result.action_name}'"
-                f"{' (NLA track)' if result.nla_track else ''}: {result.keys} keys{checked}")
+                f"{' (NLA track)' if result.nla_track else ''}: {result.keys} keys{checked}{result.slow_path_note}")
     if baked:  # a file where every bake failed is not written
         target.parent.mkdir(parents=True, exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=str(target), check_existing=False, copy=False)

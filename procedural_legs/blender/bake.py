@@ -715,6 +715,11 @@ class BakeResult:
     method: str = ""  # how the walk was sampled: "direct" (DirectSampler) or "frame_set" (FrameSetDriver)
     fallback: str = ""  # why a rig went through frame_set (direct_refusal), "" when it did not
 
+    @property
+    def slow_path_note(self):
+        """For the report: why this rig was baked frame by frame (the slower path), or ""."""
+        return f" (baked frame by frame: {self.fallback})" if self.method == "frame_set" and self.fallback else ""
+
 
 def check_bakeable(obj, frame_start, frame_end):
     """Raise BakeError with the reason when ``obj`` cannot be baked over the range."""
@@ -1328,7 +1333,7 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
             self.report({"WARNING"}, f"Feet up to {r.max_foot_error * 1000:.2f} mm from the walk (the walk does not "
                                      "repeat exactly)")
         self.report({"INFO"}, f"Baked {r.frames} frames of '{job.obj_name}' into '{r.action_name}' ({where}): "
-                              f"{r.keys} keys on {r.fcurves} curves{checked}")
+                              f"{r.keys} keys on {r.fcurves} curves{checked}{r.slow_path_note}")
         return {"FINISHED"}
 
     def execute(self, context):

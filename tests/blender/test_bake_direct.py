@@ -7,6 +7,8 @@ through mathutils (single precision), the direct path computes in float64 (its f
 tips within 1e-6 m). Axis-angle values are compared as rotations: at a zero angle the axis is arbitrary.
 """
 
+from types import SimpleNamespace
+
 import bpy
 import numpy as np
 import pytest
@@ -314,6 +316,21 @@ def test_a_job_mixing_both_paths():
 def test_switched_off_the_direct_path_is_not_used():
     result = bake.bake(make_rig(frames=(1, 20)), direct=False)
     assert result.method == "frame_set" and result.fallback
+
+
+def test_the_report_says_when_and_why_a_rig_was_baked_frame_by_frame():
+    reports = []
+    stand_in = SimpleNamespace(report=lambda kind, message: reports.append((kind, message)))
+    obj = make_rig(frames=(1, 20))
+    job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
+    job.run()
+    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    assert reports[-1][0] == {"INFO"} and "frame by frame" not in reports[-1][1]
+    _driver(obj)
+    job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
+    job.run()
+    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    assert reports[-1][0] == {"INFO"} and "baked frame by frame: it has drivers" in reports[-1][1]
 
 
 # -- the vectorised pose math against mathutils -----------------------------------------------------
