@@ -1212,15 +1212,13 @@ class RangeWalk:
                 break
         walk.user_memo = None
         inputs = []
-        previous = self.body
-        for m in bodies:
+        if bodies:
             try:
-                v, w = transforms.body_velocity(previous, m, dt)
+                velocities, angular = transforms.body_velocities(self.body, bodies, dt)
             except Exception as error:  # noqa: BLE001
                 failed = error
-                break
-            inputs.append(walker.BodyInput(m, v, w))
-            previous = m
+            else:
+                inputs = [walker.BodyInput(m, v, w) for m, v, w in zip(bodies, velocities, angular, strict=True)]
         if failed is not None:
             inputs.append(failed)
         self._ahead, self._next = inputs, 0

@@ -158,6 +158,30 @@ def body_velocity(previous: np.ndarray, current: np.ndarray, dt: float) -> tuple
     return v, w
 
 
+def body_velocities(previous: np.ndarray, matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``body_velocity`` of each of the (F,4,4) ``matrices`` from the one before it (the first from
+    ``previous``), as (F,3) linear and (F,3) angular velocities, bit-identical to calling it frame by frame
+    (``rotation_to_vector``'s operations in the same order, row-wise; angles near pi take it itself)."""
+    mats = np.asarray(matrices, dtype=float)
+    f = len(mats)
+    if dt <= 0.0 or f == 0:
+        return np.zeros((f, 3)), np.zeros((f, 3))
+    prev = np.empty_like(mats)
+    prev[0] = previous
+    prev[1:] = mats[:-1]
+    v = (mats[:, :3, 3] - prev[:, :3, 3]) / dt
+    dr = mats[:, :3, :3] @ prev[:, :3, :3].transpose(0, 2, 1)  # numpy multiplies each 3x3 pair as ``@`` does
+    cos_t = np.clip((dr[:, 0, 0] + dr[:, 1, 1] + dr[:, 2, 2] - 1.0) * 0.5, -1.0, 1.0)
+    theta = np.arccos(cos_t)
+    axis = np.stack([dr[:, 2, 1] - dr[:, 1, 2], dr[:, 0, 2] - dr[:, 2, 0], dr[:, 1, 0] - dr[:, 0, 1]], axis=1)
+    still = theta < 1e-7  # rotation_to_vector's branches, row by row
+    with np.errstate(all="ignore"):
+        w = np.where(still[:, None], 0.5 * axis, axis * (theta / (2.0 * np.sin(theta)))[:, None])
+    for i in np.flatnonzero(~still & (np.pi - theta < 1e-5)):  # near pi: rare, its own branch
+        w[i] = rotation_to_vector(dr[i])
+    return v, w / dt
+
+
 # -- quaternions (w, x, y, z) -------------------------------------------------------------------------
 
 def quat_from_matrix(r: np.ndarray) -> np.ndarray:

@@ -51,7 +51,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocity, cross, horizontal, normalize, rotvec_between
+from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, normalize, rotvec_between
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -422,17 +422,21 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
                        planted)
 
 
+def _has_pole(config: WalkerConfig) -> bool:
+    has_pole = config.__dict__.get("_has_pole")
+    if has_pole is None:
+        has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
+        object.__setattr__(config, "_has_pole", has_pole)
+    return has_pole
+
+
 def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
     """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m``."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
     z = m[:3, 2].ravel(order="K")  # np.linalg.norm's own steps (a contiguous copy, its dot), without its overhead
     up = m[:3, 2] / math.sqrt(z.dot(z))
-    has_pole = config.__dict__.get("_has_pole")
-    if has_pole is None:
-        has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
-        object.__setattr__(config, "_has_pole", has_pole)
-    pole = apply(m, config.pole) if has_pole else None
+    pole = apply(m, config.pole) if _has_pole(config) else None
     limits = _world_limits(config.limits, m)
     bias = config.up_bias
     if limits is not None and config.limit_frame == "LEG":
@@ -478,8 +482,32 @@ def _solve_with(config: WalkerConfig, seed, lengths, counts, roots, feet, up, po
     return fabrik.FabrikResult(positions, iterations, distance, status)
 
 
-def _solve_group(configs: list, finals: list, feet: list, planted: list):
-    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``."""
+def _solve_frames_inputs(config: WalkerConfig, finals: list):
+    """``_solve_inputs`` of one rig (no joint limits) at many body matrices at once, concatenated: (seed, roots,
+    up, pole or None, bias), equal to its rows within a few ulps (batched products)."""
+    m = np.array(finals)
+    rot_t = m[:, :3, :3].transpose(0, 2, 1)
+    shift = m[:, None, :3, 3]
+    legs, joints = config.chain_rest.shape[:2]
+    seed = (config.chain_rest.reshape(1, -1, 3) @ rot_t + shift).reshape(-1, joints, 3)
+    z = m[:, :3, 2]
+    up = np.repeat(z / np.sqrt(np.einsum("ij,ij->i", z, z))[:, None], legs, axis=0)
+    pole = None
+    if _has_pole(config):
+        pole = (config.pole[None] @ rot_t + shift).reshape(-1, 3)
+    return seed, seed[:, 0], up, pole, np.tile(config.up_bias, len(m))
+
+
+def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False):
+    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``.
+    ``frames``: the configs may all be one rig's (the frames of ``solve_joints``): then without joint limits
+    the inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``')."""
+    c = configs[0]
+    if frames and c.limits is None and all(x is c for x in configs):
+        seed, roots, up, pole, bias = _solve_frames_inputs(c, finals)
+        n = len(configs)
+        return _solve_with(c, seed, np.concatenate([c.lengths] * n), np.concatenate([c.joint_counts] * n), roots,
+                           np.concatenate(feet), up, pole, None, bias, np.concatenate(planted))
     ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])
@@ -1793,7 +1821,7 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
                 res = _solve(cfgs[j], states[j].body_matrix, states[j].feet, states[j].planted)
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
-                                   [states[j].feet for j in chunk], [states[j].planted for j in chunk])
+                                   [states[j].feet for j in chunk], [states[j].planted for j in chunk], frames=True)
             pos = _frozen(res.positions)
             st = _frozen(res.status, np.int8)
             at = 0
@@ -1818,9 +1846,8 @@ def velocities(body_matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     f = len(mats)
     v = np.zeros((f, 3))
     w = np.zeros((f, 3))
-    for i in range(1, f):
-        v[i], w[i] = body_velocity(mats[i - 1], mats[i], dt)
     if f > 1:
+        v[1:], w[1:] = body_velocities(mats[0], mats[1:], dt)
         v[0], w[0] = v[1], w[1]
     return v, w
 
