@@ -69,7 +69,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .transforms import UP, cross, horizontal, normalize
+from .transforms import UP, cross, horizontal, memo, normalize
 
 GAITS = ("ADAPTIVE", "TRIPOD", "RIPPLE", "WAVE", "CUSTOM")
 ADAPTIVE, TRIPOD, RIPPLE, WAVE, CUSTOM = GAITS
@@ -515,11 +515,7 @@ class _PlanFloats:
 
 
 def _plan_floats_params(p: GaitParams) -> _PlanFloats:
-    f = p.__dict__.get("_floats")
-    if f is None:
-        f = _PlanFloats(p)
-        object.__setattr__(p, "_floats", f)
-    return f
+    return memo(p, "_floats", lambda: _PlanFloats(p))
 
 
 def _centre_inside_f(points: list, cx: float, cy: float, eps: float = 1e-9) -> bool:

@@ -242,3 +242,13 @@ def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return np.where(n > eps, v / np.maximum(n, eps), 0.0)
+
+
+def memo(frozen, name, build):
+    """``build()`` computed once per frozen dataclass instance and kept on it under ``name`` (its fields never
+    change, so what is derived from them is valid as long as the instance lives)."""
+    value = frozen.__dict__.get(name)
+    if value is None:
+        value = build()
+        object.__setattr__(frozen, name, value)
+    return value

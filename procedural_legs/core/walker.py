@@ -51,7 +51,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, normalize, rotvec_between
+from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize, rotvec_between
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -423,11 +423,7 @@ def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.nd
 
 
 def _has_pole(config: WalkerConfig) -> bool:
-    has_pole = config.__dict__.get("_has_pole")
-    if has_pole is None:
-        has_pole = bool(np.isfinite(config.pole).all(axis=1).any())
-        object.__setattr__(config, "_has_pole", has_pole)
-    return has_pole
+    return memo(config, "_has_pole", lambda: bool(np.isfinite(config.pole).all(axis=1).any()))
 
 
 def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
@@ -571,11 +567,8 @@ def _clearly_in_reach(config: WalkerConfig, final: list, feet: list, planted: li
     radius across (it is not checked) or with its hip clearly below the reach sphere's top over the foot.
     Python floats (``final``'s rows, feet rows, planted flags as lists), with margins far above the rounding
     differences to the numpy test (a doubtful leg: False)."""
-    consts = config.__dict__.get("_reach_radii")
-    if consts is None:
-        consts = ((config.reach_limit * config.total_length).tolist(), config.hips.tolist())
-        object.__setattr__(config, "_reach_radii", consts)
-    limits, hips = consts
+    limits, hips = memo(config, "_reach_radii",
+                        lambda: ((config.reach_limit * config.total_length).tolist(), config.hips.tolist()))
     hips = _apply_list(final, hips)
     for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, limits, strict=True):
         if not p:
@@ -1020,11 +1013,7 @@ def _solve_key(c: WalkerConfig) -> tuple:
 
 
 def _single_batch(config: WalkerConfig) -> WalkerBatch:
-    b = config.__dict__.get("_batch")
-    if b is None:
-        b = WalkerBatch([config])
-        object.__setattr__(config, "_batch", b)
-    return b
+    return memo(config, "_batch", lambda: WalkerBatch([config]))
 
 
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground, *,
@@ -1129,11 +1118,7 @@ class _SmallRig:
 
 
 def _small_rig(config: WalkerConfig) -> _SmallRig:
-    k = config.__dict__.get("_small")
-    if k is None:
-        k = _SmallRig(config)
-        object.__setattr__(config, "_small", k)
-    return k
+    return memo(config, "_small", lambda: _SmallRig(config))
 
 
 def _apply_list(m, points) -> list:
