@@ -351,7 +351,6 @@ STILL_MODIFIERS = frozenset({
     "SOLIDIFY", "SUBSURF", "SURFACE_DEFORM", "TRIANGULATE", "UV_PROJECT", "UV_WARP", "VERTEX_WEIGHT_EDIT",
     "VERTEX_WEIGHT_MIX", "VERTEX_WEIGHT_PROXIMITY", "WARP", "WEIGHTED_NORMAL", "WELD", "WIREFRAME", "COLLISION",
 })
-_TRANSFORM_PROPS = frozenset(("location", "rotation_quaternion", "rotation_axis_angle", "rotation_euler", "scale"))
 
 
 def _object_moves(obj):
@@ -463,7 +462,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
                                                          for axis in "xyz"):
                 return f"its Child Of constraint '{constraint.name}' leaves channels out"
     carried = {f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}' for name in carriers
-               for prop in _TRANSFORM_PROPS}
+               for prop in pose.CHANNELS}
     for path in pose.animated_channels(obj):
         if path.startswith("procedural_legs"):
             return "its action animates the walk settings"
@@ -545,10 +544,9 @@ class DirectSampler:
                     raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                     f"{_failure(error)}") from error
         states = walk_setup.walk_to(self.walks, self.scene, bpy.context.evaluated_depsgraph_get(), frame, solve=False)
-        for rig_states, walk, state in zip(self.states, self.walks, states, strict=True):
+        for rig_bake, rig_states, walk, state in zip(self.rigs, self.states, self.walks, states, strict=True):
             if state is None:
-                index = self.walks.index(walk)
-                raise BakeError(f"'{self.rigs[index].obj_name}': the walk failed at frame {frame}: "
+                raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                 f"{_failure(walk.error)}") from walk.error
             rig_states[number] = state
 
@@ -894,7 +892,6 @@ class BakeJob:
             rig_bake.finalize(frames)
         self._undo.clear()
         yield 1.0
-
 
     def _choose_methods(self, scene):
         """Each rig's ``result.method``: "direct" unless ``direct_refusal`` gives a reason (kept in

@@ -20,11 +20,12 @@ Assumed of leg bones (the Blender defaults): Inherit Rotation on, inherit scale 
 """
 
 import itertools
-import math
 from typing import NamedTuple
 
 import numpy as np
 from mathutils import Euler, Matrix, Quaternion, Vector
+
+from ..core.transforms import cross, quat_multiply
 
 ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
@@ -55,15 +56,6 @@ def _matrix(matrix):
     return matrix if isinstance(matrix, Matrix) else Matrix(np.asarray(matrix, dtype=np.float64).tolist())
 
 
-def _cross(a, b):
-    """Row-wise cross product of (N,3) arrays (np.cross costs several times more on small arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
 def _solve3(a, b):
     """Batched a^-1 b for (N,3,3) matrices and (N,3) vectors (``inverse3``: no LAPACK call)."""
     return (inverse3(a) @ b[..., None])[..., 0]
@@ -73,7 +65,7 @@ def inverse3(a):
     """Inverses of (..., 3, 3) matrices by the adjugate: no LAPACK call (numpy's linalg.inv wakes OpenBLAS's
     threads, which then spin on the CPU the walk needs)."""
     c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
-    rows = np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
+    rows = np.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)
     det = (c0 * rows[..., 0, :]).sum(axis=-1)
     return rows / det[..., None, None]
 
@@ -96,13 +88,13 @@ def _quat_between(a, b):
     d = np.einsum("ij,ij->i", a, b)
     q = np.empty((len(a), 4))
     q[:, 0] = 1.0 + d
-    q[:, 1:] = _cross(a, b)
+    q[:, 1:] = cross(a, b)
     opposite = d < -1.0 + 1e-12
     if opposite.any():
         # Half a turn about any axis across a.
         ao = a[opposite]
         helper = np.where((np.abs(ao[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        axis = _cross(ao, helper)
+        axis = cross(ao, helper)
         q[opposite] = np.column_stack([np.zeros(len(ao)), axis])
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
@@ -545,14 +537,6 @@ def frame_rows(values, count):
     return np.column_stack([np.broadcast_to(np.asarray(v, dtype=np.float64), (count,)) for v in values])
 
 
-def _quat_multiply(a, b):
-    """(N,4) Hamilton products a b of (N,4) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    return np.column_stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
 def quaternions_of(mode, values):
     """(N,4) unit quaternions of (N,k) values of the rotation channel of ``mode`` (``_rotation_quaternion_of``
     for many rows)."""
@@ -571,7 +555,7 @@ def quaternions_of(mode, values):
         turn = np.zeros((len(values), 4))
         turn[:, 0] = np.cos(half)
         turn[:, axis + 1] = np.sin(half)
-        q = _quat_multiply(turn, q)
+        q = quat_multiply(turn, q)
     return q
 
 
@@ -630,7 +614,7 @@ def euler_of(quaternions, mode):
 
 def rotation_values(quaternions, mode):
     """(N,k) values of the rotation channel of ``mode`` for (N,4) quaternions: what ``ChainWriter.write`` and
-    ``write_body`` put there."""
+    ``_write_channels`` put there."""
     q = np.asarray(quaternions, dtype=np.float64)
     if mode == "QUATERNION":
         return q
@@ -640,7 +624,7 @@ def rotation_values(quaternions, mode):
 
 
 def decompose_bases(bases, mode):
-    """(location (N,3), rotation (N,k) in ``mode``, scale (N,3)) of (N,4,4) bases, split as ``write_body``
+    """(location (N,3), rotation (N,k) in ``mode``, scale (N,3)) of (N,4,4) bases, split as ``_write_channels``
     splits one (``Matrix.decompose``: a mirror goes into the scale)."""
     m = np.asarray(bases, dtype=np.float64)
     scale = np.linalg.norm(m[:, :3, :3], axis=1)
@@ -814,12 +798,6 @@ def body_basis(user_basis_matrix, offset_world, base_world):
     return base_world.inverted() @ offset_world @ base_world @ user_basis_matrix
 
 
-def write_body(obj, bone_name, basis):
-    owner = _owner(obj, bone_name)
-    _write_channels(owner, basis)
-    obj.update_tag()
-
-
 # --------------------------------------------------------------------------------------------------
 # Forward kinematics of the bones we do not write
 # --------------------------------------------------------------------------------------------------
@@ -851,12 +829,6 @@ def posed_matrix(obj, evaluated, bone_name, overrides, cache):
         result = parent @ _matrix(rest_offset(obj, bone_name)) @ obj.pose.bones[bone_name].matrix_basis
     cache[bone_name] = result
     return result
-
-
-def angle_between(a, b):
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    return math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))
 
 
 # --------------------------------------------------------------------------------------------------

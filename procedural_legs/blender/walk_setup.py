@@ -163,26 +163,6 @@ class RigSetup:
                    writes_body)
 
 
-def settings_key(obj):
-    """Every setting the walk setup reads (compared when a walk is rebuilt; the property callbacks drop
-    the cache on any edit, so this is not checked per frame)."""
-    settings = obj.procedural_legs
-    values = []
-    for group in [settings, *settings.legs]:
-        for prop in group.bl_rna.properties:
-            identifier = prop.identifier
-            if identifier in ("rna_type", "legs", "active_leg_index", "live_preview") or identifier.startswith(
-                    ("show_", "bake_")):
-                continue
-            value = getattr(group, identifier)
-            if prop.type == "POINTER":
-                value = value.name if value is not None else None
-            elif getattr(prop, "is_array", False):
-                value = tuple(value)
-            values.append(value)
-    return tuple(values)
-
-
 def setup_key(obj):
     """Cheap per-frame check of what the setup reads besides the settings: the rest pose (bones' heads,
     tails and rest matrices), the object's scale, the number of legs."""
@@ -529,8 +509,7 @@ def advance(runs, solve=True):
 # What moves the body
 # --------------------------------------------------------------------------------------------------
 
-_TRANSFORM_PROPS = ("location", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
-_OBJECT_PROPS = _TRANSFORM_PROPS + ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion",
+_OBJECT_PROPS = pose.CHANNELS + ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion",
                                     "delta_scale")
 # Object constraints that act like a parent (world = their matrix @ the object's own): the preview can
 # still put its body offset into the object's channels underneath them.
@@ -548,7 +527,7 @@ def _body_chain_names(obj, body_bone):
 def _is_body_path(path, bones):
     if path in _OBJECT_PROPS:
         return True
-    return any(path.startswith(f'pose.bones["{b}"].') and path.rsplit(".", 1)[-1] in _TRANSFORM_PROPS
+    return any(path.startswith(f'pose.bones["{b}"].') and path.rsplit(".", 1)[-1] in pose.CHANNELS
                for b in bones)
 
 
@@ -592,7 +571,7 @@ def body_motion_sources(obj, body_bone):
         # The analytic path takes the body bone's ancestors as evaluated at the current frame: keyed ones move the
         # body from frame to frame like an animated parent.
         keyed = {f.data_path.rsplit(".", 1)[0] for f in pose.action_fcurves(obj)
-                 if not f.mute and f.data_path.rsplit(".", 1)[-1] in _TRANSFORM_PROPS}
+                 if not f.mute and f.data_path.rsplit(".", 1)[-1] in pose.CHANNELS}
         found.extend(f"keyframes on parent bone '{name}'" for name in bones[1:] if f'pose.bones["{name}"]' in keyed)
     anim = obj.animation_data
     if anim is not None:

@@ -534,10 +534,6 @@ def _cast_down(ground: Ground, points: np.ndarray, above: np.ndarray, distance: 
     return hit, np.asarray(pts, dtype=float), np.asarray(nrm, dtype=float)
 
 
-def _body_offset(config, feet, planted, rest_world, pivot, height, tilt, dt):
-    return body_mod.update(config.body_params, feet[planted], rest_world[planted], pivot, height, tilt, dt)
-
-
 def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, planted: np.ndarray,
                    height: float) -> np.ndarray:
     """Lower the body by up to the height offset it was given so no planted foot ends up beyond
@@ -937,10 +933,6 @@ def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
     depend on the other rows (one rig stepped alone or in a batch gives bit-identical numbers)."""
     r = mats[:, :3]
     return (r[:, :, 0] * points[:, 0:1] + r[:, :, 1] * points[:, 1:2]) + (r[:, :, 2] * points[:, 2:3] + r[:, :, 3])
-
-
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return cross(a, b)
 
 
 # -- batches ----------------------------------------------------------------------------------------------
