@@ -18,6 +18,7 @@ it), then down-casts stepping inward toward the body and a little outward past t
 surface within the slope limit wins; none gives a miss, and the core keeps the foot where it is.
 """
 
+import itertools
 import math
 import zlib
 
@@ -127,7 +128,8 @@ def _vertex_array(mesh):
 def _object_signature(obj, depsgraph):
     evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
     try:
-        matrix = (np.round(np.array(evaluated.matrix_world, dtype=np.float64), 9) + 0.0).tobytes()  # + 0.0: no -0.0
+        # The float32 values as they are (a tuple compares -0.0 equal to 0.0; numpy's round costs 5 us a matrix).
+        matrix = tuple(itertools.chain.from_iterable(evaluated.matrix_world))
         if mesh is None:
             return (obj.name, matrix, 0, 0, 0)
         count = len(mesh.vertices)

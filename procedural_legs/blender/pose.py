@@ -216,22 +216,27 @@ class Snapshot:
         what the preview last wrote was changed by the user, and that is their value from now on."""
         bones = obj.pose.bones
         for bone_name, written in self.written.items():
-            if bone_name is not None and bones.get(bone_name) is None:
+            owner = obj if bone_name is None else bones.get(bone_name)
+            if owner is None:
                 continue
-            owner = _owner(obj, bone_name)
             entry = self.values[bone_name]
             for prop, value in written.items():
-                if animated.get(_full_path(bone_name, prop)):
+                if animated and animated.get(_full_path(bone_name, prop)):
                     continue
-                current = tuple(getattr(owner, prop))
+                current = getattr(owner, prop)[:]  # a tuple
                 if current != value:
                     entry[prop] = current
                     written[prop] = current
                     self.dirty = True
 
     def wrote(self, obj, bone_name, props):
-        owner = _owner(obj, bone_name)
+        """Remember what the preview wrote: ``props`` names channels to read back from the owner, or is a dict
+        {prop: values exactly as Blender stores them} (``_write_channels`` gives one)."""
         entry = self.written.setdefault(bone_name, {})
+        if isinstance(props, dict):
+            entry.update(props)
+            return
+        owner = _owner(obj, bone_name)
         for prop in props:
             entry[prop] = tuple(getattr(owner, prop))
 
@@ -341,6 +346,9 @@ class ChainWriter:
         self._static_channels = None  # (snapshot, locations, scales) of ``user_channels`` without animation
         # Indices in obj.pose.bones of the chain bones, in ``bone_names`` order (one foreach_set writes them).
         self.bone_indices = np.array([index[name] for name in self.bone_names], dtype=np.int64)
+        # ``write``'s arrays for every pose bone's rotation mode and quaternion (values: (B,4) over flat's memory).
+        flat = np.empty(self.bone_count * 4, dtype=np.float32)
+        self._buffers = (np.empty(self.bone_count, dtype=np.int32), flat.reshape(-1, 4), flat)
 
     def user_channels(self, obj, snapshot, frame, animated):
         """``user_channels`` of the chain bones. With nothing animated they come from the snapshot's entries of
@@ -384,7 +392,7 @@ class ChainWriter:
                 if not unit:
                     local = local @ Matrix.Diagonal(scale)  # columns times the bone's own scale
                 pose_matrix = base @ local.to_4x4()
-                quats[name] = tuple(q)
+                quats[name] = q[:]  # a tuple
                 matrices[name] = pose_matrix
                 parent = pose_matrix
         return quats, matrices
@@ -469,23 +477,22 @@ class ChainWriter:
         ``quats`` (what ``rotations`` gives), the quaternion bones go in one ``foreach_set``."""
         bones = obj.pose.bones
         if len(bones) == self.bone_count and quats.keys() == self.bone_set:
-            modes = np.empty(self.bone_count, dtype=np.int32)
+            modes, values, flat = self._buffers  # every element is overwritten by foreach_get before use
             bones.foreach_get("rotation_mode", modes)
             modes = modes[self.bone_indices]
-            values = np.empty((self.bone_count, 4), dtype=np.float32)
-            bones.foreach_get("rotation_quaternion", values.ravel())
+            bones.foreach_get("rotation_quaternion", flat)
             if not np.count_nonzero(modes):  # every chain bone in quaternion mode (the default)
                 # fromiter over the flat values: numpy converts a list of tuples 3x slower
                 values[self.bone_indices] = np.fromiter(itertools.chain.from_iterable(
                     [quats[name] for name in self.bone_names]), np.float32, 4 * len(self.bone_names)).reshape(-1, 4)
-                bones.foreach_set("rotation_quaternion", values.ravel())
+                bones.foreach_set("rotation_quaternion", flat)
             else:
                 quaternion = modes == _QUATERNION_MODE
                 if quaternion.any():
                     values[self.bone_indices[quaternion]] = [quats[name] for name, is_quaternion
                                                              in zip(self.bone_names, quaternion, strict=True)
                                                              if is_quaternion]
-                    bones.foreach_set("rotation_quaternion", values.ravel())
+                    bones.foreach_set("rotation_quaternion", flat)
                 self._write_each(obj, {name: quats[name] for name, is_quaternion
                                        in zip(self.bone_names, quaternion, strict=True) if not is_quaternion})
         else:
@@ -770,17 +777,22 @@ def user_basis(obj, snapshot, bone_name, frame, animated):
 
 
 def _write_channels(owner, basis):
-    """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode."""
+    """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode.
+    Returns {prop: values} of the three channels as Blender now holds them (mathutils values are float32, as
+    the channels are: no read-back needed)."""
     loc, rot, scale = _matrix(basis).decompose()
     owner.location = loc
     owner.scale = scale
     mode = owner.rotation_mode
     if mode == "QUATERNION":
         owner.rotation_quaternion = rot
-    elif mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
+        return {"location": loc[:], "rotation_quaternion": rot[:], "scale": scale[:]}
+    if mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
         owner.rotation_axis_angle = tuple(_quat_axis_angle(np.array([rot], dtype=np.float64))[0])
-    else:
-        owner.rotation_euler = rot.to_euler(mode)
+        return {"location": loc[:], "rotation_axis_angle": owner.rotation_axis_angle[:], "scale": scale[:]}
+    euler = rot.to_euler(mode)
+    owner.rotation_euler = euler
+    return {"location": loc[:], "rotation_euler": euler[:], "scale": scale[:]}
 
 
 def body_basis(user_basis_matrix, offset_world, base_world):
@@ -862,6 +874,11 @@ class UserBody(NamedTuple):
     base_armature: np.ndarray | None  # body bone only: its armature-space matrix with an identity basis
 
 
+def user_body_matrices(user):
+    """The ``UserBody`` ``user`` of one frame with mathutils Matrices (``apply`` takes either kind)."""
+    return UserBody(*(None if m is None else _matrix(m) for m in user))
+
+
 def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
     """The ``UserBody`` of ``obj``'s body owner (the object for ``body_bone`` None, else that bone) at
     ``frame``: the user's own channels (``user_channel_values``), parents as evaluated now."""
@@ -920,9 +937,7 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
         body_world = _matrix(body_world)
         owner_frame = _matrix(user.world) if body_frame is None else _matrix(user.world) @ _matrix(body_frame)
         new_basis = body_basis(user.basis, body_world @ owner_frame.inverted(), user.base)
-        owner = _owner(obj, body_bone)
-        _write_channels(owner, new_basis)
-        snapshot.wrote(obj, body_bone, ("location", rotation_path(owner.rotation_mode), "scale"))
+        snapshot.wrote(obj, body_bone, _write_channels(_owner(obj, body_bone), new_basis))
         if body_bone is None:
             object_world = _matrix(user.base) @ new_basis
         else:

@@ -229,7 +229,7 @@ def _finish(job, scene, depsgraph):
     normals = state.normals if obj.procedural_legs.align_feet else None
     if not walk.setup.writes_body:
         body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
-    user = walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated)
+    user = walk.user_matrices(walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated))
     walk.user_memo = None
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)

@@ -168,10 +168,9 @@ def setup_key(obj):
     tails and rest matrices), the object's scale, the number of legs."""
     bones = obj.data.bones
     count = len(bones)
-    rest = np.empty(count * 22, dtype=np.float32)
-    bones.foreach_get("head_local", rest[: count * 3])
-    bones.foreach_get("tail_local", rest[count * 3: count * 6])
-    bones.foreach_get("matrix_local", rest[count * 6:])
+    rest = np.empty(count * 19, dtype=np.float32)
+    bones.foreach_get("tail_local", rest[: count * 3])
+    bones.foreach_get("matrix_local", rest[count * 3:])  # its translation is the head
     scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
     return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
 
@@ -237,6 +236,7 @@ class Walk:
         self.body_static = False  # set by ``inputs_key``: no F-curve moves the body, its UserBody is the same
         self._static_user = None  # on every frame: that one UserBody (dropped by ``reset``)
         self._static_core = None  # and its core body matrix
+        self._static_matrices = None  # and the same UserBody in mathutils Matrices (``user_matrices``)
         self.body_frame_matrix = Matrix(self.setup.body_frame.tolist())  # setup.body_frame for mathutils
         self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
 
@@ -291,6 +291,15 @@ class Walk:
             user = memo[frame] = self._user_body(obj, evaluated, snapshot, frame, animated)
         return user
 
+    def user_matrices(self, user):
+        """``user`` (a ``user_body``) for ``pose.apply``, which takes numpy or mathutils matrices: the static body's
+        converted to mathutils once (the same values it would convert on every frame)."""
+        if user is not self._static_user:
+            return user
+        if self._static_matrices is None:
+            self._static_matrices = pose.user_body_matrices(user)
+        return self._static_matrices
+
     def _user_body(self, obj, evaluated, snapshot, frame, animated):
         user = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
         track = self.track
@@ -341,7 +350,7 @@ class Walk:
         self.states.clear()
         self.bodies.clear()
         self.stride = 1
-        self._static_user = self._static_core = None
+        self._static_user = self._static_core = self._static_matrices = None
 
     def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
         """The walker state at integer ``frame`` (frames before the start frame hold the start state)."""
@@ -469,6 +478,34 @@ def step_together(walks, inputs, dt, solve, own=False):
     return states
 
 
+# From this many rigs stepped together on, ``_body_inputs`` takes their velocities in one numpy pass.
+_BATCHED_VELOCITIES = 4
+
+
+def _body_inputs(previous, bodies, dt):
+    """``walker.BodyInput`` (or the error computing it raised) of each rig's body matrix ``bodies[i]`` one frame
+    (``dt``) after ``previous[i]``. Many rigs: one ``transforms.body_velocities`` over the pairs laid out one after
+    the other (previous, body, ...), whose odd rows are each pair's velocities, bit-identical to ``body_velocity``
+    pair by pair (the even rows, from one rig's body to the next rig's previous, are left unused)."""
+    if len(bodies) >= _BATCHED_VELOCITIES:
+        try:
+            pairs = np.empty((2 * len(bodies), 4, 4))
+            pairs[0::2] = previous
+            pairs[1::2] = bodies
+            velocities, angular = transforms.body_velocities(pairs[0], pairs, dt)
+            return [walker.BodyInput(m, v, w) for m, v, w in zip(bodies, velocities[1::2], angular[1::2],
+                                                                  strict=True)]
+        except Exception:  # noqa: BLE001 - pair by pair below, so that only the failing rigs stop
+            pass
+    inputs = []
+    for p, m in zip(previous, bodies, strict=True):
+        try:
+            inputs.append(walker.BodyInput(m, *transforms.body_velocity(p, m, dt)))
+        except Exception as error:  # noqa: BLE001
+            inputs.append(error)
+    return inputs
+
+
 def advance(runs, solve=True):
     """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
     still short of its target goes through one ``walker.step_many`` call (rigs sharing a ground object share
@@ -482,20 +519,28 @@ def advance(runs, solve=True):
         for r in active:
             groups.setdefault(r.dt, []).append(r)
         for dt, group in groups.items():
-            inputs, ready = [], []
+            bodies, ready = [], []
             for r in group:
                 try:
-                    m = r.walk.body_matrix(r.obj, r.evaluated, r.snapshot, r.frame + 1, r.animated, r.scene)
-                    v, w = transforms.body_velocity(r.previous, m, dt)
+                    bodies.append(r.walk.body_matrix(r.obj, r.evaluated, r.snapshot, r.frame + 1, r.animated,
+                                                     r.scene))
                 except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
                     r.error = error
                     continue
-                inputs.append((m, walker.BodyInput(m, v, w)))
                 ready.append(r)
             if not ready:
                 continue
-            states = step_together(ready, [i for _, i in inputs], dt, solve, own=True)
-            for r, (m, _), state in zip(ready, inputs, states, strict=True):
+            inputs = _body_inputs([r.previous for r in ready], bodies, dt)
+            if any(isinstance(i, Exception) for i in inputs):
+                for r, i in zip(ready, inputs, strict=True):
+                    if isinstance(i, Exception):
+                        r.error = i
+                kept = [k for k, i in enumerate(inputs) if not isinstance(i, Exception)]
+                ready, bodies, inputs = [ready[k] for k in kept], [bodies[k] for k in kept], [inputs[k] for k in kept]
+            if not ready:
+                continue
+            states = step_together(ready, inputs, dt, solve, own=True)
+            for r, m, state in zip(ready, bodies, states, strict=True):
                 if state is None:
                     continue
                 r.frame += 1
@@ -786,23 +831,23 @@ def _static_channels(obj, body_bone, snapshot, animated):
     anim = obj.animation_data
     driven = {(d.data_path, d.array_index) for d in anim.drivers if not d.mute} if anim is not None else set()
     out = []
-    for bone_name in [None, body_bone] if body_bone else [None]:
-        if snapshot is not None and snapshot.covers(bone_name):
+    for bone_name in (None, body_bone) if body_bone else (None,):
+        if snapshot is not None and bone_name in snapshot.values:
             entry = snapshot.values[bone_name]
             mode = entry["rotation_mode"]
-            values = {p: entry[p] for p in pose.CHANNELS}
+            values = [entry[p] for p in pose.CHANNELS]  # tuples (``Snapshot``)
         else:
             owner = obj if bone_name is None else obj.pose.bones[bone_name]
             mode = owner.rotation_mode
-            values = {p: getattr(owner, p)[:] for p in pose.CHANNELS}
+            values = [getattr(owner, p)[:] for p in pose.CHANNELS]
         if not animated and not driven:  # nothing to leave out: the same row as below, built faster
-            out.append((mode, *(tuple(values[p]) for p in pose.CHANNELS)))
+            out.append((mode, *values))
             continue
         row = [mode]
-        for prop in pose.CHANNELS:
+        for prop, value in zip(pose.CHANNELS, values, strict=True):
             path = prop if bone_name is None else pose.bone_path(bone_name, prop)
             curves = animated.get(path, {})
-            row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(values[prop])))
+            row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(value)))
         out.append(tuple(row))
     return tuple(out)
 

@@ -710,6 +710,10 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
 
     blocked = [False] * n
     neighbours = c.neighbours
+    # Until a leg lifts, a round differs from the one before only by the leg that got blocked, which changes no
+    # other leg's score: the rounds reuse the scores (filtered to their legs) and whether the centre is supported.
+    scored_by_exact = {}
+    planted_inside = None
     for _ in range(n):
         # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
         n_air = sum(air)
@@ -736,7 +740,12 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                 slots = p.max_airborne - n_air - sum(nb_air[i] for i in waiting)
         k = -1
         for exact in (False, True):
-            scored = scores(legs, exact)
+            scored = scored_by_exact.get(exact)
+            if scored is None:  # not scored yet, or too close to call for the legs then (maybe not for these)
+                scored = scored_by_exact[exact] = scores(legs, exact)
+            else:
+                these = set(legs)
+                scored = scored_by_exact[exact] = [x for x in scored if x[0] in these]
             if scored is None:
                 continue
             ok = []
@@ -763,14 +772,17 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         if (p.keep_support and support_k and not (not adaptive and scheduled[k])
                 and not (predict and critical[k])):
             # the centre must stay inside now and where it will be when the foot lands
-            planted = [f for f, a in zip(feet, air, strict=True) if not a]
+            if planted_inside is None:
+                planted_inside = _centre_inside_f([f for f, a in zip(feet, air, strict=True) if not a], ox, oy)
             rest = [f for j, (f, a) in enumerate(zip(feet, air, strict=True)) if not a and j != k]
             sd = c.step_duration[k]
-            if _centre_inside_f(planted, ox, oy) and not (_centre_inside_f(rest, ox, oy) and _centre_inside_f(
+            if planted_inside and not (_centre_inside_f(rest, ox, oy) and _centre_inside_f(
                     rest, ox + vx * sd, oy + vy * sd)):
                 blocked[k] = True
                 continue
         # lift leg k
+        scored_by_exact.clear()
+        planted_inside = None
         air[k] = True
         lift[k] = True
         rx, ry, rz = rest_world[k]

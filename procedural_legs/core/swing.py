@@ -151,13 +151,14 @@ def clearance_apex_f(start_z: float, target_z: float, heights: list, height: flo
     """``clearance_apex`` for one swing in Python floats (same operations, same order): the start and target
     heights, the K sampled ground heights (-inf = none), the apex and curve code; no ``max_apex`` cap."""
     line_t, arc_floor = _clearance_constants(len(heights), code)
-    ground = [start_z, *heights, target_z]
     rise = target_z - start_z
-    line = [start_z + rise * t for t in line_t]
     apex = -math.inf
-    for g0, g1, l0, l1, floor in zip(ground, ground[1:], line, line[1:], arc_floor, strict=False):
-        need = (max(g0, g1) - min(l0, l1)) + margin
+    g0, l0 = start_z, start_z + rise * line_t[0]  # segment by segment: ground and line at its two ends
+    for g1, t, floor in zip((*heights, target_z), line_t[1:], arc_floor, strict=True):
+        l1 = start_z + rise * t
+        need = ((g1 if g1 > g0 else g0) - (l1 if l1 < l0 else l0)) + margin  # max(g0, g1) - min(l0, l1)
         req = need / floor if need > 0.0 else 0.0
         if req > apex:
             apex = req
+        g0, l0 = g1, l1
     return max(height, apex)

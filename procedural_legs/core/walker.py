@@ -42,10 +42,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from operator import mul as _mul
-from operator import sub as _sub
 
 import numpy as np
 
@@ -540,7 +539,8 @@ def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, pl
     ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight)."""
     if height <= 0.0 or not planted.any():
         return final
-    if _clearly_in_reach(config, final.tolist(), feet.tolist(), planted.tolist()):
+    k = _small_rig(config)
+    if _clearly_in_reach(k.reach_radii, _apply_list(final.tolist(), k.hips), feet.tolist(), planted.tolist()):
         return final
     hips = apply(final, config.hips[planted])
     f = feet[planted]
@@ -558,14 +558,12 @@ def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, pl
     return out
 
 
-def _clearly_in_reach(config: WalkerConfig, final: list, feet: list, planted: list) -> bool:
-    """Whether ``_keep_in_reach`` certainly leaves ``final`` alone: every planted foot clearly beyond the reach
+def _clearly_in_reach(limits: list, hips: list, feet: list, planted: list) -> bool:
+    """Whether ``_keep_in_reach`` certainly leaves the final body alone: every planted foot clearly beyond the reach
     radius across (it is not checked) or with its hip clearly below the reach sphere's top over the foot.
-    Python floats (``final``'s rows, feet rows, planted flags as lists), with margins far above the rounding
-    differences to the numpy test (a doubtful leg: False)."""
-    limits, hips = memo(config, "_reach_radii",
-                        lambda: ((config.reach_limit * config.total_length).tolist(), config.hips.tolist()))
-    hips = _apply_list(final, hips)
+    Python floats (the reach radii ``reach_limit`` x chain length, the hips under the final body, feet rows,
+    planted flags as lists), with margins far above the rounding differences to the numpy test (a doubtful leg:
+    False)."""
     for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, limits, strict=True):
         if not p:
             continue
@@ -845,6 +843,14 @@ def _rotation_f(x: float, y: float, z: float):
             (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
 
 
+_OFFSET_BITS = struct.Struct("4d").pack
+
+
+def _same_offset(height: float, tilt, height0: float, tilt0) -> bool:
+    """Whether body offset (height, tilt) is bit for bit (height0, tilt0) (``==`` would take -0.0 for 0.0)."""
+    return _OFFSET_BITS(height, *tilt) == _OFFSET_BITS(height0, *tilt0)
+
+
 def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
     """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity.
     ``tilt`` and ``origin`` (m's translation) are three Python floats each."""
@@ -853,34 +859,42 @@ def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
         return m
     r = _rotation_f(tx, ty, tz)
     if r is None:
-        return np.array(((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, height), _LAST_ROW)) @ m
+        lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
+        lift[2, 3] = height
+        return lift @ m
     px, py, pz = origin
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    return np.array(((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz)),
-                     (b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz)),
-                     (c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height), _LAST_ROW)) @ m
+    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
+                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
+                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
 
 
-_LAST_ROW = (0.0, 0.0, 0.0, 1.0)
+_IDENTITY4 = np.eye(4)
 
 
-def _plane_f(xs, ys, zs):
-    """``body.plane_normal`` in Python floats (None when fewer than 3 points or collinear in xy)."""
-    n = len(xs)
+def _plane_f(points: list):
+    """``body.plane_normal`` of rows [x, y, z] in Python floats (None when fewer than 3 points or collinear in xy).
+    Every sum runs from 0.0 in row order, as numpy's for fewer than 8 terms; all of them in two passes."""
+    n = len(points)
     if n < 3:
         return None
-    mx, my, mz = sum(xs) / n, sum(ys) / n, sum(zs) / n
-    x = [a - mx for a in xs]
-    y = [a - my for a in ys]
-    z = [a - mz for a in zs]
-    sxx = sum(map(_mul, x, x))
-    syy = sum(map(_mul, y, y))
-    sxy = sum(map(_mul, x, y))
+    sx = sy = sz = 0.0
+    for px, py, pz in points:
+        sx += px
+        sy += py
+        sz += pz
+    mx, my, mz = sx / n, sy / n, sz / n
+    sxx = syy = sxy = sxz = syz = 0.0
+    for px, py, pz in points:
+        x, y, z = px - mx, py - my, pz - mz
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+        sxz += x * z
+        syz += y * z
     det = sxx * syy - sxy * sxy
     if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
         return None
-    sxz = sum(map(_mul, x, z))
-    syz = sum(map(_mul, y, z))
     a = (syy * sxz - sxy * syz) / det
     b = (sxx * syz - sxy * sxz) / det
     s = math.sqrt(a * a + b * b + 1.0)
@@ -908,12 +922,14 @@ def _body_update_lists(params: body_mod.BodyParams, feet: list, rest: list, heig
         return 0.0, (0.0, 0.0, 0.0)
     th, tt = height, tilt
     if len(feet):
-        fx, fy, fz = zip(*feet, strict=True)
-        rx, ry, rz = zip(*rest, strict=True)
-        th = hw * (sum(map(_sub, fz, rz)) / len(fz)) if hw != 0.0 else 0.0
+        th = 0.0
+        if hw != 0.0:
+            for f, r in zip(feet, rest, strict=True):
+                th += f[2] - r[2]
+            th = hw * (th / len(feet))
         if tw != 0.0:
-            nf = _plane_f(fx, fy, fz)
-            nr = _plane_f(rx, ry, rz)
+            nf = _plane_f(feet)
+            nr = _plane_f(rest)
             if nf is not None and nr is not None:
                 c0, c1, c2 = _rotvec_between_f(nr, nf)
                 tt = (tw * c0, tw * c1, tw * c2)
@@ -1107,6 +1123,31 @@ class _SmallRig:
         self.clearance_samples = int(c.clearance_samples)
         self.clearance_travel = (swing.travel(swing.sample_params(self.clearance_samples)).tolist()
                                  if self.clearance_samples > 0 else [])
+        self.last = None  # (state, its _STATE_LISTS) of the last state ``_step_small`` made for this config
+
+
+# the state arrays ``_step_small`` reads as Python lists, in this order
+_STATE_LISTS = ("progress", "swing_duration", "swing_start", "swing_target", "swing_apex", "normals", "steps", "feet",
+                "lift_cycle", "body_tilt")
+
+
+def _state_lists(k: _SmallRig, state: WalkerState) -> list:
+    """``state``'s ``_STATE_LISTS`` arrays as lists (shared: copy one before changing it). The state ``_step_small``
+    made last for this config keeps the lists it was made from, so walking on from it skips ten conversions; any
+    other state is converted. Only the time is saved: the lists equal the arrays whichever way they come."""
+    last = k.last
+    if last is not None and last[0] is state:
+        return last[1]
+    return [getattr(state, name).tolist() for name in _STATE_LISTS]
+
+
+def _with_rows(array: np.ndarray, changed: list, rows: list) -> np.ndarray:
+    """A read-only copy of ``array`` with its rows ``changed`` set from ``rows`` (all the rows, as lists)."""
+    out = array.copy()
+    for i in changed:
+        out[i] = rows[i]
+    out.setflags(write=False)
+    return out
 
 
 def _small_rig(config: WalkerConfig) -> _SmallRig:
@@ -1248,12 +1289,13 @@ def _footholds_floats_gen(config: WalkerConfig, k: _SmallRig, idx: list, aim: li
 
 
 def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-                state: WalkerState, hips_est: list, hip_vel: list, feet_now: list, ground: Ground):
-    """``gait.plan_floats`` for one small rig (lists in) and, when it lifts legs, their foothold search: (phase,
-    cycle, the plan's lift cycles (list, or None: no lift), lifting legs, their durations, the search generator)."""
+                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, feet_now: list,
+                ground: Ground):
+    """``gait.plan_floats`` for one small rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
+    when it lifts legs, their foothold search: (phase, cycle, the plan's lift cycles (a new list, or None: no lift),
+    lifting legs, their durations, the search generator)."""
     lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
-        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, state.phase, state.cycle,
-        state.lift_cycle.tolist(), hips_est, hip_vel)
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
         return phase, cycle, None, idx, [], None
@@ -1284,18 +1326,20 @@ def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, c
     wx, wy, wz = w
     sqrt = math.sqrt
     n = len(rest_w)
-    U = []
-    speed = -math.inf
-    for rx, ry, rz in rest_w:
+    # per leg: rest point velocity (ux, uy) and its speed, displacement from rest in reaches (dx, dy)
+    U, speeds, dxs, dys = [], [], [], []
+    speed = -math.inf if n else 0.0
+    for (rx, ry, rz), (fx, fy, _), reach in zip(rest_w, feet_plan, k.reach, strict=True):
         bx, by, bz = rx - ox, ry - oy, rz - oz
         ux = vx + (wy * bz - wz * by)
         uy = vy + (wz * bx - wx * bz)
         U.append((ux, uy))
         s = sqrt(ux * ux + uy * uy)
+        speeds.append(s)
         if s > speed:
             speed = s
-    if not n:
-        speed = 0.0
+        dxs.append((rx - fx) / reach)
+        dys.append((ry - fy) / reach)
     standing = speed < k.standing_speed
     clocked = not standing and not k.adaptive
     new_phase = phase + 0.0
@@ -1316,49 +1360,32 @@ def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, c
     free = n_air < k.max_airborne
     up = {i for i in range(n) if air[i]}
     nb_air = [not up.isdisjoint(nb) for nb in k.neighbours] if up else [False] * n
-    D = []
-    cand = [False] * n
+    behind = [False] * n
     helps = []  # planted legs displaced past the settle threshold: a step would move them
     settle = k.settle
     for i in range(n):
         if air[i]:
-            D.append(None)
             continue
-        rx, ry, _ = rest_w[i]
-        fx, fy, _ = feet_plan[i]
-        reach = k.reach[i]
-        dx, dy = (rx - fx) / reach, (ry - fy) / reach
+        dx, dy = dxs[i], dys[i]
         ux, uy = U[i]
         dn = sqrt(dx * dx + dy * dy)
-        behind = dx * ux + dy * uy >= 0.0
-        D.append((dx, dy, dn, behind))
-        c = (dn > 1.0 and behind) or (standing and dn > settle)
+        behind[i] = b = dx * ux + dy * uy >= 0.0
+        c = (dn > 1.0 and b) or (standing and dn > settle)
         if clocked and not c:
             local = (new_phase - k.offsets[i]) % 1.0
             leg_cycle = new_cycle + math.floor(new_phase - k.offsets[i])
             c = local < k.half_window and leg_cycle > lift_cycle[i]
         if c and free and not nb_air[i]:
             return True, new_phase, new_cycle
-        cand[i] = c
         if dn > settle:
             helps.append(i)
     if free and not standing and k.adaptive:
         margin = 1e-9 * (1.0 + k.trend_threshold)
         tx = ty = lag_sum = 0.0
         lags = []
-        for i in range(n):
-            # airborne legs count too (their displacement is toward the swing target)
-            rx, ry, _ = rest_w[i]
-            fx, fy, _ = feet_plan[i]
-            reach = k.reach[i]
-            dx, dy = (rx - fx) / reach, (ry - fy) / reach
-            ux, uy = U[i]
-            nu = sqrt(ux * ux + uy * uy)
-            if nu > 1e-12:
-                m = max(nu, 1e-12)
-                lag = dx * (ux / m) + dy * (uy / m)
-            else:
-                lag = dx * 0.0 + dy * 0.0
+        for dx, dy, (ux, uy), nu in zip(dxs, dys, U, speeds, strict=True):
+            # airborne legs count too (their displacement is toward the swing target); max(nu, 1e-12) is nu here
+            lag = dx * (ux / nu) + dy * (uy / nu) if nu > 1e-12 else dx * 0.0 + dy * 0.0
             tx += dx
             ty += dy
             lag_sum += lag
@@ -1368,10 +1395,10 @@ def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, c
         big_l = lag_sum > k.trend_threshold - margin
         if big_t or big_l:
             for i in range(n):
-                di = D[i]
-                if di is None or nb_air[i] or not di[3]:
+                if air[i] or nb_air[i] or not behind[i]:
                     continue
-                dx, dy, dn, _ = di
+                dx, dy = dxs[i], dys[i]
+                dn = sqrt(dx * dx + dy * dy)
                 if (big_t and dx * tx + dy * ty > -(1e-9 * dn * t_len)) or (big_l and lags[i] > 0.0):
                     return True, new_phase, new_cycle
     # over-stretch prediction: a critical leg lifts past every rule but max_air_hard, a due one like a candidate
@@ -1404,10 +1431,8 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     rest_w = _apply_list(ml, k.rest)
 
     # 1. advance swings
-    s_progress = state.progress.tolist()
-    s_duration = state.swing_duration.tolist()
-    s_target = state.swing_target.tolist()
-    s_feet = state.feet.tolist()
+    lists = _state_lists(k, state)
+    s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
     progress = [min(p + dt / d, 1.0) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
     air = [p < 1.0 for p in progress]
     feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet, air, strict=True)]
@@ -1417,7 +1442,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                                                                         strict=True)]
 
     # 2. plan
-    est = _offset_body(state.body_height, state.body_tilt.tolist(), m, origin)
+    est = _offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     vx, vy, vz = vl
     wx, wy, wz = wl
@@ -1428,33 +1453,35 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
         hip_vel.append([vx + (wy * bz - wz * by), vy + (wz * bx - wx * bz), vz + (wx * by - wy * bx)])
     s_lift_cycle = state.lift_cycle
     maybe, phase, cycle = _plan_small(k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle,
-                                      s_lift_cycle.tolist(), hips_est, hip_vel)
+                                      s_lift_cycle_l, hips_est, hip_vel)
     lift_cycle, swing_start, swing_target = s_lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
-    starts = targets = apexes = None
+    lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
     if maybe:
         phase, cycle, plan_lift_cycle, idx, dur, search = _lift_small(
-            cfg, k, rest_w, feet_plan, air, origin, vl, wl, dt, state, hips_est, hip_vel, feet_now, ground)
+            cfg, k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
+            hip_vel, feet_now, ground)
         if search is not None:
             ok, pts, nrm, apx = _run_casts([search])[0]
             if not all(ok):
-                old_lift_cycle = s_lift_cycle.tolist()
                 for i, found in zip(idx, ok, strict=True):
                     if not found:
-                        plan_lift_cycle[i] = old_lift_cycle[i]
-            lift_cycle = _frozen(plan_lift_cycle, np.int64)
+                        plan_lift_cycle[i] = s_lift_cycle_l[i]
+            if plan_lift_cycle != s_lift_cycle_l:  # (adaptive gaits keep theirs)
+                lift_cycle, lift_cycle_l = _frozen(plan_lift_cycle, np.int64), plan_lift_cycle
             if any(ok):
-                ss, tg, du, ap = swing_start.tolist(), swing_target.tolist(), duration.tolist(), apex.tolist()
-                nr, sp = normals.tolist(), steps.tolist()
+                ss, tg, du, ap, nr, sp = list(ss), list(tg), list(du), list(ap), list(nr), list(sp)
+                lifted = []
                 for j, i in enumerate(idx):
                     if ok[j]:
                         ss[i], tg[i], du[i], ap[i], nr[i] = feet_now[i], pts[j], dur[j], apx[j], nrm[j]
                         sp[i] += 1
                         progress[i] = 0.0
                         air[i] = True
-                swing_start, swing_target, duration, apex, normals = (_frozen(a) for a in (ss, tg, du, ap, nr))
-                steps = _frozen(sp, np.int64)
-                starts, targets, apexes = ss, tg, ap
+                        lifted.append(i)
+                swing_start, swing_target, duration, apex, normals, steps = (
+                    _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
+                                                               (apex, ap), (normals, nr), (steps, sp)))
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1463,23 +1490,24 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
-                if starts is None:
-                    starts, targets, apexes = swing_start.tolist(), swing_target.tolist(), apex.tolist()
-            feet[i] = _swing_point(starts[i], targets[i], p, apexes[i], k.curves[i])
+            feet[i] = _swing_point(ss[i], tg[i], p, ap[i], k.curves[i])
 
     # 4. body offset from the planted feet
     planted = [not a for a in air]
     fp = [f for f, p in zip(feet, planted, strict=True) if p]
     rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    h, tilt = _body_update_lists(k.body_params, fp, rp, state.body_height, state.body_tilt.tolist(), dt)
-    final = _offset_body(h, tilt, m, origin)
+    h, tilt = _body_update_lists(k.body_params, fp, rp, state.body_height, s_tilt, dt)
+    settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
+    final = est if settled else _offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
     feet_a = state.feet if feet is s_feet else np.array(feet)
     planted_a = None
-    if h > 0.0 and fp and not _clearly_in_reach(cfg, final.tolist(), feet, planted):
-        planted_a = np.array(planted)
-        final = _keep_in_reach(cfg, final, feet_a, planted_a, h)
+    if h > 0.0 and fp:
+        hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
+        if not _clearly_in_reach(k.reach_radii, hips, feet, planted):
+            planted_a = np.array(planted)
+            final = _keep_in_reach(cfg, final, feet_a, planted_a, h)
 
     # 5. legs
     joints = status = None
@@ -1492,12 +1520,17 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     if feet_a is not state.feet:
         feet_a.setflags(write=False)
     final.setflags(write=False)  # always a new array here (never ``m``)
-    return _new_state(
-        time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target,
-        progress=state.progress if progress == s_progress else _frozen(progress), swing_duration=duration,
-        swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle), lift_cycle=lift_cycle,
-        body_height=float(h), body_tilt=_frozen(tilt), joints=joints, steps=steps, ik_status=status,
-        body_matrix=final)
+    if progress == s_progress:
+        progress, progress_a = s_progress, state.progress
+    else:
+        progress_a = _frozen(progress)
+    new = _new_state(
+        time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
+        swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
+        lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=joints, steps=steps,
+        ik_status=status, body_matrix=final)
+    k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
+    return new
 
 
 def _gather(states, name):
@@ -1636,8 +1669,8 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         if cfg.legs <= _SMALL_LEGS:  # the plan and the aims' checks in Python floats
             phases[r], cycles[r], plan_lift_cycle, idx, dur, search = _lift_small(
                 cfg, _small_rig(cfg), rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(),
-                vs[r].tolist(), ws[r].tolist(), dt, st, hips_est[s].tolist(), hip_vel[s].tolist(),
-                feet_now[s].tolist(), grounds[r])
+                vs[r].tolist(), ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(),
+                hip_vel[s].tolist(), feet_now[s].tolist(), grounds[r])
             if search is None:
                 continue
             if lift_cycle is s_lift_cycle:

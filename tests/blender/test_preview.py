@@ -107,7 +107,8 @@ def _states(obj):
     return None if walk is None else dict(walk.states)
 
 
-@pytest.mark.parametrize("trigger", ["setting", "environment", "animation", "frame_start", "fps", "rest_pose"])
+@pytest.mark.parametrize("trigger", ["setting", "environment", "environment_modifier", "animation", "frame_start",
+                                     "fps", "rest_pose", "rest_pose_head"])
 def test_cache_is_invalidated_by_each_trigger(trigger):
     ground_obj = plane()
     s = scene()
@@ -126,6 +127,8 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
         obj.procedural_legs.legs[0].reach = 0.2
     elif trigger == "environment":
         ground_obj.location.z = 0.05
+    elif trigger == "environment_modifier":
+        ground_obj.modifiers.new("Lift", "DISPLACE").strength = 0.05  # same transform, moved vertices
     elif trigger == "animation":
         fcurve = next(f for f in pose.action_fcurves(obj) if f.data_path.endswith("location") and f.array_index == 1)
         fcurve.keyframe_points[-1].co.y = 2.0
@@ -138,6 +141,13 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
         bpy.context.view_layer.objects.active = obj
         bpy.ops.object.mode_set(mode="EDIT")
         obj.data.edit_bones[legs[0].bones[-1]].tail.z -= 0.02
+        bpy.ops.object.mode_set(mode="OBJECT")
+    elif trigger == "rest_pose_head":  # the head only (the rest key reads it from the bone's rest matrix)
+        bpy.context.view_layer.objects.active = obj
+        bpy.ops.object.mode_set(mode="EDIT")
+        bone = obj.data.edit_bones[legs[0].bones[-1]]
+        bone.use_connect = False
+        bone.head.x += 0.01
         bpy.ops.object.mode_set(mode="OBJECT")
     s.frame_set(20)
     after = _states(obj)
