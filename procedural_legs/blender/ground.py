@@ -23,7 +23,6 @@ import math
 import zlib
 
 import numpy as np
-from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 # Evaluated meshes up to this many vertices are hashed whole for the signature; larger ones are sampled.
@@ -233,6 +232,9 @@ def clear():
 # --------------------------------------------------------------------------------------------------
 
 
+_NO_HIT = (0.0, 0.0, 0.0)  # the point and normal rows of a ray that hit nothing
+
+
 class Ground:
     """The core's ground query over a BVH (``__call__``: plain casts), plus ``footholds``: the search with
     a slope limit (radians, or None) and ledge/wall fallbacks starting from ``body_origin`` (a world point
@@ -253,48 +255,36 @@ class Ground:
 
     def cast(self, origin, direction, max_distance):
         """One ray: (point (3,), normal (3,) facing the ray) or None."""
-        self.casts += 1
-        if self.bvh is None:
-            return None
-        found = self._cast(np.asarray(origin, dtype=np.float64).tolist(),
-                           np.asarray(direction, dtype=np.float64).tolist(), float(max_distance))
-        return None if found is None else (np.array(found[0]), np.array(found[1]))
+        hit, points, normals = self.raw(origin, direction, max_distance)
+        return (points[0], normals[0]) if hit[0] else None
 
-    def _cast(self, origin, direction, max_distance):
-        """One ray on plain floats (lists): (point, normal facing the ray) as tuples, or None."""
-        location, normal, _index, _distance = self.bvh.ray_cast(Vector(origin), Vector(direction), max_distance)
-        if location is None:
-            return None
-        nx, ny, nz = normal
-        if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
-            nx, ny, nz = -nx, -ny, -nz
-        return location[:], (nx, ny, nz)
 
     def raw(self, origins, directions, max_distance):
         """Plain casts in the core's format."""
-        origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
-        directions = np.broadcast_to(np.atleast_2d(np.asarray(directions, dtype=np.float64)), origins.shape)
+        origins = np.asarray(origins, dtype=np.float64)
+        if origins.ndim == 1:
+            origins = origins[None]
         n = len(origins)
-        hit = np.zeros(n, dtype=bool)
-        points = np.zeros((n, 3))
-        normals = np.zeros((n, 3))
         self.casts += n
         if self.bvh is None:
-            return hit, points, normals
-        # Ray by ray on plain floats: numpy's per-call cost would be most of the time here.
+            return np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3))
+        directions = np.asarray(directions, dtype=np.float64)
+        if directions.shape != origins.shape:  # one direction for every ray
+            directions = np.broadcast_to(directions, origins.shape)
+        direction_rows = directions.tolist()
+        # Ray by ray on plain floats (BVHTree takes lists): numpy's per-call cost would be most of the time here.
+        ray_cast = self.bvh.ray_cast
         distance = float(max_distance)
-        rows, found_points, found_normals = [], [], []
-        for i, (origin, direction) in enumerate(zip(origins.tolist(), directions.tolist(), strict=True)):
-            found = self._cast(origin, direction, distance)
-            if found is not None:
-                rows.append(i)
-                found_points.append(found[0])
-                found_normals.append(found[1])
-        if rows:
-            hit[rows] = True
-            points[rows] = found_points
-            normals[rows] = found_normals
-        return hit, points, normals
+        hit, points, normals = [False] * n, [_NO_HIT] * n, [_NO_HIT] * n
+        for i, (origin, direction) in enumerate(zip(origins.tolist(), direction_rows, strict=True)):
+            location, normal, _index, _distance = ray_cast(origin, direction, distance)
+            if location is None:
+                continue
+            nx, ny, nz = normal
+            if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
+                nx, ny, nz = -nx, -ny, -nz
+            hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
+        return np.array(hit), np.array(points), np.array(normals)
 
     __call__ = raw
 
