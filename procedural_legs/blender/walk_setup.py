@@ -1081,12 +1081,12 @@ def preview_walk_matrix(velocity, turn_rate, t, scale=1.0):
 @functools.lru_cache(maxsize=1024)
 def _preview_walk(vx, vy, vz, w, t):
     a = w * t
+    c, s = math.cos(a), math.sin(a)  # a turn about the body's z axis, written out (no general axis-angle)
     if abs(w) < 1e-12:
-        p = np.array([vx * t, vy * t, vz * t])
+        px, py = vx * t, vy * t
     else:
-        s, c = math.sin(a), math.cos(a)
-        p = np.array([(vx * s + vy * (c - 1.0)) / w, (vx * (1.0 - c) + vy * s) / w, vz * t])
-    m = transforms.compose(transforms.axis_angle([0.0, 0.0, 1.0], a), p)
+        px, py = (vx * s + vy * (c - 1.0)) / w, (vx * (1.0 - c) + vy * s) / w
+    m = np.array([[c, -s, 0.0, px], [s, c, 0.0, py], [0.0, 0.0, 1.0, vz * t], [0.0, 0.0, 0.0, 1.0]])
     m.setflags(write=False)
     return m
 
