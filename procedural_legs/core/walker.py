@@ -495,14 +495,23 @@ def _solve_frames_inputs(config: WalkerConfig, finals: list):
 
 def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False):
     """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``.
-    ``frames``: the configs may all be one rig's (the frames of ``solve_joints``): then without joint limits
-    the inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``')."""
+    ``frames``: the configs come in runs of one rig's frames (``solve_joints``): then without joint limits each
+    run's inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``')."""
     c = configs[0]
-    if frames and c.limits is None and all(x is c for x in configs):
-        seed, roots, up, pole, bias = _solve_frames_inputs(c, finals)
-        n = len(configs)
-        return _solve_with(c, seed, np.concatenate([c.lengths] * n), np.concatenate([c.joint_counts] * n), roots,
-                           np.concatenate(feet), up, pole, None, bias, np.concatenate(planted))
+    if frames and c.limits is None:
+        # runs of one rig's frames (several rigs' runs when they share a chunk): each run's inputs together
+        starts = [i for i in range(len(configs)) if i == 0 or configs[i] is not configs[i - 1]] + [len(configs)]
+        runs = [(configs[a], a, b) for a, b in zip(starts, starts[1:], strict=False)]
+        parts = [_solve_frames_inputs(rig, finals[a:b]) for rig, a, b in runs]
+        seed, roots, up, bias = (np.concatenate([part[k] for part in parts]) for k in (0, 1, 2, 4))
+        pole = None
+        if any(part[3] is not None for part in parts):
+            pole = np.concatenate([part[3] if part[3] is not None else np.full(((b - a) * rig.legs, 3), np.nan)
+                                   for part, (rig, a, b) in zip(parts, runs, strict=True)])
+        lengths = np.concatenate([np.tile(rig.lengths, (b - a, 1)) for rig, a, b in runs])
+        counts = np.concatenate([np.tile(rig.joint_counts, b - a) for rig, a, b in runs])
+        return _solve_with(c, seed, lengths, counts, roots, np.concatenate(feet), up, pole, None, bias,
+                           np.concatenate(planted))
     ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])

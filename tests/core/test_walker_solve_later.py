@@ -133,3 +133,27 @@ def test_unsolved_state_helpers():
     assert walker.solve_joints([], []) == []
     with pytest.raises(ValueError):
         walker.solve_joints([cfg], [a, b])
+
+
+def test_several_rigs_frames_in_one_solve_match_step(monkeypatch):
+    """Rig after rig (as the bake lists them): the frames of several rigs, with and without a pole, share one
+    fabrik.solve, each rig's run of frames taking its own inputs."""
+    g = GROUNDS["noise"]
+    with_pole = walker.WalkerConfig.from_legs([dataclasses.replace(leg, pole=(2.0 * np.sign(leg.joints[-1][0]), 0.0,
+                                                                              0.6)) for leg in rigs.hexapod_legs()])
+    cfgs = [rigs.hexapod("ADAPTIVE"), with_pole, rigs.hexapod("TRIPOD")]
+    solved, unsolved, configs = [], [], []
+    for n, cfg in enumerate(cfgs):
+        mats = rigs.terrain_following(rigs.straight_path(120, 0.3 + 0.05 * n, DT), g.height_at)
+        v, w = walker.velocities(mats, DT)
+        a = b = walker.init_state(cfg, mats[0], g)
+        for i in range(1, len(mats)):
+            x = walker.BodyInput(mats[i], v[i], w[i])
+            a = walker.step(cfg, a, x, DT, g)
+            b = walker.step(cfg, b, x, DT, g, solve=False)
+            solved.append(a)
+            unsolved.append(b)
+            configs.append(cfg)
+    calls = _count_solves(monkeypatch)
+    _assert_solved_later(solved, unsolved, configs)
+    assert calls[0] == 6 * len(unsolved) and len(calls) <= 2  # every rig's frames in one solve (and one retry)
