@@ -258,7 +258,6 @@ class Ground:
         hit, points, normals = self.raw(origin, direction, max_distance)
         return (points[0], normals[0]) if hit[0] else None
 
-
     def raw(self, origins, directions, max_distance):
         """Plain casts in the core's format."""
         origins = np.asarray(origins, dtype=np.float64)
@@ -266,7 +265,7 @@ class Ground:
             origins = origins[None]
         n = len(origins)
         self.casts += n
-        if self.bvh is None:
+        if self.bvh is None or not n:
             return np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3))
         directions = np.asarray(directions, dtype=np.float64)
         if directions.shape != origins.shape:  # one direction for every ray

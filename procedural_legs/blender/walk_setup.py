@@ -168,9 +168,10 @@ def setup_key(obj):
     tails and rest matrices), the object's scale, the number of legs."""
     bones = obj.data.bones
     count = len(bones)
-    rest = np.empty(count * 19, dtype=np.float32)
-    bones.foreach_get("tail_local", rest[: count * 3])
-    bones.foreach_get("matrix_local", rest[count * 3:])  # its translation is the head
+    rest = np.empty(count * 22, dtype=np.float32)
+    bones.foreach_get("head_local", rest[: count * 3])  # (matrix_local's translation is the head only within float32
+    bones.foreach_get("tail_local", rest[count * 3: count * 6])  # rounding of its own computation)
+    bones.foreach_get("matrix_local", rest[count * 6:])
     scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
     return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
 
@@ -832,7 +833,7 @@ def _static_channels(obj, body_bone, snapshot, animated):
     driven = {(d.data_path, d.array_index) for d in anim.drivers if not d.mute} if anim is not None else set()
     out = []
     for bone_name in (None, body_bone) if body_bone else (None,):
-        if snapshot is not None and bone_name in snapshot.values:
+        if snapshot is not None and snapshot.covers(bone_name):
             entry = snapshot.values[bone_name]
             mode = entry["rotation_mode"]
             values = [entry[p] for p in pose.CHANNELS]  # tuples (``Snapshot``)

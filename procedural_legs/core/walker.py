@@ -879,6 +879,7 @@ def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
 
 
 _IDENTITY4 = np.eye(4)
+_IDENTITY4.setflags(write=False)
 
 
 def _plane_f(points: list):
@@ -1160,6 +1161,8 @@ def _with_rows(array: np.ndarray, changed: list, rows: list) -> np.ndarray:
 
 
 def _small_rig(config: WalkerConfig) -> _SmallRig:
+    """The config's per-leg values as lists, built once: for rigs of any size (the batch path plans a lifting rig
+    and updates its body in floats too), not only those ``_step_small`` walks."""
     return memo(config, "_small", lambda: _SmallRig(config))
 
 
@@ -1476,7 +1479,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                 for i, found in zip(idx, ok, strict=True):
                     if not found:
                         plan_lift_cycle[i] = s_lift_cycle_l[i]
-            if plan_lift_cycle != s_lift_cycle_l:  # (adaptive gaits keep theirs)
+            if plan_lift_cycle != s_lift_cycle_l:  # unchanged lift cycles keep the state's array
                 lift_cycle, lift_cycle_l = _frozen(plan_lift_cycle, np.int64), plan_lift_cycle
             if any(ok):
                 ss, tg, du, ap, nr, sp = list(ss), list(tg), list(du), list(ap), list(nr), list(sp)

@@ -73,6 +73,15 @@ def test_core_interface_hits_world_space_surface():
     # A sideways ray is a plain cast; normals face the ray even for back faces.
     hit, points, normals = g(np.array([[0.0, 0.0, -1.0]]), np.array([[0.0, 0.0, 1.0]]), 5.0)
     assert hit[0] and normals[0, 2] == pytest.approx(-1.0)
+    # One direction for many rays, one ray as a plain point, and no rays at all keep the core's shapes.
+    hit, points, normals = g(np.array([[0.5, 0.5, 3.0], [20.0, 0.0, 3.0]]), np.array([0.0, 0.0, -1.0]), 10.0)
+    assert hit.tolist() == [True, False] and points.shape == normals.shape == (2, 3)
+    hit, points, normals = g(np.array([0.5, 0.5, 3.0]), np.array([0.0, 0.0, -1.0]), 10.0)
+    assert hit.tolist() == [True] and points[0, 2] == pytest.approx(0.25, abs=1e-6)
+    hit, points, normals = g(np.zeros((0, 3)), np.zeros((0, 3)), 10.0)
+    assert hit.dtype == bool and hit.shape == (0,) and points.shape == normals.shape == (0, 3)
+    assert g.cast((0.5, 0.5, 3.0), (0.0, 0.0, -1.0), 10.0)[0][2] == pytest.approx(0.25, abs=1e-6)
+    assert g.cast((20.0, 0.0, 3.0), (0.0, 0.0, -1.0), 10.0) is None
 
 
 def test_modifiers_are_applied():

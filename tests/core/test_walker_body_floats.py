@@ -27,7 +27,7 @@ def test_plane_f_matches_plane_normal(pts):
         p = np.array(pts)
         x, y = p[:, 0] - p[:, 0].mean(), p[:, 1] - p[:, 1].mean()
         det, scale = (x @ x) * (y @ y) - (x @ y) ** 2, max(x @ x + y @ y, 1e-300) ** 2
-        assert abs(det - 1e-12 * scale) <= 1e-9 * scale or x @ x + y @ y < 1e-17
+        assert abs(det - 1e-12 * scale) <= 1e-13 * scale or x @ x + y @ y < 1e-17  # 100x det's rounding
         return
     assert _same(got, want)
 

@@ -155,5 +155,11 @@ def test_several_rigs_frames_in_one_solve_match_step(monkeypatch):
             unsolved.append(b)
             configs.append(cfg)
     calls = _count_solves(monkeypatch)
+    runs, per_state = [], []
+    frames_inputs, state_inputs = walker._solve_frames_inputs, walker._solve_inputs
+    monkeypatch.setattr(walker, "_solve_frames_inputs", lambda c, finals: runs.append(len(finals)) or
+                        frames_inputs(c, finals))
+    monkeypatch.setattr(walker, "_solve_inputs", lambda *a: per_state.append(1) or state_inputs(*a))
     _assert_solved_later(solved, unsolved, configs)
     assert calls[0] == 6 * len(unsolved) and len(calls) <= 2  # every rig's frames in one solve (and one retry)
+    assert runs == [119, 119, 119] and not per_state  # each rig's frames take their inputs together
