@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Sets up what it needs (first run: three virtual environments, Blender 5.0 and 4.2 as bpy modules) and
-# runs every test: ruff, the core without Blender, then the whole suite on Blender 5.0 and on 4.2 LTS.
+# Sets up what it needs (first run: four virtual environments, Blender 5.0, 4.2 LTS and 5.3 as bpy modules)
+# and runs every test: ruff, the core without Blender, then the whole suite on Blender 5.0, on 4.2 LTS (the
+# oldest supported, legacy Action API) and on 5.3 (the newest bpy, Python 3.13, numpy 2).
 # Extra arguments go to every pytest run (for example -x or -k NAME).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -11,6 +12,7 @@ status=0
 core=$(scripts/env.sh core) || exit 1
 blender50=$(scripts/env.sh blender-5.0) || exit 1
 blender42=$(scripts/env.sh blender-4.2) || exit 1
+blender53=$(scripts/env.sh blender-5.3) || exit 1
 
 echo "== ruff"
 "$core/bin/ruff" check . || status=1
@@ -24,6 +26,7 @@ suite() {  # suite NAME PYTHON PATHS...: one pytest run, its results kept for th
 suite core-without-blender "$core/bin/python" tests/core "$@"
 suite blender-5.0 "$blender50/bin/python" tests "$@"
 suite blender-4.2 "$blender42/bin/python" tests "$@"
+suite blender-5.3 "$blender53/bin/python" tests "$@"
 
 # One closing line over all runs; a run that executed no test fails the whole job.
 "$core/bin/python" - "$reports" <<'PY' || status=1
