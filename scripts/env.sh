@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Usage: scripts/env.sh NAME   (NAME: core, blender-5.0, blender-4.2, blender-5.3)
 # Prints the path of a virtual environment holding requirements/NAME.txt, creating it when missing.
+# Exit status 3: the Python version the requirements ask for is not installed.
 # Environments live outside the checkout, keyed by the requirements' content, so a clean clone reuses
 # them on the same machine and a changed pin builds a new one.
 set -euo pipefail
@@ -14,8 +15,8 @@ wanted=$(sed -n 's/^# python: *\([0-9.]*\).*/\1/p' "$req" | head -n 1)
 if [ -n "$wanted" ]; then
     python=python$wanted
     if ! "$python" -c "" 2>/dev/null; then  # not on PATH (or a pyenv shim of a version not selected)
-        python=$(ls -d "${PYENV_ROOT:-$HOME/.pyenv}"/versions/"$wanted"*/bin/python"$wanted" 2>/dev/null | tail -n 1)
-        [ -n "$python" ] || { echo "env.sh: $name needs Python $wanted (python$wanted not found)" >&2; exit 2; }
+        python=$(ls -d "${PYENV_ROOT:-$HOME/.pyenv}"/versions/"$wanted"*/bin/python"$wanted" 2>/dev/null | tail -n 1 || true)
+        [ -n "$python" ] || { echo "env.sh: $name needs Python $wanted (python$wanted not found)" >&2; exit 3; }
     fi
 else
     python=${PROCEDURAL_LEGS_PYTHON:-python3.11}

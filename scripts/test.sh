@@ -12,7 +12,12 @@ status=0
 core=$(scripts/env.sh core) || exit 1
 blender50=$(scripts/env.sh blender-5.0) || exit 1
 blender42=$(scripts/env.sh blender-4.2) || exit 1
-blender53=$(scripts/env.sh blender-5.3) || exit 1
+blender53=$(scripts/env.sh blender-5.3)
+case $? in
+    0) ;;
+    3) blender53="" ;;  # no Python 3.13 on this machine: said below, the other suites still run
+    *) exit 1 ;;
+esac
 
 echo "== ruff"
 "$core/bin/ruff" check . || status=1
@@ -26,7 +31,11 @@ suite() {  # suite NAME PYTHON PATHS...: one pytest run, its results kept for th
 suite core-without-blender "$core/bin/python" tests/core "$@"
 suite blender-5.0 "$blender50/bin/python" tests "$@"
 suite blender-4.2 "$blender42/bin/python" tests "$@"
-suite blender-5.3 "$blender53/bin/python" tests "$@"
+if [ -n "$blender53" ]; then
+    suite blender-5.3 "$blender53/bin/python" tests "$@"
+else
+    echo "== blender-5.3 NOT RUN: it needs Python 3.13 (python3.13 on PATH or installed by pyenv)"
+fi
 
 # One closing line over all runs; a run that executed no test fails the whole job.
 "$core/bin/python" - "$reports" <<'PY' || status=1
