@@ -172,4 +172,4 @@ def table(rows):
 if __name__ == "__main__":
     main()
     sys.stdout.flush()
-    os._exit(0)  # bpy 4.2 can crash at interpreter exit after registering the add-on
+    os._exit(0)  # bpy 4.x can crash or hang at interpreter exit after registering the add-on

@@ -321,4 +321,4 @@ if __name__ == "__main__":
     sys.stdout.flush()
     import os
 
-    os._exit(0)  # bpy 4.2 can crash at interpreter shutdown
+    os._exit(0)  # bpy 4.x can crash or hang at interpreter shutdown

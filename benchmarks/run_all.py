@@ -50,7 +50,7 @@ rows = result if text is None else None
 print({mark!r} + json.dumps({{"text": text, "rows": rows}}, default=str), flush=True)
 import os
 sys.stdout.flush()
-os._exit(0)  # bpy 4.2 can crash while the interpreter shuts down
+os._exit(0)  # bpy 4.x can crash or hang while the interpreter shuts down
 """
 
 

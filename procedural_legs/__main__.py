@@ -241,12 +241,13 @@ def main(argv=None):
 
 
 def _exit(code):
-    """Leave with ``code``. bpy 4.2 as a module can crash while the interpreter shuts down once a property
-    with an update callback was registered, which would replace our exit code: skip the shutdown there."""
+    """Leave with ``code``. bpy 4.x as a module fails while the interpreter shuts down once a property with an
+    update callback was registered (4.2 crashes, 4.5 hangs; 5.0 and 5.3 do not), which would replace our exit
+    code or never exit: skip the shutdown there."""
     sys.stdout.flush()
     sys.stderr.flush()
     bpy = sys.modules.get("bpy")
-    if bpy is not None and bpy.app.version < (4, 3, 0):
+    if bpy is not None and bpy.app.version < (5, 0, 0):
         os._exit(code)
     sys.exit(code)
 

@@ -389,4 +389,4 @@ if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(code)  # bpy 4.2 can crash while the interpreter shuts down
+    os._exit(code)  # bpy 4.x can crash or hang while the interpreter shuts down

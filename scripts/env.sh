@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Usage: scripts/env.sh NAME   (NAME: core, blender-5.0, blender-4.2, blender-5.3)
+# Usage: scripts/env.sh NAME   (NAME: core, blender-5.0, blender-4.2, blender-4.5, blender-5.3)
 # Prints the path of a virtual environment holding requirements/NAME.txt, creating it when missing.
 # Exit status 3: the Python version the requirements ask for is not installed.
 # Environments live outside the checkout, keyed by the requirements' content, so a clean clone reuses

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Sets up what it needs (first run: four virtual environments, Blender 5.0, 4.2 LTS and 5.3 as bpy modules)
-# and runs every test: ruff, the core without Blender, then the whole suite on Blender 5.0, on 4.2 LTS (the
-# oldest supported, legacy Action API) and on 5.3 (the newest bpy, Python 3.13, numpy 2).
+# Sets up what it needs (first run: five virtual environments, Blender 5.0, 4.2 LTS, 4.5 LTS and 5.3 as bpy
+# modules) and runs every test: ruff, the core without Blender, then the whole suite on Blender 5.0, on 4.2 LTS
+# (the oldest supported, legacy Action API), on 4.5 LTS (both Action APIs) and on 5.3 (the newest bpy, Python
+# 3.13, numpy 2).
 # Extra arguments go to every pytest run (for example -x or -k NAME).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -12,6 +13,7 @@ status=0
 core=$(scripts/env.sh core) || exit 1
 blender50=$(scripts/env.sh blender-5.0) || exit 1
 blender42=$(scripts/env.sh blender-4.2) || exit 1
+blender45=$(scripts/env.sh blender-4.5) || exit 1
 blender53=$(scripts/env.sh blender-5.3)
 case $? in
     0) ;;
@@ -31,6 +33,7 @@ suite() {  # suite NAME PYTHON PATHS...: one pytest run, its results kept for th
 suite core-without-blender "$core/bin/python" tests/core "$@"
 suite blender-5.0 "$blender50/bin/python" tests "$@"
 suite blender-4.2 "$blender42/bin/python" tests "$@"
+suite blender-4.5 "$blender45/bin/python" tests "$@"
 if [ -n "$blender53" ]; then
     suite blender-5.3 "$blender53/bin/python" tests "$@"
 else

@@ -21,11 +21,11 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
-    # bpy 4.2 as a module crashes while the interpreter shuts down once any property with an update
-    # callback was registered (seen with a one-property PropertyGroup; 5.0 does not). Everything is
-    # reported by now, so leave with pytest's own status instead of the crash's.
+    # bpy 4.x as a module fails while the interpreter shuts down once any property with an update callback
+    # was registered (seen with a one-property PropertyGroup: 4.2 crashes, 4.5 hangs; 5.0 and 5.3 do not).
+    # Everything is reported by now, so leave with pytest's own status.
     bpy = sys.modules.get("bpy")
-    if bpy is not None and bpy.app.version < (4, 3, 0):
+    if bpy is not None and bpy.app.version < (5, 0, 0):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_exit_status.get("value", 1))

@@ -17,6 +17,8 @@ import bpy
 
 #: True on Blender 4.4+: actions are layered and slotted.
 LAYERED = "slots" in bpy.types.Action.bl_rna.properties
+# ActionChannelbagFCurves.new takes the group's name from 5.0 on
+_NEW_TAKES_GROUP = LAYERED and "group_name" in bpy.types.ActionChannelbagFCurves.bl_rna.functions["new"].parameters
 
 INTERPOLATION = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}
 
@@ -65,9 +67,12 @@ def new_fcurve(target, data_path, index=0, group=""):
     """A new F-curve in ``target`` for ``data_path[index]``, in the channel group ``group``."""
     if LAYERED:
         bag = _channelbag(target, ensure=True)
-        if group:
+        if group and _NEW_TAKES_GROUP:
             return bag.fcurves.new(data_path, index=index, group_name=group)
-        return bag.fcurves.new(data_path, index=index)
+        fcurve = bag.fcurves.new(data_path, index=index)
+        if group:  # 4.4/4.5: no group_name argument yet; the channel bag's groups work the same
+            fcurve.group = bag.groups.get(group) or bag.groups.new(group)
+        return fcurve
     if group:
         return target.action.fcurves.new(data_path, index=index, action_group=group)
     return target.action.fcurves.new(data_path, index=index)

@@ -814,7 +814,7 @@ def run_sample_script(build, default_output, argv=None, description=""):
     sample = build()
     save_blend(args.output)
     print(f"{sample.name}: saved {args.output}", flush=True)
-    if bpy.app.version < (4, 3, 0):  # bpy 4.2 as a module can crash while the interpreter shuts down
+    if bpy.app.version < (5, 0, 0):  # bpy 4.x as a module can crash (4.2) or hang (4.5) at interpreter shutdown
         import os
 
         sys.stderr.flush()

@@ -22,7 +22,7 @@ def emit(value):
     print({_MARK!r} + json.dumps(value), flush=True)
 """
 
-# bpy 4.2 can crash while the interpreter shuts down (after the work is done and reported): leave
+# bpy 4.x can crash (4.2) or hang (4.5) while the interpreter shuts down (after the work is reported): leave
 # without the shutdown, so a crash during the test's own work still fails it.
 _EXIT = """
 sys.stdout.flush()

@@ -20,6 +20,16 @@ def test_the_path_follows_the_version():
     assert action_api.api_name() == ("layered" if bpy.app.version >= (4, 4, 0) else "legacy")
 
 
+def test_curves_of_one_group_share_it():
+    obj = empty()
+    target = action_api.new_action("Grouped", id_name=obj.name)
+    curves = [action_api.new_fcurve(target, "location", i, "Object Transforms") for i in range(3)]
+    curves.append(action_api.new_fcurve(target, "scale", 0, "Other"))
+    groups = (action_api._channelbag(target) if action_api.LAYERED else target.action).groups
+    assert sorted(g.name for g in groups) == ["Object Transforms", "Other"]
+    assert [c.group.name for c in curves] == ["Object Transforms"] * 3 + ["Other"]
+
+
 def test_new_action_curves_keys_and_assignment():
     obj = empty()
     target = action_api.new_action("Moves", id_name=obj.name)
