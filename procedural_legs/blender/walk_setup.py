@@ -485,17 +485,12 @@ _BATCHED_VELOCITIES = 4
 
 def _body_inputs(previous, bodies, dt):
     """``walker.BodyInput`` (or the error computing it raised) of each rig's body matrix ``bodies[i]`` one frame
-    (``dt``) after ``previous[i]``. Many rigs: one ``transforms.body_velocities`` over the pairs laid out one after
-    the other (previous, body, ...), whose odd rows are each pair's velocities, bit-identical to ``body_velocity``
-    pair by pair (the even rows, from one rig's body to the next rig's previous, are left unused)."""
+    (``dt``) after ``previous[i]``. Many rigs: one ``transforms.velocities_between`` of all the pairs, bit-identical
+    to ``body_velocity`` pair by pair."""
     if len(bodies) >= _BATCHED_VELOCITIES:
         try:
-            pairs = np.empty((2 * len(bodies), 4, 4))
-            pairs[0::2] = previous
-            pairs[1::2] = bodies
-            velocities, angular = transforms.body_velocities(pairs[0], pairs, dt)
-            return [walker.BodyInput(m, v, w) for m, v, w in zip(bodies, velocities[1::2], angular[1::2],
-                                                                  strict=True)]
+            velocities, angular = transforms.velocities_between(np.array(previous), np.array(bodies), dt)
+            return [walker.BodyInput(m, v, w) for m, v, w in zip(bodies, velocities, angular, strict=True)]
         except Exception:  # noqa: BLE001 - pair by pair below, so that only the failing rigs stop
             pass
     inputs = []

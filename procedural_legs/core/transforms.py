@@ -163,12 +163,21 @@ def body_velocities(previous: np.ndarray, matrices: np.ndarray, dt: float) -> tu
     ``previous``), as (F,3) linear and (F,3) angular velocities, bit-identical to calling it frame by frame
     (``rotation_to_vector``'s operations in the same order, row-wise; angles near pi take it itself)."""
     mats = np.asarray(matrices, dtype=float)
+    prev = np.empty_like(mats)
+    if len(mats):
+        prev[0] = previous
+        prev[1:] = mats[:-1]
+    return velocities_between(prev, mats, dt)
+
+
+def velocities_between(previous: np.ndarray, matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``body_velocity`` of each (F,4,4) ``matrices[i]`` from ``previous[i]`` (pairs side by side, e.g. many rigs'
+    last and next body), as (F,3) linear and (F,3) angular velocities, bit-identical to it pair by pair."""
+    mats = np.asarray(matrices, dtype=float)
+    prev = np.asarray(previous, dtype=float)
     f = len(mats)
     if dt <= 0.0 or f == 0:
         return np.zeros((f, 3)), np.zeros((f, 3))
-    prev = np.empty_like(mats)
-    prev[0] = previous
-    prev[1:] = mats[:-1]
     v = (mats[:, :3, 3] - prev[:, :3, 3]) / dt
     dr = mats[:, :3, :3] @ prev[:, :3, :3].transpose(0, 2, 1)  # numpy multiplies each 3x3 pair as ``@`` does
     cos_t = np.clip((dr[:, 0, 0] + dr[:, 1, 1] + dr[:, 2, 2] - 1.0) * 0.5, -1.0, 1.0)

@@ -1,4 +1,4 @@
-"""transforms.body_velocities against body_velocity frame by frame."""
+"""transforms.body_velocities and velocities_between against body_velocity pair by pair."""
 
 import numpy as np
 from hypothesis import given, settings
@@ -40,3 +40,16 @@ def test_body_velocities_of_a_half_turn_and_a_still_frame():
     v, w = tf.body_velocities(np.eye(4), [half_turn, half_turn], 0.5)
     assert np.allclose(v, [[0.0, 4.0, 0.0], [0.0, 0.0, 0.0]])
     assert np.allclose(np.abs(w[0]), [0.0, 0.0, 2.0 * np.pi]) and np.array_equal(w[1], np.zeros(3))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(frame, frame), min_size=1, max_size=20), st.sampled_from([1 / 24, 0.5, 0.0]))
+def test_velocities_between_unrelated_pairs_bit_identical_to_body_velocity(pairs, dt):
+    # each pair: one rig's last body and its next one (rigs stepped together), nothing shared between pairs
+    previous = [_track([a])[1] for a, _ in pairs]
+    current = [_track([a, b])[2] for a, b in pairs]
+    v, w = tf.velocities_between(np.array(previous), np.array(current), dt)
+    assert v.shape == w.shape == (len(pairs), 3)
+    for i in range(len(pairs)):
+        vi, wi = tf.body_velocity(previous[i], current[i], dt)
+        assert np.array_equal(v[i], vi) and np.array_equal(w[i], wi)

@@ -35,6 +35,25 @@ def _assert_solved_later(solved: list, unsolved: list, configs: list):
         assert attached.ik_status.tobytes() == a.ik_status.tobytes()
 
 
+def _walk_both_ways(cfg, mats, g, solved: list, unsolved: list, configs: list):
+    """Walk ``cfg`` along ``mats`` with and without IK, appending each frame's states (and its config)."""
+    v, w = walker.velocities(mats, DT)
+    a = b = walker.init_state(cfg, mats[0], g)
+    for i in range(1, len(mats)):
+        x = walker.BodyInput(mats[i], v[i], w[i])
+        a = walker.step(cfg, a, x, DT, g)
+        b = walker.step(cfg, b, x, DT, g, solve=False)
+        solved.append(a)
+        unsolved.append(b)
+        configs.append(cfg)
+    return a
+
+
+def _hexapod_with_poles():
+    return walker.WalkerConfig.from_legs([dataclasses.replace(leg, pole=(2.0 * np.sign(leg.joints[-1][0]), 0.0, 0.6))
+                                          for leg in rigs.hexapod_legs()])
+
+
 def _count_solves(monkeypatch) -> list:
     calls = []
     real = fabrik.solve
@@ -53,18 +72,11 @@ def test_hexapod_walk_solved_later_matches_step(ground_name, gait, monkeypatch):
     g = GROUNDS[ground_name]
     cfg = rigs.hexapod(gait)
     mats = rigs.terrain_following(rigs.straight_path(300, 0.35, DT), g.height_at)
-    v, w = walker.velocities(mats, DT)
-    a = b = walker.init_state(cfg, mats[0], g)
-    solved, unsolved = [], []
-    for i in range(1, len(mats)):
-        x = walker.BodyInput(mats[i], v[i], w[i])
-        a = walker.step(cfg, a, x, DT, g)
-        b = walker.step(cfg, b, x, DT, g, solve=False)
-        solved.append(a)
-        unsolved.append(b)
+    solved, unsolved, configs = [], [], []
+    a = _walk_both_ways(cfg, mats, g, solved, unsolved, configs)
     assert int(a.steps.sum()) >= 40  # it walked
     calls = _count_solves(monkeypatch)
-    _assert_solved_later(solved, unsolved, [cfg] * len(unsolved))
+    _assert_solved_later(solved, unsolved, configs)
     # one batch for all 299 frames x 6 legs (plus at most one retry of the unconverged planted chains)
     assert calls[0] == 6 * len(unsolved) and len(calls) <= 2
 
@@ -95,21 +107,11 @@ def test_mixed_rigs_solved_later_match_step_many(monkeypatch):
 
 def test_single_steps_solved_later_match_step_with_limits_and_poles():
     g = GROUNDS["noise"]
-    with_pole = rigs.hexapod_legs()
-    with_pole = [dataclasses.replace(leg, pole=(2.0 * np.sign(leg.joints[-1][0]), 0.0, 0.6)) for leg in with_pole]
-    cfgs = [rigs.hinged_hexapod(), walker.WalkerConfig.from_legs(with_pole), rigs.quadruped()]
+    cfgs = [rigs.hinged_hexapod(), _hexapod_with_poles(), rigs.quadruped()]
     solved, unsolved, configs = [], [], []
     for cfg in cfgs:
-        mats = rigs.terrain_following(rigs.circle_path(120, 0.3, 1.2, DT), g.height_at)
-        v, w = walker.velocities(mats, DT)
-        a = b = walker.init_state(cfg, mats[0], g)
-        for i in range(1, len(mats)):
-            x = walker.BodyInput(mats[i], v[i], w[i])
-            a = walker.step(cfg, a, x, DT, g)
-            b = walker.step(cfg, b, x, DT, g, solve=False)
-            solved.append(a)
-            unsolved.append(b)
-            configs.append(cfg)
+        _walk_both_ways(cfg, rigs.terrain_following(rigs.circle_path(120, 0.3, 1.2, DT), g.height_at), g, solved,
+                        unsolved, configs)
     _assert_solved_later(solved, unsolved, configs)
     # a WalkerBatch works as the grouping too
     last = [s for s, c in zip(unsolved, configs, strict=True) if c is cfgs[0]][-3:]
@@ -139,21 +141,11 @@ def test_several_rigs_frames_in_one_solve_match_step(monkeypatch):
     """Rig after rig (as the bake lists them): the frames of several rigs, with and without a pole, share one
     fabrik.solve, each rig's run of frames taking its own inputs."""
     g = GROUNDS["noise"]
-    with_pole = walker.WalkerConfig.from_legs([dataclasses.replace(leg, pole=(2.0 * np.sign(leg.joints[-1][0]), 0.0,
-                                                                              0.6)) for leg in rigs.hexapod_legs()])
-    cfgs = [rigs.hexapod("ADAPTIVE"), with_pole, rigs.hexapod("TRIPOD")]
+    cfgs = [rigs.hexapod("ADAPTIVE"), _hexapod_with_poles(), rigs.hexapod("TRIPOD")]
     solved, unsolved, configs = [], [], []
     for n, cfg in enumerate(cfgs):
-        mats = rigs.terrain_following(rigs.straight_path(120, 0.3 + 0.05 * n, DT), g.height_at)
-        v, w = walker.velocities(mats, DT)
-        a = b = walker.init_state(cfg, mats[0], g)
-        for i in range(1, len(mats)):
-            x = walker.BodyInput(mats[i], v[i], w[i])
-            a = walker.step(cfg, a, x, DT, g)
-            b = walker.step(cfg, b, x, DT, g, solve=False)
-            solved.append(a)
-            unsolved.append(b)
-            configs.append(cfg)
+        _walk_both_ways(cfg, rigs.terrain_following(rigs.straight_path(120, 0.3 + 0.05 * n, DT), g.height_at), g,
+                        solved, unsolved, configs)
     calls = _count_solves(monkeypatch)
     runs, per_state = [], []
     frames_inputs, state_inputs = walker._solve_frames_inputs, walker._solve_inputs
