@@ -13,16 +13,18 @@ or, for the file Blender opened itself, just the operator:
 Exit codes (the worst over all files): 0 every file baked; 1 a bake failed (no legs, a setup problem,
 a linked rig, an error in the walk); 2 bad arguments; 3 an input file is missing or unreadable, or an
 output would overwrite a file without ``--overwrite``; 4 the named object is missing or not an armature,
-or a file has no armature with legs.
+or a file has no armature with legs; 5 an output cannot be written (a read-only folder, a path under a file),
+found before anything is baked.
 """
 
 import argparse
 import os
 import re
 import sys
+import tempfile
 from pathlib import Path
 
-OK, BAKE_FAILED, USAGE, FILE_ERROR, NO_RIG = 0, 1, 2, 3, 4
+OK, BAKE_FAILED, USAGE, FILE_ERROR, NO_RIG, OUTPUT_ERROR = 0, 1, 2, 3, 4, 5
 
 _RANGE = re.compile(r"^\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*$")
 
@@ -68,13 +70,14 @@ def add_bake_parser(commands):
         "to write; with several, a folder (created if needed). An input is never overwritten unless "
         "--overwrite is given, nor is any existing output file. Exit codes: 0 all baked, 1 a bake failed, "
         "2 bad arguments, 3 missing/unreadable input or refused overwrite, 4 object missing or no rig with "
-        "legs. Real Blender: see the module docstring (python -m pydoc procedural_legs.__main__).",
+        "legs, 5 an output cannot be written (checked before baking). Real Blender: see the module docstring "
+        "(python -m pydoc procedural_legs.__main__).",
     )
     bake.add_argument("files", nargs="+", metavar="FILE.blend", help="files to bake")
     bake.add_argument("--object", "-o", dest="object", metavar="NAME",
                       help="the armature to bake (default: every armature with legs in the file)")
     bake.add_argument("--frames", "-f", type=frame_range, metavar="A-B",
-                      help="frame range (default: the scene's)")
+                      help="frame range (default: the scene's; negative frames too: --frames -5--1)")
     bake.add_argument("--output", metavar="OUT", help="output .blend (one input) or folder (several)")
     bake.add_argument("--overwrite", action="store_true", help="allow writing over the input or existing outputs")
     keys = bake.add_mutually_exclusive_group()
@@ -118,6 +121,8 @@ def output_paths(files, output, overwrite):
         outputs = [folder / path.name for path in inputs]
     if len({p.resolve() for p in outputs}) != len(outputs):
         raise CliError(USAGE, "two inputs would be written to the same output file")
+    for target in outputs:
+        check_writable(target)
     if not overwrite:
         for source, target in zip(inputs, outputs, strict=True):
             if target.resolve() == source.resolve():
@@ -125,6 +130,44 @@ def output_paths(files, output, overwrite):
             if target.exists():
                 raise CliError(FILE_ERROR, f"{target}: already exists (pass --overwrite)")
     return list(zip(inputs, outputs, strict=True))
+
+
+def check_writable(target):
+    """Raise CliError(OUTPUT_ERROR) unless a file can be created at ``target`` (its folder, or the nearest folder
+    above it that exists, is tried with a temporary file, removed at once: permissions, read-only disks and ACLs
+    all count), so that a bake is never run for an output that cannot be saved."""
+    folder = target.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if target.is_dir():
+        raise CliError(OUTPUT_ERROR, f"--output {target}: is a folder, not a file")
+    if not folder.is_dir():
+        raise CliError(OUTPUT_ERROR, f"--output {target}: cannot be written, {folder} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise CliError(OUTPUT_ERROR, f"--output {target}: cannot be written in {folder} ({reason})") from error
+
+
+def _negative_ranges(argv):
+    """``argv`` with ``--frames -5--1`` (or ``-f -5--1``) joined into ``--frames=-5--1``: argparse takes a value
+    starting with '-' for an option."""
+    out = []
+    args = iter(argv)
+    for arg in args:
+        if arg in ("--frames", "-f"):
+            value = next(args, None)
+            if value is not None and value.startswith("-") and _RANGE.match(value):
+                out.append(f"--frames={value}")
+                continue
+            out.append(arg)
+            if value is not None:
+                out.append(value)
+            continue
+        out.append(arg)
+    return out
 
 
 def _rigs(bpy, name):
@@ -234,7 +277,7 @@ def main(argv=None):
     """Run the command line; returns the exit code (does not exit)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_negative_ranges(sys.argv[1:] if argv is None else list(argv)))
     except SystemExit as exit_:  # --help (0) and argument errors (2)
         return int(exit_.code or 0)
     return args.run(args)
