@@ -396,13 +396,27 @@ class Walk:
             self._thin(start, frame)
 
     def _thin(self, start, keep):
-        while self.nbytes() > self.max_bytes and len(self.states) > 2:
+        """The cache is full: keep checkpoints every ``stride`` frames from ``start`` (and ``keep``, the newest).
+
+        ``stride`` is the smallest power of two (never smaller than before, until ``reset``) for which the
+        checkpoints over the frames walked so far (``span``: ``start`` to the furthest cached frame) fill at most
+        half of the ``capacity`` states that fit in ``max_bytes``; the other half takes the frames walked next.
+        Every frame up to the furthest was walked, and a multiple of a power-of-two stride is one of every
+        smaller stride, so each checkpoint is still cached: a jump back to any walked frame re-simulates at most
+        ``stride - 1 < 4 * span / (capacity - 4)`` frames (the bound)."""
+        capacity = max(self.max_bytes // (self.bytes_per_frame + 128), 4)  # a state and its body matrix
+        span = max(self.states) - start + 1
+        while span / self.stride + 2 > capacity / 2:  # checkpoints, ``start`` and ``keep``
             self.stride *= 2
-            for f in [f for f in self.states if (f - start) % self.stride and f != keep]:
-                del self.states[f]
-                self.bodies.pop(f, None)
-            if self.stride > 1 << 20:
-                break
+        self._drop_between_checkpoints(start, keep)
+        while self.nbytes() > self.max_bytes and len(self.states) > 2 and self.stride <= span:
+            self.stride *= 2  # a tiny budget: fewer checkpoints rather than more memory
+            self._drop_between_checkpoints(start, keep)
+
+    def _drop_between_checkpoints(self, start, keep):
+        for f in [f for f in self.states if (f - start) % self.stride and f != keep]:
+            del self.states[f]
+            self.bodies.pop(f, None)
 
     def nbytes(self):
         """Bytes held by the cached states (every state of a rig has the same size) and body matrices."""
