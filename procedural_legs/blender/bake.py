@@ -909,6 +909,17 @@ class BakeJob:
             rig_bake.result.fallback = reason or ""
 
 
+def _check_finite_keys(obj, frames, values):
+    """Raise BakeError, before any action is made, when a computed channel value is not finite (or would not fit
+    Blender's float32 keys): a bake never writes a NaN key."""
+    for channel, column in values.items():
+        bad = ~(np.isfinite(column) & (np.abs(column) < 3.0e38)).all(axis=1)
+        if bad.any():
+            raise BakeError(f"'{obj.name}': the walk gave a non-finite {channel.data_path} at frame "
+                            f"{int(frames[np.flatnonzero(bad)[0]])}: nothing was baked (look for NaN, infinite or "
+                            "huge settings, or a zero scale, in the Problems box)")
+
+
 class _RigBake:
     """The part of a BakeJob that concerns one rig (holds names, never bpy references across steps)."""
 
@@ -986,6 +997,7 @@ class _RigBake:
         for number, channel in enumerate(channels):
             column = self.samples[:, reader.offsets[number]:reader.offsets[number + 1]]
             values[channel] = make_continuous(channel, column)
+        _check_finite_keys(obj, frames, values)
         keys, tolerances = self._choose_keys(channels, values, frames, obj, self.legs)
         self._build(obj, frames, values, keys)
         if tolerances and self.interpolation != "LINEAR":  # RDP already bounds linear interpolation
@@ -1185,6 +1197,13 @@ class _RigBake:
              s.bake_static_values) = old_previous
 
         self._undo.append(restore_settings)
+        earlier = settings.bake_action
+        if earlier is not None and earlier != target.action and not earlier.use_fake_user:
+            # The earlier bake loses its last user here (bake_action points at the new one): a fake user keeps
+            # it in the file, as the user expects of an action they made (Action editor, Browse Action).
+            earlier_name = earlier.name
+            earlier.use_fake_user = True
+            self._undo.append(lambda: setattr(bpy.data.actions[earlier_name], "use_fake_user", False))
         if not self.rebaking:  # the user's own action (or none): keep it alive through the settings pointer
             settings.bake_previous_action = original.action if original else None
             settings.bake_previous_slot = original.slot_identifier if original else ""

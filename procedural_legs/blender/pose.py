@@ -20,12 +20,14 @@ Assumed of leg bones (the Blender defaults): Inherit Rotation on, inherit scale 
 """
 
 import itertools
+import math
 from typing import NamedTuple
 
 import numpy as np
 from mathutils import Euler, Matrix, Quaternion, Vector
 
 from ..core.transforms import cross, quat_multiply
+from .rig import RigError
 
 ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
@@ -224,7 +226,8 @@ class Snapshot:
                 if animated and animated.get(_full_path(bone_name, prop)):
                     continue
                 current = getattr(owner, prop)[:]  # a tuple
-                if current != value:
+                # NaN != NaN: a non-finite value is never taken for a user's edit (nothing finite wrote it).
+                if current != value and all(math.isfinite(v) for v in current):
                     entry[prop] = current
                     written[prop] = current
                     self.dirty = True
@@ -261,8 +264,27 @@ class Snapshot:
         entry = {"rotation_mode": owner.rotation_mode}
         for prop in CHANNELS:
             entry[prop] = tuple(getattr(owner, prop))
+        if bone_name is not None:  # the bone's rest matrix: finds it again after a rename (``_bone_of``)
+            entry["rest"] = tuple(v for row in obj.data.bones[bone_name].matrix_local for v in row)
         self.values[bone_name] = entry
         self.dirty = True
+
+    def _bone_of(self, obj, bone_name, taken):
+        """The pose bone the entry of ``bone_name`` belongs to: by name, else (renamed while the preview ran)
+        the one bone not ``taken`` by another entry whose rest matrix is the one recorded; None when gone."""
+        bones = obj.pose.bones if obj.pose is not None else None
+        if bones is None:
+            return None
+        bone = bones.get(bone_name)
+        if bone is not None:
+            return bone
+        rest = self.values[bone_name].get("rest")
+        if rest is None:
+            return None
+        rest = np.array(rest, dtype=np.float64).reshape(4, 4)
+        found = [b for b in obj.data.bones if b.name not in taken
+                 and np.allclose(np.array(b.matrix_local, dtype=np.float64), rest, rtol=0.0, atol=1e-6)]
+        return bones[found[0].name] if len(found) == 1 else None
 
     def base(self, obj, bone_name, prop, frame, animated):
         """The user's value of a channel at ``frame``: the animation's where animated, else the snapshot's."""
@@ -271,17 +293,30 @@ class Snapshot:
         return animated_values(values, curves, frame) if curves else values
 
     def restore(self, obj, frame=None):
-        """Write every recorded channel back (animated ones from their F-curves at ``frame``)."""
+        """Write every recorded channel back (animated ones from their F-curves at ``frame``). A bone renamed
+        since is found by its rest matrix (``_bone_of``); a rotation mode the user changed since is kept, with
+        the recorded rotation converted into it (the preview never changes a mode)."""
         animated = animated_channels(obj) if frame is not None else {}
-        bones = obj.pose.bones if obj.pose is not None else None
+        taken = {name for name in self.values if name is not None}
         for bone_name, entry in self.values.items():
-            if bone_name is not None and (bones is None or bones.get(bone_name) is None):
+            owner = obj if bone_name is None else self._bone_of(obj, bone_name, taken)
+            if owner is None:
                 continue
-            owner = _owner(obj, bone_name)
-            owner.rotation_mode = entry["rotation_mode"]
+            mode = entry["rotation_mode"]
             for prop in CHANNELS:
                 values = self.base(obj, bone_name, prop, frame, animated) if frame is not None else entry[prop]
                 setattr(owner, prop, values)
+            if owner.rotation_mode != mode:
+                recorded = self.base(obj, bone_name, rotation_path(mode), frame, animated) if frame is not None \
+                    else entry[rotation_path(mode)]
+                q = _rotation_quaternion_of(mode, recorded)
+                new_mode = owner.rotation_mode
+                if new_mode == "QUATERNION":
+                    owner.rotation_quaternion = q
+                elif new_mode == "AXIS_ANGLE":
+                    owner.rotation_axis_angle = tuple(_quat_axis_angle(np.array([q[:]], dtype=np.float64))[0])
+                else:
+                    owner.rotation_euler = q.to_euler(new_mode)
         obj.update_tag()
 
 
@@ -674,7 +709,7 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
     overrides = {}
     body = None
     if body_world is not None:
-        owner_frame = world @ np.asarray(body_frame, dtype=np.float64)
+        owner_frame = rigid_frames(world @ np.asarray(body_frame, dtype=np.float64))
         new_basis = body_basis(np.broadcast_to(basis, (count, 4, 4)), np.asarray(body_world, dtype=np.float64)
                                @ affine_inverse(owner_frame), base)
         mode = _owner(obj, body_bone).rotation_mode
@@ -932,12 +967,13 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
         user = user_body(obj, evaluated, snapshot, body_bone, frame, animated)
     object_world = _matrix(user.object_world)
     overrides = {}
+    new_basis = None
     if body_world is not None:
         snapshot.record(obj, body_bone)
         body_world = _matrix(body_world)
         owner_frame = _matrix(user.world) if body_frame is None else _matrix(user.world) @ _matrix(body_frame)
-        new_basis = body_basis(user.basis, body_world @ owner_frame.inverted(), user.base)
-        snapshot.wrote(obj, body_bone, _write_channels(_owner(obj, body_bone), new_basis))
+        new_basis = body_basis(user.basis, body_world @ _rigid(owner_frame).inverted(), user.base)
+        check_writable(obj, new_basis, "body")
         if body_bone is None:
             object_world = _matrix(user.base) @ new_basis
         else:
@@ -952,8 +988,45 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     if foot_normals is not None and body_world is not None:
         orientations = foot_orientations(obj, writer, object_world, body_world, foot_normals)
     quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
+    check_writable(obj, list(quats.values()), "leg rotation")
+    # Written only now that every value is known to be finite: a failed check leaves the rig as it was.
+    if new_basis is not None:
+        snapshot.wrote(obj, body_bone, _write_channels(_owner(obj, body_bone), new_basis))
     writer.write(obj, quats)  # tags the object for update
     return quats
+
+
+# Beyond this a value does not fit the float32 channels Blender stores (it would become infinite there).
+_LARGEST_CHANNEL = 3.0e38
+
+
+def check_writable(obj, values, what):
+    """Raise RigError unless every number of ``values`` (matrices, tuples, arrays) is finite and fits a float32
+    channel: nothing the walk computes from bad input may reach the user's rig."""
+    array = np.asarray(values, dtype=np.float64)
+    if not (np.isfinite(array).all() and (np.abs(array) < _LARGEST_CHANNEL).all()):
+        raise RigError(f"The walk of '{obj.name}' gave a non-finite {what}: nothing was written (look for NaN, "
+                       "infinite or huge settings, or a zero scale, in the Problems box)")
+
+
+def _rigid(matrix):
+    """``matrix`` (mathutils 4x4) with unit columns when they are not already (within float32 rounding): the
+    core's body is rigid (``Walk.core_body``), so the offset onto the owner is taken against the owner's rigid
+    frame, and the user's own scale of the body (keyed or not) stays theirs."""
+    columns = [matrix.col[i].xyz.length for i in range(3)]
+    if all(abs(length - 1.0) < 1e-5 for length in columns) or not all(length > 0.0 for length in columns):
+        return matrix
+    return Matrix(rigid_frames(np.array(matrix, dtype=np.float64)).tolist())
+
+
+def rigid_frames(matrices):
+    """``_rigid`` of a numpy (4,4) or (F,4,4): unit columns where they are not (within float32 rounding)."""
+    m = np.array(matrices, dtype=np.float64)
+    lengths = np.linalg.norm(m[..., :3, :3], axis=-2, keepdims=True)
+    scaled = (np.abs(lengths - 1.0) >= 1e-5).any(axis=-1, keepdims=True) & (lengths > 0.0).all(axis=-1,
+                                                                                             keepdims=True)
+    m[..., :3, :3] = np.where(scaled, m[..., :3, :3] / np.where(lengths > 0.0, lengths, 1.0), m[..., :3, :3])
+    return m
 
 
 def walk_channels(obj):

@@ -19,13 +19,20 @@ BAD_CHAIN = "BAD_CHAIN"  # chain longer than the hierarchy, zero-length bone, no
 SHARED_BONE = "SHARED_BONE"  # two legs use the same bone
 NOT_ATTACHED = "NOT_ATTACHED"  # the chain does not hang from the body bone
 UNREACHABLE = "UNREACHABLE"  # the rest position is farther from the hip than the leg is long
-NOT_FINITE = "NOT_FINITE"  # a setting is NaN (FloatProperty limits clamp inf but let NaN through)
+NOT_FINITE = "NOT_FINITE"  # a setting is NaN, infinite or absurdly large (FloatProperty limits clamp inf to
+# 3.4e38 and let NaN through)
+DEGENERATE = "DEGENERATE"  # the object's or a bone's matrix is singular or not finite (a scale of 0...)
 NO_ENVIRONMENT = "NO_ENVIRONMENT"  # no mesh for the feet to stand on
 NO_LEGS = "NO_LEGS"
 NOT_ARMATURE = "NOT_ARMATURE"
 
 # Slack on the reach test: a leg exactly as long as the distance is fine.
 _REACH_SLACK = 1e-4
+# No setting of a walk is sensibly beyond this (metres, seconds, radians...): a larger value was typed by
+# mistake or clamped from infinity (3.4e38), and walking with it would overflow.
+LARGEST_SETTING = 1e6
+# A matrix whose 3x3 determinant is below this (in its own units cubed) cannot be inverted reliably.
+_SMALLEST_DETERMINANT = 1e-12
 
 
 @dataclass(frozen=True)
@@ -38,16 +45,70 @@ class Problem:
 
 
 def _not_finite(group):
-    """Names of the float settings of ``group`` that are NaN or infinite."""
+    """Names of the float settings of ``group`` that are NaN, infinite or beyond ``LARGEST_SETTING``."""
     bad = []
     for prop in group.bl_rna.properties:
         if prop.type != "FLOAT":
             continue
         value = getattr(group, prop.identifier)
         values = tuple(value) if getattr(prop, "is_array", False) else (value,)
-        if not all(math.isfinite(v) for v in values):
+        if not all(math.isfinite(v) and abs(v) <= LARGEST_SETTING for v in values):
             bad.append(prop.name or prop.identifier)
     return bad
+
+
+def _not_finite_message(names):
+    return f"{', '.join(names)} {'is' if len(names) == 1 else 'are'} not a number of sensible size " \
+        f"(NaN, infinite or beyond {LARGEST_SETTING:g})"
+
+
+def _degenerate(matrix):
+    """Whether a 4x4 matrix (mathutils or nested sequence) is not finite or cannot be inverted."""
+    m = np.array(matrix, dtype=np.float64)
+    return not np.isfinite(m).all() or abs(float(np.linalg.det(m[:3, :3]))) < _SMALLEST_DETERMINANT
+
+
+def matrix_problems(obj):
+    """Problems of the matrices the walk inverts: the armature object's world matrix (a scale of 0 on any
+    axis, its own or a parent's), the rest and pose matrices of the body bone, its parents and every leg
+    bone. Cheap (no scene scan): the live preview checks them whenever it builds a walk."""
+    # The basis too: it follows the channels at once, the world matrix only after the next evaluation.
+    if _degenerate(obj.matrix_basis) or _degenerate(obj.matrix_world):
+        scale = ", ".join(f"{v:g}" for v in obj.scale)
+        return [Problem(None, f"Object '{obj.name}' has a zero or broken scale (its scale is ({scale}), or a "
+                        "parent's is): the legs cannot be posed", DEGENERATE)]
+    settings = obj.procedural_legs
+    bones, pose_bones = obj.data.bones, obj.pose.bones if obj.pose is not None else None
+    names = []
+    body = rig.body_bone_name(obj)
+    if body is not None:
+        names += [body] + [b.name for b in bones[body].parent_recursive]
+    for leg in settings.legs:
+        try:
+            names += rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)
+        except RigError:
+            continue  # the leg's own problem says why
+    for name in dict.fromkeys(names):
+        bone = bones.get(name)
+        pose_bone = pose_bones.get(name) if pose_bones is not None else None
+        if bone is None:
+            continue
+        if _degenerate(bone.matrix_local) or (pose_bone is not None and (_degenerate(pose_bone.matrix_basis)
+                                                                         or _degenerate(pose_bone.matrix))):
+            scale = ", ".join(f"{v:g}" for v in pose_bone.scale) if pose_bone is not None else "?"
+            return [Problem(None, f"Bone '{name}' has a zero or broken scale (its scale is ({scale}), or a parent "
+                            "bone's is): the legs cannot be posed", DEGENERATE)]
+    return []
+
+
+def value_problems(obj):
+    """The rig-wide problems of values the walk cannot be computed with (``NOT_FINITE`` settings,
+    ``DEGENERATE`` matrices): the live preview refuses the rig with these, as the bake does."""
+    found = []
+    bad = _not_finite(obj.procedural_legs)
+    if bad:
+        found.append(Problem(None, _not_finite_message(bad), NOT_FINITE))
+    return found + matrix_problems(obj)
 
 
 def _geometry_types():
@@ -102,7 +163,7 @@ def _leg_problems(obj, index, leg, body, used):
     found = []
     bad = _not_finite(leg)
     if bad:
-        found.append(Problem(index, f"Leg '{name}': {', '.join(bad)} is not a number", NOT_FINITE))
+        found.append(Problem(index, f"Leg '{name}': {_not_finite_message(bad)}", NOT_FINITE))
     bones = obj.data.bones
     remembered = [n for n in leg.chain_bones.split(props.CHAIN_SEPARATOR) if n]
     gone = [n for n in remembered if n not in bones]
@@ -151,10 +212,7 @@ def find_problems(obj, view_layer=None):
     if obj is None or obj.type != "ARMATURE":
         return [Problem(None, "Not an armature", NOT_ARMATURE)]
     settings = obj.procedural_legs
-    found = []
-    bad = _not_finite(settings)
-    if bad:
-        found.append(Problem(None, f"{', '.join(bad)} is not a number", NOT_FINITE))
+    found = value_problems(obj)
     if settings.body_bone and settings.body_bone not in obj.data.bones:
         found.append(Problem(None, f"Body bone '{settings.body_bone}' is missing (renamed or deleted?)",
                              MISSING_BONE))
