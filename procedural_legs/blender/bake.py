@@ -29,6 +29,7 @@ The pieces, usable from scripts and tests:
 
 import contextlib
 import json
+import math
 import re
 import time
 from dataclasses import dataclass, field
@@ -206,12 +207,34 @@ def capture_static(obj, channels, animated_paths):
 
 
 def apply_static(obj, values):
-    """Write back what ``capture_static`` returned (bones that no longer exist are skipped)."""
-    for bone, prop, value in values:
+    """Write back what ``capture_static`` returned (bones that no longer exist are skipped). Only transform
+    channels with values of their size and finite are written: the JSON is stored on the settings, where a
+    script or a hand-edited preset could have put anything (a name, a visibility flag...)."""
+    for row in values if isinstance(values, list) else ():
+        if not (isinstance(row, list) and len(row) == 3):
+            continue
+        bone, prop, value = row
+        if prop not in SIZES or not isinstance(bone, str) or not isinstance(value, list) or len(value) != SIZES[prop]:
+            continue
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value):
+            continue
         owner = obj.pose.bones.get(bone) if bone else obj
         if owner is not None:
             setattr(owner, prop, value)
     obj.update_tag()
+
+
+def _bake_track(obj):
+    """The NLA track the last bake was pushed to, when it is on the object and still holds that bake; else None
+    (``bake_nla_track`` is only a name: another track may carry it now)."""
+    settings = obj.procedural_legs
+    anim = obj.animation_data
+    if not settings.bake_nla_track or anim is None or settings.bake_action is None:
+        return None
+    track = anim.nla_tracks.get(settings.bake_nla_track)
+    if track is None or not any(strip.action == settings.bake_action for strip in track.strips):
+        return None
+    return track
 
 
 def animated_channels(obj, target):
@@ -1251,7 +1274,7 @@ def playing_bake(obj):
     """Whether ``obj`` still plays its last bake (as its action or on its NLA track), so restoring is safe."""
     settings = obj.procedural_legs
     current = action_api.assigned(obj)
-    return bool(settings.bake_nla_track) or (current is not None and current.action == settings.bake_action)
+    return _bake_track(obj) is not None or (current is not None and current.action == settings.bake_action)
 
 
 def restore_previous_action(obj):
@@ -1265,11 +1288,12 @@ def restore_previous_action(obj):
         playing = f"it plays '{current.action.name}'" if current is not None else "it plays no action"
         raise BakeError(f"'{obj.name}' is not playing its bake ({playing}): nothing to restore")
     previous = settings.bake_previous_action
-    anim = obj.animation_data
     if settings.bake_static_values:  # the user's un-animated pose, as it was before the bake
-        apply_static(obj, json.loads(settings.bake_static_values))
-    if settings.bake_nla_track and anim is not None and settings.bake_nla_track in anim.nla_tracks:
-        anim.nla_tracks[settings.bake_nla_track].mute = True
+        with contextlib.suppress(ValueError):
+            apply_static(obj, json.loads(settings.bake_static_values))
+    track = _bake_track(obj)
+    if track is not None:
+        track.mute = True
     if previous is None:
         action_api.assign(obj, None)
     else:

@@ -7,13 +7,18 @@ the active armature, so Blender's own ``script.execute_preset`` can run it. Our 
 ``procedural_legs.preset_load`` instead, which reads ``DATA`` with ``ast.literal_eval`` (nothing in the
 file is executed) and is undoable.
 
-Not stored: bookkeeping of other features (``bake_*``), ``live_preview`` (a preset never starts a walk),
-``active_leg_index`` and ``environment`` (a collection of the scene, not of the creature).
+Stored, and the only settings a preset (or ``apply_dict``) ever sets: ``PRESET_SETTINGS`` and ``PRESET_LEG_SETTINGS``
+(an allow-list). Not stored: bookkeeping of other features (``bake_*``), ``live_preview`` (a preset never starts a
+walk), ``active_leg_index`` and ``environment`` (a collection of the scene, not of the creature). A file holding
+them anyway is loaded without them. A file larger than ``MAX_PRESET_BYTES`` or nested deeper than
+``MAX_PRESET_DEPTH`` is refused before it is parsed (Python's parser runs out of memory or stack on such files).
 """
 
 import ast
+import io
 import os
 import pprint
+import tokenize
 
 import bpy
 from bl_operators.presets import AddPresetBase
@@ -23,18 +28,32 @@ from . import problems
 
 PRESET_SUBDIR = "procedural_legs"
 FORMAT = 1
-_SKIP_SETTINGS = {"rna_type", "name", "legs", "active_leg_index", "live_preview", "environment"}
-_SKIP_LEG = {"rna_type", "chain_bones"}  # chain_bones follows tip_bone and chain_length by itself
 # Settings other features keep for themselves (the bake's previous action...): never saved, copied or reset.
 BOOKKEEPING_PREFIXES = ("bake_",)
 _VALUE_TYPES = {"BOOLEAN", "INT", "FLOAT", "STRING", "ENUM"}
+# What a preset saves and loads: the walk's own settings of a creature (a new setting is added here on purpose;
+# a leg's chain_bones follows its tip_bone and chain_length by itself).
+PRESET_SETTINGS = frozenset({
+    "body_bone", "body_height_weight", "body_tilt_weight", "body_smoothing", "max_ray_distance", "slope_limit",
+    "align_feet", "gait", "duty_factor", "stride", "max_airborne", "respect_neighbours", "preview_walk",
+    "preview_velocity", "preview_turn_rate", "show_rest", "show_reach", "show_footholds", "show_trend",
+    "show_support",
+})
+PRESET_LEG_SETTINGS = frozenset({
+    "name", "enabled", "tip_bone", "chain_length", "rest_position", "reach", "step_height", "step_duration",
+    "swing_curve", "upward_bias", "use_pole", "pole_position", "limit_mode", "limit_min_angle", "limit_max_angle",
+    "limit_cone_angle", "phase_offset", "side", "group",
+})
+# A preset of a thousand legs is about 700 kB; its literals nest 4 deep (dict, list, dict, tuple).
+MAX_PRESET_BYTES = 8 * 1024 * 1024
+MAX_PRESET_DEPTH = 32
 
 
-def _values(group, skip):
+def _values(group, allowed):
     values = {}
     for prop in group.bl_rna.properties:
         key = prop.identifier
-        if key in skip or key.startswith(BOOKKEEPING_PREFIXES) or prop.type not in _VALUE_TYPES or prop.is_readonly:
+        if key not in allowed or prop.type not in _VALUE_TYPES or prop.is_readonly:
             continue
         value = getattr(group, key)
         if getattr(prop, "is_array", False):
@@ -49,15 +68,16 @@ def settings_to_dict(settings):
     """Plain data (literals only) of a ``procedural_legs`` settings group: legs by bone names."""
     return {
         "format": FORMAT,
-        "settings": _values(settings, _SKIP_SETTINGS),
-        "legs": [_values(leg, _SKIP_LEG) for leg in settings.legs],
+        "settings": _values(settings, PRESET_SETTINGS),
+        "legs": [_values(leg, PRESET_LEG_SETTINGS) for leg in settings.legs],
     }
 
 
-def _assign(group, values, problems):
+def _assign(group, values, problems, allowed):
     for key, value in values.items():
-        if key not in group.bl_rna.properties:
-            problems.append(f"unknown setting '{key}'")
+        if key not in allowed:
+            problems.append(f"unknown setting '{key}'" if key not in group.bl_rna.properties
+                            else f"'{key}' is not a preset setting (left as it is)")
             continue
         try:
             setattr(group, key, set(value) if group.bl_rna.properties[key].type == "ENUM"
@@ -71,10 +91,10 @@ def apply_dict(settings, data):
 
     Unknown or invalid values are skipped; returns the list of what was skipped."""
     problems = []
-    _assign(settings, data.get("settings", {}), problems)
+    _assign(settings, data.get("settings", {}), problems, PRESET_SETTINGS)
     settings.legs.clear()
     for values in data.get("legs", ()):
-        _assign(settings.legs.add(), values, problems)
+        _assign(settings.legs.add(), values, problems, PRESET_LEG_SETTINGS)
     settings.active_leg_index = 0
     return problems
 
@@ -125,13 +145,45 @@ def write_preset(filepath, data):
         file.write(preset_source(data))
 
 
+def _check_nesting(text, name):
+    """Raise ValueError when ``text`` nests brackets or unary signs deeper than ``MAX_PRESET_DEPTH`` (read token by
+    token: no recursion, whatever the file holds)."""
+    depth = signs = 0
+    try:
+        for token in tokenize.generate_tokens(io.StringIO(text).readline):
+            if token.type != tokenize.OP:
+                signs = 0
+                continue
+            if token.string in "([{":
+                depth += 1
+            elif token.string in ")]}":
+                depth -= 1
+            signs = signs + 1 if token.string in ("-", "+", "~") else 0
+            if depth > MAX_PRESET_DEPTH or signs > MAX_PRESET_DEPTH:
+                raise ValueError(f"'{name}' is nested too deeply to be a Procedural Legs preset")
+    except (tokenize.TokenError, IndentationError) as error:
+        raise ValueError(f"'{name}' is not a Procedural Legs preset ({error})") from error
+
+
 def read_preset(filepath):
-    """The ``DATA`` dict of a preset file, read without running the file; raises ValueError."""
+    """The ``DATA`` dict of a preset file, read without running the file; raises ValueError (and OSError)."""
+    name = os.path.basename(filepath)
+    if os.path.getsize(filepath) > MAX_PRESET_BYTES:
+        raise ValueError(f"'{name}' is larger than {MAX_PRESET_BYTES // (1024 * 1024)} MB: not a Procedural Legs "
+                         "preset")
     with open(filepath, encoding="utf-8") as file:
-        tree = ast.parse(file.read(), filename=filepath)
+        text = file.read(MAX_PRESET_BYTES + 1)
+    _check_nesting(text, name)
+    try:
+        tree = ast.parse(text, filename=filepath)
+    except (RecursionError, MemoryError) as error:  # what the depth check cannot foresee
+        raise ValueError(f"'{name}' is too complex to be a Procedural Legs preset") from error
     for node in tree.body:
         if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "DATA" for t in node.targets):
-            data = ast.literal_eval(node.value)
+            try:
+                data = ast.literal_eval(node.value)
+            except (RecursionError, MemoryError) as error:
+                raise ValueError(f"'{name}' is too complex to be a Procedural Legs preset") from error
             legs = data.get("legs") if isinstance(data, dict) else None
             # A hand-edited file of the wrong shape is refused here, not half-applied later.
             if not isinstance(legs, (list, tuple)) or not all(isinstance(leg, dict) for leg in legs):
