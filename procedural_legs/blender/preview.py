@@ -148,23 +148,12 @@ def _walk_for(obj):
     if (walk is not None and walk.setup.key == walk_setup.setup_key(obj) and walk.name == obj.name
             and walk.motion_key == walk_setup.motion_key(obj, walk.setup.body_bone)):
         return walk
-    _refuse_bad_values(obj)
     walk = walk_setup.Walk(obj)
     _caches[obj.session_uid] = walk
     budget = CACHE_BUDGET // len(_caches)
     for other in _caches.values():
         other.max_bytes = budget
     return walk
-
-
-def _refuse_bad_values(obj):
-    """Raise RigError with the Problems box's message when a setting is NaN, infinite or absurdly large, or a
-    matrix the walk inverts is degenerate (a scale of 0): walking with them would write NaN into the rig."""
-    from . import problems
-
-    found = problems.value_problems(obj)
-    if found:
-        raise RigError(found[0].message)
 
 
 def drive(obj, scene, depsgraph, frame=None):

@@ -58,12 +58,14 @@ IK_TOLERANCE = 1e-5
 
 
 def leg_problem_messages(obj):
-    """{leg index: the rig editor's first message for that leg} (``problems.find_problems``, checked once)."""
+    """{leg index: the rig editor's first message for that leg} (``problems.find_problems``, checked once), and
+    under None the first rig-wide problem of values no walk can be computed with (NaN, infinite or absurd
+    settings, a zero scale: ``problems.value_problems``)."""
     from . import problems
 
     messages = {}
     for problem in problems.find_problems(obj):
-        if problem.leg_index is not None:
+        if problem.leg_index is not None or problem.code in (problems.NOT_FINITE, problems.DEGENERATE):
             messages.setdefault(problem.leg_index, problem.message)
     return messages
 
@@ -111,6 +113,8 @@ class RigSetup:
 
         limits_rows = []
         messages = leg_problem_messages(obj)
+        if None in messages:  # walking with these would write NaN into the rig
+            raise RigError(messages[None])
         for index, leg in enumerate(settings.legs):
             if not leg.enabled:
                 continue
