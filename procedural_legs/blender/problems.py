@@ -31,8 +31,10 @@ _REACH_SLACK = 1e-4
 # No setting of a walk is sensibly beyond this (metres, seconds, radians...): a larger value was typed by
 # mistake or clamped from infinity (3.4e38), and walking with it would overflow.
 LARGEST_SETTING = 1e6
-# A matrix whose 3x3 determinant is below this (in its own units cubed) cannot be inverted reliably.
-_SMALLEST_DETERMINANT = 1e-12
+# A matrix with an axis shorter than this, or whose axes are this close to a plane (its determinant over the
+# product of its axes' lengths), cannot be inverted reliably; a tiny but uniform scale (a rig in millimetres) can.
+_SHORTEST_AXIS = 1e-9
+_FLATTEST = 1e-6
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,12 @@ def _not_finite_message(names):
 def _degenerate(matrix):
     """Whether a 4x4 matrix (mathutils or nested sequence) is not finite or cannot be inverted."""
     m = np.array(matrix, dtype=np.float64)
-    return not np.isfinite(m).all() or abs(float(np.linalg.det(m[:3, :3]))) < _SMALLEST_DETERMINANT
+    if not np.isfinite(m).all():
+        return True
+    lengths = np.linalg.norm(m[:3, :3], axis=0)
+    if lengths.min() < _SHORTEST_AXIS:
+        return True
+    return abs(float(np.linalg.det(m[:3, :3]))) < _FLATTEST * float(np.prod(lengths))
 
 
 def matrix_problems(obj):

@@ -262,3 +262,10 @@ def test_two_bakes_both_survive_save_and_reload(tmp_path):
     assert obj.animation_data.action.name == second
     assert len(action_fcurves(obj, bpy.data.actions[first])) == len(action_fcurves(obj))
     assert bake.restore_previous_action(obj) == user_action
+
+
+def test_a_tiny_uniform_scale_is_no_problem():
+    _s, obj, _legs = posed_rig()
+    obj.scale = (1e-4, 1e-4, 1e-4)  # a rig modelled in other units
+    bpy.context.view_layer.update()
+    assert not [p for p in problems.find_problems(obj) if p.code == getattr(problems, "DEGENERATE", "DEGENERATE")]
