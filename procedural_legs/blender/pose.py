@@ -972,7 +972,12 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
         snapshot.record(obj, body_bone)
         body_world = _matrix(body_world)
         owner_frame = _matrix(user.world) if body_frame is None else _matrix(user.world) @ _matrix(body_frame)
-        new_basis = body_basis(user.basis, body_world @ _rigid(owner_frame).inverted(), user.base)
+        try:
+            to_owner = _rigid(owner_frame).inverted()
+        except ValueError as error:  # a scale of 0 keyed on the body or a parent bone
+            raise RigError(f"The body of '{obj.name}' has a zero scale at frame {frame:g}: nothing was written") \
+                from error
+        new_basis = body_basis(user.basis, body_world @ to_owner, user.base)
         check_writable(obj, new_basis, "body")
         if body_bone is None:
             object_world = _matrix(user.base) @ new_basis

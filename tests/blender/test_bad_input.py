@@ -269,3 +269,29 @@ def test_a_tiny_uniform_scale_is_no_problem():
     obj.scale = (1e-4, 1e-4, 1e-4)  # a rig modelled in other units
     bpy.context.view_layer.update()
     assert not [p for p in problems.find_problems(obj) if p.code == getattr(problems, "DEGENERATE", "DEGENERATE")]
+
+
+def test_a_body_scale_keyed_to_zero_stops_the_preview_with_a_message(capsys):
+    s, obj, _legs = posed_rig()
+    body = obj.pose.bones["body"]
+    for frame, value in ((START, 1.0), (START + 4, 0.0)):
+        body.scale = (value, value, value)
+        body.keyframe_insert("scale", frame=frame)
+    s.frame_set(START + 2)
+    before = channels(obj)
+    capsys.readouterr()
+    obj.procedural_legs.live_preview = True
+    for f in range(START, START + 6):
+        s.frame_set(f)
+        assert all_finite(obj)
+    assert not obj.procedural_legs.live_preview
+    assert "zero scale" in preview.status(obj) and "'Hex'" in preview.status(obj)
+    printed = capsys.readouterr().out
+    assert printed.count("switched off") == 1 and "Traceback" not in printed
+    s.frame_set(START + 2)
+    assert channels(obj) == before
+    actions = set(bpy.data.actions)
+    for direct in (True, False):
+        with pytest.raises(bake.BakeError, match="'Hex'"):
+            bake.bake(obj, direct=direct)
+        assert set(bpy.data.actions) == actions and channels(obj) == before
