@@ -518,10 +518,14 @@ class ChainWriter:
             bones.foreach_get("rotation_quaternion", flat)
             if not np.count_nonzero(modes):  # every chain bone in quaternion mode (the default)
                 # fromiter over the flat values: numpy converts a list of tuples 3x slower
-                values[self.bone_indices] = np.fromiter(itertools.chain.from_iterable(
-                    [quats[name] for name in self.bone_names]), np.float32, 4 * len(self.bone_names)).reshape(-1, 4)
+                chosen = np.fromiter(itertools.chain.from_iterable([quats[name] for name in self.bone_names]),
+                                     np.float32, 4 * len(self.bone_names))
+                if not np.isfinite(chosen).all():
+                    _not_writable(obj, "leg rotation")
+                values[self.bone_indices] = chosen.reshape(-1, 4)
                 bones.foreach_set("rotation_quaternion", flat)
             else:
+                _check_quaternions(obj, quats)
                 quaternion = modes == _QUATERNION_MODE
                 if quaternion.any():
                     values[self.bone_indices[quaternion]] = [quats[name] for name, is_quaternion
@@ -531,6 +535,7 @@ class ChainWriter:
                 self._write_each(obj, {name: quats[name] for name, is_quaternion
                                        in zip(self.bone_names, quaternion, strict=True) if not is_quaternion})
         else:
+            _check_quaternions(obj, quats)
             self._write_each(obj, quats)
         # foreach_set runs no update: tag the pose for evaluation, as Blender's own pose-bone updates do (an
         # untyped tag would also tag the transform and the rest, at twice the cost inside a frame handler).
@@ -993,11 +998,11 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     if foot_normals is not None and body_world is not None:
         orientations = foot_orientations(obj, writer, object_world, body_world, foot_normals)
     quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
-    check_writable(obj, list(quats.values()), "leg rotation")
-    # Written only now that every value is known to be finite: a failed check leaves the rig as it was.
+    # The legs first: ``write`` checks their values before writing any, and the body's were checked above, so
+    # a non-finite pose leaves the rig as it was (the legs were computed from ``overrides``, not the channels).
+    writer.write(obj, quats)  # tags the object for update
     if new_basis is not None:
         snapshot.wrote(obj, body_bone, _write_channels(_owner(obj, body_bone), new_basis))
-    writer.write(obj, quats)  # tags the object for update
     return quats
 
 
@@ -1010,8 +1015,19 @@ def check_writable(obj, values, what):
     channel: nothing the walk computes from bad input may reach the user's rig."""
     array = np.asarray(values, dtype=np.float64)
     if not (np.isfinite(array).all() and (np.abs(array) < _LARGEST_CHANNEL).all()):
-        raise RigError(f"The walk of '{obj.name}' gave a non-finite {what}: nothing was written (look for NaN, "
-                       "infinite or huge settings, or a zero scale, in the Problems box)")
+        _not_writable(obj, what)
+
+
+def _check_quaternions(obj, quats):
+    """``check_writable`` for {bone: unit quaternion}: their sum is finite exactly when every value is (they
+    cannot overflow), and summing costs a fraction of building an array."""
+    if not math.isfinite(sum(itertools.chain.from_iterable(quats.values()))):
+        _not_writable(obj, "leg rotation")
+
+
+def _not_writable(obj, what):
+    raise RigError(f"The walk of '{obj.name}' gave a non-finite {what}: nothing was written (look for NaN, "
+                   "infinite or huge settings, or a zero scale, in the Problems box)")
 
 
 def _rigid(matrix):
