@@ -1006,23 +1006,16 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     return quats
 
 
-# Beyond this a value does not fit the float32 channels Blender stores (it would become infinite there).
-_LARGEST_CHANNEL = 3.0e38
-
-
-def check_writable(obj, values, what):
-    """Raise RigError unless every number of ``values`` (matrices, tuples, arrays) is finite and fits a float32
-    channel: nothing the walk computes from bad input may reach the user's rig."""
-    array = np.asarray(values, dtype=np.float64)
-    if not (np.isfinite(array).all() and (np.abs(array) < _LARGEST_CHANNEL).all()):
+def check_writable(obj, rows, what):
+    """Raise RigError unless every number of ``rows`` (a mathutils Matrix, or sequences of unit quaternions) is
+    finite: nothing the walk computes from bad input may reach the user's rig. Their float64 sum is finite exactly
+    when each is (float32 values cannot overflow it), and summing costs a fraction of building an array."""
+    if not math.isfinite(sum(itertools.chain.from_iterable(rows))):
         _not_writable(obj, what)
 
 
 def _check_quaternions(obj, quats):
-    """``check_writable`` for {bone: unit quaternion}: their sum is finite exactly when every value is (they
-    cannot overflow), and summing costs a fraction of building an array."""
-    if not math.isfinite(sum(itertools.chain.from_iterable(quats.values()))):
-        _not_writable(obj, "leg rotation")
+    check_writable(obj, quats.values(), "leg rotation")
 
 
 def _not_writable(obj, what):
