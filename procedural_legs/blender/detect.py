@@ -18,7 +18,18 @@ The rules, in order:
    (shoulder, clavicle, scapula, hip, pelvis) stays with the body, as long as two bones remain.
 5. Everything that does not come down to the ground (tails, necks and heads, arms) is skipped by
    geometry, whatever its name; it is reported with the height it ends at.
-6. Legs are paired by mirrored names (``.L``/``.R``, ``_l``/``_r``, ``-L``, ``Left``/``Right``, ``L_``
+6. The leg is split into chain and foot (``foot_bones``): its *foot line* is the tip bone and, below it, the
+   bone whose head sits on its tail (toes, pastern, hoof; side bones like a heel are not on the line);
+   the foot is the line's last bones whose heads lie within ``FOOT_HEIGHT`` of the hip's height above the
+   ground (at most ``MAX_FOOT`` and leaving ``MIN_CHAIN`` bones above the ankle): a human's foot and toe,
+   a dog's toe (digitigrade), a horse's pastern and hoof (unguligrade), none for a spider's tarsus.
+7. A Rigify-generated rig (``ORG-`` and ``DEF-`` bones) walks on its deform skeleton: its legs are found on
+   the ``DEF-`` bones only (twist segments included in the chain), and each records the rig's IK foot
+   control (``foot_ik.L``) and pole (``thigh_ik_target.L``) when they exist. ``ORG-``/``MCH-`` bones and
+   the control bones never become legs. A plain rig with IK constraints (``ik_chains``) gets one leg per
+   constraint that comes down to the ground: the constraint's bone and its ``chain_count`` bones, with
+   its target and pole bones recorded as controls.
+8. Legs are paired by mirrored names (``.L``/``.R``, ``_l``/``_r``, ``-L``, ``Left``/``Right``, ``L_``
    prefixes...) and, for names without a side, by mirrored position (x -> -x). Pairs are numbered front
    (+Y) to back; the side comes from the name, else from x (+X is the creature's left, as in
    ``creatures``).
@@ -33,6 +44,10 @@ GROUND_TOLERANCE = 0.05  # share of the rig's height within which a point touche
 MAX_CHAIN = 5
 MIN_CHAIN = 2
 GIRDLE_WORDS = ("shoulder", "clavicle", "scapula", "collar", "pelvis", "hip")
+FOOT_HEIGHT = 0.2  # share of the hip's height above the ground under which a foot bone's head lies
+MAX_FOOT = 3
+MAX_DEFORM_CHAIN = 8  # a deform chain with twist segments (the leg setting's own maximum)
+MECHANISM_PREFIXES = ("ORG-", "DEF-", "MCH-")  # Rigify's bones nobody animates
 
 # (regex, side) tried in order on the bone name; group "stem" must remain once the side token is removed.
 _SIDE_PATTERNS = (
@@ -50,6 +65,10 @@ class DetectedLeg:
     side: str  # LEFT, RIGHT or CENTER
     group: int  # legs with the same group are mirror partners; every leg has a group >= 1
     below_foot: tuple = ()  # toes, paws, fingers under the foot: part of the leg, moved with the foot
+    foot_bones: int = 0  # the foot line's last bones below the ankle (0: the tip's tail is the foot)
+    foot_line: tuple = ()  # the bones below the tip on its foot line (rule 6)
+    target_control: str = ""  # the rig's IK control for this foot, if it has one
+    pole_control: str = ""
 
     @property
     def tip_bone(self):
@@ -94,15 +113,144 @@ def _is_girdle(name):
     return any(word in lowered for word in GIRDLE_WORDS) and "thigh" not in lowered
 
 
-def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERANCE, max_chain=MAX_CHAIN):
+def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERANCE, max_chain=MAX_CHAIN,
+              ik_chains=()):
     """Legs of a rig from ``bones``: ``(name, parent or None/'', head, tail)`` in armature space.
 
     ``matrix``: the object's 4x4 world matrix, ``up``: world up; they choose the rig's upright frame,
-    in which heights, sides (+X left) and order (+Y forward) are measured. Returns a ``Detection``."""
+    in which heights, sides (+X left) and order (+Y forward) are measured. ``ik_chains``: the rig's IK
+    constraints as ``(bone, chain_count, target bone, pole bone)`` (rule 7). Returns a ``Detection``."""
     bones = [(str(n), p or None, np.asarray(h, dtype=np.float64), np.asarray(t, dtype=np.float64))
              for n, p, h, t in bones]
     if not bones:
         return Detection([], [], 0.0)
+    names = {b[0] for b in bones}
+    if any(n.startswith("DEF-") for n in names) and any(n.startswith("ORG-") for n in names):
+        return _deform_legs(bones, matrix, up, tolerance)
+    if ik_chains:
+        detection = _ik_legs(bones, matrix, up, tolerance, ik_chains)
+        if detection.legs:
+            return detection
+    return _geometric_legs(bones, matrix, up, tolerance, max_chain)
+
+
+def _deform_legs(bones, matrix, up, tolerance):
+    """Rule 7 on a Rigify-generated rig: legs on the DEF- bones, controls named after them."""
+    names = {b[0] for b in bones}
+    deform = [(n, p if p and p.startswith("DEF-") else None, h, t) for n, p, h, t in bones if n.startswith("DEF-")]
+    found = _geometric_legs(deform, matrix, up, tolerance, MAX_DEFORM_CHAIN, all_bones=bones, stem=_segment_stem)
+    legs = []
+    for leg in found.legs:
+        stems = [_segment_stem(n[len("DEF-"):]) for n in leg.bones + leg.foot_line]
+        # Rigify's limb rigs give the IK foot control a heel control beside it; a toe control has none.
+        candidates = [s for s in reversed(stems) if _side_suffixed(s, "_ik") in names]
+        with_heel = [s for s in candidates if _side_suffixed(s, "_heel_ik") in names]
+        target = _side_suffixed((with_heel or candidates)[0], "_ik") if candidates else ""
+        pole = _side_suffixed(stems[0], "_ik_target") if target else ""
+        legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else ""))
+    return Detection(legs, found.skipped, found.ground)
+
+
+def _ik_legs(bones, matrix, up, tolerance, ik_chains):
+    """Rule 7 on a plain rig: one leg per IK constraint whose chain comes down to the ground."""
+    by_name = {b[0]: b for b in bones}
+    frame = upright_frame(matrix, up)
+    heights = [float(frame[2] @ p) for _, _, h, t in bones for p in (h, t)]
+    ground, span = min(heights), max(heights) - min(heights)
+    if span <= 1e-9:
+        return Detection([], [], ground)
+    limit = ground + tolerance * span
+    children = {n: [] for n in by_name}
+    for n, p, _, _ in bones:
+        if p in children:
+            children[p].append(n)
+    legs, seen = [], set()
+    for owner, count, target, pole in ik_chains:
+        if owner not in by_name or owner in seen:
+            continue
+        chain = [owner]
+        while by_name[chain[-1]][1] in by_name and (count <= 0 or len(chain) < count) \
+                and len(chain) < MAX_DEFORM_CHAIN:
+            chain.append(by_name[chain[-1]][1])
+        chain.reverse()
+        below, stack = [], list(children[owner])
+        while stack:
+            n = stack.pop()
+            below.append(n)
+            stack.extend(children[n])
+        lowest = min(float(frame[2] @ by_name[n][3]) for n in [owner] + below)
+        if len(chain) < MIN_CHAIN or lowest > limit:
+            continue  # an arm, a neck: its chain does not come down to the ground
+        seen.add(owner)
+        legs.append((tuple(chain), tuple(sorted(below)), target or "", pole or ""))
+    paired = _pair([(c, b) for c, b, _, _ in legs], by_name, span, frame)
+    controls = {c: (t, p) for c, _, t, p in legs}
+    result = []
+    for leg in paired:
+        target, pole = controls[leg.bones]
+        line = tuple(_foot_line(leg.tip_bone, by_name, children, span))
+        feet = _foot_count(leg.bones, line, by_name, frame, ground)
+        result.append(_replace(leg, foot_bones=feet, foot_line=line, target_control=target, pole_control=pole))
+    return Detection(result, [], ground)
+
+
+def _replace(leg, **changes):
+    values = {k: getattr(leg, k) for k in DetectedLeg.__dataclass_fields__}
+    values.update(changes)
+    return DetectedLeg(**values)
+
+
+def _segment_stem(name):
+    """'foot.L' from 'foot.L.001' (a Rigify twist segment), the name itself otherwise."""
+    return re.sub(r"\.\d{3}$", "", name)
+
+
+def _side_suffixed(name, suffix):
+    """``name`` with ``suffix`` before its side token: 'foot_ik.L' from 'foot.L'; '' without a side."""
+    for pattern, _ in _SIDE_PATTERNS[:1]:
+        match = pattern.match(name)
+        if match:
+            return f"{match.group('a')}{suffix}{match.group('sep')}{match.group('tok')}"
+    return ""
+
+
+def _foot_line(tip, by_name, children, span):
+    """Bones below ``tip`` on its line (rule 6): each the child whose head sits on its parent's tail."""
+    line, node = [], tip
+    while True:
+        tail = by_name[node][3]
+        onto = [c for c in children[node] if float(np.linalg.norm(by_name[c][2] - tail)) <= 1e-3 * span]
+        if not onto:
+            return line
+        node = max(onto, key=lambda c: float(np.linalg.norm(by_name[c][3] - by_name[c][2])))
+        line.append(node)
+
+
+def _foot_count(chain, line, by_name, frame, ground, stem=None):
+    """How many of the foot line's last bones (chain then ``line``) are the foot (rule 6). ``stem`` names
+    the bone a segment belongs to: a bone's twist segments are one bone, measured at the first one's head."""
+    path = list(chain) + list(line)
+    hip = float(frame[2] @ by_name[chain[0]][2]) - ground
+    if hip <= 1e-9:
+        return 0
+    groups = []
+    for name in path:
+        if groups and stem is not None and stem(name) == stem(groups[-1][0]):
+            groups[-1].append(name)
+        else:
+            groups.append([name])
+    count = 0
+    for group in reversed(groups[1:]):
+        head = float(frame[2] @ by_name[group[0]][2]) - ground
+        if head > FOOT_HEIGHT * hip or count + len(group) > min(MAX_FOOT, len(path) - MIN_CHAIN):
+            break
+        count += len(group)
+    return count
+
+
+def _geometric_legs(bones, matrix, up, tolerance, max_chain, all_bones=None, stem=None):
+    """Rules 1-6 on ``bones``; ``all_bones`` (default ``bones``) set the ground and the rig's height;
+    ``stem``: see ``_foot_count``."""
     by_name = {b[0]: b for b in bones}
     parent = {n: (p if p in by_name else None) for n, p, _, _ in bones}
     children = {n: [] for n in by_name}
@@ -117,8 +265,8 @@ def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERA
 
     head_h = {n: height(h) for n, _, h, _ in bones}
     tail_h = {n: height(t) for n, _, _, t in bones}
-    ground = min(min(head_h.values()), min(tail_h.values()))
-    top = max(max(head_h.values()), max(tail_h.values()))
+    everything = [height(p) for _, _, h, t in (all_bones or bones) for p in (h, t)]
+    ground, top = min(everything), max(everything)
     span = top - ground
     if span <= 1e-9:
         return Detection([], [Skipped(n, "the rig is flat") for n in by_name], ground)
@@ -175,7 +323,12 @@ def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERA
         if not children[n] and n not in in_legs and not any(a in foot_set for a in ancestors(n)):
             skipped.append(Skipped(n, f"ends {tail_h[n] - ground:.3g} m above the ground"))
 
-    return Detection(_pair(legs, by_name, span, frame), skipped, ground)
+    result = []
+    for leg in _pair(legs, by_name, span, frame):
+        line = tuple(_foot_line(leg.tip_bone, by_name, children, span))
+        feet = _foot_count(leg.bones, line, by_name, frame, ground, stem)
+        result.append(_replace(leg, foot_bones=feet, foot_line=line))
+    return Detection(result, skipped, ground)
 
 
 def upright_frame(matrix=None, up=(0.0, 0.0, 1.0)):
@@ -257,6 +410,35 @@ def bones_of(obj):
             for b in obj.data.bones]
 
 
+def ik_chains_of(obj):
+    """``(bone, chain_count, target bone, pole bone)`` of every enabled IK constraint of ``obj`` aimed
+    at a bone of ``obj`` itself."""
+    chains = []
+    for pose_bone in obj.pose.bones:
+        for constraint in pose_bone.constraints:
+            if constraint.type == "IK" and constraint.enabled and constraint.target == obj and constraint.subtarget:
+                pole = constraint.pole_subtarget if constraint.pole_target == obj else ""
+                chains.append((pose_bone.name, constraint.chain_count, constraint.subtarget, pole))
+    return chains
+
+
+def foot_split(obj, tip_bone, chain_length, foot_bones):
+    """``(chain, foot)`` bone names of a leg of ``obj``: the chain from hip to ankle and the foot below it
+    (rule 6: the last ``foot_bones`` bones of the chain followed by the tip's foot line)."""
+    bones = {b.name: b for b in obj.data.bones}
+    chain = [tip_bone]
+    while len(chain) < chain_length and bones[chain[-1]].parent is not None:
+        chain.append(bones[chain[-1]].parent.name)
+    chain.reverse()
+    tuples = {name: (name, None, np.asarray(b.head_local), np.asarray(b.tail_local)) for name, b in bones.items()}
+    children = {name: [c.name for c in b.children] for name, b in bones.items()}
+    heights = [p[2] for b in bones.values() for p in (b.head_local, b.tail_local)]
+    span = max(max(heights) - min(heights), 1e-9)
+    path = chain + _foot_line(tip_bone, tuples, children, span)
+    split = max(0, len(path) - max(0, foot_bones))
+    return path[:split], path[split:]
+
+
 def detect(obj):
-    """``find_legs`` on armature object ``obj`` (its rest pose, its world matrix)."""
-    return find_legs(bones_of(obj), matrix=[list(row) for row in obj.matrix_world])
+    """``find_legs`` on armature object ``obj`` (its rest pose, its world matrix, its IK constraints)."""
+    return find_legs(bones_of(obj), matrix=[list(row) for row in obj.matrix_world], ik_chains=ik_chains_of(obj))

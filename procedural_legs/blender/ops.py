@@ -41,10 +41,13 @@ def leg_defaults(armature, chain):
     }
 
 
-def add_leg(armature, tip_bone, chain_length):
-    """Add a leg to ``armature``'s settings; returns it, or raises RigError with the reason."""
+def add_leg(armature, tip_bone, chain_length, foot_bones=0):
+    """Add a leg to ``armature``'s settings; returns it, or raises RigError with the reason.
+    ``foot_bones``: how many of its last bones are its foot (``detect.foot_split``)."""
     settings = armature.procedural_legs
     chain = rig.read_chain(armature, tip_bone, chain_length)
+    if not 0 <= foot_bones <= 3:
+        raise RigError(f"Foot bones must be 0 to 3, not {foot_bones}")
     for leg in settings.legs:
         if leg.tip_bone == tip_bone:
             raise RigError(f"Leg '{leg.name}' already uses foot bone '{tip_bone}'")
@@ -59,6 +62,7 @@ def add_leg(armature, tip_bone, chain_length):
     leg.name = tip_bone
     leg.tip_bone = tip_bone
     leg.chain_length = chain_length
+    leg.foot_bones = foot_bones
     for key, value in leg_defaults(armature, chain).items():
         setattr(leg, key, value)
     settings.active_leg_index = len(settings.legs) - 1
@@ -77,12 +81,16 @@ def detect_legs(armature, replace=True):
         settings.legs.clear()
     for found in detection.legs:
         try:
-            leg = add_leg(armature, found.tip_bone, found.chain_length)
+            leg = add_leg(armature, found.tip_bone, found.chain_length, found.foot_bones)
         except RigError as error:
             refused.append((found, str(error)))
             continue
         leg.side = found.side
         leg.group = found.group
+        leg.target_control = found.target_control
+        leg.pole_control = found.pole_control
+        if found.target_control:
+            leg.name = found.target_control  # the name the animator knows the foot by
         added.append(leg.name)
     settings.active_leg_index = 0
     return detection, added, refused
@@ -152,6 +160,10 @@ class PROCEDURAL_LEGS_OT_add_leg(_ArmatureOperator, bpy.types.Operator):
         name="Chain Length", default=0, min=0, max=8,
         description="Bones in the leg counted up from the foot; 0: the selected bones (at least 2)",
     )
+    foot_bones: IntProperty(
+        name="Foot Bones", default=0, min=0, max=3,
+        description="How many of the leg's last bones form its foot below the ankle (see the leg's Foot Bones)",
+    )
 
     def execute(self, context):
         armature = _armature(context)
@@ -161,7 +173,7 @@ class PROCEDURAL_LEGS_OT_add_leg(_ArmatureOperator, bpy.types.Operator):
             else:
                 tip, selected_length = _chain_from_selection(context)
                 length = self.chain_length or max(2, selected_length)
-            leg = add_leg(armature, tip, length)
+            leg = add_leg(armature, tip, length, self.foot_bones)
         except RigError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -158,6 +158,24 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
         name="Pair", default=0, min=0, description="Legs with the same pair number are mirror partners",
         update=_settings_changed,
     )
+    foot_bones: IntProperty(
+        name="Foot Bones", default=0, min=0, max=3,
+        description="How many bones at the end of the leg form its foot below the ankle (foot and toe, paw, "
+        "pastern and hoof), counted up from the lowest bone on the line through the foot bone and the bones "
+        "attached to its tail; 0: no foot, the foot bone's tail touches the ground (insects, robots). Set by "
+        "Detect Legs; the walk does not use it yet",
+        update=_settings_changed,
+    )
+    target_control: StringProperty(
+        name="Target Control",
+        description="The rig's own IK control for this foot (Rigify's foot_ik.L, an IK constraint's target), "
+        "found by Detect Legs. Recorded only: the output mode that drives the rig's controls is not built yet",
+    )
+    pole_control: StringProperty(
+        name="Pole Control",
+        description="The rig's own IK pole control for this leg, found by Detect Legs. Recorded only: the "
+        "output mode that drives the rig's controls is not built yet",
+    )
 
 
 class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):

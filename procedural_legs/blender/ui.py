@@ -15,7 +15,7 @@ class PROCEDURAL_LEGS_UL_legs(bpy.types.UIList):
         obj = data.id_data
         if leg.tip_bone not in obj.data.bones:
             row.label(text="", icon="ERROR")
-        row.label(text=f"{leg.chain_length} bones")
+        row.label(text=f"{leg.chain_length} bones" + (f", foot {leg.foot_bones}" if leg.foot_bones else ""))
 
 
 class _LegsPanel:
@@ -82,9 +82,12 @@ class PROCEDURAL_LEGS_PT_leg(_LegsPanel, bpy.types.Panel):
         obj = context.object
         leg = obj.procedural_legs.legs[obj.procedural_legs.active_leg_index]
         layout.prop_search(leg, "tip_bone", obj.data, "bones")
-        for name in ("chain_length", "rest_position", "reach", "step_height", "step_duration", "swing_curve",
-                     "upward_bias", "side", "group", "phase_offset"):
+        for name in ("chain_length", "foot_bones", "rest_position", "reach", "step_height", "step_duration",
+                     "swing_curve", "upward_bias", "side", "group", "phase_offset"):
             layout.prop(leg, name)
+        if leg.target_control or leg.pole_control:
+            layout.prop_search(leg, "target_control", obj.data, "bones")
+            layout.prop_search(leg, "pole_control", obj.data, "bones")
         layout.prop(leg, "use_pole")
         if leg.use_pole:
             layout.prop(leg, "pole_position")
