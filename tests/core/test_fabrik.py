@@ -12,15 +12,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from procedural_legs.core import fabrik
 from procedural_legs.core.fabrik import (
     LIMIT_CONE,
     LIMIT_HINGE,
+    FabrikResult,
     JointLimits,
     Status,
     limit_violation,
     solve,
-    solve_reference,
 )
 
 HYPOTHESIS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -31,17 +30,58 @@ HYPOTHESIS = settings(max_examples=150, deadline=None, suppress_health_check=[He
 # --------------------------------------------------------------------------------------------
 
 
-def batch_solve(*args, **kwargs):
-    """fabrik.solve forced through its numpy batch path, whatever the batch size."""
-    saved = fabrik.PER_CHAIN_MAX_CHAINS
-    fabrik.PER_CHAIN_MAX_CHAINS = 0
-    try:
-        return solve(*args, **kwargs)
-    finally:
-        fabrik.PER_CHAIN_MAX_CHAINS = saved
+CROWD = 61  # other chains around the ones under test: more than the solver compacts at (32)
 
 
-SOLVERS = {"batch": batch_solve, "per_chain": solve_reference, "auto": solve}
+def in_a_crowd(positions, lengths, roots, targets, **kwargs):
+    """fabrik.solve of the given chains interleaved among CROWD unrelated random chains (their own
+    poses, targets, no limits, no pole), returning only the given chains' rows: a chain's answer
+    must not depend on what else is in the batch (nor on where in it, nor on the others finishing
+    first and being dropped from the working set)."""
+    positions = np.asarray(positions, float)
+    L, J = positions.shape[:2]
+    rng = np.random.default_rng(L * 7919 + J)
+    pose, crowd_lengths, crowd_roots = random_chains(rng, CROWD, J)
+    crowd_targets = crowd_roots + rng.normal(size=crowd_roots.shape) * crowd_lengths.sum(axis=1, keepdims=True) * 0.7
+    total = L + CROWD
+    rows = np.sort(rng.choice(total, L, replace=False))  # where the given chains sit
+    others = np.setdiff1d(np.arange(total), rows)
+
+    def merge(mine, theirs):
+        mine = np.asarray(mine)
+        out = np.empty((total,) + mine.shape[1:], mine.dtype)
+        out[rows] = mine
+        out[others] = theirs
+        return out
+
+    fill = {
+        "joint_counts": lambda: np.full(CROWD, J),
+        "up": lambda: np.tile([0.0, 0.0, 1.0], (CROWD, 1)),
+        "pole": lambda: np.full((CROWD, 3), np.nan),
+        "bias": lambda: np.full(CROWD, 0.02),
+    }
+    merged = {}
+    for name, value in kwargs.items():
+        if name in fill and value is not None and np.ndim(value) > 0:
+            value = merge(value, fill[name]())
+        elif name == "limits" and value is not None:
+            empty = JointLimits.empty(CROWD, J)
+            fields = ("kind", "axis", "min_angle", "max_angle", "cone_angle")
+            value = JointLimits(**{f: merge(getattr(value, f), getattr(empty, f)) for f in fields})
+        merged[name] = value
+    r = solve(
+        merge(positions, pose),
+        merge(lengths, crowd_lengths),
+        merge(roots, crowd_roots),
+        merge(targets, crowd_targets),
+        **merged,
+    )
+    return FabrikResult(
+        positions=r.positions[rows], iterations=r.iterations[rows], distance=r.distance[rows], status=r.status[rows]
+    )
+
+
+SOLVERS = {"alone": solve, "in_a_crowd": in_a_crowd}
 
 
 @pytest.fixture(params=sorted(SOLVERS))
@@ -126,101 +166,122 @@ def test_lengths_and_root_kept_and_reachable_targets_reached(seed, legs, joints,
         np.testing.assert_allclose(r.distance, np.linalg.norm(r.positions[:, -1] - targets, axis=1))
 
 
-@HYPOTHESIS
-@given(seed=st.integers(0, 2**32 - 1), legs=st.integers(1, 12), joints=st.integers(3, 6))
-def test_batch_and_per_chain_paths_agree(seed, legs, joints):
-    rng = np.random.default_rng(seed)
+# Kinds of chains a batch mixes: each has its documented answer (see fabrik.solve).
+NORMAL, COLLINEAR, OUT_OF_REACH, BAD_DATA, TARGET_ON_ROOT, JOINT_ON_TARGET = range(6)
+
+
+def mixed_batch(rng, legs, joints):
+    """Random chains of every kind (pose, lengths, roots, targets, kinds, joint counts); padded slots
+    hold garbage."""
     pose, lengths, roots = random_chains(rng, legs, joints)
-    targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
-    pole = rng.normal(size=roots.shape) * 3
-    pole[::2] = np.nan
     counts = rng.integers(2, joints + 1, legs)
-    kwargs = dict(bias=0.05, pole=pole, joint_counts=counts)
-    a = batch_solve(pose, lengths, roots, targets, **kwargs)
-    b = solve_reference(pose, lengths, roots, targets, **kwargs)
-    assert np.array_equal(a.status, b.status)
-    assert np.array_equal(a.iterations, b.iterations)
-    np.testing.assert_allclose(a.positions, b.positions, atol=1e-9)
-    np.testing.assert_allclose(a.distance, b.distance, atol=1e-9)
-
-
-
-def assert_identical(a, b):
-    for field in ("positions", "iterations", "distance", "status"):
-        x, y = getattr(a, field), getattr(b, field)
-        assert x.dtype == y.dtype and x.shape == y.shape, field
-        assert x.tobytes() == y.tobytes(), (field, x, y)
+    kinds = rng.integers(0, 6, legs)
+    targets = np.empty((legs, 3))
+    for l in range(legs):
+        n = counts[l]
+        real = lengths[l, : n - 1]
+        targets[l] = reachable_targets(rng, roots[l : l + 1], real[None])[0]
+        if kinds[l] == COLLINEAR:  # straight along the line to the target: needs the sideways nudge
+            u = targets[l] - roots[l]
+            u /= np.linalg.norm(u)
+            pose[l, :n] = roots[l] + np.concatenate([[0.0], np.cumsum(real)])[:, None] * u
+        elif kinds[l] == OUT_OF_REACH:
+            targets[l] = roots[l] + (targets[l] - roots[l]) / np.linalg.norm(targets[l] - roots[l]) * real.sum() * 3
+        elif kinds[l] == BAD_DATA:
+            pose[l, rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf, 1e200])
+        elif kinds[l] == TARGET_ON_ROOT:
+            targets[l] = roots[l]
+        elif kinds[l] == JOINT_ON_TARGET and n > 2:  # a step direction is 0/0 in the first pass
+            targets[l] = pose[l, n - 2]
+        pose[l, n:] = rng.choice([np.nan, 99.0])
+        lengths[l, n - 1 :] = rng.choice([np.nan, -1.0, 0.0])
+    return pose, lengths, roots, targets, kinds, counts
 
 
 @HYPOTHESIS
 @given(
     seed=st.integers(0, 2**32 - 1),
-    legs=st.integers(1, fabrik.PER_CHAIN_MAX_CHAINS),
+    legs=st.integers(1, 24),
     joints=st.integers(2, 6),
     with_pole=st.booleans(),
     with_up=st.booleans(),
+    bias=st.sampled_from([0.0, 0.05]),
 )
-def test_small_batch_path_is_bit_identical_to_the_reference(seed, legs, joints, with_pole, with_up):
-    """solve's fast small-batch path (unrolled 4-joint chains, lazy hint, shared validity
-    checks) does exactly the float operations of solve_reference: same bits, including the
-    chains it hands to the reference (bad data) and the ones that start over (collinear, zero
-    steps), padded chains, poles, straight/unreachable chains and the nothing-moved exit."""
+def test_every_kind_of_chain_gets_its_documented_answer(seed, legs, joints, with_pole, with_up, bias):
     rng = np.random.default_rng(seed)
-    pose, lengths, roots = random_chains(rng, legs, joints)
-    targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
-    kind = rng.integers(0, 8, legs)
+    pose, lengths, roots, targets, kinds, counts = mixed_batch(rng, legs, joints)
+    up = rng.normal(size=roots.shape) if with_up else None
+    up_unit = np.tile([0.0, 0.0, 1.0], (legs, 1)) if up is None else up / np.linalg.norm(up, axis=1, keepdims=True)
+    pole = np.where(rng.random((legs, 1)) < 0.3, np.nan, rng.normal(size=roots.shape) * 3) if with_pole else None
+    tol = 1e-5  # FABRIK crawls the last microns of a chain started straight
+    kwargs = dict(joint_counts=counts, up=up, bias=bias, pole=pole, tolerance=tol, max_iterations=1000,
+                  stall_tolerance=0.0)
+    r = solve(pose, lengths, roots, targets, **kwargs)
+    assert np.isfinite(r.positions).all()
     for l in range(legs):
-        if kind[l] == 1:  # straight along the line to the target: collinear nudge
-            u = targets[l] - roots[l]
-            u /= np.linalg.norm(u)
-            pose[l] = roots[l] + np.concatenate([[0.0], np.cumsum(lengths[l])])[:, None] * u
-            targets[l] = roots[l] + u * lengths[l].sum() * 0.5
-        elif kind[l] == 2:  # out of reach
-            targets[l] = roots[l] + (targets[l] - roots[l]) * 10.0
-        elif kind[l] == 3:  # bad data
-            pose[l, rng.integers(joints)] = rng.choice([np.nan, np.inf, 1e200])
-        elif kind[l] == 4:  # target on the root
-            targets[l] = roots[l]
-        elif kind[l] == 5 and joints > 2:  # a joint exactly on the target
-            targets[l] = pose[l, 1]
-    counts = rng.integers(2, joints + 1, legs)
-    kwargs = dict(
-        joint_counts=counts if rng.random() < 0.5 else None,
-        bias=rng.uniform(0, 0.1, legs),
-        up=rng.normal(size=roots.shape) if with_up else None,
-        pole=np.where(rng.random((legs, 1)) < 0.3, np.nan, rng.normal(size=roots.shape) * 3) if with_pole else None,
-        tolerance=1e-5,
-    )
-    a = solve(pose, lengths, roots, targets, **kwargs)
-    assert_identical(a, solve_reference(pose, lengths, roots, targets, **kwargs))
-    # Next frame from the solution: the nothing-moved exit for the solved chains.
-    kwargs["bias"] = 0.0
-    again = solve(a.positions, lengths, roots, targets, **kwargs)
-    assert_identical(again, solve_reference(a.positions, lengths, roots, targets, **kwargs))
-    assert (again.iterations[a.status == Status.SOLVED] == 0).all()
+        n, kind = counts[l], kinds[l]
+        real = lengths[l, : n - 1]
+        got = r.positions[l, :n]
+        assert (r.positions[l, n:] == got[-1]).all()  # padded joints ride on the real tip
+        if kind in (BAD_DATA, TARGET_ON_ROOT):
+            assert r.status[l] == Status.DEGENERATE and r.iterations[l] == 0
+            if kind == TARGET_ON_ROOT:
+                assert np.array_equal(got, pose[l, :n])  # the previous pose back
+            else:  # not finite or absurd: a straight rest pose along up from the root
+                rest = roots[l] + np.concatenate([[0.0], np.cumsum(real)])[:, None] * up_unit[l]
+                np.testing.assert_allclose(got, rest, atol=1e-12)
+            continue
+        np.testing.assert_allclose(np.linalg.norm(np.diff(got, axis=0), axis=1), real, rtol=1e-9)
+        assert np.array_equal(got[0], roots[l])
+        assert r.distance[l] == pytest.approx(np.linalg.norm(got[-1] - targets[l]), abs=1e-12)
+        if kind == OUT_OF_REACH:
+            assert r.status[l] == Status.UNREACHABLE and r.iterations[l] == 0
+            line = (targets[l] - roots[l]) / np.linalg.norm(targets[l] - roots[l])
+            straight = roots[l] + np.concatenate([[0.0], np.cumsum(real)])[:, None] * line
+            np.testing.assert_allclose(got, straight, atol=1e-12)
+            assert r.distance[l] == pytest.approx(np.linalg.norm(targets[l] - roots[l]) - real.sum())
+        elif n > 2 and kind in (NORMAL, COLLINEAR):
+            assert r.status[l] == Status.SOLVED and r.distance[l] <= tol, (kind, r.status[l], r.distance[l])
+        elif n > 2:
+            assert r.status[l] != Status.DEGENERATE
+    # Next frame from the solution, nothing moved: the solved chains come back as they are, free.
+    again = solve(r.positions, lengths, roots, targets, **{**kwargs, "bias": 0.0})
+    solved = r.status == Status.SOLVED
+    assert (again.status[solved] == Status.SOLVED).all() and (again.iterations[solved] == 0).all()
+    if pole is None:
+        assert np.array_equal(again.positions[solved], r.positions[solved])
+    else:  # the pole turn is applied again, by an angle of about 0
+        np.testing.assert_allclose(again.positions[solved], r.positions[solved], rtol=0, atol=1e-12)
 
 
 @HYPOTHESIS
 @given(
     seed=st.integers(0, 2**32 - 1),
     legs=st.integers(1, 12),
-    joints=st.integers(3, 6),
-    kinds=st.sampled_from([(LIMIT_HINGE,), (LIMIT_CONE,), (LIMIT_HINGE, LIMIT_CONE)]),
+    joints=st.integers(2, 6),
+    limited=st.booleans(),
+    with_pole=st.booleans(),
 )
-def test_batch_and_per_chain_paths_agree_with_limits(seed, legs, joints, kinds):
+def test_a_chain_solves_the_same_alone_and_in_a_batch(seed, legs, joints, limited, with_pole):
+    """One implementation serves 1 and 6000 chains: a chain's answer (pose, iterations, status) does
+    not depend on the other chains of the batch, whatever kind of chain it is."""
     rng = np.random.default_rng(seed)
-    pose, lengths, roots = hinge_pose(rng, legs, joints)
-    limits = random_limits(rng, pose, kinds)
-    targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
-    counts = rng.integers(2, joints + 1, legs)
-    kwargs = dict(bias=0.05, joint_counts=counts, limits=limits, pole=roots + rng.normal(size=roots.shape))
-    a = batch_solve(pose, lengths, roots, targets, **kwargs)
-    b = solve_reference(pose, lengths, roots, targets, **kwargs)
-    # Rounding differs (1e-16) between the two; a chain stopping right at a threshold may stop
-    # one iteration apart, so compare statuses/poses where no stop sits on such a knife edge.
-    same = (a.status == b.status) & (a.iterations == b.iterations)
-    assert same.mean() >= 0.9
-    np.testing.assert_allclose(a.positions[same], b.positions[same], atol=1e-9)
+    if limited and joints > 2:
+        pose, lengths, roots = hinge_pose(rng, legs, joints)
+        limits = random_limits(rng, pose)
+        targets = roots + rng.normal(size=roots.shape) * lengths.sum(axis=1, keepdims=True) * 0.6
+        counts = rng.integers(2, joints + 1, legs)
+    else:
+        pose, lengths, roots, targets, _, counts = mixed_batch(rng, legs, joints)
+        limits = None
+    pole = rng.normal(size=roots.shape) * 3 if with_pole else None
+    kwargs = dict(joint_counts=counts, bias=rng.uniform(0, 0.1, legs), pole=pole, limits=limits)
+    alone = solve(pose, lengths, roots, targets, **kwargs)
+    crowd = in_a_crowd(pose, lengths, roots, targets, **kwargs)
+    assert np.array_equal(alone.status, crowd.status)
+    assert np.array_equal(alone.iterations, crowd.iterations)
+    np.testing.assert_allclose(crowd.positions, alone.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(crowd.distance, alone.distance, rtol=0, atol=1e-12)
 
 
 finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -562,7 +623,7 @@ def test_inputs_are_not_mutated():
     copies = [a.copy() for a in arrays]
     for a in arrays:
         a.flags.writeable = False  # any write raises
-    for solver_fn, lim in ((solve, limits), (batch_solve, None), (solve_reference, None), (solve, None)):
+    for solver_fn, lim in ((solve, limits), (in_a_crowd, limits), (solve, None)):
         solver_fn(pose, lengths, roots, targets, up=up, pole=pole, joint_counts=counts, bias=0.1, limits=lim)
         solver_fn(pose[:1], lengths[:1], roots[:1], targets[:1], bias=0.1)
     for a, c in zip(arrays, copies, strict=True):
@@ -812,5 +873,7 @@ def test_benchmark_runs():
     bench.TIMED_RUNS = 1
     rows = bench.main((6, 30))
     assert [r["legs"] for r in rows] == [6, 30]
-    assert all(r["vectorised_ms"] > 0 and r["loop_ms"] > 0 for r in rows)
+    assert all(r["solve_ms"] > 0 and r["loop_ms"] > 0 and r["limits_ms"] > 0 and r["limits_loop_ms"] > 0 for r in rows)
+    # The peer solves the same problems: the same iteration counts to within a knife-edge stop or two.
+    assert all(abs(r["mean_iterations"] - r["loop_mean_iterations"]) < 0.1 for r in rows)
     assert "| legs |" in bench.table(rows)

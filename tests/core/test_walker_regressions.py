@@ -128,11 +128,11 @@ def test_straight_legged_rest_pose_does_not_step_forever():
 
 def test_fabrik_stall_repro_from_the_walker_author():
     """Reported: this chain (a hexapod leg, rest pose as the seed, bias 0.068 along +Z) STALLED after one
-    iteration with 1.26 cm error. With the current fabrik.py it is SOLVED (per-chain and batch paths)."""
+    iteration with 1.26 cm error. With the current fabrik.py it is SOLVED, alone and in a batch."""
     seed = np.array([[0.12, 0.67, 0.3], [0.2, 0.67, 0.32], [0.34, 0.67, 0.42], [0.42, 0.67, 0.0]])
     lengths = np.array([0.08246, 0.17205, 0.42755])
     target = np.array([0.42, 0.675, 0.06])
-    for count in (1, fabrik.PER_CHAIN_MAX_CHAINS + 4):  # per-chain path and numpy batch path
+    for count in (1, 16):
         r = fabrik.solve(np.repeat(seed[None], count, 0), np.repeat(lengths[None], count, 0),
                          np.repeat(seed[None, 0], count, 0), np.repeat(target[None], count, 0),
                          up=np.tile([0.0, 0.0, 1.0], (count, 1)), bias=0.068)
