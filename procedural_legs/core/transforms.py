@@ -97,13 +97,18 @@ def rotation_to_vector(r: np.ndarray) -> np.ndarray:
     return w * (theta / (2.0 * np.sin(theta)))
 
 
-def rotation_between(a, b) -> np.ndarray:
-    """Smallest (3,3) rotation taking direction ``a`` onto direction ``b``."""
+def _unit_pair(a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directions ``a`` and ``b`` as unit vectors (zero stays zero) and their cross product a x b."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     a = a / max(np.linalg.norm(a), _EPS)
     b = b / max(np.linalg.norm(b), _EPS)
-    c = np.cross(a, b)
+    return a, b, np.cross(a, b)
+
+
+def rotation_between(a, b) -> np.ndarray:
+    """Smallest (3,3) rotation taking direction ``a`` onto direction ``b``."""
+    a, b, c = _unit_pair(a, b)
     s = float(np.linalg.norm(c))
     d = float(np.clip(a @ b, -1.0, 1.0))
     if s < 1e-12:
@@ -119,11 +124,7 @@ def rotation_between(a, b) -> np.ndarray:
 
 def rotvec_between(a, b) -> np.ndarray:
     """Rotation vector of the smallest rotation taking direction ``a`` onto ``b``."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    a = a / max(np.linalg.norm(a), _EPS)
-    b = b / max(np.linalg.norm(b), _EPS)
-    c = np.cross(a, b)
+    a, b, c = _unit_pair(a, b)
     s = float(np.sqrt(c @ c))
     d = float(a @ b)
     if s < 1e-9:
