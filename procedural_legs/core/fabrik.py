@@ -44,6 +44,7 @@ one its arithmetic. The per-chain Python loop it replaced lives on only as the b
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass
 
@@ -83,6 +84,20 @@ _LIMIT_SLACK = 1e-9
 _COMPACT_MIN = 32
 
 _Z_UP = np.array([0.0, 0.0, 1.0])
+
+# np.einsum without its Python wrapper (np.einsum calls it as it is when not optimising): the wrapper is
+# about a third of the call on small arrays, and the solve makes a dozen such calls per iteration.
+try:
+    from numpy._core.multiarray import c_einsum as _einsum  # numpy 2
+except ImportError:
+    try:
+        from numpy.core.multiarray import c_einsum as _einsum  # numpy 1.x
+    except ImportError:
+        _einsum = np.einsum
+
+# ndarray.any()/.all() go through a Python wrapper that costs more than the reduction on small arrays.
+_any = functools.partial(np.logical_or.reduce, axis=None)
+_all = functools.partial(np.logical_and.reduce, axis=None)
 
 
 class Status(enum.IntEnum):
@@ -141,8 +156,8 @@ class FabrikResult:
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if a.ndim == 2 and b.ndim == 2:
-        return np.einsum("ij,ij->i", a, b)  # the explicit form parses faster than "..."
-    return np.einsum("...i,...i->...", a, b)
+        return _einsum("ij,ij->i", a, b)  # the explicit form parses faster than "..."
+    return _einsum("...i,...i->...", a, b)
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
@@ -343,116 +358,133 @@ def _segment_direction(a, b, inverse_length):
     return (b - a) * inverse_length
 
 
+def _place(anchor, toward, length, out, d, s, hint):
+    """out = anchor + unit(toward - anchor) * length in six calls with no temporaries (``d`` (n, 3)
+    and ``s`` (n, 1) are scratch). With a ``hint``, a zero-length step takes the hint direction."""
+    np.subtract(toward, anchor, out=d)
+    _einsum("ij,ij->i", d, d, out=s[:, 0])
+    if hint is not None:
+        _guard(d, s, hint)
+    np.sqrt(s, out=s)
+    np.divide(length, s, out=s)
+    np.multiply(d, s, out=d)
+    np.add(anchor, d, out=out)
+
+
 def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded):
     """Run FABRIK iterations on the working chains (joint-major start pose, (J, n, 3)).
 
-    Each chain stops on its own (tolerance, stall, budget) and is written out at once, so it stops
-    changing. Finished chains keep riding along in the arrays (cheaper than a gather for a few)
-    until enough of them pile up to make dropping them worth it. Returns positions (J, n, 3),
-    iterations, distance, status, and the rows that produced NaN (only unguarded)."""
+    Each chain stops on its own (tolerance, stall, budget) and its best pose is recorded at once
+    (masked copies into the working-set results, no gathers). Finished chains keep riding along in
+    the arrays (cheaper than a gather for a few) until enough of them pile up to make dropping them
+    worth it; their results go out then. Returns positions (J, n, 3), iterations, distance, status,
+    and the rows that produced NaN (only unguarded)."""
     J, n = start.shape[:2]
     out_pos = np.empty_like(start)
     out_iter = np.zeros(n, np.int32)
     out_dist = np.zeros(n)
     out_status = np.zeros(n, np.int8)
     retry = []
-
     A = start.copy()  # previous iterate (or the start pose)
-    B = np.empty_like(A)  # iterate being built
-    alive = np.ones(n, bool)  # working rows not yet written out
-    d = np.empty((n, 3))
-    s = np.empty((n, 1))
-    s0 = s[:, 0]
     # The start pose is no valid chain (bias, moved root), so the first iterate is compared with
     # nothing: it can neither stall nor lose against the start.
     prev_dist = np.full(n, np.inf)
+    solved, stalled, spent = (np.int8(x) for x in (Status.SOLVED, Status.STALLED, Status.MAX_ITERATIONS))
 
+    def working_set(chains, A):
+        """Buffers and per-joint views for the current working chains (rebuilt after compaction)."""
+        m = A.shape[1]
+        B = np.empty_like(A)
+        limits = chains.limits
+        limited = [limits is not None and 1 <= k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k])
+                   for k in range(J)]
+        results = (np.empty_like(A), np.zeros(m, np.int32), np.zeros(m), np.zeros(m, np.int8), np.zeros(m, bool))
+        return B, list(A), list(B), list(chains.lengths), limited, np.ones(m, bool), np.empty((m, 3)), \
+            np.empty((m, 1)), results
+
+    def flush(chains, results, rows):
+        """Write the working-set results of ``rows`` (working indices) to the outputs."""
+        pos, its, dist, status, nan = results
+        ids = chains.ids[rows]
+        out_pos[:, ids] = pos[:, rows]
+        out_iter[ids] = its[rows]
+        out_dist[ids] = dist[rows]
+        out_status[ids] = status[rows]
+        retry.extend(ids[nan[rows]].tolist())
+
+    B, Av, Bv, lengths, limited, alive, d, s, results = working_set(chains, A)
+    hint = chains.hint if guarded else None
     for it in range(max_iterations):
-        lengths, limits, targets = chains.lengths, chains.limits, chains.targets
-        hint = chains.hint if guarded else None
+        targets = chains.targets
         # Forward pass: tip on the target, walk toward the root. Joint 0 is skipped: the backward
         # pass overwrites it with the root anyway.
-        B[-1] = targets
+        Bv[-1][...] = targets
         for i in range(J - 2, 0, -1):
             k = i + 1  # joint whose limit relates segment i (being placed) and segment k
-            if limits is not None and k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k]):
-                child = _segment_direction(B[k], B[k + 1], chains.inverse_lengths[k])
-                _place_limited(B[k], A[i], lengths[i], k, child, False, limits, chains.hint, guarded, B[i])
-                continue
-            # B[i] = B[k] + unit(A[i] - B[k]) * length, six calls with no temporaries.
-            np.subtract(A[i], B[k], out=d)
-            np.einsum("ij,ij->i", d, d, out=s0)
-            if guarded:
-                _guard(d, s, hint)
-            np.sqrt(s, out=s)
-            np.divide(lengths[i], s, out=s)
-            np.multiply(d, s, out=d)
-            np.add(B[k], d, out=B[i])
+            if limited[k]:
+                child = _segment_direction(Bv[k], Bv[k + 1], chains.inverse_lengths[k])
+                _place_limited(Bv[k], Av[i], lengths[i], k, child, False, chains.limits, chains.hint, guarded, Bv[i])
+            else:
+                _place(Bv[k], Av[i], lengths[i], Bv[i], d, s, hint)
         # Backward pass: joint 0 on the root, walk out to the tip.
-        B[0] = chains.roots
+        Bv[0][...] = chains.roots
         for i in range(J - 1):
-            if limits is not None and i >= 1 and (limits.hinge_at[i] or limits.cone_at[i]):
-                parent = _segment_direction(B[i - 1], B[i], chains.inverse_lengths[i - 1])
-                _place_limited(B[i], B[i + 1], lengths[i], i, parent, True, limits, chains.hint, guarded, B[i + 1])
-                continue
-            np.subtract(B[i + 1], B[i], out=d)
-            np.einsum("ij,ij->i", d, d, out=s0)
-            if guarded:
-                _guard(d, s, hint)
-            np.sqrt(s, out=s)
-            np.divide(lengths[i], s, out=s)
-            np.multiply(d, s, out=d)
-            np.add(B[i], d, out=B[i + 1])
+            if limited[i]:
+                parent = _segment_direction(Bv[i - 1], Bv[i], chains.inverse_lengths[i - 1])
+                _place_limited(Bv[i], Bv[i + 1], lengths[i], i, parent, True, chains.limits, chains.hint, guarded,
+                               Bv[i + 1])
+            else:
+                _place(Bv[i], Bv[i + 1], lengths[i], Bv[i + 1], d, s, hint)
 
-        np.subtract(B[-1], targets, out=d)
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        np.subtract(Bv[-1], targets, out=d)
+        dist = np.sqrt(_einsum("ij,ij->i", d, d))
         improvement = prev_dist - dist
         # NaN (a collapsed segment) fails both comparisons, so it stops the chain too.
-        keep = (dist > tolerance) & (improvement >= stall_tolerance)
         last = it == max_iterations - 1
-        if last:
-            keep[:] = False
-        finishing = alive & ~keep
-        if finishing.any():
-            done = np.flatnonzero(finishing)
-            nan = np.isnan(dist[done])
-            if nan.any():
-                retry.extend(chains.ids[done[nan]].tolist())
-                done = done[~nan]
-            rows = chains.ids[done]
+        finishing = alive.copy() if last else ~((dist > tolerance) & (improvement >= stall_tolerance))
+        finishing &= alive
+        if _any(finishing):
+            pos, its, best_dist, status, nan = results
+            bad = finishing & np.isnan(dist)
+            if _any(bad):
+                nan |= bad
+                finishing &= ~bad
             # Best pose seen: the previous iterate if this one got worse.
-            back = dist[done] > prev_dist[done]
-            out_pos[:, rows] = np.where(back[None, :, None], A[:, done], B[:, done])
-            best = np.where(back, prev_dist[done], dist[done])
-            out_dist[rows] = best
-            out_iter[rows] = it + 1
-            stalled = ~(improvement[done] >= stall_tolerance)
-            out_status[rows] = np.where(
-                best <= tolerance, Status.SOLVED, np.where(stalled, Status.STALLED, Status.MAX_ITERATIONS)
-            )
-            alive &= keep
+            np.copyto(pos, B, where=finishing[None, :, None])
+            back = finishing & (dist > prev_dist)
+            if _any(back):
+                np.copyto(pos, A, where=back[None, :, None])
+            best = np.minimum(dist, prev_dist)  # = prev_dist where back (NaN rows are not written)
+            np.copyto(best_dist, best, where=finishing)
+            its[finishing] = it + 1
+            np.copyto(status, np.where(best <= tolerance, solved, np.where(improvement >= stall_tolerance, spent,
+                                                                             stalled)), where=finishing)
+            alive &= ~(finishing | bad)
             living = np.count_nonzero(alive)
             if living == 0:
                 break
             if len(alive) - living >= max(_COMPACT_MIN, len(alive) // 4):
+                flush(chains, results, np.flatnonzero(~alive))
                 keep_rows = np.flatnonzero(alive)
                 chains = chains.take(keep_rows)
-                B = B[:, keep_rows]
+                current = B[:, keep_rows]
                 dist = dist[keep_rows]
-                A = np.empty_like(B)
-                alive = np.ones(living, bool)
-                d = np.empty((living, 3))
-                s = np.empty((living, 1))
-                s0 = s[:, 0]
+                scratch, current_views, scratch_views, lengths, limited, alive, d, s, results = working_set(
+                    chains, current
+                )
+                A, Av, B, Bv = scratch, scratch_views, current, current_views  # swapped back below
+                hint = chains.hint if guarded else None
         A, B = B, A
+        Av, Bv = Bv, Av
         prev_dist = dist
+    flush(chains, results, np.arange(len(alive)))
     return out_pos, out_iter, out_dist, out_status, np.array(retry, dtype=np.intp)
 
 
 def _guard(d, s, hint):
     """Replace zero-length step vectors by the hint direction (the guarded retry only)."""
     bad = ~(s[:, 0] > 1e-200)
-    if bad.any():
+    if _any(bad):
         d[bad] = hint[bad]
         s[bad] = 1.0
 
@@ -513,7 +545,7 @@ def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray
     parent, child = unit[:, :-1], unit[:, 1:]  # joints 1 .. J-2
     worst = np.zeros(P.shape[0])
     h = is_hinge[:, 1:-1]
-    if h.any():
+    if _any(h):
         ax = axis[:, 1:-1]
         theta = _hinge_angle(parent, child, ax)
         l, u = lo[:, 1:-1], hi[:, 1:-1]
@@ -525,7 +557,7 @@ def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray
         off_plane = np.abs(_dot(child, _bend_normal(ax, parent)))  # child out of the bend plane
         worst = np.maximum(worst, np.where(h, np.maximum(over, off_plane), 0.0).max(axis=1))
     c = is_cone[:, 1:-1]
-    if c.any():
+    if _any(c):
         ang = np.arccos(np.clip(_dot(parent, child), -1.0, 1.0))
         worst = np.maximum(worst, np.where(c, np.maximum(ang - cone[:, 1:-1], 0.0), 0.0).max(axis=1))
     return worst
@@ -706,7 +738,7 @@ def _solve(
     # happens to reach would snap a leg between two shapes as its foot passes that point
     fast = valid & (bias == 0) & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
     fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
-    if lim is not None and fast.any():
+    if lim is not None and _any(fast):
         fast &= _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
 
     unreachable = valid & ~fast & (reach >= total)
@@ -714,7 +746,7 @@ def _solve(
     iterate = valid & ~fast & ~straight
 
     # --- outputs, starting from the degenerate answer ------------------------------------------
-    if pose_ok.all():
+    if _all(pose_ok):
         out = P.copy()
     else:
         base = np.where(roots_ok[:, None], roots, 0.0)
@@ -727,13 +759,13 @@ def _solve(
     status[fast] = Status.SOLVED
     status[straight] = Status.UNREACHABLE
 
-    if straight.any():
+    if _any(straight):
         idx = np.flatnonzero(straight)
         direction = to_target[idx] / reach[idx, None]
         along = np.concatenate([np.zeros((len(idx), 1)), np.cumsum(lengths[idx], axis=1)], axis=1)
         out[idx] = roots[idx, None] + direction[:, None] * along[..., None]
 
-    if iterate.any():
+    if _any(iterate):
         idx = np.flatnonzero(iterate)
         whole = len(idx) == L
         pick = (lambda a: a) if whole else (lambda a: a[idx])
@@ -764,7 +796,7 @@ def _solve(
         with_pole = _bounded(pole, 1) & (status != Status.DEGENERATE)
         if lim is not None:
             with_pole &= ~lim[0].any(axis=1)
-        if with_pole.any() and J > 2:
+        if _any(with_pole) and J > 2:
             idx = np.flatnonzero(with_pole)
             out[idx] = _apply_pole(out[idx], pole[idx], _interior_mask(counts[idx], J))
 
@@ -796,7 +828,7 @@ def _solve_iteratively(
     n, J = P.shape[:2]
     start = P.transpose(1, 0, 2).copy()  # joint-major: start[j] is joint j of every chain
     start[0] = roots
-    if bias.any():
+    if _any(bias):
         start[1:] += (bias[:, None] * up)[None]
 
     line = to_target / reach[:, None]
@@ -863,7 +895,7 @@ def _bow_out_collinear(start, roots, line, total, counts, bend_hint):
     if counts is not None:
         offset = np.where(_interior_mask(counts, J)[:, 1:-1].T, offset, 0.0)
     collinear = offset.max(axis=0) <= _COLLINEAR * total
-    if collinear.any():
+    if _any(collinear):
         c = np.flatnonzero(collinear)
         lean = across[:, c].sum(axis=0)
         lean = np.where((_norm(lean) > 1e-9 * total[c])[:, None], lean, 0.0)
@@ -905,7 +937,7 @@ def _prebend_straight_hinges(start, lengths, theta, needs_bend, is_hinge, is_con
     near_lo = theta - lo <= 1e-6
     near_hi = hi - theta <= 1e-6
     trapped = is_hinge & (near_lo | near_hi) & (span > 1e-6) & needs_bend[:, None]
-    if not trapped.any():
+    if not _any(trapped):
         return
     step = np.minimum(0.1, 0.25 * span)
     goal = np.where(near_lo, lo + step, hi - step)
