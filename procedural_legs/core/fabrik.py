@@ -34,11 +34,12 @@ Conventions
   a little into its range before the solve. Caveat: a bias whose ``up`` pushes knees against their
   hinge range can still pin a leg straight (status STALLED): point ``up`` to the side knees bend.
 
-One implementation serves every batch size: the numpy calls run over joints (3-6) and
-iterations, never over chains, so 1 chain and 6000 chains take the same number of calls and a
-small batch costs its per-call overhead (a few microseconds a call, ~100 calls a solve), a large
-one its arithmetic. The per-chain Python loop it replaced lives on only as the benchmark's peer
-(benchmarks/bench_fabrik.py).
+One implementation serves every batch size: its numpy calls run over joints (3-6) and
+iterations, never over chains, so 1 chain and 6000 chains take the same calls (about 140 for the
+checks and setup, about 45 per iteration of a 4-joint batch, every chain of a batch riding along
+until the slowest one stops). A large batch costs its arithmetic; a small one costs those calls
+(a microsecond or so each): on 6 chains it is slower than a Python-float loop over the chains
+would be (benchmarks/bench_fabrik.py measures both, the loop being the benchmark's own peer).
 """
 
 from __future__ import annotations
