@@ -185,13 +185,15 @@ def _perpendicular(v: np.ndarray, *preferred: np.ndarray) -> np.ndarray:
     across v is usable, else a fixed choice. Deterministic, never NaN."""
     out = np.zeros_like(v)
     found = np.zeros(v.shape[:-1], bool)
-    for pref in preferred:
+    for number, pref in enumerate(preferred):
         p = pref - v * _dot(pref, v)[..., None]
         n = _norm(p)
         use = ~found & (n > 1e-6 * np.maximum(_norm(pref), 1e-300))
+        if number == 0 and _all(use):  # the usual case (a hinge axis across its segment): no masking
+            return p / n[..., None]
         out[use] = p[use] / n[use, None]
         found |= use
-    if not found.all():
+    if not _all(found):
         # Cross with the world axis least aligned with v: always well conditioned.
         vb = v[~found]
         helper = np.where((np.abs(vb[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
@@ -375,11 +377,11 @@ def _place(anchor, toward, length, out, d, s, hint):
 def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded):
     """Run FABRIK iterations on the working chains (joint-major start pose, (J, n, 3)).
 
-    Each chain stops on its own (tolerance, stall, budget) and its best pose is recorded at once
-    (masked copies into the working-set results, no gathers). Finished chains keep riding along in
-    the arrays (cheaper than a gather for a few) until enough of them pile up to make dropping them
-    worth it; their results go out then. Returns positions (J, n, 3), iterations, distance, status,
-    and the rows that produced NaN (only unguarded)."""
+    Each chain stops on its own (tolerance, stall, budget): its best pose goes out at once, its
+    iterations, distance and status into the working set's results (masked copies), which go out
+    when the set shrinks and at the end. Finished chains keep riding along in the arrays (cheaper
+    than a gather for a few) until enough of them pile up to make dropping them worth it. Returns
+    positions (J, n, 3), iterations, distance, status, and the rows that produced NaN (only unguarded)."""
     J, n = start.shape[:2]
     out_pos = np.empty_like(start)
     out_iter = np.zeros(n, np.int32)
@@ -399,15 +401,14 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
         limits = chains.limits
         limited = [limits is not None and 1 <= k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k])
                    for k in range(J)]
-        results = (np.empty_like(A), np.zeros(m, np.int32), np.zeros(m), np.zeros(m, np.int8), np.zeros(m, bool))
+        results = (np.zeros(m, np.int32), np.zeros(m), np.zeros(m, np.int8), np.zeros(m, bool))
         return B, list(A), list(B), list(chains.lengths), limited, np.ones(m, bool), np.empty((m, 3)), \
             np.empty((m, 1)), results
 
     def flush(chains, results, rows):
         """Write the working-set results of ``rows`` (working indices) to the outputs."""
-        pos, its, dist, status, nan = results
+        its, dist, status, nan = results
         ids = chains.ids[rows]
-        out_pos[:, ids] = pos[:, rows]
         out_iter[ids] = its[rows]
         out_dist[ids] = dist[rows]
         out_status[ids] = status[rows]
@@ -445,19 +446,22 @@ def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded)
         finishing = alive.copy() if last else ~((dist > tolerance) & (improvement >= stall_tolerance))
         finishing &= alive
         if _any(finishing):
-            pos, its, best_dist, status, nan = results
+            its, best_dist, status, nan = results
             bad = finishing & np.isnan(dist)
             if _any(bad):
                 nan |= bad
                 finishing &= ~bad
-            # Best pose seen: the previous iterate if this one got worse.
-            np.copyto(pos, B, where=finishing[None, :, None])
+            # Best pose seen: the previous iterate if this one got worse. (Poses go out by index at
+            # once: a mask broadcast over joints and coordinates makes copyto several times slower.)
+            done = np.flatnonzero(finishing)
+            out_pos[:, chains.ids[done]] = B[:, done]
             back = finishing & (dist > prev_dist)
             if _any(back):
-                np.copyto(pos, A, where=back[None, :, None])
+                worse = np.flatnonzero(back)
+                out_pos[:, chains.ids[worse]] = A[:, worse]
             best = np.minimum(dist, prev_dist)  # = prev_dist where back (NaN rows are not written)
             np.copyto(best_dist, best, where=finishing)
-            its[finishing] = it + 1
+            np.copyto(its, it + 1, where=finishing)
             np.copyto(status, np.where(best <= tolerance, solved, np.where(improvement >= stall_tolerance, spent,
                                                                              stalled)), where=finishing)
             alive &= ~(finishing | bad)
@@ -737,8 +741,10 @@ def _solve(
     # --- nothing moved: the pose already solves this frame ----------------------------------
     # a biased solve always starts from the biased pose: skipping it only where the unbiased pose
     # happens to reach would snap a leg between two shapes as its foot passes that point
-    fast = valid & (bias == 0) & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
-    fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
+    fast = valid & (bias == 0)
+    if _any(fast):  # (the walker's biased solves never take this exit: skip its checks)
+        fast &= (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
+        fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
     if lim is not None and _any(fast):
         fast &= _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
 
@@ -787,11 +793,19 @@ def _solve(
             max_iterations,
             stall_tolerance,
         )
-        out[idx] = np.where(failed[:, None, None], out[idx], pos)
-        iterations[idx] = its
-        status[idx] = np.where(failed, Status.DEGENERATE, sts)
+        if _any(failed):  # keep their degenerate answer
+            pos = np.where(failed[:, None, None], out[idx], pos)
+            sts = np.where(failed, Status.DEGENERATE, sts)
         # Unreachable chains iterated only because a hinge forbids the straight pose.
-        status[idx] = np.where(unreachable[idx] & ~failed, Status.UNREACHABLE, status[idx])
+        sts = np.where(unreachable[idx] & ~failed, Status.UNREACHABLE, sts) if lim is not None else sts
+        if whole:
+            out[...] = pos
+            iterations[...] = its
+            status[...] = sts
+        else:
+            out[idx] = pos
+            iterations[idx] = its
+            status[idx] = sts
 
     if pole is not None:
         with_pole = _bounded(pole, 1) & (status != Status.DEGENERATE)
