@@ -34,18 +34,18 @@ Conventions
   a little into its range before the solve. Caveat: a bias whose ``up`` pushes knees against their
   hinge range can still pin a leg straight (status STALLED): point ``up`` to the side knees bend.
 
-Speed: the numpy batch costs ~20 us per iteration whatever the batch size up to a few hundred
-chains (more with limits), a Python-float loop ~7 us per chain and iteration. ``solve``
-therefore hands batches of up to ``PER_CHAIN_MAX_CHAINS`` chains to a per-chain Python-float
-path (``_solve_small``: the float operations of ``solve_reference`` in the same order, with the
-setup flattened and 4-joint chains unrolled; bit-identical to ``solve_reference``, tested; chains
-with limits go through the reference code itself). ``solve_reference`` stays the plain loop that
-the batch path agrees with to ~1e-14 (same statuses and iteration counts, tested).
+One implementation serves every batch size: its numpy calls run over joints (3-6) and
+iterations, never over chains, so 1 chain and 6000 chains take the same calls (about 140 for the
+checks and setup, about 45 per iteration of a 4-joint batch, every chain of a batch riding along
+until the slowest one stops). A large batch costs its arithmetic; a small one costs those calls
+(a microsecond or so each): on 6 chains it is slower than a Python-float loop over the chains
+would be (benchmarks/bench_fabrik.py measures both, the loop being the benchmark's own peer).
 """
 
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass
 
@@ -60,7 +60,6 @@ __all__ = [
     "Status",
     "limit_violation",
     "solve",
-    "solve_reference",
 ]
 
 LIMIT_NONE = 0
@@ -81,15 +80,25 @@ _COLLINEAR = 1e-3
 _COLLINEAR_NUDGE = 0.05
 # Tolerance used to accept a previous pose as already obeying the joint limits (radians).
 _LIMIT_SLACK = 1e-9
-# solve() runs batches up to this size through the per-chain Python-float path: on the 2-core dev
-# VM the numpy batch costs ~0.3 ms whatever its size up to ~30 chains, the loop ~0.025 ms per
-# chain, so they cross at about 12-16 chains (benchmarks/bench_fabrik.py).
-PER_CHAIN_MAX_CHAINS = 12
 # Finished chains are dropped from the working arrays once at least this many (and a quarter of
 # them) have piled up: below that, computing them along costs less than the gathers.
 _COMPACT_MIN = 32
 
 _Z_UP = np.array([0.0, 0.0, 1.0])
+
+# np.einsum without its Python wrapper (np.einsum calls it as it is when not optimising): the wrapper is
+# about a third of the call on small arrays, and the solve makes a dozen such calls per iteration.
+try:
+    from numpy._core.multiarray import c_einsum as _einsum  # numpy 2
+except ImportError:
+    try:
+        from numpy.core.multiarray import c_einsum as _einsum  # numpy 1.x
+    except ImportError:
+        _einsum = np.einsum
+
+# ndarray.any()/.all() go through a Python wrapper that costs more than the reduction on small arrays.
+_any = functools.partial(np.logical_or.reduce, axis=None)
+_all = functools.partial(np.logical_and.reduce, axis=None)
 
 
 class Status(enum.IntEnum):
@@ -148,8 +157,8 @@ class FabrikResult:
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if a.ndim == 2 and b.ndim == 2:
-        return np.einsum("ij,ij->i", a, b)  # the explicit form parses faster than "..."
-    return np.einsum("...i,...i->...", a, b)
+        return _einsum("ij,ij->i", a, b)  # the explicit form parses faster than "..."
+    return _einsum("...i,...i->...", a, b)
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
@@ -176,13 +185,15 @@ def _perpendicular(v: np.ndarray, *preferred: np.ndarray) -> np.ndarray:
     across v is usable, else a fixed choice. Deterministic, never NaN."""
     out = np.zeros_like(v)
     found = np.zeros(v.shape[:-1], bool)
-    for pref in preferred:
+    for number, pref in enumerate(preferred):
         p = pref - v * _dot(pref, v)[..., None]
         n = _norm(p)
         use = ~found & (n > 1e-6 * np.maximum(_norm(pref), 1e-300))
+        if number == 0 and _all(use):  # the usual case (a hinge axis across its segment): no masking
+            return p / n[..., None]
         out[use] = p[use] / n[use, None]
         found |= use
-    if not found.all():
+    if not _all(found):
         # Cross with the world axis least aligned with v: always well conditioned.
         vb = v[~found]
         helper = np.where((np.abs(vb[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
@@ -350,116 +361,135 @@ def _segment_direction(a, b, inverse_length):
     return (b - a) * inverse_length
 
 
+def _place(anchor, toward, length, out, d, s, hint):
+    """out = anchor + unit(toward - anchor) * length in six calls with no temporaries (``d`` (n, 3)
+    and ``s`` (n, 1) are scratch). With a ``hint``, a zero-length step takes the hint direction."""
+    np.subtract(toward, anchor, out=d)
+    _einsum("ij,ij->i", d, d, out=s[:, 0])
+    if hint is not None:
+        _guard(d, s, hint)
+    np.sqrt(s, out=s)
+    np.divide(length, s, out=s)
+    np.multiply(d, s, out=d)
+    np.add(anchor, d, out=out)
+
+
 def _iterate(start, chains, tolerance, max_iterations, stall_tolerance, guarded):
     """Run FABRIK iterations on the working chains (joint-major start pose, (J, n, 3)).
 
-    Each chain stops on its own (tolerance, stall, budget) and is written out at once, so it stops
-    changing. Finished chains keep riding along in the arrays (cheaper than a gather for a few)
-    until enough of them pile up to make dropping them worth it. Returns positions (J, n, 3),
-    iterations, distance, status, and the rows that produced NaN (only unguarded)."""
+    Each chain stops on its own (tolerance, stall, budget): its best pose goes out at once, its
+    iterations, distance and status into the working set's results (masked copies), which go out
+    when the set shrinks and at the end. Finished chains keep riding along in the arrays (cheaper
+    than a gather for a few) until enough of them pile up to make dropping them worth it. Returns
+    positions (J, n, 3), iterations, distance, status, and the rows that produced NaN (only unguarded)."""
     J, n = start.shape[:2]
     out_pos = np.empty_like(start)
     out_iter = np.zeros(n, np.int32)
     out_dist = np.zeros(n)
     out_status = np.zeros(n, np.int8)
     retry = []
-
     A = start.copy()  # previous iterate (or the start pose)
-    B = np.empty_like(A)  # iterate being built
-    alive = np.ones(n, bool)  # working rows not yet written out
-    d = np.empty((n, 3))
-    s = np.empty((n, 1))
-    s0 = s[:, 0]
     # The start pose is no valid chain (bias, moved root), so the first iterate is compared with
     # nothing: it can neither stall nor lose against the start.
     prev_dist = np.full(n, np.inf)
+    solved, stalled, spent = (np.int8(x) for x in (Status.SOLVED, Status.STALLED, Status.MAX_ITERATIONS))
 
+    def working_set(chains, A):
+        """Buffers and per-joint views for the current working chains (rebuilt after compaction)."""
+        m = A.shape[1]
+        B = np.empty_like(A)
+        limits = chains.limits
+        limited = [limits is not None and 1 <= k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k])
+                   for k in range(J)]
+        results = (np.zeros(m, np.int32), np.zeros(m), np.zeros(m, np.int8), np.zeros(m, bool))
+        return B, list(A), list(B), list(chains.lengths), limited, np.ones(m, bool), np.empty((m, 3)), \
+            np.empty((m, 1)), results
+
+    def flush(chains, results, rows):
+        """Write the working-set results of ``rows`` (working indices) to the outputs."""
+        its, dist, status, nan = results
+        ids = chains.ids[rows]
+        out_iter[ids] = its[rows]
+        out_dist[ids] = dist[rows]
+        out_status[ids] = status[rows]
+        retry.extend(ids[nan[rows]].tolist())
+
+    B, Av, Bv, lengths, limited, alive, d, s, results = working_set(chains, A)
+    hint = chains.hint if guarded else None
     for it in range(max_iterations):
-        lengths, limits, targets = chains.lengths, chains.limits, chains.targets
-        hint = chains.hint if guarded else None
+        targets = chains.targets
         # Forward pass: tip on the target, walk toward the root. Joint 0 is skipped: the backward
         # pass overwrites it with the root anyway.
-        B[-1] = targets
+        Bv[-1][...] = targets
         for i in range(J - 2, 0, -1):
             k = i + 1  # joint whose limit relates segment i (being placed) and segment k
-            if limits is not None and k <= J - 2 and (limits.hinge_at[k] or limits.cone_at[k]):
-                child = _segment_direction(B[k], B[k + 1], chains.inverse_lengths[k])
-                _place_limited(B[k], A[i], lengths[i], k, child, False, limits, chains.hint, guarded, B[i])
-                continue
-            # B[i] = B[k] + unit(A[i] - B[k]) * length, six calls with no temporaries.
-            np.subtract(A[i], B[k], out=d)
-            np.einsum("ij,ij->i", d, d, out=s0)
-            if guarded:
-                _guard(d, s, hint)
-            np.sqrt(s, out=s)
-            np.divide(lengths[i], s, out=s)
-            np.multiply(d, s, out=d)
-            np.add(B[k], d, out=B[i])
+            if limited[k]:
+                child = _segment_direction(Bv[k], Bv[k + 1], chains.inverse_lengths[k])
+                _place_limited(Bv[k], Av[i], lengths[i], k, child, False, chains.limits, chains.hint, guarded, Bv[i])
+            else:
+                _place(Bv[k], Av[i], lengths[i], Bv[i], d, s, hint)
         # Backward pass: joint 0 on the root, walk out to the tip.
-        B[0] = chains.roots
+        Bv[0][...] = chains.roots
         for i in range(J - 1):
-            if limits is not None and i >= 1 and (limits.hinge_at[i] or limits.cone_at[i]):
-                parent = _segment_direction(B[i - 1], B[i], chains.inverse_lengths[i - 1])
-                _place_limited(B[i], B[i + 1], lengths[i], i, parent, True, limits, chains.hint, guarded, B[i + 1])
-                continue
-            np.subtract(B[i + 1], B[i], out=d)
-            np.einsum("ij,ij->i", d, d, out=s0)
-            if guarded:
-                _guard(d, s, hint)
-            np.sqrt(s, out=s)
-            np.divide(lengths[i], s, out=s)
-            np.multiply(d, s, out=d)
-            np.add(B[i], d, out=B[i + 1])
+            if limited[i]:
+                parent = _segment_direction(Bv[i - 1], Bv[i], chains.inverse_lengths[i - 1])
+                _place_limited(Bv[i], Bv[i + 1], lengths[i], i, parent, True, chains.limits, chains.hint, guarded,
+                               Bv[i + 1])
+            else:
+                _place(Bv[i], Bv[i + 1], lengths[i], Bv[i + 1], d, s, hint)
 
-        np.subtract(B[-1], targets, out=d)
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        np.subtract(Bv[-1], targets, out=d)
+        dist = np.sqrt(_einsum("ij,ij->i", d, d))
         improvement = prev_dist - dist
         # NaN (a collapsed segment) fails both comparisons, so it stops the chain too.
-        keep = (dist > tolerance) & (improvement >= stall_tolerance)
         last = it == max_iterations - 1
-        if last:
-            keep[:] = False
-        finishing = alive & ~keep
-        if finishing.any():
+        finishing = alive.copy() if last else ~((dist > tolerance) & (improvement >= stall_tolerance))
+        finishing &= alive
+        if _any(finishing):
+            its, best_dist, status, nan = results
+            bad = finishing & np.isnan(dist)
+            if _any(bad):
+                nan |= bad
+                finishing &= ~bad
+            # Best pose seen: the previous iterate if this one got worse. (Poses go out by index at
+            # once: a mask broadcast over joints and coordinates makes copyto several times slower.)
             done = np.flatnonzero(finishing)
-            nan = np.isnan(dist[done])
-            if nan.any():
-                retry.extend(chains.ids[done[nan]].tolist())
-                done = done[~nan]
-            rows = chains.ids[done]
-            # Best pose seen: the previous iterate if this one got worse.
-            back = dist[done] > prev_dist[done]
-            out_pos[:, rows] = np.where(back[None, :, None], A[:, done], B[:, done])
-            best = np.where(back, prev_dist[done], dist[done])
-            out_dist[rows] = best
-            out_iter[rows] = it + 1
-            stalled = ~(improvement[done] >= stall_tolerance)
-            out_status[rows] = np.where(
-                best <= tolerance, Status.SOLVED, np.where(stalled, Status.STALLED, Status.MAX_ITERATIONS)
-            )
-            alive &= keep
+            out_pos[:, chains.ids[done]] = B[:, done]
+            back = finishing & (dist > prev_dist)
+            if _any(back):
+                worse = np.flatnonzero(back)
+                out_pos[:, chains.ids[worse]] = A[:, worse]
+            best = np.minimum(dist, prev_dist)  # = prev_dist where back (NaN rows are not written)
+            np.copyto(best_dist, best, where=finishing)
+            np.copyto(its, it + 1, where=finishing)
+            np.copyto(status, np.where(best <= tolerance, solved, np.where(improvement >= stall_tolerance, spent,
+                                                                             stalled)), where=finishing)
+            alive &= ~(finishing | bad)
             living = np.count_nonzero(alive)
             if living == 0:
                 break
             if len(alive) - living >= max(_COMPACT_MIN, len(alive) // 4):
+                flush(chains, results, np.flatnonzero(~alive))
                 keep_rows = np.flatnonzero(alive)
                 chains = chains.take(keep_rows)
-                B = B[:, keep_rows]
+                current = B[:, keep_rows]
                 dist = dist[keep_rows]
-                A = np.empty_like(B)
-                alive = np.ones(living, bool)
-                d = np.empty((living, 3))
-                s = np.empty((living, 1))
-                s0 = s[:, 0]
+                scratch, current_views, scratch_views, lengths, limited, alive, d, s, results = working_set(
+                    chains, current
+                )
+                A, Av, B, Bv = scratch, scratch_views, current, current_views  # swapped back below
+                hint = chains.hint if guarded else None
         A, B = B, A
+        Av, Bv = Bv, Av
         prev_dist = dist
+    flush(chains, results, np.arange(len(alive)))
     return out_pos, out_iter, out_dist, out_status, np.array(retry, dtype=np.intp)
 
 
 def _guard(d, s, hint):
     """Replace zero-length step vectors by the hint direction (the guarded retry only)."""
     bad = ~(s[:, 0] > 1e-200)
-    if bad.any():
+    if _any(bad):
         d[bad] = hint[bad]
         s[bad] = 1.0
 
@@ -520,7 +550,7 @@ def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray
     parent, child = unit[:, :-1], unit[:, 1:]  # joints 1 .. J-2
     worst = np.zeros(P.shape[0])
     h = is_hinge[:, 1:-1]
-    if h.any():
+    if _any(h):
         ax = axis[:, 1:-1]
         theta = _hinge_angle(parent, child, ax)
         l, u = lo[:, 1:-1], hi[:, 1:-1]
@@ -532,7 +562,7 @@ def _limit_violation_eff(P, is_hinge, is_cone, axis, lo, hi, cone) -> np.ndarray
         off_plane = np.abs(_dot(child, _bend_normal(ax, parent)))  # child out of the bend plane
         worst = np.maximum(worst, np.where(h, np.maximum(over, off_plane), 0.0).max(axis=1))
     c = is_cone[:, 1:-1]
-    if c.any():
+    if _any(c):
         ang = np.arccos(np.clip(_dot(parent, child), -1.0, 1.0))
         worst = np.maximum(worst, np.where(c, np.maximum(ang - cone[:, 1:-1], 0.0), 0.0).max(axis=1))
     return worst
@@ -626,12 +656,8 @@ def solve(
     args = _inputs(
         positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance, stall_tolerance
     )
-    settings = (float(tolerance), int(max_iterations), float(stall_tolerance))
-    if len(args[0]) <= PER_CHAIN_MAX_CHAINS:
-        # A few chains: numpy's per-call cost outweighs the work, Python floats are faster.
-        return _solve_small(*args, limits, *settings)
     with np.errstate(all="ignore"):
-        return _solve_batch(*args, limits, *settings)
+        return _solve(*args, limits, float(tolerance), int(max_iterations), float(stall_tolerance))
 
 
 def _inputs(
@@ -663,7 +689,7 @@ def _inputs(
     return P, lengths, roots, targets, counts, up, bias, pole
 
 
-def _solve_batch(
+def _solve(
     P, lengths, roots, targets, joint_counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
 ) -> FabrikResult:
     L, J = P.shape[:2]
@@ -715,9 +741,11 @@ def _solve_batch(
     # --- nothing moved: the pose already solves this frame ----------------------------------
     # a biased solve always starts from the biased pose: skipping it only where the unbiased pose
     # happens to reach would snap a leg between two shapes as its foot passes that point
-    fast = valid & (bias == 0) & (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
-    fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
-    if lim is not None and fast.any():
+    fast = valid & (bias == 0)
+    if _any(fast):  # (the walker's biased solves never take this exit: skip its checks)
+        fast &= (P[:, 0] == roots).all(axis=1) & (_norm(P[:, -1] - targets) <= tolerance)
+        fast &= (np.abs(in_segments - lengths) <= 1e-9 * lengths).all(axis=1)
+    if lim is not None and _any(fast):
         fast &= _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
 
     unreachable = valid & ~fast & (reach >= total)
@@ -725,7 +753,7 @@ def _solve_batch(
     iterate = valid & ~fast & ~straight
 
     # --- outputs, starting from the degenerate answer ------------------------------------------
-    if pose_ok.all():
+    if _all(pose_ok):
         out = P.copy()
     else:
         base = np.where(roots_ok[:, None], roots, 0.0)
@@ -738,13 +766,13 @@ def _solve_batch(
     status[fast] = Status.SOLVED
     status[straight] = Status.UNREACHABLE
 
-    if straight.any():
+    if _any(straight):
         idx = np.flatnonzero(straight)
         direction = to_target[idx] / reach[idx, None]
         along = np.concatenate([np.zeros((len(idx), 1)), np.cumsum(lengths[idx], axis=1)], axis=1)
         out[idx] = roots[idx, None] + direction[:, None] * along[..., None]
 
-    if iterate.any():
+    if _any(iterate):
         idx = np.flatnonzero(iterate)
         whole = len(idx) == L
         pick = (lambda a: a) if whole else (lambda a: a[idx])
@@ -765,17 +793,25 @@ def _solve_batch(
             max_iterations,
             stall_tolerance,
         )
-        out[idx] = np.where(failed[:, None, None], out[idx], pos)
-        iterations[idx] = its
-        status[idx] = np.where(failed, Status.DEGENERATE, sts)
+        if _any(failed):  # keep their degenerate answer
+            pos = np.where(failed[:, None, None], out[idx], pos)
+            sts = np.where(failed, Status.DEGENERATE, sts)
         # Unreachable chains iterated only because a hinge forbids the straight pose.
-        status[idx] = np.where(unreachable[idx] & ~failed, Status.UNREACHABLE, status[idx])
+        sts = np.where(unreachable[idx] & ~failed, Status.UNREACHABLE, sts) if lim is not None else sts
+        if whole:
+            out[...] = pos
+            iterations[...] = its
+            status[...] = sts
+        else:
+            out[idx] = pos
+            iterations[idx] = its
+            status[idx] = sts
 
     if pole is not None:
         with_pole = _bounded(pole, 1) & (status != Status.DEGENERATE)
         if lim is not None:
             with_pole &= ~lim[0].any(axis=1)
-        if with_pole.any() and J > 2:
+        if _any(with_pole) and J > 2:
             idx = np.flatnonzero(with_pole)
             out[idx] = _apply_pole(out[idx], pole[idx], _interior_mask(counts[idx], J))
 
@@ -807,7 +843,7 @@ def _solve_iteratively(
     n, J = P.shape[:2]
     start = P.transpose(1, 0, 2).copy()  # joint-major: start[j] is joint j of every chain
     start[0] = roots
-    if bias.any():
+    if _any(bias):
         start[1:] += (bias[:, None] * up)[None]
 
     line = to_target / reach[:, None]
@@ -874,7 +910,7 @@ def _bow_out_collinear(start, roots, line, total, counts, bend_hint):
     if counts is not None:
         offset = np.where(_interior_mask(counts, J)[:, 1:-1].T, offset, 0.0)
     collinear = offset.max(axis=0) <= _COLLINEAR * total
-    if collinear.any():
+    if _any(collinear):
         c = np.flatnonzero(collinear)
         lean = across[:, c].sum(axis=0)
         lean = np.where((_norm(lean) > 1e-9 * total[c])[:, None], lean, 0.0)
@@ -916,7 +952,7 @@ def _prebend_straight_hinges(start, lengths, theta, needs_bend, is_hinge, is_con
     near_lo = theta - lo <= 1e-6
     near_hi = hi - theta <= 1e-6
     trapped = is_hinge & (near_lo | near_hi) & (span > 1e-6) & needs_bend[:, None]
-    if not trapped.any():
+    if not _any(trapped):
         return
     step = np.minimum(0.1, 0.25 * span)
     goal = np.where(near_lo, lo + step, hi - step)
@@ -932,772 +968,3 @@ def _prebend_straight_hinges(start, lengths, theta, needs_bend, is_hinge, is_con
         moved = start[k, rows] + child * lengths[rows, k][:, None]
         start[k + 1 :, rows] += moved - start[k + 1, rows]  # the rest of the chain follows rigidly
         theta[rows, k] = g
-
-
-# --------------------------------------------------------------------------------------------
-# Per-chain reference: the same algorithm in plain Python floats, one chain at a time
-# --------------------------------------------------------------------------------------------
-
-
-def solve_reference(
-    positions,
-    lengths,
-    roots,
-    targets,
-    *,
-    joint_counts=None,
-    up=None,
-    bias=0.0,
-    pole=None,
-    limits: JointLimits | None = None,
-    tolerance: float = 1e-4,
-    max_iterations: int = 16,
-    stall_tolerance: float = 1e-7,
-) -> FabrikResult:
-    """``solve`` written as a plain loop over chains with Python floats, same arguments.
-
-    It is the peer the vectorised solver is benchmarked against and the oracle the tests compare
-    it with; ``solve`` runs a flattened copy of it (``_solve_small``, same bits) for small
-    batches. Only where a segment collapses onto a
-    point do the two differ: this one falls back to the hint direction at once, the batch reruns
-    the chain from its start pose."""
-    args = _inputs(
-        positions, lengths, roots, targets, joint_counts, up, bias, pole, max_iterations, tolerance, stall_tolerance
-    )
-    return _solve_per_chain(*args, limits, float(tolerance), int(max_iterations), float(stall_tolerance))
-
-
-def _solve_per_chain(
-    P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
-) -> FabrikResult:
-    L, J = P.shape[:2]
-    chain_limits = [None] * L
-    if limits is not None:
-        full_counts = np.full(L, J) if counts is None else counts
-        lim = _effective_limits(limits, L, J, full_counts)
-        is_hinge, is_cone, axis, lo, hi, cone, usable = lim
-        with np.errstate(all="ignore"):
-            obeyed = _limit_violation_eff(P, *lim[:6]) <= _LIMIT_SLACK
-        straight_ok = (~is_hinge | ((lo <= 0) & (hi >= 0))).all(axis=1)
-        for l in range(L):
-            n = int(full_counts[l])
-            chain_limits[l] = _ChainLimits(
-                is_hinge[l, :n].tolist(),
-                is_cone[l, :n].tolist(),
-                axis[l, :n].tolist(),
-                lo[l, :n].tolist(),
-                hi[l, :n].tolist(),
-                cone[l, :n].tolist(),
-                bool(usable[l]),
-                bool(obeyed[l]),
-                bool(straight_ok[l]),
-            )
-    lengths = lengths.tolist()
-    roots = roots.tolist()
-    targets = targets.tolist()
-    bias = bias.tolist()
-    ups = [[0.0, 0.0, 1.0]] * L if up is None else up.tolist()
-    poles = [None] * L if pole is None else pole.tolist()
-    counts = [J] * L if counts is None else counts.tolist()
-    pose = P.tolist()
-    out = np.empty((L, J, 3))
-    iterations = np.zeros(L, np.int32)
-    distance = np.empty(L)
-    status = np.empty(L, np.int8)
-    for l in range(L):
-        n = counts[l]
-        chain, its, st = _solve_chain(
-            pose[l][:n],
-            lengths[l][: n - 1],
-            roots[l],
-            targets[l],
-            ups[l],
-            bias[l],
-            poles[l],
-            tolerance,
-            max_iterations,
-            stall_tolerance,
-            chain_limits[l],
-        )
-        chain = chain + [chain[-1]] * (J - n)
-        out[l] = chain
-        iterations[l] = its
-        status[l] = st
-        t = targets[l]
-        if _ok(t):
-            distance[l] = math.hypot(chain[-1][0] - t[0], chain[-1][1] - t[1], chain[-1][2] - t[2])
-        else:
-            distance[l] = math.inf
-    return FabrikResult(positions=out, iterations=iterations, distance=distance, status=status)
-
-
-# --------------------------------------------------------------------------------------------
-# Small batches: solve()'s fast per-chain path (unlimited chains)
-# --------------------------------------------------------------------------------------------
-
-
-def _solve_small(
-    P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
-) -> FabrikResult:
-    """What ``solve`` runs for batches of up to PER_CHAIN_MAX_CHAINS chains: the per-chain
-    algorithm of ``_solve_chain`` with the float operations in the same order (so the results are
-    bit-identical), flattened for speed: one list conversion per input array, coordinates as
-    local floats (4-joint chains fully unrolled), the hint computed only when needed, the outputs
-    built as one flat list.
-
-    Chains with limits, and any chain whose data is not plainly usable (non-finite or huge
-    values, bad lengths, coincident joints, target on the root), go through ``_solve_chain``."""
-    L, J = P.shape[:2]
-    if limits is not None or L == 0:
-        return _solve_per_chain(
-            P, lengths, roots, targets, counts, up, bias, pole, limits, tolerance, max_iterations, stall_tolerance
-        )
-    sqrt = math.sqrt
-    M = _MAX_MAGNITUDE
-    pose = P.reshape(L, J * 3).tolist()
-    lens_all = lengths.tolist()
-    roots_l = roots.tolist()
-    targets_l = targets.tolist()
-    bias_l = bias.tolist()
-    ups = None if up is None else up.tolist()
-    poles = None if pole is None else pole.tolist()
-    counts_l = None if counts is None else counts.tolist()
-    solved, unreachable_st = int(Status.SOLVED), int(Status.UNREACHABLE)
-    out = []  # output positions: per chain J x, J y, then J z coordinates
-    iterations = [0] * L
-    status = [solved] * L
-    distance = [0.0] * L
-
-    def emit(l, X, Y, Z, its, st, tx, ty, tz, pl):
-        n = len(X)
-        if pl is not None and n > 2 and st != unreachable_st:  # the straight chain gets no pole turn
-            chain = _pole_scalar([[X[j], Y[j], Z[j]] for j in range(n)], pl)
-            X = [p[0] for p in chain]
-            Y = [p[1] for p in chain]
-            Z = [p[2] for p in chain]
-        ex, ey, ez = X[n - 1], Y[n - 1], Z[n - 1]
-        if n < J:
-            X, Y, Z = X + [ex] * (J - n), Y + [ey] * (J - n), Z + [ez] * (J - n)
-        out.extend(X)
-        out.extend(Y)
-        out.extend(Z)
-        iterations[l] = its
-        status[l] = st
-        distance[l] = math.hypot(ex - tx, ey - ty, ez - tz)
-
-    for l in range(L):
-        n = J if counts_l is None else counts_l[l]
-        row = pose[l]
-        lens = lens_all[l][: n - 1] if n < J else lens_all[l]
-        rx, ry, rz = roots_l[l]
-        tx, ty, tz = targets_l[l]
-        b = bias_l[l]
-        ux, uy, uz = (0.0, 0.0, 1.0) if ups is None else ups[l]
-        pl = None if poles is None else poles[l]
-        if n == 4:
-            done = _small_chain4(
-                row, lens, rx, ry, rz, tx, ty, tz, b, ux, uy, uz, tolerance, max_iterations, stall_tolerance
-            )
-            if done is not None:
-                X, Y, Z, its, st = done
-                emit(l, X, Y, Z, its, int(st), tx, ty, tz, pl)
-                continue
-        # Usable data (conservative: a sum of magnitudes bounds each one, NaN fails); anything
-        # else goes the reference way, which sorts out what exactly is wrong.
-        ok = (
-            sum(map(abs, row)) + abs(rx) + abs(ry) + abs(rz) + abs(tx) + abs(ty) + abs(tz) + abs(b)
-            + abs(ux) + abs(uy) + abs(uz)
-        ) <= M
-        if ok:
-            up_len = sqrt(ux**2 + uy**2 + uz**2)
-            ok = 1e-12 < up_len <= M
-            total = 0.0
-            for x in lens:
-                if not _MIN_LENGTH < x <= M:
-                    ok = False
-                    break
-            if ok:
-                total = sum(lens)
-                floor = _COINCIDENT * total
-                for x in lens:
-                    if not x > floor:
-                        ok = False
-                        break
-        if ok:
-            X = row[0 : 3 * n : 3]
-            Y = row[1 : 3 * n : 3]
-            Z = row[2 : 3 * n : 3]
-            seg_in = [
-                sqrt((px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2)
-                for px, qx, py, qy, pz, qz in zip(X, X[1:], Y, Y[1:], Z, Z[1:], strict=False)
-            ]
-            reach = sqrt((rx - tx) ** 2 + (ry - ty) ** 2 + (rz - tz) ** 2)
-            ok = reach > _COINCIDENT * total and all(s > _COINCIDENT * x for s, x in zip(seg_in, lens, strict=True))
-        if not ok:
-            chain, its, st = _solve_chain(
-                P[l, :n].tolist(),
-                lengths[l, : n - 1].tolist(),
-                roots_l[l],
-                targets_l[l],
-                [0.0, 0.0, 1.0] if ups is None else ups[l],
-                b,
-                pl,
-                tolerance,
-                max_iterations,
-                stall_tolerance,
-                None,
-            )
-            chain = chain + [chain[-1]] * (J - n)
-            out.extend([p[0] for p in chain])
-            out.extend([p[1] for p in chain])
-            out.extend([p[2] for p in chain])
-            iterations[l] = its
-            status[l] = int(st)
-            tip = chain[-1]
-            distance[l] = math.hypot(tip[0] - tx, tip[1] - ty, tip[2] - tz) if _ok(targets_l[l]) else math.inf
-            continue
-
-        its = 0
-        if (  # nothing moved: the pose already solves this frame (unbiased solves only, see solve)
-            b == 0
-            and X[0] == rx
-            and Y[0] == ry
-            and Z[0] == rz
-            and sqrt((X[-1] - tx) ** 2 + (Y[-1] - ty) ** 2 + (Z[-1] - tz) ** 2) <= tolerance
-            and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))
-        ):
-            st = solved
-        else:
-            lx, ly, lz = (tx - rx) / reach, (ty - ry) / reach, (tz - rz) / reach
-            if reach >= total:  # unreachable (no limits: the straight chain is allowed)
-                st = unreachable_st
-                X, Y, Z = [rx], [ry], [rz]
-                along = 0.0
-                for x in lens:
-                    along += x
-                    X.append(rx + lx * along)
-                    Y.append(ry + ly * along)
-                    Z.append(rz + lz * along)
-            else:
-                ux, uy, uz = ux / up_len, uy / up_len, uz / up_len
-                bx, by, bz = b * ux, b * uy, b * uz
-                AX = [x + bx for x in X]
-                AY = [y + by for y in Y]
-                AZ = [z + bz for z in Z]
-                AX[0], AY[0], AZ[0] = rx, ry, rz
-                hint = None
-                if n > 2:
-                    far = 0.0
-                    for j in range(1, n - 1):
-                        vx, vy, vz = AX[j] - rx, AY[j] - ry, AZ[j] - rz
-                        a = vx * lx + vy * ly + vz * lz
-                        f = sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2)
-                        if f > far:
-                            far = f
-                    if far <= _COLLINEAR * total:
-                        hint = _small_hint((lx, ly, lz), pl, (rx, ry, rz), (ux, uy, uz))
-                        _small_bow_out(AX, AY, AZ, (rx, ry, rz), (lx, ly, lz), total, hint)
-                X, Y, Z, its, st = _small_iterate(
-                    AX, AY, AZ, lens, rx, ry, rz, tx, ty, tz, tolerance, max_iterations, stall_tolerance, hint,
-                    (lx, ly, lz), pl, (ux, uy, uz)
-                )
-        emit(l, X, Y, Z, its, st, tx, ty, tz, pl)
-    return FabrikResult(
-        positions=np.array(out).reshape(L, 3, J).transpose(0, 2, 1).copy(),
-        iterations=np.array(iterations, np.int32),
-        distance=np.array(distance),
-        status=np.array(status, np.int8),
-    )
-
-
-def _small_chain4(row, lens, rx, ry, rz, tx, ty, tz, b, ux, uy, uz, tol, max_iterations, stall):
-    """``_solve_chain`` for one unlimited 4-joint chain (3-bone leg, the usual case), unrolled
-    into local floats with the float operations in the same order. Returns (X, Y, Z, iterations,
-    status), or None for anything out of the ordinary (unusable data, a chain lying on the
-    root->target line, a step of zero length), which the general path then does from scratch."""
-    sqrt = math.sqrt
-    x0, y0, z0, x1, y1, z1, x2, y2, z2, x3, y3, z3 = row[:12]
-    l0, l1, l2 = lens
-    M = _MAX_MAGNITUDE
-    # Conservative: a sum of magnitudes bounds each of them (NaN fails).
-    if not (
-        sum(map(abs, row)) + abs(rx) + abs(ry) + abs(rz) + abs(tx) + abs(ty) + abs(tz) + abs(b)
-        + abs(ux) + abs(uy) + abs(uz)
-    ) <= M:
-        return None
-    up_len = sqrt(ux**2 + uy**2 + uz**2)
-    if not (1e-12 < up_len <= M and _MIN_LENGTH < l0 <= M and _MIN_LENGTH < l1 <= M and _MIN_LENGTH < l2 <= M):
-        return None
-    total = l0 + l1 + l2  # = sum(lens)
-    floor = _COINCIDENT * total
-    s0 = sqrt((x0 - x1) ** 2 + (y0 - y1) ** 2 + (z0 - z1) ** 2)
-    s1 = sqrt((x1 - x2) ** 2 + (y1 - y2) ** 2 + (z1 - z2) ** 2)
-    s2 = sqrt((x2 - x3) ** 2 + (y2 - y3) ** 2 + (z2 - z3) ** 2)
-    reach = sqrt((rx - tx) ** 2 + (ry - ty) ** 2 + (rz - tz) ** 2)
-    if not (
-        l0 > floor
-        and l1 > floor
-        and l2 > floor
-        and s0 > _COINCIDENT * l0
-        and s1 > _COINCIDENT * l1
-        and s2 > _COINCIDENT * l2
-        and reach > floor
-    ):
-        return None
-    if (
-        b == 0
-        and x0 == rx
-        and y0 == ry
-        and z0 == rz
-        and sqrt((x3 - tx) ** 2 + (y3 - ty) ** 2 + (z3 - tz) ** 2) <= tol
-        and abs(s0 - l0) <= 1e-9 * l0
-        and abs(s1 - l1) <= 1e-9 * l1
-        and abs(s2 - l2) <= 1e-9 * l2
-    ):  # nothing moved: the pose already solves this frame
-        return [x0, x1, x2, x3], [y0, y1, y2, y3], [z0, z1, z2, z3], 0, Status.SOLVED
-    lx, ly, lz = (tx - rx) / reach, (ty - ry) / reach, (tz - rz) / reach
-    if reach >= total:  # unlimited: the straight chain is the answer
-        a1, a2 = l0, l0 + l1
-        return (
-            [rx, rx + lx * a1, rx + lx * a2, rx + lx * total],
-            [ry, ry + ly * a1, ry + ly * a2, ry + ly * total],
-            [rz, rz + lz * a1, rz + lz * a2, rz + lz * total],
-            0,
-            Status.UNREACHABLE,
-        )
-    ux, uy, uz = ux / up_len, uy / up_len, uz / up_len
-    bx, by, bz = b * ux, b * uy, b * uz
-    a1x, a1y, a1z = x1 + bx, y1 + by, z1 + bz
-    a2x, a2y, a2z = x2 + bx, y2 + by, z2 + bz
-    a3x, a3y, a3z = x3 + bx, y3 + by, z3 + bz
-    vx, vy, vz = a1x - rx, a1y - ry, a1z - rz
-    a = vx * lx + vy * ly + vz * lz
-    far = sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2)
-    vx, vy, vz = a2x - rx, a2y - ry, a2z - rz
-    a = vx * lx + vy * ly + vz * lz
-    far = max(far, sqrt((vx - a * lx) ** 2 + (vy - a * ly) ** 2 + (vz - a * lz) ** 2))
-    if far <= _COLLINEAR * total:
-        return None  # needs the sideways nudge
-    prev = math.inf
-    for it in range(max_iterations):
-        # Forward: tip on the target, then joints 2 and 1.
-        dx, dy, dz = a2x - tx, a2y - ty, a2z - tz
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return None
-        s = l2 / sqrt(d2)
-        b2x, b2y, b2z = tx + dx * s, ty + dy * s, tz + dz * s
-        dx, dy, dz = a1x - b2x, a1y - b2y, a1z - b2z
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return None
-        s = l1 / sqrt(d2)
-        b1x, b1y, b1z = b2x + dx * s, b2y + dy * s, b2z + dz * s
-        # Backward: joint 0 on the root, then joints 1, 2, 3.
-        dx, dy, dz = b1x - rx, b1y - ry, b1z - rz
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return None
-        s = l0 / sqrt(d2)
-        b1x, b1y, b1z = rx + dx * s, ry + dy * s, rz + dz * s
-        dx, dy, dz = b2x - b1x, b2y - b1y, b2z - b1z
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return None
-        s = l1 / sqrt(d2)
-        b2x, b2y, b2z = b1x + dx * s, b1y + dy * s, b1z + dz * s
-        dx, dy, dz = tx - b2x, ty - b2y, tz - b2z
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return None
-        s = l2 / sqrt(d2)
-        b3x, b3y, b3z = b2x + dx * s, b2y + dy * s, b2z + dz * s
-        dist = sqrt((b3x - tx) ** 2 + (b3y - ty) ** 2 + (b3z - tz) ** 2)
-        improvement = prev - dist
-        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
-            if dist > prev:  # got worse: keep the previous iterate
-                best = prev
-                b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z = a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z
-            else:
-                best = dist
-            if best <= tol:
-                st = Status.SOLVED
-            elif not improvement >= stall:
-                st = Status.STALLED
-            else:
-                st = Status.MAX_ITERATIONS
-            return [rx, b1x, b2x, b3x], [ry, b1y, b2y, b3y], [rz, b1z, b2z, b3z], it + 1, st
-        a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z = b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z
-        prev = dist
-    raise AssertionError("unreachable")
-
-
-def _small_hint(line, pole, root, up):
-    """The hint of ``_solve_chain`` (bend side across the line: pole, else up)."""
-    toward_pole = [pole[k] - root[k] for k in range(3)] if pole is not None and _ok(pole) else None
-    return _perp_scalar(line, [toward_pole, up])
-
-
-def _small_bow_out(AX, AY, AZ, root, line, total, hint):
-    """The collinear nudge of ``_solve_chain``, in place on the start pose."""
-    n = len(AX)
-    lean = [0.0, 0.0, 0.0]
-    for j in range(1, n - 1):
-        v = [AX[j] - root[0], AY[j] - root[1], AZ[j] - root[2]]
-        a = v[0] * line[0] + v[1] * line[1] + v[2] * line[2]
-        q = [v[k] - a * line[k] for k in range(3)]
-        lean = [lean[k] + q[k] for k in range(3)]
-    lean_len = math.sqrt(lean[0] ** 2 + lean[1] ** 2 + lean[2] ** 2)
-    side = _perp_scalar(line, [lean if lean_len > 1e-9 * total else None, hint])
-    push = _COLLINEAR_NUDGE * total
-    for j in range(1, n - 1):
-        AX[j] += side[0] * push
-        AY[j] += side[1] * push
-        AZ[j] += side[2] * push
-
-
-def _small_iterate(AX, AY, AZ, lens, rx, ry, rz, tx, ty, tz, tol, max_iterations, stall, hint, line, pole, up):
-    """FABRIK iterations of ``_solve_chain`` (no limits) on coordinate lists. Returns the best
-    pose as X, Y, Z lists, the iteration count and the status."""
-    sqrt = math.sqrt
-    n = len(AX)
-    last = n - 1
-    BX, BY, BZ = [rx] * n, [ry] * n, [rz] * n
-    forward = range(n - 2, 0, -1)
-    backward = range(1, n)
-    prev = math.inf
-    for it in range(max_iterations):
-        cx, cy, cz = tx, ty, tz
-        BX[last], BY[last], BZ[last] = tx, ty, tz
-        for i in forward:
-            dx, dy, dz = AX[i] - cx, AY[i] - cy, AZ[i] - cz
-            d2 = dx * dx + dy * dy + dz * dz
-            if not d2 > 1e-200:
-                if hint is None:
-                    hint = _small_hint(line, pole, (rx, ry, rz), up)
-                dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
-            s = lens[i] / sqrt(d2)
-            cx, cy, cz = cx + dx * s, cy + dy * s, cz + dz * s
-            BX[i], BY[i], BZ[i] = cx, cy, cz
-        cx, cy, cz = rx, ry, rz
-        for j in backward:
-            dx, dy, dz = BX[j] - cx, BY[j] - cy, BZ[j] - cz
-            d2 = dx * dx + dy * dy + dz * dz
-            if not d2 > 1e-200:
-                if hint is None:
-                    hint = _small_hint(line, pole, (rx, ry, rz), up)
-                dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
-            s = lens[j - 1] / sqrt(d2)
-            cx, cy, cz = cx + dx * s, cy + dy * s, cz + dz * s
-            BX[j], BY[j], BZ[j] = cx, cy, cz
-        dist = sqrt((cx - tx) ** 2 + (cy - ty) ** 2 + (cz - tz) ** 2)
-        improvement = prev - dist
-        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
-            if dist > prev:
-                X, Y, Z, best = AX, AY, AZ, prev
-            else:
-                X, Y, Z, best = BX, BY, BZ, dist
-            if best <= tol:
-                st = Status.SOLVED
-            elif not improvement >= stall:
-                st = Status.STALLED
-            else:
-                st = Status.MAX_ITERATIONS
-            return X, Y, Z, it + 1, int(st)
-        AX, BX, AY, BY, AZ, BZ = BX, AX, BY, AY, BZ, AZ
-        prev = dist
-    raise AssertionError("unreachable")
-
-
-def _dist(a, b) -> float:
-    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
-
-
-def _ok(values) -> bool:
-    return all(abs(x) <= _MAX_MAGNITUDE for x in values)
-
-
-def _perp_scalar(v, preferences):
-    for p in preferences:
-        if p is None:
-            continue
-        k = p[0] * v[0] + p[1] * v[1] + p[2] * v[2]
-        q = [p[0] - k * v[0], p[1] - k * v[1], p[2] - k * v[2]]
-        nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)
-        if nq > 1e-6 * max(math.sqrt(p[0] ** 2 + p[1] ** 2 + p[2] ** 2), 1e-300):
-            return [q[0] / nq, q[1] / nq, q[2] / nq]
-    h = [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0]
-    c = [v[1] * h[2] - v[2] * h[1], v[2] * h[0] - v[0] * h[2], v[0] * h[1] - v[1] * h[0]]
-    nc = math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2)
-    return [c[0] / nc, c[1] / nc, c[2] / nc]
-
-
-def _solve_chain(pos, lens, root, target, up, bias, pole, tol, max_iterations, stall, limits=None):
-    """One chain: returns (joint list, iterations, status). ``limits``: a _ChainLimits or None."""
-    n = len(pos)
-    sqrt = math.sqrt
-    up_len = sqrt(up[0] ** 2 + up[1] ** 2 + up[2] ** 2) if _ok(up) else 0.0
-    up_ok = 1e-12 < up_len <= _MAX_MAGNITUDE
-    up = [c / up_len for c in up] if up_ok else [0.0, 0.0, 1.0]
-    pose_ok = all(_ok(p) for p in pos)
-    lens_ok = all(_MIN_LENGTH < x <= _MAX_MAGNITUDE for x in lens)
-    total = sum(lens) if lens_ok else 0.0
-    lens_ok = lens_ok and all(x > _COINCIDENT * total for x in lens)
-    valid = _ok(root) and _ok(target) and pose_ok and lens_ok and up_ok and abs(bias) <= _MAX_MAGNITUDE
-    valid = valid and (limits is None or limits.usable)
-    if valid:
-        seg_in = [_dist(pos[i], pos[i + 1]) for i in range(n - 1)]
-        reach = _dist(root, target)
-        valid = all(s > _COINCIDENT * x for s, x in zip(seg_in, lens, strict=True))
-        valid = valid and reach > _COINCIDENT * total
-    if not valid:
-        if pose_ok:
-            return [list(p) for p in pos], 0, Status.DEGENERATE
-        base = list(root) if _ok(root) else [0.0, 0.0, 0.0]
-        chain, along = [base], 0.0
-        for x in lens:
-            along += x if 0 < x <= _MAX_MAGNITUDE else 0.0
-            chain.append([base[0] + up[0] * along, base[1] + up[1] * along, base[2] + up[2] * along])
-        return chain, 0, Status.DEGENERATE
-
-    has_hinge = limits is not None and any(limits.hinge)
-    if (
-        bias == 0
-        and list(pos[0]) == list(root)
-        and _dist(pos[-1], target) <= tol
-        and all(abs(s - x) <= 1e-9 * x for s, x in zip(seg_in, lens, strict=True))
-        and (limits is None or limits.obeyed)
-    ):
-        chain = [list(p) for p in pos]
-        return (chain if has_hinge else _pole_scalar(chain, pole)), 0, Status.SOLVED
-
-    line = [(target[k] - root[k]) / reach for k in range(3)]
-    unreachable = reach >= total
-    if unreachable and (limits is None or limits.straight_ok):
-        chain, along = [list(root)], 0.0
-        for x in lens:
-            along += x
-            chain.append([root[k] + line[k] * along for k in range(3)])
-        return chain, 0, Status.UNREACHABLE
-
-    A = [list(root)] + [[p[k] + bias * up[k] for k in range(3)] for p in pos[1:]]
-    toward_pole = [pole[k] - root[k] for k in range(3)] if pole is not None and _ok(pole) else None
-    hinge_side = limits.bend_side(line) if limits is not None else None
-    hint = _perp_scalar(line, [hinge_side, toward_pole, up])
-    if n > 2:
-        lean, far = [0.0, 0.0, 0.0], 0.0
-        for p in A[1:-1]:
-            v = [p[k] - root[k] for k in range(3)]
-            a = v[0] * line[0] + v[1] * line[1] + v[2] * line[2]
-            q = [v[k] - a * line[k] for k in range(3)]
-            far = max(far, sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2))
-            lean = [lean[k] + q[k] for k in range(3)]
-        if far <= _COLLINEAR * total:
-            lean_len = sqrt(lean[0] ** 2 + lean[1] ** 2 + lean[2] ** 2)
-            side = _perp_scalar(line, [lean if lean_len > 1e-9 * total else None, hint])
-            push = _COLLINEAR_NUDGE * total
-            for p in A[1:-1]:
-                for k in range(3):
-                    p[k] += side[k] * push
-    if limits is not None:
-        limits.read_references(pos)
-        if reach < total * (1 - 1e-9):
-            limits.prebend(A, lens)
-
-    def unit_toward(anchor, toward):
-        dx, dy, dz = toward[0] - anchor[0], toward[1] - anchor[1], toward[2] - anchor[2]
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            return hint
-        s = 1.0 / sqrt(d2)
-        return [dx * s, dy * s, dz * s]
-
-    def place(anchor, toward, length):
-        dx, dy, dz = toward[0] - anchor[0], toward[1] - anchor[1], toward[2] - anchor[2]
-        d2 = dx * dx + dy * dy + dz * dz
-        if not d2 > 1e-200:
-            dx, dy, dz, d2 = hint[0], hint[1], hint[2], 1.0
-        s = length / sqrt(d2)
-        return [anchor[0] + dx * s, anchor[1] + dy * s, anchor[2] + dz * s]
-
-    limited = [False] * n if limits is None else [h or c for h, c in zip(limits.hinge, limits.cone, strict=True)]
-    prev = math.inf  # the start pose is no valid chain: the first iterate is compared with nothing
-    for it in range(max_iterations):
-        B = [None] * n
-        B[-1] = list(target)
-        for i in range(n - 2, 0, -1):
-            k = i + 1
-            if k <= n - 2 and limited[k]:
-                child = [(B[k + 1][c] - B[k][c]) / lens[k] for c in range(3)]
-                u = unit_toward(B[k], A[i])
-                parent = limits.constrain(k, child, [-u[0], -u[1], -u[2]], False, hint)
-                B[i] = [B[k][c] - parent[c] * lens[i] for c in range(3)]
-            else:
-                B[i] = place(B[i + 1], A[i], lens[i])
-        B[0] = list(root)
-        for i in range(n - 1):
-            if i >= 1 and limited[i]:
-                parent = [(B[i][c] - B[i - 1][c]) / lens[i - 1] for c in range(3)]
-                child = limits.constrain(i, parent, unit_toward(B[i], B[i + 1]), True, hint)
-                B[i + 1] = [B[i][c] + child[c] * lens[i] for c in range(3)]
-            else:
-                B[i + 1] = place(B[i], B[i + 1], lens[i])
-        dist = _dist(B[-1], target)
-        improvement = prev - dist
-        if dist <= tol or not improvement >= stall or it == max_iterations - 1:
-            back = dist > prev
-            best, best_dist = (A, prev) if back else (B, dist)
-            if unreachable:
-                st = Status.UNREACHABLE
-            elif best_dist <= tol:
-                st = Status.SOLVED
-            elif not improvement >= stall:
-                st = Status.STALLED
-            else:
-                st = Status.MAX_ITERATIONS
-            return (best if has_hinge else _pole_scalar(best, pole)), it + 1, st
-        A, prev = B, dist
-    raise AssertionError("unreachable")
-
-
-def _v_dot(a, b) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _v_cross(a, b) -> list:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _v_unit_or_zero(v) -> list:
-    n = math.sqrt(_v_dot(v, v))
-    return [c / n for c in v] if n > 0 else [0.0, 0.0, 0.0]
-
-
-class _ChainLimits:
-    """One chain's joint limits in Python floats, for the per-chain path; the same rules as
-    _Limits and the helpers around it (see there for the why)."""
-
-    def __init__(self, hinge, cone, axis, lo, hi, cone_angle, usable, obeyed, straight_ok):
-        self.hinge = hinge
-        self.cone = cone
-        self.axis = axis
-        self.lo = lo
-        self.hi = hi
-        self.cos_cone = [math.cos(c) for c in cone_angle]
-        self.sin_cone = [math.sin(c) for c in cone_angle]
-        self.usable = usable  # limit data fit to use
-        self.obeyed = obeyed  # the input pose obeys the limits (fast path allowed)
-        self.straight_ok = straight_ok  # the straight pose obeys the hinges
-        self.theta = [0.0] * len(hinge)
-
-    def bend_side(self, line):
-        """Side the first hinge bends its knee to (see _hinge_bend_side), or None."""
-        if not any(self.hinge):
-            return None
-        j = self.hinge.index(True)
-        mid = 0.5 * (self.lo[j] + self.hi[j])
-        sign = (mid > 0) - (mid < 0)
-        return [sign * c for c in _v_cross(line, self.axis[j])]
-
-    def read_references(self, pos):
-        """Hinge angles of the previous pose, brought into range (see _hinge_references)."""
-        n = len(pos)
-        for j in range(n):
-            theta = 0.0
-            if 1 <= j <= n - 2:
-                parent = _v_unit_or_zero([pos[j][c] - pos[j - 1][c] for c in range(3)])
-                child = _v_unit_or_zero([pos[j + 1][c] - pos[j][c] for c in range(3)])
-                normal = _perp_scalar(parent, [self.axis[j]])
-                theta = math.atan2(_v_dot(_v_cross(parent, child), normal), _v_dot(parent, child))
-            lo, hi = self.lo[j], self.hi[j]
-            if not lo <= theta <= hi:
-                to_lo = abs((theta - lo + math.pi) % (2 * math.pi) - math.pi)
-                to_hi = abs((theta - hi + math.pi) % (2 * math.pi) - math.pi)
-                theta = lo if to_lo <= to_hi else hi
-            self.theta[j] = theta
-
-    def prebend(self, start, lens):
-        """Turn hinges resting on a range end a little into the range (see
-        _prebend_straight_hinges). In place on the start pose."""
-        for k in range(1, len(start) - 1):
-            lo, hi, theta = self.lo[k], self.hi[k], self.theta[k]
-            span = hi - lo
-            near_lo = theta - lo <= 1e-6
-            if not (self.hinge[k] and span > 1e-6 and (near_lo or hi - theta <= 1e-6)):
-                continue
-            step = min(0.1, 0.25 * span)
-            goal = lo + step if near_lo else hi - step
-            parent = _v_unit_or_zero([start[k][c] - start[k - 1][c] for c in range(3)])
-            normal = _perp_scalar(parent, [self.axis[k]])
-            cos, sin = math.cos(goal), math.sin(goal)
-            side = _v_cross(normal, parent)
-            along = _v_dot(normal, parent)
-            child = [parent[c] * cos + side[c] * sin + normal[c] * along * (1 - cos) for c in range(3)]
-            shift = [start[k][c] + child[c] * lens[k] - start[k + 1][c] for c in range(3)]
-            for j in range(k + 1, len(start)):
-                start[j] = [start[j][c] + shift[c] for c in range(3)]
-            self.theta[k] = goal
-
-    def constrain(self, k, fixed, free, free_is_child, hint):
-        """Same projection as _Limits.constrain for one chain."""
-        if self.hinge[k]:
-            normal = _perp_scalar(fixed, [self.axis[k]])
-            side = _v_cross(normal, fixed)
-            phi = math.atan2(_v_dot(free, side), _v_dot(free, fixed))
-            theta = phi if free_is_child else -phi
-            ref = self.theta[k]
-            theta = ref + ((theta - ref + math.pi) % (2 * math.pi) - math.pi)
-            theta = min(max(theta, self.lo[k]), self.hi[k])
-            self.theta[k] = theta
-            rot = theta if free_is_child else -theta
-            cos, sin = math.cos(rot), math.sin(rot)
-            return [fixed[c] * cos + side[c] * sin for c in range(3)]
-        if self.cone[k]:
-            c = _v_dot(fixed, free)
-            if c < self.cos_cone[k]:
-                side = [free[i] - fixed[i] * c for i in range(3)]
-                side_len = math.sqrt(_v_dot(side, side))
-                side = [x / side_len for x in side] if side_len > 1e-9 else _perp_scalar(fixed, [hint])
-                return [fixed[i] * self.cos_cone[k] + side[i] * self.sin_cone[k] for i in range(3)]
-        return free
-
-
-def _pole_scalar(chain, pole):
-    """Same rigid turn about root->tip as _apply_pole."""
-    n = len(chain)
-    if pole is None or not _ok(pole) or n < 3:
-        return chain
-    root, tip = chain[0], chain[-1]
-    axis = [tip[k] - root[k] for k in range(3)]
-    axis_len = math.sqrt(sum(c * c for c in axis))
-    if not axis_len > 0:
-        return chain
-    a = [c / axis_len for c in axis]
-
-    def across(p):
-        v = [p[k] - root[k] for k in range(3)]
-        t = sum(v[k] * a[k] for k in range(3))
-        return [v[k] - t * a[k] for k in range(3)]
-
-    bend = [sum(c) for c in zip(*[across(p) for p in chain[1:-1]], strict=True)]
-    to_pole = across(pole)
-    cross = [
-        bend[1] * to_pole[2] - bend[2] * to_pole[1],
-        bend[2] * to_pole[0] - bend[0] * to_pole[2],
-        bend[0] * to_pole[1] - bend[1] * to_pole[0],
-    ]
-    sin_part = sum(cross[k] * a[k] for k in range(3))
-    cos_part = sum(bend[k] * to_pole[k] for k in range(3))
-    scale = math.sqrt(sum(c * c for c in bend)) * math.sqrt(sum(c * c for c in to_pole))
-    if not scale > 1e-12 * axis_len**2:
-        return chain
-    angle = math.atan2(sin_part, cos_part)
-    c, s = math.cos(angle), math.sin(angle)
-    out = [chain[0]]
-    for p in chain[1:-1]:
-        v = [p[k] - root[k] for k in range(3)]
-        axv = [a[1] * v[2] - a[2] * v[1], a[2] * v[0] - a[0] * v[2], a[0] * v[1] - a[1] * v[0]]
-        av = sum(a[k] * v[k] for k in range(3))
-        out.append([root[k] + v[k] * c + axv[k] * s + a[k] * av * (1 - c) for k in range(3)])
-    out.append(chain[-1])
-    return out
