@@ -15,6 +15,11 @@ the ``solve_later`` rows walk 1000 frames of one hexapod that way and then solve
 1000 frames of one hexapod on noise ground through ``step``'s Python-float small-rig path and through the
 numpy path (``walker._SMALL_LEGS = 0``), ``ratio`` = the numpy path's mean time over this row's. Times are
 medians (and means) of per-frame wall-clock times after a warm-up, on this machine.
+
+Rays: one hexapod walks 1000 frames at 0.3 m/s and at 0.9 m/s (30 m in 1000 frames at 30 fps) over flat
+ground, the rolling noise ground and stairs (0.06 m steps every 0.4 m: the foothold search's fallbacks),
+its ground wrapped in a counter (``CountingGround``); the table prints rays per frame per leg, rays per
+lift and ground calls per frame.
 """
 
 from __future__ import annotations
@@ -34,6 +39,53 @@ import rigs  # noqa: E402  (the hexapod used by the walk tests)
 from procedural_legs.core import terrain, walker  # noqa: E402
 
 DT = 1 / 30
+
+
+class CountingGround:
+    """A ground that counts the rays (and calls) going through it to the wrapped ground."""
+
+    def __init__(self, ground):
+        self.ground = ground
+        self.name = getattr(ground, "name", "?")
+        self.height_at = ground.height_at
+        self.rays = 0
+        self.calls = 0
+
+    def __call__(self, origins, directions, max_distance):
+        self.rays += len(origins)
+        self.calls += 1
+        return self.ground(origins, directions, max_distance)
+
+
+def _rays_case(ground, speed: float, frames: int = 1000) -> dict:
+    """Rays cast by one hexapod walking ``frames`` frames at ``speed`` over ``ground`` (init_state's not counted)."""
+    cfg = rigs.hexapod()
+    mats = rigs.terrain_following(rigs.straight_path(frames + 1, speed, DT), ground.height_at)
+    v, w = walker.velocities(mats, DT)
+    counted = CountingGround(ground)
+    state = start = walker.init_state(cfg, mats[0], counted)
+    counted.rays = counted.calls = 0
+    for i in range(1, len(mats)):
+        state = walker.step(cfg, state, walker.BodyInput(mats[i], v[i], w[i]), DT, counted, solve=False)
+    lifts = int((state.steps - start.steps).sum())
+    return {"ground": counted.name, "speed": speed, "frames": frames, "legs": cfg.legs, "lifts": lifts,
+            "rays_per_frame": counted.rays / frames, "rays_per_leg_frame": counted.rays / frames / cfg.legs,
+            "rays_per_lift": counted.rays / max(lifts, 1), "calls_per_frame": counted.calls / frames}
+
+
+def rays_table(rows: list[dict]) -> str:
+    out = ["| ground | m/s | frames | lifts | rays per frame | rays per frame per leg | rays per lift | ground calls "
+           "per frame |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {r['ground']} | {r['speed']:.1f} | {r['frames']} | {r['lifts']} | {r['rays_per_frame']:.2f} | "
+                   f"{r['rays_per_leg_frame']:.3f} | {r['rays_per_lift']:.1f} | {r['calls_per_frame']:.2f} |")
+    return "\n".join(out)
+
+
+def rays_main(frames: int | None = None) -> list[dict]:
+    grounds = (terrain.flat(), terrain.noise(0.06, 1.5, seed=2),
+               terrain.steps(0.06, 0.4, direction=(0.0, 1.0), start=0.8, count=40))
+    return [_rays_case(g, speed, frames or 1000) for speed in (0.3, 0.9) for g in grounds]
 
 
 def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTIVE", solve: bool = True) -> dict:
@@ -169,6 +221,8 @@ def _float_path_case(ground, frames: int = 1000, warmup: int = 30) -> list[dict]
 
 
 def main(frames: int | None = None) -> list[dict]:
+    print(rays_table(rays_main(frames)))
+    print()
     rows = []
     for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
         for count, n in ((1, 300), (10, 200), (100, 60)):
