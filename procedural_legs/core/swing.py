@@ -24,8 +24,6 @@ few rays along each new swing), which is how a leg steps over a box or up a stai
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 CURVES = {"LINEAR": 0, "SMOOTH": 1, "SHARP": 2}
@@ -99,7 +97,7 @@ def sample_params(count: int) -> np.ndarray:
 
 def sample_points(start: np.ndarray, target: np.ndarray, count: int) -> np.ndarray:
     """Points (L,count,3) on the start -> target segment under the clearance samples (cast rays there)."""
-    f = travel(sample_params(count))
+    f = _clearance_table(count)[0]
     start = np.asarray(start, dtype=float)
     return start[:, None, :] + (np.asarray(target, dtype=float) - start)[:, None, :] * f[None, :, None]
 
@@ -114,51 +112,30 @@ def clearance_apex(start: np.ndarray, target: np.ndarray, heights: np.ndarray, h
     there (the lower arc end and the lower segment end), so the whole path clears; the foot is over its
     own start / target for the first and last ``LIFT``. The result is capped at ``max_apex``.
     """
-    start = np.asarray(start, dtype=float)
-    target = np.asarray(target, dtype=float)
+    start_z = np.asarray(start, dtype=float)[:, 2:3]
+    target_z = np.asarray(target, dtype=float)[:, 2:3]
     h_in = np.asarray(heights, dtype=float)
-    n, k = h_in.shape
-    s = np.concatenate([[LIFT], sample_params(k), [1.0 - LIFT]])  # (K+2,)
-    ground = np.concatenate([start[:, 2:3], h_in, target[:, 2:3]], axis=1)  # (L,K+2)
-    line = start[:, 2:3] + (target[:, 2:3] - start[:, 2:3]) * travel(s)[None, :]
-    a = arc(np.broadcast_to(s, (n, k + 2)), np.broadcast_to(np.asarray(codes)[:, None], (n, k + 2)))
-    seg_ground = np.maximum(ground[:, :-1], ground[:, 1:])
-    seg_line = np.minimum(line[:, :-1], line[:, 1:])
-    seg_arc = np.minimum(a[:, :-1], a[:, 1:])
-    need = seg_ground - seg_line + margin
-    req = np.where(need > 0.0, need / np.maximum(seg_arc, 1e-9), 0.0)
+    _, line_t, seg_arc = _clearance_table(h_in.shape[1])
+    ground = np.concatenate([start_z, h_in, target_z], axis=1)  # (L,K+2)
+    line = start_z + (target_z - start_z) * line_t
+    need = np.maximum(ground[:, :-1], ground[:, 1:]) - np.minimum(line[:, :-1], line[:, 1:]) + margin
+    req = np.where(need > 0.0, need / seg_arc[np.asarray(codes, dtype=np.intp)], 0.0)
     apex = np.maximum(np.asarray(height, dtype=float), req.max(axis=1))
     return np.minimum(apex, max_apex)
 
 
-_CLEARANCE_CONSTANTS: dict = {}
+_CLEARANCE_TABLES: dict = {}
 
 
-def _clearance_constants(count: int, code: int) -> tuple:
-    """(travel of the segment ends (K+2,), floored lowest arc per segment (K+1,)) of ``clearance_apex`` as lists."""
-    key = (count, code)
-    c = _CLEARANCE_CONSTANTS.get(key)
-    if c is None:
+def _clearance_table(count: int) -> tuple:
+    """Constants of ``count`` clearance samples, computed once: (the samples' travel (K,), the travel at the segment
+    ends (K+2,) and, per curve code, the floored lowest arc of each segment (3, K+1))."""
+    table = _CLEARANCE_TABLES.get(count)
+    if table is None:
         s = np.concatenate([[LIFT], sample_params(count), [1.0 - LIFT]])
-        a = arc(s[None, :], np.array([[code]]))[0]
-        c = (travel(s).tolist(), np.maximum(np.minimum(a[:-1], a[1:]), 1e-9).tolist())
-        _CLEARANCE_CONSTANTS[key] = c
-    return c
-
-
-def clearance_apex_f(start_z: float, target_z: float, heights: list, height: float, code: int,
-                     margin: float = 0.0) -> float:
-    """``clearance_apex`` for one swing in Python floats (same operations, same order): the start and target
-    heights, the K sampled ground heights (-inf = none), the apex and curve code; no ``max_apex`` cap."""
-    line_t, arc_floor = _clearance_constants(len(heights), code)
-    rise = target_z - start_z
-    apex = -math.inf
-    g0, l0 = start_z, start_z + rise * line_t[0]  # segment by segment: ground and line at its two ends
-    for g1, t, floor in zip((*heights, target_z), line_t[1:], arc_floor, strict=True):
-        l1 = start_z + rise * t
-        need = ((g1 if g1 > g0 else g0) - (l1 if l1 < l0 else l0)) + margin  # max(g0, g1) - min(l0, l1)
-        req = need / floor if need > 0.0 else 0.0
-        if req > apex:
-            apex = req
-        g0, l0 = g1, l1
-    return max(height, apex)
+        a = arc(np.broadcast_to(s, (len(CURVES), count + 2)), np.arange(len(CURVES))[:, None])
+        table = (travel(sample_params(count)), travel(s), np.maximum(np.minimum(a[:, :-1], a[:, 1:]), 1e-9))
+        for x in table:
+            x.setflags(write=False)
+        _CLEARANCE_TABLES[count] = table
+    return table

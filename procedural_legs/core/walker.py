@@ -636,97 +636,122 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                start: np.ndarray | None = None):
-    """``_footholds_gen`` run on its own (see there)."""
-    return _run_casts([_footholds_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start)])[0]
+    """``_footholds_gen`` of one rig run on its own (see there)."""
+    return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w, hip_landing, ground, rest_landing,
+                                      start)])[0]
 
 
-def _footholds_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
+def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                    start: np.ndarray | None = None):
-    """Footholds for lifting legs ``idx``: aims (m,3), rest points (L,3), hips at landing (m,3), rest points
-    at landing (m,3) or None, swing starts (m,3) or None (no swing: init). Returns (ok (m,), points (m,3),
-    normals (m,3), apex (m,): the swing apex clearing the ground on the way, see ``_probe``).
+    """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays and of the rest points ``rest_w``):
+    aims (m,3), hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing:
+    init). Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way,
+    see ``_probe``).
 
-    1. a down-cast from ``ray_height`` above the aim (checked by ``_probe``: slope, reach, wall, swing path);
+    1. the aim, checked by ``_probe`` (a down-cast, the wall cast from the hip, the casts along the swing);
     2. where that fails (a miss, too steep, out of reach, behind a wall, over an obstacle the arc cannot
        clear), the first good one of, in this order: in front of the wall the aim is behind
        (``wall_margin`` before it); the shortened step toward the rest point (1/3, 2/3, all the way); the
        rest point at landing; with ``ledge_search``, inward from the aim toward the hip (a ledge nearer
-       the body) and a little outward past the aim. Each is checked like the aim. None: not ok (the leg
-       stays planted).
+       the body) and a little outward past the aim. Each is checked like the aim, casting only what it
+       needs (``_first_good``). None: not ok (the leg stays planted).
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
-    the queries of many rigs sharing a ground go out as one call."""
-    first = yield from _probe(config, idx, aim, np.arange(len(idx)), hip_landing, start, ground)
-    return (yield from _retry_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start, first))
-
-
-def _retry_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray, hip_landing: np.ndarray,
-               ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None, first: tuple):
-    """Stage 2 of ``_footholds_gen`` (the fallbacks where the aim failed) given ``first``, ``_probe``'s result
-    for the aims."""
-    good, pts, nrm, apex, wall, wall_pts, wall_nrm = first
+    the queries of many searches sharing a ground go out as one call."""
+    rows = np.arange(len(idx))
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, rows, hip_landing, start,
+                                                                       ground)
+    if good.all():
+        return good, pts, nrm, apex
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
     out_n = np.where(good[:, None], nrm, 0.0)
     out_a = np.where(good, apex, 0.0)
     retry = np.flatnonzero(~good)
-    if not len(retry):
-        return ok, out_p, out_n, out_a
     r = len(retry)
     a = aim[retry]
     across = a - hip_landing[retry]
     across[:, 2] = 0.0
     rest = rest_w[idx[retry]]
     yes = np.ones(r, dtype=bool)
-    groups = []
     # off the wall along its (horizontal) normal, or back along the leg where it has none
     away = horizontal(wall_nrm[retry])
     back = -across / np.maximum(np.linalg.norm(across, axis=1), 1e-9)[:, None]
     away = np.where((np.linalg.norm(away, axis=1) > 1e-6)[:, None], normalize(away), back)
-    front = wall_pts[retry] + away * config.wall_margin
+    front = wall_pts[retry] + away * search.wall_margin
     front[:, 2] = a[:, 2]
-    groups.append((front, wall[retry]))
-    for f in _RETRY_FRACTIONS[1:]:
-        groups.append((a + (rest - a) * f, yes))
+    groups = [(front, wall[retry])]
+    groups += [(a + (rest - a) * f, yes) for f in _RETRY_FRACTIONS[1:]]
     if rest_landing is not None:
         groups.append((rest_landing[retry], yes))
-    if config.ledge_search:
-        for f in _INWARD:
-            groups.append((a - across * f, yes))
-        for f in _OUTWARD:
-            groups.append((a + across * f, yes))
+    if search.ledge_search:
+        groups += [(a - across * f, yes) for f in _INWARD]
+        groups += [(a + across * f, yes) for f in _OUTWARD]
     k = len(groups)
     cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
-    valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k)
-    cand_rows = np.repeat(retry, k)
-    sel = np.flatnonzero(valid & np.isfinite(cand).all(axis=1))
-    g2 = np.zeros(r * k, dtype=bool)
-    p2 = np.zeros((r * k, 3))
-    n2 = np.zeros((r * k, 3))
-    a2 = np.zeros(r * k)
-    if len(sel):
-        gg, pp, nn, aa, _, _, _ = yield from _probe(config, idx, cand[sel], cand_rows[sel], hip_landing, start,
-                                                    ground)
-        g2[sel], p2[sel], n2[sel], a2[sel] = gg, pp, nn, aa
-    g2 = g2.reshape(r, k)
-    first = np.argmax(g2, axis=1)
-    found = g2.any(axis=1)
-    pick = np.arange(r) * k + first
+    valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k) & np.isfinite(cand).all(axis=1)
+    found, p2, n2, a2 = yield from _first_good(search, idx, cand, np.repeat(retry, k), valid, k, hip_landing, start,
+                                               ground)
     ok[retry] = found
-    out_p[retry] = np.where(found[:, None], p2[pick], 0.0)
-    out_n[retry] = np.where(found[:, None], n2[pick], 0.0)
-    out_a[retry] = np.where(found, a2[pick], 0.0)
+    out_p[retry] = p2
+    out_n[retry] = n2
+    out_a[retry] = a2
     return ok, out_p, out_n, out_a
 
 
-def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           start: np.ndarray | None, ground: Ground):
-    """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
-    ``hip_landing`` (m,3) / ``start`` (m,3)), all in one ground call:
+def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
+                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground):
+    """For each of ``len(cand) // k`` legs, the first good of its ``k`` candidates (rows ``rows`` of the lifting legs
+    ``idx``; ``valid`` False: skipped) as ``_probe`` would judge them all, casting only what is needed: no ray for
+    a candidate farther across from the hip than the reach radius; the down-casts of the others in one round; then,
+    round by round, the wall and swing casts of each leg's first candidate whose down-cast was good, until one
+    passes. Returns (found (r,), points (r,3), normals (r,3), apex (r,)), zeros where none is found."""
+    hips = hip_landing[rows]
+    radius = search.radius[idx[rows]]
+    # the distance to a foothold straight below the candidate is at least this (a little slack for the hit's xy)
+    d = cand[:, :2] - hips[:, :2]
+    within = np.sqrt(np.einsum("ij,ij->i", d, d)) <= radius * (1.0 + 1e-9) + 1e-9
+    sel = np.flatnonzero(valid & within)
+    n = len(cand)
+    r = n // k
+    hit, pts, nrm = np.zeros(n, bool), np.zeros((n, 3)), np.zeros((n, 3))
+    if len(sel):
+        (h, p, q), = yield [(ground, "down", cand[sel] + search.ray_height * UP, _down_rays(len(sel)),
+                             np.full(len(sel), search.cast_length))]
+        hit[sel], pts[sel], nrm[sel] = h, p, q
+    landing = (hit & (nrm[:, 2] >= search.cos_limit) & (np.linalg.norm(pts - hips, axis=1) <= radius)).reshape(r, k)
+    found = np.zeros(r, bool)
+    out_p, out_n, out_a = np.zeros((r, 3)), np.zeros((r, 3)), np.zeros(r)
+    while landing.any():
+        legs_left = np.flatnonzero(landing.any(axis=1))
+        first = np.argmax(landing[legs_left], axis=1)
+        at = legs_left * k + first
+        good, _, _, apex, _, _, _ = yield from _probe(search, idx, cand[at], rows[at], hip_landing, start, ground,
+                                                      down=(hit[at], pts[at], nrm[at]))
+        done = legs_left[good]
+        found[done] = True
+        out_p[done], out_n[done], out_a[done] = pts[at[good]], nrm[at[good]], apex[good]
+        landing[done] = False
+        landing[legs_left[~good], first[~good]] = False
+    return found, out_p, out_n, out_a
 
-    - a down-cast from ``ray_height`` above the candidate: it must hit a surface no steeper than
-      ``slope_limit`` within ``reach_limit`` x the chain length of the hip at landing;
+
+def _down_rays(n: int) -> np.ndarray:
+    """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
+    d = np.zeros((n, 3))
+    d[:, 2] = -1.0
+    return d
+
+
+def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
+           start: np.ndarray | None, ground: Ground, down: tuple | None = None):
+    """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
+    ``hip_landing`` (m,3) / ``start`` (m,3)), all in one round of ground calls:
+
+    - a down-cast from ``ray_height`` above the candidate (``down``: its (hit, points, normals), already cast):
+      it must hit a surface no steeper than ``slope_limit`` within ``reach_limit`` x the chain length of the
+      hip at landing;
     - with ``ledge_search``, a horizontal cast from the hip at landing toward the candidate: a surface
       steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
     - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
@@ -737,52 +762,63 @@ def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.nda
     normals (N,3)). A generator like ``_footholds_gen``."""
     n = len(cand)
     legs = idx[rows]
-    cos_lim = np.cos(config.slope_limit) - 1e-12
-    origins = [cand + config.ray_height * UP]
-    dirs = [np.broadcast_to(_DOWN, (n, 3))]
-    dists = [np.full(n, config.ray_height + config.max_ray_distance)]
     hips = hip_landing[rows]
-    ks = int(config.clearance_samples) if start is not None else 0
+    rh = search.ray_height
+    ks = search.clearance_samples if start is not None else 0
+    # the down-casts (the candidates' unless given, then those along the swings) in one call; the horizontal
+    # casts (short, and not straight down: a heightfield marches them, so their own max_distance keeps that
+    # cheap) in another
     if ks > 0:
         st = start[rows]
         sp = swing.sample_points(st, cand, ks).reshape(-1, 3)
-        top = np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks)
-        above = (top - sp[:, 2]) + config.ray_height
-        origins.append(sp + above[:, None] * UP)
-        dirs.append(np.broadcast_to(_DOWN, sp.shape))
-        dists.append(above + 2.0 * config.max_ray_distance)
-    # down-casts in one call; the horizontal casts (short, and not straight down: a heightfield marches
-    # them, so their own max_distance keeps that cheap) in another
-    requests = [(ground, "down", np.concatenate(origins), np.concatenate(dirs), np.concatenate(dists))]
-    side = np.zeros(0, dtype=np.intp)
-    if config.ledge_search:
+        above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
+        sp[:, 2] += above
+        origins, dists = sp, above + 2.0 * search.max_ray_distance
+        if down is None:
+            origins = np.concatenate([cand + rh * UP, origins])
+            dists = np.concatenate([np.full(n, search.cast_length), dists])
+    elif down is None:
+        origins, dists = cand + rh * UP, np.full(n, search.cast_length)
+    else:
+        origins = None
+    requests = [] if origins is None else [(ground, "down", origins, _down_rays(len(origins)), dists)]
+    side = None
+    if search.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
-        span = np.linalg.norm(across, axis=1)
+        span = np.sqrt(np.einsum("ij,ij->i", across, across))
         side = np.flatnonzero(span > 1e-9)
         if len(side):
             requests.append((ground, "side", hips[side], across[side] / span[side, None], span[side]))
+        else:
+            side = None
     results = yield requests
-    hit_all, pts_all, nrm_all = results[0]
-    hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+    if down is None:
+        hit_all, pts_all, nrm_all = results[0]
+        hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+        hit_along, z_along = hit_all[n:], pts_all[n:, 2]
+    else:
+        hit, pts, nrm = down
+        if ks > 0:
+            hit_along, z_along = results[0][0], results[0][1][:, 2]
     wall = np.zeros(n, dtype=bool)
     wall_pts = np.zeros((n, 3))
     wall_nrm = np.zeros((n, 3))
-    if len(side):
-        w_hit, w_pts, w_nrm = results[1]
-        wall[side] = w_hit & (w_nrm[:, 2] < cos_lim)
+    if side is not None:
+        w_hit, w_pts, w_nrm = results[-1]
+        wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
         wall_pts[side] = w_pts
         wall_nrm[side] = w_nrm
-    flat_enough = nrm[:, 2] >= cos_lim
-    near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * config.total_length[legs]
-    good = hit & flat_enough & near & ~wall
-    apex = config.step_height[legs].astype(float)
+    e = pts - hips
+    good = hit & (nrm[:, 2] >= search.cos_limit) & (np.sqrt(np.einsum("ij,ij->i", e, e)) <= search.radius[legs])
+    good &= ~wall
+    apex = search.step_height[legs]
     if ks > 0:
-        heights = np.where(hit_all[n:], pts_all[n:, 2], -np.inf).reshape(n, ks)
+        heights = np.where(hit_along, z_along, -np.inf).reshape(n, ks)
         target = np.where(hit[:, None], pts, cand)
-        need = swing.clearance_apex(start[rows], target, heights, config.step_height[legs],
-                                    config.swing_curve[legs], margin=config.clearance_margin)
-        cap = config.max_apex[legs]
+        need = swing.clearance_apex(start[rows], target, heights, apex, search.swing_curve[legs],
+                                    margin=search.clearance_margin)
+        cap = search.max_apex[legs]
         good &= need <= cap + 1e-12
         apex = np.minimum(need, cap)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
@@ -990,6 +1026,10 @@ class WalkerBatch:
         self.rest = cat(lambda c: c.rest, width=3)
         self.hips = cat(lambda c: c.hips, width=3)
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
+        self.total_length = cat(lambda c: c.total_length)
+        self.step_height = cat(lambda c: c.step_height)
+        self.max_apex = cat(lambda c: c.max_apex)
+        self.search_legs: dict = {}  # _search_key -> _SearchLegs
         gp = [c.gait_params for c in cfgs]
         self.reach = cat(lambda c: c.gait_params.reach)
         self.phase_offsets = cat(lambda c: c.gait_params.phase_offsets)
@@ -1093,9 +1133,9 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
 # below does the per-leg arithmetic of the batch path in Python floats, each operation in the batch path's
 # order, so its states are bit-identical (test_walker_batch compares step with step_many, tests/core/
 # test_walker_small.py the pieces with their numpy twins and whole walks with the numpy path). The planner
-# (``gait.plan_floats``) and the check of the aimed footholds (``_probe_floats``) have float twins too, which
-# ``step_many`` also uses for its small rigs; the foothold fallbacks, the body matrices and FABRIK are the shared
-# numpy code. ``_SMALL_LEGS = 0`` sends every rig through the numpy code (the tests' reference path).
+# (``gait.plan_floats``) has a float twin too, which ``step_many`` also uses for its small rigs; the foothold
+# search, the body matrices and FABRIK are the shared numpy code. ``_SMALL_LEGS = 0`` sends every rig through
+# the numpy code (the tests' reference path).
 
 _SMALL_LEGS = 16  # rigs up to this many legs take the float path
 
@@ -1125,14 +1165,7 @@ class _SmallRig:
         self.max_air_hard = max(n - 1, 1) if n > 1 else n
         self.curves = c.swing_curve.tolist()
         self.body_params = c.body_params
-        # foothold probes (``_probe_floats``)
-        self.cos_limit = float(np.cos(c.slope_limit) - 1e-12)
-        self.reach_radii = (c.reach_limit * c.total_length).tolist()
-        self.step_height = c.step_height.astype(float).tolist()
-        self.max_apex = np.asarray(c.max_apex, dtype=float).tolist()
-        self.clearance_samples = int(c.clearance_samples)
-        self.clearance_travel = (swing.travel(swing.sample_params(self.clearance_samples)).tolist()
-                                 if self.clearance_samples > 0 else [])
+        self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _clearly_in_reach
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_step_small`` made for this config
 
 
@@ -1201,116 +1234,16 @@ def _swing_point(start, target, p: float, apex: float, code: int) -> list:
 _TRAVEL_SPAN = 1.0 - 2.0 * swing.LIFT
 
 
-def _down_directions(n: int) -> np.ndarray:
-    """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
-    d = np.zeros((n, 3))
-    d[:, 2] = -1.0
-    return d
-
-
-def _probe_floats(config: WalkerConfig, k: _SmallRig, idx: list, cand: list, hips: list, start: list | None,
-                  ground: Ground):
-    """``_probe`` of the aims ``cand`` of a few lifting legs ``idx`` (hips at landing, swing starts: lists) in
-    Python floats: the same ground queries and operations. A generator like ``_probe``; returns (good, apex:
-    lists, the down-casts' (hit, points, normals) arrays, wall: list, the horizontal casts' rows and arrays or
-    None)."""
-    n = len(cand)
-    rh = config.ray_height
-    up0, up2 = rh * 0.0, rh * 1.0  # ray_height * UP
-    origins = [[x + up0, y + up0, z + up2] for x, y, z in cand]
-    dists = [rh + config.max_ray_distance] * n
-    ks = k.clearance_samples if start is not None else 0
-    if ks > 0:
-        far = 2.0 * config.max_ray_distance
-        for (sx, sy, sz), (cx, cy, cz) in zip(start, cand, strict=True):
-            top = max(sz, cz)
-            ex, ey, ez = cx - sx, cy - sy, cz - sz
-            for f in k.clearance_travel:
-                px, py, pz = sx + ex * f, sy + ey * f, sz + ez * f
-                above = (top - pz) + rh
-                origins.append([px + above * 0.0, py + above * 0.0, pz + above * 1.0])
-                dists.append(above + far)
-    requests = [(ground, "down", np.array(origins), _down_directions(len(origins)), np.array(dists))]
-    side = []
-    if config.ledge_search:
-        side_dirs, spans = [], []
-        for r, ((cx, cy, _), (hx, hy, _)) in enumerate(zip(cand, hips, strict=True)):
-            ax, ay = cx - hx, cy - hy
-            span = math.sqrt(ax * ax + ay * ay)
-            if span > 1e-9:
-                side.append(r)
-                side_dirs.append([ax / span, ay / span, 0.0])
-                spans.append(span)
-        if side:
-            requests.append((ground, "side", np.array([hips[r] for r in side]), np.array(side_dirs), np.array(spans)))
-    results = yield requests
-    hit_all, pts_all, nrm_all = results[0]
-    cos_limit = k.cos_limit
-    wall = [False] * n
-    walls = None
-    if side:
-        walls = (side, *results[1])
-        for r, h, nz in zip(side, results[1][0].tolist(), results[1][2][:, 2].tolist(), strict=True):
-            wall[r] = h and nz < cos_limit
-    hit_l = hit_all.tolist()
-    pts_l = pts_all.tolist()
-    nz_l = nrm_all[:n, 2].tolist()
-    good, apex = [], []
-    inf = math.inf
-    for r in range(n):
-        leg = idx[r]
-        px, py, pz = pts_l[r]
-        hx, hy, hz = hips[r]
-        ex, ey, ez = px - hx, py - hy, pz - hz
-        ok = (hit_l[r] and nz_l[r] >= cos_limit and math.sqrt((ex * ex + ey * ey) + ez * ez) <= k.reach_radii[leg]
-              and not wall[r])
-        a = k.step_height[leg]
-        if ks > 0:
-            at = n + r * ks
-            heights = [pts_l[j][2] if hit_l[j] else -inf for j in range(at, at + ks)]
-            need = swing.clearance_apex_f(start[r][2], pz if hit_l[r] else cand[r][2], heights, a, k.curves[leg],
-                                          config.clearance_margin)
-            cap = k.max_apex[leg]
-            ok = ok and need <= cap + 1e-12
-            a = min(need, cap)
-        good.append(ok)
-        apex.append(a)
-    return good, apex, (hit_all, pts_all, nrm_all), wall, walls
-
-
-def _footholds_floats_gen(config: WalkerConfig, k: _SmallRig, idx: list, aim: list, rest_w: list, hip_landing: list,
-                          ground: Ground, rest_landing: list | None, start: list | None):
-    """``_footholds_gen`` for a few lifting legs, arguments as lists: the aims are checked in Python floats
-    (``_probe_floats``), the fallbacks where one fails (rare) by ``_retry_gen``. Returns the same four results
-    as lists."""
-    good, apex, (_, pts, nrm), wall, walls = yield from _probe_floats(config, k, idx, aim, hip_landing, start, ground)
-    m = len(idx)
-    if all(good):
-        return good, pts[:m].tolist(), nrm[:m].tolist(), apex
-    wall_pts, wall_nrm = np.zeros((m, 3)), np.zeros((m, 3))
-    if walls is not None:
-        side, _, w_pts, w_nrm = walls
-        wall_pts[side] = w_pts
-        wall_nrm[side] = w_nrm
-    first = (np.array(good), pts[:m], nrm[:m], np.array(apex), np.array(wall), wall_pts, wall_nrm)
-    found = yield from _retry_gen(config, np.array(idx, dtype=np.intp), np.array(aim), np.array(rest_w),
-                                  np.array(hip_landing), ground,
-                                  None if rest_landing is None else np.array(rest_landing),
-                                  None if start is None else np.array(start), first)
-    return [a.tolist() for a in found]
-
-
-def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, feet_now: list,
-                ground: Ground):
+def _lift_small(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
+                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
     """``gait.plan_floats`` for one small rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
-    when it lifts legs, their foothold search: (phase, cycle, the plan's lift cycles (a new list, or None: no lift),
-    lifting legs, their durations, the search generator)."""
+    when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
+    None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
     lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
         cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
-        return phase, cycle, None, idx, [], None
+        return phase, cycle, None, idx, [], [], [], []
     vx, vy, vz = v
     wx, wy, wz = w
     ox, oy, oz = origin
@@ -1325,9 +1258,7 @@ def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, 
         rest_landing.append([rx + (vx + (wy * bz - wz * by)) * du, ry + (vy + (wz * bx - wx * bz)) * du,
                              rz + (vz + (wx * by - wy * bx)) * du])
         dur.append(du)
-    gen = _footholds_floats_gen(cfg, k, idx, [target[i] for i in idx], rest_w, hip_landing, ground, rest_landing,
-                                [feet_now[i] for i in idx])
-    return phase, cycle, lift_cycle, idx, dur, gen
+    return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
 def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est,
@@ -1470,11 +1401,14 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
     if maybe:
-        phase, cycle, plan_lift_cycle, idx, dur, search = _lift_small(
-            cfg, k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
-            hip_vel, feet_now, ground)
-        if search is not None:
-            ok, pts, nrm, apx = _run_casts([search])[0]
+        phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift_small(
+            cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
+            hip_vel)
+        if idx:
+            found = _footholds(cfg, np.array(idx, dtype=np.intp), np.array(aims), np.array(rest_w),
+                               np.array(hip_landing), ground, np.array(rest_landing),
+                               start=np.array([feet_now[i] for i in idx]))
+            ok, pts, nrm, apx = (a.tolist() for a in found)
             if not all(ok):
                 for i, found in zip(idx, ok, strict=True):
                     if not found:
@@ -1628,6 +1562,63 @@ def _plan_batch(b: WalkerBatch, states, rest_w, feet_plan, air, origin_l, v_l, w
     return maybe, new_phase, new_cycle
 
 
+def _search_lifts(b: WalkerBatch, lifts: list, rest_w: np.ndarray, feet_now: np.ndarray, grounds: list):
+    """The foothold searches of every lifting leg of every rig: rigs with the same search settings on the same ground
+    share one search (their legs stacked, one ground call per kind of cast and round), all searches driven together.
+    ``lifts``: (rig, its lifting legs, durations, aims, hips at landing, rest points at landing) per rig. Yields
+    (stacked leg indices, durations, (ok, points, normals, apex)) per search."""
+    groups: dict = {}
+    for r, idx, dur, aims, hip_landing, rest_landing in lifts:
+        key = (_search_key(b.configs[r]), id(grounds[r]))
+        groups.setdefault(key, (b.configs[r], grounds[r], []))[2].append((int(b.starts[r]) + idx, dur, aims,
+                                                                          hip_landing, rest_landing))
+    parts, gens = [], []
+    for cfg, ground, members in groups.values():
+        legs, dur, aims, hip_landing, rest_landing = (
+            x[0] if len(members) == 1 else np.concatenate(x) for x in zip(*members, strict=True))
+        parts.append((legs, dur))
+        gens.append(_footholds_gen(_search_legs(b, cfg), legs, aims, rest_w, hip_landing, ground, rest_landing,
+                                   start=feet_now[legs]))
+    for (legs, dur), found in zip(parts, _run_casts(gens), strict=True):
+        yield legs, dur, found
+
+
+def _search_key(c: WalkerConfig) -> tuple:
+    """Configs with equal keys search footholds with the same settings (their legs can share one search)."""
+    return (float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
+            bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin))
+
+
+class _SearchLegs:
+    """What the foothold search (``_footholds_gen``) reads: the search settings of one config and per-leg arrays of
+    the legs it searches for (one rig's, or every rig's of a batch, stacked), computed once."""
+
+    def __init__(self, c: WalkerConfig, legs):
+        for name in ("ray_height", "max_ray_distance", "ledge_search", "wall_margin", "clearance_samples",
+                     "clearance_margin"):
+            setattr(self, name, getattr(c, name))
+        self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
+        self.cast_length = self.ray_height + self.max_ray_distance
+        self.radius = c.reach_limit * np.asarray(legs.total_length, dtype=float)
+        self.step_height = np.asarray(legs.step_height, dtype=float)
+        self.max_apex = np.asarray(legs.max_apex, dtype=float)
+        self.swing_curve = np.asarray(legs.swing_curve)
+
+
+def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
+    """The search of config ``c``'s settings over batch ``b``'s stacked legs."""
+    key = _search_key(c)
+    found = b.search_legs.get(key)
+    if found is None:
+        found = b.search_legs[key] = _SearchLegs(c, b)
+    return found
+
+
+def _search_of(c: WalkerConfig) -> _SearchLegs:
+    """The search of one rig."""
+    return memo(c, "_search", lambda: _SearchLegs(c, c))
+
+
 def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list, solve: bool = True) -> list:
     R = len(states)
     cfgs = b.configs
@@ -1674,21 +1665,22 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     swing_start, swing_target = _gather(states, "swing_start"), s_target
     duration, apex = _gather(states, "swing_duration"), _gather(states, "swing_apex")
     normals, steps = _gather(states, "normals"), _gather(states, "steps")
-    searches = []
+    lifts = []  # per rig that lifts: (rig, its lifting legs, their durations, aims, hips and rest points at landing)
     for r in np.flatnonzero(maybe).tolist():
         cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
         origin = m[:3, 3]
-        if cfg.legs <= _SMALL_LEGS:  # the plan and the aims' checks in Python floats
-            phases[r], cycles[r], plan_lift_cycle, idx, dur, search = _lift_small(
-                cfg, _small_rig(cfg), rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(),
-                vs[r].tolist(), ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(),
-                hip_vel[s].tolist(), feet_now[s].tolist(), grounds[r])
-            if search is None:
+        if cfg.legs <= _SMALL_LEGS:  # the plan in Python floats
+            phases[r], cycles[r], plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift_small(
+                cfg, rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(), vs[r].tolist(),
+                ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(),
+                hip_vel[s].tolist())
+            if not idx:
                 continue
             if lift_cycle is s_lift_cycle:
                 lift_cycle = np.array(s_lift_cycle, copy=True)
             lift_cycle[s] = plan_lift_cycle
-            searches.append((r, np.array(idx, dtype=np.intp), np.array(dur), search))
+            lifts.append((r, np.array(idx, dtype=np.intp), np.array(dur), np.array(aims), np.array(hip_landing),
+                          np.array(rest_landing)))
             continue
         pl = gait.plan(cfg.gait_params, rest_world=rest_w[s], feet=feet_plan[s], airborne=air[s], body_origin=origin,
                        velocity=vs[r], angular_velocity=ws[r], dt=dt, phase=st.phase, cycle=st.cycle,
@@ -1704,26 +1696,21 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         rw = rest_w[s]
         hip_landing = hips_est[s][idx] + hip_vel[s][idx] * dur[:, None]
         rest_landing = rw[idx] + (vs[r] + cross(ws[r], rw[idx] - origin)) * dur[:, None]
-        gen = _footholds_gen(cfg, idx, pl.target[idx], rw, hip_landing, grounds[r], rest_landing,
-                             start=feet_now[s][idx])
-        searches.append((r, idx, dur, gen))
-    if searches:
-        found = _run_casts([x[3] for x in searches])
+        lifts.append((r, idx, dur, pl.target[idx], hip_landing, rest_landing))
+    if lifts:
         progress = progress.copy()
         swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
         duration, apex = np.array(duration, copy=True), np.array(apex, copy=True)
         normals, steps = np.array(normals, copy=True), np.array(steps, copy=True)
-        for (r, idx, dur, _), result in zip(searches, found, strict=True):
-            ok, pts, nrm, apx = (np.asarray(a) for a in result)  # the small rigs' searches give lists
-            base = int(b.starts[r])
-            cancelled = idx[~ok]
+        for legs, dur, (ok, pts, nrm, apx) in _search_lifts(b, lifts, rest_w, feet_now, grounds):
+            cancelled = legs[~ok]
             if len(cancelled):
-                lift_cycle[base + cancelled] = states[r].lift_cycle[cancelled]
-            legs = base + idx[ok]
+                lift_cycle[cancelled] = s_lift_cycle[cancelled]
+            legs, dur = legs[ok], dur[ok]
             if len(legs):
                 swing_start[legs] = feet_now[legs]
                 swing_target[legs] = pts[ok]
-                duration[legs] = dur[ok]
+                duration[legs] = dur
                 apex[legs] = apx[ok]
                 normals[legs] = nrm[ok]
                 steps[legs] += 1

@@ -2,7 +2,6 @@
 batch path it replaces: piece by piece (hypothesis) and for whole walks."""
 
 import contextlib
-import math
 import types
 
 import numpy as np
@@ -37,14 +36,6 @@ def test_swing_point_matches_swing_position(start, target, progress, apex, code)
                           np.array([code], np.int8))[0]
     got = np.array(walker._swing_point(list(start), list(target), progress, apex, code), dtype=float)
     assert got.tobytes() == want.tobytes()
-
-
-@given(start=vec, target=vec, heights=st.lists(st.one_of(finite, st.just(-math.inf)), min_size=1, max_size=9),
-       apex=st.floats(0.0, 0.5), code=st.sampled_from([0, 1, 2]), margin=st.floats(0.0, 0.05))
-def test_clearance_apex_f_matches_clearance_apex(start, target, heights, apex, code, margin):
-    want = swing.clearance_apex(np.array([start]), np.array([target]), np.array([heights]), np.array([apex]),
-                                np.array([code], np.int8), margin=margin)[0]
-    assert swing.clearance_apex_f(start[2], target[2], heights, apex, code, margin) == want
 
 
 def _check_plan_small(cfg, m, v, w, feet, air, phase, cycle, lift_cycle) -> bool:
@@ -113,44 +104,6 @@ GROUNDS = {"noise": terrain.noise(0.06, 1.5, seed=2), "steps": terrain.steps(0.0
            "walls": terrain.union(terrain.flat(), terrain.box((0.3, 1.0, 0.1), (0.6, 0.3, 0.2)),
                                   terrain.box((-0.4, 1.6, 0.25), (0.4, 0.2, 0.5)),
                                   terrain.box((0.5, 2.4, 0.04), (0.8, 0.8, 0.08)))}
-
-
-@pytest.mark.parametrize("ground_name", list(GROUNDS))
-def test_float_foothold_search_matches_numpy_search(ground_name, monkeypatch):
-    """``_footholds_floats_gen`` (the aims checked in floats) == ``_footholds_gen`` for random lifting legs,
-    including aims the search has to move (steep or missing ground, walls, out of reach)."""
-    g = GROUNDS[ground_name]
-    retries = []
-    retry = walker._retry_gen
-
-    def counted(*args):
-        retries.append(not args[-1][0].all())
-        return (yield from retry(*args))
-
-    monkeypatch.setattr(walker, "_retry_gen", counted)
-    rng = np.random.default_rng(4)
-    for t in range(300):
-        cfg = (rigs.hexapod(), rigs.preview_hexapod(), rigs.hexapod(ledge_search=False))[t % 3]
-        k = walker._small_rig(cfg)
-        n = cfg.legs
-        m = _body_matrix(rng.normal(size=3) * [0.05, 0.05, 2.0], [rng.uniform(-1, 1), rng.uniform(0, 3), 0.3])
-        rest_w = walker._apply_rows(np.repeat(m[None], n, axis=0), np.asarray(cfg.rest))
-        idx = np.flatnonzero(rng.random(n) < 0.4)
-        if not len(idx):
-            idx = np.array([int(rng.integers(0, n))])
-        aim = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.2, 0.2, 0.05]
-        hips = walker._apply_rows(np.repeat(m[None], len(idx), axis=0), np.asarray(cfg.hips)[idx])
-        hips += rng.normal(size=hips.shape) * 0.05
-        start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
-        rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
-        want = walker._footholds(cfg, idx, aim, rest_w, hips, g, rest_landing, start=start)
-        got = walker._run_casts([walker._footholds_floats_gen(
-            cfg, k, idx.tolist(), aim.tolist(), rest_w.tolist(), hips.tolist(), g, rest_landing.tolist(),
-            start.tolist())])[0]
-        for a, b in zip(got, want, strict=True):  # lists from the float search
-            a = np.asarray(a)
-            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
-    assert sum(retries) > 20  # the fallbacks ran too
 
 
 @contextlib.contextmanager
