@@ -12,6 +12,13 @@ For 1 hexapod and for 100 hexapods (600 legs), over 1000 frames:
   location is keyframed (a stepping pattern), baked with ``bpy.ops.nla.bake(visual_keying=True,
   bake_types={'POSE'})``, Blender's own "Bake Action".
 
+The walk the issue measured (``--terrain-frames``, default 1000; 0 skips it): one hexapod keyed to walk 30 m
+(``--terrain-distance``) in those frames over a rolling noise terrain (``terrain.noise(0.06, 1.5)`` as a mesh),
+baked by our bake operator (``bpy.ops.procedural_legs.bake``) against ``bpy.ops.nla.bake`` of the same
+six-legged armature posed by IK constraints toward keyframed targets (the stepping pattern above), same
+process, interleaved; it prints the speedup (the goal: at least 4x) and the rays our bake casts per frame
+(and per frame per leg), counted in a separate, untimed run.
+
 Each case is built afresh and run ``--repeat`` times (``--repeat-many`` for 50 rigs or more), the three
 measurements interleaved; medians and means are printed. Run:
 ``$(scripts/env.sh blender-5.0)/bin/python benchmarks/bench_bake.py [--frames N] [--rigs 1 100]``.
@@ -30,9 +37,12 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="procedu
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import bpy  # noqa: E402
+import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import action_api, bake, creatures, ops  # noqa: E402
+from procedural_legs.blender import action_api, bake, creatures, ops, scenery  # noqa: E402
+from procedural_legs.blender import ground as ground_mod  # noqa: E402
+from procedural_legs.core import terrain  # noqa: E402
 
 
 def _ground():
@@ -68,9 +78,93 @@ def ours(count, frames, direct=True):
     return seconds, sum(r.keys for r in results), sorted({r.method for r in results})
 
 
+def _terrain_walker(frames, distance):
+    """One hexapod on a rolling noise terrain (its environment), keyed to walk ``distance`` m in ``frames``."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    environment = scenery.new_collection("Environment")
+    field = terrain.noise(0.06, 1.5, seed=2)
+    scenery.terrain("Terrain", field.height_at, size=(6.0, distance + 6.0), resolution=0.1,
+                    center=(0.0, distance / 2.0), collection=environment)
+    obj, legs = creatures.build_creature("HEXAPOD", "Hexapod")
+    locations = np.zeros((frames, 3))
+    locations[:, 1] = np.linspace(0.0, distance, frames)
+    scenery.key_motion(obj, 1, locations, np.zeros(frames))
+    return obj, legs, environment
+
+
+def ours_on_terrain(frames, distance, count_rays=False):
+    """(seconds, keys, rays) of our bake operator on the terrain walk (rays counted only with ``count_rays``,
+    which wraps the ground's cast and so is not for timing)."""
+    obj, legs, environment = _terrain_walker(frames, distance)
+    for leg in legs:
+        ops.add_leg(obj, leg.bones[-1], len(leg.bones))
+    obj.procedural_legs.environment = environment
+    bpy.ops.object.select_all(action="DESELECT")
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    rays = [0]
+    raw = ground_mod.Ground.raw
+    if count_rays:
+        def counted(self, origins, directions, max_distance):
+            rays[0] += len(np.atleast_2d(origins))
+            return raw(self, origins, directions, max_distance)
+
+        ground_mod.Ground.raw = ground_mod.Ground.__call__ = counted
+    try:
+        start = time.perf_counter()
+        result = bpy.ops.procedural_legs.bake(frame_start=1, frame_end=frames)
+        seconds = time.perf_counter() - start
+    finally:
+        ground_mod.Ground.raw = ground_mod.Ground.__call__ = raw
+    if result != {"FINISHED"}:
+        raise RuntimeError(f"bake operator: {result}")
+    keys = sum(len(fc.keyframe_points) for fc in action_api.fcurves(action_api.assigned(obj)))
+    return seconds, keys, rays[0]
+
+
+def peer_on_terrain(frames, distance):
+    """(seconds, keys) of ``bpy.ops.nla.bake`` of the same hexapod over the same terrain, posed by IK."""
+    obj, legs, _ = _terrain_walker(frames, distance)
+    return _nla_bake_ik([(obj, legs)], frames)
+
+
+def terrain_case(frames, distance, repeat):
+    mine, theirs = [], []
+    keys = peer_keys = 0
+    for _ in range(max(1, repeat)):
+        seconds, keys, _ = ours_on_terrain(frames, distance)
+        mine.append(seconds)
+        seconds, peer_keys = peer_on_terrain(frames, distance)
+        theirs.append(seconds)
+    _, _, rays = ours_on_terrain(frames, distance, count_rays=True)
+    (ours_s, ours_mean), (nla_s, nla_mean) = _stats(mine), _stats(theirs)
+    return {"frames": frames, "distance": distance, "runs": len(mine), "ours_s": ours_s, "ours_mean_s": ours_mean,
+            "nla_bake_s": nla_s, "nla_bake_mean_s": nla_mean, "speedup": nla_s / ours_s,
+            "ours_ms_per_frame": 1000 * ours_s / frames, "rays_per_frame": rays / frames,
+            "rays_per_leg_frame": rays / frames / 6, "ours_keys": keys, "nla_bake_keys": peer_keys}
+
+
+def terrain_table(row):
+    return "\n".join([
+        f"One hexapod keyed to walk {row['distance']:.0f} m in {row['frames']} frames over rolling noise terrain: "
+        "our bake operator vs nla.bake of the IK rig, same process; seconds: median (mean) of the runs", "",
+        "| runs | ours s | nla.bake s | speedup (goal >= 4x) | ours per frame | rays per frame | rays per frame per "
+        "leg | our keys | nla.bake keys |", "|" + "---|" * 9,
+        f"| {row['runs']} | {row['ours_s']:.2f} ({row['ours_mean_s']:.2f}) | {row['nla_bake_s']:.2f} "
+        f"({row['nla_bake_mean_s']:.2f}) | {row['speedup']:.2f}x | {row['ours_ms_per_frame']:.2f} ms | "
+        f"{row['rays_per_frame']:.2f} | {row['rays_per_leg_frame']:.3f} | {row['ours_keys']} | "
+        f"{row['nla_bake_keys']} |"])
+
+
 def peer(count, frames):
     """(seconds, keys) of ``bpy.ops.nla.bake`` of ``count`` IK-driven hexapods."""
-    rigs = _hexapods(count, frames)
+    return _nla_bake_ik(_hexapods(count, frames), frames)
+
+
+def _nla_bake_ik(rigs, frames):
+    """(seconds, keys) of ``bpy.ops.nla.bake`` of these (armature, legs) posed by IK toward stepping targets."""
     scene = bpy.context.scene
     for obj, legs in rigs:
         for n, leg in enumerate(legs):
@@ -108,15 +202,22 @@ def _stats(times):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1000)
-    parser.add_argument("--rigs", type=int, nargs="+", default=[1, 100])
+    parser.add_argument("--rigs", type=int, nargs="*", default=[1, 100])
     parser.add_argument("--frame-set-rigs", type=int, nargs="*", default=[1],
                         help="rig counts also baked through frame_set (direct=False), for reference")
     parser.add_argument("--repeat", type=int, default=3, help="runs of each case under 50 rigs")
     parser.add_argument("--repeat-many", type=int, default=1, help="runs of each case with 50 rigs or more")
+    parser.add_argument("--terrain-frames", type=int, default=1000,
+                        help="frames of the keyed terrain walk of one hexapod (0: skip that case)")
+    parser.add_argument("--terrain-distance", type=float, default=30.0, help="metres the terrain walk covers")
     args = parser.parse_args(argv)
     procedural_legs.register()
     rows = []
     try:
+        if args.terrain_frames > 0:
+            row = terrain_case(args.terrain_frames, args.terrain_distance, args.repeat)
+            print(terrain_table(row))
+            print()
         for count in args.rigs:
             runs = args.repeat if count < 50 else args.repeat_many
             direct, frame_set, nla = [], [], []
@@ -145,7 +246,8 @@ def main(argv=None):
             })
     finally:
         bpy.ops.wm.read_homefile(use_empty=True)
-    print(table(rows))
+    if rows:
+        print(table(rows))
     return rows
 
 
