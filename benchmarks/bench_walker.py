@@ -1,20 +1,20 @@
-"""Per-frame cost of ``walker.step`` for 1, 10 and 100 hexapods (6, 60, 600 legs), and of 100 separate
-hexapod rigs stepped one by one (``step`` per rig, as the live preview did) against ``walker.step_many``.
-
-Run: ``python benchmarks/bench_walker.py`` from the repository root (prints markdown tables);
-``main()`` returns the rows (``rigs`` rows: ``kind`` "merged" / "one_by_one" / "step_many", the last two
-with ``ratio`` = one-by-one time / this row's time, measured on the same frames in the same run). Each
-case walks straight at 0.3 m/s on flat ground and on rolling noise ground; the 10 and 100 hexapod
-"merged" cases are one WalkerConfig whose legs are 10 or 100 hexapods side by side under one shared body
-(the neighbour table keeps each hexapod's own legs as neighbours, support checks off). The 100-rig cases
-are 100 ordinary hexapod configs with their own bodies, paths (speeds 0.25-0.35 m/s) and states, all on
-one ground object. ``merged`` rows with ``solve=False`` step without IK (``walker.step(..., solve=False)``);
-the ``solve_later`` rows walk 1000 frames of one hexapod that way and then solve all the chains in one
-``walker.solve_joints`` call: their per-frame times include that call's share, and ``ratio`` is the
-``solve=True`` walk's time over it (the same frames, same run). The ``float path`` / ``numpy path`` rows walk
-1000 frames of one hexapod on noise ground through ``step``'s Python-float small-rig path and through the
-numpy path (``walker._SMALL_LEGS = 0``), ``ratio`` = the numpy path's mean time over this row's. Times are
-medians (and means) of per-frame wall-clock times after a warm-up, on this machine.
+"""Per-frame cost of ``walker.step`` for 1, 10 and 100 hexapods (6, 60, 600 legs), and of 100 separate hexapod
+rigs stepped one by one (``step`` per rig, as the live preview did) against ``walker.step_many``. Run:
+``python benchmarks/bench_walker.py`` from the repository root (prints markdown tables); ``main()`` returns
+the rows (``rigs`` rows: ``kind`` "merged" / "one_by_one" / "step_many", the last two with ``ratio`` =
+one-by-one time / this row's time, measured on the same frames in the same run). Each case walks straight at
+0.3 m/s on flat ground and on rolling noise ground; the 10 and 100 hexapod "merged" cases are one WalkerConfig
+whose legs are 10 or 100 hexapods side by side under one shared body (the neighbour table keeps each hexapod's
+own legs as neighbours, support checks off). The 100-rig cases are 100 ordinary hexapod configs with their own
+bodies, paths (speeds 0.25-0.35 m/s) and states, all on one ground object, with the IK and without
+(``solve=False``, as the direct bake steps). ``merged`` rows with ``solve=False`` step without IK
+(``walker.step(..., solve=False)``); the ``solve_later`` rows walk 1000 frames of one hexapod that way and
+then solve all the chains in one ``walker.solve_joints`` call: their per-frame times include that call's
+share, and ``ratio`` is the ``solve=True`` walk's time over it (the same frames, same run). The ``float path``
+/ ``numpy path`` rows walk 1000 frames of one hexapod on noise ground through ``step``'s single-rig driver
+(``_step_small``) and through the batch driver (``walker._SMALL_LEGS = 0``: ``_step_batch`` with one rig),
+``ratio`` = the numpy path's mean time over this row's. Times are medians (and means) of per-frame wall-clock
+times after a warm-up, on this machine.
 
 Rays: one hexapod walks 1000 frames at 0.3 m/s and at 0.9 m/s (30 m in 1000 frames at 30 fps) over flat
 ground, the rolling noise ground and stairs (0.06 m steps every 0.4 m: the foothold search's fallbacks),
@@ -110,8 +110,9 @@ def _case(count: int, ground, frames: int, warmup: int = 30, gait: str = "ADAPTI
             "lifts_per_frame": lifts / len(times), "bytes_per_leg": state.bytes_per_leg}
 
 
-def _rigs_case(count: int, ground, frames: int, warmup: int = 20) -> list[dict]:
-    """``count`` separate hexapods: ``step`` per rig vs ``step_many`` (one WalkerBatch), same frames."""
+def _rigs_case(count: int, ground, frames: int, warmup: int = 20, solve: bool = True) -> list[dict]:
+    """``count`` separate hexapods: ``step`` per rig vs ``step_many`` (one WalkerBatch), same frames (``solve``:
+    with the IK, or without as the direct bake and the preview's block ahead step)."""
     cfgs = [rigs.hexapod() for _ in range(count)]
     paths = [rigs.terrain_following(rigs.straight_path(frames + warmup, 0.25 + 0.1 * r / max(count - 1, 1), DT,
                                                        start=(2.0 * r, 0.05 * r)), ground.height_at)
@@ -125,9 +126,9 @@ def _rigs_case(count: int, ground, frames: int, warmup: int = 20) -> list[dict]:
     for i in range(1, frames + warmup):
         inputs = [walker.BodyInput(p[i], v[i], w[i]) for p, (v, w) in zip(paths, vel, strict=True)]
         t0 = time.perf_counter()
-        new = [walker.step(c, s, x, DT, ground) for c, s, x in zip(cfgs, one, inputs, strict=True)]
+        new = [walker.step(c, s, x, DT, ground, solve=solve) for c, s, x in zip(cfgs, one, inputs, strict=True)]
         t1 = time.perf_counter()
-        new_many = walker.step_many(batch, many, inputs, DT, ground)
+        new_many = walker.step_many(batch, many, inputs, DT, ground, solve=solve)
         t2 = time.perf_counter()
         if i > warmup:
             t_one.append(t1 - t0)
@@ -139,8 +140,8 @@ def _rigs_case(count: int, ground, frames: int, warmup: int = 20) -> list[dict]:
     rows = []
     for kind, times in (("one_by_one", t_one), ("step_many", t_many)):
         ms = float(np.median(times)) * 1e3
-        rows.append({"kind": kind, "rigs": count, "hexapods": count, "legs": 6 * count,
-                     "ground": getattr(ground, "name", "?"), "gait": "ADAPTIVE", "ms_per_frame": ms,
+        rows.append({"kind": kind if solve else f"{kind}, solve=False", "rigs": count, "hexapods": count,
+                     "legs": 6 * count, "ground": getattr(ground, "name", "?"), "gait": "ADAPTIVE", "ms_per_frame": ms,
                      "ms_per_leg": ms / (6 * count), "mean_ms": float(np.mean(times)) * 1e3,
                      "lifts_per_frame": lifts / len(times), "ratio": base / ms, "same_feet": same,
                      "bytes_per_leg": many[0].bytes_per_leg})
@@ -233,6 +234,7 @@ def main(frames: int | None = None) -> list[dict]:
     rows.extend(_float_path_case(terrain.noise(0.06, 1.5, seed=2), frames or 1000))
     for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
         rows.extend(_rigs_case(100, ground, frames or 60))
+        rows.extend(_rigs_case(100, ground, frames or 60, solve=False))
     return rows
 
 

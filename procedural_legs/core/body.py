@@ -1,4 +1,4 @@
-"""Body height and tilt from the planted feet (pure numpy).
+"""Body height and tilt from the planted feet.
 
 The animated body is left as it is and an *offset* transform is put on top of it (``final = offset @
 animated``):
@@ -12,15 +12,21 @@ Both are exponentially smoothed with time constant ``time_constant`` seconds (``
 exp(-dt / tau)``, so the result does not depend on the frame rate; ``tau = 0`` follows at once) and
 snap onto their target once within 1e-12 so a standing body comes to rest bit-for-bit. With both weights
 0 the offset is exactly the identity and the body is returned untouched.
+
+One implementation, in Python floats (a rig's body is a handful of numbers: numpy's per-call cost would be most
+of the work): ``settle`` (the smoothed offset) and ``offset_body`` (the final body matrix) are what the walker
+calls for every rig every frame; ``update``, ``targets``, ``plane_normal`` and ``offset_matrix`` take and give
+arrays.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .transforms import UP, compose, rotation_from_vector, rotvec_between
+from .transforms import rotvec_between
 
 _SNAP = 1e-12
 
@@ -36,78 +42,156 @@ class BodyParams:
         return self.height_weight == 0.0 and self.tilt_weight == 0.0
 
 
-def plane_normal(points: np.ndarray) -> np.ndarray | None:
-    """Unit normal (+Z side) of the least-squares plane z = a x + b y + c through points (N,3), or None
-    when there are fewer than 3 points or they are (nearly) collinear in xy."""
-    p = np.asarray(points, dtype=float)
-    if len(p) < 3:
+def _plane(points: list):
+    """Unit normal (+Z side) of the least-squares plane z = a x + b y + c through rows [x, y, z] as three floats,
+    or None when there are fewer than 3 points or they are (nearly) collinear in xy."""
+    n = len(points)
+    if n < 3:
         return None
-    x = p[:, 0] - p[:, 0].mean()
-    y = p[:, 1] - p[:, 1].mean()
-    z = p[:, 2] - p[:, 2].mean()
-    sxx, syy, sxy = x @ x, y @ y, x @ y
+    sx = sy = sz = 0.0
+    for px, py, pz in points:
+        sx += px
+        sy += py
+        sz += pz
+    mx, my, mz = sx / n, sy / n, sz / n
+    sxx = syy = sxy = sxz = syz = 0.0
+    for px, py, pz in points:
+        x, y, z = px - mx, py - my, pz - mz
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+        sxz += x * z
+        syz += y * z
     det = sxx * syy - sxy * sxy
     # (nearly) collinear in xy: the 2x2 normal equations are singular
     if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
         return None
-    sxz, syz = x @ z, y @ z
     a = (syy * sxz - sxy * syz) / det
     b = (sxx * syz - sxy * sxz) / det
-    n = np.array([-a, -b, 1.0])
-    return n / np.sqrt(n @ n)
+    s = math.sqrt(a * a + b * b + 1.0)
+    return (-a / s, -b / s, 1.0 / s)
+
+
+def plane_normal(points: np.ndarray) -> np.ndarray | None:
+    """Unit normal (+Z side) of the least-squares plane z = a x + b y + c through points (N,3), or None
+    when there are fewer than 3 points or they are (nearly) collinear in xy."""
+    n = _plane(np.asarray(points, dtype=float).reshape(-1, 3).tolist())
+    return None if n is None else np.array(n)
+
+
+def _rotvec_between(a, b):
+    """``transforms.rotvec_between`` for unit vectors, three floats each."""
+    c = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    s = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if s < 1e-9:
+        if d > 0.0:
+            return c
+        return tuple(float(x) for x in rotvec_between(np.array(a), np.array(b)))
+    k = math.atan2(s, d) / s
+    return (c[0] * k, c[1] * k, c[2] * k)
+
+
+def _targets(params: BodyParams, feet: list, rest: list, height: float, tilt):
+    """``targets`` on rows [x, y, z] (the planted legs) and three tilt floats."""
+    hw, tw = params.height_weight, params.tilt_weight
+    if not len(feet):
+        return height, tuple(tilt)
+    th = 0.0
+    if hw != 0.0:
+        for f, r in zip(feet, rest, strict=True):
+            th += f[2] - r[2]
+        th = hw * (th / len(feet))
+    tt = tuple(tilt)
+    if tw != 0.0:
+        nf = _plane(feet)
+        nr = _plane(rest)
+        if nf is not None and nr is not None:
+            c0, c1, c2 = _rotvec_between(nr, nf)
+            tt = (tw * c0, tw * c1, tw * c2)
+    else:
+        tt = (0.0, 0.0, 0.0)
+    return th, tt
 
 
 def targets(params: BodyParams, feet: np.ndarray, rest_world: np.ndarray,
             previous: tuple[float, np.ndarray]) -> tuple[float, np.ndarray]:
     """Weighted (height, tilt rotation vector) the body should reach, from planted ``feet`` (N,3) and the
     world rest points of the same legs (N,3); ``previous`` is used for what cannot be measured."""
-    h_prev, tilt_prev = previous
-    height = h_prev
-    tilt = np.asarray(tilt_prev, dtype=float)
-    if len(feet) == 0:
-        return height, tilt
-    if params.height_weight != 0.0:
-        height = params.height_weight * float(np.mean(feet[:, 2] - rest_world[:, 2]))
-    else:
-        height = 0.0
-    if params.tilt_weight != 0.0:
-        nf = plane_normal(feet)
-        nr = plane_normal(rest_world)
-        if nf is not None and nr is not None:
-            tilt = params.tilt_weight * rotvec_between(nr, nf)
-    else:
-        tilt = np.zeros(3)
-    return height, tilt
+    h, t = _targets(params, np.asarray(feet, dtype=float).reshape(-1, 3).tolist(),
+                    np.asarray(rest_world, dtype=float).reshape(-1, 3).tolist(), float(previous[0]),
+                    np.asarray(previous[1], dtype=float).tolist())
+    return h, np.array(t)
 
 
-def smooth(current: float | np.ndarray, target: float | np.ndarray, dt: float, time_constant: float):
+def smooth(current: float, target: float, dt: float, time_constant: float) -> float:
     """One exponential-smoothing step (dt-aware) that snaps onto the target once within 1e-12."""
-    cur = np.asarray(current, dtype=float)
-    tgt = np.asarray(target, dtype=float)
-    alpha = 1.0 if time_constant <= 0.0 else 1.0 - np.exp(-max(dt, 0.0) / time_constant)
-    out = cur + alpha * (tgt - cur)
-    out = np.where(np.abs(tgt - out) <= _SNAP, tgt, out)
-    return float(out) if out.ndim == 0 else out
+    alpha = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / time_constant)
+    out = current + alpha * (target - current)
+    return target if abs(target - out) <= _SNAP else out
+
+
+def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: float):
+    """The smoothed body offset one frame on: (height, tilt as three floats), from the planted legs' feet and rest
+    points (rows [x, y, z]) and last frame's height and tilt (three floats)."""
+    if params.identity:
+        return 0.0, (0.0, 0.0, 0.0)
+    th, tt = _targets(params, feet, rest, height, tilt)
+    tau = params.time_constant
+    (c0, c1, c2), (t0, t1, t2) = tilt, tt
+    return smooth(height, th, dt, tau), (smooth(c0, t0, dt, tau), smooth(c1, t1, dt, tau), smooth(c2, t2, dt, tau))
+
+
+def _rotation(x: float, y: float, z: float):
+    """``transforms.rotation_from_vector`` in floats: rows of the (3,3) rotation, or None for identity."""
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-12:
+        if theta == 0.0:
+            return None
+        return ((1.0, -z, y), (z, 1.0, -x), (-y, x, 1.0))
+    x, y, z = x / theta, y / theta, z / theta
+    s, c = math.sin(theta), 1.0 - math.cos(theta)
+    return ((1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z),
+            (s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z),
+            (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
+
+
+_IDENTITY4 = np.eye(4)
+_IDENTITY4.setflags(write=False)
+
+
+def offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
+    """The offset (rotate by ``tilt`` about ``origin``, then lift by ``height`` along world +Z) applied to the
+    animated body ``m`` (4,4): ``m`` itself when the offset is identity. ``tilt`` and ``origin`` (usually m's
+    translation) are three floats each."""
+    tx, ty, tz = tilt
+    if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
+        return m
+    r = _rotation(tx, ty, tz)
+    if r is None:
+        lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
+        lift[2, 3] = height
+        return lift @ m
+    px, py, pz = origin
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
+    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
+                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
+                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
 
 
 def offset_matrix(height: float, tilt: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """4x4 offset: rotate by ``tilt`` about ``pivot`` (world), then lift by ``height`` along world +Z."""
-    r = rotation_from_vector(tilt)
-    t = np.asarray(pivot, dtype=float) - r @ np.asarray(pivot, dtype=float) + height * UP
-    if height == 0.0 and not np.any(tilt):
-        return np.eye(4)
-    return compose(r, t)
+    return np.array(offset_body(float(height), np.asarray(tilt, dtype=float).tolist(), _IDENTITY4,
+                                np.asarray(pivot, dtype=float).tolist()), copy=True)
 
 
 def update(params: BodyParams, feet: np.ndarray, rest_world: np.ndarray, pivot: np.ndarray,
            height: float, tilt: np.ndarray, dt: float) -> tuple[float, np.ndarray, np.ndarray]:
     """Advance the smoothed (height, tilt) state one frame. Returns (height, tilt, offset 4x4)."""
-    if params.identity:
-        return 0.0, np.zeros(3), np.eye(4)
-    th, tt = targets(params, feet, rest_world, (height, tilt))
-    h = smooth(height, th, dt, params.time_constant)
-    t = smooth(np.asarray(tilt, dtype=float), tt, dt, params.time_constant)
-    return h, t, offset_matrix(h, t, pivot)
+    h, t = settle(params, np.asarray(feet, dtype=float).reshape(-1, 3).tolist(),
+                  np.asarray(rest_world, dtype=float).reshape(-1, 3).tolist(), float(height),
+                  np.asarray(tilt, dtype=float).tolist(), dt)
+    return h, np.array(t), offset_matrix(h, t, pivot)
 
 
 def apply_offset(offset: np.ndarray, animated: np.ndarray) -> np.ndarray:

@@ -323,7 +323,7 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
          body_origin: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, dt: float,
          phase: float, cycle: int, lift_cycle: np.ndarray, hips: np.ndarray | None = None,
          hip_velocity: np.ndarray | None = None) -> Plan:
-    """Decide this frame's lifts.
+    """Decide this frame's lifts: ``plan_floats`` (the planner) on arrays, with the diagnostics of a ``Plan``.
 
     rest_world: (L,3) rest points under the animated body; feet: (L,3) planted feet, or swing targets for
     legs in the air; airborne: (L,) legs mid-swing; body_origin (3,), velocity (3,) m/s, angular_velocity
@@ -331,163 +331,35 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
     hip_velocity (L,3) (world, m and m/s): the chain roots and their velocity, for the over-stretch
     prediction (needs ``params.stretch_soft`` / ``stretch_hard`` / ``horizon``; off when any is None).
     """
-    p = params
-    n = len(rest_world)
-    reach = p.reach
-    u = horizontal(velocity + cross(angular_velocity, rest_world - body_origin))
-    speed_i = np.linalg.norm(u, axis=1)
-    speed = float(speed_i.max()) if n else 0.0
-    standing = speed < p.standing_speed
-    direction = normalize(u)
-
-    # gait clock: advances with distance, frozen while standing
-    period = np.inf
-    dphase = 0.0
-    if not standing and p.mode != ADAPTIVE:
-        stride = min(max(speed * p.cycle_time, p.stride_min), p.stride_max)
-        period = stride / speed
-        dphase = min(dt / period, 0.999)
-    new_phase = phase + dphase
-    wrap = int(np.floor(new_phase))
-    new_phase -= wrap
-    new_cycle = cycle + wrap
-    lift_cycle = np.array(lift_cycle, dtype=np.int64, copy=True)
-
-    d = displacements(rest_world, feet, reach)
-    air = np.array(airborne, dtype=bool, copy=True)
-    lift = np.zeros(n, dtype=bool)
-    target = np.array(feet, dtype=float, copy=True)
-    duration = np.array(p.step_duration, dtype=float, copy=True)
-
-    scheduled = np.zeros(n, dtype=bool)
-    local = np.zeros(n)
-    leg_cycle = np.zeros(n, dtype=np.int64)
-    window = 1.0 - p.duty
-    if p.mode != ADAPTIVE:
-        local = np.mod(new_phase - p.phase_offsets, 1.0)
-        leg_cycle = new_cycle + np.floor(new_phase - p.phase_offsets).astype(np.int64)
-        if not standing:
-            scheduled = ~air & (local < 0.5 * window) & (leg_cycle > lift_cycle)
-
-    # over-stretch prediction: seconds until each planted foot passes the soft / hard radius from its hip
-    due = np.zeros(n, dtype=bool)
-    critical = np.zeros(n, dtype=bool)
-    t_soft = np.full(n, np.inf)
-    t_hard = np.full(n, np.inf)
-    predict = (hips is not None and hip_velocity is not None and p.stretch_soft is not None
-               and p.stretch_hard is not None and p.horizon is not None and n > 0)
-    if predict:
-        offset = np.asarray(hips, dtype=float) - np.asarray(feet, dtype=float)
-        hv = np.asarray(hip_velocity, dtype=float)
-        t_soft, t_hard = time_to_leave(offset, hv, p.stretch_soft, p.stretch_hard)
-        helps = ~air & (np.linalg.norm(d, axis=1) > p.settle_threshold)  # a step would move the foot
-        critical = helps & (t_hard <= dt)
-        due = helps & ~critical & (t_soft <= p.horizon + dt)
-        predict = bool(due.any() or critical.any())
-    max_air_hard = max(n - 1, 1) if n > 1 else n  # never all legs up, whatever overrides
-
-    centre = np.asarray(body_origin, dtype=float)[:2]
-    blocked = np.zeros(n, dtype=bool)
-    air_ext = np.zeros(n + 1, dtype=bool)
-    first_trend = None
-    for _ in range(n):
-        dn = np.linalg.norm(d, axis=1)
-        behind = np.einsum("ij,ij->i", d, u) >= 0.0  # not ahead of the rest point's motion
-        emergency = ~air & (dn > 1.0) & behind
-        score = np.where(emergency, 10.0 + dn, -np.inf)
-        support_needed = emergency.copy()
-        if standing:
-            settle = ~air & (dn > p.settle_threshold)
-            score = np.where(settle & ~emergency, dn, score)
-            support_needed |= settle
-        elif p.mode == ADAPTIVE:
-            # the write-up's trend: vector sum of displacements, lift the leg most displaced along it
-            t_lin = d.sum(axis=0)
-            t_mag = float(np.linalg.norm(t_lin))
-            along = dn * np.maximum(0.0, normalize(d) @ normalize(t_lin))
-            # extension: lag of each leg along its own rest point's motion (v + w x r); the sum grows
-            # when turning in place, where the vector sum cancels
-            lag = np.einsum("ij,ij->i", d, direction)
-            lag_sum = float(lag.sum())
-            if first_trend is None:
-                first_trend = max(t_mag, lag_sum)
-            cand_t = ~air & behind & (along > 0.0) if t_mag > p.trend_threshold else np.zeros(n, bool)
-            cand_l = ~air & behind & (lag > 0.0) if lag_sum > p.trend_threshold else np.zeros(n, bool)
-            ability = np.maximum(np.where(cand_t, along, -np.inf), np.where(cand_l, lag, -np.inf))
-            trend_cand = cand_t | cand_l
-            score = np.where(trend_cand & ~emergency, ability, score)
-            support_needed |= trend_cand
-        else:
-            # phase gaits: scheduled legs first, the most overdue (largest local phase) first
-            score = np.where(scheduled & ~lift & ~emergency, 5.0 + local, score)
-        if predict:
-            # due legs first (the soonest to over-stretch first), critical ones before everything
-            due_now = due & ~air & ~blocked
-            crit_now = critical & ~air
-            score = np.where(due_now, 20.0 + 1.0 / (1.0 + t_soft / np.maximum(p.horizon, 1e-9)), score)
-            score = np.where(crit_now, 40.0 - t_hard / max(dt, 1e-9), score)
-            support_needed |= due_now
-        air_ext[:n] = air
-        nb_air = air_ext[params.neighbours].any(axis=1) if params.neighbours.size else np.zeros(n, bool)
-        ok = np.isfinite(score) & ~air & ~blocked & ~nb_air
-        if predict:
-            waiting = due & ~air & ~blocked  # due legs that have not lifted (yet)
-            if waiting.any():
-                # reserve for them: their planted neighbours stay down, and the free slots stay free
-                reserved = np.zeros(n + 1, dtype=bool)
-                nbw = params.neighbours[waiting]
-                reserved[nbw[nbw >= 0]] = True
-                slots = p.max_airborne - int(air.sum()) - int((waiting & nb_air).sum())
-                ok &= due | critical | (~reserved[:n] & (slots > 0))
-            crit_ok = critical & ~air
-            ok |= crit_ok  # critical legs override the neighbour rule
-        n_air = int(air.sum())
-        if not ok.any() or n_air >= max_air_hard:
-            break
-        if n_air >= p.max_airborne:
-            ok &= critical  # only critical legs may pass max_airborne
-            if not ok.any():
-                break
-        k = int(np.argmax(np.where(ok, score, -np.inf)))
-        if p.keep_support and support_needed[k] and not (p.mode != ADAPTIVE and scheduled[k]) and not critical[k]:
-            # the centre must stay inside now and where it will be when the foot lands
-            planted = ~air
-            later = centre + np.asarray(velocity, dtype=float)[:2] * p.step_duration[k]
-            inside_before = centre_inside(feet[planted, :2], centre)
-            planted[k] = False
-            if inside_before and not (centre_inside(feet[planted, :2], centre)
-                                      and centre_inside(feet[planted, :2], later)):
-                blocked[k] = True
-                continue
-        # lift leg k
-        air[k] = True
-        lift[k] = True
-        if standing:
-            aim = rest_world[k]
-        elif p.mode == ADAPTIVE or not scheduled[k]:
-            aim = rest_world[k] + u[k] * p.step_duration[k] + direction[k] * reach[k] * p.ahead
-        else:
-            t_mid = (1.0 - 0.5 * p.duty - local[k]) * period
-            duration[k] = max(min(p.step_duration[k], 0.9 * (window - local[k]) * period), min(dt, 1e-3))
-            aim = rest_world[k] + u[k] * t_mid
-        if p.mode != ADAPTIVE and local[k] < window:
-            lift_cycle[k] = max(lift_cycle[k], leg_cycle[k])
-        target[k] = aim
-        d[k] = horizontal(rest_world[k] - aim) / reach[k]
-    if first_trend is None:
-        first_trend = 0.0
-    return Plan(lift, target, duration, float(new_phase), int(new_cycle), lift_cycle, bool(standing),
-                first_trend)
+    rest = np.asarray(rest_world, dtype=float).reshape(-1, 3)
+    feet = np.asarray(feet, dtype=float).reshape(-1, 3)
+    origin = np.asarray(body_origin, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    w = np.asarray(angular_velocity, dtype=float)
+    lift, target, duration, new_phase, new_cycle, new_lift_cycle = plan_floats(
+        params, rest.tolist(), feet.tolist(), np.asarray(airborne, dtype=bool).tolist(), origin.tolist(), v.tolist(),
+        w.tolist(), float(dt), float(phase), int(cycle), np.asarray(lift_cycle, dtype=np.int64).tolist(),
+        None if hips is None else np.asarray(hips, dtype=float).tolist(),
+        None if hip_velocity is None else np.asarray(hip_velocity, dtype=float).tolist())
+    n = len(rest)
+    u = horizontal(v + cross(w, rest - origin))
+    standing = (float(np.linalg.norm(u, axis=1).max()) if n else 0.0) < params.standing_speed
+    trend_size = 0.0  # the largest trend before any lift: the vector sum of displacements or the summed lag
+    if n and not standing and params.mode == ADAPTIVE:
+        d = displacements(rest, feet, params.reach)
+        trend_size = max(float(np.linalg.norm(d.sum(axis=0))), float(np.einsum("ij,ij->", d, normalize(u))))
+    return Plan(np.array(lift, dtype=bool), np.array(target, dtype=float).reshape(n, 3), np.array(duration),
+                new_phase, new_cycle, np.array(new_lift_cycle, dtype=np.int64), standing, trend_size)
 
 
 # -- the planner in Python floats (a few legs) ------------------------------------------------------------
 #
-# For a rig of a few legs numpy's per-call cost is most of ``plan``'s time: ``plan_floats`` runs the same
-# rules on lists, each value with ``plan``'s operations in ``plan``'s order, so the results are bit-identical
-# (tests/core/test_gait_floats.py). Three values numpy rounds its own way (BLAS dot products, a SIMD arctan2):
-# the trend's length, each leg's alignment with the trend and the support polygon's angles. They are decided
-# with a margin far above those few ulps; a decision (or a tie between legs) inside the margin is taken with
-# ``plan``'s own numpy expressions instead.
+# The planner, once: for a rig of a few legs numpy's per-call cost would be most of its time, so it runs on lists
+# (``plan`` wraps it for arrays). It began as a float twin of a numpy planner, with each value computed by that
+# planner's operations in its order; three values numpy rounds its own way (BLAS dot products, a SIMD arctan2)
+# are still decided with a margin far above those few ulps and, inside the margin, with those numpy expressions
+# (the trend's length, each leg's alignment with the trend and the support polygon's angles), so the walks
+# pinned by tests/core/test_walker_reference.py keep their bits.
 
 _TIE = 1e-12  # relative margin of the float decisions above
 
@@ -546,9 +418,9 @@ def _trend_exact(dx: list, dy: list) -> tuple[float, list]:
 def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list, body_origin, velocity,
                 angular_velocity, dt: float, phase: float, cycle: int, lift_cycle: list, hips: list | None = None,
                 hip_velocity: list | None = None) -> tuple:
-    """``plan`` in Python floats, bit-identical: the same arguments as lists ([x, y, z] rows, bools, ints) and
-    floats; returns (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints) (the
-    first six fields of ``plan``'s ``Plan``, without the diagnostic trend)."""
+    """The planner (see ``plan`` for the arguments, here lists ([x, y, z] rows, bools, ints) and floats): returns
+    (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints), the first six fields of
+    ``plan``'s ``Plan``."""
     p = params
     c = _plan_floats_params(p)
     sqrt, inf = math.sqrt, math.inf

@@ -24,6 +24,8 @@ few rays along each new swing), which is how a leg steps over a box or up a stai
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 CURVES = {"LINEAR": 0, "SMOOTH": 1, "SHARP": 2}
@@ -39,15 +41,6 @@ def curve_code(name: str | int) -> int:
         return CURVES[name.upper()]
     except KeyError as e:
         raise ValueError(f"unknown swing curve {name!r}; expected one of {sorted(CURVES)}") from e
-
-
-def ease(p: np.ndarray, codes: np.ndarray) -> np.ndarray:
-    """Timing curve per leg: progress (L,) in [0,1] -> path parameter (L,) in [0,1], ease(0)=0, ease(1)=1."""
-    p = np.clip(np.asarray(p, dtype=float), 0.0, 1.0)
-    codes = np.broadcast_to(np.asarray(codes), p.shape)
-    smooth = p * p * (3.0 - 2.0 * p)
-    sharp = p * p * p * (p * (6.0 * p - 15.0) + 10.0)
-    return np.where(codes == 0, p, np.where(codes == 1, smooth, sharp))
 
 
 def arc(s: np.ndarray, codes: np.ndarray) -> np.ndarray:
@@ -67,25 +60,54 @@ def travel(s: np.ndarray) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
+def point(start, target, progress: float, height: float, code: int, up=(0.0, 0.0, 1.0)) -> list:
+    """One foot's position [x, y, z] along its swing (three floats each for ``start``, ``target`` and ``up``):
+    ``ease`` -> ``arc`` height and ``travel`` along the segment, in Python floats (a rig's few feet in the air:
+    numpy's per-call cost would be most of the work). progress <= 0 -> start, >= 1 -> target, exactly."""
+    if progress >= 1.0:
+        return target
+    if progress <= 0.0:
+        return start
+    if code == 0:
+        s = progress
+    elif code == 1:
+        s = progress * progress * (3.0 - 2.0 * progress)
+    else:
+        s = progress * progress * progress * (progress * (6.0 * progress - 15.0) + 10.0)
+    sc = min(max(s, 0.0), 1.0)
+    a = 4.0 * sc * (1.0 - sc)
+    if code == 2:
+        a = math.sqrt(a)
+    lift = height * a
+    x = min(max((s - LIFT) / _TRAVEL_SPAN, 0.0), 1.0)
+    t = x * x * (3.0 - 2.0 * x)
+    sx, sy, sz = start
+    tx, ty, tz = target
+    ux, uy, uz = up
+    return [(sx + (tx - sx) * t) + ux * lift, (sy + (ty - sy) * t) + uy * lift, (sz + (tz - sz) * t) + uz * lift]
+
+
+_TRAVEL_SPAN = 1.0 - 2.0 * LIFT
+
+
 def position(start: np.ndarray, target: np.ndarray, progress: np.ndarray, height: np.ndarray,
              codes: np.ndarray, up: np.ndarray = UP, clearance: np.ndarray | None = None) -> np.ndarray:
-    """Foot positions (L,3) along each swing.
+    """Foot positions (L,3) along each swing (``point`` per leg).
 
     start, target: (L,3) world; progress: (L,) (<= 0 -> start, >= 1 -> target exactly); height: (L,) apex
     metres above the start-target segment; codes: (L,) curve codes (see ``CURVES``); up: (3,) or (L,3);
     clearance: optional (L,) extra apex metres (e.g. from ``clearance_apex``).
     """
-    start = np.asarray(start, dtype=float)
-    target = np.asarray(target, dtype=float)
-    p = np.asarray(progress, dtype=float)
-    apex = np.asarray(height, dtype=float)
+    start = np.asarray(start, dtype=float).reshape(-1, 3)
+    n = len(start)
+    apex = np.broadcast_to(np.asarray(height, dtype=float), (n,))
     if clearance is not None:
         apex = apex + np.asarray(clearance, dtype=float)
-    s = ease(p, codes)
-    lift = apex * arc(s, codes)
-    pos = start + (target - start) * travel(s)[:, None] + np.asarray(up, dtype=float) * lift[:, None]
-    pos = np.where((p >= 1.0)[:, None], target, pos)
-    return np.where((p <= 0.0)[:, None], start, pos)
+    ups = np.broadcast_to(np.asarray(up, dtype=float), (n, 3)).tolist()
+    rows = zip(start.tolist(), np.asarray(target, dtype=float).reshape(-1, 3).tolist(),
+               np.broadcast_to(np.asarray(progress, dtype=float), (n,)).tolist(), apex.tolist(),
+               np.broadcast_to(np.asarray(codes), (n,)).tolist(), ups, strict=True)
+    return np.array([point(*row) for row in rows], dtype=float).reshape(n, 3)
 
 
 def sample_params(count: int) -> np.ndarray:

@@ -9,17 +9,18 @@ One frame does, in order:
    offset) and their velocity, so a planted foot about to leave ``stretch_limit`` x its chain length within
    about a step duration lifts first, and one about to pass ``reach_limit`` x its chain length is forced
    up past the neighbour / max-airborne / support rules (never all legs; see gait.py);
-3. find footholds for the lifting legs (``_footholds``, one ground call per stage): a down-cast from
+3. find footholds for the lifting legs (``_footholds_gen``, casting only what it needs): a down-cast from
    ``ray_height`` above the aimed foothold, a horizontal cast from the hip (where it will be at landing)
    toward it, and down-casts along the swing. It is accepted on a surface no steeper than ``slope_limit``,
    within ``reach_limit`` x the chain length of the hip at landing, with no wall (a surface steeper than the
    slope limit) between hip and foothold, and with nothing on the way the swing apex cannot clear up to
    ``max_apex``. Otherwise the search tries, in order: in front of the wall that was hit, the shortened
    step toward the rest point, the rest point at landing, inward toward the body (a ledge) and a little
-   outward. A leg with no acceptable foothold stays planted. The swing apex is raised to clear the
-   ground sampled along the way (stairs, boxes); ``normals`` keeps each foothold's surface normal;
-4. move the feet in the air along their arcs (``swing.position``); planted feet are copied bit-for-bit;
-5. body height/tilt offset from the planted feet (``body.update``), on top of the animated body, lowered
+   outward (cast only where the aim fails, and only as far as the first good one). A leg with no acceptable
+   foothold stays planted. The swing apex is raised to clear the ground sampled along the way (stairs,
+   boxes); ``normals`` keeps each foothold's surface normal;
+4. move the feet in the air along their arcs (``swing.point``); planted feet are copied bit-for-bit;
+5. body height/tilt offset from the planted feet (``body.settle``), on top of the animated body, lowered
    again if the added height would pull a planted foot out of reach;
 6. FABRIK (``fabrik.solve``) for every chain from its rest pose under the final body, biased along the
    body's up, so the result depends only on this frame's body and feet: no jitter, no drift. A planted
@@ -50,7 +51,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize, rotvec_between
+from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -604,8 +605,10 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         feet = np.where(ok[:, None], fp, feet)
         normals = np.where(ok[:, None], fn, normals)
     bp = dataclasses.replace(config.body_params, time_constant=0.0)
-    h, tilt, offset = body_mod.update(bp, feet, rest_w, m[:3, 3], 0.0, np.zeros(3), 1.0)
-    final = body_mod.apply_offset(offset, m)
+    h, tilt = body_mod.settle(bp, feet.tolist(), rest_w.tolist(), 0.0, (0.0, 0.0, 0.0), 1.0)
+    final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
+    if final is m:
+        final = np.array(m, copy=True)
     res = _solve(config, final, feet)
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
@@ -659,8 +662,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest_w
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
     the queries of many searches sharing a ground go out as one call."""
-    rows = np.arange(len(idx))
-    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, rows, hip_landing, start,
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
                                                                        ground)
     if good.all():
         return good, pts, nrm, apex
@@ -747,7 +749,8 @@ def _down_rays(n: int) -> np.ndarray:
 def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
            start: np.ndarray | None, ground: Ground, down: tuple | None = None):
     """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
-    ``hip_landing`` (m,3) / ``start`` (m,3)), all in one round of ground calls:
+    ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
+    calls:
 
     - a down-cast from ``ray_height`` above the candidate (``down``: its (hit, points, normals), already cast):
       it must hit a surface no steeper than ``slope_limit`` within ``reach_limit`` x the chain length of the
@@ -761,15 +764,16 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
     normals (N,3)). A generator like ``_footholds_gen``."""
     n = len(cand)
-    legs = idx[rows]
-    hips = hip_landing[rows]
+    if rows is None:
+        legs, hips, st = idx, hip_landing, start
+    else:
+        legs, hips, st = idx[rows], hip_landing[rows], None if start is None else start[rows]
     rh = search.ray_height
     ks = search.clearance_samples if start is not None else 0
     # the down-casts (the candidates' unless given, then those along the swings) in one call; the horizontal
     # casts (short, and not straight down: a heightfield marches them, so their own max_distance keeps that
     # cheap) in another
     if ks > 0:
-        st = start[rows]
         sp = swing.sample_points(st, cand, ks).reshape(-1, 3)
         above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
         sp[:, 2] += above
@@ -816,7 +820,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     if ks > 0:
         heights = np.where(hit_along, z_along, -np.inf).reshape(n, ks)
         target = np.where(hit[:, None], pts, cand)
-        need = swing.clearance_apex(start[rows], target, heights, apex, search.swing_curve[legs],
+        need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
                                     margin=search.clearance_margin)
         cap = search.max_apex[legs]
         good &= need <= cap + 1e-12
@@ -874,120 +878,12 @@ def _run_casts(gens: list) -> list:
 
 # -- per-rig scalar helpers (Python floats: a rig's body is 3 numbers, numpy's per-call cost dominates) ------
 
-def _rotation_f(x: float, y: float, z: float):
-    """``transforms.rotation_from_vector`` in Python floats: rows of the (3,3) rotation, or None for identity."""
-    theta = math.sqrt(x * x + y * y + z * z)
-    if theta < 1e-12:
-        if theta == 0.0:
-            return None
-        return ((1.0, -z, y), (z, 1.0, -x), (-y, x, 1.0))
-    x, y, z = x / theta, y / theta, z / theta
-    s, c = math.sin(theta), 1.0 - math.cos(theta)
-    return ((1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z),
-            (s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z),
-            (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
-
-
 _OFFSET_BITS = struct.Struct("4d").pack
 
 
 def _same_offset(height: float, tilt, height0: float, tilt0) -> bool:
     """Whether body offset (height, tilt) is bit for bit (height0, tilt0) (``==`` would take -0.0 for 0.0)."""
     return _OFFSET_BITS(height, *tilt) == _OFFSET_BITS(height0, *tilt0)
-
-
-def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
-    """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity.
-    ``tilt`` and ``origin`` (m's translation) are three Python floats each."""
-    tx, ty, tz = tilt
-    if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
-        return m
-    r = _rotation_f(tx, ty, tz)
-    if r is None:
-        lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
-        lift[2, 3] = height
-        return lift @ m
-    px, py, pz = origin
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
-                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
-                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
-
-
-_IDENTITY4 = np.eye(4)
-_IDENTITY4.setflags(write=False)
-
-
-def _plane_f(points: list):
-    """``body.plane_normal`` of rows [x, y, z] in Python floats (None when fewer than 3 points or collinear in xy).
-    Every sum runs from 0.0 in row order, as numpy's for fewer than 8 terms; all of them in two passes."""
-    n = len(points)
-    if n < 3:
-        return None
-    sx = sy = sz = 0.0
-    for px, py, pz in points:
-        sx += px
-        sy += py
-        sz += pz
-    mx, my, mz = sx / n, sy / n, sz / n
-    sxx = syy = sxy = sxz = syz = 0.0
-    for px, py, pz in points:
-        x, y, z = px - mx, py - my, pz - mz
-        sxx += x * x
-        syy += y * y
-        sxy += x * y
-        sxz += x * z
-        syz += y * z
-    det = sxx * syy - sxy * sxy
-    if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
-        return None
-    a = (syy * sxz - sxy * syz) / det
-    b = (sxx * syz - sxy * sxz) / det
-    s = math.sqrt(a * a + b * b + 1.0)
-    return (-a / s, -b / s, 1.0 / s)
-
-
-def _rotvec_between_f(a, b):
-    """``transforms.rotvec_between`` for unit vectors, Python floats."""
-    c = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    s = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-    if s < 1e-9:
-        if d > 0.0:
-            return c
-        return tuple(float(x) for x in rotvec_between(np.array(a), np.array(b)))
-    k = math.atan2(s, d) / s
-    return (c[0] * k, c[1] * k, c[2] * k)
-
-
-def _body_update_lists(params: body_mod.BodyParams, feet: list, rest: list, height: float, tilt, dt: float):
-    """``body.update``'s smoothed (height, tilt) in Python floats (feet / rest: the planted legs, lists of
-    [x, y, z]; tilt: three floats)."""
-    hw, tw, tau = params.height_weight, params.tilt_weight, params.time_constant
-    if hw == 0.0 and tw == 0.0:
-        return 0.0, (0.0, 0.0, 0.0)
-    th, tt = height, tilt
-    if len(feet):
-        th = 0.0
-        if hw != 0.0:
-            for f, r in zip(feet, rest, strict=True):
-                th += f[2] - r[2]
-            th = hw * (th / len(feet))
-        if tw != 0.0:
-            nf = _plane_f(feet)
-            nr = _plane_f(rest)
-            if nf is not None and nr is not None:
-                c0, c1, c2 = _rotvec_between_f(nr, nf)
-                tt = (tw * c0, tw * c1, tw * c2)
-        else:
-            tt = (0.0, 0.0, 0.0)
-    alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / tau)
-    snap = body_mod._SNAP
-    out = []
-    for cur, tgt in ((height, th), *zip(tilt, tt, strict=True)):  # body.smooth
-        o = cur + alpha * (tgt - cur)
-        out.append(tgt if abs(tgt - o) <= snap else o)
-    return out[0], (out[1], out[2], out[3])
 
 
 def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -1129,13 +1025,15 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
 
 # -- one small rig in Python floats (``step``'s fast path) -------------------------------------------------
 #
-# For a rig of a few legs numpy's per-call cost (~1 us) is most of the work of ``_step_batch``: the small path
-# below does the per-leg arithmetic of the batch path in Python floats, each operation in the batch path's
-# order, so its states are bit-identical (test_walker_batch compares step with step_many, tests/core/
-# test_walker_small.py the pieces with their numpy twins and whole walks with the numpy path). The planner
-# (``gait.plan_floats``) has a float twin too, which ``step_many`` also uses for its small rigs; the foothold
-# search, the body matrices and FABRIK are the shared numpy code. ``_SMALL_LEGS = 0`` sends every rig through
-# the numpy code (the tests' reference path).
+# Two drivers walk the same rules: ``_step_batch`` (any number of rigs, their legs stacked in numpy arrays) and,
+# for one rig of a few legs, ``_step_small`` below, whose per-leg bookkeeping (advancing swings, rest points, hips,
+# which rigs may lift: ``_plan_small`` / ``_plan_batch``) is done on Python lists because numpy's per-call cost
+# (~1 us) would be most of its work. The rules themselves exist once and both drivers call them: the planner
+# (``gait.plan_floats`` via ``_lift``), the foothold search (``_footholds_gen``: numpy, all lifting legs of all
+# rigs sharing a ground in one search), the swing (``swing.point``), the body offset (``body.settle``,
+# ``body.offset_body``) and FABRIK (``_solve``). The drivers' states are bit-identical (test_walker_batch compares
+# step with step_many, test_walker_small whole walks of both drivers); ``_SMALL_LEGS = 0`` sends every rig through
+# ``_step_batch``.
 
 _SMALL_LEGS = 16  # rigs up to this many legs take the float path
 
@@ -1163,8 +1061,8 @@ class _SmallRig:
         self.max_airborne = gp.max_airborne
         n = c.legs
         self.max_air_hard = max(n - 1, 1) if n > 1 else n
-        self.curves = c.swing_curve.tolist()
         self.body_params = c.body_params
+        self.curves = c.swing_curve.tolist()
         self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _clearly_in_reach
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_step_small`` made for this config
 
@@ -1206,37 +1104,11 @@ def _apply_list(m, points) -> list:
             for x, y, z in points]
 
 
-def _swing_point(start, target, p: float, apex: float, code: int) -> list:
-    """``swing.position`` for one leg in Python floats (same operations, same order)."""
-    if p >= 1.0:
-        return target
-    if p <= 0.0:
-        return start
-    q = min(max(p, 0.0), 1.0)
-    if code == 0:
-        s = q
-    elif code == 1:
-        s = q * q * (3.0 - 2.0 * q)
-    else:
-        s = q * q * q * (q * (6.0 * q - 15.0) + 10.0)
-    sc = min(max(s, 0.0), 1.0)
-    a = 4.0 * sc * (1.0 - sc)
-    if code == 2:
-        a = math.sqrt(a)
-    lift = apex * a
-    x = min(max((s - swing.LIFT) / _TRAVEL_SPAN, 0.0), 1.0)
-    t = x * x * (3.0 - 2.0 * x)
-    sx, sy, sz = start
-    tx, ty, tz = target
-    return [(sx + (tx - sx) * t) + 0.0 * lift, (sy + (ty - sy) * t) + 0.0 * lift, (sz + (tz - sz) * t) + 1.0 * lift]
 
 
-_TRAVEL_SPAN = 1.0 - 2.0 * swing.LIFT
-
-
-def _lift_small(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
+def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
                 phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
-    """``gait.plan_floats`` for one small rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
+    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
     when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
     None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
     lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
@@ -1364,7 +1236,6 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                 solve: bool) -> WalkerState:
     """``_step_batch`` for one rig of at most ``_SMALL_LEGS`` legs, bit-identical (see above)."""
     k = _small_rig(cfg)
-    n = cfg.legs
     m = np.asarray(inputs.matrix, dtype=float)
     v = np.asarray(inputs.velocity, dtype=float)
     w = np.asarray(inputs.angular_velocity, dtype=float)
@@ -1385,7 +1256,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                                                                         strict=True)]
 
     # 2. plan
-    est = _offset_body(state.body_height, s_tilt, m, origin)
+    est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     vx, vy, vz = vl
     wx, wy, wz = wl
@@ -1401,7 +1272,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
     if maybe:
-        phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift_small(
+        phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
             cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
             hip_vel)
         if idx:
@@ -1431,20 +1302,19 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
-    for i in range(n):
-        p = progress[i]
+    for i, p in enumerate(progress):
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
-            feet[i] = _swing_point(ss[i], tg[i], p, ap[i], k.curves[i])
+            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i])
 
     # 4. body offset from the planted feet
     planted = [not a for a in air]
     fp = [f for f, p in zip(feet, planted, strict=True) if p]
     rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    h, tilt = _body_update_lists(k.body_params, fp, rp, state.body_height, s_tilt, dt)
+    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
-    final = est if settled else _offset_body(h, tilt, m, origin)
+    final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
     feet_a = state.feet if feet is s_feet else np.array(feet)
@@ -1651,7 +1521,7 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
     origins = [m[:3, 3].tolist() for m in ms]
-    body_est = [_offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
+    body_est = [body_mod.offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
                                                                                             strict=True)]
     est = body_est[0][None] if R == 1 else np.array(body_est)
     hips_est = _apply_rows(est[ri], b.hips)
@@ -1669,34 +1539,16 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     for r in np.flatnonzero(maybe).tolist():
         cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
         origin = m[:3, 3]
-        if cfg.legs <= _SMALL_LEGS:  # the plan in Python floats
-            phases[r], cycles[r], plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift_small(
-                cfg, rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(), vs[r].tolist(),
-                ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(),
-                hip_vel[s].tolist())
-            if not idx:
-                continue
-            if lift_cycle is s_lift_cycle:
-                lift_cycle = np.array(s_lift_cycle, copy=True)
-            lift_cycle[s] = plan_lift_cycle
-            lifts.append((r, np.array(idx, dtype=np.intp), np.array(dur), np.array(aims), np.array(hip_landing),
-                          np.array(rest_landing)))
-            continue
-        pl = gait.plan(cfg.gait_params, rest_world=rest_w[s], feet=feet_plan[s], airborne=air[s], body_origin=origin,
-                       velocity=vs[r], angular_velocity=ws[r], dt=dt, phase=st.phase, cycle=st.cycle,
-                       lift_cycle=st.lift_cycle, hips=hips_est[s], hip_velocity=hip_vel[s])
-        phases[r], cycles[r] = pl.phase, pl.cycle
-        if not pl.lift.any():
+        phases[r], cycles[r], plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+            cfg, rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(), vs[r].tolist(),
+            ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(), hip_vel[s].tolist())
+        if not idx:
             continue
         if lift_cycle is s_lift_cycle:
             lift_cycle = np.array(s_lift_cycle, copy=True)
-        lift_cycle[s] = pl.lift_cycle
-        idx = np.flatnonzero(pl.lift)
-        dur = pl.duration[idx]
-        rw = rest_w[s]
-        hip_landing = hips_est[s][idx] + hip_vel[s][idx] * dur[:, None]
-        rest_landing = rw[idx] + (vs[r] + cross(ws[r], rw[idx] - origin)) * dur[:, None]
-        lifts.append((r, idx, dur, pl.target[idx], hip_landing, rest_landing))
+        lift_cycle[s] = plan_lift_cycle
+        lifts.append((r, np.array(idx, dtype=np.intp), np.array(dur), np.array(aims), np.array(hip_landing),
+                      np.array(rest_landing)))
     if lifts:
         progress = progress.copy()
         swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
@@ -1722,8 +1574,9 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     moving = np.flatnonzero(air & (progress > 0.0))
     if len(moving):
         feet = np.array(feet_now, copy=True)
-        feet[moving] = swing.position(swing_start[moving], swing_target[moving], progress[moving],
-                                      apex[moving], b.swing_curve[moving])
+        feet[moving] = [swing.point(*leg) for leg in zip(
+            swing_start[moving].tolist(), swing_target[moving].tolist(), progress[moving].tolist(),
+            apex[moving].tolist(), b.swing_curve[moving].tolist(), strict=True)]
 
     # 4. body offset from the planted feet
     planted = ~air
@@ -1733,10 +1586,10 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         cfg, st, s = cfgs[r], states[r], sl[r]
         p = planted[s]
         on = planted_l[s]
-        h, tilt = _body_update_lists(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
+        h, tilt = body_mod.settle(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
                                      [f for f, x in zip(rest_l[s], on, strict=True) if x], st.body_height,
                                      st.body_tilt.tolist(), dt)
-        final = _offset_body(h, tilt, ms[r], origins[r])
+        final = body_mod.offset_body(h, tilt, ms[r], origins[r])
         if final is ms[r]:
             final = np.array(final, copy=True)
         heights.append(h)

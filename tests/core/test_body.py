@@ -64,3 +64,23 @@ def test_smoothing_is_frame_rate_independent_and_settles_exactly():
         x = body.smooth(x, 0.3, 1 / 30, tau)
     assert x == 0.3  # bit-exact rest, no endless creeping
     assert body.smooth(0.0, 0.3, 1 / 30, 0.0) == 0.3
+
+
+def test_plane_normal_of_a_tilted_plane_and_its_degenerate_cases():
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-1.0, 1.0, size=(7, 2))
+    a, b, c = 0.3, -0.2, 0.5
+    pts = np.column_stack([xy, a * xy[:, 0] + b * xy[:, 1] + c])
+    want = np.array([-a, -b, 1.0]) / np.sqrt(a * a + b * b + 1.0)
+    np.testing.assert_allclose(body.plane_normal(pts), want, atol=1e-12)
+    assert body.plane_normal(pts[:2]) is None  # fewer than 3 points
+    line = np.column_stack([np.linspace(0, 1, 5), 2.0 * np.linspace(0, 1, 5), np.linspace(0, 0.3, 5)])
+    assert body.plane_normal(line) is None  # collinear in xy
+
+
+def test_offset_matrix_rotates_about_the_pivot_then_lifts():
+    tilt = np.array([0.1, -0.2, 0.05])
+    off = body.offset_matrix(0.07, tilt, PIVOT)
+    np.testing.assert_allclose(off[:3, :3], tf.rotation_from_vector(tilt), atol=1e-15)
+    np.testing.assert_allclose(off[:3, :3] @ PIVOT + off[:3, 3], PIVOT + [0.0, 0.0, 0.07], atol=1e-15)
+    assert (body.offset_matrix(0.0, np.zeros(3), PIVOT) == np.eye(4)).all()

@@ -1,5 +1,7 @@
-"""walker's small-rig float path (``step`` for rigs of up to ``_SMALL_LEGS`` legs) is bit-identical to the numpy
-batch path it replaces: piece by piece (hypothesis) and for whole walks."""
+"""walker's two drivers walk alike: the single-rig driver (``step`` for rigs of up to ``_SMALL_LEGS`` legs, its
+bookkeeping on Python lists) and the batch driver (``_step_batch``, the legs stacked in numpy arrays) give
+bit-identical states for whole walks, and the single-rig lift prefilter (``_plan_small``) never skips a frame on
+which the planner would lift a leg."""
 
 import contextlib
 import types
@@ -10,7 +12,7 @@ import rigs
 from hypothesis import given
 from hypothesis import strategies as st
 
-from procedural_legs.core import gait, swing, terrain, walker
+from procedural_legs.core import gait, terrain, walker
 from procedural_legs.core import transforms as tf
 
 DT = 1 / 30
@@ -28,14 +30,6 @@ def test_apply_list_matches_apply_rows(rotvec, origin, points):
     p = np.array(points)
     want = walker._apply_rows(np.repeat(m[None], len(p), axis=0), p)
     assert np.array(walker._apply_list(m.tolist(), p.tolist())).tobytes() == want.tobytes()
-
-
-@given(start=vec, target=vec, progress=st.floats(-0.2, 1.2), apex=st.floats(0.0, 0.5), code=st.sampled_from([0, 1, 2]))
-def test_swing_point_matches_swing_position(start, target, progress, apex, code):
-    want = swing.position(np.array([start]), np.array([target]), np.array([progress]), np.array([apex]),
-                          np.array([code], np.int8))[0]
-    got = np.array(walker._swing_point(list(start), list(target), progress, apex, code), dtype=float)
-    assert got.tobytes() == want.tobytes()
 
 
 def _check_plan_small(cfg, m, v, w, feet, air, phase, cycle, lift_cycle) -> bool:
@@ -108,8 +102,7 @@ GROUNDS = {"noise": terrain.noise(0.06, 1.5, seed=2), "steps": terrain.steps(0.0
 
 @contextlib.contextmanager
 def _numpy_path():
-    """The walker without its small-rig float paths: every rig through ``_step_batch``'s numpy code
-    (``gait.plan``, ``_footholds_gen``)."""
+    """Every rig through the batch driver ``_step_batch``."""
     saved = walker._SMALL_LEGS
     walker._SMALL_LEGS = 0
     try:
@@ -132,29 +125,24 @@ CONFIGS = {"hexapod": rigs.hexapod, "tripod": lambda: rigs.hexapod("TRIPOD"), "h
 @pytest.mark.parametrize("cfg_name", list(CONFIGS))
 @pytest.mark.parametrize("ground_name", list(GROUNDS))
 @pytest.mark.parametrize("path", list(PATHS))
-def test_small_path_walks_exactly_like_the_numpy_path(cfg_name, ground_name, path, monkeypatch):
+def test_small_path_walks_exactly_like_the_numpy_path(cfg_name, ground_name, path):
     cfg = CONFIGS[cfg_name]()
     g = GROUNDS[ground_name]
     mats = PATHS[path](g)
     vel, ang = walker.velocities(mats, DT)
     a = b = walker.init_state(cfg, mats[0], g)
-    plans = []
-    plan = gait.plan
-    monkeypatch.setattr(gait, "plan", lambda *x, **kw: plans.append(1) or plan(*x, **kw))
     lifts = 0
     for i in range(1, len(mats)):
         x = walker.BodyInput(mats[i], vel[i], ang[i])
         solve = i % 4 == 0
-        planned = len(plans)
         a = walker.step(cfg, a, x, DT, g, solve=solve)
-        assert len(plans) == planned  # the small path plans in floats
         with _numpy_path():
             new = walker.step(cfg, b, x, DT, g, solve=solve)
         lifts += int((new.steps - b.steps).sum())
         b = new
         assert a.equals(b), i
         assert not any(arr.flags.writeable for arr in a._arrays())
-    assert lifts >= 10 and plans
+    assert lifts >= 10
 
 
 def test_step_many_small_rigs_match_the_numpy_path():
