@@ -1,0 +1,168 @@
+"""The foot below a leg's ankle (pure numpy, batched over legs): its sole, laid on a foothold, and its roll.
+
+A foot is up to ``MAX_BONES`` bones below the ankle, given by points: the ankle and each foot bone's tail
+(the bones form a line, each starting where the one before ends), and its *sole*: the points that touch
+the ground at rest. Legs of one batch are padded to the same number of bones and sole points by repeating
+their last point (a zero-length bone, a duplicate sole point), which changes nothing.
+
+- ``build`` takes the rest pose and expresses every point in the *foot frame*: origin on the rest ground
+  under the sole's centre, axes forward, side and up (the rest ground's normal). The sole's offset from
+  the ankle is ``model.ankle`` (the ankle in that frame).
+- ``lay`` puts the foot on footholds: the frame's origin on the surface point, its up along the surface
+  normal, its forward the given heading projected onto the surface; the rest shape is moved rigidly, so
+  every length is kept and the lowest sole point lies on the surface. A ``pitch`` rolls the foot about its
+  toe line first (the front sole points), heel up, at most ``model.max_pitch``: the largest roll that
+  brings no point in front of the toe line (a raised toe tip, a hoof's front) more than ``TOE_TOLERANCE``
+  below its rest height, nor under the ground.
+- ``roll_pitch`` is that pitch over a step's swing progress: the heel rises first while the toes stay on
+  the ground (toe-off, up to ``TOE_OFF`` of the swing), then the foot flattens again and lands flat.
+
+Every input may be degenerate: a zero or non-finite normal falls back to the rest up, a heading along the
+normal (or zero) to the foot's rest forward, non-finite points and angles to zero; nothing returned is NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .transforms import cross, normalize
+
+MAX_BONES = 3
+TOE_OFF = 0.25  # share of the swing during which the heel rises about the planted toes
+FLAT = 0.8  # share of the swing by which the foot is flat again, ready to land
+ROLL_ANGLE = np.radians(30.0)  # the heel's largest rise about the toes
+TOE_TOLERANCE = 0.003  # a sole point this close to the rest ground (m) is a toe the roll turns about
+
+
+@dataclass(frozen=True)
+class FootModel:
+    """The rest feet of a batch of legs in their foot frames (see the module docstring)."""
+
+    points: np.ndarray  # (L, B+1, 3): the ankle then each foot bone's tail, in the foot frame
+    sole: np.ndarray  # (L, S, 3): the sole points in the foot frame (up coordinate >= 0, the lowest 0)
+    toe: np.ndarray  # (L, 3): a point on the toe line (front sole points) in the foot frame
+    rest_frame: np.ndarray  # (L, 3, 3): columns forward, side, up of the rest foot frame
+    rest_origin: np.ndarray  # (L, 3): the foot frame's origin at rest
+    max_pitch: np.ndarray  # (L,): the largest heel-up roll about the toe line (see the module docstring)
+
+    @property
+    def ankle(self):
+        """(L, 3): the ankle's offset from the sole's centre, in the foot frame."""
+        return self.points[:, 0]
+
+    @property
+    def lengths(self):
+        """(L, B): each foot bone's length."""
+        return np.linalg.norm(np.diff(self.points, axis=1), axis=-1)
+
+
+def _finite(a, fallback=0.0):
+    a = np.asarray(a, dtype=np.float64)
+    return np.where(np.isfinite(a), a, fallback)
+
+
+def _frames(up, forward, fallback_up, fallback_forward):
+    """(L, 3, 3) right-handed frames, columns forward, side (= up x forward), up, from possibly degenerate
+    ``up`` and ``forward`` (L, 3): each degenerate axis is replaced by its fallback, then by any
+    perpendicular, so the result is always a rotation."""
+    u = normalize(_finite(up))
+    u = np.where(np.linalg.norm(u, axis=-1, keepdims=True) > 0.5, u, normalize(_finite(fallback_up)))
+    u = np.where(np.linalg.norm(u, axis=-1, keepdims=True) > 0.5, u, np.array([0.0, 0.0, 1.0]))
+    f = np.zeros_like(u)
+    for candidate in (forward, fallback_forward, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+        c = np.broadcast_to(_finite(candidate), u.shape)
+        c = normalize(c - np.sum(c * u, axis=-1, keepdims=True) * u)  # zero when along u or degenerate
+        f = np.where(np.linalg.norm(f, axis=-1, keepdims=True) > 0.5, f, c)
+    s = cross(u, f)
+    return np.stack([f, s, u], axis=-1)
+
+
+def build(points, sole, up=(0.0, 0.0, 1.0), forward=(0.0, 1.0, 0.0)):
+    """The ``FootModel`` of feet at rest. ``points`` (L, B+1, 3): the ankle and each foot bone's tail;
+    ``sole`` (L, S, 3): the points touching the ground at rest; ``up`` (3,) or (L, 3): the rest ground's
+    normal; ``forward`` (3,) or (L, 3): the creature's forward (projected onto the ground)."""
+    points = _finite(points)
+    sole = _finite(sole)
+    if points.ndim != 3 or points.shape[1] > MAX_BONES + 1 or sole.ndim != 3 or sole.shape[1] < 1:
+        raise ValueError(f"points must be (L, 1..{MAX_BONES + 1}, 3) and sole (L, S>=1, 3)")
+    legs = points.shape[0]
+    up = np.broadcast_to(_finite(up), (legs, 3))
+    forward = np.broadcast_to(_finite(forward), (legs, 3))
+    # The foot's own heading (ankle to its last point) when the given forward is along the normal.
+    own = points[:, -1] - points[:, 0]
+    frame = _frames(up, forward, np.array([0.0, 0.0, 1.0]), own)
+    centre = sole.mean(axis=1)
+    u = frame[..., 2]
+    lowest = np.min(np.einsum("lsk,lk->ls", sole, u), axis=1)
+    origin = centre + (lowest - np.sum(centre * u, axis=-1))[:, None] * u  # on the rest ground
+    local_points = np.einsum("lkc,lpk->lpc", frame, points - origin[:, None])
+    local_sole = np.einsum("lkc,lpk->lpc", frame, sole - origin[:, None])
+    # The toe line: the front-most of the sole points on the ground.
+    grounded = local_sole[..., 2] <= TOE_TOLERANCE
+    front = np.where(grounded, local_sole[..., 0], -np.inf)
+    toe = local_sole[np.arange(legs), np.argmax(front, axis=1)]
+    return FootModel(local_points, local_sole, toe, frame, origin, _max_pitch(local_points, local_sole, toe))
+
+
+def _max_pitch(local_points, local_sole, toe):
+    """(L,) the largest roll about ``toe`` that keeps every point in front of it (forward > 0) at or above
+    both the ground and its rest height less ``TOE_TOLERANCE``. A point at (forward a, up b) from the toe
+    is at b cos t - a sin t = r cos(t + alpha) from it after a roll t, r = hypot(a, b), alpha = atan2(a, b):
+    it stays above c while t <= acos(c / r) - alpha."""
+    every = np.concatenate([local_points, local_sole], axis=1)
+    d = every - toe[:, None]
+    ahead = d[..., 0] > 1e-9
+    floor = np.maximum(-toe[:, None, 2], d[..., 2] - TOE_TOLERANCE)  # the lowest it may go, from the toe
+    r = np.hypot(d[..., 0], d[..., 2])
+    limit = np.arccos(np.clip(floor / np.maximum(r, 1e-12), -1.0, 1.0)) - np.arctan2(d[..., 0], d[..., 2])
+    return np.min(np.where(ahead, np.maximum(limit, 0.0), np.pi / 2), axis=1, initial=np.pi / 2)
+
+
+def lay(model, foothold, normal, forward, pitch=None):
+    """World positions of feet laid on footholds: ``foothold`` (L, 3) surface points, ``normal`` (L, 3)
+    surface normals, ``forward`` (L, 3) headings; ``pitch`` (L,) radians of heel-up roll about the toe
+    line (None: flat). Returns ``(ankle (L, 3), heads (L, B, 3), tails (L, B, 3), sole (L, S, 3))``."""
+    legs = model.points.shape[0]
+    frame = _frames(np.broadcast_to(_finite(normal), (legs, 3)), np.broadcast_to(_finite(forward), (legs, 3)),
+                    model.rest_frame[..., 2], model.rest_frame[..., 0])
+    local_points, local_sole = model.points, model.sole
+    if pitch is not None:
+        pitch = np.minimum(_finite(pitch), model.max_pitch)
+        local_points = _roll(local_points, model.toe, pitch)
+        local_sole = _roll(local_sole, model.toe, pitch)
+    origin = np.broadcast_to(_finite(foothold), (legs, 3))
+    world = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_points)
+    sole = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_sole)
+    return world[:, 0], world[:, :-1], world[:, 1:], sole
+
+
+def _roll(local, toe, pitch):
+    """``local`` (L, P, 3) foot-frame points turned by ``pitch`` (L,) about the side axis through ``toe``:
+    a positive pitch lifts what lies behind the toe (the heel)."""
+    angle = _finite(pitch)
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    d = local - toe[:, None]
+    x = c * d[..., 0] + s * d[..., 2]
+    z = c * d[..., 2] - s * d[..., 0]  # behind the toe (forward < 0) rises
+    return toe[:, None] + np.stack([x, d[..., 1], z], axis=-1)
+
+
+def roll_pitch(progress, angle=ROLL_ANGLE, toe_off=TOE_OFF, flat=FLAT):
+    """(L,) heel-up pitch over swing ``progress`` (L,) in [0, 1]: 0 at lift-off, rising smoothly to
+    ``angle`` at ``toe_off`` (the toes still planted), back to 0 by ``flat`` and 0 up to the landing."""
+    p = np.clip(_finite(progress), 0.0, 1.0)
+    angle = _finite(angle)
+    toe_off = max(float(toe_off), 1e-6)
+    flat = max(float(flat), toe_off + 1e-6)
+    rise = np.clip(p / toe_off, 0.0, 1.0)
+    fall = np.clip((p - toe_off) / (flat - toe_off), 0.0, 1.0)
+    smooth = lambda t: t * t * (3.0 - 2.0 * t)  # noqa: E731 - the same smoothstep both ways
+    return angle * np.where(p <= toe_off, smooth(rise), 1.0 - smooth(fall))
+
+
+def toe_planted(progress, toe_off=TOE_OFF):
+    """(L,) True while the toes stay where they are (the roll turns about them): swing ``progress`` up to
+    ``toe_off``; the walker keeps the toe line on the foothold then and lifts the foot only after."""
+    return np.clip(_finite(progress), 0.0, 1.0) <= toe_off

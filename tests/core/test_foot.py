@@ -1,0 +1,205 @@
+"""core.foot: the sole in the foot frame, the foot laid on a surface (rest shape and lengths kept, sole on
+the plane along the normal, heading followed), the toe-off roll (toes fixed, heel first, flat landing),
+and no NaN for degenerate input."""
+
+import numpy as np
+import pytest
+
+from procedural_legs.core import foot
+
+# A human-like foot facing -Y: ankle 10 cm up, foot bone to the ball of the foot, a toe bone on the ground.
+HUMAN_POINTS = np.array([[0.1, 0.02, 0.1], [0.1, -0.09, 0.0], [0.1, -0.16, 0.0]])
+HUMAN_SOLE = np.array([[0.1, 0.05, 0.0], [0.1, -0.09, 0.0], [0.1, -0.16, 0.0], [0.06, 0.05, 0.001]])
+# A dog's paw (one toe bone) and a hoof (pastern + hoof), both facing +Y.
+PAW_POINTS = np.array([[0.0, 0.0, 0.04], [0.0, 0.13, 0.0], [0.0, 0.13, 0.0]])  # padded: zero-length bone
+PAW_SOLE = np.array([[0.0, 0.13, 0.0], [0.0, 0.13, 0.0], [0.0, 0.13, 0.0], [0.0, 0.13, 0.0]])
+HOOF_POINTS = np.array([[0.0, 0.0, 0.2], [0.0, 0.05, 0.1], [0.0, 0.09, 0.0]])
+HOOF_SOLE = np.array([[0.0, 0.09, 0.0], [0.02, 0.07, 0.0], [-0.02, 0.07, 0.0], [0.0, 0.05, 0.001]])
+
+
+def _model():
+    points = np.stack([HUMAN_POINTS, PAW_POINTS, HOOF_POINTS])
+    sole = np.stack([HUMAN_SOLE, PAW_SOLE, HOOF_SOLE])
+    forward = np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    return foot.build(points, sole, forward=forward), points, sole
+
+
+def _distances(p):
+    return np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1)
+
+
+def _random_surfaces(rng, legs):
+    normal = rng.normal(size=(legs, 3))
+    normal[:, 2] = np.abs(normal[:, 2]) + 0.3
+    return rng.normal(size=(legs, 3)) * 3.0, normal, rng.normal(size=(legs, 3))
+
+
+def test_build_gives_the_sole_and_the_ankle_offset_in_the_foot_frame():
+    model, points, _ = _model()
+    # The frame's origin is on the rest ground under the sole's centre; up is +Z, forward the heading.
+    np.testing.assert_allclose(model.rest_frame[0], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(model.rest_origin[0], [0.09, -0.0375, 0.0], atol=1e-12)
+    np.testing.assert_allclose(model.ankle[0], [-0.0575, 0.01, 0.1], atol=1e-12)  # behind the sole's centre
+    assert model.ankle[1][0] < 0 and model.ankle[1][2] == pytest.approx(0.04)  # the paw's ankle behind, up
+    np.testing.assert_allclose(model.sole[..., 2].min(axis=1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(model.lengths, np.linalg.norm(np.diff(points, axis=1), axis=-1), atol=1e-12)
+    # The toe line is the front-most point on the ground: the human's toe tip, the hoof's tip.
+    np.testing.assert_allclose(model.toe[0], [0.1225, 0.01, 0.0], atol=1e-12)
+    np.testing.assert_allclose(model.toe[2], [0.02, 0.0, 0.0], atol=1e-12)
+
+
+def test_laid_at_rest_gives_the_rest_pose_back_and_a_turned_heading_turns_the_foot():
+    model, points, sole = _model()
+    up = np.tile([0.0, 0.0, 1.0], (3, 1))
+    ankle, heads, tails, laid_sole = foot.lay(model, model.rest_origin, up, model.rest_frame[..., 0])
+    np.testing.assert_allclose(ankle, points[:, 0], atol=1e-12)
+    np.testing.assert_allclose(heads, points[:, :-1], atol=1e-12)
+    np.testing.assert_allclose(tails, points[:, 1:], atol=1e-12)
+    np.testing.assert_allclose(laid_sole, sole, atol=1e-12)
+    # A quarter turn of the heading about the normal turns every point a quarter turn about the foothold.
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    heading = model.rest_frame[..., 0] @ turn.T
+    _, _, turned, _ = foot.lay(model, model.rest_origin, up, heading)
+    expected = (points[:, 1:] - model.rest_origin[:, None]) @ turn.T + model.rest_origin[:, None]
+    np.testing.assert_allclose(turned, expected, atol=1e-12)
+
+
+def test_laid_on_any_surface_keeps_the_rest_shape_and_puts_the_sole_on_the_plane_along_the_normal():
+    rng = np.random.default_rng(3)
+    legs = 60
+    base, points, sole = _model()
+    picks = rng.integers(0, 3, size=legs)
+    model = foot.build(points[picks], sole[picks], forward=base.rest_frame[picks, :, 0])
+    foothold, normal, heading = _random_surfaces(rng, legs)
+    ankle, heads, tails, laid_sole = foot.lay(model, foothold, normal, heading)
+    laid = np.concatenate([ankle[:, None], tails], axis=1)
+    np.testing.assert_allclose(_distances(laid), _distances(points[picks]), atol=1e-12)  # rigid: shape, lengths
+    np.testing.assert_allclose(heads, laid[:, :-1], atol=0)
+    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    heights = np.einsum("lsk,lk->ls", laid_sole - foothold[:, None], unit)
+    np.testing.assert_allclose(heights, model.sole[..., 2], atol=1e-12)  # rest heights above the plane
+    np.testing.assert_allclose(heights.min(axis=1), 0.0, atol=1e-12)  # the lowest sole point on it
+    # The foot heads along the given heading projected onto the surface.
+    frame_forward = heading - np.sum(heading * unit, axis=1, keepdims=True) * unit
+    frame_forward /= np.linalg.norm(frame_forward, axis=1, keepdims=True)
+    along = np.einsum("lk,lk->l", ankle - foothold, frame_forward)
+    np.testing.assert_allclose(along, model.ankle[:, 0], atol=1e-12)
+
+
+def test_toe_off_turns_about_the_planted_toes_heel_first_and_the_foot_lands_flat():
+    model, points, _ = _model()
+    up = np.tile([0.0, 0.0, 1.0], (3, 1))
+    heading = model.rest_frame[..., 0]
+    progress = np.linspace(0.0, 1.0, 101)
+    pitches = foot.roll_pitch(progress)
+    assert pitches[0] == 0.0 and pitches[-1] == 0.0
+    assert np.all(pitches[progress >= foot.FLAT] == 0.0)  # flat before the landing
+    rising = progress <= foot.TOE_OFF
+    assert np.all(np.diff(pitches[rising]) > 0)  # the heel rises first
+    assert pitches.max() == pytest.approx(foot.ROLL_ANGLE)
+    assert np.array_equal(foot.toe_planted(progress), rising)
+    flat = foot.lay(model, model.rest_origin, up, heading)
+    toe_world = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
+    previous_heel = None
+    for p, pitch in zip(progress, pitches, strict=True):
+        ankle, _, tails, sole = foot.lay(model, model.rest_origin, up, heading, pitch=np.full(3, pitch))
+        laid = np.concatenate([ankle[:, None], tails], axis=1)
+        np.testing.assert_allclose(_distances(laid), _distances(points), atol=1e-12)
+        # The toes (the front sole points on the ground) do not move at all: the human's toe tip, the paw,
+        # the hoof's tip.
+        np.testing.assert_allclose(sole[0, 2], HUMAN_SOLE[2], atol=1e-12)
+        np.testing.assert_allclose(sole[1], PAW_SOLE, atol=1e-12)
+        np.testing.assert_allclose(sole[2, 0], HOOF_SOLE[0], atol=1e-12)
+        np.testing.assert_allclose(sole[[0, 1, 2], [2, 0, 0]], toe_world, atol=1e-12)
+        if p <= foot.TOE_OFF:
+            heel = sole[0, 0, 2]
+            assert previous_heel is None or heel > previous_heel
+            previous_heel = heel
+            assert sole[..., 2].min() >= -1e-12  # nothing goes under the ground while rolling
+    for got, want in zip(foot.lay(model, model.rest_origin, up, heading, pitch=np.zeros(3)), flat, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-15)  # lands flat: the rest pose
+
+
+def test_toes_side_by_side_all_stay_put():
+    points = np.array([[[0.0, 0.0, 0.1], [0.0, 0.1, 0.0]]])
+    # Two toes on the ground side by side, a heel, and a third toe 2 mm up (within the 3 mm of a toe).
+    sole = np.array([[[0.03, 0.1, 0.0], [-0.03, 0.1, 0.0], [0.0, -0.02, 0.0], [0.01, 0.1, 0.002]]])
+    model = foot.build(points, sole)
+    for pitch in (0.1, foot.ROLL_ANGLE):
+        _, _, _, laid = foot.lay(model, model.rest_origin, np.array([[0.0, 0.0, 1.0]]), np.array([[0.0, 1.0, 0.0]]),
+                                 pitch=np.array([pitch]))
+        np.testing.assert_allclose(laid[0, :2], sole[0, :2], atol=1e-12)
+        assert laid[0, 2, 2] > 0.1 * np.sin(pitch)  # the heel is up
+        # The raised toe turns about the toe line by its height: well under a millimetre here.
+        assert np.linalg.norm(laid[0, 3] - sole[0, 3]) <= 0.002 * 2 * np.sin(pitch / 2) + 1e-12
+
+
+def test_the_roll_stops_before_a_raised_front_goes_below_its_rest_height_or_the_ground():
+    # A hoof whose tip is 2 cm up, 3 cm in front of the sole's front: rolling 30 degrees about the toe
+    # line would put it 3 mm under the ground.
+    points = np.array([[[0.0, 0.0, 0.2], [0.0, 0.05, 0.1], [0.0, 0.12, 0.02]], HOOF_POINTS])
+    sole = np.array([[[0.0, 0.09, 0.0], [0.0, 0.05, 0.0]], HOOF_SOLE[:2]])
+    model = foot.build(points, sole)
+    assert 0.0 < model.max_pitch[0] < np.radians(10.0)
+    assert model.max_pitch[1] >= foot.ROLL_ANGLE  # nothing in front of the hoof's tip: the whole roll
+    up, heading = np.tile([0.0, 0.0, 1.0], (2, 1)), np.tile([0.0, 1.0, 0.0], (2, 1))
+    for pitch in np.linspace(0.0, foot.ROLL_ANGLE, 31):
+        ankle, _, tails, laid = foot.lay(model, model.rest_origin, up, heading, pitch=np.full(2, pitch))
+        every = np.concatenate([ankle[:, None], tails, laid], axis=1)
+        rest = np.concatenate([points, sole], axis=1)
+        assert every[..., 2].min() >= -1e-12
+        ahead = rest[..., 1] > 0.09 + 1e-9
+        assert np.all(every[..., 2][ahead] >= rest[..., 2][ahead] - foot.TOE_TOLERANCE - 1e-12)
+        np.testing.assert_allclose(laid[:, 0], sole[:, 0], atol=1e-12)  # the toes stay put
+    np.testing.assert_allclose(tails[0, 1, 2], 0.02 - foot.TOE_TOLERANCE, atol=1e-12)  # stopped at the limit
+    assert tails[1, 1, 2] == pytest.approx(0.0, abs=1e-12) and ankle[1, 2] > 0.2  # the other rolled fully
+
+
+def test_padding_a_short_foot_changes_nothing():
+    one_bone = np.array([[[0.0, 0.0, 0.04], [0.0, 0.13, 0.0]]])
+    sole = np.array([[[0.0, 0.13, 0.0]]])
+    alone = foot.build(one_bone, sole)
+    padded = foot.build(np.concatenate([one_bone, one_bone[:, -1:], one_bone[:, -1:]], axis=1),
+                        np.repeat(sole, 4, axis=1))
+    args = (np.array([[1.0, 2.0, 0.5]]), np.array([[0.2, 0.1, 1.0]]), np.array([[0.3, 1.0, 0.0]]))
+    a = foot.lay(alone, *args, pitch=np.array([0.2]))
+    b = foot.lay(padded, *args, pitch=np.array([0.2]))
+    np.testing.assert_allclose(b[0], a[0], atol=1e-15)
+    np.testing.assert_allclose(b[2][:, :1], a[2], atol=1e-15)
+    np.testing.assert_allclose(b[2][:, 1:], np.repeat(a[2][:, -1:], 2, axis=1), atol=1e-15)
+
+
+def test_degenerate_input_gives_finite_feet_with_their_lengths():
+    bad = [np.nan, np.inf, -np.inf, 0.0, 1e300]
+    points = np.array([HUMAN_POINTS, np.zeros((3, 3)), HOOF_POINTS, HUMAN_POINTS, HUMAN_POINTS])
+    points[3, 1] = [np.nan, 0.0, 0.0]  # a non-finite rest point
+    sole = np.array([HUMAN_SOLE, np.zeros((4, 3)), HOOF_SOLE, HUMAN_SOLE, HUMAN_SOLE])
+    rest_ups = np.array([[0, 0, 1.0], [0, 0, 0.0], [np.nan, 0, 1], [0, 0, 1], [0, 0, 1]])
+    rest_forwards = np.array([[0, 0, 1.0], [0, 0, 0.0], [0, 1, 0], [np.inf, 0, 0], [0, -1, 0]])
+    model = foot.build(points, sole, up=rest_ups, forward=rest_forwards)
+    for array in (model.points, model.sole, model.toe, model.rest_frame, model.rest_origin):
+        assert np.isfinite(array).all()
+    np.testing.assert_allclose(np.einsum("lki,lkj->lij", model.rest_frame, model.rest_frame),
+                               np.broadcast_to(np.eye(3), (5, 3, 3)), atol=1e-12)
+    assert np.all(model.lengths[1] == 0.0)  # zero-length bones stay zero
+    normals = np.array([[0, 0, 0.0], [np.nan, 0, 1], [0, 0, 1e-300], [1, 0, 0], [0, 0, 1]])
+    headings = np.array([[0, 0, 1.0], [0, 0, 0.0], [np.nan, 1, 0], [1, 0, 0], [0, 0, -5]])
+    footholds = np.array([[np.inf, 0, 0], [0, np.nan, 0], [1, 2, 3], [0, 0, 0], [1e300, 0, 0]])
+    for value in bad:
+        pitch = np.full(5, value)
+        out = foot.lay(model, footholds, normals, headings, pitch=pitch)
+        for array in out:
+            assert np.isfinite(array).all()
+        laid = np.concatenate([out[0][:, None], out[2]], axis=1)
+        finite = np.isfinite(value) and abs(value) < 1e10
+        if finite:
+            np.testing.assert_allclose(_distances(laid)[[1, 2, 4]], _distances(model.points)[[1, 2, 4]], atol=1e-9)
+    assert np.isfinite(foot.roll_pitch(np.array(bad))).all()
+    assert np.isfinite(foot.roll_pitch(np.array([0.5]), angle=np.nan)).all()
+
+
+def test_bad_shapes_are_refused():
+    with pytest.raises(ValueError):
+        foot.build(np.zeros((2, 5, 3)), np.zeros((2, 1, 3)))  # four bones
+    with pytest.raises(ValueError):
+        foot.build(np.zeros((2, 2, 3)), np.zeros((2, 0, 3)))  # no sole
