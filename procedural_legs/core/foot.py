@@ -14,8 +14,13 @@ their last point (a zero-length bone, a duplicate sole point), which changes not
   toe line first (the front sole points), heel up, at most ``model.max_pitch``: the largest roll that
   brings no point in front of the toe line (a raised toe tip, a hoof's front) more than ``TOE_TOLERANCE``
   below its rest height, nor under the ground.
+- ``hang`` is the same rigid foot hung from a given ankle (the solved chain's end) in a given frame (``frames``
+  from a normal and a heading, ``blend`` between lift-off and landing): its tails, sole and the rotation
+  from the rest foot, which the glue gives the foot bones; ``ankle_offset`` is the ankle's offset from the
+  foot frame's origin, which the walker adds to a foothold to get its chain's target.
 - ``roll_pitch`` is that pitch over a step's swing progress: the heel rises first while the toes stay on
-  the ground (toe-off, up to ``TOE_OFF`` of the swing), then the foot flattens again and lands flat.
+  the ground (toe-off, up to ``TOE_OFF`` of the swing), then the foot flattens again and lands flat;
+  ``swing_phase`` gives it with the swing path's own progress, which waits for the toe-off.
 
 Every input may be degenerate: a zero or non-finite normal falls back to the rest up, a heading along the
 normal (or zero) to the foot's rest forward, non-finite points and angles to zero; nothing returned is NaN.
@@ -120,22 +125,66 @@ def _max_pitch(local_points, local_sole, toe):
     return np.min(np.where(ahead, np.maximum(limit, 0.0), np.pi / 2), axis=1, initial=np.pi / 2)
 
 
+def frames(model, normal, forward):
+    """(L, 3, 3) foot frames, columns forward, side, up: up along ``normal`` (L, 3), forward ``forward`` (L, 3)
+    projected onto the surface; degenerate ones fall back to the rest frame's axes."""
+    legs = model.points.shape[0]
+    return _frames(np.broadcast_to(_finite(normal), (legs, 3)), np.broadcast_to(_finite(forward), (legs, 3)),
+                   model.rest_frame[..., 2], model.rest_frame[..., 0])
+
+
+def blend(a, b, t):
+    """(L, 3, 3) frames between ``a`` (t = 0) and ``b`` (t = 1), ``t`` (L,): forward and up interpolated and
+    made a rotation again (up first), so a foot in the air turns from its lift-off to its landing frame."""
+    t = np.clip(_finite(t), 0.0, 1.0)[:, None]
+    return _frames((1.0 - t) * a[..., 2] + t * b[..., 2], (1.0 - t) * a[..., 0] + t * b[..., 0],
+                   b[..., 2], b[..., 0])
+
+
+def _rolled(model, pitch):
+    """The foot-frame points and sole rolled by ``pitch`` (capped at ``model.max_pitch``; None: flat) and
+    the roll's cosine and sine (L,)."""
+    if pitch is None:
+        legs = model.points.shape[0]
+        return model.points, model.sole, np.ones(legs), np.zeros(legs)
+    pitch = np.minimum(_finite(pitch), model.max_pitch)
+    return _roll(model.points, model.toe, pitch), _roll(model.sole, model.toe, pitch), np.cos(pitch), np.sin(pitch)
+
+
+def ankle_offset(model, frame, pitch=None):
+    """(L, 3) world offset of the ankle from the foot frame's origin (the sole's centre on the surface) for
+    feet in ``frame`` (L, 3, 3) rolled by ``pitch`` (L,) (None: flat)."""
+    local_points = _rolled(model, pitch)[0]
+    return np.einsum("lck,lk->lc", frame, local_points[:, 0])
+
+
 def lay(model, foothold, normal, forward, pitch=None):
     """World positions of feet laid on footholds: ``foothold`` (L, 3) surface points, ``normal`` (L, 3)
     surface normals, ``forward`` (L, 3) headings; ``pitch`` (L,) radians of heel-up roll about the toe
     line (None: flat). Returns ``(ankle (L, 3), heads (L, B, 3), tails (L, B, 3), sole (L, S, 3))``."""
     legs = model.points.shape[0]
-    frame = _frames(np.broadcast_to(_finite(normal), (legs, 3)), np.broadcast_to(_finite(forward), (legs, 3)),
-                    model.rest_frame[..., 2], model.rest_frame[..., 0])
-    local_points, local_sole = model.points, model.sole
-    if pitch is not None:
-        pitch = np.minimum(_finite(pitch), model.max_pitch)
-        local_points = _roll(local_points, model.toe, pitch)
-        local_sole = _roll(local_sole, model.toe, pitch)
+    frame = frames(model, normal, forward)
+    local_points, local_sole, _, _ = _rolled(model, pitch)
     origin = np.broadcast_to(_finite(foothold), (legs, 3))
     world = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_points)
     sole = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_sole)
     return world[:, 0], world[:, :-1], world[:, 1:], sole
+
+
+def hang(model, ankle, frame, pitch=None):
+    """Feet hung from their ankles: ``ankle`` (L, 3) world, ``frame`` (L, 3, 3) world foot frames, ``pitch``
+    (L,) as in ``lay``. Returns ``(rotation (L, 3, 3), tails (L, B, 3), sole (L, S, 3))``: ``rotation`` turns
+    the rest foot (the space ``build`` was given) into this one, so a foot bone's orientation is
+    ``rotation @`` its rest orientation."""
+    local_points, local_sole, c, s = _rolled(model, pitch)
+    frame = np.asarray(frame, dtype=np.float64)
+    origin = _finite(ankle) - np.einsum("lck,lk->lc", frame, local_points[:, 0])
+    tails = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_points[:, 1:])
+    sole = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_sole)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    roll = np.stack([np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)], -2)
+    rotation = frame @ roll @ np.swapaxes(model.rest_frame, -1, -2)
+    return rotation, tails, sole
 
 
 def _roll(local, toe, pitch):
@@ -160,6 +209,15 @@ def roll_pitch(progress, angle=ROLL_ANGLE, toe_off=TOE_OFF, flat=FLAT):
     fall = np.clip((p - toe_off) / (flat - toe_off), 0.0, 1.0)
     smooth = lambda t: t * t * (3.0 - 2.0 * t)  # noqa: E731 - the same smoothstep both ways
     return angle * np.where(p <= toe_off, smooth(rise), 1.0 - smooth(fall))
+
+
+def swing_phase(progress, toe_off=TOE_OFF):
+    """``(travel, pitch)`` (L,) of feet at swing ``progress`` (L,): ``travel`` is the progress of the swing
+    path itself, 0 while the heel rolls up about the planted toes (up to ``toe_off``), then 0 -> 1 over the
+    rest of the step; ``pitch`` is ``roll_pitch``."""
+    p = np.clip(_finite(progress), 0.0, 1.0)
+    toe_off = min(max(float(toe_off), 0.0), 1.0 - 1e-6)
+    return np.clip((p - toe_off) / (1.0 - toe_off), 0.0, 1.0), roll_pitch(p, toe_off=max(toe_off, 1e-6))
 
 
 def toe_planted(progress, toe_off=TOE_OFF):

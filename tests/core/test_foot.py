@@ -155,6 +155,51 @@ def test_the_roll_stops_before_a_raised_front_goes_below_its_rest_height_or_the_
     assert tails[1, 1, 2] == pytest.approx(0.0, abs=1e-12) and ankle[1, 2] > 0.2  # the other rolled fully
 
 
+def test_a_foot_hung_from_its_ankle_is_the_rest_foot_turned_and_moved_rigidly():
+    rng = np.random.default_rng(5)
+    model, points, sole = _model()
+    foothold, normal, heading = _random_surfaces(rng, 3)
+    frame = foot.frames(model, normal, heading)
+    for pitch in (None, np.array([0.0, 0.3, foot.ROLL_ANGLE])):
+        ankle, _, tails, laid_sole = foot.lay(model, foothold, normal, heading, pitch=pitch)
+        rotation, hung_tails, hung_sole = foot.hang(model, ankle, frame, pitch=pitch)
+        np.testing.assert_allclose(hung_tails, tails, atol=1e-12)
+        np.testing.assert_allclose(hung_sole, laid_sole, atol=1e-12)
+        np.testing.assert_allclose(rotation @ np.swapaxes(rotation, -1, -2), np.broadcast_to(np.eye(3), (3, 3, 3)),
+                                   atol=1e-12)
+        np.testing.assert_allclose(np.linalg.det(rotation), 1.0, atol=1e-12)
+        # The rotation carries every rest vector of the foot onto the hung foot's.
+        rest = np.einsum("lij,lpj->lpi", rotation, points[:, 1:] - points[:, :1]) + ankle[:, None]
+        np.testing.assert_allclose(rest, hung_tails, atol=1e-12)
+        offset = foot.ankle_offset(model, frame, pitch)
+        origin = ankle - offset
+        heights = np.einsum("lsk,lk->ls", laid_sole - origin[:, None], frame[..., 2])
+        if pitch is None:
+            np.testing.assert_allclose(origin, foothold, atol=1e-12)  # the sole's centre on the foothold
+            np.testing.assert_allclose(heights.min(axis=1), 0.0, atol=1e-12)
+
+
+def test_frames_between_lift_off_and_landing_and_the_swing_waits_for_the_toe_off():
+    rng = np.random.default_rng(8)
+    model, _, _ = _model()
+    _, n0, f0 = _random_surfaces(rng, 3)
+    _, n1, f1 = _random_surfaces(rng, 3)
+    a, b = foot.frames(model, n0, f0), foot.frames(model, n1, f1)
+    np.testing.assert_allclose(foot.blend(a, b, np.zeros(3)), a, atol=1e-12)
+    np.testing.assert_allclose(foot.blend(a, b, np.ones(3)), b, atol=1e-12)
+    previous = a
+    for t in np.linspace(0.0, 1.0, 21):
+        m = foot.blend(a, b, np.full(3, t))
+        np.testing.assert_allclose(np.swapaxes(m, -1, -2) @ m, np.broadcast_to(np.eye(3), (3, 3, 3)), atol=1e-12)
+        assert np.all(np.einsum("lij,lij->l", m, previous) > 3.0 - 0.5)  # small turns, no flips
+        previous = m
+    progress = np.linspace(0.0, 1.0, 41)
+    travel, pitch = foot.swing_phase(progress)
+    assert np.all(travel[progress <= foot.TOE_OFF] == 0.0) and travel[-1] == 1.0
+    assert np.all(np.diff(travel) >= 0.0) and np.all(np.diff(travel[progress > foot.TOE_OFF]) > 0.0)
+    np.testing.assert_array_equal(pitch, foot.roll_pitch(progress))
+
+
 def test_padding_a_short_foot_changes_nothing():
     one_bone = np.array([[[0.0, 0.0, 0.04], [0.0, 0.13, 0.0]]])
     sole = np.array([[[0.0, 0.13, 0.0]]])
@@ -195,6 +240,13 @@ def test_degenerate_input_gives_finite_feet_with_their_lengths():
         if finite:
             np.testing.assert_allclose(_distances(laid)[[1, 2, 4]], _distances(model.points)[[1, 2, 4]], atol=1e-9)
     assert np.isfinite(foot.roll_pitch(np.array(bad))).all()
+    assert all(np.isfinite(x).all() for x in foot.swing_phase(np.array(bad)))
+    frame = foot.frames(model, normals, headings)
+    for pitch in (None, np.full(5, np.nan)):
+        for array in foot.hang(model, footholds, frame, pitch=pitch):
+            assert np.isfinite(array[[1, 2, 3]]).all()  # (the inf / 1e300 footholds stay what they are)
+    blended = foot.blend(frame, np.full((5, 3, 3), np.nan), np.array([0.0, 0.5, 1.0, np.nan, np.inf]))
+    assert np.isfinite(blended).all()
     assert np.isfinite(foot.roll_pitch(np.array([0.5]), angle=np.nan)).all()
 
 
