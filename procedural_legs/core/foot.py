@@ -38,7 +38,7 @@ MAX_BONES = 3
 TOE_OFF = 0.25  # share of the swing during which the heel rises about the planted toes
 FLAT = 0.8  # share of the swing by which the foot is flat again, ready to land
 ROLL_ANGLE = np.radians(30.0)  # the heel's largest rise about the toes
-TOE_TOLERANCE = 0.003  # a sole point this close to the rest ground (m) is a toe the roll turns about
+TOE_TOLERANCE = 0.003  # m: the roll takes no point in front of the toe line lower than this under its rest height
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class FootModel:
 
     points: np.ndarray  # (L, B+1, 3): the ankle then each foot bone's tail, in the foot frame
     sole: np.ndarray  # (L, S, 3): the sole points in the foot frame (up coordinate >= 0, the lowest 0)
-    toe: np.ndarray  # (L, 3): a point on the toe line (front sole points) in the foot frame
+    toe: np.ndarray  # (L, 3): a point on the toe line (the front-most sole point) in the foot frame
     rest_frame: np.ndarray  # (L, 3, 3): columns forward, side, up of the rest foot frame
     rest_origin: np.ndarray  # (L, 3): the foot frame's origin at rest
     max_pitch: np.ndarray  # (L,): the largest heel-up roll about the toe line (see the module docstring)
@@ -104,10 +104,8 @@ def build(points, sole, up=(0.0, 0.0, 1.0), forward=(0.0, 1.0, 0.0)):
     origin = centre + (lowest - np.sum(centre * u, axis=-1))[:, None] * u  # on the rest ground
     local_points = np.einsum("lkc,lpk->lpc", frame, points - origin[:, None])
     local_sole = np.einsum("lkc,lpk->lpc", frame, sole - origin[:, None])
-    # The toe line: the front-most of the sole points on the ground.
-    grounded = local_sole[..., 2] <= TOE_TOLERANCE
-    front = np.where(grounded, local_sole[..., 0], -np.inf)
-    toe = local_sole[np.arange(legs), np.argmax(front, axis=1)]
+    # The toe line: the front-most sole point (a human's toe tip may be a little above its heel).
+    toe = local_sole[np.arange(legs), np.argmax(local_sole[..., 0], axis=1)]
     return FootModel(local_points, local_sole, toe, frame, origin, _max_pitch(local_points, local_sole, toe))
 
 
@@ -181,10 +179,15 @@ def hang(model, ankle, frame, pitch=None):
     origin = _finite(ankle) - np.einsum("lck,lk->lc", frame, local_points[:, 0])
     tails = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_points[:, 1:])
     sole = origin[:, None] + np.einsum("lck,lpk->lpc", frame, local_sole)
+    return _turn(model, frame, c, s), tails, sole
+
+
+def _turn(model, frame, c, s):
+    """(L, 3, 3) the rotation from the rest foot to feet in ``frame`` rolled by the angle of cosine ``c`` and
+    sine ``s`` (L,) about their toe lines (``_roll``'s turn, in the foot frame)."""
     zero, one = np.zeros_like(c), np.ones_like(c)
     roll = np.stack([np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)], -2)
-    rotation = frame @ roll @ np.swapaxes(model.rest_frame, -1, -2)
-    return rotation, tails, sole
+    return frame @ roll @ np.swapaxes(model.rest_frame, -1, -2)
 
 
 def _roll(local, toe, pitch):
@@ -224,3 +227,93 @@ def toe_planted(progress, toe_off=TOE_OFF):
     """(L,) True while the toes stay where they are (the roll turns about them): swing ``progress`` up to
     ``toe_off``; the walker keeps the toe line on the foothold then and lifts the foot only after."""
     return np.clip(_finite(progress), 0.0, 1.0) <= toe_off
+
+
+# -- a rig's feet, for the walker ------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Feet:
+    """The feet of a rig's legs that have foot bones (``rig_feet``); legs without any walk as before.
+
+    The walker's foot point of such a leg is its ankle (the chain's end): a foothold on the ground becomes
+    the ankle above it (``landing``), the swing carries the ankle, and the foot is laid around it."""
+
+    model: FootModel  # the feet of the legs ``legs``, in body space
+    legs: np.ndarray  # (F,) int64: the legs that have a foot
+    bones: np.ndarray  # (L,) int64: foot bones per leg (0: none)
+    row: np.ndarray  # (L,) int64: each leg's row in ``model`` (-1: none)
+    height: np.ndarray  # (L,) m: the ankle's height above its sole at rest (0: none)
+
+    def rows(self, legs):
+        """The model's rows of ``legs`` (leg indices, every one with a foot)."""
+        r = self.row[np.asarray(legs, dtype=np.int64)]
+        m = self.model
+        return FootModel(m.points[r], m.sole[r], m.toe[r], m.rest_frame[r], m.rest_origin[r], m.max_pitch[r])
+
+
+def rig_feet(feet, up=(0.0, 0.0, 1.0)):
+    """``Feet`` from per-leg ``(points (B+1, 3), sole (S, 3))`` (body space, as ``build`` takes them) or None
+    for a leg without foot bones; None when no leg has one. Each foot heads along its own rest direction
+    (ankle to its last point, on the ground), whichever way the creature faces."""
+    legs = [i for i, f in enumerate(feet) if f is not None]
+    if not legs:
+        return None
+    points = [np.asarray(feet[i][0], dtype=np.float64).reshape(-1, 3) for i in legs]
+    sole = [np.asarray(feet[i][1], dtype=np.float64).reshape(-1, 3) for i in legs]
+    b, s = max(len(p) for p in points), max(len(q) for q in sole)
+    padded = np.array([np.concatenate([p, np.repeat(p[-1:], b - len(p), axis=0)]) for p in points])
+    soles = np.array([np.concatenate([q, np.repeat(q[-1:], s - len(q), axis=0)]) for q in sole])
+    model = build(padded, soles, up=up, forward=padded[:, -1] - padded[:, 0])
+    count = len(feet)
+    bones = np.zeros(count, dtype=np.int64)
+    bones[legs] = [len(p) - 1 for p in points]
+    row = np.full(count, -1, dtype=np.int64)
+    row[legs] = np.arange(len(legs))
+    height = np.zeros(count)
+    height[legs] = model.ankle[:, 2]
+    for a in (bones, row, height):
+        a.setflags(write=False)
+    return Feet(model, np.asarray(legs, dtype=np.int64), bones, row, height)
+
+
+def headings(feet, legs, body_rotation):
+    """(k, 3) world headings of the feet of ``legs`` carried by the body (``body_rotation`` (3, 3))."""
+    return feet.rows(legs).rest_frame[..., 0] @ np.asarray(body_rotation, dtype=np.float64).T
+
+
+def landing(feet, legs, footholds, normals, body_rotation):
+    """``(ankles (k, 3), frames (k, 3, 3))`` of the feet of ``legs`` laid flat on ``footholds`` (k, 3) with
+    ``normals`` (k, 3), heading with the body: where their chains' ends go, and the foot frames."""
+    model = feet.rows(legs)
+    frame = frames(model, normals, headings(feet, legs, body_rotation))
+    return np.asarray(footholds, dtype=np.float64) + ankle_offset(model, frame), frame
+
+
+def in_air(feet, legs, progress, lift, land):
+    """``(travel (k,), frame (k, 3, 3), roll (k, 3))`` of the feet of ``legs`` in the air at swing
+    ``progress`` (k,), from their lift-off frames ``lift`` to their landing frames ``land`` (k, 3, 3):
+    the swing path's own progress (the ankle's path point is ``swing.point`` at it), the foot frame there
+    (the lift-off frame through the toe-off, then turning to the landing frame) and what the roll adds to
+    the ankle (0 once the foot is flat again)."""
+    model = feet.rows(legs)
+    travel, pitch = swing_phase(progress)
+    frame = blend(np.asarray(lift, dtype=np.float64), np.asarray(land, dtype=np.float64), travel)
+    frame = np.where((travel > 0.0)[:, None, None], frame, lift)
+    roll = ankle_offset(model, frame, pitch) - ankle_offset(model, frame)
+    return travel, frame, roll
+
+
+def rotations(feet, progress, lift, land):
+    """(L, 3, 3) world rotation of each leg's foot from its rest (identity for legs without foot bones):
+    planted (``progress`` >= 1) in its landing frame, in the air as ``in_air`` turns and rolls it."""
+    count = len(feet.bones)
+    out = np.broadcast_to(np.eye(3), (count, 3, 3)).copy()
+    legs = feet.legs
+    model = feet.rows(legs)
+    p = np.asarray(progress, dtype=np.float64)[legs]
+    lift, land = np.asarray(lift, dtype=np.float64)[legs], np.asarray(land, dtype=np.float64)[legs]
+    _, frame, _ = in_air(feet, legs, p, lift, land)
+    frame = np.where((p >= 1.0)[:, None, None], land, frame)
+    pitch = np.minimum(np.where(p >= 1.0, 0.0, swing_phase(p)[1]), model.max_pitch)
+    out[legs] = _turn(model, frame, np.cos(pitch), np.sin(pitch))
+    return out

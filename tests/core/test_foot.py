@@ -255,3 +255,62 @@ def test_bad_shapes_are_refused():
         foot.build(np.zeros((2, 5, 3)), np.zeros((2, 1, 3)))  # four bones
     with pytest.raises(ValueError):
         foot.build(np.zeros((2, 2, 3)), np.zeros((2, 0, 3)))  # no sole
+
+
+def _rig_feet():
+    # Leg 0 and 2 have feet (a human foot facing -Y, a one-bone paw facing +Y), leg 1 none.
+    return foot.rig_feet([(HUMAN_POINTS, HUMAN_SOLE), None, (PAW_POINTS[:2], PAW_SOLE[:1])])
+
+
+def test_rig_feet_pads_the_feet_and_heads_each_along_its_own_rest_direction():
+    feet = _rig_feet()
+    assert foot.rig_feet([None, None]) is None
+    assert feet.bones.tolist() == [2, 0, 1] and feet.row.tolist() == [0, -1, 1] and feet.legs.tolist() == [0, 2]
+    np.testing.assert_allclose(feet.model.rest_frame[:, :, 0], [[0, -1, 0], [0, 1, 0]], atol=1e-12)
+    np.testing.assert_allclose(feet.height, [0.1, 0.0, 0.04], atol=1e-12)
+    np.testing.assert_allclose(feet.model.lengths[1], [np.linalg.norm(PAW_POINTS[1] - PAW_POINTS[0]), 0.0])
+
+
+def test_landing_puts_the_ankle_over_the_foothold_as_at_rest_and_turns_with_the_body():
+    feet = _rig_feet()
+    legs = np.array([0, 2])
+    up = np.tile([0.0, 0.0, 1.0], (2, 1))
+    ankles, frames = foot.landing(feet, legs, feet.model.rest_origin, up, np.eye(3))
+    np.testing.assert_allclose(ankles, [HUMAN_POINTS[0], PAW_POINTS[0]], atol=1e-12)
+    np.testing.assert_allclose(frames, feet.model.rest_frame, atol=1e-12)
+    # A body turned a quarter about Z turns the ankle's offset from the foothold with it.
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    turned, _ = foot.landing(feet, legs, np.zeros((2, 3)), up, turn)
+    np.testing.assert_allclose(turned, (np.array([HUMAN_POINTS[0], PAW_POINTS[0]]) - feet.model.rest_origin) @ turn.T,
+                               atol=1e-12)
+
+
+def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landing_frame():
+    feet = _rig_feet()
+    legs = np.array([0, 2])
+    model = feet.rows(legs)
+    up = np.tile([0.0, 0.0, 1.0], (2, 1))
+    start, lift = foot.landing(feet, legs, model.rest_origin, up, np.eye(3))
+    tilted = np.tile([0.3, 0.0, 1.0], (2, 1))
+    _, land = foot.landing(feet, legs, model.rest_origin + [0.0, 0.3, 0.0], tilted, np.eye(3))
+    toe_rest = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
+    for p in np.linspace(0.0, 1.0, 41):
+        progress = np.full(2, p)
+        travel, frame, roll = foot.in_air(feet, legs, progress, lift, land)
+        pitch = foot.swing_phase(progress)[1]
+        rotation, _, sole = foot.hang(model, start + roll, frame, pitch)
+        if p <= foot.TOE_OFF:
+            assert np.all(travel == 0.0)
+            np.testing.assert_allclose(frame, lift, atol=0)
+            np.testing.assert_allclose(sole[[0, 1], [2, 0]], toe_rest, atol=1e-12)  # the toes stay put
+        if p >= foot.FLAT:
+            np.testing.assert_allclose(roll, 0.0, atol=1e-12)  # flat again before it lands
+        # ``rotations`` turns the rest foot as ``hang`` does; the leg without a foot is not turned.
+        everything = np.full(3, p)
+        every_lift = np.stack([lift[0], np.eye(3), lift[1]])
+        every_land = np.stack([land[0], np.eye(3), land[1]])
+        turned = foot.rotations(feet, everything, every_lift, every_land)
+        np.testing.assert_allclose(turned[[0, 2]], rotation if p < 1.0 else foot.hang(model, start, land)[0],
+                                   atol=1e-12)
+        np.testing.assert_array_equal(turned[1], np.eye(3))
+    np.testing.assert_allclose(foot.in_air(feet, legs, np.ones(2), lift, land)[1], land, atol=1e-12)
