@@ -140,6 +140,7 @@ def walk(kind, ground, seed=1):
     bone_error = 0.0
     for frame in range(scene.frame_start, scene.frame_end + 1):
         scene.frame_set(frame)
+        bpy.context.view_layer.update()  # the pose the handler wrote, evaluated (else pose bones may lag a frame)
         row = []
         for names, rest_h, bone_names, lengths in zip(points, rest_height, bones, rest_lengths, strict=True):
             p = _tails(obj, names)

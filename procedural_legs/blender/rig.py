@@ -90,7 +90,9 @@ def body_bone_name(obj):
 
     ``settings.body_bone`` when set (None when that bone does not exist: the problems box says so);
     otherwise the common ancestor of the bones the leg chains hang from, or None when a chain starts at a
-    root bone or the chains share no ancestor. Legs whose bones are missing are left out."""
+    root bone or the chains share no ancestor. Legs whose bones are missing are left out. A connected
+    ancestor (a Rigify spine's hips) ignores its location, so the body cannot be raised by it: then its
+    nearest unconnected ancestor is the body."""
     settings = obj.procedural_legs
     bones = obj.data.bones
     if settings.body_bone:
@@ -104,7 +106,10 @@ def body_bone_name(obj):
         if parent is None:
             return None
         parents.append(parent)
-    return common_ancestor(obj, parents) if parents else None
+    body = common_ancestor(obj, parents) if parents else None
+    while body is not None and bones[body].use_connect and bones[body].parent is not None:
+        body = bones[body].parent.name
+    return body
 
 
 def body_rest_matrix(obj):

@@ -55,7 +55,7 @@ def test_add_leg_refusals_are_reported_not_raised(hexapod, case, tip, length, me
     if case in ("missing", "too long"):
         obj.procedural_legs.legs.clear()
     before = len(obj.procedural_legs.legs)
-    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone=tip, chain_length=length)
+    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone=tip, chain_length=length, foot_bones=0)
     assert result == {"CANCELLED"}
     assert len(reports) == 1 and reports[0][0] == "ERROR" and message in reports[0][1]
     # Through bpy.ops, Blender turns the ERROR report into a RuntimeError for the Python caller.
@@ -66,7 +66,7 @@ def test_add_leg_refusals_are_reported_not_raised(hexapod, case, tip, length, me
 
 def test_add_leg_refuses_a_zero_length_segment():
     _activate(_zero_length_rig())
-    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone="b", chain_length=2)
+    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone="b", chain_length=2, foot_bones=0)
     assert result == {"CANCELLED"} and reports[0][0] == "ERROR" and "zero length" in reports[0][1]
 
 
@@ -85,7 +85,7 @@ def test_add_leg_from_selected_pose_bones(hexapod):
 
 
 def test_add_leg_without_selection_is_an_error_report(hexapod):
-    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone="", chain_length=0)
+    result, reports = _execute(ops.PROCEDURAL_LEGS_OT_add_leg, tip_bone="", chain_length=0, foot_bones=0)
     assert result == {"CANCELLED"} and "Select the leg's bones" in reports[0][1]
 
 
@@ -140,6 +140,22 @@ def test_body_bone_name():
     # A leg whose chain starts at a root bone: the object carries it.
     hexapod.procedural_legs.legs[0].chain_length = 4
     assert rig.body_bone_name(hexapod) is None
+
+
+def test_body_bone_is_never_a_connected_bone():
+    # Legs hanging from a hip bone connected to the spine (a Rigify spine): the hip bone ignores its location,
+    # so the body is the spine's unconnected root, which can carry the legs up and down.
+    specs = [BoneSpec("spine", (0, 0.3, 0.8), (0, 0.1, 0.8)),
+             BoneSpec("hips", (0, 0.1, 0.8), (0, -0.1, 0.8), "spine", True)]
+    for side, x in (("L", 0.1), ("R", -0.1)):
+        specs += [BoneSpec(f"thigh.{side}", (x, 0, 0.8), (x, 0.02, 0.4), "hips"),
+                  BoneSpec(f"shin.{side}", (x, 0.02, 0.4), (x, 0, 0.0), f"thigh.{side}", True)]
+    obj = creatures.build_armature("Hips", specs)
+    for side in "LR":
+        ops.add_leg(obj, f"shin.{side}", 2)
+    assert rig.body_bone_name(obj) == "spine"
+    obj.procedural_legs.body_bone = "hips"  # the user's choice stays theirs
+    assert rig.body_bone_name(obj) == "hips"
 
 
 def test_capture_rest_from_the_current_pose_in_body_space(hexapod):
