@@ -277,13 +277,16 @@ def rig_feet(feet, up=(0.0, 0.0, 1.0)):
 
 
 def headings(feet, legs, body_rotation):
-    """(k, 3) world headings of the feet of ``legs`` carried by the body (``body_rotation`` (3, 3))."""
-    return feet.rows(legs).rest_frame[..., 0] @ np.asarray(body_rotation, dtype=np.float64).T
+    """(k, 3) world headings of the feet of ``legs`` carried by the body (``body_rotation`` (3, 3), or (k, 3, 3):
+    one per leg)."""
+    rotation = np.asarray(body_rotation, dtype=np.float64)
+    return np.einsum("ij,kj->ki" if rotation.ndim == 2 else "kij,kj->ki", rotation, feet.rows(legs).rest_frame[..., 0])
 
 
 def landing(feet, legs, footholds, normals, body_rotation):
     """``(ankles (k, 3), frames (k, 3, 3))`` of the feet of ``legs`` laid flat on ``footholds`` (k, 3) with
-    ``normals`` (k, 3), heading with the body: where their chains' ends go, and the foot frames."""
+    ``normals`` (k, 3), heading with the body (``body_rotation`` as ``headings`` takes it): where their chains'
+    ends go, and the foot frames."""
     model = feet.rows(legs)
     frame = frames(model, normals, headings(feet, legs, body_rotation))
     return np.asarray(footholds, dtype=np.float64) + ankle_offset(model, frame), frame

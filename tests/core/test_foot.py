@@ -283,6 +283,10 @@ def test_landing_puts_the_ankle_over_the_foothold_as_at_rest_and_turns_with_the_
     turned, _ = foot.landing(feet, legs, np.zeros((2, 3)), up, turn)
     np.testing.assert_allclose(turned, (np.array([HUMAN_POINTS[0], PAW_POINTS[0]]) - feet.model.rest_origin) @ turn.T,
                                atol=1e-12)
+    # One rotation per leg: each foot heads with its own (where the body will head when it lands).
+    each, _ = foot.landing(feet, legs, np.zeros((2, 3)), up, np.stack([turn, np.eye(3)]))
+    np.testing.assert_allclose(each[0], turned[0], atol=1e-12)
+    np.testing.assert_allclose(each[1], PAW_POINTS[0] - feet.model.rest_origin[1], atol=1e-12)
 
 
 def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landing_frame():
