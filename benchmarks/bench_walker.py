@@ -10,11 +10,8 @@ bodies, paths (speeds 0.25-0.35 m/s) and states, all on one ground object, with 
 (``solve=False``, as the direct bake steps). ``merged`` rows with ``solve=False`` step without IK
 (``walker.step(..., solve=False)``); the ``solve_later`` rows walk 1000 frames of one hexapod that way and
 then solve all the chains in one ``walker.solve_joints`` call: their per-frame times include that call's
-share, and ``ratio`` is the ``solve=True`` walk's time over it (the same frames, same run). The ``float path``
-/ ``numpy path`` rows walk 1000 frames of one hexapod on noise ground through ``step``'s single-rig driver
-(``_step_small``) and through the batch driver (``walker._SMALL_LEGS = 0``: ``_step_batch`` with one rig),
-``ratio`` = the numpy path's mean time over this row's. Times are medians (and means) of per-frame wall-clock
-times after a warm-up, on this machine.
+share, and ``ratio`` is the ``solve=True`` walk's time over it (the same frames, same run). Times are medians
+(and means) of per-frame wall-clock times after a warm-up, on this machine.
 
 Rays: one hexapod walks 1000 frames at 0.3 m/s and at 0.9 m/s (30 m in 1000 frames at 30 fps) over flat
 ground, the rolling noise ground and stairs (0.06 m steps every 0.4 m: the foothold search's fallbacks),
@@ -185,42 +182,6 @@ def _solve_later_case(ground, frames: int = 1000, warmup: int = 30) -> list[dict
     return rows
 
 
-def _float_path_case(ground, frames: int = 1000, warmup: int = 30) -> list[dict]:
-    """One hexapod, the same frames through ``step``'s Python-float path (the default for rigs of up to
-    ``walker._SMALL_LEGS`` legs) and through the numpy path every rig took before it (``_SMALL_LEGS = 0``), with and
-    without the IK; ``ratio`` = numpy path time / float path time (means)."""
-    cfg = rigs.hexapod()
-    mats = rigs.terrain_following(rigs.straight_path(frames + warmup + 1, 0.3, DT), ground.height_at)
-    v, w = walker.velocities(mats, DT)
-    inputs = [walker.BodyInput(mats[i], v[i], w[i]) for i in range(len(mats))]
-    start = walker.init_state(cfg, mats[0], ground)
-    rows = []
-    small = walker._SMALL_LEGS
-    for solve in (True, False):
-        times = {}
-        for path, legs in (("numpy path", 0), ("float path", small)):
-            walker._SMALL_LEGS = legs
-            try:
-                state, ts = start, []
-                for i in range(1, len(mats)):
-                    t0 = time.perf_counter()
-                    state = walker.step(cfg, state, inputs[i], DT, ground, solve=solve)
-                    if i > warmup:
-                        ts.append(time.perf_counter() - t0)
-            finally:
-                walker._SMALL_LEGS = small
-            times[path] = np.array(ts)
-        base = float(np.mean(times["numpy path"]))
-        for path, ts in times.items():
-            mean = float(np.mean(ts)) * 1e3
-            rows.append({"kind": f"{path}, solve={solve}", "rigs": 1, "hexapods": 1, "legs": cfg.legs,
-                         "ground": getattr(ground, "name", "?"), "gait": "ADAPTIVE",
-                         "ms_per_frame": float(np.median(ts)) * 1e3, "ms_per_leg": mean / cfg.legs, "mean_ms": mean,
-                         "lifts_per_frame": int(state.steps.sum() - start.steps.sum()) / frames,
-                         "ratio": base / float(np.mean(ts)), "bytes_per_leg": state.bytes_per_leg})
-    return rows
-
-
 def main(frames: int | None = None) -> list[dict]:
     print(rays_table(rays_main(frames)))
     print()
@@ -231,7 +192,6 @@ def main(frames: int | None = None) -> list[dict]:
         rows.append(_case(1, ground, frames or 300, solve=False))
     rows.append(_case(1, terrain.flat(), frames or 300, gait="TRIPOD"))
     rows.extend(_solve_later_case(terrain.noise(0.06, 1.5, seed=2), frames or 1000))
-    rows.extend(_float_path_case(terrain.noise(0.06, 1.5, seed=2), frames or 1000))
     for ground in (terrain.flat(), terrain.noise(0.06, 1.5, seed=2)):
         rows.extend(_rigs_case(100, ground, frames or 60))
         rows.extend(_rigs_case(100, ground, frames or 60, solve=False))
@@ -240,7 +200,7 @@ def main(frames: int | None = None) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     out = ["| case | rigs | legs | ground | gait | ms/frame (median) | ms per leg | mean ms/frame | lifts/frame "
-           "| speed-up vs one by one (solve_later: vs solve=True; float/numpy path: vs the numpy path) |",
+           "| speed-up vs one by one (solve_later: vs solve=True) |",
            "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = f"{r['ratio']:.2f}x" if "ratio" in r else ""

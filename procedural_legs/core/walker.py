@@ -51,7 +51,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize
+from .transforms import UP, apply, apply_vectors, body_velocities, horizontal, memo, normalize
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -543,50 +543,6 @@ def _cast_down(ground: Ground, points: np.ndarray, above: np.ndarray, distance: 
     return hit, np.asarray(pts, dtype=float), np.asarray(nrm, dtype=float)
 
 
-def _keep_in_reach(config: WalkerConfig, final: np.ndarray, feet: np.ndarray, planted: np.ndarray,
-                   height: float) -> np.ndarray:
-    """Lower the body by up to the height offset it was given so no planted foot ends up beyond
-    ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight)."""
-    if height <= 0.0 or not planted.any():
-        return final
-    k = _small_rig(config)
-    if _clearly_in_reach(k.reach_radii, _apply_list(final.tolist(), k.hips), feet.tolist(), planted.tolist()):
-        return final
-    hips = apply(final, config.hips[planted])
-    f = feet[planted]
-    limit = config.reach_limit * config.total_length[planted]
-    dxy2 = np.sum((f[:, :2] - hips[:, :2]) ** 2, axis=1)
-    ok = dxy2 < limit * limit
-    if not ok.any():
-        return final
-    bound = f[ok, 2] + np.sqrt(limit[ok] ** 2 - dxy2[ok])
-    excess = float(np.max(hips[ok, 2] - bound))
-    if excess <= 0.0:
-        return final
-    out = np.array(final, copy=True)
-    out[2, 3] -= min(excess, height)
-    return out
-
-
-def _clearly_in_reach(limits: list, hips: list, feet: list, planted: list) -> bool:
-    """Whether ``_keep_in_reach`` certainly leaves the final body alone: every planted foot clearly beyond the reach
-    radius across (it is not checked) or with its hip clearly below the reach sphere's top over the foot.
-    Python floats (the reach radii ``reach_limit`` x chain length, the hips under the final body, feet rows,
-    planted flags as lists), with margins far above the rounding differences to the numpy test (a doubtful leg:
-    False)."""
-    for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, limits, strict=True):
-        if not p:
-            continue
-        scale = 1e-9 * (1.0 + abs(hx) + abs(hy) + abs(hz) + abs(fx) + abs(fy) + abs(fz))
-        dxy2 = (fx - hx) ** 2 + (fy - hy) ** 2
-        room = limit * limit - dxy2
-        if room <= -scale:
-            continue  # clearly out of reach across: not a constraint
-        if not (room > 1e3 * scale and hz - (fz + math.sqrt(room)) < -10.0 * scale):
-            return False
-    return True
-
-
 # -- init / step ----------------------------------------------------------------------------------------
 
 def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, time: float = 0.0) -> WalkerState:
@@ -639,18 +595,18 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                start: np.ndarray | None = None):
-    """``_footholds_gen`` of one rig run on its own (see there)."""
-    return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w, hip_landing, ground, rest_landing,
+    """``_footholds_gen`` of one rig run on its own (see there; ``rest_w``: the rest points of all its legs)."""
+    return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w[idx], hip_landing, ground, rest_landing,
                                       start)])[0]
 
 
-def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
+def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                    start: np.ndarray | None = None):
-    """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays and of the rest points ``rest_w``):
-    aims (m,3), hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing:
-    init). Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way,
-    see ``_probe``).
+    """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays): aims (m,3), their rest points (m,3),
+    hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing: init).
+    Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way, see
+    ``_probe``).
 
     1. the aim, checked by ``_probe`` (a down-cast, the wall cast from the hip, the casts along the swing);
     2. where that fails (a miss, too steep, out of reach, behind a wall, over an obstacle the arc cannot
@@ -675,7 +631,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest_w
     a = aim[retry]
     across = a - hip_landing[retry]
     across[:, 2] = 0.0
-    rest = rest_w[idx[retry]]
+    rest = rest[retry]
     yes = np.ones(r, dtype=bool)
     # off the wall along its (horizontal) normal, or back along the leg where it has none
     away = horizontal(wall_nrm[retry])
@@ -876,7 +832,16 @@ def _run_casts(gens: list) -> list:
     return out
 
 
-# -- per-rig scalar helpers (Python floats: a rig's body is 3 numbers, numpy's per-call cost dominates) ------
+# -- the driver ---------------------------------------------------------------------------------------------
+#
+# One driver steps one rig (``step``) and any number of rigs (``step_many``): every rig's frame (``_rig_frame``)
+# keeps its per-leg bookkeeping (advancing swings, rest points, hips, the plan's inputs, the body) on Python lists,
+# because numpy's per-call cost (~1 us) would be most of that work for a rig of a few legs; the numpy-heavy work
+# of all rigs is batched: the foothold searches of every lifting leg of every rig sharing a ground and the search
+# settings (``_search_lifts``: one ground call per kind of cast and round) and FABRIK for every chain of every rig
+# sharing the IK settings (``_solve_rigs``). The rules exist once and the frame calls them: the planner
+# (``gait.plan_floats`` via ``_lift``), the foothold search (``_footholds_gen``), the swing (``swing.point``), the
+# body offset (``body.settle``, ``body.offset_body``, ``_keep_in_reach``) and FABRIK (``_solve``).
 
 _OFFSET_BITS = struct.Struct("4d").pack
 
@@ -886,72 +851,29 @@ def _same_offset(height: float, tilt, height0: float, tilt0) -> bool:
     return _OFFSET_BITS(height, *tilt) == _OFFSET_BITS(height0, *tilt0)
 
 
-def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points (n,3) each transformed by its own 4x4 matrix (n,4,4); elementwise, so a row's result does not
-    depend on the other rows (one rig stepped alone or in a batch gives bit-identical numbers)."""
-    r = mats[:, :3]
-    return (r[:, :, 0] * points[:, 0:1] + r[:, :, 1] * points[:, 1:2]) + (r[:, :, 2] * points[:, 2:3] + r[:, :, 3])
-
-
-# -- batches ----------------------------------------------------------------------------------------------
-
 class WalkerBatch:
-    """Several rigs stepped together (``step_many``): every rig's legs stacked, with a per-leg rig index.
+    """Several rigs stepped together (``step_many``): what their stacked foothold searches and shared solves need.
     Build it once from the configs (it only reads them) and pass it to ``step_many`` every frame."""
 
     def __init__(self, configs: Sequence[WalkerConfig]):
         self.configs = tuple(configs)
         cfgs = self.configs
-        R = len(cfgs)
-        counts = np.array([c.legs for c in cfgs], dtype=np.int64)
-        self.counts = counts
-        self.starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.slices = [slice(int(a), int(b)) for a, b in zip(self.starts[:-1], self.starts[1:], strict=True)]
-        self.rig = np.repeat(np.arange(R), counts)
-        self.legs = int(self.starts[-1])
+        counts = [c.legs for c in cfgs]
+        self.starts = [0]  # each rig's first leg in the stacked legs
+        for n in counts:
+            self.starts.append(self.starts[-1] + n)
+        self.legs = self.starts[-1]
 
-        def cat(get, dtype=float, width=None):
+        def cat(get, dtype=float):
             parts = [np.asarray(get(c), dtype=dtype) for c in cfgs]
-            if not parts:
-                return np.zeros((0,) if width is None else (0, width), dtype)
-            return np.concatenate(parts)
+            return np.concatenate(parts) if parts else np.zeros(0, dtype)
 
-        def per_leg(get, dtype=float):
-            return np.repeat(np.array([get(c) for c in cfgs], dtype=dtype), counts)
-
-        self.rest = cat(lambda c: c.rest, width=3)
-        self.hips = cat(lambda c: c.hips, width=3)
+        # the per-leg arrays of a search over every rig's legs stacked (``_SearchLegs``)
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
         self.total_length = cat(lambda c: c.total_length)
         self.step_height = cat(lambda c: c.step_height)
         self.max_apex = cat(lambda c: c.max_apex)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
-        gp = [c.gait_params for c in cfgs]
-        self.reach = cat(lambda c: c.gait_params.reach)
-        self.phase_offsets = cat(lambda c: c.gait_params.phase_offsets)
-        self.stretch_soft = cat(lambda c: c.gait_params.stretch_soft)
-        self.stretch_hard = cat(lambda c: c.gait_params.stretch_hard)
-        self.horizon = cat(lambda c: c.gait_params.horizon)
-        self.settle_leg = per_leg(lambda c: c.gait_params.settle_threshold)
-        self.adaptive = np.array([p.mode == gait.ADAPTIVE for p in gp], dtype=bool)
-        self.adaptive_leg = np.repeat(self.adaptive, counts)
-        self.standing_speed = np.array([p.standing_speed for p in gp], dtype=float)
-        self.cycle_time = np.array([p.cycle_time for p in gp], dtype=float)
-        self.stride_min = np.array([p.stride_min for p in gp], dtype=float)
-        self.stride_max = np.array([p.stride_max for p in gp], dtype=float)
-        self.trend_threshold = np.array([p.trend_threshold for p in gp], dtype=float)
-        self.half_window_leg = per_leg(lambda c: 0.5 * (1.0 - c.gait_params.duty))
-        self.empty = counts == 0
-        # neighbour table in stacked leg indices, -1 -> the sentinel row ``legs`` (never airborne)
-        k = max([c.neighbours.shape[1] for c in cfgs if c.legs] + [0])
-        nb = np.full((self.legs, k), self.legs, dtype=np.int64)
-        for c, a in zip(cfgs, self.starts[:-1], strict=True):
-            t = np.asarray(c.neighbours, dtype=np.int64)
-            if c.legs and t.size:
-                nb[a:a + c.legs, : t.shape[1]] = np.where(t >= 0, t + a, self.legs)
-        self.neighbours = nb
-        self.max_airborne = np.array([p.max_airborne for p in gp], dtype=np.int64)
-        self.max_air_hard = np.array([max(n - 1, 1) if n > 1 else n for n in counts.tolist()], dtype=np.int64)
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
         for r, c in enumerate(cfgs):
@@ -977,9 +899,7 @@ def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float,
     ``solve=False`` skips the IK: the state has ``joints`` / ``ik_status`` None and is otherwise
     bit-identical (the joints never feed back into the walk); ``solve_joints`` solves them later, many
     frames in one batch."""
-    if 0 < config.legs <= _SMALL_LEGS:
-        return _step_small(config, state, inputs, float(dt), ground, solve)
-    return _step_batch(_single_batch(config), [state], [inputs], dt, [ground], solve)[0]
+    return _step_rigs(_single_batch(config), (state,), (inputs,), float(dt), (ground,), solve)[0]
 
 
 _BATCH_CACHE: list = []
@@ -989,8 +909,9 @@ def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[Wa
               inputs: Sequence[BodyInput], dt: float, grounds: Sequence[Ground] | Ground, *,
               solve: bool = True) -> list[WalkerState]:
     """``step`` for many rigs at once: ``[step(c, s, i, dt, g) for ...]`` with the same results (everything
-    bit-identical except ``joints``, within about 1e-14 m: all chains go through one ``fabrik.solve``, whose
-    numpy batch path agrees with its per-chain path to that level), in one set of numpy calls.
+    bit-identical except ``joints``, within about 1e-14 m: the chains of rigs sharing the IK settings go through
+    one ``fabrik.solve``, whose numpy batch path agrees with its per-chain path to that level), with the foothold
+    searches and the IK of all rigs batched.
 
     ``configs``: the rigs' configs, or a ``WalkerBatch`` built from them once (faster: a list of configs is
     stacked on first use and reused while the same configs are passed). ``grounds``: one ground for all
@@ -1006,7 +927,7 @@ def step_many(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence[Wa
         raise ValueError(f"step_many: {R} configs but {len(grounds)} grounds")
     if not R:
         return []
-    return _step_batch(batch, list(states), list(inputs), dt, list(grounds), solve)
+    return _step_rigs(batch, states, inputs, float(dt), grounds, solve)
 
 
 def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
@@ -1023,57 +944,47 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
     return batch
 
 
-# -- one small rig in Python floats (``step``'s fast path) -------------------------------------------------
-#
-# Two drivers walk the same rules: ``_step_batch`` (any number of rigs, their legs stacked in numpy arrays) and,
-# for one rig of a few legs, ``_step_small`` below, whose per-leg bookkeeping (advancing swings, rest points, hips,
-# which rigs may lift: ``_plan_small`` / ``_plan_batch``) is done on Python lists because numpy's per-call cost
-# (~1 us) would be most of its work. The rules themselves exist once and both drivers call them: the planner
-# (``gait.plan_floats`` via ``_lift``), the foothold search (``_footholds_gen``: numpy, all lifting legs of all
-# rigs sharing a ground in one search), the swing (``swing.point``), the body offset (``body.settle``,
-# ``body.offset_body``) and FABRIK (``_solve``). The drivers' states are bit-identical (test_walker_batch compares
-# step with step_many, test_walker_small whole walks of both drivers); ``_SMALL_LEGS = 0`` sends every rig through
-# ``_step_batch``.
+def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) -> list:
+    """The driver: every rig's frame (``_rig_frame``) in lockstep, its three stages for all rigs at once: plan
+    (every frame's lift request), the foothold searches of all requests (``_search_lifts``), the swings and
+    bodies (every frame's IK inputs), FABRIK for all of them (``_solve_rigs``, with ``solve``), the states."""
+    frames = [_rig_frame(c, s, x, dt) for c, s, x in zip(b.configs, states, inputs, strict=True)]
+    lifts = [f.send(None) for f in frames]
+    found = _search_lifts(b, lifts, grounds) if any(x is not None for x in lifts) else lifts
+    bodies = [f.send(x) for f, x in zip(frames, found, strict=True)]
+    solved = _solve_rigs(b, bodies) if solve else [None] * len(frames)
+    out = []
+    for f, x in zip(frames, solved, strict=True):
+        try:
+            f.send(x)
+        except StopIteration as stop:
+            out.append(stop.value)
+    return out
 
-_SMALL_LEGS = 16  # rigs up to this many legs take the float path
 
-
-class _SmallRig:
-    """Per-config constants of the small path as Python floats and lists."""
+class _RigFloats:
+    """Per-config constants of a rig's frame as Python floats and lists."""
 
     def __init__(self, c: WalkerConfig):
-        gp = c.gait_params
         self.rest = c.rest.tolist()
         self.hips = c.hips.tolist()
-        self.reach = gp.reach.tolist()
-        self.offsets = gp.phase_offsets.tolist()
-        self.soft = gp.stretch_soft.tolist()
-        self.hard = gp.stretch_hard.tolist()
-        self.horizon = gp.horizon.tolist()
-        self.nested = gait._plan_floats_params(gp).nested  # soft radius inside the hard one (see there)
-        self.settle = float(gp.settle_threshold)
-        self.half_window = 0.5 * (1.0 - gp.duty)
-        self.adaptive = gp.mode == gait.ADAPTIVE
-        self.standing_speed = float(gp.standing_speed)
-        self.cycle_time, self.stride_min, self.stride_max = gp.cycle_time, gp.stride_min, gp.stride_max
-        self.trend_threshold = float(gp.trend_threshold)
-        self.neighbours = [frozenset(j for j in row if j >= 0) for row in c.neighbours.tolist()]
-        self.max_airborne = gp.max_airborne
-        n = c.legs
-        self.max_air_hard = max(n - 1, 1) if n > 1 else n
         self.body_params = c.body_params
         self.curves = c.swing_curve.tolist()
-        self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _clearly_in_reach
-        self.last = None  # (state, its _STATE_LISTS) of the last state ``_step_small`` made for this config
+        self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _keep_in_reach
+        self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
 
 
-# the state arrays ``_step_small`` reads as Python lists, in this order
+def _rig_floats(config: WalkerConfig) -> _RigFloats:
+    return memo(config, "_floats", lambda: _RigFloats(config))
+
+
+# the state arrays ``_rig_frame`` reads as Python lists, in this order
 _STATE_LISTS = ("progress", "swing_duration", "swing_start", "swing_target", "swing_apex", "normals", "steps", "feet",
                 "lift_cycle", "body_tilt")
 
 
-def _state_lists(k: _SmallRig, state: WalkerState) -> list:
-    """``state``'s ``_STATE_LISTS`` arrays as lists (shared: copy one before changing it). The state ``_step_small``
+def _state_lists(k: _RigFloats, state: WalkerState) -> list:
+    """``state``'s ``_STATE_LISTS`` arrays as lists (shared: copy one before changing it). The state ``_rig_frame``
     made last for this config keeps the lists it was made from, so walking on from it skips ten conversions; any
     other state is converted. Only the time is saved: the lists equal the arrays whichever way they come."""
     last = k.last
@@ -1091,23 +1002,29 @@ def _with_rows(array: np.ndarray, changed: list, rows: list) -> np.ndarray:
     return out
 
 
-def _small_rig(config: WalkerConfig) -> _SmallRig:
-    """The config's per-leg values as lists, built once: for rigs of any size (the batch path plans a lifting rig
-    and updates its body in floats too), not only those ``_step_small`` walks."""
-    return memo(config, "_small", lambda: _SmallRig(config))
-
-
 def _apply_list(m, points) -> list:
-    """``_apply_rows`` for one matrix (rows ``m``, nested lists) and points [[x, y, z], ...]."""
+    """Points [[x, y, z], ...] transformed by the 4x4 matrix with rows ``m`` (nested lists), elementwise in a
+    fixed order."""
     (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = m[0], m[1], m[2]
     return [[(a0 * x + a1 * y) + (a2 * z + a3), (b0 * x + b1 * y) + (b2 * z + b3), (c0 * x + c1 * y) + (c2 * z + c3)]
             for x, y, z in points]
 
 
+def _velocities_at(v, w, origin, points) -> list:
+    """Velocities [[x, y, z], ...] of ``points`` moving with a body whose ``origin`` moves at ``v`` and turns at
+    ``w`` (three floats each): ``v + w x (p - origin)``."""
+    vx, vy, vz = v
+    wx, wy, wz = w
+    ox, oy, oz = origin
+    out = []
+    for px, py, pz in points:
+        bx, by, bz = px - ox, py - oy, pz - oz
+        out.append([vx + (wy * bz - wz * by), vy + (wz * bx - wx * bz), vz + (wx * by - wy * bx)])
+    return out
 
 
 def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
+          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
     """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
     when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
     None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
@@ -1116,131 +1033,51 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
         return phase, cycle, None, idx, [], [], [], []
-    vx, vy, vz = v
-    wx, wy, wz = w
-    ox, oy, oz = origin
+    rest = [rest_w[i] for i in idx]
     dur, hip_landing, rest_landing = [], [], []
-    for i in idx:
+    for i, (rx, ry, rz), (ux, uy, uz) in zip(idx, rest, _velocities_at(v, w, origin, rest), strict=True):
         du = duration[i]
         hx, hy, hz = hips_est[i]
         hvx, hvy, hvz = hip_vel[i]
         hip_landing.append([hx + hvx * du, hy + hvy * du, hz + hvz * du])
-        rx, ry, rz = rest_w[i]
-        bx, by, bz = rx - ox, ry - oy, rz - oz
-        rest_landing.append([rx + (vx + (wy * bz - wz * by)) * du, ry + (vy + (wz * bx - wx * bz)) * du,
-                             rz + (vz + (wx * by - wy * bx)) * du])
+        rest_landing.append([rx + ux * du, ry + uy * du, rz + uz * du])
         dur.append(du)
     return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
-def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est,
-                hip_vel):
-    """``_plan_batch`` for one small rig in Python floats: (maybe lift, new phase, new cycle)."""
-    ox, oy, oz = origin
-    vx, vy, _ = v
-    wx, wy, wz = w
-    sqrt = math.sqrt
-    n = len(rest_w)
-    # per leg: rest point velocity (ux, uy) and its speed, displacement from rest in reaches (dx, dy)
-    U, speeds, dxs, dys = [], [], [], []
-    speed = -math.inf if n else 0.0
-    for (rx, ry, rz), (fx, fy, _), reach in zip(rest_w, feet_plan, k.reach, strict=True):
-        bx, by, bz = rx - ox, ry - oy, rz - oz
-        ux = vx + (wy * bz - wz * by)
-        uy = vy + (wz * bx - wx * bz)
-        U.append((ux, uy))
-        s = sqrt(ux * ux + uy * uy)
-        speeds.append(s)
-        if s > speed:
-            speed = s
-        dxs.append((rx - fx) / reach)
-        dys.append((ry - fy) / reach)
-    standing = speed < k.standing_speed
-    clocked = not standing and not k.adaptive
-    new_phase = phase + 0.0
-    if clocked:
-        stride = min(max(speed * k.cycle_time, k.stride_min), k.stride_max)
-        period = stride / speed
-        new_phase = phase + min(dt / period, 0.999)
-    wrap = math.floor(new_phase)
-    new_phase = new_phase - wrap
-    new_cycle = cycle + wrap
-    if not n:
-        return False, new_phase, new_cycle
-    # maybe = ((a candidate with no neighbour in the air and n_air < max_airborne) or a critical leg) and
-    # n_air < max_air_hard, decided with the cheap checks first and the over-stretch times last
-    n_air = sum(air)
-    if n_air >= k.max_air_hard:
-        return False, new_phase, new_cycle
-    free = n_air < k.max_airborne
-    up = {i for i in range(n) if air[i]}
-    nb_air = [not up.isdisjoint(nb) for nb in k.neighbours] if up else [False] * n
-    behind = [False] * n
-    helps = []  # planted legs displaced past the settle threshold: a step would move them
-    settle = k.settle
-    for i in range(n):
-        if air[i]:
-            continue
-        dx, dy = dxs[i], dys[i]
-        ux, uy = U[i]
-        dn = sqrt(dx * dx + dy * dy)
-        behind[i] = b = dx * ux + dy * uy >= 0.0
-        c = (dn > 1.0 and b) or (standing and dn > settle)
-        if clocked and not c:
-            local = (new_phase - k.offsets[i]) % 1.0
-            leg_cycle = new_cycle + math.floor(new_phase - k.offsets[i])
-            c = local < k.half_window and leg_cycle > lift_cycle[i]
-        if c and free and not nb_air[i]:
-            return True, new_phase, new_cycle
-        if dn > settle:
-            helps.append(i)
-    if free and not standing and k.adaptive:
-        margin = 1e-9 * (1.0 + k.trend_threshold)
-        tx = ty = lag_sum = 0.0
-        lags = []
-        for dx, dy, (ux, uy), nu in zip(dxs, dys, U, speeds, strict=True):
-            # airborne legs count too (their displacement is toward the swing target); max(nu, 1e-12) is nu here
-            lag = dx * (ux / nu) + dy * (uy / nu) if nu > 1e-12 else dx * 0.0 + dy * 0.0
-            tx += dx
-            ty += dy
-            lag_sum += lag
-            lags.append(lag)
-        t_len = sqrt(tx * tx + ty * ty)
-        big_t = t_len > k.trend_threshold - margin
-        big_l = lag_sum > k.trend_threshold - margin
-        if big_t or big_l:
-            for i in range(n):
-                if air[i] or nb_air[i] or not behind[i]:
-                    continue
-                dx, dy = dxs[i], dys[i]
-                dn = sqrt(dx * dx + dy * dy)
-                if (big_t and dx * tx + dy * ty > -(1e-9 * dn * t_len)) or (big_l and lags[i] > 0.0):
-                    return True, new_phase, new_cycle
-    # over-stretch prediction: a critical leg lifts past every rule but max_air_hard, a due one like a candidate
-    for i in helps:
-        hx, hy, hz = hips_est[i]
-        fx, fy, fz = feet_plan[i]
-        hvx, hvy, hvz = hip_vel[i]
-        ax, ay, az = hx - fx, hy - fy, hz - fz
-        if gait.leaves_within(ax, ay, az, hvx, hvy, hvz, k.soft[i], k.horizon[i] + dt):
-            if free and not nb_air[i]:
-                return True, new_phase, new_cycle  # due or critical: either lifts
-        elif k.nested[i]:
-            continue  # not due: then not critical either (the hard radius is farther, dt sooner)
-        if gait.leaves_within(ax, ay, az, hvx, hvy, hvz, k.hard[i], dt):
-            return True, new_phase, new_cycle
-    return False, new_phase, new_cycle
+def _keep_in_reach(k: _RigFloats, final: np.ndarray, hips: list, feet: list, planted: list,
+                   height: float) -> np.ndarray:
+    """Lower the body by up to the height offset it was given so no planted foot ends up beyond
+    ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight). ``hips``:
+    under ``final``; rows and flags as lists."""
+    excess = -math.inf
+    for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, k.reach_radii, strict=True):
+        if p:
+            dx, dy = fx - hx, fy - hy
+            dxy2 = dx * dx + dy * dy
+            room = limit * limit - dxy2
+            if room > 0.0:  # within the reach radius across: the hip must stay below the reach sphere's top
+                e = hz - (fz + math.sqrt(room))
+                if e > excess:
+                    excess = e
+    if not excess > 0.0:
+        return final
+    out = np.array(final, copy=True)
+    out[2, 3] -= min(excess, height)
+    return out
 
 
-def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground,
-                solve: bool) -> WalkerState:
-    """``_step_batch`` for one rig of at most ``_SMALL_LEGS`` legs, bit-identical (see above)."""
-    k = _small_rig(cfg)
+def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
+    """One rig's frame, a generator the driver (``_step_rigs``) advances in stages: it yields its lift request (None,
+    or (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
+    receives the footholds found ((ok, points, normals, apex) lists; None without a request); it yields (final body,
+    feet (L,3), planted flags) for the IK and receives (joints, ik_status), or None without IK; it returns the new
+    state. Unchanged arrays are shared with ``state``."""
+    k = _rig_floats(cfg)
     m = np.asarray(inputs.matrix, dtype=float)
-    v = np.asarray(inputs.velocity, dtype=float)
-    w = np.asarray(inputs.angular_velocity, dtype=float)
     ml = m.tolist()
-    vl, wl = v.tolist(), w.tolist()
+    vl = np.asarray(inputs.velocity, dtype=float).tolist()
+    wl = np.asarray(inputs.angular_velocity, dtype=float).tolist()
     origin = (ml[0][3], ml[1][3], ml[2][3])
     rest_w = _apply_list(ml, k.rest)
 
@@ -1255,50 +1092,39 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
         feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
                                                                         strict=True)]
 
-    # 2. plan
+    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
-    vx, vy, vz = vl
-    wx, wy, wz = wl
-    ox, oy, oz = origin
-    hip_vel = []
-    for hx, hy, hz in hips_est:
-        bx, by, bz = hx - ox, hy - oy, hz - oz
-        hip_vel.append([vx + (wy * bz - wz * by), vy + (wz * bx - wx * bz), vz + (wx * by - wy * bx)])
-    s_lift_cycle = state.lift_cycle
-    maybe, phase, cycle = _plan_small(k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle,
-                                      s_lift_cycle_l, hips_est, hip_vel)
-    lift_cycle, swing_start, swing_target = s_lift_cycle, state.swing_start, state.swing_target
+    hip_vel = _velocities_at(vl, wl, origin, hips_est)
+    phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel)
+    lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
-    if maybe:
-        phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
-            cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
-            hip_vel)
-        if idx:
-            found = _footholds(cfg, np.array(idx, dtype=np.intp), np.array(aims), np.array(rest_w),
-                               np.array(hip_landing), ground, np.array(rest_landing),
-                               start=np.array([feet_now[i] for i in idx]))
-            ok, pts, nrm, apx = (a.tolist() for a in found)
-            if not all(ok):
-                for i, found in zip(idx, ok, strict=True):
-                    if not found:
-                        plan_lift_cycle[i] = s_lift_cycle_l[i]
-            if plan_lift_cycle != s_lift_cycle_l:  # unchanged lift cycles keep the state's array
-                lift_cycle, lift_cycle_l = _frozen(plan_lift_cycle, np.int64), plan_lift_cycle
-            if any(ok):
-                ss, tg, du, ap, nr, sp = list(ss), list(tg), list(du), list(ap), list(nr), list(sp)
-                lifted = []
-                for j, i in enumerate(idx):
-                    if ok[j]:
-                        ss[i], tg[i], du[i], ap[i], nr[i] = feet_now[i], pts[j], dur[j], apx[j], nrm[j]
-                        sp[i] += 1
-                        progress[i] = 0.0
-                        air[i] = True
-                        lifted.append(i)
-                swing_start, swing_target, duration, apex, normals, steps = (
-                    _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
-                                                               (apex, ap), (normals, nr), (steps, sp)))
+    if not idx:
+        yield None
+    else:
+        ok, pts, nrm, apx = yield (idx, aims, [rest_w[i] for i in idx], hip_landing, rest_landing,
+                                   [feet_now[i] for i in idx])
+        if not all(ok):
+            for i, found in zip(idx, ok, strict=True):
+                if not found:
+                    plan_lift_cycle[i] = s_lift_cycle_l[i]
+        if plan_lift_cycle != s_lift_cycle_l:  # unchanged lift cycles keep the state's array
+            lift_cycle, lift_cycle_l = _frozen(plan_lift_cycle, np.int64), plan_lift_cycle
+        if any(ok):
+            ss, tg, du, ap, nr, sp = list(ss), list(tg), list(du), list(ap), list(nr), list(sp)
+            lifted = []
+            for j, i in enumerate(idx):
+                if ok[j]:
+                    ss[i], tg[i], du[i], ap[i], nr[i] = feet_now[i], pts[j], dur[j], apx[j], nrm[j]
+                    sp[i] += 1
+                    progress[i] = 0.0
+                    air[i] = True
+                    lifted.append(i)
+            swing_start, swing_target, duration, apex, normals, steps = (
+                _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
+                                                           (apex, ap), (normals, nr), (steps, sp)))
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1308,7 +1134,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                 feet = list(feet_now)
             feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i])
 
-    # 4. body offset from the planted feet
+    # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
     planted = [not a for a in air]
     fp = [f for f, p in zip(feet, planted, strict=True) if p]
     rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
@@ -1317,22 +1143,16 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
-    feet_a = state.feet if feet is s_feet else np.array(feet)
-    planted_a = None
     if h > 0.0 and fp:
-        hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
-        if not _clearly_in_reach(k.reach_radii, hips, feet, planted):
-            planted_a = np.array(planted)
-            final = _keep_in_reach(cfg, final, feet_a, planted_a, h)
+        final = _keep_in_reach(k, final, hips_est if settled else _apply_list(final.tolist(), k.hips), feet, planted,
+                               h)
+    feet_a = state.feet if feet is s_feet else np.array(feet)
 
     # 5. legs
+    solved = yield final, feet_a, planted
     joints = status = None
-    if solve:
-        if planted_a is None:
-            planted_a = np.array(planted)
-        res = _solve(cfg, final, feet_a, planted_a)
-        joints = _frozen(res.positions)
-        status = _frozen(res.status, np.int8)
+    if solved is not None:
+        joints, status = solved
     if feet_a is not state.feet:
         feet_a.setflags(write=False)
     final.setflags(write=False)  # always a new array here (never ``m``)
@@ -1349,114 +1169,49 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     return new
 
 
-def _gather(states, name):
-    if len(states) == 1:
-        return getattr(states[0], name)
-    return np.concatenate([getattr(s, name) for s in states])
-
-
-def _plan_batch(b: WalkerBatch, states, rest_w, feet_plan, air, origin_l, v_l, w_l, vel_r, dt, lift_cycle,
-                hips_est, hip_vel):
-    """Which rigs may lift a leg this frame, and the gait clock of all of them.
-
-    The checks mirror ``gait.plan``'s first round exactly (same operations, row by row): a rig none of whose
-    legs is an emergency, settle, trend, phase, due or critical candidate lifts nothing, and its plan is
-    (no lift, the new phase / cycle, lift cycles unchanged) with no call to ``gait.plan``. The trend sums
-    are compared with a margin (their summation order differs), erring toward calling ``gait.plan``.
-    Returns (maybe (R,) bool, new_phase (R,), new_cycle (R,) int)."""
-    R = len(states)
-    ri = b.rig
-    u = horizontal(v_l + cross(w_l, rest_w - origin_l))
-    speed_i = np.linalg.norm(u, axis=1)
-    speed = np.zeros(R)
-    if b.legs:
-        speed = np.full(R, -np.inf)
-        np.maximum.at(speed, ri, speed_i)
-        speed[b.empty] = 0.0
-    standing = speed < b.standing_speed
-    phase = np.array([s.phase for s in states], dtype=float)
-    cycle = np.array([s.cycle for s in states], dtype=np.int64)
-    clocked = ~standing & ~b.adaptive
-    if clocked.any():
-        with np.errstate(all="ignore"):
-            stride = np.minimum(np.maximum(speed * b.cycle_time, b.stride_min), b.stride_max)
-            period = stride / speed
-            dphase = np.where(clocked, np.minimum(dt / period, 0.999), 0.0)
-        new_phase = phase + dphase
-    else:
-        new_phase = phase + 0.0
-    wrap = np.floor(new_phase)
-    new_phase = new_phase - wrap
-    new_cycle = cycle + wrap.astype(np.int64)
-    if not b.legs:
-        return np.zeros(R, bool), new_phase, new_cycle
-    planted = ~air
-    d = horizontal(rest_w - feet_plan) / b.reach[:, None]
-    dn = np.linalg.norm(d, axis=1)
-    behind = np.einsum("ij,ij->i", d, u) >= 0.0
-    standing_l = standing[ri]
-    cand = planted & (dn > 1.0) & behind
-    cand |= planted & standing_l & (dn > b.settle_leg)
-    if clocked.any():
-        ph_l = new_phase[ri]
-        local = np.mod(ph_l - b.phase_offsets, 1.0)
-        leg_cycle = new_cycle[ri] + np.floor(ph_l - b.phase_offsets).astype(np.int64)
-        cand |= planted & clocked[ri] & (local < b.half_window_leg) & (leg_cycle > lift_cycle)
-    t_soft, t_hard = gait.time_to_leave(hips_est - feet_plan, hip_vel, b.stretch_soft, b.stretch_hard)
-    helps = planted & (dn > b.settle_leg)
-    critical = helps & (t_hard <= dt)
-    cand |= helps & (t_soft <= b.horizon + dt)
-    trending = ~standing & b.adaptive
-    if trending.any():
-        margin = 1e-9 * (1.0 + b.trend_threshold)
-        tx = np.bincount(ri, weights=d[:, 0], minlength=R)
-        ty = np.bincount(ri, weights=d[:, 1], minlength=R)
-        lag = np.einsum("ij,ij->i", d, normalize(u))
-        lag_sum = np.bincount(ri, weights=lag, minlength=R)
-        big_t = (trending & (np.sqrt(tx * tx + ty * ty) > b.trend_threshold - margin))[ri]
-        big_l = (trending & (lag_sum > b.trend_threshold - margin))[ri]
-        # gait.plan's candidates: along the trend (d . T > 0, with slack for the summation order) or lagging
-        along = d[:, 0] * tx[ri] + d[:, 1] * ty[ri]
-        slack = 1e-9 * dn * np.sqrt(tx * tx + ty * ty)[ri]
-        cand |= planted & behind & ((big_t & (along > -slack)) | (big_l & (lag > 0.0)))
-    # gait.plan's first round: a candidate lifts only with no neighbour in the air (critical legs override
-    # that), below max_airborne (critical legs may pass it) and below the hard limit (never all legs up)
-    if b.neighbours.shape[1]:
-        air_ext = np.append(air, False)
-        cand &= ~air_ext[b.neighbours].any(axis=1)
-    n_air = np.bincount(ri, weights=air, minlength=R)
-    crit_rig = np.bincount(ri, weights=critical, minlength=R) > 0
-    any_cand = np.bincount(ri, weights=cand, minlength=R) > 0
-    maybe = (any_cand & (n_air < b.max_airborne)) | crit_rig
-    maybe &= n_air < b.max_air_hard
-    return maybe, new_phase, new_cycle
-
-
-def _search_lifts(b: WalkerBatch, lifts: list, rest_w: np.ndarray, feet_now: np.ndarray, grounds: list):
-    """The foothold searches of every lifting leg of every rig: rigs with the same search settings on the same ground
-    share one search (their legs stacked, one ground call per kind of cast and round), all searches driven together.
-    ``lifts``: (rig, its lifting legs, durations, aims, hips at landing, rest points at landing) per rig. Yields
-    (stacked leg indices, durations, (ok, points, normals, apex)) per search."""
+def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
+    """The foothold searches of every lift request (``_rig_frame``'s, None: none) of every rig: rigs with the same
+    search settings on the same ground share one search (their legs stacked, one ground call per kind of cast and
+    round), all searches driven together. Returns per rig (ok, points, normals, apex) as lists, or None."""
+    out = [None] * len(lifts)
     groups: dict = {}
-    for r, idx, dur, aims, hip_landing, rest_landing in lifts:
-        key = (_search_key(b.configs[r]), id(grounds[r]))
-        groups.setdefault(key, (b.configs[r], grounds[r], []))[2].append((int(b.starts[r]) + idx, dur, aims,
-                                                                          hip_landing, rest_landing))
-    parts, gens = [], []
-    for cfg, ground, members in groups.values():
-        legs, dur, aims, hip_landing, rest_landing = (
-            x[0] if len(members) == 1 else np.concatenate(x) for x in zip(*members, strict=True))
-        parts.append((legs, dur))
-        gens.append(_footholds_gen(_search_legs(b, cfg), legs, aims, rest_w, hip_landing, ground, rest_landing,
-                                   start=feet_now[legs]))
-    for (legs, dur), found in zip(parts, _run_casts(gens), strict=True):
-        yield legs, dur, found
+    for r, request in enumerate(lifts):
+        if request is not None:
+            groups.setdefault((_search_key(b.configs[r]), id(grounds[r])), []).append(r)
+    members, gens = [], []
+    for rigs in groups.values():
+        cfg = b.configs[rigs[0]]
+        if len(rigs) == 1:
+            legs, aims, rest, hip_landing, rest_landing, start = lifts[rigs[0]]
+            search = _search_of(cfg)
+        else:
+            parts = [lifts[r] for r in rigs]
+            legs = [b.starts[r] + i for r, part in zip(rigs, parts, strict=True) for i in part[0]]
+            aims, rest, hip_landing, rest_landing, start = ([row for part in parts for row in part[j]]
+                                                            for j in range(1, 6))
+            search = _search_legs(b, cfg)
+        members.append(rigs)
+        gens.append(_footholds_gen(search, np.array(legs, dtype=np.intp), np.array(aims), np.array(rest),
+                                   np.array(hip_landing), grounds[rigs[0]], np.array(rest_landing),
+                                   start=np.array(start)))
+    for rigs, found in zip(members, _run_casts(gens), strict=True):
+        ok, pts, nrm, apx = (a.tolist() for a in found)
+        if len(rigs) == 1:
+            out[rigs[0]] = ok, pts, nrm, apx
+            continue
+        at = 0
+        for r in rigs:
+            n = len(lifts[r][0])
+            out[r] = ok[at:at + n], pts[at:at + n], nrm[at:at + n], apx[at:at + n]
+            at += n
+    return out
 
 
 def _search_key(c: WalkerConfig) -> tuple:
     """Configs with equal keys search footholds with the same settings (their legs can share one search)."""
-    return (float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
-            bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin))
+    return memo(c, "_search_key", lambda: (
+        float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
+        bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin)))
 
 
 class _SearchLegs:
@@ -1489,159 +1244,31 @@ def _search_of(c: WalkerConfig) -> _SearchLegs:
     return memo(c, "_search", lambda: _SearchLegs(c, c))
 
 
-def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list, solve: bool = True) -> list:
-    R = len(states)
+def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
+    """FABRIK for every rig's (final body, feet, planted flags): rigs with the same IK settings and joint count
+    share one ``fabrik.solve``. Returns (joints, ik_status) per rig, read-only."""
     cfgs = b.configs
-    ri = b.rig
-    sl = b.slices
-    dt = float(dt)
-    ms = [np.asarray(x.matrix, dtype=float) for x in inputs]
-    vs = [np.asarray(x.velocity, dtype=float) for x in inputs]
-    ws = [np.asarray(x.angular_velocity, dtype=float) for x in inputs]
-    if R == 1:
-        mats = ms[0][None]
-        vel_r, ang_r = vs[0][None], ws[0][None]
-    else:
-        mats, vel_r, ang_r = np.array(ms), np.array(vs), np.array(ws)
-    mats_l = mats[ri]
-    origin_l = mats_l[:, :3, 3]
-    v_l, w_l = vel_r[ri], ang_r[ri]
-    rest_w = _apply_rows(mats_l, b.rest)
-
-    # 1. advance swings
-    s_progress = _gather(states, "progress")
-    s_target = _gather(states, "swing_target")
-    s_feet = _gather(states, "feet")
-    was_air = s_progress < 1.0
-    progress = np.where(was_air, np.minimum(s_progress + dt / _gather(states, "swing_duration"), 1.0), 1.0)
-    air = progress < 1.0
-    feet_plan = np.where(air[:, None], s_target, s_feet)
-    landed = was_air & ~air
-    feet_now = np.where(landed[:, None], s_target, s_feet) if landed.any() else s_feet
-
-    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
-    origins = [m[:3, 3].tolist() for m in ms]
-    body_est = [body_mod.offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
-                                                                                            strict=True)]
-    est = body_est[0][None] if R == 1 else np.array(body_est)
-    hips_est = _apply_rows(est[ri], b.hips)
-    hip_vel = v_l + cross(w_l, hips_est - origin_l)
-    s_lift_cycle = _gather(states, "lift_cycle")
-    maybe, new_phase, new_cycle = _plan_batch(b, states, rest_w, feet_plan, air, origin_l, v_l, w_l, vel_r, dt,
-                                              s_lift_cycle, hips_est, hip_vel)
-    phases = new_phase.tolist()
-    cycles = new_cycle.tolist()
-    lift_cycle = s_lift_cycle
-    swing_start, swing_target = _gather(states, "swing_start"), s_target
-    duration, apex = _gather(states, "swing_duration"), _gather(states, "swing_apex")
-    normals, steps = _gather(states, "normals"), _gather(states, "steps")
-    lifts = []  # per rig that lifts: (rig, its lifting legs, their durations, aims, hips and rest points at landing)
-    for r in np.flatnonzero(maybe).tolist():
-        cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
-        origin = m[:3, 3]
-        phases[r], cycles[r], plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
-            cfg, rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(), vs[r].tolist(),
-            ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(), hip_vel[s].tolist())
-        if not idx:
-            continue
-        if lift_cycle is s_lift_cycle:
-            lift_cycle = np.array(s_lift_cycle, copy=True)
-        lift_cycle[s] = plan_lift_cycle
-        lifts.append((r, np.array(idx, dtype=np.intp), np.array(dur), np.array(aims), np.array(hip_landing),
-                      np.array(rest_landing)))
-    if lifts:
-        progress = progress.copy()
-        swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
-        duration, apex = np.array(duration, copy=True), np.array(apex, copy=True)
-        normals, steps = np.array(normals, copy=True), np.array(steps, copy=True)
-        for legs, dur, (ok, pts, nrm, apx) in _search_lifts(b, lifts, rest_w, feet_now, grounds):
-            cancelled = legs[~ok]
-            if len(cancelled):
-                lift_cycle[cancelled] = s_lift_cycle[cancelled]
-            legs, dur = legs[ok], dur[ok]
-            if len(legs):
-                swing_start[legs] = feet_now[legs]
-                swing_target[legs] = pts[ok]
-                duration[legs] = dur
-                apex[legs] = apx[ok]
-                normals[legs] = nrm[ok]
-                steps[legs] += 1
-                progress[legs] = 0.0
-        air = progress < 1.0
-
-    # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
-    feet = feet_now
-    moving = np.flatnonzero(air & (progress > 0.0))
-    if len(moving):
-        feet = np.array(feet_now, copy=True)
-        feet[moving] = [swing.point(*leg) for leg in zip(
-            swing_start[moving].tolist(), swing_target[moving].tolist(), progress[moving].tolist(),
-            apex[moving].tolist(), b.swing_curve[moving].tolist(), strict=True)]
-
-    # 4. body offset from the planted feet
-    planted = ~air
-    heights, tilts, finals = [], [], []
-    feet_l, rest_l, planted_l = feet.tolist(), rest_w.tolist(), planted.tolist()
-    for r in range(R):
-        cfg, st, s = cfgs[r], states[r], sl[r]
-        p = planted[s]
-        on = planted_l[s]
-        h, tilt = body_mod.settle(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
-                                     [f for f, x in zip(rest_l[s], on, strict=True) if x], st.body_height,
-                                     st.body_tilt.tolist(), dt)
-        final = body_mod.offset_body(h, tilt, ms[r], origins[r])
-        if final is ms[r]:
-            final = np.array(final, copy=True)
-        heights.append(h)
-        tilts.append(tilt)
-        finals.append(_keep_in_reach(cfg, final, feet[s], p, h))
-
-    # 5. legs
-    if solve:
-        joints, status = _solve_rigs(b, finals, feet, planted)
-    else:
-        joints = status = [None] * R
-    out = []
-    # one read-only copy of each stacked array; the rigs' states hold views of it
-    big = [_frozen(a, a.dtype) for a in (feet, swing_start, swing_target, progress, duration, apex, normals,
-                                          lift_cycle, steps)]
-    parts = [big] if R == 1 else [[a[s] for a in big] for s in sl]
-    for r in range(R):
-        f, ss, stt, pr, du, ap, nr, lc, sp = parts[r]
-        out.append(_new_state(
-            time=states[r].time + dt, feet=f, swing_start=ss, swing_target=stt, progress=pr, swing_duration=du,
-            swing_apex=ap, normals=nr, phase=float(phases[r]), cycle=int(cycles[r]), lift_cycle=lc,
-            body_height=float(heights[r]), body_tilt=_frozen(tilts[r]), joints=joints[r], steps=sp,
-            ik_status=status[r], body_matrix=_frozen(finals[r])))
-    return out
-
-
-def _solve_rigs(b: WalkerBatch, finals: list, feet: np.ndarray, planted: np.ndarray):
-    """FABRIK for every rig: rigs with the same IK settings and joint count share one ``fabrik.solve``."""
-    R = len(finals)
-    joints, status = [None] * R, [None] * R
-    for r in range(R):
-        if not b.configs[r].legs:
-            joints[r] = _frozen(np.zeros((0, b.configs[r].chain_rest.shape[1], 3)))
-            status[r] = _frozen(np.zeros(0, np.int8), np.int8)
+    out = [None] * len(bodies)
+    for r, c in enumerate(cfgs):
+        if not c.legs:
+            out[r] = (_frozen(np.zeros((0, c.chain_rest.shape[1], 3))), _frozen(np.zeros(0, np.int8), np.int8))
     for rigs in b.solve_groups:
         if len(rigs) == 1:
             r = rigs[0]
-            s = b.slices[r]
-            res = _solve(b.configs[r], finals[r], feet[s], planted[s])
-            joints[r] = _frozen(res.positions)
-            status[r] = _frozen(res.status, np.int8)
+            final, feet, planted = bodies[r]
+            res = _solve(cfgs[r], final, feet, np.array(planted))
+            out[r] = (_frozen(res.positions), _frozen(res.status, np.int8))
             continue
-        res = _solve_group([b.configs[r] for r in rigs], [finals[r] for r in rigs],
-                           [feet[b.slices[r]] for r in rigs], [planted[b.slices[r]] for r in rigs])
+        res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
+                           [np.array(bodies[r][2]) for r in rigs])
         pos = _frozen(res.positions)
         st = _frozen(res.status, np.int8)
         at = 0
         for r in rigs:
-            n = b.configs[r].legs
-            joints[r], status[r] = pos[at:at + n], st[at:at + n]
+            n = cfgs[r].legs
+            out[r] = (pos[at:at + n], st[at:at + n])
             at += n
-    return joints, status
+    return out
 
 
 _SOLVE_CHUNK = 65536  # chains per fabrik.solve in solve_joints (bounds its temporaries to some 100 MB)

@@ -62,7 +62,7 @@ def test_step_many_matches_step_per_rig(prebuilt):
         assert len(many) == len(cfgs)
         for a, b, prev in zip(one, many, before, strict=True):
             _assert_same(a, b)
-            assert not b.feet.flags.writeable
+            assert not any(arr.flags.writeable for arr in b._arrays())
             lifts += int((b.steps - prev.steps).sum())
     assert lifts > 100  # the rigs really walked (and the comparison covered many foothold searches)
 

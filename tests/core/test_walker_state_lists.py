@@ -1,4 +1,4 @@
-"""The small-rig path keeps the Python lists the last state was made from (walker._state_lists): they always equal
+"""Every rig's frame keeps the Python lists the last state was made from (walker._state_lists): they always equal
 that state's arrays, and a step from any other state (converted afresh) gives the same state bit for bit."""
 
 import numpy as np
@@ -24,7 +24,7 @@ def _walk(cfg, ground, frames, speed):
 def test_kept_lists_match_the_state_and_a_fresh_step(ground_name, make):
     cfg, ground = make(), GROUNDS[ground_name]
     state, inputs = _walk(cfg, ground, 160, 0.6)
-    k = walker._small_rig(cfg)
+    k = walker._rig_floats(cfg)
     states, lifts = [state], 0
     for x in inputs:
         new = walker.step(cfg, state, x, DT, ground, solve=False)
