@@ -422,16 +422,17 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints), the first six fields of
     ``plan``'s ``Plan``."""
     p = params
-    c = _plan_floats_params(p)
+    c = p.__dict__.get("_floats") or _plan_floats_params(p)
     sqrt, inf = math.sqrt, math.inf
     n = len(rest_world)
     ox, oy, oz = body_origin
     vx, vy = velocity[0], velocity[1]
     wx, wy, wz = angular_velocity
     reach = c.reach
-    ux, uy, dirx, diry = [], [], [], []
+    # per leg: the rest point's horizontal velocity u and its direction, the displacement d from rest in reaches
+    ux, uy, dirx, diry, dx, dy = [], [], [], [], [], []
     speed = -inf if n else 0.0
-    for rx, ry, rz in rest_world:
+    for (rx, ry, rz), f, a in zip(rest_world, feet, reach, strict=True):
         bx, by, bz = rx - ox, ry - oy, rz - oz
         x = vx + (wy * bz - wz * by)
         y = vy + (wz * bx - wx * bz)
@@ -446,6 +447,8 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             diry.append(0.0)
         if s > speed or s != s:
             speed = s
+        dx.append((rx - f[0]) / a)
+        dy.append((ry - f[1]) / a)
     standing = speed < p.standing_speed
     adaptive = p.mode == ADAPTIVE
 
@@ -462,8 +465,6 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     new_cycle = cycle + wrap
     lift_cycle = list(lift_cycle)
 
-    dx = [(r[0] - f[0]) / a for r, f, a in zip(rest_world, feet, reach, strict=True)]
-    dy = [(r[1] - f[1]) / a for r, f, a in zip(rest_world, feet, reach, strict=True)]
     air = list(airborne)
     lift = [False] * n
     target = list(feet)
@@ -489,22 +490,20 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     if predict:
         due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
         settle = p.settle_threshold
-        for i in range(n):
-            if air[i] or not sqrt(dx[i] * dx[i] + dy[i] * dy[i]) > settle:
+        for i, (a, x, y, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, horizon, nested) in enumerate(zip(
+                air, dx, dy, hips, feet, hip_velocity, c.soft, c.hard, c.horizon, c.nested, strict=True)):
+            if a or not sqrt(x * x + y * y) > settle:
                 continue  # a step would not move the foot
-            hx, hy, hz = hips[i]
-            fx, fy, fz = feet[i]
-            hvx, hvy, hvz = hip_velocity[i]
             ax, ay, az = hx - fx, hy - fy, hz - fz
-            soft_by = leaves_within(ax, ay, az, hvx, hvy, hvz, c.soft[i], c.horizon[i] + dt)
-            if not soft_by and c.nested[i]:
+            soft_by = leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
+            if not soft_by and nested:
                 continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
-            if leaves_within(ax, ay, az, hvx, hvy, hvz, c.hard[i], dt):
+            if leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt):
                 critical[i] = True
-                t_hard[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, c.hard[i])
+                t_hard[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
             elif soft_by:
                 due[i] = True
-                t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, c.soft[i])
+                t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, soft)
         predict = any(due) or any(critical)
     max_air_hard = max(n - 1, 1) if n > 1 else n
     crit_score_scale = max(dt, 1e-9)

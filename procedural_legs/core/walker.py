@@ -1254,21 +1254,28 @@ def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
             out[r] = (_frozen(np.zeros((0, c.chain_rest.shape[1], 3))), _frozen(np.zeros(0, np.int8), np.int8))
     for rigs in b.solve_groups:
         if len(rigs) == 1:
-            r = rigs[0]
-            final, feet, planted = bodies[r]
-            res = _solve(cfgs[r], final, feet, np.array(planted))
-            out[r] = (_frozen(res.positions), _frozen(res.status, np.int8))
-            continue
-        res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
-                           [np.array(bodies[r][2]) for r in rigs])
-        pos = _frozen(res.positions)
-        st = _frozen(res.status, np.int8)
-        at = 0
-        for r in rigs:
-            n = cfgs[r].legs
-            out[r] = (pos[at:at + n], st[at:at + n])
-            at += n
+            final, feet, planted = bodies[rigs[0]]
+            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted))
+        else:
+            res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
+                               [np.array(bodies[r][2]) for r in rigs])
+        _split_solved(res, cfgs, rigs, out)
     return out
+
+
+def _split_solved(res: fabrik.FabrikResult, cfgs, rows: list, out: list):
+    """``out[r] = (joints, ik_status)`` of each of ``rows`` (in order, ``cfgs[r].legs`` chains each) from one solve's
+    result, read-only (views of one array when several rows shared the solve)."""
+    pos = _frozen(res.positions)
+    st = _frozen(res.status, np.int8)
+    if len(rows) == 1:
+        out[rows[0]] = (pos, st)
+        return
+    at = 0
+    for r in rows:
+        n = cfgs[r].legs
+        out[r] = (pos[at:at + n], st[at:at + n])
+        at += n
 
 
 _SOLVE_CHUNK = 65536  # chains per fabrik.solve in solve_joints (bounds its temporaries to some 100 MB)
@@ -1311,13 +1318,7 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
                                    [states[j].feet for j in chunk], [states[j].planted for j in chunk], frames=True)
-            pos = _frozen(res.positions)
-            st = _frozen(res.status, np.int8)
-            at = 0
-            for j in chunk:
-                n = cfgs[j].legs
-                out[j] = (pos[at:at + n], st[at:at + n])
-                at += n
+            _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs
     return out
