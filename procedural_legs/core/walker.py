@@ -945,21 +945,39 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
 
 
 def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) -> list:
-    """The driver: every rig's frame (``_rig_frame``) in lockstep, its three stages for all rigs at once: plan
-    (every frame's lift request), the foothold searches of all requests (``_search_lifts``), the swings and
-    bodies (every frame's IK inputs), FABRIK for all of them (``_solve_rigs``, with ``solve``), the states."""
-    frames = [_rig_frame(c, s, x, dt) for c, s, x in zip(b.configs, states, inputs, strict=True)]
-    lifts = [f.send(None) for f in frames]
-    found = _search_lifts(b, lifts, grounds) if any(x is not None for x in lifts) else lifts
-    bodies = [f.send(x) for f, x in zip(frames, found, strict=True)]
-    solved = _solve_rigs(b, bodies) if solve else [None] * len(frames)
-    out = []
-    for f, x in zip(frames, solved, strict=True):
-        try:
-            f.send(x)
-        except StopIteration as stop:
-            out.append(stop.value)
+    """The driver: every rig's frame (``_rig_frame``) in stages, the foothold searches of all rigs that lift
+    (``_search_lifts``) and the IK of all rigs (``_solve_rigs``, with ``solve``) batched. A rig that lifts no leg
+    goes on at once to its body (and, without IK, to its state), so its lists are still in the cache; only the
+    lifting rigs wait for the searches."""
+    R = len(states)
+    frames, lifts, bodies, out = [None] * R, [None] * R, [None] * R, [None] * R
+    for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
+        f = frames[r] = _rig_frame(c, s, x, dt)
+        request = f.send(None)
+        if request is not None:
+            lifts[r] = request
+            continue
+        bodies[r] = f.send(None)
+        if not solve:
+            out[r] = _finish(f, None)
+    if any(x is not None for x in lifts):
+        for r, found in enumerate(_search_lifts(b, lifts, grounds)):
+            if found is not None:
+                bodies[r] = frames[r].send(found)
+                if not solve:
+                    out[r] = _finish(frames[r], None)
+    if solve:
+        out = [_finish(f, x) for f, x in zip(frames, _solve_rigs(b, bodies), strict=True)]
     return out
+
+
+def _finish(frame, solved):
+    """The state a ``_rig_frame`` returns once sent its IK result (None: none)."""
+    try:
+        frame.send(solved)
+    except StopIteration as stop:
+        return stop.value
+    raise RuntimeError("a rig's frame did not finish")
 
 
 class _RigFloats:
