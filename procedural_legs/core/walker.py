@@ -945,36 +945,33 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
 
 
 def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) -> list:
-    """The driver: every rig's frame (``_rig_frame``) in stages, the foothold searches of all rigs that lift
+    """The driver: every rig's frame (``_rig_frame``), the foothold searches of all rigs that lift
     (``_search_lifts``) and the IK of all rigs (``_solve_rigs``, with ``solve``) batched. A rig that lifts no leg
-    goes on at once to its body (and, without IK, to its state), so its lists are still in the cache; only the
-    lifting rigs wait for the searches."""
+    goes on at once to its state (its lists still in the cache); only the lifting rigs wait for the searches. The IK
+    is attached to the new states (not yet handed out) at the end."""
     R = len(states)
-    frames, lifts, bodies, out = [None] * R, [None] * R, [None] * R, [None] * R
+    frames, lifts, out, bodies = [None] * R, [None] * R, [None] * R, [None] * R
     for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
-        f = frames[r] = _rig_frame(c, s, x, dt)
+        f = _rig_frame(c, s, x, dt)
         request = f.send(None)
-        if request is not None:
-            lifts[r] = request
-            continue
-        bodies[r] = f.send(None)
-        if not solve:
-            out[r] = _finish(f, None)
+        if request is None:
+            out[r], bodies[r] = _finish(f, None)
+        else:
+            frames[r], lifts[r] = f, request
     if any(x is not None for x in lifts):
         for r, found in enumerate(_search_lifts(b, lifts, grounds)):
             if found is not None:
-                bodies[r] = frames[r].send(found)
-                if not solve:
-                    out[r] = _finish(frames[r], None)
+                out[r], bodies[r] = _finish(frames[r], found)
     if solve:
-        out = [_finish(f, x) for f, x in zip(frames, _solve_rigs(b, bodies), strict=True)]
+        for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
+            state.__dict__.update(joints=joints, ik_status=status)
     return out
 
 
-def _finish(frame, solved):
-    """The state a ``_rig_frame`` returns once sent its IK result (None: none)."""
+def _finish(frame, found):
+    """What a ``_rig_frame`` returns once sent its footholds (None: it asked for none)."""
     try:
-        frame.send(solved)
+        frame.send(found)
     except StopIteration as stop:
         return stop.value
     raise RuntimeError("a rig's frame did not finish")
@@ -1086,11 +1083,11 @@ def _keep_in_reach(k: _RigFloats, final: np.ndarray, hips: list, feet: list, pla
 
 
 def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
-    """One rig's frame, a generator the driver (``_step_rigs``) advances in stages: it yields its lift request (None,
-    or (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
-    receives the footholds found ((ok, points, normals, apex) lists; None without a request); it yields (final body,
-    feet (L,3), planted flags) for the IK and receives (joints, ik_status), or None without IK; it returns the new
-    state. Unchanged arrays are shared with ``state``."""
+    """One rig's frame, a generator the driver (``_step_rigs``) advances: it yields its lift request (None, or
+    (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
+    receives the footholds found ((ok, points, normals, apex) lists; None without a request); it returns the new
+    state without IK (joints and ik_status None) and what the IK needs: (final body, feet (L,3), planted flags).
+    Unchanged arrays are shared with ``state``."""
     k = _rig_floats(cfg)
     m = np.asarray(inputs.matrix, dtype=float)
     ml = m.tolist()
@@ -1166,11 +1163,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                                h)
     feet_a = state.feet if feet is s_feet else np.array(feet)
 
-    # 5. legs
-    solved = yield final, feet_a, planted
-    joints = status = None
-    if solved is not None:
-        joints, status = solved
+    # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs
     if feet_a is not state.feet:
         feet_a.setflags(write=False)
     final.setflags(write=False)  # always a new array here (never ``m``)
@@ -1181,10 +1174,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     new = _new_state(
         time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
         swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
-        lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=joints, steps=steps,
-        ik_status=status, body_matrix=final)
+        lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
+        ik_status=None, body_matrix=final)
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
-    return new
+    return new, (final, feet_a, planted)
 
 
 def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
