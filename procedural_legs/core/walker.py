@@ -4,7 +4,7 @@ One frame does, in order:
 
 1. advance the feet in the air (``progress += dt / duration``); a swing reaching 1 lands exactly on its
    foothold;
-2. plan lifts (``gait.plan``: trend rule or phase gait, neighbours, max airborne, support polygon), with
+2. plan lifts (``gait.plan_floats``: trend rule or phase gait, neighbours, max airborne, support polygon), with
    the over-stretch prediction: the walker passes the hips (under this frame's body and last frame's
    offset) and their velocity, so a planted foot about to leave ``stretch_limit`` x its chain length within
    about a step duration lifts first, and one about to pass ``reach_limit`` x its chain length is forced
