@@ -600,9 +600,12 @@ class DirectSampler:
         if track is not None:
             owner_world = track.matrices[np.clip(frames - track.frame_start, 0, len(track) - 1)]
         evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        feet = None
+        if setup.config.feet is not None:
+            feet = np.stack([walker.foot_rotations(setup.config, s) for s in states])
         posed = pose.pose_frames(obj, evaluated, walk.walk.writer, walk.snapshot, joints, bodies, setup.body_bone,
                                  frames, body_frame=setup.body_frame, animated=walk.animated, foot_normals=normals,
-                                 owner_world=owner_world)
+                                 owner_world=owner_world, foot_rotations=feet)
         bones = obj.pose.bones
         body = setup.body_bone or ""
         reader = rig_bake.reader

@@ -40,11 +40,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .rig import RigError
+
 GROUND_TOLERANCE = 0.05  # share of the rig's height within which a point touches the ground
 MAX_CHAIN = 5
 MIN_CHAIN = 2
 GIRDLE_WORDS = ("shoulder", "clavicle", "scapula", "collar", "pelvis", "hip")
 FOOT_HEIGHT = 0.2  # share of the hip's height above the ground under which a foot bone's head lies
+SOLE_HEIGHT = 0.03  # share of the hip's height above a foot's lowest point within which a point is its sole
 MAX_FOOT = 3
 MAX_DEFORM_CHAIN = 8  # a deform chain with twist segments (the leg setting's own maximum)
 MECHANISM_PREFIXES = ("ORG-", "DEF-", "MCH-")  # Rigify's bones nobody animates
@@ -437,6 +440,27 @@ def foot_split(obj, tip_bone, chain_length, foot_bones):
     path = chain + _foot_line(tip_bone, tuples, children, span)
     split = max(0, len(path) - max(0, foot_bones))
     return path[:split], path[split:]
+
+
+def foot_rest(obj, tip_bone, chain_length, foot_bones):
+    """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, +Z up): ``foot_split``'s
+    names; ``points`` (len(foot) + 1, 3) the ankle (the chain's end) and each foot bone's tail; ``sole``
+    (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes) that
+    lie within ``SOLE_HEIGHT`` of the hip's height above the lowest of them. Without foot bones ``points``
+    and ``sole`` are None. Raises RigError when the foot leaves no chain above it."""
+    chain, foot = foot_split(obj, tip_bone, chain_length, foot_bones)
+    if not foot:
+        return chain, foot, None, None
+    if not chain:
+        raise RigError(f"Leg '{tip_bone}': {len(foot)} foot bones leave no chain above the foot")
+    bones = obj.data.bones
+    points = np.array([tuple(bones[foot[0]].head_local)] + [tuple(bones[n].tail_local) for n in foot])
+    below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot]
+    candidates = np.array([tuple(p) for n in dict.fromkeys(below) for p in (bones[n].head_local, bones[n].tail_local)])
+    lowest = float(candidates[:, 2].min())
+    hip = float(bones[chain[0]].head_local[2]) - lowest
+    sole = candidates[candidates[:, 2] <= lowest + max(SOLE_HEIGHT * hip, 1e-6)]
+    return chain, foot, points, sole
 
 
 def detect(obj):

@@ -334,9 +334,14 @@ class ChainWriter:
     lands on the next joint.
     """
 
-    def __init__(self, obj, chains):
+    def __init__(self, obj, chains, foot_bones=None):
         bones = obj.data.bones
         self.chains = tuple(tuple(c) for c in chains)
+        # Per leg, its foot bones (the chain's last ``foot_bones[leg]``) and their rest orientations: they are
+        # given their foot's turn (``foot_bone_orientations``) instead of being aimed at a joint.
+        counts = [0] * len(self.chains) if foot_bones is None else [int(n) for n in foot_bones]
+        self.feet = tuple(c[len(c) - n:] if n else () for c, n in zip(self.chains, counts, strict=True))
+        self.foot_rest = {name: bones[name].matrix_local.to_3x3().normalized() for f in self.feet for name in f}
         self.bone_names = tuple(name for chain in self.chains for name in chain)
         index = {b.name: i for i, b in enumerate(obj.pose.bones)}
         self.levels = []  # per chain depth: dict of arrays over the legs that reach that depth
@@ -495,6 +500,16 @@ class ChainWriter:
                 quats[name] = q[:, i].reshape(*lead, 4)
                 matrices[name] = pose[:, i].reshape(*lead, 4, 4)
         return quats, matrices
+
+    def padded(self, joints):
+        """``joints`` (..., L, J, 3) with the last joint repeated up to one past the longest chain: the foot
+        bones of a chain have no joint to aim at (they are given orientations)."""
+        joints = np.asarray(joints, dtype=np.float64)
+        need = max((len(c) for c in self.chains), default=0) + 1
+        if joints.shape[-2] >= need:
+            return joints
+        pad = np.repeat(joints[..., -1:, :], need - joints.shape[-2], axis=-2)
+        return np.concatenate([joints, pad], axis=-2)
 
     def tip_tails(self, matrices):
         """(..., L, 3) armature-space tails of the tip bones (the feet) from the pose matrices
@@ -691,9 +706,10 @@ class FramesPose(NamedTuple):
 
 
 def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body_bone, frames, *, body_frame,
-                animated, foot_normals=None, owner_world=None):
+                animated, foot_normals=None, owner_world=None, foot_rotations=None):
     """``apply`` on every frame of ``frames`` at once, writing nothing: ``joints_world`` (F,L,J,3),
-    ``body_world`` (F,4,4) or None, ``foot_normals`` (F,L,3) or None, as ``apply`` takes them per frame.
+    ``body_world`` (F,4,4) or None, ``foot_normals`` (F,L,3) or None, ``foot_rotations`` (F,L,3,3) or None,
+    as ``apply`` takes them per frame.
     ``snapshot`` must cover the chain bones. Parents are as evaluated now, so nothing above the body and the
     chain roots may move over the frames, except what ``owner_world`` (F,4,4) gives: the body owner's world
     with the user's channels on each frame (a body track), when the object itself is carried by something
@@ -730,7 +746,7 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
     parents = (np.array(parents) if all(p.ndim == 2 for p in parents) else
                np.stack([np.broadcast_to(p, (count, 4, 4)) for p in parents], axis=1))
     to_armature = affine_inverse(object_world)
-    joints = np.asarray(joints_world, dtype=np.float64)
+    joints = writer.padded(joints_world)
     rotation = to_armature[..., :3, :3]
     if rotation.ndim == 2:
         joints_arm = joints @ rotation.T + to_armature[:3, 3]
@@ -753,6 +769,13 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
         for f in range(count):
             for name, matrix in foot_orientations(obj, writer, object_world[f], body_world[f],
                                                   foot_normals[f]).items():
+                orientations[name][f] = matrix
+    if foot_rotations is not None and any(writer.feet):
+        orientations = dict(orientations or {})
+        for name in writer.foot_rest:
+            orientations[name] = np.full((count, 3, 3), np.nan)
+        for f in range(count):
+            for name, matrix in foot_bone_orientations(writer, object_world[f], foot_rotations[f]).items():
                 orientations[name][f] = matrix
     quats, matrices = writer.rotations_batched(joints_arm, parents, locations, scales, orientations)
     return FramesPose(body, quats, matrices, object_world)
@@ -954,13 +977,28 @@ def foot_orientations(obj, writer, object_world, body_world, normals_world):
     return result
 
 
+def foot_bone_orientations(writer, object_world, foot_rotations):
+    """{foot bone: armature-space 3x3 Matrix}: each foot bone's rest orientation turned by its foot's world
+    rotation from rest (``foot_rotations`` (L,3,3), ``walker.foot_rotations``); legs without foot bones
+    get none."""
+    to_armature = _matrix(object_world).inverted().to_3x3().normalized()
+    result = {}
+    for names, rotation in zip(writer.feet, np.asarray(foot_rotations, dtype=np.float64), strict=True):
+        if names:
+            turn = to_armature @ Matrix(rotation.tolist())
+            for name in names:
+                result[name] = turn @ writer.foot_rest[name]
+    return result
+
+
 def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone, frame, *, body_frame=None,
-          animated=None, foot_normals=None, user=None):
+          animated=None, foot_normals=None, user=None, foot_rotations=None):
     """Pose ``obj`` for one frame. ``joints_world`` (L,J,3) solved joints; ``body_world`` the core's final
     body matrix (world, rigid) or None to leave the body as the user has it; ``body_frame`` maps the
     owner's frame to the core's body frame (``core body = owner world @ body_frame``); ``foot_normals``
     (L,3) world surface normals to align each tip bone to (``foot_orientations``), or None; ``user``: the
-    body's ``user_body`` at ``frame`` when the caller has it already."""
+    body's ``user_body`` at ``frame`` when the caller has it already; ``foot_rotations`` (L,3,3) the world
+    rotation of each leg's foot from rest (``walker.foot_rotations``), given to its foot bones, or None."""
     if animated is None:
         animated = animated_channels(obj)
         snapshot.sync(obj, animated)
@@ -991,12 +1029,14 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     cache = {}
     parents = [posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents]
     to_armature = np.array(object_world.inverted(), dtype=np.float64)
-    joints = np.asarray(joints_world, dtype=np.float64)
+    joints = writer.padded(joints_world)
     joints_arm = joints @ to_armature[:3, :3].T + to_armature[:3, 3]
     locations, scales = writer.user_channels(obj, snapshot, frame, animated)
     orientations = None
     if foot_normals is not None and body_world is not None:
         orientations = foot_orientations(obj, writer, object_world, body_world, foot_normals)
+    if foot_rotations is not None:
+        orientations = {**(orientations or {}), **foot_bone_orientations(writer, object_world, foot_rotations)}
     quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
     # The legs first: ``write`` checks their values before writing any, and the body's were checked above, so
     # a non-finite pose leaves the rig as it was (the legs were computed from ``overrides``, not the channels).

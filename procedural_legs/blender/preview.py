@@ -232,7 +232,8 @@ def _finish(job, scene, depsgraph):
     user = walk.user_matrices(walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated))
     walk.user_memo = None
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
-               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
+               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
+               foot_rotations=walker.foot_rotations(walk.setup.config, state))
     _store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
@@ -251,7 +252,8 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     body = state.body_matrix if walk.setup.writes_body else None
     normals = state.normals if obj.procedural_legs.align_feet else None
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
-               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
+               body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
+               foot_rotations=walker.foot_rotations(walk.setup.config, state))
     _store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     _stats["standing"] += 1

@@ -162,8 +162,8 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
         name="Foot Bones", default=0, min=0, max=3,
         description="How many bones at the end of the leg form its foot below the ankle (foot and toe, paw, "
         "pastern and hoof), counted up from the lowest bone on the line through the foot bone and the bones "
-        "attached to its tail; 0: no foot, the foot bone's tail touches the ground (insects, robots). Set by "
-        "Detect Legs; the walk does not use it yet",
+        "attached to its tail; 0: no foot, the foot bone's tail touches the ground (insects, robots). The chain "
+        "above the foot is solved to the ankle; the foot keeps its rest shape, laid on the ground. Set by Detect Legs",
         update=_settings_changed,
     )
     target_control: StringProperty(

@@ -47,8 +47,8 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core import fabrik, transforms, walker
+from . import detect, pose, rig
 from . import ground as ground_mod
-from . import pose, rig
 from .rig import RigError
 
 LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
@@ -121,15 +121,16 @@ class RigSetup:
             message = messages.get(index)
             if message:
                 raise RigError(message)
-            chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
-            chains.append(chain.bones)
+            chain, foot_bones, foot, rest = _chain_and_foot(obj, leg)
+            chains.append(chain.bones + foot_bones)  # the writer's chain: the foot bones get the foot's turn
             indices.append(index)
             pole = body_point(leg.pole_position) if leg.use_pole else None
             specs.append(walker.LegSpec(
-                joints=body_point(chain.joints), rest=body_point(leg.rest_position), reach=leg.reach,
+                joints=body_point(chain.joints), rest=body_point(rest), reach=leg.reach,
                 step_height=leg.step_height, step_duration=leg.step_duration, swing_curve=leg.swing_curve,
                 up_bias=leg.upward_bias, pole=pole,
                 phase_offset=leg.phase_offset if settings.gait == "CUSTOM" else None, name=leg.name,
+                foot=None if foot is None else tuple(body_point(p) for p in foot),
             ))
             limits_rows.append((leg.limit_mode, leg.limit_min_angle, leg.limit_max_angle, leg.limit_cone_angle,
                                 [tuple(to_body_rotation @ np.array(bones[b].matrix_local)[:3, 0])
@@ -138,10 +139,10 @@ class RigSetup:
             raise RigError(f"Armature '{obj.name}' has no enabled leg")
         limits = None
         if any(row[0] != "NONE" for row in limits_rows):
-            joints = max(len(c) for c in chains) + 1
+            joints = max(len(row[4]) for row in limits_rows) + 1
             limits = fabrik.JointLimits.empty(len(specs), joints)
             for leg, (mode, lo, hi, cone, axes) in enumerate(limits_rows):
-                for j in range(1, len(chains[leg])):  # interior joints: the head of bone j
+                for j in range(1, len(axes)):  # interior joints: the head of bone j
                     limits.kind[leg, j] = LIMIT_KINDS[mode]
                     limits.axis[leg, j] = axes[j]
                     limits.min_angle[leg, j] = lo
@@ -165,6 +166,18 @@ class RigSetup:
         )
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
                    writes_body)
+
+
+def _chain_and_foot(obj, leg):
+    """``(chain, foot bone names, (points, sole) or None, rest)`` of a leg setting: the FABRIK chain (hip to
+    ankle), its foot (``detect.foot_rest``, armature space) and the chain's rest target: the leg's rest
+    position, which marks the tip bone's tail, carried to the ankle."""
+    if not leg.foot_bones:
+        return rig.read_chain(obj, leg.tip_bone, leg.chain_length), (), None, leg.rest_position
+    names, foot, points, sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+    chain = rig.read_chain(obj, names[-1], len(names))
+    tip_tail = np.array(obj.data.bones[leg.tip_bone].tail_local, dtype=np.float64)
+    return chain, tuple(foot), (points, sole), np.array(leg.rest_position) + chain.joints[-1] - tip_tail
 
 
 def setup_key(obj):
@@ -221,7 +234,7 @@ class Walk:
         self.uid = obj.session_uid
         self.name = obj.name
         self.setup = setup or RigSetup.build(obj)
-        self.writer = pose.ChainWriter(obj, self.setup.chains)
+        self.writer = pose.ChainWriter(obj, self.setup.chains, self.setup.config.foot_bones)
         self.states = {}  # frame -> WalkerState
         self.bodies = {}  # frame -> sampled animated body matrix (before the core's offset)
         self.key = None

@@ -51,7 +51,8 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocities, horizontal, memo, normalize
+from . import foot as foot_mod
+from .transforms import UP, apply, apply_vectors, body_velocities, horizontal, memo, normalize, rotation_from_vector
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -78,6 +79,9 @@ class LegSpec:
     step_height: swing apex (m) (default 0.12 x leg length); step_duration: seconds in the air.
     swing_curve: 'LINEAR' | 'SMOOTH' | 'SHARP'. up_bias: FABRIK upward bias (m) (default 0.1 x length).
     pole: body-space point the knee bends toward (None: no pole). phase_offset: lift phase for CUSTOM.
+    foot: (points (B+1,3), sole (S,3)) body space: the foot below the chain's end (the ankle), as
+    ``foot.build`` takes it (None: no foot; the chain's end touches the ground). With a foot, ``joints``
+    end at the ankle and ``rest`` is the ankle's rest position.
     """
 
     joints: Sequence
@@ -90,6 +94,7 @@ class LegSpec:
     pole: Sequence | None = None
     phase_offset: float | None = None
     name: str = ""
+    foot: tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,11 +144,14 @@ class WalkerConfig:
     clearance_margin: float = 0.02  # m above sampled ground along a swing
     max_apex: np.ndarray | None = None  # (L,) cap on the raised apex (default 0.6 x leg length)
     forward: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    feet: foot_mod.Feet | None = None  # the legs' feet (``foot.rig_feet``), None: no leg has one
     ik_tolerance: float = 1e-4
     ik_iterations: int = 16
     gait_params: gait.GaitParams = field(init=False, repr=False)
     total_length: np.ndarray = field(init=False, repr=False)
     rest_distance: np.ndarray = field(init=False, repr=False)  # (L,) |rest - hip|, body space
+    foot_bones: np.ndarray = field(init=False, repr=False)  # (L,) int64 foot bones per leg (0: none)
+    search_radius: np.ndarray = field(init=False, repr=False)  # (L,) footholds this close to the hip at landing
 
     def __post_init__(self):
         mode = gait.check_gait(self.gait)
@@ -155,6 +163,9 @@ class WalkerConfig:
         n = len(self.rest)
         total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
         object.__setattr__(self, "total_length", total)
+        feet = self.feet
+        object.__setattr__(self, "foot_bones", feet.bones if feet is not None else _frozen(np.zeros(n), np.int64))
+        radius = self.reach_limit * total
         if self.max_apex is None:
             object.__setattr__(self, "max_apex", _frozen(0.6 * total))
         if not 0.0 < self.duty_factor < 1.0:
@@ -176,6 +187,13 @@ class WalkerConfig:
             stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
             stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)))
         object.__setattr__(self, "gait_params", gp)
+        if feet is not None:
+            # A foothold of a leg with a foot is on the ground, its chain's end (the ankle) that much above it; a
+            # leg standing (nearly) straight at rest reaches as far as the planner's hard limit lets it.
+            legs = feet.legs
+            radius = radius.copy()
+            radius[legs] = np.maximum(radius[legs], hard[legs]) + feet.height[legs]
+        object.__setattr__(self, "search_radius", _frozen(radius))
 
     @property
     def legs(self) -> int:
@@ -245,6 +263,7 @@ class WalkerConfig:
         options.setdefault("ray_height", longest)
         options.setdefault("max_ray_distance", longest)
         names = tuple(leg.name or f"leg{i}" for i, leg in enumerate(legs))
+        options.setdefault("feet", foot_mod.rig_feet([leg.foot for leg in legs]))
         return cls(
             names=names, rest=_frozen(rest), reach=_frozen(reach), step_height=_frozen(step_height),
             step_duration=_frozen(step_duration), swing_curve=_frozen(curves, np.int8),
@@ -302,6 +321,7 @@ class WalkerState:
     steps: np.ndarray
     ik_status: np.ndarray | None
     body_matrix: np.ndarray
+    foot_frames: np.ndarray | None = None  # (L,2,3,3) rigs with feet: each foot's lift-off and landing frame
 
     @property
     def planted(self) -> np.ndarray:
@@ -560,6 +580,9 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         ok, fp, fn, _ = _footholds(config, np.arange(n), rest_w, rest_w, apply(m, config.hips), ground)
         feet = np.where(ok[:, None], fp, feet)
         normals = np.where(ok[:, None], fn, normals)
+    foot_frames = None
+    if config.feet is not None:
+        feet, normals, foot_frames = _land_feet(config, feet, normals, m, np.arange(n), None, ground)
     bp = dataclasses.replace(config.body_params, time_constant=0.0)
     h, tilt = body_mod.settle(bp, feet.tolist(), rest_w.tolist(), 0.0, (0.0, 0.0, 0.0), 1.0)
     final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
@@ -572,7 +595,8 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         swing_apex=_frozen(config.step_height), normals=_frozen(normals), phase=0.0, cycle=0,
         lift_cycle=_frozen(gait.initial_lift_cycle(config.gait_params), np.int64), body_height=float(h),
         body_tilt=_frozen(tilt), joints=_frozen(res.positions), steps=_frozen(np.zeros(n), np.int64),
-        ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final))
+        ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final),
+        foot_frames=None if foot_frames is None else _frozen(foot_frames))
 
 
 _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
@@ -871,6 +895,7 @@ class WalkerBatch:
         # the per-leg arrays of a search over every rig's legs stacked (``_SearchLegs``)
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
         self.total_length = cat(lambda c: c.total_length)
+        self.search_radius = cat(lambda c: c.search_radius)
         self.step_height = cat(lambda c: c.step_height)
         self.max_apex = cat(lambda c: c.max_apex)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
@@ -962,6 +987,11 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         for r, found in enumerate(_search_lifts(b, lifts, grounds)):
             if found is not None:
                 out[r], bodies[r] = _finish(frames[r], found)
+    for r, c in enumerate(b.configs):
+        if c.feet is not None:  # the feet (ankles) of the legs that have one; the body is the frame's own
+            out[r] = _feet_of(c, states[r], out[r], inputs[r], grounds[r])
+            if bodies[r] is not None:
+                bodies[r] = (bodies[r][0], out[r].feet, bodies[r][2])
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
@@ -1235,7 +1265,7 @@ class _SearchLegs:
             setattr(self, name, getattr(c, name))
         self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
         self.cast_length = self.ray_height + self.max_ray_distance
-        self.radius = c.reach_limit * np.asarray(legs.total_length, dtype=float)
+        self.radius = np.asarray(legs.search_radius, dtype=float)
         self.step_height = np.asarray(legs.step_height, dtype=float)
         self.max_apex = np.asarray(legs.max_apex, dtype=float)
         self.swing_curve = np.asarray(legs.swing_curve)
@@ -1253,6 +1283,80 @@ def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
 def _search_of(c: WalkerConfig) -> _SearchLegs:
     """The search of one rig."""
     return memo(c, "_search", lambda: _SearchLegs(c, c))
+
+
+def _land_feet(config: WalkerConfig, feet: np.ndarray, normals: np.ndarray, m: np.ndarray, legs: np.ndarray,
+               frames: np.ndarray | None, ground: Ground, turn: np.ndarray | None = None):
+    """``(feet, normals, foot_frames)`` with the footholds of ``legs`` turned into ankles for the legs that have a
+    foot. The foothold was found under the aimed ankle; the sole's centre lies beside the ankle (a heel behind
+    it, a paw in front), so the ground is cast again under the sole's centre, and the foot laid flat on that
+    surface, heading with the body ``m`` (turned on by ``turn`` (L,3) rotation vectors: where it will head at
+    landing), gives the ankle (over the aim on flat ground). Their lift-off frames become the landing frames
+    they had (``frames`` None: a new state, lift-off = landing)."""
+    with_foot = legs[config.foot_bones[legs] > 0]
+    n = config.legs
+    feet = np.array(feet, dtype=float, copy=True)
+    normals = np.array(normals, dtype=float, copy=True)
+    out = np.broadcast_to(np.eye(3), (n, 2, 3, 3)).copy() if frames is None else np.array(frames, copy=True)
+    if len(with_foot):
+        hits, up = feet[with_foot], normals[with_foot]
+        rotation = m[:3, :3]
+        if turn is not None:
+            rotation = np.array([rotation_from_vector(t) @ rotation for t in turn[with_foot]])
+        offset, _ = foot_mod.landing(config.feet, with_foot, np.zeros_like(hits), up, rotation)
+        sole = hits - horizontal(offset)
+        hit, pts, nrm = _cast_down(ground, sole, np.full(len(sole), config.ray_height),
+                                   config.ray_height + config.max_ray_distance)
+        good = hit & (nrm[:, 2] >= np.cos(config.slope_limit))
+        hits = np.where(good[:, None], pts, hits)
+        up = np.where(good[:, None], nrm, up)
+        ankles, landing = foot_mod.landing(config.feet, with_foot, hits, up, rotation)
+        feet[with_foot] = ankles
+        normals[with_foot] = up
+        out[with_foot, 0] = landing if frames is None else out[with_foot, 1]
+        out[with_foot, 1] = landing
+    return feet, normals, out
+
+
+def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, ground: Ground) -> WalkerState:
+    """``new`` (the frame's state, stepped from ``before``) for a rig with feet: the feet that lifted this frame get
+    the ankle above their footholds as their swing target (``_land_feet``; a lifting foot heads where the body will
+    head when it lands: its angular velocity over the swing), and the feet in the air follow the swing path at its
+    own progress (``foot.in_air``: it waits for the toe-off) plus the ankle's roll. The body depends only on the
+    planted feet (ankles since they landed), so it is the frame's own; the IK comes after."""
+    m = np.asarray(inputs.matrix, dtype=float)
+    lifted = np.flatnonzero(new.steps > before.steps)
+    frames = before.foot_frames
+    if frames is None:  # a state made without feet: each foot as it lies
+        frames = foot_mod.rotations(c.feet, np.ones(c.legs), *(2 * [np.broadcast_to(np.eye(3), (c.legs, 3, 3))]))
+        frames = np.stack([frames, frames], axis=1)
+    target, normals = new.swing_target, new.normals
+    if len(lifted):
+        turn = np.asarray(inputs.angular_velocity, dtype=float) * new.swing_duration[:, None]
+        target, normals, frames = _land_feet(c, target, normals, m, lifted, frames, ground, turn)
+    feet = new.feet
+    legs = c.feet.legs
+    air = legs[(new.progress[legs] < 1.0) & (new.progress[legs] > 0.0)]
+    if len(air):
+        travel, _, roll = foot_mod.in_air(c.feet, air, new.progress[air], frames[air, 0], frames[air, 1])
+        feet = np.array(feet, copy=True)
+        start, tg, apex = new.swing_start[air].tolist(), target[air].tolist(), new.swing_apex[air].tolist()
+        curves = c.swing_curve[air].tolist()
+        for j, i in enumerate(air.tolist()):
+            feet[i] = np.add(swing.point(start[j], tg[j], float(travel[j]), apex[j], curves[j]), roll[j])
+    if target is new.swing_target and feet is new.feet:
+        new.__dict__["foot_frames"] = frames  # a state just made by the driver: nobody else holds it yet
+        return new
+    return dataclasses.replace(new, swing_target=_frozen(target), feet=_frozen(feet), normals=_frozen(normals),
+                               foot_frames=_frozen(frames))
+
+
+def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | None:
+    """(L,3,3) world rotation of each leg's foot from its rest pose (identity for legs without a foot), None for a
+    config without feet: what the foot bones are turned by, hung from the solved chain's end."""
+    if config.feet is None or state.foot_frames is None:
+        return None
+    return foot_mod.rotations(config.feet, state.progress, state.foot_frames[:, 0], state.foot_frames[:, 1])
 
 
 def _solve_rigs(b: WalkerBatch, bodies: list) -> list:

@@ -1,14 +1,12 @@
 """Detect Legs splits each leg into chain and foot (Rigify metarigs, the samples), finds the deform chains
-and IK controls of Rigify-generated rigs, one leg per IK constraint on plain rigs; foot_bones changes no walk."""
+and IK controls of Rigify-generated rigs, one leg per IK constraint on plain rigs (the walk with feet:
+test_feet_walk)."""
 
 import os
 
 import addon_utils
 import bpy
-import numpy as np
 import pytest
-from pose_probe import pose_snapshot
-from test_preview import plane
 
 from procedural_legs.blender import creatures, detect, ops, problems
 from procedural_legs.blender.creatures import BoneSpec
@@ -105,41 +103,6 @@ def test_add_leg_takes_the_foot_bone_count_and_refuses_a_bad_one():
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.procedural_legs.add_leg(tip_bone="foot_hind.L", chain_length=3, foot_bones=1) == {"FINISHED"}
     assert [leg.foot_bones for leg in obj.procedural_legs.legs] == [2, 1]
-
-
-def _walk(obj, frames):
-    scene = bpy.context.scene
-    out = []
-    for frame in frames:
-        scene.frame_set(frame)
-        out.append(pose_snapshot(obj))
-    return out
-
-
-def test_foot_bones_change_no_walk(rigify):
-    ground = plane()
-    collection = bpy.data.collections.new("Env")
-    bpy.context.scene.collection.children.link(collection)
-    collection.objects.link(ground)
-    obj = metarig("basic_quadruped")
-    legs = _detect_operator(obj)
-    assert [leg.foot_bones for leg in legs] == [1, 1, 1, 1]
-    settings = obj.procedural_legs
-    settings.environment = collection
-    settings.preview_velocity = (0.0, -0.5, 0.0)
-    settings.preview_walk = True
-    settings.live_preview = True
-    frames = list(range(1, 41))
-    with_feet = _walk(obj, frames)
-    settings.live_preview = False
-    for leg in legs:
-        leg.foot_bones = 0
-    settings.live_preview = True
-    without = _walk(obj, frames)
-    settings.live_preview = False
-    assert np.abs(with_feet[-1] - with_feet[0]).max() > 0.1  # it walked
-    for a, b in zip(with_feet, without, strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 # -- Rigify-generated rigs ----------------------------------------------------------------------

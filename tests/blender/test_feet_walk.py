@@ -1,0 +1,117 @@
+"""Feet on Rigify's metarigs (issue 13, item 1): Detect Legs' defaults, the armature keyed to walk forward
+then stand, on flat ground. The foot bones keep their rest shape, laid on the ground: no foot point under
+the ground, a touching point never slides, a planted foot lies as at rest, bone lengths kept, a standing
+creature does not move; a leg whose foot bones are set to 0 is today's model (the foot a FABRIK segment);
+the bake keys the foot bones as the preview poses them."""
+
+import bpy
+import numpy as np
+import pytest
+from test_detect_feet import rigify  # noqa: F401 - the fixture
+from test_preview import plane
+
+from procedural_legs.blender import bake, ops, rig, scenery
+
+WALK, STAND, DISTANCE = 72, 60, 1.8
+TOUCH = 0.003  # m: a point this close to its rest height touches the ground
+pytestmark = pytest.mark.usefixtures("rigify")
+
+
+def _walking(kind):
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 1 + WALK + STAND
+    environment = scenery.new_collection("Environment")
+    environment.objects.link(plane())
+    getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
+    obj = bpy.context.object
+    bpy.ops.object.mode_set(mode="OBJECT")
+    ops.detect_legs(obj)
+    obj.procedural_legs.environment = environment
+    frames = 1 + np.arange(WALK + STAND + 1)
+    along = np.minimum(frames - 1, WALK) / WALK * DISTANCE
+    scenery.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
+    return obj
+
+
+def _foot_bones(obj, leg):
+    tip = obj.data.bones[leg.tip_bone]
+    return [tip.name] + [b.name for b in tip.children_recursive]
+
+
+def _leg_bones(obj, leg):
+    return list(rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)) + _foot_bones(obj, leg)[1:]
+
+
+def _track(obj):
+    """Per frame: per leg, the world tails of its tip bone and every bone below it; and every leg bone's length
+    (its chain's and the bones below its tip)."""
+    scene = bpy.context.scene
+    w = np.array(obj.matrix_world)
+    names = [_foot_bones(obj, leg) for leg in obj.procedural_legs.legs]
+    frames, lengths = [], []
+    for frame in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(frame)
+        bpy.context.view_layer.update()
+        w = np.array(obj.matrix_world)
+        frames.append([np.array([tuple(obj.pose.bones[n].tail) for n in leg]) @ w[:3, :3].T + w[:3, 3]
+                       for leg in names])
+        lengths.append([obj.pose.bones[n].length for leg in obj.procedural_legs.legs for n in _leg_bones(obj, leg)])
+    rest = [np.array([tuple(obj.data.bones[n].tail_local) for n in leg]) for leg in names]
+    return frames, np.array(lengths), rest
+
+
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human"])
+def test_feet_keep_their_rest_shape_on_the_ground(kind):
+    obj = _walking(kind)
+    assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
+    obj.procedural_legs.live_preview = True
+    frames, lengths, rest = _track(obj)
+    obj.procedural_legs.live_preview = False
+    rest_lengths = np.array([obj.data.bones[n].length for leg in obj.procedural_legs.legs
+                             for n in _leg_bones(obj, leg)])
+    assert np.abs(lengths - rest_lengths).max() < 1e-4
+    legs = len(rest)
+    sink, slide, stepped = 0.0, 0.0, 0
+    for i in range(legs):
+        above = np.array([f[i][:, 2] - rest[i][:, 2] for f in frames])  # (F, P) height over the rest height
+        xy = np.array([f[i][:, :2] for f in frames])
+        sink = max(sink, -float(above.min()))
+        for k in range(above.shape[1]):
+            start = None
+            for f in range(len(frames)):
+                if above[f, k] <= TOUCH:
+                    start = xy[f, k] if start is None else start
+                    slide = max(slide, float(np.linalg.norm(xy[f, k] - start)))
+                else:
+                    start = None
+        stepped += int(np.any(above.min(axis=1) > 0.02))
+    assert stepped == legs  # every foot left the ground at some time
+    assert sink <= 0.003  # no foot point under its rest height (the ground is flat)
+    assert slide <= 0.002
+    standing = np.array([np.concatenate(f) for f in frames[-STAND // 3:]])
+    assert np.abs(standing - standing[0]).max() < 1e-6  # a standing creature does not move
+
+
+def test_foot_bones_zero_is_the_old_model_and_the_bake_keys_the_feet():
+    obj = _walking("basic_quadruped")
+    obj.procedural_legs.live_preview = True
+    with_feet, _, rest = _track(obj)
+    obj.procedural_legs.live_preview = False
+    for leg in obj.procedural_legs.legs:
+        leg.foot_bones = 0
+    obj.procedural_legs.live_preview = True
+    without, _, _ = _track(obj)
+    obj.procedural_legs.live_preview = False
+    # Without a foot the toe is carried by the last FABRIK segment: it dips under its rest height.
+    dips = [min(float((f[i][:, 2] - rest[i][:, 2]).min()) for f in without) for i in range(len(rest))]
+    assert min(dips) < -0.01
+    assert min(min(float((f[i][:, 2] - rest[i][:, 2]).min()) for f in with_feet) for i in range(len(rest))) > -0.003
+    # The bake keys what the preview poses (the foot bones' rotations included).
+    for leg in obj.procedural_legs.legs:
+        leg.foot_bones = 1
+    result = bake.bake_many([obj], 1, 1 + WALK + STAND)[0]
+    assert result.keys > 0
+    baked, _, _ = _track(obj)
+    for a, b in zip(baked, with_feet, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_allclose(x, y, atol=2e-4)
