@@ -16,6 +16,8 @@ rest pose (``rest``):
 * pair up: frames on which both feet of a left/right pair (Detect Legs' pairs) touch nowhere (pair up walking:
   of the walking frames 1-160);
 * < 2 down: walking frames (1-160) with fewer than two feet touching (one for a biped);
+* walker: pair up, walker: < down: the same two counts from the walker's own states (a foot is up while it
+  swings), whatever the pose shows (a planted foot its chain cannot reach hangs a few mm above the ground);
 * stand (mm): the most any foot point moves over the last 50 standing frames;
 * bones: the largest change of a leg bone's length (m).
 
@@ -39,7 +41,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import ops, scenery  # noqa: E402
+from procedural_legs.blender import ops, preview, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 RIGS = ("basic_quadruped", "wolf", "human")
@@ -137,6 +139,7 @@ def walk(kind, ground, seed=1):
     rest_height = [t[:, 2] - g for t, g in zip(rest_tails, rest_ground, strict=True)]
     obj.procedural_legs.live_preview = True
     track = []  # per frame: per leg (P, 3) points and (P,) height above rest height
+    airborne = []  # per frame: the walker's feet in the air (its state)
     bone_error = 0.0
     for frame in range(scene.frame_start, scene.frame_end + 1):
         scene.frame_set(frame)
@@ -149,6 +152,7 @@ def walk(kind, ground, seed=1):
             row.append((p, p[:, 2] - g - rest_h, p[:, 2] - g))
             bone_error = max(bone_error, float(np.abs(_lengths(obj, bone_names) - lengths).max()))
         track.append(row)
+        airborne.append(preview.walk_of(obj).states[frame].airborne)
     obj.procedural_legs.live_preview = False
     legs = len(feet)
     sink = max(max(0.0, -float(r[1].min())) for row in track for r in row)
@@ -177,6 +181,12 @@ def walk(kind, ground, seed=1):
     walking = slice(0, WALK_FRAMES)
     need = 2 if legs >= 4 else 1
     few_down = int(np.sum(down[walking].sum(axis=1) < need))
+    air = np.array(airborne)
+    air_pairs = np.zeros(len(track), dtype=bool)
+    for sides in pairs.values():
+        if "LEFT" in sides and "RIGHT" in sides:
+            air_pairs |= air[:, sides["LEFT"]] & air[:, sides["RIGHT"]]
+    few_planted = int(np.sum((~air[walking]).sum(axis=1) < need))
     last = np.array([np.concatenate([r[0] for r in row]) for row in track[-50:]])
     stand = float(np.linalg.norm(last - last[0], axis=-1).max())
     return {
@@ -184,13 +194,14 @@ def walk(kind, ground, seed=1):
         "foot bones": ",".join(str(leg.foot_bones) for leg in obj.procedural_legs.legs),
         "sink mm": 1000 * sink, "under mm": 1000 * under, "slide mm": 1000 * slide,
         "pair up": int(both_up.sum()), "pair up walking": int(both_up[walking].sum()),
-        f"< {need} down": few_down, "stand mm": 1000 * stand, "bones m": bone_error,
+        f"< {need} down": few_down, "walker: pair up": int(air_pairs.sum()), "walker: < down": few_planted,
+        "stand mm": 1000 * stand, "bones m": bone_error,
     }
 
 
 def _table(rows):
     keys = ["rig", "ground", "legs", "foot bones", "sink mm", "under mm", "slide mm", "pair up", "pair up walking",
-            "< down", "stand mm", "bones m"]
+            "< down", "walker: pair up", "walker: < down", "stand mm", "bones m"]
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for row in rows:
         cells = []

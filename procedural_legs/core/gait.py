@@ -32,6 +32,10 @@ Phase gaits TRIPOD, RIPPLE, WAVE, CUSTOM
 Rules for every gait
     - never lift a leg whose neighbour (``neighbours`` table, -1 padded) is in the air or lifting;
     - never more than ``max_airborne`` legs in the air (the walker also keeps it below the leg count);
+    - rigs of at most ``PAIR_RULE_LEGS`` (4) legs with ``partners`` (the walker gives them to animals: rigs
+      whose legs have feet): never both legs of a left/right pair in the air, and at least half the feet
+      down (two of four, one of two), whatever the step (critical ones too: a planted foot then stays out of
+      reach for a few frames rather than the creature falling);
     - ADAPTIVE, settle and over-reach lifts keep the body origin's ground projection inside the support
       polygon of the remaining planted feet, now and where the origin will be when the foot lands (at
       the current velocity), unless it is already outside (``keep_support``);
@@ -129,6 +133,18 @@ def default_neighbours(rest: np.ndarray, forward=(0.0, 1.0, 0.0), up=UP) -> np.n
     return table
 
 
+PAIR_RULE_LEGS = 4  # rigs of at most this many legs never lift both legs of a pair and keep half down
+
+
+def default_partners(rest: np.ndarray, forward=(0.0, 1.0, 0.0), up=UP) -> np.ndarray:
+    """(L,) the other leg of each left/right pair: legs that are each other's nearest leg on the other side
+    along the forward axis (``default_neighbours``' last column); -1 for a leg without one."""
+    table = default_neighbours(rest, forward, up)
+    across = table[:, 2] if len(table) else np.zeros(0, np.int64)
+    mutual = np.array([j >= 0 and across[j] == i for i, j in enumerate(across.tolist())], dtype=bool)
+    return np.where(mutual, across, -1).astype(np.int64)
+
+
 def default_duty(mode: str, rest: np.ndarray, forward=(0.0, 1.0, 0.0), up=UP) -> float:
     mode = check_gait(mode)
     n = len(rest)
@@ -215,6 +231,7 @@ class GaitParams:
     stretch_soft: np.ndarray | None = None  # (L,) R_soft per leg
     stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
     horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
+    partners: np.ndarray | None = None  # (L,) int64: the other leg of each left/right pair (-1: none)
 
 
 def stretch_radii(total_length: np.ndarray, rest_distance: np.ndarray, stretch_limit: float,
@@ -374,6 +391,9 @@ class _PlanFloats:
         self.offsets = np.asarray(p.phase_offsets, dtype=float).tolist()
         self.neighbours = [frozenset(j for j in row if j >= 0)
                            for row in np.asarray(p.neighbours).reshape(n, -1).tolist()]
+        # the pair rule (``PAIR_RULE_LEGS``): each leg's partner, or None when the rule does not apply
+        self.partners = (np.asarray(p.partners).tolist() if p.partners is not None and 1 < n <= PAIR_RULE_LEGS
+                         else None)
         self.predict = p.stretch_soft is not None and p.stretch_hard is not None and p.horizon is not None
         if self.predict:
             self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
@@ -505,7 +525,11 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                 due[i] = True
                 t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, soft)
         predict = any(due) or any(critical)
-    max_air_hard = max(n - 1, 1) if n > 1 else n
+    partners = c.partners
+    if partners is None:
+        max_air_hard = max(n - 1, 1) if n > 1 else n
+    else:  # a quadruped keeps two feet down, a biped one, even for a critical step
+        max_air_hard = n // 2
     crit_score_scale = max(dt, 1e-9)
     threshold = p.trend_threshold
     settle = p.settle_threshold
@@ -598,6 +622,8 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             nb_air = [not up.isdisjoint(nb) for nb in neighbours] if up else [False] * n
             legs = [i for i in range(n)
                     if not air[i] and ((not blocked[i] and not nb_air[i]) or (predict and critical[i]))]
+        if partners is not None:  # never both legs of a pair, not even for a critical step
+            legs = [i for i in legs if partners[i] < 0 or not air[partners[i]]]
         if not legs:
             break
         reserved = slots = None

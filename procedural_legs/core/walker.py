@@ -185,7 +185,10 @@ class WalkerConfig:
             trend_threshold=float(self.trend_threshold), settle_threshold=float(self.settle_threshold),
             standing_speed=float(self.standing_speed), ahead=float(self.ahead),
             stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
-            stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)))
+            stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)),
+            # animals (legs with feet) keep a left/right pair from lifting together; insects and robots walk as before
+            partners=_frozen(gait.default_partners(self.rest, self.forward), np.int64) if n and feet is not None
+            else None)
         object.__setattr__(self, "gait_params", gp)
         if feet is not None:
             # A foothold of a leg with a foot is on the ground, its chain's end (the ankle) that much above it; a

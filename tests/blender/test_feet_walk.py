@@ -1,8 +1,9 @@
-"""Feet on Rigify's metarigs (issue 13, item 1): Detect Legs' defaults, the armature keyed to walk forward
+"""Feet on Rigify's metarigs (issue 13, items 1 and 2): Detect Legs' defaults, the armature keyed to walk forward
 then stand, on flat ground. The foot bones keep their rest shape, laid on the ground: no foot point under
 the ground, a touching point never slides, a planted foot lies as at rest, bone lengths kept, a standing
-creature does not move; a leg whose foot bones are set to 0 is today's model (the foot a FABRIK segment);
-the bake keys the foot bones as the preview poses them."""
+creature does not move, a left/right pair never has both feet up and half the feet stay down; a leg whose
+foot bones are set to 0 is today's model (the foot a FABRIK segment); the bake keys the foot bones as the
+preview poses them."""
 
 import bpy
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_preview import plane
 
-from procedural_legs.blender import bake, ops, rig, scenery
+from procedural_legs.blender import bake, ops, preview, rig, scenery
 
 WALK, STAND, DISTANCE = 72, 60, 1.8
 TOUCH = 0.003  # m: a point this close to its rest height touches the ground
@@ -66,7 +67,14 @@ def test_feet_keep_their_rest_shape_on_the_ground(kind):
     assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
     obj.procedural_legs.live_preview = True
     frames, lengths, rest = _track(obj)
+    states = preview.walk_of(obj).states
+    air = np.array([states[f].airborne for f in range(1, 1 + WALK)])
     obj.procedural_legs.live_preview = False
+    # Item 2's rules: never both legs of a left/right pair up, at least two of four (one of two) feet down.
+    for group in {leg.group for leg in obj.procedural_legs.legs}:
+        pair = [i for i, leg in enumerate(obj.procedural_legs.legs) if leg.group == group]
+        assert len(pair) == 2 and not (air[:, pair[0]] & air[:, pair[1]]).any()
+    assert (~air).sum(axis=1).min() >= (2 if len(rest) == 4 else 1)
     rest_lengths = np.array([obj.data.bones[n].length for leg in obj.procedural_legs.legs
                              for n in _leg_bones(obj, leg)])
     assert np.abs(lengths - rest_lengths).max() < 1e-4
