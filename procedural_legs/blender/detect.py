@@ -452,7 +452,8 @@ def foot_rest(obj, tip_bone, chain_length, foot_bones):
     if not foot:
         return chain, foot, None, None
     if not chain:
-        raise RigError(f"Leg '{tip_bone}': {len(foot)} foot bones leave no chain above the foot")
+        raise RigError(f"its {len(foot)} foot bones leave no chain above the foot (Foot Bones at most "
+                       f"{len(foot) - 1})")
     bones = obj.data.bones
     points = np.array([tuple(bones[foot[0]].head_local)] + [tuple(bones[n].tail_local) for n in foot])
     below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot]

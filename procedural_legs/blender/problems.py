@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from . import props, rig
+from . import detect, props, rig
 from .rig import RigError
 
 # Codes, for scripts and tests; the message is what the user reads.
@@ -189,6 +189,12 @@ def _leg_problems(obj, index, leg, body, used):
     except RigError as error:
         found.append(Problem(index, f"Leg '{name}': {error}", BAD_CHAIN))
         return found
+    if leg.foot_bones:
+        try:
+            detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+        except RigError as error:
+            found.append(Problem(index, f"Leg '{name}': {error}", BAD_CHAIN))
+            return found
     if remembered and list(chain.bones) != remembered:
         found.append(Problem(index, f"Leg '{name}': its chain is now {', '.join(chain.bones)}, not "
                              f"{', '.join(remembered)} as set up (bones reparented?)", BAD_CHAIN))

@@ -11,7 +11,7 @@ import pytest
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_preview import plane
 
-from procedural_legs.blender import bake, ops, preview, rig, scenery
+from procedural_legs.blender import bake, creatures, ops, preview, problems, rig, scenery, walk_setup
 
 WALK, STAND, DISTANCE = 72, 60, 1.8
 TOUCH = 0.003  # m: a point this close to its rest height touches the ground
@@ -123,3 +123,15 @@ def test_foot_bones_zero_is_the_old_model_and_the_bake_keys_the_feet():
     for a, b in zip(baked, with_feet, strict=True):
         for x, y in zip(a, b, strict=True):
             np.testing.assert_allclose(x, y, atol=2e-4)
+
+
+def test_foot_bones_that_leave_no_chain_are_a_problem_the_walk_refuses():
+    obj, legs = creatures.build_creature("QUADRUPED")
+    leg = ops.add_leg(obj, "foot_front.L", 2, foot_bones=3)  # two bones and the toe: all foot, no chain
+    messages = [p.message for p in problems.leg_problems(obj, 0)]
+    assert messages and "leave no chain above the foot" in messages[0]
+    with pytest.raises(rig.RigError, match="no chain above the foot"):
+        walk_setup.RigSetup.build(obj)
+    leg.foot_bones = 2
+    assert not problems.leg_problems(obj, 0)
+    assert walk_setup.RigSetup.build(obj).config.foot_bones.tolist() == [2]
