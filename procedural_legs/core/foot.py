@@ -293,30 +293,63 @@ def landing(feet, legs, footholds, normals, body_rotation):
 
 
 def in_air(feet, legs, progress, lift, land):
-    """``(travel (k,), frame (k, 3, 3), roll (k, 3))`` of the feet of ``legs`` in the air at swing
-    ``progress`` (k,), from their lift-off frames ``lift`` to their landing frames ``land`` (k, 3, 3):
-    the swing path's own progress (the ankle's path point is ``swing.point`` at it), the foot frame there
-    (the lift-off frame through the toe-off, then turning to the landing frame) and what the roll adds to
-    the ankle (0 once the foot is flat again)."""
-    model = feet.rows(legs)
+    """``(travel (k,), frame (k, 3, 3), pitch (k,))`` of the feet of ``legs`` at swing ``progress`` (k,; >= 1:
+    planted), from their lift-off frames ``lift`` to their landing frames ``land`` (k, 3, 3): the swing path's
+    own progress (the ankle's path point is ``swing.point`` at it), the foot frame there (the lift-off frame
+    through the toe-off, then turning to the landing frame; the landing frame once planted) and the roll
+    (``roll_pitch``; 0 once flat again and while planted)."""
+    progress = np.asarray(progress, dtype=np.float64)
     travel, pitch = swing_phase(progress)
-    frame = blend(np.asarray(lift, dtype=np.float64), np.asarray(land, dtype=np.float64), travel)
-    frame = np.where((travel > 0.0)[:, None, None], frame, lift)
-    roll = ankle_offset(model, frame, pitch) - ankle_offset(model, frame)
-    return travel, frame, roll
+    lift, land = np.asarray(lift, dtype=np.float64), np.asarray(land, dtype=np.float64)
+    frame = np.where((travel > 0.0)[:, None, None], blend(lift, land, travel), lift)
+    planted = progress >= 1.0
+    return travel, np.where(planted[:, None, None], land, frame), np.where(planted, 0.0, pitch)
 
 
-def rotations(feet, progress, lift, land):
-    """(L, 3, 3) world rotation of each leg's foot from its rest (identity for legs without foot bones):
-    planted (``progress`` >= 1) in its landing frame, in the air as ``in_air`` turns and rolls it."""
+def stretch_pitch(feet, legs, frame, ankle, hips, reach):
+    """(k,) the least heel-up roll about the toe line that brings the ankle of each foot of ``legs`` (flat in
+    ``frame`` (k, 3, 3) with its ankle at ``ankle`` (k, 3)) within ``reach`` (k,) of its hip ``hips`` (k, 3): how
+    far a planted foot rolls onto its toes when the body has moved on farther than its leg reaches (0 when the
+    ankle is within reach; ``max_pitch`` at most; the roll that brings it nearest when none is enough).
+
+    The ankle turns about the toe on a circle (axis: the foot's side): with u = toe - hip, a = ankle - toe and
+    s the axis, |hip - ankle(t)|^2 = K + A cos t + B sin t, so the first t where it falls to reach^2 is closed
+    form."""
+    model = feet.rows(legs)
+    frame = np.asarray(frame, dtype=np.float64)
+    ankle = _finite(ankle)
+    toe = ankle + np.einsum("lck,lk->lc", frame, model.toe - model.ankle)
+    u, a, axis = toe - _finite(hips), ankle - toe, frame[..., 1]
+    ua, us, sa = np.sum(u * a, -1), np.sum(u * axis, -1), np.sum(axis * a, -1)
+    k = np.sum(u * u, -1) + np.sum(a * a, -1) + 2.0 * us * sa
+    big_a, big_b = 2.0 * (ua - us * sa), 2.0 * np.sum(u * cross(axis, a), -1)
+    d = _finite(reach) ** 2 - k
+    m = np.hypot(big_a, big_b)
+    phi = np.arctan2(big_b, big_a)
+    enough = np.arccos(np.clip(d / np.maximum(m, 1e-300), -1.0, 1.0))
+    first = np.mod(phi + enough, 2.0 * np.pi)  # where the distance first falls to the reach going up from 0
+    nearest = np.mod(phi + np.pi, 2.0 * np.pi)
+    t = np.where(d < -m, nearest, first)
+    t = np.where(t > np.pi, 0.0, t)  # (past half a turn: rolling the other way; stay flat)
+    return np.where(big_a <= d, 0.0, np.minimum(t, model.max_pitch))
+
+
+def roll_offset(feet, legs, frame, pitch):
+    """(k, 3) what rolling the feet of ``legs`` (in ``frame``) by ``pitch`` (k,) about their toes adds to their
+    ankles: the chain's target is the flat ankle plus this."""
+    model = feet.rows(legs)
+    return ankle_offset(model, frame, pitch) - ankle_offset(model, frame)
+
+
+def rotations(feet, progress, lift, land, pitch):
+    """(L, 3, 3) world rotation of each leg's foot from its rest (identity for legs without foot bones), in its
+    frame now (``in_air``: the landing frame once planted) rolled by its ``pitch`` (L,) about the toes."""
     count = len(feet.bones)
     out = np.broadcast_to(np.eye(3), (count, 3, 3)).copy()
     legs = feet.legs
     model = feet.rows(legs)
-    p = np.asarray(progress, dtype=np.float64)[legs]
     lift, land = np.asarray(lift, dtype=np.float64)[legs], np.asarray(land, dtype=np.float64)[legs]
-    _, frame, _ = in_air(feet, legs, p, lift, land)
-    frame = np.where((p >= 1.0)[:, None, None], land, frame)
-    pitch = np.minimum(np.where(p >= 1.0, 0.0, swing_phase(p)[1]), model.max_pitch)
-    out[legs] = _turn(model, frame, np.cos(pitch), np.sin(pitch))
+    _, frame, _ = in_air(feet, legs, np.asarray(progress, dtype=np.float64)[legs], lift, land)
+    turn = np.minimum(_finite(np.asarray(pitch, dtype=np.float64)[legs]), model.max_pitch)
+    out[legs] = _turn(model, frame, np.cos(turn), np.sin(turn))
     return out

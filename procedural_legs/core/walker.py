@@ -325,6 +325,7 @@ class WalkerState:
     ik_status: np.ndarray | None
     body_matrix: np.ndarray
     foot_frames: np.ndarray | None = None  # (L,2,3,3) rigs with feet: each foot's lift-off and landing frame
+    foot_pitch: np.ndarray | None = None  # (L,) rigs with feet: each foot's heel-up roll about its toes
 
     @property
     def planted(self) -> np.ndarray:
@@ -599,7 +600,8 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         lift_cycle=_frozen(gait.initial_lift_cycle(config.gait_params), np.int64), body_height=float(h),
         body_tilt=_frozen(tilt), joints=_frozen(res.positions), steps=_frozen(np.zeros(n), np.int64),
         ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final),
-        foot_frames=None if foot_frames is None else _frozen(foot_frames))
+        foot_frames=None if foot_frames is None else _frozen(foot_frames),
+        foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)))
 
 
 _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
@@ -994,7 +996,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         if c.feet is not None:  # the feet (ankles) of the legs that have one; the body is the frame's own
             out[r] = _feet_of(c, states[r], out[r], inputs[r], grounds[r])
             if bodies[r] is not None:
-                bodies[r] = (bodies[r][0], out[r].feet, bodies[r][2])
+                bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]))
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
@@ -1324,14 +1326,18 @@ def _land_feet(config: WalkerConfig, feet: np.ndarray, normals: np.ndarray, m: n
 def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, ground: Ground) -> WalkerState:
     """``new`` (the frame's state, stepped from ``before``) for a rig with feet: the feet that lifted this frame get
     the ankle above their footholds as their swing target (``_land_feet``; a lifting foot heads where the body will
-    head when it lands: its angular velocity over the swing), and the feet in the air follow the swing path at its
-    own progress (``foot.in_air``: it waits for the toe-off) plus the ankle's roll. The body depends only on the
-    planted feet (ankles since they landed), so it is the frame's own; the IK comes after."""
+    head when it lands: its angular velocity over the swing), the feet in the air follow the swing path at its own
+    progress (``foot.in_air``: it waits for the toe-off), and each foot gets its heel-up roll (``foot_pitch``): the
+    toe-off's, and, while its toes are down (planted, or rolling up at lift-off), at least what brings its ankle
+    within its chain's reach (``foot.stretch_pitch``: a foot the body has left behind rises onto its toes rather
+    than hang over the ground). ``feet`` stay the flat ankles (the body depends only on the planted ones, so it is
+    the frame's own); the chains' targets add the roll (``_ik_targets``)."""
     m = np.asarray(inputs.matrix, dtype=float)
     lifted = np.flatnonzero(new.steps > before.steps)
     frames = before.foot_frames
     if frames is None:  # a state made without feet: each foot as it lies
-        frames = foot_mod.rotations(c.feet, np.ones(c.legs), *(2 * [np.broadcast_to(np.eye(3), (c.legs, 3, 3))]))
+        frames = foot_mod.rotations(c.feet, np.ones(c.legs), *(2 * [np.broadcast_to(np.eye(3), (c.legs, 3, 3))]),
+                                    np.zeros(c.legs))
         frames = np.stack([frames, frames], axis=1)
     target, normals = new.swing_target, new.normals
     if len(lifted):
@@ -1339,19 +1345,56 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
         target, normals, frames = _land_feet(c, target, normals, m, lifted, frames, ground, turn)
     feet = new.feet
     legs = c.feet.legs
-    air = legs[(new.progress[legs] < 1.0) & (new.progress[legs] > 0.0)]
-    if len(air):
-        travel, _, roll = foot_mod.in_air(c.feet, air, new.progress[air], frames[air, 0], frames[air, 1])
+    progress = new.progress[legs]
+    travel, frame, pitch = foot_mod.in_air(c.feet, legs, progress, frames[legs, 0], frames[legs, 1])
+    air = (progress < 1.0) & (travel > 0.0)
+    if air.any():
         feet = np.array(feet, copy=True)
-        start, tg, apex = new.swing_start[air].tolist(), target[air].tolist(), new.swing_apex[air].tolist()
-        curves = c.swing_curve[air].tolist()
-        for j, i in enumerate(air.tolist()):
-            feet[i] = np.add(swing.point(start[j], tg[j], float(travel[j]), apex[j], curves[j]), roll[j])
+        rows = legs[air]
+        start, tg, apex = new.swing_start[rows].tolist(), target[rows].tolist(), new.swing_apex[rows].tolist()
+        curves = c.swing_curve[rows].tolist()
+        for j, (i, t) in enumerate(zip(rows.tolist(), travel[air].tolist(), strict=True)):
+            feet[i] = swing.point(start[j], tg[j], t, apex[j], curves[j])
+    toes = ~air  # planted, or rolling up about its toes at lift-off
+    if toes.any():
+        rows = legs[toes]
+        hips = apply(new.body_matrix, c.hips[rows])
+        needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips,
+                                        _STRETCH_REACH * c.total_length[rows])
+        pitch = pitch.copy()
+        pitch[toes] = np.maximum(pitch[toes], needed)
+    every = np.zeros(c.legs)
+    every[legs] = pitch
     if target is new.swing_target and feet is new.feet:
-        new.__dict__["foot_frames"] = frames  # a state just made by the driver: nobody else holds it yet
+        new.__dict__.update(foot_frames=frames, foot_pitch=_frozen(every))  # just made: nobody else holds it yet
         return new
     return dataclasses.replace(new, swing_target=_frozen(target), feet=_frozen(feet), normals=_frozen(normals),
-                               foot_frames=_frozen(frames))
+                               foot_frames=_frozen(frames), foot_pitch=_frozen(every))
+
+
+_STRETCH_REACH = 0.99  # share of its chain's length within which a foot's roll brings its ankle (the IK's margin)
+
+
+def _ik_targets(c: WalkerConfig, state: WalkerState) -> np.ndarray:
+    """The chains' targets: ``state.feet``, plus each rolled foot's roll (``foot_pitch``) for a rig with feet."""
+    pitch = state.foot_pitch
+    if c.feet is None or pitch is None or not pitch.any():
+        return state.feet
+    legs = c.feet.legs
+    legs = legs[pitch[legs] != 0.0]
+    frames = state.foot_frames
+    _, frame, _ = foot_mod.in_air(c.feet, legs, state.progress[legs], frames[legs, 0], frames[legs, 1])
+    targets = np.array(state.feet, copy=True)
+    targets[legs] += foot_mod.roll_offset(c.feet, legs, frame, pitch[legs])
+    return targets
+
+
+def _ik_planted(c: WalkerConfig, state: WalkerState) -> np.ndarray:
+    """The chains solved as planted (with the retry iterations): the planted ones and, for a rig with feet, those
+    whose toes are still down at lift-off (their roll is on the ground)."""
+    if c.feet is None:
+        return state.planted
+    return state.planted | ((c.foot_bones > 0) & (state.progress <= foot_mod.TOE_OFF))
 
 
 def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | None:
@@ -1359,7 +1402,8 @@ def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | Non
     config without feet: what the foot bones are turned by, hung from the solved chain's end."""
     if config.feet is None or state.foot_frames is None:
         return None
-    return foot_mod.rotations(config.feet, state.progress, state.foot_frames[:, 0], state.foot_frames[:, 1])
+    pitch = state.foot_pitch if state.foot_pitch is not None else np.zeros(config.legs)
+    return foot_mod.rotations(config.feet, state.progress, state.foot_frames[:, 0], state.foot_frames[:, 1], pitch)
 
 
 def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
@@ -1432,10 +1476,12 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
                 continue
             if len(chunk) == 1:
                 j = chunk[0]
-                res = _solve(cfgs[j], states[j].body_matrix, states[j].feet, states[j].planted)
+                res = _solve(cfgs[j], states[j].body_matrix, _ik_targets(cfgs[j], states[j]),
+                             _ik_planted(cfgs[j], states[j]))
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
-                                   [states[j].feet for j in chunk], [states[j].planted for j in chunk], frames=True)
+                                   [_ik_targets(cfgs[j], states[j]) for j in chunk],
+                                   [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True)
             _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs

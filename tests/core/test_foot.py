@@ -300,9 +300,11 @@ def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landin
     toe_rest = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
     for p in np.linspace(0.0, 1.0, 41):
         progress = np.full(2, p)
-        travel, frame, roll = foot.in_air(feet, legs, progress, lift, land)
-        pitch = foot.swing_phase(progress)[1]
+        travel, frame, pitch = foot.in_air(feet, legs, progress, lift, land)
+        roll = foot.roll_offset(feet, legs, frame, pitch)
         rotation, _, sole = foot.hang(model, start + roll, frame, pitch)
+        if p < 1.0:
+            np.testing.assert_array_equal(pitch, foot.swing_phase(progress)[1])
         if p <= foot.TOE_OFF:
             assert np.all(travel == 0.0)
             np.testing.assert_allclose(frame, lift, atol=0)
@@ -313,8 +315,33 @@ def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landin
         everything = np.full(3, p)
         every_lift = np.stack([lift[0], np.eye(3), lift[1]])
         every_land = np.stack([land[0], np.eye(3), land[1]])
-        turned = foot.rotations(feet, everything, every_lift, every_land)
+        turned = foot.rotations(feet, everything, every_lift, every_land, np.array([pitch[0], 0.0, pitch[1]]))
         np.testing.assert_allclose(turned[[0, 2]], rotation if p < 1.0 else foot.hang(model, start, land)[0],
                                    atol=1e-12)
         np.testing.assert_array_equal(turned[1], np.eye(3))
     np.testing.assert_allclose(foot.in_air(feet, legs, np.ones(2), lift, land)[1], land, atol=1e-12)
+
+
+def test_a_planted_foot_left_behind_rises_onto_its_toes_just_enough_for_its_leg_to_reach():
+    feet = _rig_feet()
+    legs = np.array([0, 2])
+    model = feet.rows(legs)
+    up = np.tile([0.0, 0.0, 1.0], (2, 1))
+    ankle, frame = foot.landing(feet, legs, model.rest_origin, up, np.eye(3))
+    hips = ankle + [0.0, 0.0, 0.5]  # straight above the ankles: 0.5 m
+    toe = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
+    np.testing.assert_array_equal(foot.stretch_pitch(feet, legs, frame, ankle, hips, np.full(2, 0.6)), 0.0)
+    for reach in (0.495, 0.49, 0.47):
+        pitch = foot.stretch_pitch(feet, legs, frame, ankle, hips, np.full(2, reach))
+        assert np.all(pitch > 0.0)
+        rolled = ankle + foot.roll_offset(feet, legs, frame, pitch)
+        reached = np.linalg.norm(rolled - hips, axis=1)
+        at_most = pitch >= model.max_pitch - 1e-12
+        np.testing.assert_allclose(reached[~at_most], reach, atol=1e-9)  # just enough
+        _, _, sole = foot.hang(model, rolled, frame, pitch)
+        np.testing.assert_allclose(sole[[0, 1], [2, 0]], toe, atol=1e-12)  # on its toes, where they were
+    # A hip that moved on ahead: the least roll, whatever the side it is on; degenerate input stays finite.
+    ahead = foot.stretch_pitch(feet, legs, frame, ankle, ankle + [0.0, 0.3, 0.45], np.full(2, 0.5))
+    assert np.all((ahead >= 0.0) & (ahead <= model.max_pitch))
+    bad = foot.stretch_pitch(feet, legs, frame, np.full((2, 3), np.nan), np.full((2, 3), np.inf), np.full(2, np.nan))
+    assert np.isfinite(bad).all()

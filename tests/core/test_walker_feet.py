@@ -77,7 +77,7 @@ def test_a_foot_lies_flat_while_planted_rolls_about_its_toes_and_never_slides_ne
     states = _walk(config, mats)
     assert all(s.steps.min() >= 3 for s in states[-1:])  # every leg stepped
     previous = None
-    rolled = planted = solved = 0
+    rolled = planted = solved = stretched = 0
     for state in states:
         feet = _foot_points(config, specs, state)
         for leg, (points, sole) in feet.items():
@@ -89,9 +89,14 @@ def test_a_foot_lies_flat_while_planted_rolls_about_its_toes_and_never_slides_ne
             assert every[:, 2].min() >= -IK  # nothing under the ground
             if state.progress[leg] >= 1.0:
                 planted += 1
-                if state.ik_status[leg] == 0:  # the chain reaches its ankle: the foot lies as at rest
+                if state.ik_status[leg] == 0:  # the chain reaches its ankle
                     solved += 1
-                    np.testing.assert_allclose(every[:, 2], rest[:, 2] - GROUND_Z, atol=IK)
+                    if state.foot_pitch[leg] == 0.0:  # the foot lies as at rest
+                        np.testing.assert_allclose(every[:, 2], rest[:, 2] - GROUND_Z, atol=IK)
+                    else:  # the body moved on farther than the leg reaches: it stands on its toes
+                        stretched += 1
+                        toe = np.argmax(rest_sole[:, 1])
+                        assert abs(sole[toe, 2]) <= IK and sole[:, 2].max() > sole[toe, 2]
             elif state.progress[leg] <= foot.TOE_OFF and state.progress[leg] > 0.0:
                 rolled += 1
                 assert sole[:, 2].max() > 0.003 or sole.shape[0] == 1  # the heel is up
@@ -103,6 +108,7 @@ def test_a_foot_lies_flat_while_planted_rolls_about_its_toes_and_never_slides_ne
         previous = feet
     assert rolled > 0
     assert solved >= 0.95 * planted  # (a planted foot its chain cannot reach hangs from the chain's end)
+    assert stretched < 0.2 * planted
 
 
 def test_a_standing_rig_with_feet_does_not_move():
@@ -149,11 +155,12 @@ def test_a_foot_turns_with_the_body_on_landing_and_keeps_its_heading_while_plant
                      (i == 0 or states[i - 1].progress[leg] < 1.0 or states[i - 1].steps[leg] < last.steps[leg]))
         assert heading @ np.array([-np.sin(yaw[landed]), np.cos(yaw[landed]), 0.0]) > np.cos(np.radians(5))
         assert yaw[landed] > np.radians(45)
-    # While planted, a foot's rotation stays put even as the body turns.
+    # While planted, a foot keeps its heading even as the body turns (it may rise onto its toes, not turn).
     for a, b in zip(states[:-1], states[1:], strict=True):
         both = (a.progress >= 1.0) & (b.progress >= 1.0) & (a.steps == b.steps)
-        ra, rb = walker.foot_rotations(config, a), walker.foot_rotations(config, b)
-        np.testing.assert_array_equal(ra[both], rb[both])
+        np.testing.assert_array_equal(a.foot_frames[both], b.foot_frames[both])
+        flat = both & (a.foot_pitch == 0.0) & (b.foot_pitch == 0.0)
+        np.testing.assert_array_equal(walker.foot_rotations(config, a)[flat], walker.foot_rotations(config, b)[flat])
 
 
 @pytest.mark.parametrize("batch", [False, True])
