@@ -289,15 +289,19 @@ def test_landing_puts_the_ankle_over_the_foothold_as_at_rest_and_turns_with_the_
     np.testing.assert_allclose(each[1], PAW_POINTS[0] - feet.model.rest_origin[1], atol=1e-12)
 
 
-def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landing_frame():
+def _laid_at_rest():
+    """The two feet of ``_rig_feet`` laid as at rest: (feet, legs, model, ankles, frames, the toes' points)."""
     feet = _rig_feet()
     legs = np.array([0, 2])
     model = feet.rows(legs)
-    up = np.tile([0.0, 0.0, 1.0], (2, 1))
-    start, lift = foot.landing(feet, legs, model.rest_origin, up, np.eye(3))
+    ankle, frame = foot.landing(feet, legs, model.rest_origin, np.tile([0.0, 0.0, 1.0], (2, 1)), np.eye(3))
+    return feet, legs, model, ankle, frame, model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
+
+
+def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landing_frame():
+    feet, legs, model, start, lift, toe_rest = _laid_at_rest()
     tilted = np.tile([0.3, 0.0, 1.0], (2, 1))
     _, land = foot.landing(feet, legs, model.rest_origin + [0.0, 0.3, 0.0], tilted, np.eye(3))
-    toe_rest = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
     for p in np.linspace(0.0, 1.0, 41):
         progress = np.full(2, p)
         travel, frame, pitch = foot.in_air(feet, legs, progress, lift, land)
@@ -323,13 +327,8 @@ def test_a_foot_in_the_air_rolls_about_its_planted_toes_then_turns_to_its_landin
 
 
 def test_a_planted_foot_left_behind_rises_onto_its_toes_just_enough_for_its_leg_to_reach():
-    feet = _rig_feet()
-    legs = np.array([0, 2])
-    model = feet.rows(legs)
-    up = np.tile([0.0, 0.0, 1.0], (2, 1))
-    ankle, frame = foot.landing(feet, legs, model.rest_origin, up, np.eye(3))
+    feet, legs, model, ankle, frame, toe = _laid_at_rest()
     hips = ankle + [0.0, 0.0, 0.5]  # straight above the ankles: 0.5 m
-    toe = model.rest_origin + np.einsum("lck,lk->lc", model.rest_frame, model.toe)
     np.testing.assert_array_equal(foot.stretch_pitch(feet, legs, frame, ankle, hips, np.full(2, 0.6)), 0.0)
     for reach in (0.495, 0.49, 0.47):
         pitch = foot.stretch_pitch(feet, legs, frame, ankle, hips, np.full(2, reach))
