@@ -301,9 +301,12 @@ def in_air(feet, legs, progress, lift, land):
     progress = np.asarray(progress, dtype=np.float64)
     travel, pitch = swing_phase(progress)
     lift, land = np.asarray(lift, dtype=np.float64), np.asarray(land, dtype=np.float64)
-    frame = np.where((travel > 0.0)[:, None, None], blend(lift, land, travel), lift)
     planted = progress >= 1.0
-    return travel, np.where(planted[:, None, None], land, frame), np.where(planted, 0.0, pitch)
+    frame = np.where(planted[:, None, None], land, lift)
+    moving = (travel > 0.0) & ~planted
+    if moving.any():  # (only these turn: the blend is most of the cost)
+        frame[moving] = blend(lift[moving], land[moving], travel[moving])
+    return travel, frame, np.where(planted, 0.0, pitch)
 
 
 def stretch_pitch(feet, legs, frame, ankle, hips, reach):
