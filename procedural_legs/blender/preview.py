@@ -215,7 +215,8 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     if walk.key != inputs or walk.ground_signature != signature:
         walk.reset()
         walk.key, walk.ground_signature = inputs, signature
-    run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated)
+    run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated,
+                      ahead=True)
     return _Job(obj, walk, snapshot, surface, animated, frame, run)
 
 

@@ -213,6 +213,12 @@ def _object_base_key(obj, evaluated):
 class Walk:
     """One rig's walk from the start frame, with its per-frame state cache. Holds no bpy references."""
 
+    # Simulating ahead (``run_to(..., ahead=True)``, the preview): a frame that is not cached is reached with a
+    # block of frames past it, stepped without IK and solved in one batch (``advance``). The first block is
+    # short (a quick first frame); each next one of an unbroken playback is twice as long, up to AHEAD_MAX.
+    AHEAD_FIRST = 4
+    AHEAD_MAX = 64
+
     def __init__(self, obj, setup=None):
         self.uid = obj.session_uid
         self.name = obj.name
@@ -240,6 +246,7 @@ class Walk:
         self._static_matrices = None  # and the same UserBody in mathutils Matrices (``user_matrices``)
         self.body_frame_matrix = Matrix(self.setup.body_frame.tolist())  # setup.body_frame for mathutils
         self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
+        self.block = self.AHEAD_FIRST  # frames of the next block simulated ahead
 
     # Inputs ------------------------------------------------------------------------------------------
 
@@ -351,6 +358,7 @@ class Walk:
         self.states.clear()
         self.bodies.clear()
         self.stride = 1
+        self.block = self.AHEAD_FIRST
         self._static_user = self._static_core = self._static_matrices = None
 
     def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
@@ -363,9 +371,10 @@ class Walk:
             raise run.error
         return run.state
 
-    def run_to(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
+    def run_to(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None, ahead=False):
         """None when the state at integer ``frame`` is cached, else a ``Run`` from the nearest earlier cached
-        frame (the start state made and cached first when there is none) that ``advance`` steps to it."""
+        frame (the start state made and cached first when there is none) that ``advance`` steps to it.
+        ``ahead``: the run goes on past ``frame`` to the end of a block (``block_end``)."""
         start = scene.frame_start
         frame = max(int(frame), start)
         if frame in self.states:
@@ -388,7 +397,18 @@ class Walk:
                 state = walker.init_state(self.setup.config, m, ground)
                 self._store(f, state, start)
         previous = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
-        return Run(self, obj, evaluated, snapshot, animated, scene, ground, f, frame, state, previous)
+        target = self.block_end(frame, scene, playing=f >= frame - 1) if ahead else frame
+        return Run(self, obj, evaluated, snapshot, animated, scene, ground, f, target, state, previous, frame)
+
+    def block_end(self, frame, scene, playing):
+        """The last frame of the block simulated ahead from integer ``frame`` (never past the scene's end frame
+        unless ``frame`` is): ``block`` frames long when ``playing`` (the frame before is cached, or it is the
+        start), which then doubles for the next block; else (a jump) the first block's length again."""
+        if not playing:
+            self.block = self.AHEAD_FIRST
+        end = min(frame + self.block - 1, max(frame, scene.frame_end))
+        self.block = min(2 * self.block, self.AHEAD_MAX)
+        return end
 
     def _store(self, frame, state, start):
         self.states[frame] = state
@@ -419,15 +439,19 @@ class Walk:
 
 class Run:
     """One rig's walk from cached frame ``frame`` (``state``, body ``previous``) to frame ``target``; ``advance``
-    steps it (and caches every state on the way). ``error``: what stopped it, if anything."""
+    steps it (and caches every state on the way). ``needed``: the frame asked for (``target`` lies past it when
+    the walk simulates ahead: a failure after ``needed`` only ends the run there). ``error``: what stopped it
+    short of ``needed``, if anything."""
 
     __slots__ = ("walk", "obj", "evaluated", "snapshot", "animated", "scene", "ground", "frame", "target", "state",
-                 "previous", "dt", "start", "error")
+                 "previous", "dt", "start", "error", "needed")
 
-    def __init__(self, walk, obj, evaluated, snapshot, animated, scene, ground, frame, target, state, previous):
+    def __init__(self, walk, obj, evaluated, snapshot, animated, scene, ground, frame, target, state, previous,
+                 needed=None):
         self.walk, self.obj, self.evaluated, self.snapshot = walk, obj, evaluated, snapshot
         self.animated, self.scene, self.ground = animated, scene, ground
         self.frame, self.target, self.state, self.previous = frame, target, state, previous
+        self.needed = target if needed is None else needed
         self.dt = 1.0 / fps(scene)
         self.start = scene.frame_start
         self.error = None
@@ -504,12 +528,16 @@ def _body_inputs(previous, bodies, dt):
 
 def advance(runs, solve=True):
     """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
-    still short of its target goes through one ``walker.step_many`` call (rigs sharing a ground object share
-    its ray casts), which gives the states ``walker.step`` gives rig by rig (bit-identical but for the solved
-    joints, within ~1e-14 m; joints never feed the next step), so a frame's pose does not depend on which
-    rigs were walked with it. A rig whose step fails gets ``error`` set and stops; the others go on.
-    ``solve=False`` (the bake) leaves the IK out: the states' joints are None (``walker.solve_joints``)."""
+    still short of its target goes through one ``walker.step_many`` call without IK (rigs sharing a ground
+    object share its ray casts), which gives the states ``walker.step`` gives rig by rig (bit-identical but for
+    the solved joints; joints never feed the next step), so a frame's pose does not depend on which rigs were
+    walked with it. Then the IK of every frame stepped, of every rig, is solved in one batch
+    (``walker.solve_joints``: the joints ``step(..., solve=True)`` gives, within ~1e-12 m) and the states are
+    cached. A rig whose step fails before its ``needed`` frame gets ``error`` set and stops; after it, the
+    run just ends there (what was simulated ahead is kept); the others go on.
+    ``solve=False`` leaves the IK out: the states' joints are None (``walker.solve_joints``)."""
     active = [r for r in runs if r.frame < r.target and r.error is None]
+    stepped = []  # (run, frame, state) stepped without IK, solved and cached at the end
     while active:
         groups = {}
         for r in active:
@@ -521,7 +549,7 @@ def advance(runs, solve=True):
                     bodies.append(r.walk.body_matrix(r.obj, r.evaluated, r.snapshot, r.frame + 1, r.animated,
                                                      r.scene))
                 except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
-                    r.error = error
+                    _stop(r, error)
                     continue
                 ready.append(r)
             if not ready:
@@ -530,20 +558,65 @@ def advance(runs, solve=True):
             if any(isinstance(i, Exception) for i in inputs):
                 for r, i in zip(ready, inputs, strict=True):
                     if isinstance(i, Exception):
-                        r.error = i
+                        _stop(r, i)
                 kept = [k for k, i in enumerate(inputs) if not isinstance(i, Exception)]
                 ready, bodies, inputs = [ready[k] for k in kept], [bodies[k] for k in kept], [inputs[k] for k in kept]
             if not ready:
                 continue
-            states = step_together(ready, inputs, dt, solve, own=True)
+            states = step_together(ready, inputs, dt, False, own=True)
             for r, m, state in zip(ready, bodies, states, strict=True):
                 if state is None:
+                    error, r.error = r.error, None
+                    _stop(r, error)
                     continue
                 r.frame += 1
                 r.state, r.previous = state, m
                 r.walk.simulated_steps += 1
-                r.walk._store(r.frame, state, r.start)
+                if solve:
+                    stepped.append((r, r.frame, state))
+                else:
+                    r.walk._store(r.frame, state, r.start)
         active = [r for r in active if r.frame < r.target and r.error is None]
+    if stepped:
+        _solve_and_store(stepped)
+
+
+def _stop(run, error):
+    """``run`` could not step past ``run.frame``: an error when that is short of the frame asked for, else the
+    end of what it simulates ahead."""
+    if run.frame >= run.needed:
+        run.target = run.frame
+    else:
+        run.error = error
+
+
+def _solve_and_store(stepped):
+    """Solve the IK of every (run, frame, state) of ``stepped`` in one ``walker.solve_joints`` and cache the
+    solved states in their walks (each run's ``state`` becomes its last solved one). When the batch fails, run
+    by run, so that only the failing runs stop (an error when they stepped their ``needed`` frame in it)."""
+    try:
+        solved = walker.solve_joints([r.walk.setup.config for r, _f, _s in stepped], [s for _r, _f, s in stepped])
+    except Exception:  # noqa: BLE001 - find the failing run(s) one by one below
+        by_run = {}
+        for row in stepped:
+            by_run.setdefault(id(row[0]), []).append(row)
+        if len(by_run) == 1:
+            run, frame = stepped[0][0], stepped[0][1]
+            try:
+                solved = walker.solve_joints([run.walk.setup.config] * len(stepped), [s for _r, _f, s in stepped])
+            except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
+                run.frame, run.target = frame - 1, frame - 1
+                _stop(run, error)
+                return
+        else:
+            for rows in by_run.values():
+                _solve_and_store(rows)
+            return
+    for (r, frame, state), (joints, status) in zip(stepped, solved, strict=True):
+        state = walker.with_joints(state, joints, status)
+        r.walk._store(frame, state, r.start)
+        if frame == r.frame:
+            r.state = state
 
 
 # --------------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from mathutils import Euler, Matrix, Quaternion, Vector
 from test_bake_helpers import make_rig, record_feet
+from walk_checks import same_state
 
 from procedural_legs.blender import action_api, bake, creatures, ops, pose, scenery, walk_setup
 
@@ -211,7 +212,7 @@ def test_range_walks_give_the_cached_walks_states_in_any_order():
         (state,) = walk_setup.walk_to([walk], scene, depsgraph, frame)
         expected = reference.walk.state_at(obj, scene, depsgraph, reference.snapshot, frame, reference.ground,
                                            reference.animated)
-        assert walk.frame == frame and state.equals(expected), frame
+        assert walk.frame == frame and same_state(state, expected), frame
 
 
 def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):

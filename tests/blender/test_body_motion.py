@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
+from walk_checks import cached_once, same_state
 
 from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
 
@@ -170,7 +171,7 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     s.frame_set(40)
     after = pose_snapshot(obj)
     assert np.abs(after - before).max() > 1e-3
-    assert set(preview.walk_of(obj).states) <= set(range(START, 41))
+    assert set(preview.walk_of(obj).states) <= set(range(START, 40 + walk_setup.Walk.AHEAD_FIRST))
     # And the other triggers: the path's timing (its eval_time keys), a constraint setting, the range.
     for change in ("timing", "constraint", "range"):
         s.frame_set(40)
@@ -366,8 +367,7 @@ def test_a_body_under_a_keyed_parent_bone_walks_one_step_per_frame():
     assert walk.needs_track and "keyframes on parent bone 'root'" in walk.notice and walk.setup.writes_body
     frames = 20
     tips, bodies, slide = play(s, obj, legs, range(START, START + frames))
-    assert preview.walk_of(obj) is walk and walk.simulated_steps == frames - 1
-    assert set(walk.states) == set(range(START, START + frames))
+    assert preview.walk_of(obj) is walk and cached_once(walk, START) >= START + frames - 1
     last = START + frames - 1
     fcurve = next(f for f in walk_setup._action_fcurves(obj.animation_data.action)
                   if f.data_path == 'pose.bones["root"].location')
@@ -387,9 +387,9 @@ def test_a_body_under_a_keyed_parent_bone_walks_one_step_per_frame():
     preview.sample_pending()
     walk = preview.walk_of(obj)
     assert walk.states[last].body_matrix[1, 3] > old.body_matrix[1, 3] + 0.2  # the new keys move it further
-    steps = walk.simulated_steps
+    steps, cached = walk.simulated_steps, max(walk.states)
     s.frame_set(last + 1)
-    assert walk.simulated_steps == steps + 1
+    assert walk.simulated_steps - steps == max(walk.states) - cached  # on from the cached frames, not the start
 
 
 def test_keyframed_bodies_keep_the_analytic_path():
@@ -417,7 +417,7 @@ def test_simulate_range_samples_the_track_itself():
     s.frame_set(30)
     walk = preview.walk_of(obj)
     for f, state in frames[::7]:
-        assert state.equals(walk.states[f])
+        assert same_state(state, walk.states[f])
 
 
 def test_track_memory_is_bounded():

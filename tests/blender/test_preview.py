@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
+from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ops, pose, preview, scenery
+from procedural_legs.blender import creatures, ops, pose, preview, scenery, walk_setup
 from procedural_legs.core import terrain
 
 START, END = 1, 48
@@ -121,7 +122,7 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     for f in range(START, 21):
         s.frame_set(f)
     before = _states(obj)
-    assert len(before) == 20
+    assert cached_once(preview.walk_of(obj)) >= 20
     old_state = before[20]
     if trigger == "setting":
         obj.procedural_legs.legs[0].reach = 0.2
@@ -153,8 +154,9 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     after = _states(obj)
     assert after is not None and after.get(20) is not old_state
     assert not after[20].equals(old_state) or trigger == "fps"
-    # Only frames from the start to 20 were simulated anew (the old cache is gone).
-    assert set(after) <= set(range(s.frame_start, 21))
+    # Only frames from the start to 20 and the first block past it were simulated anew (the old cache is gone).
+    assert set(after) <= set(range(s.frame_start, 20 + walk_setup.Walk.AHEAD_FIRST))
+    assert all(state is not before.get(f) for f, state in after.items())
 
 
 @pytest.mark.parametrize("body", ["bone", "object"])
@@ -181,7 +183,7 @@ def test_an_object_moved_by_its_own_keys_costs_one_step_per_frame(body):
         s.frame_set(f)
     walk = preview.walk_of(obj)
     assert not walk.needs_track and (walk.setup.body_bone is None) == (body == "object")
-    assert walk.simulated_steps == last - START and set(walk.states) == set(range(START, last + 1))
+    assert cached_once(walk) >= last
     assert walk.states[last].steps.sum() > 0
     # Editing one of those keys starts the walk anew.
     old = walk.states[last]
@@ -190,7 +192,7 @@ def test_an_object_moved_by_its_own_keys_costs_one_step_per_frame(body):
     fcurve.update()
     s.frame_set(last)
     walk = preview.walk_of(obj)
-    assert set(walk.states) == set(range(START, last + 1)) and not walk.states[last].equals(old)
+    assert set(walk.states) == set(range(START, max(walk.states) + 1)) and not walk.states[last].equals(old)
 
 
 @pytest.mark.parametrize("edit", ["object_moved", "object_turned", "body_edited", "parent_moved"])
@@ -364,7 +366,7 @@ def test_clear_cache_operator_and_panel_section():
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.procedural_legs.clear_cache() == {"FINISHED"}
     walk = preview.walk_of(obj)
-    assert walk is not None and set(walk.states) == set(range(START, 10))  # re-walked to the current frame
+    assert walk is not None and cached_once(walk) >= 9  # re-walked to the current frame
     assert callable(preview.draw_preview_section)
     data = preview.latest_overlay_data(obj)
     assert data["footholds"].shape == (6, 3) and data["support"].shape[1] == 3
@@ -515,4 +517,4 @@ def test_simulate_range_gives_the_previews_states():
     walk = preview.walk_of(obj)
     for f, state in frames:
         s.frame_set(f)
-        assert state.equals(walk.states[f])
+        assert same_state(state, walk.states[f])

@@ -65,6 +65,8 @@ def test_rigs_played_together_pose_as_each_rig_jumped_to_alone(calls):
     for obj in rigs:
         obj.procedural_legs.live_preview = True
     played = {obj.name: {} for obj in rigs}
+    # Switched on one by one at the start frame: each walked a first block alone.
+    (ahead,) = {max(preview.walk_of(obj).states) for obj in rigs}
     calls["step_many"].clear()
     calls["step"] = 0
     for f in range(START, END + 1):
@@ -72,7 +74,7 @@ def test_rigs_played_together_pose_as_each_rig_jumped_to_alone(calls):
         for obj in rigs:
             played[obj.name][f] = pose_snapshot(obj)
     # Playback stepped the four rigs together: one step_many of all of them per new frame, no lone steps.
-    assert calls["step_many"] == [len(rigs)] * (END - START)
+    assert calls["step_many"] == [len(rigs)] * (END - ahead)
     assert calls["step"] == 0
     steps = {obj.name: int(sum(preview.walk_of(obj).states[END].steps)) for obj in rigs}
     assert min(steps.values()) >= 4, steps  # they walked
@@ -105,8 +107,8 @@ def test_a_jump_steps_every_rig_together_and_matches_playback(calls):
     s.frame_set(START)
     preview.invalidate()
     calls["step_many"].clear()
-    s.frame_set(25)
-    assert calls["step_many"] == [len(rigs)] * (25 - START)
+    s.frame_set(25)  # and the first block past it
+    assert calls["step_many"] == [len(rigs)] * (25 - START + walk_setup.Walk.AHEAD_FIRST - 1)
     jumped = {obj.name: pose_snapshot(obj) for obj in rigs}
     preview.invalidate()
     for f in range(START, 26):
@@ -174,11 +176,12 @@ def test_a_rig_failing_inside_the_batch_stops_only_that_rig(monkeypatch, capsys)
 
     monkeypatch.setattr(walker, "step", failing_step)
     monkeypatch.setattr(walker, "step_many", failing_many)
-    s.frame_set(3)
+    new = min(max(preview.walk_of(obj).states) for obj in rigs) + 1  # the first frame not cached yet
+    s.frame_set(new)
     printed = capsys.readouterr().out
     assert "injected in the step" in printed and printed.count("switched off") == 1
     assert not bad.procedural_legs.live_preview and "injected" in preview.status(bad)
     for obj in rigs:
         if obj is not bad:
             assert obj.procedural_legs.live_preview and preview.status(obj) is None
-            assert 3 in preview.walk_of(obj).states
+            assert new in preview.walk_of(obj).states
