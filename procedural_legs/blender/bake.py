@@ -169,9 +169,7 @@ def walk_channels(obj, legs=None):
     """Every channel the walk writes: each leg bone's location and rotation (in its rotation mode), and
     the body bone's (or, without one, the object's) location and rotation."""
     try:  # the preview's own list, when it provides one, is the authority
-        from . import pose
-
-        channels = pose.walk_channels(obj)
+        channels = walk_setup.walk_channels(obj)
     except (ImportError, AttributeError):
         channels = None
     if channels is not None:

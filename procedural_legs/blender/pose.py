@@ -954,19 +954,3 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
     writer.write(obj, quats)  # tags the object for update
     return quats
-
-
-def walk_channels(obj):
-    """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
-    leg bone's rotation (in its rotation mode), and the body bone's (or the object's) location, rotation
-    and scale. The bake keys exactly these."""
-    from . import walk_setup
-
-    setup = walk_setup.RigSetup.build(obj)
-    body = setup.body_bone
-    owner = obj if body is None else obj.pose.bones[body]
-    channels = [(body or "", prop) for prop in ("location", rotation_path(owner.rotation_mode), "scale")]
-    for chain in setup.chains:
-        for name in chain:
-            channels.append((name, rotation_path(obj.pose.bones[name].rotation_mode)))
-    return channels

@@ -8,9 +8,9 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
   The cache is dropped when a setting changes (``invalidate`` from the property callbacks), when the
   setup, the rest pose, the environment, the body animation or the frame range/rate no longer match
   what it was built from (checked every frame), on undo/redo and on file load;
-- a ``pose.Snapshot`` of every channel the preview touches, taken before its first write and stored
-  on the object too (``SNAPSHOT_PROPERTY``, a hidden custom property), so switching the preview off,
-  disabling the add-on, or switching off after a save and reload puts back exactly what the user had;
+- a ``pose.Snapshot`` of every channel the preview touches (``snapshots``: taken before its first write and
+  stored on the object too), so switching the preview off, disabling the add-on, or switching off after a save
+  and reload puts back exactly what the user had;
 - a status message: a failure inside the handler is caught, printed once with its traceback, kept
   for the panel (``status``), and the preview is switched off for that rig only.
 
@@ -32,15 +32,22 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import gait, transforms, walker
-from . import ground, handlers, pose, walk_setup
+from . import ground, handlers, pose, props, walk_setup
 from .rig import RigError
+from .snapshots import (
+    clear_snapshots,
+    delete_stored_snapshot,
+    has_snapshot,
+    pop_snapshot,
+    snapshot_for_writing,
+    snapshot_of,
+    store_snapshot,
+)
 
-SNAPSHOT_PROPERTY = "_procedural_legs_snapshot"
 # Memory for cached walker states, shared by every rig (a 6-leg state is about 1.6 kB per frame).
 CACHE_BUDGET = 256 * 1024 * 1024
 
 _caches = {}  # session_uid -> walk_setup.Walk
-_snapshots = {}  # session_uid -> pose.Snapshot
 _status = {}  # session_uid -> message of the failure that switched the preview off
 _last = {}  # session_uid -> (frame, WalkerState) last shown, for the overlay
 _stats = {"frames": 0, "suppressed": 0, "standing": 0, "batched": 0}
@@ -61,14 +68,6 @@ def invalidate(obj=None):
     else:
         _caches.pop(obj.session_uid, None)
         _last.pop(obj.session_uid, None)
-
-
-def snapshot_of(obj):
-    """The preview's snapshot of ``obj``'s channels (the user's values), or None when it touched nothing."""
-    snapshot = _snapshots.get(obj.session_uid)
-    if snapshot is None and isinstance(obj.get(SNAPSHOT_PROPERTY), str):
-        snapshot = pose.Snapshot.from_json(obj[SNAPSHOT_PROPERTY])
-    return snapshot
 
 
 def track_status(obj, scene=None):
@@ -105,36 +104,18 @@ def cache_bytes():
 
 
 # --------------------------------------------------------------------------------------------------
-# Snapshots
+# Restore
 # --------------------------------------------------------------------------------------------------
-
-
-def _snapshot(obj):
-    snapshot = _snapshots.get(obj.session_uid)
-    if snapshot is None:
-        text = obj.get(SNAPSHOT_PROPERTY)
-        snapshot = pose.Snapshot.from_json(text) if isinstance(text, str) else pose.Snapshot()
-        _snapshots[obj.session_uid] = snapshot
-    return snapshot
-
-
-def _store_snapshot(obj, snapshot):
-    if snapshot.dirty or SNAPSHOT_PROPERTY not in obj.keys():
-        obj[SNAPSHOT_PROPERTY] = snapshot.to_json()
-        snapshot.dirty = False
 
 
 def restore(obj, scene=None):
     """Put back every channel the preview touched on ``obj``, and forget its snapshot and cache."""
     scene = scene or bpy.context.scene
-    snapshot = _snapshots.pop(obj.session_uid, None)
-    if snapshot is None and isinstance(obj.get(SNAPSHOT_PROPERTY), str):
-        snapshot = pose.Snapshot.from_json(obj[SNAPSHOT_PROPERTY])
+    snapshot = pop_snapshot(obj)
     if snapshot is not None:
         frame = scene.frame_current + scene.frame_subframe if scene is not None else None
         snapshot.restore(obj, frame=frame)
-    if SNAPSHOT_PROPERTY in obj.keys():
-        del obj[SNAPSHOT_PROPERTY]
+    delete_stored_snapshot(obj)
     invalidate(obj)
 
 
@@ -199,7 +180,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
         frame = scene.frame_current + scene.frame_subframe
     walk = _walk_for(obj)
     walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
-    snapshot = _snapshot(obj)
+    snapshot = snapshot_for_writing(obj)
     signature, surface = environment_surface(obj, depsgraph, shared)
     animated = pose.animated_channels(obj)
     snapshot.sync(obj, animated)
@@ -234,7 +215,7 @@ def _finish(job, scene, depsgraph):
     walk.user_memo = None
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
-    _store_snapshot(obj, snapshot)
+    store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
 
@@ -253,7 +234,7 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     normals = state.normals if obj.procedural_legs.align_feet else None
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
-    _store_snapshot(obj, snapshot)
+    store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     _stats["standing"] += 1
     return state
@@ -411,7 +392,7 @@ def on_file_load(*_args):
     invalidate()
     walk_setup.clear_tracks()
     _pending.clear()
-    _snapshots.clear()
+    clear_snapshots()
     _status.clear()
     ground.clear()
 
@@ -423,20 +404,19 @@ def on_undo_redo(*_args):
     # data now, so the in-memory ones (and what they remember writing) are dropped with every cache.
     invalidate()
     walk_setup.clear_tracks()
-    _snapshots.clear()
+    clear_snapshots()
     ground.clear()
 
 
 def restore_all():
     """Restore every rig the preview has touched (add-on disabled)."""
-    uids = set(_snapshots)
     for obj in list(getattr(bpy.data, "objects", ())):
         try:
-            if obj.session_uid in uids or SNAPSHOT_PROPERTY in obj.keys():
+            if has_snapshot(obj):
                 _safe_restore(obj)
         except ReferenceError:
             continue
-    _snapshots.clear()
+    clear_snapshots()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -571,6 +551,9 @@ def register_extra():
 def unregister_extra():
     restore_all()
     remove_handlers()
+
+
+props.listen(invalidate, live_preview_toggled)
 
 
 def add_handlers():

@@ -17,12 +17,21 @@ from bpy.props import (
     StringProperty,
 )
 
+# What a settings change does to the live preview, which owns the cached walks (``listen``): the preview sits
+# above these settings and registers its callbacks here when imported, so the settings never import it.
+_listeners = {"changed": None, "live_preview_toggled": None}
+
+
+def listen(changed, live_preview_toggled):
+    """``changed(obj)`` runs on any edit of a setting of armature ``obj`` (cached walks are stale);
+    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off."""
+    _listeners["changed"], _listeners["live_preview_toggled"] = changed, live_preview_toggled
+
 
 def _settings_changed(self, context):
-    # Any edit of a setting makes cached walks stale; the preview module owns the cache.
-    from . import preview
-
-    preview.invalidate(self.id_data)
+    changed = _listeners["changed"]
+    if changed is not None:
+        changed(self.id_data)
 
 
 CHAIN_SEPARATOR = "\n"
@@ -40,9 +49,9 @@ def _chain_changed(self, context):
 
 
 def _live_preview_toggled(self, context):
-    from . import preview
-
-    preview.live_preview_toggled(self.id_data, context)
+    toggled = _listeners["live_preview_toggled"]
+    if toggled is not None:
+        toggled(self.id_data, context)
 
 
 GAIT_ITEMS = (

@@ -50,6 +50,7 @@ from ..core import fabrik, transforms, walker
 from . import ground as ground_mod
 from . import pose, rig
 from .rig import RigError
+from .snapshots import snapshot_of
 
 LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
 DEFAULT_MAX_BYTES = 64 * 1024 * 1024  # per rig
@@ -174,6 +175,20 @@ def setup_key(obj):
     bones.foreach_get("matrix_local", rest[count * 6:])
     scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
     return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
+
+
+def walk_channels(obj):
+    """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
+    leg bone's rotation (in its rotation mode), and the body bone's (or the object's) location, rotation
+    and scale. The bake keys exactly these."""
+    setup = RigSetup.build(obj)
+    body = setup.body_bone
+    owner = obj if body is None else obj.pose.bones[body]
+    channels = [(body or "", prop) for prop in ("location", pose.rotation_path(owner.rotation_mode), "scale")]
+    for chain in setup.chains:
+        for name in chain:
+            channels.append((name, pose.rotation_path(obj.pose.bones[name].rotation_mode)))
+    return channels
 
 
 def _fcurve_digest(fcurves):
@@ -1017,7 +1032,7 @@ def valid_track(obj, scene, snapshot=None, key=None):
     if track is None:
         return None
     if key is None:
-        snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+        snapshot = snapshot_of(obj) if snapshot is None else snapshot
         key = track_key(obj, scene, snapshot, rig.body_bone_name(obj))
     if track.key != key:
         del _tracks[ident]
@@ -1047,14 +1062,6 @@ def _store_track(ident, track):
     _tracks[ident] = track
 
 
-def _default_snapshot(obj):
-    try:
-        from . import preview
-    except ImportError:
-        return None
-    return preview.snapshot_of(obj) if hasattr(preview, "snapshot_of") else None
-
-
 def _owner_world(obj, depsgraph, body_bone):
     evaluated = obj.evaluated_get(depsgraph)
     world = np.array(evaluated.matrix_world, dtype=np.float64)
@@ -1077,7 +1084,7 @@ def sample_body_track(obj, scene, snapshot=None):
     if in_handler():
         raise RuntimeError("the body's motion cannot be sampled from inside a frame-change handler "
                            "(scene.frame_set there crashes Blender)")
-    snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+    snapshot = snapshot_of(obj) if snapshot is None else snapshot
     body_bone = rig.body_bone_name(obj)
     obj_name = obj.name
     key = track_key(obj, scene, snapshot, body_bone)
@@ -1114,7 +1121,7 @@ def sample_body_track(obj, scene, snapshot=None):
     finally:
         scene.frame_set(frame, subframe=subframe)
     obj = bpy.data.objects[obj_name]
-    if track_key(obj, scene, _default_snapshot(obj) if snapshot is None else snapshot, body_bone) != key:
+    if track_key(obj, scene, snapshot_of(obj) if snapshot is None else snapshot, body_bone) != key:
         _tracks.pop(_track_id(obj, scene), None)
         raise RigError(f"What moves the body of '{obj_name}' changes from frame to frame (something it depends "
                        "on is not animated in a way the preview can follow): its motion cannot be cached")
@@ -1129,7 +1136,7 @@ def ensure_body_track(obj, scene=None, *, snapshot=None, force=False):
     body_bone = rig.body_bone_name(obj)
     if not body_motion_sources(obj, body_bone):
         return None
-    snapshot = _default_snapshot(obj) if snapshot is None else snapshot
+    snapshot = snapshot_of(obj) if snapshot is None else snapshot
     if not force:
         track = valid_track(obj, scene, snapshot)
         if track is not None:
@@ -1233,7 +1240,7 @@ class RangeWalk:
     def __init__(self, obj, scene, depsgraph, walk=None, snapshot=None, ground=None, frame_end=None):
         self.name = obj.name
         self.walk = walk or Walk(obj)
-        self.snapshot = snapshot or _default_snapshot(obj) or pose.Snapshot()
+        self.snapshot = snapshot or snapshot_of(obj) or pose.Snapshot()
         self.sampled = False
         self.error = None
         if self.walk.needs_track:

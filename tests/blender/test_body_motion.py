@@ -12,7 +12,7 @@ from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ground, ops, preview, scenery, walk_setup
+from procedural_legs.blender import creatures, ground, ops, preview, scenery, snapshots, walk_setup
 
 START, END = 1, 60
 
@@ -311,7 +311,7 @@ def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
     obj.procedural_legs.live_preview = True
     walk = preview.walk_of(obj)
     assert walk.needs_track and walk.setup.body_bone is None and walk.setup.writes_body
-    serial = walk_setup.valid_track(obj, s, preview.snapshot_of(obj)).serial
+    serial = walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)).serial
     standing = preview._stats["standing"]
     tips, bodies, slide = play(s, obj, legs, range(START, end + 1))
     assert preview._stats["standing"] == standing and not preview.pending_samples()  # never stood
@@ -329,9 +329,9 @@ def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
     # The user moving the object off the path (its own channels, under the constraint) makes the track stale.
     obj.location.x += 0.3
     s.frame_set(34)
-    assert walk_setup.valid_track(obj, s, preview.snapshot_of(obj)) is None
+    assert walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)) is None
     preview.sample_pending()
-    assert walk_setup.valid_track(obj, s, preview.snapshot_of(obj)).serial != serial
+    assert walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)).serial != serial
     shown = body_world(obj)[:3, 3]
     assert np.linalg.norm(shown - bodies[34 - START][:3, 3]) == pytest.approx(0.3, abs=0.02)
     core_body = preview.walk_of(obj).states[34].body_matrix  # its origin: the hips' centre, above the object's

@@ -10,7 +10,7 @@ from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ops, pose, preview, scenery, walk_setup
+from procedural_legs.blender import creatures, ops, pose, preview, scenery, snapshots, walk_setup
 from procedural_legs.core import terrain
 
 START, END = 1, 48
@@ -267,11 +267,11 @@ def test_preview_off_restores_the_users_channels_bit_for_bit_and_leaves_no_keys(
         s.frame_set(f)
     s.frame_set(17)
     assert channels() != before
-    assert preview.SNAPSHOT_PROPERTY in obj.keys()
+    assert snapshots.SNAPSHOT_PROPERTY in obj.keys()
     obj.procedural_legs.live_preview = False
     assert channels() == before
     assert [(f.data_path, f.array_index, len(f.keyframe_points)) for f in pose.action_fcurves(obj)] == fcurves_before
-    assert preview.SNAPSHOT_PROPERTY not in obj.keys()
+    assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
     s.frame_set(18)
     s.frame_set(17)
     assert channels() == before
@@ -294,7 +294,7 @@ def test_a_fault_inside_the_handler_is_reported_once_and_stops_only_that_rig(cap
             raise ZeroDivisionError("injected")
 
     preview.fault_hook = fault
-    rest_values = preview._snapshots[bad.session_uid].values["body"]["location"]
+    rest_values = snapshots._snapshots[bad.session_uid].values["body"]["location"]
     for f in range(3, 8):
         s.frame_set(f)
     printed = capsys.readouterr().out
