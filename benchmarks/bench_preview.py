@@ -2,8 +2,10 @@
 own IK constraints posing the same number of six-legged armatures, in the same process.
 
 Scenes: 1 and 100 hexapods (6 legs, 3 bones each), each keyed to walk ``WALK_METRES`` forward over
-``FRAMES`` frames (its body bone keyed on every frame, as the sample scenes are), on a flat plane and on
-rough ground (``terrain.noise``). From frame 2 on every leg is stepping. The live preview is switched on,
+``FRAMES`` frames (its body bone's location keyed every ``KEY_EVERY`` frames, linear keys, as a walk keyed by
+hand; ``--key-every 1`` keys every frame as the sample scenes do: the preview checks the body's keys on every
+frame, at some 0.1 us a key), on a flat plane and on rough ground (``terrain.noise``). From frame 2 on every
+leg is stepping. The live preview is switched on,
 its cache emptied, and the scene played frame after frame with ``scene.frame_set`` from the start frame to
 the last: each frame is timed whole (Blender's evaluation, the preview's handler, its write-back).
 
@@ -15,7 +17,7 @@ Printed per scene: per-frame mean and median (ms), their ratios to IK's mean and
 frame's latency (the first ``frame_set`` from the empty cache: building the walk included). Every number
 is the median over ``RUNS`` runs. Only ratios mean anything on a loaded machine (same run, same process).
 
-    python benchmarks/bench_preview.py [--rigs 1 100] [--runs 3] [--ground flat rough]
+    python benchmarks/bench_preview.py [--rigs 1 100] [--runs 3] [--ground flat rough] [--key-every 10]
         (needs bpy: scripts/env.sh blender-5.0)
 """
 
@@ -41,6 +43,7 @@ GROUNDS = ("flat", "rough")
 RUNS = 3
 FRAMES = 250
 WALK_METRES = 6.0
+KEY_EVERY = 10
 SPACING = 3.0
 BODY_BONE = "body"
 ROUGH = terrain.noise(0.06, 1.5, seed=2)  # the walker benchmark's rough ground
@@ -70,13 +73,18 @@ def _fresh(count, ground):
 
 
 def _hexapods(count, prefix):
-    """``count`` hexapods at the origin whose body bones walk ``WALK_METRES`` along +y from their grid cell."""
+    """``count`` hexapods at the origin whose body bones walk ``WALK_METRES`` along +y from their grid cell
+    (linear location keys every ``KEY_EVERY`` frames and on the last)."""
     rigs = []
-    t = np.arange(FRAMES) / (FRAMES - 1)
+    frames = np.unique(np.append(np.arange(1, FRAMES + 1, KEY_EVERY), FRAMES))
+    t = (frames - 1) / (FRAMES - 1)
+    path = f'pose.bones["{BODY_BONE}"].location'
     for i, (x, y) in enumerate(_grid(count)):
         obj, legs = creatures.build_creature("HEXAPOD", f"{prefix}{i:03d}")
-        locations = np.column_stack([np.full(FRAMES, x), y + WALK_METRES * t, np.zeros(FRAMES)])
-        scenery.key_motion(obj, 1, locations, np.zeros(FRAMES), bone=BODY_BONE)
+        rest = np.array(obj.data.bones[BODY_BONE].matrix_local, dtype=np.float64)[:3, :3]
+        world = np.column_stack([np.full(len(t), x), y + WALK_METRES * t, np.zeros(len(t))])
+        local = world @ rest  # the bone's location channel: the world offset in its rest axes
+        scenery.key_channels(obj, frames, {(path, k): local[:, k] for k in range(3)}, group=BODY_BONE)
         rigs.append((obj, legs, (x, y)))
     return rigs
 
@@ -185,7 +193,8 @@ def main(rig_counts=RIG_COUNTS, grounds=GROUNDS, runs=RUNS):
 
 def table(rows):
     lines = [f"bpy {bpy.app.version_string}; whole scene.frame_set per frame, {FRAMES} frames of a "
-             f"{WALK_METRES:g} m keyed walk from an empty cache; ms, each the median of the runs", "",
+             f"{WALK_METRES:g} m walk keyed every {KEY_EVERY} frames, from an empty cache; ms, each the median of "
+             "the runs", "",
              "| rigs | legs | ground | runs | ours: mean / median | IK constraints: mean / median "
              "| ours / IK: mean / median | first frame: ours / IK |", "|" + "---|" * 8]
     for r in rows:
@@ -203,11 +212,13 @@ def _arguments(argv):
     parser.add_argument("--rigs", type=int, nargs="+", default=list(RIG_COUNTS))
     parser.add_argument("--runs", type=int, default=RUNS)
     parser.add_argument("--ground", nargs="+", choices=GROUNDS, default=list(GROUNDS))
+    parser.add_argument("--key-every", type=int, default=KEY_EVERY)
     return parser.parse_args(argv)
 
 
 if __name__ == "__main__":
     args = _arguments(sys.argv[1:])
+    KEY_EVERY = args.key_every
     main(args.rigs, args.ground, args.runs)
     sys.stdout.flush()
     import os
