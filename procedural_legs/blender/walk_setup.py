@@ -194,15 +194,17 @@ def walk_channels(obj):
 def _fcurve_digest(fcurves):
     parts = []
     for fcurve in sorted(fcurves, key=lambda f: (f.data_path, f.array_index)):
-        count = len(fcurve.keyframe_points)
+        points = fcurve.keyframe_points
+        count = len(points)
         values = np.empty(count * 6, dtype=np.float32)
+        interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
         if count:
-            fcurve.keyframe_points.foreach_get("co", values[: count * 2])
-            fcurve.keyframe_points.foreach_get("handle_left", values[count * 2: count * 4])
-            fcurve.keyframe_points.foreach_get("handle_right", values[count * 4:])
-        interp = [k.interpolation for k in fcurve.keyframe_points] if count < 64 else []
+            points.foreach_get("co", values[: count * 2])
+            points.foreach_get("handle_left", values[count * 2: count * 4])
+            points.foreach_get("handle_right", values[count * 4:])
+            points.foreach_get("interpolation", interpolation)
         parts.append((fcurve.data_path, fcurve.array_index, fcurve.mute, zlib.crc32(values.tobytes()),
-                      tuple(interp), fcurve.extrapolation, len(fcurve.modifiers)))
+                      zlib.crc32(interpolation.tobytes()), fcurve.extrapolation, len(fcurve.modifiers)))
     return tuple(parts)
 
 
