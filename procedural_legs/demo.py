@@ -113,11 +113,11 @@ def simulate_rig(obj, scene, frame_start, frame_end):
     (``walk_setup.Walk``: the settings, the body's keyframes, the environment's ground)."""
     import bpy
 
-    from .blender import walk_setup
+    from .blender import range_walk, walk_setup
 
     walk = walk_setup.Walk(obj)
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    frames = walk_setup.simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=walk)
+    frames = range_walk.simulate_range(obj, scene, depsgraph, frame_start, frame_end, walk=walk)
     return walk.setup.config, [state for _frame, state in frames]
 
 

@@ -5,7 +5,7 @@ moves plus every channel the user's own action animates, and writes them into a 
 rig, assigned to the armature (or put on an NLA track). Two ways to sample, with the same values:
 
 * direct (``DirectSampler``), for every rig ``direct_refusal`` accepts: the rigs of the job are walked
-  together in memory with the preview's own walk (``walk_setup.walk_to``: one ``walker.step_many`` per frame,
+  together in memory with the preview's own walk (``range_walk.walk_to``: one ``walker.step_many`` per frame,
   no IK), every frame's IK is solved in one batch (``walker.solve_joints``) and turned into channel values for
   all frames at once (``pose.pose_frames``), with no ``scene.frame_set`` per frame;
 * frame_set (``FrameSetDriver``), for the others: the live preview poses the rig on each ``frame_set`` and
@@ -38,7 +38,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ..core import walker
-from . import action_api, pose, rig, walk_setup
+from . import action_api, body_motion, pose, range_walk, rig, rig_config, walk_setup
 from . import ground as ground_mod
 from .rig import RigError
 
@@ -169,7 +169,7 @@ def walk_channels(obj, legs=None):
     """Every channel the walk writes: each leg bone's location and rotation (in its rotation mode), and
     the body bone's (or, without one, the object's) location and rotation."""
     try:  # the preview's own list, when it provides one, is the authority
-        channels = walk_setup.walk_channels(obj)
+        channels = rig_config.walk_channels(obj)
     except (ImportError, AttributeError):
         channels = None
     if channels is not None:
@@ -353,23 +353,23 @@ STILL_MODIFIERS = frozenset({
 
 def _object_moves(obj):
     """Why ``obj`` (an environment object or what one depends on) may move over the frames, or None."""
-    if walk_setup.id_animated(obj):
+    if body_motion.id_animated(obj):
         return "is animated"
     if pose.active_constraints(obj):
         return "has constraints"
-    if walk_setup.parent_moves(obj):
+    if body_motion.parent_moves(obj):
         return "has an animated parent"
     if getattr(obj, "rigid_body", None) is not None:
         return "is a rigid body"
     data = obj.data
     if data is not None and getattr(data, "animation_data", None) is not None:
-        _, paths = walk_setup.anim_digest(data, [])
+        _, paths = body_motion.anim_digest(data, [])
         if isinstance(data, bpy.types.Curve):
             paths.discard("eval_time")  # where followers are along the path: the curve's shape stays
         if paths:
             return "has animated data"
     keys = getattr(data, "shape_keys", None)
-    if keys is not None and walk_setup.id_animated(keys):
+    if keys is not None and body_motion.id_animated(keys):
         return "has animated shape keys"
     return None
 
@@ -389,7 +389,7 @@ def _ground_moves(obj, depsgraph):
                 target = getattr(modifier, prop.identifier, None)
                 if isinstance(target, bpy.types.Object) and target != obj and _object_moves(target):
                     return f"the ground '{env.name}' follows '{target.name}', which {_object_moves(target)}"
-                if isinstance(target, bpy.types.ID) and walk_setup.id_animated(target):
+                if isinstance(target, bpy.types.ID) and body_motion.id_animated(target):
                     return f"the ground '{env.name}' uses '{target.name}', which is animated"
     return None
 
@@ -419,14 +419,14 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
       the bones the legs hang from (but the body) not animated, and no leg hanging from another leg;
     * animated channels that are numbers, and no animated walk settings;
     * a body moved by its own F-curves and the preview walk, or by object constraints / an animated parent
-      (its sampled body track, ``walk_setup.ensure_body_track``; the bake range within the scene's range,
+      (its sampled body track, ``body_motion.ensure_body_track``; the bake range within the scene's range,
       which the track covers; under an object the preview writes as the body, a Child Of using every
       channel);
     * a ground that cannot change over the frames (``_ground_moves``).
     Foot alignment is handled."""
     anim = obj.animation_data
     if anim is not None:
-        if walk_setup.nla_in_use(anim):
+        if body_motion.nla_in_use(anim):
             return "NLA strips or action blending are in use"
         if any(not driver.mute for driver in anim.drivers):
             return "it has drivers"
@@ -451,7 +451,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
         if not (bone.use_inherit_rotation and bone.inherit_scale == "FULL" and bone.use_local_location
                 and not bone.use_relative_parent):
             return f"bone '{name}' does not inherit its parent's transform fully"
-    if not body and walk_setup.body_writable(obj, None):
+    if not body and body_motion.body_writable(obj, None):
         # The preview puts its offset under the object's constraints as if they were parents; the direct path
         # needs them to be exactly that (a Child Of leaving channels out is not).
         for constraint in pose.active_constraints(obj):
@@ -475,7 +475,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
         items = value if hasattr(value, "__len__") and not isinstance(value, str) else [value]
         if not all(isinstance(v, float) for v in items):
             return f"its action animates {path}, which is not a number"
-    if walk_setup.body_motion_sources(obj, body or None) and (
+    if body_motion.body_motion_sources(obj, body or None) and (
             frame_start < scene.frame_start or frame_end > scene.frame_end):
         return "its body's motion is sampled over the scene's frame range and the bake goes past it"
     return _ground_moves(obj, depsgraph)
@@ -486,7 +486,7 @@ def _failure(error):
 
 
 class DirectSampler:
-    """Samples rigs without ``frame_set``: walks all of them together (``walk_setup.walk_to``: one
+    """Samples rigs without ``frame_set``: walks all of them together (``range_walk.walk_to``: one
     ``walker.step_many`` per frame, no IK), then solves every frame's IK at once (``walker.solve_joints``)
     and turns joints and bodies into channel values with ``pose.pose_frames`` (every frame of a rig in one
     pass) and the feet by forward kinematics of those values. For the rigs ``direct_refusal`` accepts, the
@@ -523,7 +523,7 @@ class DirectSampler:
                 depsgraph = bpy.context.evaluated_depsgraph_get()
                 _, surface = preview.environment_surface(obj, depsgraph, shared)
                 try:
-                    self.walks.append(walk_setup.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface,
+                    self.walks.append(range_walk.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface,
                                                            frame_end=int(self.frames[-1])))
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
@@ -541,7 +541,7 @@ class DirectSampler:
                 except Exception as error:
                     raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                     f"{_failure(error)}") from error
-        states = walk_setup.walk_to(self.walks, self.scene, bpy.context.evaluated_depsgraph_get(), frame, solve=False)
+        states = range_walk.walk_to(self.walks, self.scene, bpy.context.evaluated_depsgraph_get(), frame, solve=False)
         for rig_bake, rig_states, walk, state in zip(self.rigs, self.states, self.walks, states, strict=True):
             if state is None:
                 raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "

@@ -15,13 +15,13 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
   for the panel (``status``), and the preview is switched off for that rig only.
 
 Bodies moved by constraints (Follow Path...), drivers, NLA, an animated parent or keyed parent bones walk on a
-body track (``walk_setup.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
+body track (``body_motion.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
 (frame_set there crashes Blender). The handler suppresses itself while a track is sampled. When it finds
 no valid track it shows the rig standing at the current frame (feet on the ground under the body as it
 is now, not walking, nothing cached) and asks for one: switching the preview on, the Sample Motion
 button and the clear-cache button sample at once; in an interactive session a one-shot
 ``bpy.app.timers`` callback (``sample_pending``) samples right after the frame change. Background
-sessions have no event loop for timers: call ``walk_setup.ensure_body_track`` (the bake does), or
+sessions have no event loop for timers: call ``body_motion.ensure_body_track`` (the bake does), or
 ``sample_pending``. ``track_status`` says which it is for the panel.
 """
 
@@ -32,7 +32,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import gait, transforms, walker
-from . import ground, handlers, pose, props, walk_setup
+from . import body_motion, ground, handlers, pose, props, rig_config, walk_setup
 from .rig import RigError
 from .snapshots import (
     clear_snapshots,
@@ -76,7 +76,7 @@ def track_status(obj, scene=None):
     if walk is None or not walk.needs_track:
         return None
     scene = scene or bpy.context.scene
-    track = walk_setup.valid_track(obj, scene, snapshot_of(obj)) if scene is not None else None
+    track = body_motion.valid_track(obj, scene, snapshot_of(obj)) if scene is not None else None
     if track is not None:
         return f"Body motion sampled: {len(track)} frames ({track.seconds * 1000:.0f} ms)"
     if obj.session_uid in _pending and _auto_sample():
@@ -126,8 +126,8 @@ def restore(obj, scene=None):
 
 def _walk_for(obj):
     walk = _caches.get(obj.session_uid)
-    if (walk is not None and walk.setup.key == walk_setup.setup_key(obj) and walk.name == obj.name
-            and walk.motion_key == walk_setup.motion_key(obj, walk.setup.body_bone)):
+    if (walk is not None and walk.setup.key == rig_config.setup_key(obj) and walk.name == obj.name
+            and walk.motion_key == body_motion.motion_key(obj, walk.setup.body_bone)):
         return walk
     walk = walk_setup.Walk(obj)
     _caches[obj.session_uid] = walk
@@ -185,7 +185,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     animated = pose.animated_channels(obj)
     snapshot.sync(obj, animated)
     if walk.needs_track:
-        track = walk_setup.valid_track(obj, scene, snapshot)
+        track = body_motion.valid_track(obj, scene, snapshot)
         walk.track = track
         if track is None:
             walk.reset()  # states walked on a stale track are stale too
@@ -268,7 +268,7 @@ def sample_pending():
         if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
             continue
         try:
-            walk_setup.ensure_body_track(obj, scene)
+            body_motion.ensure_body_track(obj, scene)
         except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
             _fail(obj, error)
     return None
@@ -284,7 +284,7 @@ def ensure_tracks(scene, objects=None):
         if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
             continue
         try:
-            if walk_setup.ensure_body_track(obj, scene) is not None:
+            if body_motion.ensure_body_track(obj, scene) is not None:
                 count += 1
         except Exception as error:  # noqa: BLE001
             _fail(obj, error)
@@ -364,10 +364,10 @@ def live_preview_toggled(obj, context):
         invalidate(obj)
         if scene is not None and obj.name in scene.objects:
             try:
-                if not walk_setup.in_handler():
+                if not body_motion.in_handler():
                     # Outside any handler: sample a body track now when the body needs one (this goes back
                     # to the current frame, which walks the rig already).
-                    walk_setup.ensure_body_track(obj, scene)
+                    body_motion.ensure_body_track(obj, scene)
                 drive(obj, scene, bpy.context.evaluated_depsgraph_get())
             except Exception as error:  # noqa: BLE001
                 _fail(obj, error)
@@ -379,18 +379,18 @@ def live_preview_toggled(obj, context):
 def on_frame_change(scene, depsgraph=None):
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    if walk_setup.sampling():
+    if body_motion.sampling():
         _stats["suppressed"] += 1  # a body track is being sampled: the frames it steps are not walked
         return
     _stats["frames"] += 1
-    with walk_setup.handler_scope():
+    with body_motion.handler_scope():
         walk_rigs(scene, depsgraph)
 
 
 @persistent
 def on_file_load(*_args):
     invalidate()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()
     _pending.clear()
     clear_snapshots()
     _status.clear()
@@ -403,7 +403,7 @@ def on_undo_redo(*_args):
     # snapshot stored beside it (SNAPSHOT_PROPERTY): that stored snapshot is the one that matches the
     # data now, so the in-memory ones (and what they remember writing) are dropped with every cache.
     invalidate()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()
     clear_snapshots()
     ground.clear()
 
@@ -462,11 +462,11 @@ class PROCEDURAL_LEGS_OT_clear_cache(bpy.types.Operator):
         obj = context.object
         if obj is not None and obj.type == "ARMATURE":
             invalidate(obj)
-            walk_setup.clear_tracks(obj)
+            body_motion.clear_tracks(obj)
             _status.pop(obj.session_uid, None)
         else:
             invalidate()
-            walk_setup.clear_tracks()
+            body_motion.clear_tracks()
         ground.clear()
         if context.scene is not None:
             ensure_tracks(context.scene)
@@ -489,7 +489,7 @@ class PROCEDURAL_LEGS_OT_sample_motion(bpy.types.Operator):
     def execute(self, context):
         obj, scene = context.object, context.scene
         try:
-            track = walk_setup.ensure_body_track(obj, scene, force=True)
+            track = body_motion.ensure_body_track(obj, scene, force=True)
         except RigError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -569,4 +569,4 @@ def remove_handlers():
         bpy.app.timers.unregister(sample_pending)
     _pending.clear()
     invalidate()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()

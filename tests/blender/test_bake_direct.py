@@ -16,7 +16,7 @@ from mathutils import Euler, Matrix, Quaternion, Vector
 from test_bake_helpers import make_rig, record_feet
 from walk_checks import same_state
 
-from procedural_legs.blender import action_api, bake, creatures, ops, pose, scenery, walk_setup
+from procedural_legs.blender import action_api, bake, body_motion, creatures, ops, pose, range_walk, rig_config, scenery
 
 ROTATION_TOLERANCE = 1e-5  # rad (quaternion components, Euler angles, axis-angle rotations)
 LOCATION_TOLERANCE = 1e-6  # m (and scale)
@@ -122,7 +122,7 @@ def test_body_on_a_follow_path_walks_its_body_track():
     curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2)),
                                                            spacing=0.05))
     scenery.follow_path(obj, curve, 1, 60)
-    assert walk_setup.body_motion_sources(obj, "body")
+    assert body_motion.body_motion_sources(obj, "body")
     assert_direct_matches_frame_set(obj)
 
 
@@ -160,7 +160,7 @@ def object_bodied_rig(frames=(1, 40)):
     mesh = bpy.data.meshes.new("Ground")
     mesh.from_pydata([(-50, -50, 0), (50, -50, 0), (50, 50, 0), (-50, 50, 0)], [], [(0, 1, 2, 3)])
     bpy.context.scene.collection.objects.link(bpy.data.objects.new("Ground", mesh))
-    assert walk_setup.RigSetup.build(obj).body_bone is None
+    assert rig_config.RigSetup.build(obj).body_bone is None
     return obj
 
 
@@ -179,9 +179,9 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     obj.rotation_mode = "XZY"
     curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05))
     scenery.follow_path(obj, curve, 1, 40)
-    assert walk_setup.body_writable(obj, None)  # the preview's offset goes under the constraint
+    assert body_motion.body_writable(obj, None)  # the preview's offset goes under the constraint
     scene = bpy.context.scene
-    states = walk_setup.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
+    states = range_walk.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
     tips = np.array([state.joints[:, -1] for _, state in states])
     assert np.ptp(tips[:, :, 1]) > 0.5  # it walks along the path
     assert_direct_matches_frame_set(obj)
@@ -206,10 +206,10 @@ def test_range_walks_give_the_cached_walks_states_in_any_order():
     obj = make_rig(walk="ACTION", frames=(1, 150))
     scene = bpy.context.scene
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    walk = walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=150)
-    reference = walk_setup.RangeWalk(obj, scene, depsgraph)
+    walk = range_walk.RangeWalk(obj, scene, depsgraph, frame_end=150)
+    reference = range_walk.RangeWalk(obj, scene, depsgraph)
     for frame in (1, 2, 3, 70, 71, 150, 40, 41, 149):
-        (state,) = walk_setup.walk_to([walk], scene, depsgraph, frame)
+        (state,) = range_walk.walk_to([walk], scene, depsgraph, frame)
         expected = reference.walk.state_at(obj, scene, depsgraph, reference.snapshot, frame, reference.ground,
                                            reference.animated)
         assert walk.frame == frame and same_state(state, expected), frame
@@ -219,7 +219,7 @@ def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):
     obj = make_rig(frames=(1, 40))
     scene = bpy.context.scene
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    walks = [walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=40)]
+    walks = [range_walk.RangeWalk(obj, scene, depsgraph, frame_end=40)]
     body_matrix = walks[0].walk.body_matrix
 
     def failing(obj, evaluated, snapshot, frame, animated, scene):
@@ -229,16 +229,16 @@ def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):
 
     monkeypatch.setattr(walks[0].walk, "body_matrix", failing)
     for frame in range(1, 30):  # the inputs computed ahead reach frame 30: the walk goes on up to it
-        assert walk_setup.walk_to(walks, scene, depsgraph, frame)[0] is not None
+        assert range_walk.walk_to(walks, scene, depsgraph, frame)[0] is not None
     assert walks[0].error is None
-    assert walk_setup.walk_to(walks, scene, depsgraph, 30) == [None]
+    assert range_walk.walk_to(walks, scene, depsgraph, 30) == [None]
     assert "frame 30" in str(walks[0].error) and walks[0].frame == 29
 
 
 def test_direct_feet_are_the_solved_tips():
     obj = make_rig(frames=(1, 80))
     scene = bpy.context.scene
-    states = walk_setup.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 80)
+    states = range_walk.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 80)
     job = bake.BakeJob(scene, obj, 1, 80)
     job.run()
     assert job.result.method == "direct"

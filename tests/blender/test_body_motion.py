@@ -1,5 +1,5 @@
 """Bodies moved by something other than their own keyframes: a Follow Path constraint, a driver, an animated
-parent. The preview walks them from a sampled body track (``walk_setup.ensure_body_track``): feet move
+parent. The preview walks them from a sampled body track (``body_motion.ensure_body_track``): feet move
 with the body, planted feet stay put, poses are identical whatever the frame order, and the track is
 re-sampled when what moves the body changes."""
 
@@ -12,7 +12,18 @@ from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ground, ops, preview, scenery, snapshots, walk_setup
+from procedural_legs.blender import (
+    body_motion,
+    creatures,
+    ground,
+    ops,
+    preview,
+    range_walk,
+    rig,
+    scenery,
+    snapshots,
+    walk_setup,
+)
 
 START, END = 1, 60
 
@@ -94,7 +105,7 @@ def play(s, obj, legs, frames):
 @pytest.fixture(autouse=True)
 def reset():
     ground.clear()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()
     preview.AUTO_SAMPLE = None
     yield
     preview.AUTO_SAMPLE = None
@@ -106,11 +117,11 @@ def test_a_hexapod_following_a_curve_walks_along_it():
     obj.procedural_legs.live_preview = True  # outside any handler: the track is sampled at once
     walk = preview.walk_of(obj)
     assert walk.needs_track and "constraints on the object" in walk.notice
-    track = walk_setup.valid_track(obj, s)
+    track = body_motion.valid_track(obj, s)
     assert track is not None and len(track) == END - START + 1
     serial = track.serial
     tips, bodies, slide = play(s, obj, legs, range(START, END + 1))
-    assert walk_setup.valid_track(obj, s).serial == serial  # stable: no re-sampling while playing
+    assert body_motion.valid_track(obj, s).serial == serial  # stable: no re-sampling while playing
     travelled = np.linalg.norm(bodies[-1][:3, 3] - bodies[0][:3, 3])
     assert travelled > 1.5
     feet_moved = np.linalg.norm(tips[-1] - tips[0], axis=1)
@@ -139,7 +150,7 @@ def test_pose_is_identical_played_jumped_or_scrubbed_backward_along_a_curve():
             s.frame_set(f)
             np.testing.assert_allclose(pose_snapshot(obj), played[f], atol=1e-6, err_msg=f"frame {f}")
     # A fresh sample gives the same track, hence the same walk.
-    walk_setup.ensure_body_track(obj, s, force=True)
+    body_motion.ensure_body_track(obj, s, force=True)
     s.frame_set(40)
     np.testing.assert_allclose(pose_snapshot(obj), played[40], atol=1e-6)
 
@@ -150,7 +161,7 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     for f in range(START, 41):
         s.frame_set(f)
     before = pose_snapshot(obj)
-    old = walk_setup.valid_track(obj, s)
+    old = body_motion.valid_track(obj, s)
     # Edit the curve: bend its far end further to the side.
     points = curve.data.splines[0].points
     co = np.empty(len(points) * 4, dtype=np.float32)
@@ -160,12 +171,12 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     points.foreach_set("co", co.ravel())
     curve.data.update_tag()
     s.frame_set(40)
-    assert walk_setup.valid_track(obj, s) is None  # stale
+    assert body_motion.valid_track(obj, s) is None  # stale
     assert obj.session_uid in preview.pending_samples()
     assert "not sampled" in preview.track_status(obj, s)
     assert preview.status(obj) is None and obj.procedural_legs.live_preview  # standing, not failed
     preview.sample_pending()  # what the one-shot timer runs in an interactive session
-    new = walk_setup.valid_track(obj, s)
+    new = body_motion.valid_track(obj, s)
     assert new is not None and new.serial != old.serial
     assert not np.allclose(new.matrices[-1], old.matrices[-1])
     s.frame_set(40)
@@ -175,10 +186,10 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
     # And the other triggers: the path's timing (its eval_time keys), a constraint setting, the range.
     for change in ("timing", "constraint", "range"):
         s.frame_set(40)
-        serial = walk_setup.valid_track(obj, s).serial
+        serial = body_motion.valid_track(obj, s).serial
         if change == "timing":
             fcurve = curve.data.animation_data.action and next(iter(
-                walk_setup._action_fcurves(curve.data.animation_data.action)))
+                body_motion._action_fcurves(curve.data.animation_data.action)))
             fcurve.keyframe_points[-1].co.x = END - 10
             fcurve.update()
         elif change == "constraint":
@@ -186,9 +197,9 @@ def test_the_track_is_resampled_when_the_curve_is_edited():
         else:
             s.frame_end = END + 5
         s.frame_set(41)
-        assert walk_setup.valid_track(obj, s) is None, change
-        walk_setup.ensure_body_track(obj, s)
-        assert walk_setup.valid_track(obj, s).serial != serial, change
+        assert body_motion.valid_track(obj, s) is None, change
+        body_motion.ensure_body_track(obj, s)
+        assert body_motion.valid_track(obj, s).serial != serial, change
 
 
 def test_without_a_track_the_rig_stands_and_the_handler_never_samples():
@@ -196,11 +207,11 @@ def test_without_a_track_the_rig_stands_and_the_handler_never_samples():
     obj.procedural_legs.live_preview = True
     s.frame_set(30)
     walked = pose_snapshot(obj)
-    walk_setup.clear_tracks()
-    samplings = walk_setup.stats["samplings"]
+    body_motion.clear_tracks()
+    samplings = body_motion.stats["samplings"]
     s.frame_set(29)
     s.frame_set(30)
-    assert walk_setup.stats["samplings"] == samplings  # the handler only asks
+    assert body_motion.stats["samplings"] == samplings  # the handler only asks
     assert obj.session_uid in preview.pending_samples()
     state = preview._last[obj.session_uid][1]
     assert np.all(state.progress >= 1.0) and state.steps.sum() == 0  # standing on its rest footholds
@@ -208,8 +219,8 @@ def test_without_a_track_the_rig_stands_and_the_handler_never_samples():
     assert preview.status(obj) is None and obj.procedural_legs.live_preview
     assert 30 not in preview.walk_of(obj).states  # nothing cached from the stand-in
     # Asking from inside the handler is refused.
-    with walk_setup.handler_scope(), pytest.raises(RuntimeError, match="handler"):
-        walk_setup.sample_body_track(obj, s)
+    with body_motion.handler_scope(), pytest.raises(RuntimeError, match="handler"):
+        body_motion.sample_body_track(obj, s)
     # An interactive session schedules the one-shot timer (background sessions have no event loop).
     assert not bpy.app.timers.is_registered(preview.sample_pending)
     preview.AUTO_SAMPLE = True
@@ -229,7 +240,7 @@ def test_sampling_suppresses_the_handler_and_goes_back_to_the_frame():
     s.frame_set(17, subframe=0.25)
     frames = preview._stats["frames"]
     suppressed = preview._stats["suppressed"]
-    track = walk_setup.ensure_body_track(obj, s, force=True)
+    track = body_motion.ensure_body_track(obj, s, force=True)
     assert preview._stats["suppressed"] - suppressed == len(track) == END - START + 1
     assert preview._stats["frames"] - frames <= 2  # only going back to frame 17 walks
     assert s.frame_current == 17 and s.frame_subframe == pytest.approx(0.25)
@@ -239,11 +250,11 @@ def test_sample_motion_operator_and_panel_line():
     s, obj, legs, _curve = following_hexapod()
     bpy.context.view_layer.objects.active = obj
     obj.procedural_legs.live_preview = True
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()
     s.frame_set(5)
-    assert walk_setup.valid_track(obj, s) is None
+    assert body_motion.valid_track(obj, s) is None
     assert bpy.ops.procedural_legs.sample_motion() == {"FINISHED"}
-    assert walk_setup.valid_track(obj, s) is not None
+    assert body_motion.valid_track(obj, s) is not None
     assert preview.walk_of(obj).states  # walked again at the current frame
 
 
@@ -267,7 +278,7 @@ def test_a_driver_driven_body_walks():
     # The driver's expression is part of the track key.
     fcurve.driver.expression = "0.02 * max(frame - 1, 0)"
     s.frame_set(END - 1)
-    assert walk_setup.valid_track(obj, s) is None
+    assert body_motion.valid_track(obj, s) is None
 
 
 def test_a_body_parented_to_an_animated_empty_walks():
@@ -293,11 +304,11 @@ def test_a_body_parented_to_an_animated_empty_walks():
     assert np.all(tips[-1][:, 1] - tips[0][:, 1] > 0.9)
     assert slide < 1e-3
     # Editing the parent's keys invalidates the track.
-    fcurve = next(f for f in walk_setup._action_fcurves(empty.animation_data.action) if f.data_path == "location")
+    fcurve = next(f for f in body_motion._action_fcurves(empty.animation_data.action) if f.data_path == "location")
     fcurve.keyframe_points[-1].co.y = 2.0
     fcurve.update()
     s.frame_set(END)
-    assert walk_setup.valid_track(obj, s) is None
+    assert body_motion.valid_track(obj, s) is None
 
 
 def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
@@ -311,11 +322,11 @@ def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
     obj.procedural_legs.live_preview = True
     walk = preview.walk_of(obj)
     assert walk.needs_track and walk.setup.body_bone is None and walk.setup.writes_body
-    serial = walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)).serial
+    serial = body_motion.valid_track(obj, s, snapshots.snapshot_of(obj)).serial
     standing = preview._stats["standing"]
     tips, bodies, slide = play(s, obj, legs, range(START, end + 1))
     assert preview._stats["standing"] == standing and not preview.pending_samples()  # never stood
-    assert preview.walk_of(obj) is walk and walk_setup.valid_track(obj, s).serial == serial
+    assert preview.walk_of(obj) is walk and body_motion.valid_track(obj, s).serial == serial
     assert walk.simulated_steps == end - START  # one step per frame played
     assert int(walk.states[end].steps.sum()) >= 4
     assert np.linalg.norm(bodies[-1][:3, 3] - bodies[0][:3, 3]) > 1.0
@@ -329,9 +340,9 @@ def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
     # The user moving the object off the path (its own channels, under the constraint) makes the track stale.
     obj.location.x += 0.3
     s.frame_set(34)
-    assert walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)) is None
+    assert body_motion.valid_track(obj, s, snapshots.snapshot_of(obj)) is None
     preview.sample_pending()
-    assert walk_setup.valid_track(obj, s, snapshots.snapshot_of(obj)).serial != serial
+    assert body_motion.valid_track(obj, s, snapshots.snapshot_of(obj)).serial != serial
     shown = body_world(obj)[:3, 3]
     assert np.linalg.norm(shown - bodies[34 - START][:3, 3]) == pytest.approx(0.3, abs=0.02)
     core_body = preview.walk_of(obj).states[34].body_matrix  # its origin: the hips' centre, above the object's
@@ -369,7 +380,7 @@ def test_a_body_under_a_keyed_parent_bone_walks_one_step_per_frame():
     tips, bodies, slide = play(s, obj, legs, range(START, START + frames))
     assert preview.walk_of(obj) is walk and cached_once(walk, START) >= START + frames - 1
     last = START + frames - 1
-    fcurve = next(f for f in walk_setup._action_fcurves(obj.animation_data.action)
+    fcurve = next(f for f in body_motion._action_fcurves(obj.animation_data.action)
                   if f.data_path == 'pose.bones["root"].location')
     carried = fcurve.evaluate(last) - fcurve.evaluate(START)
     assert carried > 0.3 and bodies[-1][1, 3] - bodies[0][1, 3] == pytest.approx(carried, abs=0.02)  # by the root
@@ -383,7 +394,7 @@ def test_a_body_under_a_keyed_parent_bone_walks_one_step_per_frame():
     fcurve.keyframe_points[-1].co.y = 3.0
     fcurve.update()
     s.frame_set(last)
-    assert walk_setup.valid_track(obj, s) is None and obj.session_uid in preview.pending_samples()
+    assert body_motion.valid_track(obj, s) is None and obj.session_uid in preview.pending_samples()
     preview.sample_pending()
     walk = preview.walk_of(obj)
     assert walk.states[last].body_matrix[1, 3] > old.body_matrix[1, 3] + 0.2  # the new keys move it further
@@ -401,18 +412,18 @@ def test_keyframed_bodies_keep_the_analytic_path():
     body.location.y = 1.0
     body.keyframe_insert("location", index=1, frame=END)
     obj.procedural_legs.live_preview = True
-    samplings = walk_setup.stats["samplings"]
+    samplings = body_motion.stats["samplings"]
     s.frame_set(20)
     assert not preview.walk_of(obj).needs_track and preview.walk_of(obj).notice is None
-    assert walk_setup.ensure_body_track(obj, s) is None
-    assert walk_setup.stats["samplings"] == samplings
+    assert body_motion.ensure_body_track(obj, s) is None
+    assert body_motion.stats["samplings"] == samplings
     assert preview.track_status(obj, s) is None
 
 
 def test_simulate_range_samples_the_track_itself():
     s, obj, legs, _curve = following_hexapod()
-    frames = walk_setup.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), START, 30)
-    assert walk_setup.valid_track(obj, s) is not None
+    frames = range_walk.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), START, 30)
+    assert body_motion.valid_track(obj, s) is not None
     obj.procedural_legs.live_preview = True
     s.frame_set(30)
     walk = preview.walk_of(obj)
@@ -421,18 +432,18 @@ def test_simulate_range_samples_the_track_itself():
 
 
 def test_track_memory_is_bounded():
-    budget = walk_setup.TRACK_BUDGET
+    budget = body_motion.TRACK_BUDGET
     try:
         s, obj, legs, _curve = following_hexapod()
         other, _ = hexapod("Other")
         scenery.follow_path(other, curve_path(), START, END)
-        walk_setup.TRACK_BUDGET = 128 * (END - START + 1) + 64  # room for one track
-        walk_setup.ensure_body_track(obj, s)
-        walk_setup.ensure_body_track(other, s)
-        assert walk_setup.tracks_bytes() <= walk_setup.TRACK_BUDGET
-        assert walk_setup.valid_track(other, s) is not None and walk_setup.stored_track(obj, s) is None
+        body_motion.TRACK_BUDGET = 128 * (END - START + 1) + 64  # room for one track
+        body_motion.ensure_body_track(obj, s)
+        body_motion.ensure_body_track(other, s)
+        assert body_motion.tracks_bytes() <= body_motion.TRACK_BUDGET
+        assert body_motion.valid_track(other, s) is not None and body_motion.stored_track(obj, s) is None
         s.frame_end = END + 100
-        with pytest.raises(walk_setup.RigError, match="too long"):
-            walk_setup.ensure_body_track(obj, s)
+        with pytest.raises(rig.RigError, match="too long"):
+            body_motion.ensure_body_track(obj, s)
     finally:
-        walk_setup.TRACK_BUDGET = budget
+        body_motion.TRACK_BUDGET = budget

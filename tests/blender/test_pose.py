@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from mathutils import Matrix, Quaternion
 
-from procedural_legs.blender import creatures, pose, walk_setup
+from procedural_legs.blender import creatures, pose, rig_config
 
 MODES = ["QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
 
@@ -200,7 +200,7 @@ def test_walk_channels_lists_what_the_preview_writes():
     obj, legs = creatures.build_creature("HEXAPOD", rotation_mode="XYZ")
     for leg in legs:
         ops.add_leg(obj, leg.bones[-1], len(leg.bones))
-    channels = walk_setup.walk_channels(obj)
+    channels = rig_config.walk_channels(obj)
     assert ("body", "location") in channels and ("body", "rotation_euler") in channels
     assert (legs[0].bones[0], "rotation_euler") in channels
     assert len(channels) == 3 + sum(len(leg.bones) for leg in legs)

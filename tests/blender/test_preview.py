@@ -505,12 +505,12 @@ def test_feet_land_only_on_surfaces_within_the_slope_limit(limit_degrees):
 
 
 def test_simulate_range_gives_the_previews_states():
-    from procedural_legs.blender import walk_setup
+    from procedural_legs.blender import range_walk
 
     plane()
     s = scene()
     obj, _ = hexapod()
-    frames = walk_setup.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), 5, 20)
+    frames = range_walk.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), 5, 20)
     assert [f for f, _ in frames] == list(range(5, 21))
     obj.procedural_legs.live_preview = True
     s.frame_set(20)

@@ -9,7 +9,7 @@ import pytest
 from pose_probe import pose_snapshot
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ops, preview, scenery, walk_setup
+from procedural_legs.blender import creatures, ops, preview, range_walk, scenery, walk_setup
 from procedural_legs.core import terrain, walker
 
 START, END = 1, 60
@@ -74,7 +74,7 @@ def test_played_scrubbed_and_jumped_frames_pose_alike(solves):
     # then one of 32 that ends at the scene's end frame.
     assert solves == [3, 8, 16, 32]
     # Frame by frame, one step each (the reference: no block, IK solved with each step).
-    reference = walk_setup.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), START, END)
+    reference = range_walk.simulate_range(obj, s, bpy.context.evaluated_depsgraph_get(), START, END)
     for f, state in reference:
         assert same_state(state, states[f]), f
     # Jumped to in any order, from an empty cache.

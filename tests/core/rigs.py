@@ -161,7 +161,7 @@ PREVIEW_FPS = 24
 
 
 def preview_hexapod_legs(float32: bool = False) -> list[LegSpec]:
-    """The legs ``walk_setup.RigSetup.build`` makes for ``creatures.build_creature("HEXAPOD")`` with
+    """The legs ``rig_config.RigSetup.build`` makes for ``creatures.build_creature("HEXAPOD")`` with
     ``ops.add_leg`` defaults, in the core's body space (origin at the centre of the hips, Blender's +X =
     the creature's left): 3-bone legs of 0.73 m, reach 0.35 x leg length, step height 0.25 x leg length,
     step duration 0.25 s, upward bias 0.05 m. ``float32`` rounds the numbers as Blender's properties do."""
@@ -199,7 +199,7 @@ def preview_hexapod_legs(float32: bool = False) -> list[LegSpec]:
 
 
 def preview_hexapod(float32: bool = False, **options) -> WalkerConfig:
-    """``preview_hexapod_legs`` with the settings' defaults as ``walk_setup`` passes them."""
+    """``preview_hexapod_legs`` with the settings' defaults as ``rig_config`` passes them."""
     settings = dict(gait="ADAPTIVE", duty_factor=0.6, max_airborne=3, height_weight=1.0, tilt_weight=1.0,
                     smoothing=0.15, slope_limit=np.radians(50.0), max_ray_distance=5.0, ray_height=5.0,
                     ik_tolerance=1e-5)

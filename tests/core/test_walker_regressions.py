@@ -44,7 +44,7 @@ def _planted_reach_report(cfg, states):
 @pytest.mark.parametrize("speed", [0.4, 0.6])
 @pytest.mark.parametrize("kind", list(PREVIEW_GROUNDS))
 def test_preview_rig_planted_feet_never_overstretch(kind, speed, float32):
-    """The live preview's hexapod (walk_setup's LegSpecs: reach 0.35 x leg, step 0.25 s at 24 fps, IK
+    """The live preview's hexapod (rig_config's LegSpecs: reach 0.35 x leg, step 0.25 s at 24 fps, IK
     tolerance 1e-5) walking its preview walk over slope / steps / noise: a rear leg used to be lifted too
     late and stretched past its chain (IK not SOLVED, the visible tip dragging ~1-2 cm)."""
     cfg = rigs.preview_hexapod(float32)

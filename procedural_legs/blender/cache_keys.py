@@ -1,0 +1,71 @@
+"""Cache keys: cheap per-frame digests of what a cached walk was built from (the body's F-curves, the user's static
+channels, the object's parents), compared on every frame the preview shows."""
+
+import zlib
+
+import numpy as np
+
+from . import pose
+
+
+def fcurve_digest(fcurves):
+    parts = []
+    for fcurve in sorted(fcurves, key=lambda f: (f.data_path, f.array_index)):
+        points = fcurve.keyframe_points
+        count = len(points)
+        values = np.empty(count * 6, dtype=np.float32)
+        interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
+        if count:
+            points.foreach_get("co", values[: count * 2])
+            points.foreach_get("handle_left", values[count * 2: count * 4])
+            points.foreach_get("handle_right", values[count * 4:])
+            points.foreach_get("interpolation", interpolation)
+        parts.append((fcurve.data_path, fcurve.array_index, fcurve.mute, zlib.crc32(values.tobytes()),
+                      zlib.crc32(interpolation.tobytes()), fcurve.extrapolation, len(fcurve.modifiers)))
+    return tuple(parts)
+
+
+def rounded_key(matrix):
+    """A hashable key of a matrix's values rounded to 1e-7 (+ 0.0: -0.0 and 0.0 give the same key)."""
+    return (np.round(np.asarray(matrix, dtype=np.float64), 7) + 0.0).tobytes()
+
+
+def object_base_key(obj, evaluated):
+    """A key of the object's world with an identity basis (``pose.object_base_world``) on the analytic path (no
+    object constraints) from what it is made of: that product carries the float32 rounding of the object's own
+    channels, which change from frame to frame (its keys, or the body offset the preview writes there)."""
+    parent = evaluated.parent
+    if parent is None:
+        return None  # the identity
+    if obj.parent_type == "OBJECT" or (obj.parent_type == "BONE" and obj.parent_bone in parent.pose.bones):
+        bone = rounded_key(parent.pose.bones[obj.parent_bone].matrix) if obj.parent_type == "BONE" else None
+        return (parent.name, obj.parent_type, obj.parent_bone, rounded_key(obj.matrix_parent_inverse),
+                rounded_key(parent.matrix_world), bone)
+    return rounded_key(pose.object_base_world(evaluated))
+
+
+def static_channels(obj, body_bone, snapshot, animated):
+    """The user's static (not animated, not driven) channel values of the object and the body bone: from
+    the snapshot where the preview writes them, else as they are."""
+    anim = obj.animation_data
+    driven = {(d.data_path, d.array_index) for d in anim.drivers if not d.mute} if anim is not None else set()
+    out = []
+    for bone_name in (None, body_bone) if body_bone else (None,):
+        if snapshot is not None and snapshot.covers(bone_name):
+            entry = snapshot.values[bone_name]
+            mode = entry["rotation_mode"]
+            values = [entry[p] for p in pose.CHANNELS]  # tuples (``Snapshot``)
+        else:
+            owner = obj if bone_name is None else obj.pose.bones[bone_name]
+            mode = owner.rotation_mode
+            values = [getattr(owner, p)[:] for p in pose.CHANNELS]
+        if not animated and not driven:  # nothing to leave out: the same row as below, built faster
+            out.append((mode, *values))
+            continue
+        row = [mode]
+        for prop, value in zip(pose.CHANNELS, values, strict=True):
+            path = prop if bone_name is None else pose.bone_path(bone_name, prop)
+            curves = animated.get(path, {})
+            row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(value)))
+        out.append(tuple(row))
+    return tuple(out)

@@ -1,0 +1,156 @@
+"""From an armature's settings to the core's walk: ``RigSetup.build(obj)`` reads ``obj.procedural_legs`` and the
+rest pose into a ``WalkerConfig`` (enabled legs only). The core's *body space* is the armature's rest space
+carried by the body (the convention of ``rig.tip_from_pose``), moved to the centre of the hips and scaled to
+world units, so the core sees a rigid body matrix and world-sized legs even when the armature object is scaled.
+
+When the body's own channels are driven, or constrained in a way that overrides them, the preview cannot put
+its height/tilt offset on them: such a rig walks with the body exactly as Blender evaluates it (the core's body
+offset is off, ``RigSetup.writes_body`` False).
+"""
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import fabrik, transforms, walker
+from . import pose, rig
+from .body_motion import body_writable
+from .rig import RigError
+
+LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
+# Planted feet are re-solved every frame from the rest pose: they sit within this of their foothold.
+IK_TOLERANCE = 1e-5
+
+
+def leg_problem_messages(obj):
+    """{leg index: the rig editor's first message for that leg} (``problems.find_problems``, checked once)."""
+    from . import problems
+
+    messages = {}
+    for problem in problems.find_problems(obj):
+        if problem.leg_index is not None:
+            messages.setdefault(problem.leg_index, problem.message)
+    return messages
+
+
+@dataclass(frozen=True, eq=False)
+class RigSetup:
+    config: walker.WalkerConfig
+    chains: tuple  # bone names per used leg, root first
+    leg_indices: tuple  # index in settings.legs of each used leg
+    body_bone: str | None
+    body_frame: np.ndarray  # owner world @ body_frame = core body matrix
+    scale: float
+    key: tuple
+    writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
+
+    @classmethod
+    def build(cls, obj):
+        """The walk setup of armature ``obj``; raises RigError with a message for the user."""
+        settings = obj.procedural_legs
+        chains, indices, specs = [], [], []
+        body_bone = rig.body_bone_name(obj)
+        if settings.body_bone and body_bone is None:
+            raise RigError(f"Body bone '{settings.body_bone}' is not in armature '{obj.name}'")
+        bones = obj.data.bones
+        rest_body = np.array(bones[body_bone].matrix_local, dtype=np.float64) if body_bone else np.eye(4)
+        # The core's body origin (its tilt pivot and the point kept over the support polygon): the centre
+        # of the legs' hips at rest.
+        roots = []
+        for leg in settings.legs:
+            if leg.enabled:
+                try:
+                    roots.append(rig.read_chain(obj, leg.tip_bone, leg.chain_length).joints[0])
+                except RigError:
+                    pass
+        head = np.mean(roots, axis=0) if roots else rest_body[:3, 3].copy()
+        world = np.array(obj.matrix_world, dtype=np.float64)
+        # Rounded: the world matrix is float32 and, on a rotating body (a path, keys), its determinant
+        # wobbles by ~1e-7 from frame to frame; the walk must not depend on the frame it was built on.
+        scale = float(f"{abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0):.6g}") or 1.0
+        body_frame = pose.inverse(rest_body) @ transforms.translation(head) @ np.diag([1 / scale] * 3 + [1.0])
+        to_body_rotation = np.eye(3)  # body space axes are the armature's rest axes
+
+        def body_point(p):
+            return scale * (np.asarray(p, dtype=np.float64) - head)
+
+        limits_rows = []
+        messages = leg_problem_messages(obj)
+        for index, leg in enumerate(settings.legs):
+            if not leg.enabled:
+                continue
+            message = messages.get(index)
+            if message:
+                raise RigError(message)
+            chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
+            chains.append(chain.bones)
+            indices.append(index)
+            pole = body_point(leg.pole_position) if leg.use_pole else None
+            specs.append(walker.LegSpec(
+                joints=body_point(chain.joints), rest=body_point(leg.rest_position), reach=leg.reach,
+                step_height=leg.step_height, step_duration=leg.step_duration, swing_curve=leg.swing_curve,
+                up_bias=leg.upward_bias, pole=pole,
+                phase_offset=leg.phase_offset if settings.gait == "CUSTOM" else None, name=leg.name,
+            ))
+            limits_rows.append((leg.limit_mode, leg.limit_min_angle, leg.limit_max_angle, leg.limit_cone_angle,
+                                [tuple(to_body_rotation @ np.array(bones[b].matrix_local)[:3, 0])
+                                 for b in chain.bones]))
+        if not specs:
+            raise RigError(f"Armature '{obj.name}' has no enabled leg")
+        limits = None
+        if any(row[0] != "NONE" for row in limits_rows):
+            joints = max(len(c) for c in chains) + 1
+            limits = fabrik.JointLimits.empty(len(specs), joints)
+            for leg, (mode, lo, hi, cone, axes) in enumerate(limits_rows):
+                for j in range(1, len(chains[leg])):  # interior joints: the head of bone j
+                    limits.kind[leg, j] = LIMIT_KINDS[mode]
+                    limits.axis[leg, j] = axes[j]
+                    limits.min_angle[leg, j] = lo
+                    limits.max_angle[leg, j] = hi
+                    limits.cone_angle[leg, j] = cone
+        writes_body = body_writable(obj, body_bone)
+        height_weight = settings.body_height_weight if writes_body else 0.0
+        tilt_weight = settings.body_tilt_weight if writes_body else 0.0
+        neighbours = None
+        if not settings.respect_neighbours:
+            neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
+        config = walker.WalkerConfig.from_legs(
+            specs, gait=settings.gait, duty_factor=settings.duty_factor, max_airborne=settings.max_airborne,
+            neighbours=neighbours, limits=limits,
+            # Knee hinges turn with each leg's hip yaw, so a foot stepping out of its rest plane stays reachable.
+            limit_frame="LEG" if limits is not None else "BODY",
+            height_weight=height_weight, tilt_weight=tilt_weight,
+            smoothing=settings.body_smoothing, slope_limit=settings.slope_limit,
+            max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
+            ik_tolerance=IK_TOLERANCE,
+        )
+        return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
+                   writes_body)
+
+
+def setup_key(obj):
+    """Cheap per-frame check of what the setup reads besides the settings: the rest pose (bones' heads,
+    tails and rest matrices), the object's scale, the number of legs."""
+    bones = obj.data.bones
+    count = len(bones)
+    rest = np.empty(count * 22, dtype=np.float32)
+    bones.foreach_get("head_local", rest[: count * 3])  # (matrix_local's translation is the head only within float32
+    bones.foreach_get("tail_local", rest[count * 3: count * 6])  # rounding of its own computation)
+    bones.foreach_get("matrix_local", rest[count * 6:])
+    scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
+    return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
+
+
+def walk_channels(obj):
+    """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
+    leg bone's rotation (in its rotation mode), and the body bone's (or the object's) location, rotation
+    and scale. The bake keys exactly these."""
+    setup = RigSetup.build(obj)
+    body = setup.body_bone
+    owner = obj if body is None else obj.pose.bones[body]
+    channels = [(body or "", prop) for prop in ("location", pose.rotation_path(owner.rotation_mode), "scale")]
+    for chain in setup.chains:
+        for name in chain:
+            channels.append((name, pose.rotation_path(obj.pose.bones[name].rotation_mode)))
+    return channels
