@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 import pytest
 
-from procedural_legs.blender import action_api, bake
+from procedural_legs.blender import action_api, bake_keys
 
 
 def empty(name="Thing"):
@@ -35,7 +35,7 @@ def test_new_action_curves_keys_and_assignment():
     target = action_api.new_action("Moves", id_name=obj.name)
     assert target.action.name == "Moves"
     curve = action_api.new_fcurve(target, "location", 2, "Object Transforms")
-    bake.write_fcurve(curve, np.array([1.0, 11.0]), np.array([0.0, 2.0]), "LINEAR")
+    bake_keys.write_fcurve(curve, np.array([1.0, 11.0]), np.array([0.0, 2.0]), "LINEAR")
     assert curve.group.name == "Object Transforms"
     assert [(fc.data_path, fc.array_index) for fc in action_api.fcurves(target)] == [("location", 2)]
     action_api.assign(obj, target)
@@ -86,7 +86,7 @@ def test_nla_strip_plays_its_slot():
     obj = empty()
     target = action_api.new_action("Strip", id_name=obj.name)
     curve = action_api.new_fcurve(target, "location", 0)
-    bake.write_fcurve(curve, np.array([1.0, 5.0]), np.array([0.0, 4.0]))
+    bake_keys.write_fcurve(curve, np.array([1.0, 5.0]), np.array([0.0, 4.0]))
     track = action_api.push_to_nla(obj, target, "Baked", 1)
     assert track.name == "Baked" and track.strips[0].action == target.action
     if action_api.LAYERED:
@@ -106,7 +106,7 @@ def test_bezier_keys_get_auto_clamped_handles():
     obj = empty()
     target = action_api.new_action("Smooth", id_name=obj.name)
     curve = action_api.new_fcurve(target, "location", 0)
-    bake.write_fcurve(curve, np.array([1.0, 5.0, 9.0]), np.array([0.0, 1.0, 0.0]), "BEZIER")
+    bake_keys.write_fcurve(curve, np.array([1.0, 5.0, 9.0]), np.array([0.0, 1.0, 0.0]), "BEZIER")
     points = curve.keyframe_points
     assert [p.interpolation for p in points] == ["BEZIER"] * 3
     assert [p.handle_left_type for p in points] == ["AUTO_CLAMPED"] * 3

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_bake_helpers import action_fcurves, make_rig, record_feet
 
-from procedural_legs.blender import action_api, bake
+from procedural_legs.blender import action_api, bake, bake_keys, bake_samplers
 
 FRAMES = list(range(1, 61))
 
@@ -40,7 +40,7 @@ def test_every_frame_bake_replays_the_preview_within_a_tenth_of_a_millimetre():
     assert action is not user_action and action.name == "HexapodWalk"
     assert not obj.procedural_legs.live_preview  # preview off so the keys play
     played = record_feet(obj, FRAMES, preview=False)
-    assert np.abs(played - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
     # the user's action: untouched, alive (a user through the settings), restorable
     assert user_action_snapshot(user_action) == before
     assert user_action.users >= 1
@@ -63,7 +63,7 @@ def test_the_users_action_moving_the_object_is_baked_with_the_walk():
     curves = {(fc.data_path, fc.array_index) for fc in action_fcurves(obj)}
     assert ("location", 1) in curves  # the body's own motion goes on playing
     played = record_feet(obj, frames, preview=False)
-    assert np.abs(played - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
     assert np.ptp(played[:, :, 1]) > 0.2
 
 
@@ -108,7 +108,7 @@ def test_each_rotation_mode_bakes_its_own_channel(mode):
     preview = record_feet(obj, FRAMES, preview=True)
     run_bake()
     played = record_feet(obj, FRAMES, preview=False)
-    assert np.abs(played - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
     prop = "rotation_axis_angle" if mode == "AXIS_ANGLE" else "rotation_euler"
     paths = {fc.data_path for fc in action_fcurves(obj)}
     assert f'pose.bones["leg2_3.R"].{prop}' in paths
@@ -159,7 +159,7 @@ def test_bake_on_an_nla_track():
     assert track.strips[0].action.name == "HexapodWalk" and track.strips[0].frame_start == 1
     assert obj.procedural_legs.bake_previous_action == user_action
     played = record_feet(obj, FRAMES, preview=False)
-    assert np.abs(played - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
     assert bpy.ops.procedural_legs.restore_action() == {"FINISHED"}
     assert anim.action == user_action and track.mute
 
@@ -199,7 +199,7 @@ def test_rebake_samples_the_users_action_not_the_previous_bake():
     assert second is not first and second.name.startswith("HexapodWalk")
     assert obj.procedural_legs.bake_previous_action == user_action
     played = record_feet(obj, FRAMES, preview=False)
-    assert np.abs(played - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_rig_without_an_action():
@@ -207,7 +207,7 @@ def test_rig_without_an_action():
     preview = record_feet(obj, FRAMES, preview=True)
     run_bake()
     assert obj.procedural_legs.bake_previous_action is None
-    assert np.abs(record_feet(obj, FRAMES, preview=False) - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(record_feet(obj, FRAMES, preview=False) - preview).max() < bake_keys.EXACT_TOLERANCE
     bpy.ops.procedural_legs.restore_action()
     assert obj.animation_data.action is None
 
@@ -274,14 +274,14 @@ def test_an_error_half_way_leaves_nothing_behind(monkeypatch):
     obj.procedural_legs.live_preview = True
     bpy.context.scene.frame_set(5)
     before = _state(obj)
-    real = bake.FrameSetDriver.pose
+    real = bake_samplers.FrameSetDriver.pose
 
     def failing(self, frame):
         if frame == 30:
             raise ValueError("walk exploded")
         real(self, frame)
 
-    monkeypatch.setattr(bake.FrameSetDriver, "pose", failing)
+    monkeypatch.setattr(bake_samplers.FrameSetDriver, "pose", failing)
     with pytest.raises(RuntimeError, match="walk exploded"):
         run_bake()
     assert _state(obj) == before
@@ -333,7 +333,7 @@ def test_undo_returns_to_before_the_bake():
 
 
 def test_keys_go_in_without_keyframe_insert():
-    source = Path(bake.__file__).read_text() + Path(action_api.__file__).read_text()
+    source = "".join(Path(m.__file__).read_text() for m in (bake, bake_keys, bake_samplers, action_api))
     assert "keyframe_insert" not in source.replace("never ``keyframe_insert``", "").replace(
         "(no keyframe_insert)", "").replace("never per-key keyframe_insert", "")
     assert "foreach_set(\"co\"" in source
@@ -344,8 +344,8 @@ def test_bake_channels_writes_given_values_into_a_new_action():
     frames = np.arange(1, 11)
     angle = np.linspace(0.0, 1.0, 10)
     quaternions = np.stack([np.cos(angle / 2), np.sin(angle / 2), 0 * angle, 0 * angle], axis=1)
-    target = bake.bake_channels(obj, frames, {
-        bake.bone_path("leg1_2.L", "rotation_quaternion"): quaternions,
+    target = bake_keys.bake_channels(obj, frames, {
+        bake_keys.bone_path("leg1_2.L", "rotation_quaternion"): quaternions,
         "location": np.stack([angle, 0 * angle, 0 * angle], axis=1),
     }, name="Given")
     assert obj.animation_data is None  # not assigned by bake_channels
@@ -368,7 +368,7 @@ def test_reduction_that_cannot_converge_falls_back_to_every_frame(monkeypatch):
     obj = make_rig(frames=(1, 30))
     result = bake.bake(obj, mode="REDUCE")
     assert len(result.attempts) == 9 and result.attempts[0] > 0.001
-    assert result.verified and result.max_foot_error < bake.EXACT_TOLERANCE
+    assert result.verified and result.max_foot_error < bake_keys.EXACT_TOLERANCE
     assert result.keys == result.fcurves * 30
 
 
@@ -382,12 +382,12 @@ def test_many_rigs_bake_in_one_pass_all_or_nothing():
     results = bake.bake_many([first, second])
     assert [r.action_name for r in results] == ["FirstWalk", "SecondWalk"]
     for obj in (first, second):
-        assert np.abs(record_feet(obj, FRAMES, preview=False) - preview[obj.name]).max() < bake.EXACT_TOLERANCE
+        assert np.abs(record_feet(obj, FRAMES, preview=False) - preview[obj.name]).max() < bake_keys.EXACT_TOLERANCE
     # one rig that cannot be baked: nothing changes on the other either
     third = make_rig(name="Third")
     third.procedural_legs.legs.clear()
     actions = sorted(a.name for a in bpy.data.actions)
-    with pytest.raises(bake.BakeError, match="no legs"):
+    with pytest.raises(bake_keys.BakeError, match="no legs"):
         bake.bake_many([first, third])
     assert sorted(a.name for a in bpy.data.actions) == actions
 
@@ -397,7 +397,7 @@ def test_restore_never_orphans_an_action_the_rig_plays():
     user = obj.animation_data.action
     run_bake()
     assert bake.restore_previous_action(obj) == user.name
-    with pytest.raises(bake.BakeError, match="not playing its bake"):
+    with pytest.raises(bake_keys.BakeError, match="not playing its bake"):
         bake.restore_previous_action(obj)  # a second restore would take the user's action off again
     assert obj.animation_data.action == user and user.users >= 1
     assert not bpy.ops.procedural_legs.restore_action.poll()
@@ -405,6 +405,6 @@ def test_restore_never_orphans_an_action_the_rig_plays():
     run_bake()
     other = bpy.data.actions.new("Other")
     obj.animation_data.action = other  # assigned by hand after the bake
-    with pytest.raises(bake.BakeError, match="plays 'Other'"):
+    with pytest.raises(bake_keys.BakeError, match="plays 'Other'"):
         bake.restore_previous_action(obj)
     assert obj.animation_data.action == other and other.users == 1

@@ -16,7 +16,18 @@ from mathutils import Euler, Matrix, Quaternion, Vector
 from test_bake_helpers import make_rig, record_feet
 from walk_checks import same_state
 
-from procedural_legs.blender import action_api, bake, body_motion, creatures, ops, pose, range_walk, rig_config, scenery
+from procedural_legs.blender import (
+    action_api,
+    bake,
+    bake_keys,
+    body_motion,
+    creatures,
+    ops,
+    pose,
+    range_walk,
+    rig_config,
+    scenery,
+)
 
 ROTATION_TOLERANCE = 1e-5  # rad (quaternion components, Euler angles, axis-angle rotations)
 LOCATION_TOLERANCE = 1e-6  # m (and scale)
@@ -189,7 +200,7 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     job.run()
     assert job.result.method == "direct"
     assert np.abs(job.rigs[0].feet - tips).max() < 1e-6
-    assert np.abs(record_feet(obj, range(1, 41), preview=False) - tips).max() < bake.EXACT_TOLERANCE
+    assert np.abs(record_feet(obj, range(1, 41), preview=False) - tips).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_a_bake_range_inside_the_scene_range_walks_from_the_scene_start():
@@ -288,7 +299,7 @@ def test_what_the_direct_path_cannot_reproduce_goes_through_frame_set(spoil, rea
     preview = record_feet(obj, range(1, 31), preview=True)
     result = bake.bake(obj)
     assert result.method == "frame_set" and reason in result.fallback
-    assert np.abs(record_feet(obj, range(1, 31), preview=False) - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(record_feet(obj, range(1, 31), preview=False) - preview).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_a_body_track_rig_baked_past_the_scene_range_goes_through_frame_set():
@@ -311,7 +322,8 @@ def test_a_job_mixing_both_paths():
     assert [r.method for r in results] == ["direct", "frame_set"]
     for obj in (first, second):
         assert not obj.procedural_legs.live_preview
-        assert np.abs(record_feet(obj, range(1, 61), preview=False) - preview[obj.name]).max() < bake.EXACT_TOLERANCE
+        feet = record_feet(obj, range(1, 61), preview=False)
+        assert np.abs(feet - preview[obj.name]).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_switched_off_the_direct_path_is_not_used():
@@ -424,7 +436,7 @@ def test_a_walk_failing_half_way_rolls_back(direct, monkeypatch):
             raise ValueError("injected")
 
     monkeypatch.setattr(preview, "fault_hook", fault)
-    with pytest.raises(bake.BakeError, match="injected"):
+    with pytest.raises(bake_keys.BakeError, match="injected"):
         bake.bake(obj, direct=direct)
     monkeypatch.setattr(preview, "fault_hook", None)
     assert _rig_state(obj) == before

@@ -7,7 +7,7 @@ recorded with ``record_feet(..., preview=True)`` and compared with the baked act
 import bpy
 import numpy as np
 
-from procedural_legs.blender import bake, creatures, ops
+from procedural_legs.blender import bake_keys, creatures, ops
 
 
 def make_rig(kind="HEXAPOD", name=None, *, rotation_mode="QUATERNION", walk="PREVIEW", frames=(1, 60), speed=0.6,
@@ -67,7 +67,7 @@ def record_feet(obj, frames, *, preview):
     feet = []
     for frame in frames:
         scene.frame_set(frame)
-        feet.append(bake.foot_positions(obj, tips(obj)))
+        feet.append(bake_keys.foot_positions(obj, tips(obj)))
     return np.array(feet)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from procedural_legs import demo
-from procedural_legs.blender import bake
+from procedural_legs.blender import bake_keys
 
 WALKING = ["hexapod_robot", "spider", "centipede"]
 ALL = [*WALKING, "plain_rig"]
@@ -93,7 +93,7 @@ def test_posed_hexapod_feet_stay_put_and_on_the_ground():
     feet = []
     for frame in frames:
         scene.frame_set(frame)
-        feet.append(bake.foot_positions(obj, tips))
+        feet.append(bake_keys.foot_positions(obj, tips))
     feet = np.array(feet)
     planted = record.contacts
     both = planted[1:] & planted[:-1]

@@ -1,0 +1,371 @@
+"""What a bake keys and how: the channels the walk writes (``Channel``, ``walk_channels``), the user's values of the
+others, and writing per-frame values into a new action's F-curves (``bake_channels``: the seam, through
+``action_api``: legacy actions on 4.2/4.3, layered/slotted ones on 4.4+; keys go in through
+``keyframe_points.add`` + ``foreach_set``, never ``keyframe_insert``)."""
+
+import re
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from . import action_api, pose, rig, rig_config
+from .rig import RigError
+
+# The walk reproduces the preview within this (metres, world space): checked by the tests.
+EXACT_TOLERANCE = 1e-4
+DEFAULT_TOLERANCE = 1e-3
+
+ROTATION_PROPERTY = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
+EULER = ("rotation_euler", 3)
+SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
+OBJECT_GROUP = "Object Transforms"
+
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
+
+
+class BakeError(Exception):
+    """A bake that cannot start or could not finish; the message is shown to the user as is."""
+
+
+class BakeCancelled(BakeError):
+    pass
+
+
+def rotation_property(rotation_mode):
+    return ROTATION_PROPERTY.get(rotation_mode, EULER)
+
+
+def bone_path(bone, prop):
+    return f'pose.bones["{bpy.utils.escape_identifier(bone)}"].{prop}'
+
+
+def _unescape(name):
+    return re.sub(r"\\(.)", r"\1", name)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One animatable property: ``data_path`` on the armature object, ``size`` array items."""
+
+    data_path: str
+    size: int
+    group: str = ""
+    bone: str = ""  # pose bone name for pose-bone transform channels
+    prop: str = ""  # location / rotation_* / scale for transform channels (bone or object)
+
+    @classmethod
+    def of_bone(cls, bone, prop):
+        return cls(bone_path(bone, prop), SIZES[prop], bone, bone, prop)
+
+    @classmethod
+    def of_object(cls, prop):
+        return cls(prop, SIZES[prop], OBJECT_GROUP, "", prop)
+
+    @classmethod
+    def from_path(cls, obj, data_path, indices=(), group=""):
+        match = _BONE_PATH.match(data_path)
+        if match and match.group(2) in SIZES:
+            return cls.of_bone(_unescape(match.group(1)), match.group(2))
+        if data_path in SIZES:
+            return cls.of_object(data_path)
+        try:
+            value = obj.path_resolve(data_path)
+        except (ValueError, AttributeError):
+            return None
+        if isinstance(value, (bool, int, float)):
+            return cls(data_path, 1, group)
+        try:
+            items = [float(v) for v in value]
+        except (TypeError, ValueError):
+            return None  # not a number or an array of numbers: nothing to key
+        return cls(data_path, len(items), group) if items else None
+
+
+# -- which legs, which bones, which channels --------------------------------------------------------
+
+
+@dataclass
+class LegBones:
+    name: str
+    bones: tuple  # root first; the last one is the foot
+    tip: str
+
+
+def leg_chains(obj):
+    """The enabled legs' bone chains; raises BakeError on a setup that cannot walk."""
+    settings = obj.procedural_legs
+    legs, used = [], {}
+    for leg in settings.legs:
+        if not leg.enabled:
+            continue
+        try:
+            chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
+        except RigError as error:
+            raise BakeError(f"Leg '{leg.name}': {error}") from error
+        for bone in chain.bones:
+            if bone in used:
+                raise BakeError(f"Bone '{bone}' belongs to legs '{used[bone]}' and '{leg.name}'")
+            used[bone] = leg.name
+        legs.append(LegBones(leg.name, chain.bones, chain.bones[-1]))
+    if not legs:
+        raise BakeError(f"'{obj.name}' has no legs to walk with: add legs first")
+    return legs
+
+
+def body_bone(obj, legs):
+    """The bone that carries the legs (settings.body_bone, else the common ancestor of the leg roots);
+    '' when the object itself is the body."""
+    if hasattr(rig, "body_bone_name"):  # the preview's own rule, when present
+        name = rig.body_bone_name(obj)
+        if name is None and obj.procedural_legs.body_bone:
+            raise BakeError(f"Body bone '{obj.procedural_legs.body_bone}' is not in armature '{obj.name}'")
+        return name or ""
+    name = obj.procedural_legs.body_bone
+    if name:
+        if name not in obj.data.bones:
+            raise BakeError(f"Body bone '{name}' is not in armature '{obj.name}'")
+        return name
+    parents = []
+    for leg in legs:
+        parent = obj.data.bones[leg.bones[0]].parent
+        if parent is None:
+            return ""
+        parents.append(parent.name)
+    return rig.common_ancestor(obj, parents) or ""
+
+
+def walk_channels(obj, legs=None):
+    """Every channel the walk writes: each leg bone's location and rotation (in its rotation mode), and
+    the body bone's (or, without one, the object's) location and rotation."""
+    try:  # the preview's own list, when it provides one, is the authority
+        channels = rig_config.walk_channels(obj)
+    except (ImportError, AttributeError):
+        channels = None
+    if channels is not None:
+        return [c if isinstance(c, Channel) else Channel.of_bone(*c) if c[0] else Channel.of_object(c[1])
+                for c in channels]
+    legs = leg_chains(obj) if legs is None else legs
+    result = []
+    body = body_bone(obj, legs)
+    bones = [body] if body else []
+    bones += [bone for leg in legs for bone in leg.bones]
+    if not body:
+        result += [Channel.of_object("location"), Channel.of_object(rotation_property(obj.rotation_mode)[0]),
+                   Channel.of_object("scale")]
+    for name in bones:
+        pose_bone = obj.pose.bones[name]
+        rotation = rotation_property(pose_bone.rotation_mode)[0]
+        result += [Channel.of_bone(name, "location"), Channel.of_bone(name, rotation)]
+        if name == body:  # the preview writes the body's whole basis
+            result.append(Channel.of_bone(name, "scale"))
+    return result
+
+
+def capture_static(obj, channels, animated_paths):
+    """[bone, prop, values] of the transform channels in ``channels`` no action animates: what the user
+    has in the pose now (their values must come back when the bake is taken off)."""
+    result = []
+    for channel in channels:
+        if channel.prop and channel.data_path not in animated_paths:
+            owner = obj.pose.bones[channel.bone] if channel.bone else obj
+            result.append([channel.bone, channel.prop, list(getattr(owner, channel.prop))])
+    return result
+
+
+def apply_static(obj, values):
+    """Write back what ``capture_static`` returned (bones that no longer exist are skipped)."""
+    for bone, prop, value in values:
+        owner = obj.pose.bones.get(bone) if bone else obj
+        if owner is not None:
+            setattr(owner, prop, value)
+    obj.update_tag()
+
+
+def animated_channels(obj, target):
+    """Channels the action ``target`` animates on ``obj`` (they must go on playing after the bake)."""
+    paths = {}
+    for fcurve in action_api.fcurves(target):
+        if fcurve.mute:
+            continue
+        group = fcurve.group.name if fcurve.group is not None else ""
+        paths.setdefault(fcurve.data_path, group)
+    result = []
+    for path, group in paths.items():
+        channel = Channel.from_path(obj, path, group=group)
+        if channel is not None:
+            result.append(channel)
+    return result
+
+
+def merge_channels(*lists):
+    seen, result = set(), []
+    for channels in lists:
+        for channel in channels:
+            if channel.data_path not in seen:
+                seen.add(channel.data_path)
+                result.append(channel)
+    return result
+
+
+# -- reading the posed rig ---------------------------------------------------------------------------
+
+
+class ChannelReader:
+    """Reads the current values of many channels at once: one ``foreach_get`` per bone property."""
+
+    def __init__(self, obj, channels):
+        self.obj_name = obj.name
+        self.channels = list(channels)
+        self.offsets = np.cumsum([0] + [c.size for c in self.channels])
+        bone_index = {name: i for i, name in enumerate(obj.pose.bones.keys())}
+        self.bone_props = {}  # prop -> (channel numbers, bone indices)
+        self.others = []
+        for number, channel in enumerate(self.channels):
+            if channel.bone and channel.prop:
+                numbers, indices = self.bone_props.setdefault(channel.prop, ([], []))
+                numbers.append(number)
+                indices.append(bone_index[channel.bone])
+            else:
+                self.others.append(number)
+        self.bone_count = len(bone_index)
+
+    @property
+    def width(self):
+        return int(self.offsets[-1])
+
+    def read(self, obj, out):
+        bones = obj.pose.bones
+        for prop, (numbers, indices) in self.bone_props.items():
+            size = SIZES[prop]
+            buffer = np.empty(self.bone_count * size, dtype=np.float32)
+            bones.foreach_get(prop, buffer)
+            buffer = buffer.reshape(-1, size)
+            for number, index in zip(numbers, indices, strict=True):
+                out[self.offsets[number]:self.offsets[number + 1]] = buffer[index]
+        for number in self.others:
+            channel = self.channels[number]
+            value = getattr(obj, channel.prop) if channel.prop else obj.path_resolve(channel.data_path)
+            out[self.offsets[number]:self.offsets[number + 1]] = np.asarray(value, dtype=np.float64).ravel()
+        return out
+
+
+def foot_positions(obj, tips, depsgraph=None, indices=None):
+    """World positions (L, 3) of the foot tips (tails of the tip bones) as evaluated now. ``indices``:
+    the tips' indices in ``obj.pose.bones`` (then all tails are read in one ``foreach_get``)."""
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    bones = evaluated.pose.bones
+    if indices is None:
+        tails = np.array([tuple(bones[name].tail) for name in tips], dtype=np.float64).reshape(-1, 3)
+    else:
+        every = np.empty(len(bones) * 3, dtype=np.float32)
+        bones.foreach_get("tail", every)
+        tails = every.reshape(-1, 3)[indices].astype(np.float64)
+    matrix = np.array(evaluated.matrix_world, dtype=np.float64)
+    return tails @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+# -- drivers: what poses the rig for a frame ------------------------------------------------------
+
+
+def user_values(obj, channel, frames, animated):
+    """(F, size) values of a channel the walk does not write: as it is now, its animated components from
+    their F-curves (what frame_set puts there)."""
+    if channel.prop:
+        owner = obj.pose.bones[channel.bone] if channel.bone else obj
+        current = getattr(owner, channel.prop)
+    else:
+        current = obj.path_resolve(channel.data_path)
+    current = tuple(np.asarray(current, dtype=np.float64).reshape(-1).tolist())
+    curves = animated.get(channel.data_path)
+    values = pose.animated_values(current, curves, frames) if curves else current
+    return pose.frame_rows(values, len(frames))
+
+
+# -- keys --------------------------------------------------------------------------------------------
+
+
+def make_continuous(channel, values):
+    """Remove sign flips (quaternions) and 2 pi jumps (Euler) between frames so interpolation is short."""
+    values = np.array(values, dtype=np.float64)
+    if channel.prop == "rotation_quaternion" and len(values) > 1:
+        # each frame flipped when it points away from the previous one as flipped: a running product of signs
+        turns = np.where(np.einsum("ij,ij->i", values[1:], values[:-1]) < 0.0, -1.0, 1.0)
+        values[1:] *= np.cumprod(turns)[:, None]
+    elif channel.prop == "rotation_euler" and len(values) > 1:
+        values = np.unwrap(values, axis=0)
+    return values
+
+
+def reduce_keys(values, tolerance):
+    """Indices of the frames to key so that linear interpolation between them stays within ``tolerance``
+    (per component, max over components) of every sample (Ramer-Douglas-Peucker on the frame axis)."""
+    count = len(values)
+    if count <= 2:
+        return np.arange(count)
+    values = values.reshape(count, -1)
+    keep = np.zeros(count, dtype=bool)
+    keep[0] = keep[-1] = True
+    stack = [(0, count - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        t = np.linspace(0.0, 1.0, b - a + 1)[:, None]
+        line = values[a] + (values[b] - values[a]) * t
+        error = np.abs(values[a:b + 1] - line).max(axis=1)
+        worst = int(np.argmax(error))
+        if error[worst] > tolerance:
+            keep[a + worst] = True
+            stack.append((a, a + worst))
+            stack.append((a + worst, b))
+    return np.flatnonzero(keep)
+
+
+def _handle_value(name):
+    return bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items[name].value
+
+
+def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
+    """Fill an empty F-curve with one key per frame (``frames`` increasing) in one go (no keyframe_insert)."""
+    count = len(frames)
+    fcurve.keyframe_points.add(count)
+    co = np.empty(2 * count, dtype=np.float32)
+    co[0::2] = frames
+    co[1::2] = values
+    points = fcurve.keyframe_points
+    points.foreach_set("co", co)
+    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION[interpolation], dtype=np.int32))
+    if interpolation == "BEZIER":
+        handles = np.full(count, _handle_value("AUTO_CLAMPED"), dtype=np.int32)
+        points.foreach_set("handle_left_type", handles)
+        points.foreach_set("handle_right_type", handles)
+    points.handles_recalc()  # fcurve.update() without its sort: the keys go in in order
+
+
+def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None):
+    """Write per-frame channel values into a NEW action for ``obj`` and return its ``action_api.Target``.
+
+    ``frames``: (F,) increasing frame numbers. ``channel_values``: {data_path or Channel: (F, size) array};
+    bone transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
+    {data_path: increasing frame indices to key} (default: every frame). The action is not assigned: the caller
+    decides (``install``); on any error it is removed again, so nothing is left half-written."""
+    frames = np.asarray(frames, dtype=np.float64)
+    target = action_api.new_action(name or f"{obj.name}Walk", id_type="OBJECT", id_name=obj.name)
+    try:
+        for key, values in channel_values.items():
+            channel = key if isinstance(key, Channel) else Channel.from_path(obj, key) or Channel(key, 1)
+            values = np.asarray(values, dtype=np.float64).reshape(len(frames), -1)
+            chosen = np.arange(len(frames)) if keys is None else np.asarray(keys[channel.data_path])
+            group = (groups or {}).get(channel.data_path, channel.group)
+            for index in range(values.shape[1]):
+                fcurve = action_api.new_fcurve(target, channel.data_path, index, group)
+                write_fcurve(fcurve, frames[chosen], values[chosen, index], interpolation)
+    except BaseException:
+        action_api.remove_action(target)
+        raise
+    return target
+
+
+# -- the whole bake ----------------------------------------------------------------------------------
