@@ -270,6 +270,17 @@ class BakeJob:
             rig_bake.result.fallback = reason or ""
 
 
+def _check_finite_keys(obj, frames, values):
+    """Raise BakeError, before any action is made, when a computed channel value is not finite (or would not fit
+    Blender's float32 keys): a bake never writes a NaN key."""
+    for channel, column in values.items():
+        bad = ~(np.isfinite(column) & (np.abs(column) < 3.0e38)).all(axis=1)
+        if bad.any():
+            raise BakeError(f"'{obj.name}': the walk gave a non-finite {channel.data_path} at frame "
+                            f"{int(frames[np.flatnonzero(bad)[0]])}: nothing was baked (look for NaN, infinite or "
+                            "huge settings, or a zero scale, in the Problems box)")
+
+
 class _RigBake:
     """The part of a BakeJob that concerns one rig (holds names, never bpy references across steps)."""
 
@@ -347,6 +358,7 @@ class _RigBake:
         for number, channel in enumerate(channels):
             column = self.samples[:, reader.offsets[number]:reader.offsets[number + 1]]
             values[channel] = make_continuous(channel, column)
+        _check_finite_keys(obj, frames, values)
         keys, tolerances = self._choose_keys(channels, values, frames, obj, self.legs)
         self._build(obj, frames, values, keys)
         if tolerances and self.interpolation != "LINEAR":  # RDP already bounds linear interpolation
@@ -546,6 +558,13 @@ class _RigBake:
              s.bake_static_values) = old_previous
 
         self._undo.append(restore_settings)
+        earlier = settings.bake_action
+        if earlier is not None and earlier != target.action and not earlier.use_fake_user:
+            # The earlier bake loses its last user here (bake_action points at the new one): a fake user keeps
+            # it in the file, as the user expects of an action they made (Action editor, Browse Action).
+            earlier_name = earlier.name
+            earlier.use_fake_user = True
+            self._undo.append(lambda: setattr(bpy.data.actions[earlier_name], "use_fake_user", False))
         if not self.rebaking:  # the user's own action (or none): keep it alive through the settings pointer
             settings.bake_previous_action = original.action if original else None
             settings.bake_previous_slot = original.slot_identifier if original else ""
@@ -589,11 +608,24 @@ def bake_many(objects, frame_start=None, frame_end=None, *, scene=None, **option
     return job.results
 
 
+def _bake_track(obj):
+    """The NLA track the last bake was pushed to, when it is on the object and still holds that bake; else None
+    (``bake_nla_track`` is only a name: another track may carry it now)."""
+    settings = obj.procedural_legs
+    anim = obj.animation_data
+    if not settings.bake_nla_track or anim is None or settings.bake_action is None:
+        return None
+    track = anim.nla_tracks.get(settings.bake_nla_track)
+    if track is None or not any(strip.action == settings.bake_action for strip in track.strips):
+        return None
+    return track
+
+
 def playing_bake(obj):
     """Whether ``obj`` still plays its last bake (as its action or on its NLA track), so restoring is safe."""
     settings = obj.procedural_legs
     current = action_api.assigned(obj)
-    return bool(settings.bake_nla_track) or (current is not None and current.action == settings.bake_action)
+    return _bake_track(obj) is not None or (current is not None and current.action == settings.bake_action)
 
 
 def restore_previous_action(obj):
@@ -607,11 +639,12 @@ def restore_previous_action(obj):
         playing = f"it plays '{current.action.name}'" if current is not None else "it plays no action"
         raise BakeError(f"'{obj.name}' is not playing its bake ({playing}): nothing to restore")
     previous = settings.bake_previous_action
-    anim = obj.animation_data
     if settings.bake_static_values:  # the user's un-animated pose, as it was before the bake
-        apply_static(obj, json.loads(settings.bake_static_values))
-    if settings.bake_nla_track and anim is not None and settings.bake_nla_track in anim.nla_tracks:
-        anim.nla_tracks[settings.bake_nla_track].mute = True
+        with contextlib.suppress(ValueError):
+            apply_static(obj, json.loads(settings.bake_static_values))
+    track = _bake_track(obj)
+    if track is not None:
+        track.mute = True
     if previous is None:
         action_api.assign(obj, None)
     else:

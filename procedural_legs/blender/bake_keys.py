@@ -3,6 +3,7 @@ others, and writing per-frame values into a new action's F-curves (``bake_channe
 ``action_api``: legacy actions on 4.2/4.3, layered/slotted ones on 4.4+; keys go in through
 ``keyframe_points.add`` + ``foreach_set``, never ``keyframe_insert``)."""
 
+import math
 import re
 from dataclasses import dataclass
 
@@ -174,8 +175,17 @@ def capture_static(obj, channels, animated_paths):
 
 
 def apply_static(obj, values):
-    """Write back what ``capture_static`` returned (bones that no longer exist are skipped)."""
-    for bone, prop, value in values:
+    """Write back what ``capture_static`` returned (bones that no longer exist are skipped). Only transform
+    channels with values of their size and finite are written: the JSON is stored on the settings, where a
+    script or a hand-edited preset could have put anything (a name, a visibility flag...)."""
+    for row in values if isinstance(values, list) else ():
+        if not (isinstance(row, list) and len(row) == 3):
+            continue
+        bone, prop, value = row
+        if prop not in SIZES or not isinstance(bone, str) or not isinstance(value, list) or len(value) != SIZES[prop]:
+            continue
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value):
+            continue
         owner = obj.pose.bones.get(bone) if bone else obj
         if owner is not None:
             setattr(owner, prop, value)

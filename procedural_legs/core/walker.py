@@ -9,17 +9,18 @@ One frame does, in order:
    offset) and their velocity, so a planted foot about to leave ``stretch_limit`` x its chain length within
    about a step duration lifts first, and one about to pass ``reach_limit`` x its chain length is forced
    up past the neighbour / max-airborne / support rules (never all legs; see gait.py);
-3. find footholds for the lifting legs (``_footholds``, one ground call per stage): a down-cast from
+3. find footholds for the lifting legs (``_footholds_gen``, casting only what it needs): a down-cast from
    ``ray_height`` above the aimed foothold, a horizontal cast from the hip (where it will be at landing)
    toward it, and down-casts along the swing. It is accepted on a surface no steeper than ``slope_limit``,
    within ``reach_limit`` x the chain length of the hip at landing, with no wall (a surface steeper than the
    slope limit) between hip and foothold, and with nothing on the way the swing apex cannot clear up to
    ``max_apex``. Otherwise the search tries, in order: in front of the wall that was hit, the shortened
    step toward the rest point, the rest point at landing, inward toward the body (a ledge) and a little
-   outward. A leg with no acceptable foothold stays planted. The swing apex is raised to clear the
-   ground sampled along the way (stairs, boxes); ``normals`` keeps each foothold's surface normal;
-4. move the feet in the air along their arcs (``swing.position``); planted feet are copied bit-for-bit;
-5. body height/tilt offset from the planted feet (``body.update``), on top of the animated body, lowered
+   outward (cast only where the aim fails, and only as far as the first good one). A leg with no acceptable
+   foothold stays planted. The swing apex is raised to clear the ground sampled along the way (stairs,
+   boxes); ``normals`` keeps each foothold's surface normal;
+4. move the feet in the air along their arcs (``swing.point``); planted feet are copied bit-for-bit;
+5. body height/tilt offset from the planted feet (``body.settle``), on top of the animated body, lowered
    again if the added height would pull a planted foot out of reach;
 6. FABRIK (``fabrik.solve``) for every chain from its rest pose under the final body, biased along the
    body's up, so the result depends only on this frame's body and feet: no jitter, no drift. A planted
@@ -50,7 +51,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import fabrik, gait, swing
-from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize, rotvec_between
+from .transforms import UP, apply, apply_vectors, body_velocities, cross, horizontal, memo, normalize
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -604,8 +605,10 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         feet = np.where(ok[:, None], fp, feet)
         normals = np.where(ok[:, None], fn, normals)
     bp = dataclasses.replace(config.body_params, time_constant=0.0)
-    h, tilt, offset = body_mod.update(bp, feet, rest_w, m[:3, 3], 0.0, np.zeros(3), 1.0)
-    final = body_mod.apply_offset(offset, m)
+    h, tilt = body_mod.settle(bp, feet.tolist(), rest_w.tolist(), 0.0, (0.0, 0.0, 0.0), 1.0)
+    final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
+    if final is m:
+        final = np.array(m, copy=True)
     res = _solve(config, final, feet)
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
@@ -636,97 +639,122 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                start: np.ndarray | None = None):
-    """``_footholds_gen`` run on its own (see there)."""
-    return _run_casts([_footholds_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start)])[0]
+    """``_footholds_gen`` of one rig run on its own (see there)."""
+    return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w, hip_landing, ground, rest_landing,
+                                      start)])[0]
 
 
-def _footholds_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
+def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
                    start: np.ndarray | None = None):
-    """Footholds for lifting legs ``idx``: aims (m,3), rest points (L,3), hips at landing (m,3), rest points
-    at landing (m,3) or None, swing starts (m,3) or None (no swing: init). Returns (ok (m,), points (m,3),
-    normals (m,3), apex (m,): the swing apex clearing the ground on the way, see ``_probe``).
+    """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays and of the rest points ``rest_w``):
+    aims (m,3), hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing:
+    init). Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way,
+    see ``_probe``).
 
-    1. a down-cast from ``ray_height`` above the aim (checked by ``_probe``: slope, reach, wall, swing path);
+    1. the aim, checked by ``_probe`` (a down-cast, the wall cast from the hip, the casts along the swing);
     2. where that fails (a miss, too steep, out of reach, behind a wall, over an obstacle the arc cannot
        clear), the first good one of, in this order: in front of the wall the aim is behind
        (``wall_margin`` before it); the shortened step toward the rest point (1/3, 2/3, all the way); the
        rest point at landing; with ``ledge_search``, inward from the aim toward the hip (a ledge nearer
-       the body) and a little outward past the aim. Each is checked like the aim. None: not ok (the leg
-       stays planted).
+       the body) and a little outward past the aim. Each is checked like the aim, casting only what it
+       needs (``_first_good``). None: not ok (the leg stays planted).
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
-    the queries of many rigs sharing a ground go out as one call."""
-    first = yield from _probe(config, idx, aim, np.arange(len(idx)), hip_landing, start, ground)
-    return (yield from _retry_gen(config, idx, aim, rest_w, hip_landing, ground, rest_landing, start, first))
-
-
-def _retry_gen(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray, hip_landing: np.ndarray,
-               ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None, first: tuple):
-    """Stage 2 of ``_footholds_gen`` (the fallbacks where the aim failed) given ``first``, ``_probe``'s result
-    for the aims."""
-    good, pts, nrm, apex, wall, wall_pts, wall_nrm = first
+    the queries of many searches sharing a ground go out as one call."""
+    good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
+                                                                       ground)
+    if good.all():
+        return good, pts, nrm, apex
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
     out_n = np.where(good[:, None], nrm, 0.0)
     out_a = np.where(good, apex, 0.0)
     retry = np.flatnonzero(~good)
-    if not len(retry):
-        return ok, out_p, out_n, out_a
     r = len(retry)
     a = aim[retry]
     across = a - hip_landing[retry]
     across[:, 2] = 0.0
     rest = rest_w[idx[retry]]
     yes = np.ones(r, dtype=bool)
-    groups = []
     # off the wall along its (horizontal) normal, or back along the leg where it has none
     away = horizontal(wall_nrm[retry])
     back = -across / np.maximum(np.linalg.norm(across, axis=1), 1e-9)[:, None]
     away = np.where((np.linalg.norm(away, axis=1) > 1e-6)[:, None], normalize(away), back)
-    front = wall_pts[retry] + away * config.wall_margin
+    front = wall_pts[retry] + away * search.wall_margin
     front[:, 2] = a[:, 2]
-    groups.append((front, wall[retry]))
-    for f in _RETRY_FRACTIONS[1:]:
-        groups.append((a + (rest - a) * f, yes))
+    groups = [(front, wall[retry])]
+    groups += [(a + (rest - a) * f, yes) for f in _RETRY_FRACTIONS[1:]]
     if rest_landing is not None:
         groups.append((rest_landing[retry], yes))
-    if config.ledge_search:
-        for f in _INWARD:
-            groups.append((a - across * f, yes))
-        for f in _OUTWARD:
-            groups.append((a + across * f, yes))
+    if search.ledge_search:
+        groups += [(a - across * f, yes) for f in _INWARD]
+        groups += [(a + across * f, yes) for f in _OUTWARD]
     k = len(groups)
     cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
-    valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k)
-    cand_rows = np.repeat(retry, k)
-    sel = np.flatnonzero(valid & np.isfinite(cand).all(axis=1))
-    g2 = np.zeros(r * k, dtype=bool)
-    p2 = np.zeros((r * k, 3))
-    n2 = np.zeros((r * k, 3))
-    a2 = np.zeros(r * k)
-    if len(sel):
-        gg, pp, nn, aa, _, _, _ = yield from _probe(config, idx, cand[sel], cand_rows[sel], hip_landing, start,
-                                                    ground)
-        g2[sel], p2[sel], n2[sel], a2[sel] = gg, pp, nn, aa
-    g2 = g2.reshape(r, k)
-    first = np.argmax(g2, axis=1)
-    found = g2.any(axis=1)
-    pick = np.arange(r) * k + first
+    valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k) & np.isfinite(cand).all(axis=1)
+    found, p2, n2, a2 = yield from _first_good(search, idx, cand, np.repeat(retry, k), valid, k, hip_landing, start,
+                                               ground)
     ok[retry] = found
-    out_p[retry] = np.where(found[:, None], p2[pick], 0.0)
-    out_n[retry] = np.where(found[:, None], n2[pick], 0.0)
-    out_a[retry] = np.where(found, a2[pick], 0.0)
+    out_p[retry] = p2
+    out_n[retry] = n2
+    out_a[retry] = a2
     return ok, out_p, out_n, out_a
 
 
-def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           start: np.ndarray | None, ground: Ground):
-    """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
-    ``hip_landing`` (m,3) / ``start`` (m,3)), all in one ground call:
+def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
+                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground):
+    """For each of ``len(cand) // k`` legs, the first good of its ``k`` candidates (rows ``rows`` of the lifting legs
+    ``idx``; ``valid`` False: skipped) as ``_probe`` would judge them all, casting only what is needed: no ray for
+    a candidate farther across from the hip than the reach radius; the down-casts of the others in one round; then,
+    round by round, the wall and swing casts of each leg's first candidate whose down-cast was good, until one
+    passes. Returns (found (r,), points (r,3), normals (r,3), apex (r,)), zeros where none is found."""
+    hips = hip_landing[rows]
+    radius = search.radius[idx[rows]]
+    # the distance to a foothold straight below the candidate is at least this (a little slack for the hit's xy)
+    d = cand[:, :2] - hips[:, :2]
+    within = np.sqrt(np.einsum("ij,ij->i", d, d)) <= radius * (1.0 + 1e-9) + 1e-9
+    sel = np.flatnonzero(valid & within)
+    n = len(cand)
+    r = n // k
+    hit, pts, nrm = np.zeros(n, bool), np.zeros((n, 3)), np.zeros((n, 3))
+    if len(sel):
+        (h, p, q), = yield [(ground, "down", cand[sel] + search.ray_height * UP, _down_rays(len(sel)),
+                             np.full(len(sel), search.cast_length))]
+        hit[sel], pts[sel], nrm[sel] = h, p, q
+    landing = (hit & (nrm[:, 2] >= search.cos_limit) & (np.linalg.norm(pts - hips, axis=1) <= radius)).reshape(r, k)
+    found = np.zeros(r, bool)
+    out_p, out_n, out_a = np.zeros((r, 3)), np.zeros((r, 3)), np.zeros(r)
+    while landing.any():
+        legs_left = np.flatnonzero(landing.any(axis=1))
+        first = np.argmax(landing[legs_left], axis=1)
+        at = legs_left * k + first
+        good, _, _, apex, _, _, _ = yield from _probe(search, idx, cand[at], rows[at], hip_landing, start, ground,
+                                                      down=(hit[at], pts[at], nrm[at]))
+        done = legs_left[good]
+        found[done] = True
+        out_p[done], out_n[done], out_a[done] = pts[at[good]], nrm[at[good]], apex[good]
+        landing[done] = False
+        landing[legs_left[~good], first[~good]] = False
+    return found, out_p, out_n, out_a
 
-    - a down-cast from ``ray_height`` above the candidate: it must hit a surface no steeper than
-      ``slope_limit`` within ``reach_limit`` x the chain length of the hip at landing;
+
+def _down_rays(n: int) -> np.ndarray:
+    """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
+    d = np.zeros((n, 3))
+    d[:, 2] = -1.0
+    return d
+
+
+def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
+           start: np.ndarray | None, ground: Ground, down: tuple | None = None):
+    """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
+    ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
+    calls:
+
+    - a down-cast from ``ray_height`` above the candidate (``down``: its (hit, points, normals), already cast):
+      it must hit a surface no steeper than ``slope_limit`` within ``reach_limit`` x the chain length of the
+      hip at landing;
     - with ``ledge_search``, a horizontal cast from the hip at landing toward the candidate: a surface
       steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
     - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
@@ -736,53 +764,65 @@ def _probe(config: WalkerConfig, idx: np.ndarray, cand: np.ndarray, rows: np.nda
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
     normals (N,3)). A generator like ``_footholds_gen``."""
     n = len(cand)
-    legs = idx[rows]
-    cos_lim = np.cos(config.slope_limit) - 1e-12
-    origins = [cand + config.ray_height * UP]
-    dirs = [np.broadcast_to(_DOWN, (n, 3))]
-    dists = [np.full(n, config.ray_height + config.max_ray_distance)]
-    hips = hip_landing[rows]
-    ks = int(config.clearance_samples) if start is not None else 0
+    if rows is None:
+        legs, hips, st = idx, hip_landing, start
+    else:
+        legs, hips, st = idx[rows], hip_landing[rows], None if start is None else start[rows]
+    rh = search.ray_height
+    ks = search.clearance_samples if start is not None else 0
+    # the down-casts (the candidates' unless given, then those along the swings) in one call; the horizontal
+    # casts (short, and not straight down: a heightfield marches them, so their own max_distance keeps that
+    # cheap) in another
     if ks > 0:
-        st = start[rows]
         sp = swing.sample_points(st, cand, ks).reshape(-1, 3)
-        top = np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks)
-        above = (top - sp[:, 2]) + config.ray_height
-        origins.append(sp + above[:, None] * UP)
-        dirs.append(np.broadcast_to(_DOWN, sp.shape))
-        dists.append(above + 2.0 * config.max_ray_distance)
-    # down-casts in one call; the horizontal casts (short, and not straight down: a heightfield marches
-    # them, so their own max_distance keeps that cheap) in another
-    requests = [(ground, "down", np.concatenate(origins), np.concatenate(dirs), np.concatenate(dists))]
-    side = np.zeros(0, dtype=np.intp)
-    if config.ledge_search:
+        above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
+        sp[:, 2] += above
+        origins, dists = sp, above + 2.0 * search.max_ray_distance
+        if down is None:
+            origins = np.concatenate([cand + rh * UP, origins])
+            dists = np.concatenate([np.full(n, search.cast_length), dists])
+    elif down is None:
+        origins, dists = cand + rh * UP, np.full(n, search.cast_length)
+    else:
+        origins = None
+    requests = [] if origins is None else [(ground, "down", origins, _down_rays(len(origins)), dists)]
+    side = None
+    if search.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
-        span = np.linalg.norm(across, axis=1)
+        span = np.sqrt(np.einsum("ij,ij->i", across, across))
         side = np.flatnonzero(span > 1e-9)
         if len(side):
             requests.append((ground, "side", hips[side], across[side] / span[side, None], span[side]))
+        else:
+            side = None
     results = yield requests
-    hit_all, pts_all, nrm_all = results[0]
-    hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+    if down is None:
+        hit_all, pts_all, nrm_all = results[0]
+        hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
+        hit_along, z_along = hit_all[n:], pts_all[n:, 2]
+    else:
+        hit, pts, nrm = down
+        if ks > 0:
+            hit_along, z_along = results[0][0], results[0][1][:, 2]
     wall = np.zeros(n, dtype=bool)
     wall_pts = np.zeros((n, 3))
     wall_nrm = np.zeros((n, 3))
-    if len(side):
-        w_hit, w_pts, w_nrm = results[1]
-        wall[side] = w_hit & (w_nrm[:, 2] < cos_lim)
+    if side is not None:
+        w_hit, w_pts, w_nrm = results[-1]
+        wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
         wall_pts[side] = w_pts
         wall_nrm[side] = w_nrm
-    flat_enough = nrm[:, 2] >= cos_lim
-    near = np.linalg.norm(pts - hips, axis=1) <= config.reach_limit * config.total_length[legs]
-    good = hit & flat_enough & near & ~wall
-    apex = config.step_height[legs].astype(float)
+    e = pts - hips
+    good = hit & (nrm[:, 2] >= search.cos_limit) & (np.sqrt(np.einsum("ij,ij->i", e, e)) <= search.radius[legs])
+    good &= ~wall
+    apex = search.step_height[legs]
     if ks > 0:
-        heights = np.where(hit_all[n:], pts_all[n:, 2], -np.inf).reshape(n, ks)
+        heights = np.where(hit_along, z_along, -np.inf).reshape(n, ks)
         target = np.where(hit[:, None], pts, cand)
-        need = swing.clearance_apex(start[rows], target, heights, config.step_height[legs],
-                                    config.swing_curve[legs], margin=config.clearance_margin)
-        cap = config.max_apex[legs]
+        need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
+                                    margin=search.clearance_margin)
+        cap = search.max_apex[legs]
         good &= need <= cap + 1e-12
         apex = np.minimum(need, cap)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
@@ -838,120 +878,12 @@ def _run_casts(gens: list) -> list:
 
 # -- per-rig scalar helpers (Python floats: a rig's body is 3 numbers, numpy's per-call cost dominates) ------
 
-def _rotation_f(x: float, y: float, z: float):
-    """``transforms.rotation_from_vector`` in Python floats: rows of the (3,3) rotation, or None for identity."""
-    theta = math.sqrt(x * x + y * y + z * z)
-    if theta < 1e-12:
-        if theta == 0.0:
-            return None
-        return ((1.0, -z, y), (z, 1.0, -x), (-y, x, 1.0))
-    x, y, z = x / theta, y / theta, z / theta
-    s, c = math.sin(theta), 1.0 - math.cos(theta)
-    return ((1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z),
-            (s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z),
-            (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
-
-
 _OFFSET_BITS = struct.Struct("4d").pack
 
 
 def _same_offset(height: float, tilt, height0: float, tilt0) -> bool:
     """Whether body offset (height, tilt) is bit for bit (height0, tilt0) (``==`` would take -0.0 for 0.0)."""
     return _OFFSET_BITS(height, *tilt) == _OFFSET_BITS(height0, *tilt0)
-
-
-def _offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
-    """``apply_offset(offset_matrix(height, tilt, m's origin), m)``: ``m`` itself when the offset is identity.
-    ``tilt`` and ``origin`` (m's translation) are three Python floats each."""
-    tx, ty, tz = tilt
-    if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
-        return m
-    r = _rotation_f(tx, ty, tz)
-    if r is None:
-        lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
-        lift[2, 3] = height
-        return lift @ m
-    px, py, pz = origin
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
-                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
-                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
-
-
-_IDENTITY4 = np.eye(4)
-_IDENTITY4.setflags(write=False)
-
-
-def _plane_f(points: list):
-    """``body.plane_normal`` of rows [x, y, z] in Python floats (None when fewer than 3 points or collinear in xy).
-    Every sum runs from 0.0 in row order, as numpy's for fewer than 8 terms; all of them in two passes."""
-    n = len(points)
-    if n < 3:
-        return None
-    sx = sy = sz = 0.0
-    for px, py, pz in points:
-        sx += px
-        sy += py
-        sz += pz
-    mx, my, mz = sx / n, sy / n, sz / n
-    sxx = syy = sxy = sxz = syz = 0.0
-    for px, py, pz in points:
-        x, y, z = px - mx, py - my, pz - mz
-        sxx += x * x
-        syy += y * y
-        sxy += x * y
-        sxz += x * z
-        syz += y * z
-    det = sxx * syy - sxy * sxy
-    if not det > 1e-12 * max(sxx + syy, 1e-300) ** 2 or sxx + syy < 1e-18:
-        return None
-    a = (syy * sxz - sxy * syz) / det
-    b = (sxx * syz - sxy * sxz) / det
-    s = math.sqrt(a * a + b * b + 1.0)
-    return (-a / s, -b / s, 1.0 / s)
-
-
-def _rotvec_between_f(a, b):
-    """``transforms.rotvec_between`` for unit vectors, Python floats."""
-    c = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    s = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-    if s < 1e-9:
-        if d > 0.0:
-            return c
-        return tuple(float(x) for x in rotvec_between(np.array(a), np.array(b)))
-    k = math.atan2(s, d) / s
-    return (c[0] * k, c[1] * k, c[2] * k)
-
-
-def _body_update_lists(params: body_mod.BodyParams, feet: list, rest: list, height: float, tilt, dt: float):
-    """``body.update``'s smoothed (height, tilt) in Python floats (feet / rest: the planted legs, lists of
-    [x, y, z]; tilt: three floats)."""
-    hw, tw, tau = params.height_weight, params.tilt_weight, params.time_constant
-    if hw == 0.0 and tw == 0.0:
-        return 0.0, (0.0, 0.0, 0.0)
-    th, tt = height, tilt
-    if len(feet):
-        th = 0.0
-        if hw != 0.0:
-            for f, r in zip(feet, rest, strict=True):
-                th += f[2] - r[2]
-            th = hw * (th / len(feet))
-        if tw != 0.0:
-            nf = _plane_f(feet)
-            nr = _plane_f(rest)
-            if nf is not None and nr is not None:
-                c0, c1, c2 = _rotvec_between_f(nr, nf)
-                tt = (tw * c0, tw * c1, tw * c2)
-        else:
-            tt = (0.0, 0.0, 0.0)
-    alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / tau)
-    snap = body_mod._SNAP
-    out = []
-    for cur, tgt in ((height, th), *zip(tilt, tt, strict=True)):  # body.smooth
-        o = cur + alpha * (tgt - cur)
-        out.append(tgt if abs(tgt - o) <= snap else o)
-    return out[0], (out[1], out[2], out[3])
 
 
 def _apply_rows(mats: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -990,6 +922,10 @@ class WalkerBatch:
         self.rest = cat(lambda c: c.rest, width=3)
         self.hips = cat(lambda c: c.hips, width=3)
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
+        self.total_length = cat(lambda c: c.total_length)
+        self.step_height = cat(lambda c: c.step_height)
+        self.max_apex = cat(lambda c: c.max_apex)
+        self.search_legs: dict = {}  # _search_key -> _SearchLegs
         gp = [c.gait_params for c in cfgs]
         self.reach = cat(lambda c: c.gait_params.reach)
         self.phase_offsets = cat(lambda c: c.gait_params.phase_offsets)
@@ -1089,13 +1025,15 @@ def _as_batch(configs: Sequence[WalkerConfig] | WalkerBatch) -> WalkerBatch:
 
 # -- one small rig in Python floats (``step``'s fast path) -------------------------------------------------
 #
-# For a rig of a few legs numpy's per-call cost (~1 us) is most of the work of ``_step_batch``: the small path
-# below does the per-leg arithmetic of the batch path in Python floats, each operation in the batch path's
-# order, so its states are bit-identical (test_walker_batch compares step with step_many, tests/core/
-# test_walker_small.py the pieces with their numpy twins and whole walks with the numpy path). The planner
-# (``gait.plan_floats``) and the check of the aimed footholds (``_probe_floats``) have float twins too, which
-# ``step_many`` also uses for its small rigs; the foothold fallbacks, the body matrices and FABRIK are the shared
-# numpy code. ``_SMALL_LEGS = 0`` sends every rig through the numpy code (the tests' reference path).
+# Two drivers walk the same rules: ``_step_batch`` (any number of rigs, their legs stacked in numpy arrays) and,
+# for one rig of a few legs, ``_step_small`` below, whose per-leg bookkeeping (advancing swings, rest points, hips,
+# which rigs may lift: ``_plan_small`` / ``_plan_batch``) is done on Python lists because numpy's per-call cost
+# (~1 us) would be most of its work. The rules themselves exist once and both drivers call them: the planner
+# (``gait.plan_floats`` via ``_lift``), the foothold search (``_footholds_gen``: numpy, all lifting legs of all
+# rigs sharing a ground in one search), the swing (``swing.point``), the body offset (``body.settle``,
+# ``body.offset_body``) and FABRIK (``_solve``). The drivers' states are bit-identical (test_walker_batch compares
+# step with step_many, test_walker_small whole walks of both drivers); ``_SMALL_LEGS = 0`` sends every rig through
+# ``_step_batch``.
 
 _SMALL_LEGS = 16  # rigs up to this many legs take the float path
 
@@ -1123,16 +1061,9 @@ class _SmallRig:
         self.max_airborne = gp.max_airborne
         n = c.legs
         self.max_air_hard = max(n - 1, 1) if n > 1 else n
-        self.curves = c.swing_curve.tolist()
         self.body_params = c.body_params
-        # foothold probes (``_probe_floats``)
-        self.cos_limit = float(np.cos(c.slope_limit) - 1e-12)
-        self.reach_radii = (c.reach_limit * c.total_length).tolist()
-        self.step_height = c.step_height.astype(float).tolist()
-        self.max_apex = np.asarray(c.max_apex, dtype=float).tolist()
-        self.clearance_samples = int(c.clearance_samples)
-        self.clearance_travel = (swing.travel(swing.sample_params(self.clearance_samples)).tolist()
-                                 if self.clearance_samples > 0 else [])
+        self.curves = c.swing_curve.tolist()
+        self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _clearly_in_reach
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_step_small`` made for this config
 
 
@@ -1173,144 +1104,18 @@ def _apply_list(m, points) -> list:
             for x, y, z in points]
 
 
-def _swing_point(start, target, p: float, apex: float, code: int) -> list:
-    """``swing.position`` for one leg in Python floats (same operations, same order)."""
-    if p >= 1.0:
-        return target
-    if p <= 0.0:
-        return start
-    q = min(max(p, 0.0), 1.0)
-    if code == 0:
-        s = q
-    elif code == 1:
-        s = q * q * (3.0 - 2.0 * q)
-    else:
-        s = q * q * q * (q * (6.0 * q - 15.0) + 10.0)
-    sc = min(max(s, 0.0), 1.0)
-    a = 4.0 * sc * (1.0 - sc)
-    if code == 2:
-        a = math.sqrt(a)
-    lift = apex * a
-    x = min(max((s - swing.LIFT) / _TRAVEL_SPAN, 0.0), 1.0)
-    t = x * x * (3.0 - 2.0 * x)
-    sx, sy, sz = start
-    tx, ty, tz = target
-    return [(sx + (tx - sx) * t) + 0.0 * lift, (sy + (ty - sy) * t) + 0.0 * lift, (sz + (tz - sz) * t) + 1.0 * lift]
 
 
-_TRAVEL_SPAN = 1.0 - 2.0 * swing.LIFT
-
-
-def _down_directions(n: int) -> np.ndarray:
-    """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
-    d = np.zeros((n, 3))
-    d[:, 2] = -1.0
-    return d
-
-
-def _probe_floats(config: WalkerConfig, k: _SmallRig, idx: list, cand: list, hips: list, start: list | None,
-                  ground: Ground):
-    """``_probe`` of the aims ``cand`` of a few lifting legs ``idx`` (hips at landing, swing starts: lists) in
-    Python floats: the same ground queries and operations. A generator like ``_probe``; returns (good, apex:
-    lists, the down-casts' (hit, points, normals) arrays, wall: list, the horizontal casts' rows and arrays or
-    None)."""
-    n = len(cand)
-    rh = config.ray_height
-    up0, up2 = rh * 0.0, rh * 1.0  # ray_height * UP
-    origins = [[x + up0, y + up0, z + up2] for x, y, z in cand]
-    dists = [rh + config.max_ray_distance] * n
-    ks = k.clearance_samples if start is not None else 0
-    if ks > 0:
-        far = 2.0 * config.max_ray_distance
-        for (sx, sy, sz), (cx, cy, cz) in zip(start, cand, strict=True):
-            top = max(sz, cz)
-            ex, ey, ez = cx - sx, cy - sy, cz - sz
-            for f in k.clearance_travel:
-                px, py, pz = sx + ex * f, sy + ey * f, sz + ez * f
-                above = (top - pz) + rh
-                origins.append([px + above * 0.0, py + above * 0.0, pz + above * 1.0])
-                dists.append(above + far)
-    requests = [(ground, "down", np.array(origins), _down_directions(len(origins)), np.array(dists))]
-    side = []
-    if config.ledge_search:
-        side_dirs, spans = [], []
-        for r, ((cx, cy, _), (hx, hy, _)) in enumerate(zip(cand, hips, strict=True)):
-            ax, ay = cx - hx, cy - hy
-            span = math.sqrt(ax * ax + ay * ay)
-            if span > 1e-9:
-                side.append(r)
-                side_dirs.append([ax / span, ay / span, 0.0])
-                spans.append(span)
-        if side:
-            requests.append((ground, "side", np.array([hips[r] for r in side]), np.array(side_dirs), np.array(spans)))
-    results = yield requests
-    hit_all, pts_all, nrm_all = results[0]
-    cos_limit = k.cos_limit
-    wall = [False] * n
-    walls = None
-    if side:
-        walls = (side, *results[1])
-        for r, h, nz in zip(side, results[1][0].tolist(), results[1][2][:, 2].tolist(), strict=True):
-            wall[r] = h and nz < cos_limit
-    hit_l = hit_all.tolist()
-    pts_l = pts_all.tolist()
-    nz_l = nrm_all[:n, 2].tolist()
-    good, apex = [], []
-    inf = math.inf
-    for r in range(n):
-        leg = idx[r]
-        px, py, pz = pts_l[r]
-        hx, hy, hz = hips[r]
-        ex, ey, ez = px - hx, py - hy, pz - hz
-        ok = (hit_l[r] and nz_l[r] >= cos_limit and math.sqrt((ex * ex + ey * ey) + ez * ez) <= k.reach_radii[leg]
-              and not wall[r])
-        a = k.step_height[leg]
-        if ks > 0:
-            at = n + r * ks
-            heights = [pts_l[j][2] if hit_l[j] else -inf for j in range(at, at + ks)]
-            need = swing.clearance_apex_f(start[r][2], pz if hit_l[r] else cand[r][2], heights, a, k.curves[leg],
-                                          config.clearance_margin)
-            cap = k.max_apex[leg]
-            ok = ok and need <= cap + 1e-12
-            a = min(need, cap)
-        good.append(ok)
-        apex.append(a)
-    return good, apex, (hit_all, pts_all, nrm_all), wall, walls
-
-
-def _footholds_floats_gen(config: WalkerConfig, k: _SmallRig, idx: list, aim: list, rest_w: list, hip_landing: list,
-                          ground: Ground, rest_landing: list | None, start: list | None):
-    """``_footholds_gen`` for a few lifting legs, arguments as lists: the aims are checked in Python floats
-    (``_probe_floats``), the fallbacks where one fails (rare) by ``_retry_gen``. Returns the same four results
-    as lists."""
-    good, apex, (_, pts, nrm), wall, walls = yield from _probe_floats(config, k, idx, aim, hip_landing, start, ground)
-    m = len(idx)
-    if all(good):
-        return good, pts[:m].tolist(), nrm[:m].tolist(), apex
-    wall_pts, wall_nrm = np.zeros((m, 3)), np.zeros((m, 3))
-    if walls is not None:
-        side, _, w_pts, w_nrm = walls
-        wall_pts[side] = w_pts
-        wall_nrm[side] = w_nrm
-    first = (np.array(good), pts[:m], nrm[:m], np.array(apex), np.array(wall), wall_pts, wall_nrm)
-    found = yield from _retry_gen(config, np.array(idx, dtype=np.intp), np.array(aim), np.array(rest_w),
-                                  np.array(hip_landing), ground,
-                                  None if rest_landing is None else np.array(rest_landing),
-                                  None if start is None else np.array(start), first)
-    return [a.tolist() for a in found]
-
-
-def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, feet_now: list,
-                ground: Ground):
-    """``gait.plan_floats`` for one small rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
-    when it lifts legs, their foothold search: (phase, cycle, the plan's lift cycles (a new list, or None: no lift),
-    lifting legs, their durations, the search generator)."""
+def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
+                phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
+    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
+    when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
+    None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
     lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
         cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
-        return phase, cycle, None, idx, [], None
+        return phase, cycle, None, idx, [], [], [], []
     vx, vy, vz = v
     wx, wy, wz = w
     ox, oy, oz = origin
@@ -1325,9 +1130,7 @@ def _lift_small(cfg: WalkerConfig, k: _SmallRig, rest_w: list, feet_plan: list, 
         rest_landing.append([rx + (vx + (wy * bz - wz * by)) * du, ry + (vy + (wz * bx - wx * bz)) * du,
                              rz + (vz + (wx * by - wy * bx)) * du])
         dur.append(du)
-    gen = _footholds_floats_gen(cfg, k, idx, [target[i] for i in idx], rest_w, hip_landing, ground, rest_landing,
-                                [feet_now[i] for i in idx])
-    return phase, cycle, lift_cycle, idx, dur, gen
+    return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
 def _plan_small(k: _SmallRig, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est,
@@ -1433,7 +1236,6 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                 solve: bool) -> WalkerState:
     """``_step_batch`` for one rig of at most ``_SMALL_LEGS`` legs, bit-identical (see above)."""
     k = _small_rig(cfg)
-    n = cfg.legs
     m = np.asarray(inputs.matrix, dtype=float)
     v = np.asarray(inputs.velocity, dtype=float)
     w = np.asarray(inputs.angular_velocity, dtype=float)
@@ -1454,7 +1256,7 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
                                                                         strict=True)]
 
     # 2. plan
-    est = _offset_body(state.body_height, s_tilt, m, origin)
+    est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     vx, vy, vz = vl
     wx, wy, wz = wl
@@ -1470,11 +1272,14 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
     if maybe:
-        phase, cycle, plan_lift_cycle, idx, dur, search = _lift_small(
-            cfg, k, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
-            hip_vel, feet_now, ground)
-        if search is not None:
-            ok, pts, nrm, apx = _run_casts([search])[0]
+        phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+            cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
+            hip_vel)
+        if idx:
+            found = _footholds(cfg, np.array(idx, dtype=np.intp), np.array(aims), np.array(rest_w),
+                               np.array(hip_landing), ground, np.array(rest_landing),
+                               start=np.array([feet_now[i] for i in idx]))
+            ok, pts, nrm, apx = (a.tolist() for a in found)
             if not all(ok):
                 for i, found in zip(idx, ok, strict=True):
                     if not found:
@@ -1497,20 +1302,19 @@ def _step_small(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: fl
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
-    for i in range(n):
-        p = progress[i]
+    for i, p in enumerate(progress):
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
-            feet[i] = _swing_point(ss[i], tg[i], p, ap[i], k.curves[i])
+            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i])
 
     # 4. body offset from the planted feet
     planted = [not a for a in air]
     fp = [f for f, p in zip(feet, planted, strict=True) if p]
     rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    h, tilt = _body_update_lists(k.body_params, fp, rp, state.body_height, s_tilt, dt)
+    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
-    final = est if settled else _offset_body(h, tilt, m, origin)
+    final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
     feet_a = state.feet if feet is s_feet else np.array(feet)
@@ -1628,6 +1432,63 @@ def _plan_batch(b: WalkerBatch, states, rest_w, feet_plan, air, origin_l, v_l, w
     return maybe, new_phase, new_cycle
 
 
+def _search_lifts(b: WalkerBatch, lifts: list, rest_w: np.ndarray, feet_now: np.ndarray, grounds: list):
+    """The foothold searches of every lifting leg of every rig: rigs with the same search settings on the same ground
+    share one search (their legs stacked, one ground call per kind of cast and round), all searches driven together.
+    ``lifts``: (rig, its lifting legs, durations, aims, hips at landing, rest points at landing) per rig. Yields
+    (stacked leg indices, durations, (ok, points, normals, apex)) per search."""
+    groups: dict = {}
+    for r, idx, dur, aims, hip_landing, rest_landing in lifts:
+        key = (_search_key(b.configs[r]), id(grounds[r]))
+        groups.setdefault(key, (b.configs[r], grounds[r], []))[2].append((int(b.starts[r]) + idx, dur, aims,
+                                                                          hip_landing, rest_landing))
+    parts, gens = [], []
+    for cfg, ground, members in groups.values():
+        legs, dur, aims, hip_landing, rest_landing = (
+            x[0] if len(members) == 1 else np.concatenate(x) for x in zip(*members, strict=True))
+        parts.append((legs, dur))
+        gens.append(_footholds_gen(_search_legs(b, cfg), legs, aims, rest_w, hip_landing, ground, rest_landing,
+                                   start=feet_now[legs]))
+    for (legs, dur), found in zip(parts, _run_casts(gens), strict=True):
+        yield legs, dur, found
+
+
+def _search_key(c: WalkerConfig) -> tuple:
+    """Configs with equal keys search footholds with the same settings (their legs can share one search)."""
+    return (float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
+            bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin))
+
+
+class _SearchLegs:
+    """What the foothold search (``_footholds_gen``) reads: the search settings of one config and per-leg arrays of
+    the legs it searches for (one rig's, or every rig's of a batch, stacked), computed once."""
+
+    def __init__(self, c: WalkerConfig, legs):
+        for name in ("ray_height", "max_ray_distance", "ledge_search", "wall_margin", "clearance_samples",
+                     "clearance_margin"):
+            setattr(self, name, getattr(c, name))
+        self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
+        self.cast_length = self.ray_height + self.max_ray_distance
+        self.radius = c.reach_limit * np.asarray(legs.total_length, dtype=float)
+        self.step_height = np.asarray(legs.step_height, dtype=float)
+        self.max_apex = np.asarray(legs.max_apex, dtype=float)
+        self.swing_curve = np.asarray(legs.swing_curve)
+
+
+def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
+    """The search of config ``c``'s settings over batch ``b``'s stacked legs."""
+    key = _search_key(c)
+    found = b.search_legs.get(key)
+    if found is None:
+        found = b.search_legs[key] = _SearchLegs(c, b)
+    return found
+
+
+def _search_of(c: WalkerConfig) -> _SearchLegs:
+    """The search of one rig."""
+    return memo(c, "_search", lambda: _SearchLegs(c, c))
+
+
 def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: list, solve: bool = True) -> list:
     R = len(states)
     cfgs = b.configs
@@ -1660,7 +1521,7 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
     origins = [m[:3, 3].tolist() for m in ms]
-    body_est = [_offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
+    body_est = [body_mod.offset_body(s.body_height, s.body_tilt.tolist(), m, o) for s, m, o in zip(states, ms, origins,
                                                                                             strict=True)]
     est = body_est[0][None] if R == 1 else np.array(body_est)
     hips_est = _apply_rows(est[ri], b.hips)
@@ -1674,56 +1535,34 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     swing_start, swing_target = _gather(states, "swing_start"), s_target
     duration, apex = _gather(states, "swing_duration"), _gather(states, "swing_apex")
     normals, steps = _gather(states, "normals"), _gather(states, "steps")
-    searches = []
+    lifts = []  # per rig that lifts: (rig, its lifting legs, their durations, aims, hips and rest points at landing)
     for r in np.flatnonzero(maybe).tolist():
         cfg, st, s, m = cfgs[r], states[r], sl[r], ms[r]
         origin = m[:3, 3]
-        if cfg.legs <= _SMALL_LEGS:  # the plan and the aims' checks in Python floats
-            phases[r], cycles[r], plan_lift_cycle, idx, dur, search = _lift_small(
-                cfg, _small_rig(cfg), rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(),
-                vs[r].tolist(), ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(),
-                hip_vel[s].tolist(), feet_now[s].tolist(), grounds[r])
-            if search is None:
-                continue
-            if lift_cycle is s_lift_cycle:
-                lift_cycle = np.array(s_lift_cycle, copy=True)
-            lift_cycle[s] = plan_lift_cycle
-            searches.append((r, np.array(idx, dtype=np.intp), np.array(dur), search))
-            continue
-        pl = gait.plan(cfg.gait_params, rest_world=rest_w[s], feet=feet_plan[s], airborne=air[s], body_origin=origin,
-                       velocity=vs[r], angular_velocity=ws[r], dt=dt, phase=st.phase, cycle=st.cycle,
-                       lift_cycle=st.lift_cycle, hips=hips_est[s], hip_velocity=hip_vel[s])
-        phases[r], cycles[r] = pl.phase, pl.cycle
-        if not pl.lift.any():
+        phases[r], cycles[r], plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+            cfg, rest_w[s].tolist(), feet_plan[s].tolist(), air[s].tolist(), origin.tolist(), vs[r].tolist(),
+            ws[r].tolist(), dt, st.phase, st.cycle, st.lift_cycle.tolist(), hips_est[s].tolist(), hip_vel[s].tolist())
+        if not idx:
             continue
         if lift_cycle is s_lift_cycle:
             lift_cycle = np.array(s_lift_cycle, copy=True)
-        lift_cycle[s] = pl.lift_cycle
-        idx = np.flatnonzero(pl.lift)
-        dur = pl.duration[idx]
-        rw = rest_w[s]
-        hip_landing = hips_est[s][idx] + hip_vel[s][idx] * dur[:, None]
-        rest_landing = rw[idx] + (vs[r] + cross(ws[r], rw[idx] - origin)) * dur[:, None]
-        gen = _footholds_gen(cfg, idx, pl.target[idx], rw, hip_landing, grounds[r], rest_landing,
-                             start=feet_now[s][idx])
-        searches.append((r, idx, dur, gen))
-    if searches:
-        found = _run_casts([x[3] for x in searches])
+        lift_cycle[s] = plan_lift_cycle
+        lifts.append((r, np.array(idx, dtype=np.intp), np.array(dur), np.array(aims), np.array(hip_landing),
+                      np.array(rest_landing)))
+    if lifts:
         progress = progress.copy()
         swing_start, swing_target = np.array(swing_start, copy=True), np.array(swing_target, copy=True)
         duration, apex = np.array(duration, copy=True), np.array(apex, copy=True)
         normals, steps = np.array(normals, copy=True), np.array(steps, copy=True)
-        for (r, idx, dur, _), result in zip(searches, found, strict=True):
-            ok, pts, nrm, apx = (np.asarray(a) for a in result)  # the small rigs' searches give lists
-            base = int(b.starts[r])
-            cancelled = idx[~ok]
+        for legs, dur, (ok, pts, nrm, apx) in _search_lifts(b, lifts, rest_w, feet_now, grounds):
+            cancelled = legs[~ok]
             if len(cancelled):
-                lift_cycle[base + cancelled] = states[r].lift_cycle[cancelled]
-            legs = base + idx[ok]
+                lift_cycle[cancelled] = s_lift_cycle[cancelled]
+            legs, dur = legs[ok], dur[ok]
             if len(legs):
                 swing_start[legs] = feet_now[legs]
                 swing_target[legs] = pts[ok]
-                duration[legs] = dur[ok]
+                duration[legs] = dur
                 apex[legs] = apx[ok]
                 normals[legs] = nrm[ok]
                 steps[legs] += 1
@@ -1735,8 +1574,9 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
     moving = np.flatnonzero(air & (progress > 0.0))
     if len(moving):
         feet = np.array(feet_now, copy=True)
-        feet[moving] = swing.position(swing_start[moving], swing_target[moving], progress[moving],
-                                      apex[moving], b.swing_curve[moving])
+        feet[moving] = [swing.point(*leg) for leg in zip(
+            swing_start[moving].tolist(), swing_target[moving].tolist(), progress[moving].tolist(),
+            apex[moving].tolist(), b.swing_curve[moving].tolist(), strict=True)]
 
     # 4. body offset from the planted feet
     planted = ~air
@@ -1746,10 +1586,10 @@ def _step_batch(b: WalkerBatch, states: list, inputs: list, dt: float, grounds: 
         cfg, st, s = cfgs[r], states[r], sl[r]
         p = planted[s]
         on = planted_l[s]
-        h, tilt = _body_update_lists(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
+        h, tilt = body_mod.settle(_small_rig(cfg).body_params, [f for f, x in zip(feet_l[s], on, strict=True) if x],
                                      [f for f, x in zip(rest_l[s], on, strict=True) if x], st.body_height,
                                      st.body_tilt.tolist(), dt)
-        final = _offset_body(h, tilt, ms[r], origins[r])
+        final = body_mod.offset_body(h, tilt, ms[r], origins[r])
         if final is ms[r]:
             final = np.array(final, copy=True)
         heights.append(h)

@@ -1,8 +1,9 @@
-"""walker's small-rig float path (``step`` for rigs of up to ``_SMALL_LEGS`` legs) is bit-identical to the numpy
-batch path it replaces: piece by piece (hypothesis) and for whole walks."""
+"""walker's two drivers walk alike: the single-rig driver (``step`` for rigs of up to ``_SMALL_LEGS`` legs, its
+bookkeeping on Python lists) and the batch driver (``_step_batch``, the legs stacked in numpy arrays) give
+bit-identical states for whole walks, and the single-rig lift prefilter (``_plan_small``) never skips a frame on
+which the planner would lift a leg."""
 
 import contextlib
-import math
 import types
 
 import numpy as np
@@ -11,7 +12,7 @@ import rigs
 from hypothesis import given
 from hypothesis import strategies as st
 
-from procedural_legs.core import gait, swing, terrain, walker
+from procedural_legs.core import gait, terrain, walker
 from procedural_legs.core import transforms as tf
 
 DT = 1 / 30
@@ -29,22 +30,6 @@ def test_apply_list_matches_apply_rows(rotvec, origin, points):
     p = np.array(points)
     want = walker._apply_rows(np.repeat(m[None], len(p), axis=0), p)
     assert np.array(walker._apply_list(m.tolist(), p.tolist())).tobytes() == want.tobytes()
-
-
-@given(start=vec, target=vec, progress=st.floats(-0.2, 1.2), apex=st.floats(0.0, 0.5), code=st.sampled_from([0, 1, 2]))
-def test_swing_point_matches_swing_position(start, target, progress, apex, code):
-    want = swing.position(np.array([start]), np.array([target]), np.array([progress]), np.array([apex]),
-                          np.array([code], np.int8))[0]
-    got = np.array(walker._swing_point(list(start), list(target), progress, apex, code), dtype=float)
-    assert got.tobytes() == want.tobytes()
-
-
-@given(start=vec, target=vec, heights=st.lists(st.one_of(finite, st.just(-math.inf)), min_size=1, max_size=9),
-       apex=st.floats(0.0, 0.5), code=st.sampled_from([0, 1, 2]), margin=st.floats(0.0, 0.05))
-def test_clearance_apex_f_matches_clearance_apex(start, target, heights, apex, code, margin):
-    want = swing.clearance_apex(np.array([start]), np.array([target]), np.array([heights]), np.array([apex]),
-                                np.array([code], np.int8), margin=margin)[0]
-    assert swing.clearance_apex_f(start[2], target[2], heights, apex, code, margin) == want
 
 
 def _check_plan_small(cfg, m, v, w, feet, air, phase, cycle, lift_cycle) -> bool:
@@ -115,48 +100,9 @@ GROUNDS = {"noise": terrain.noise(0.06, 1.5, seed=2), "steps": terrain.steps(0.0
                                   terrain.box((0.5, 2.4, 0.04), (0.8, 0.8, 0.08)))}
 
 
-@pytest.mark.parametrize("ground_name", list(GROUNDS))
-def test_float_foothold_search_matches_numpy_search(ground_name, monkeypatch):
-    """``_footholds_floats_gen`` (the aims checked in floats) == ``_footholds_gen`` for random lifting legs,
-    including aims the search has to move (steep or missing ground, walls, out of reach)."""
-    g = GROUNDS[ground_name]
-    retries = []
-    retry = walker._retry_gen
-
-    def counted(*args):
-        retries.append(not args[-1][0].all())
-        return (yield from retry(*args))
-
-    monkeypatch.setattr(walker, "_retry_gen", counted)
-    rng = np.random.default_rng(4)
-    for t in range(300):
-        cfg = (rigs.hexapod(), rigs.preview_hexapod(), rigs.hexapod(ledge_search=False))[t % 3]
-        k = walker._small_rig(cfg)
-        n = cfg.legs
-        m = _body_matrix(rng.normal(size=3) * [0.05, 0.05, 2.0], [rng.uniform(-1, 1), rng.uniform(0, 3), 0.3])
-        rest_w = walker._apply_rows(np.repeat(m[None], n, axis=0), np.asarray(cfg.rest))
-        idx = np.flatnonzero(rng.random(n) < 0.4)
-        if not len(idx):
-            idx = np.array([int(rng.integers(0, n))])
-        aim = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.2, 0.2, 0.05]
-        hips = walker._apply_rows(np.repeat(m[None], len(idx), axis=0), np.asarray(cfg.hips)[idx])
-        hips += rng.normal(size=hips.shape) * 0.05
-        start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
-        rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
-        want = walker._footholds(cfg, idx, aim, rest_w, hips, g, rest_landing, start=start)
-        got = walker._run_casts([walker._footholds_floats_gen(
-            cfg, k, idx.tolist(), aim.tolist(), rest_w.tolist(), hips.tolist(), g, rest_landing.tolist(),
-            start.tolist())])[0]
-        for a, b in zip(got, want, strict=True):  # lists from the float search
-            a = np.asarray(a)
-            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
-    assert sum(retries) > 20  # the fallbacks ran too
-
-
 @contextlib.contextmanager
 def _numpy_path():
-    """The walker without its small-rig float paths: every rig through ``_step_batch``'s numpy code
-    (``gait.plan``, ``_footholds_gen``)."""
+    """Every rig through the batch driver ``_step_batch``."""
     saved = walker._SMALL_LEGS
     walker._SMALL_LEGS = 0
     try:
@@ -179,29 +125,24 @@ CONFIGS = {"hexapod": rigs.hexapod, "tripod": lambda: rigs.hexapod("TRIPOD"), "h
 @pytest.mark.parametrize("cfg_name", list(CONFIGS))
 @pytest.mark.parametrize("ground_name", list(GROUNDS))
 @pytest.mark.parametrize("path", list(PATHS))
-def test_small_path_walks_exactly_like_the_numpy_path(cfg_name, ground_name, path, monkeypatch):
+def test_small_path_walks_exactly_like_the_numpy_path(cfg_name, ground_name, path):
     cfg = CONFIGS[cfg_name]()
     g = GROUNDS[ground_name]
     mats = PATHS[path](g)
     vel, ang = walker.velocities(mats, DT)
     a = b = walker.init_state(cfg, mats[0], g)
-    plans = []
-    plan = gait.plan
-    monkeypatch.setattr(gait, "plan", lambda *x, **kw: plans.append(1) or plan(*x, **kw))
     lifts = 0
     for i in range(1, len(mats)):
         x = walker.BodyInput(mats[i], vel[i], ang[i])
         solve = i % 4 == 0
-        planned = len(plans)
         a = walker.step(cfg, a, x, DT, g, solve=solve)
-        assert len(plans) == planned  # the small path plans in floats
         with _numpy_path():
             new = walker.step(cfg, b, x, DT, g, solve=solve)
         lifts += int((new.steps - b.steps).sum())
         b = new
         assert a.equals(b), i
         assert not any(arr.flags.writeable for arr in a._arrays())
-    assert lifts >= 10 and plans
+    assert lifts >= 10
 
 
 def test_step_many_small_rigs_match_the_numpy_path():
