@@ -40,7 +40,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import action_api, bake, creatures, ops, scenery  # noqa: E402
+from procedural_legs.blender import action_api, bake, creatures, ops, scene_motion, scenery  # noqa: E402
 from procedural_legs.blender import ground as ground_mod  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
@@ -90,7 +90,7 @@ def _terrain_walker(frames, distance):
     obj, legs = creatures.build_creature("HEXAPOD", "Hexapod")
     locations = np.zeros((frames, 3))
     locations[:, 1] = np.linspace(0.0, distance, frames)
-    scenery.key_motion(obj, 1, locations, np.zeros(frames))
+    scene_motion.key_motion(obj, 1, locations, np.zeros(frames))
     return obj, legs, environment
 
 

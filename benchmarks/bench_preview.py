@@ -35,7 +35,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import creatures, ops, preview, scenery  # noqa: E402
+from procedural_legs.blender import creatures, ops, preview, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 RIG_COUNTS = (1, 100)
@@ -84,7 +84,7 @@ def _hexapods(count, prefix):
         rest = np.array(obj.data.bones[BODY_BONE].matrix_local, dtype=np.float64)[:3, :3]
         world = np.column_stack([np.full(len(t), x), y + WALK_METRES * t, np.zeros(len(t))])
         local = world @ rest  # the bone's location channel: the world offset in its rest axes
-        scenery.key_channels(obj, frames, {(path, k): local[:, k] for k in range(3)}, group=BODY_BONE)
+        scene_motion.key_channels(obj, frames, {(path, k): local[:, k] for k in range(3)}, group=BODY_BONE)
         rigs.append((obj, legs, (x, y)))
     return rigs
 

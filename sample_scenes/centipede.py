@@ -19,13 +19,13 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from procedural_legs.blender import creatures, scenery  # noqa: E402
+from procedural_legs.blender import creatures, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 NAME = "centipede"
 OUTPUT = Path(__file__).with_name(f"{NAME}.blend")
 FPS = 24
-# The body bone carries the motion (the armature object stays at the origin): see scenery.key_motion.
+# The body bone carries the motion (the armature object stays at the origin): see scene_motion.key_motion.
 BODY_BONE = "body"
 PAIRS = 22
 SPEED = 0.22  # m/s
@@ -57,12 +57,12 @@ def build(*, speed=SPEED, pairs=PAIRS, ground_seed=11):
     armature.procedural_legs.stride = 0.18
     armature.procedural_legs.max_airborne = pairs  # half the legs may swing at once
 
-    route = scenery.drape(scenery.resample(winding_route(), 0.05), environment, window=1.5)
-    scenery.path_curve("Route", route, collection=guides).hide_render = True
-    moves = [scenery.start_at(route[0], scenery.headings(route)[0]), ("hold", FPS), ("walk", route, speed),
+    route = scene_motion.drape(scene_motion.resample(winding_route(), 0.05), environment, window=1.5)
+    scene_motion.path_curve("Route", route, collection=guides).hide_render = True
+    moves = [scene_motion.start_at(route[0], scene_motion.headings(route)[0]), ("hold", FPS), ("walk", route, speed),
              ("hold", int(1.5 * FPS))]
-    locations, yaws, kinds = scenery.choreograph(moves, fps=FPS)
-    scene.frame_end = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
+    locations, yaws, kinds = scene_motion.choreograph(moves, fps=FPS)
+    scene.frame_end = scene_motion.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
 
     return scenery.finish_sample(
         NAME, scene, armature, environment, guides, kinds, camera_offset=(-2.0, -2.3, 1.5), body_bone=BODY_BONE,

@@ -21,7 +21,7 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from procedural_legs.blender import creatures, scenery  # noqa: E402
+from procedural_legs.blender import creatures, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 NAME = "hexapod_robot"
@@ -39,7 +39,7 @@ WALL = ((3.42, 1.6), (3.42, 4.6))  # inner face ~0.7 m from the route: the left 
 SPEED = 0.35  # m/s
 USE_HINGE_LIMITS = False
 FPS = 24
-# The body bone carries the motion (the armature object stays at the origin): see scenery.key_motion.
+# The body bone carries the motion (the armature object stays at the origin): see scene_motion.key_motion.
 BODY_BONE = "body"
 
 
@@ -79,13 +79,13 @@ def build(*, speed=SPEED, ground_seed=7):
         limit_min_angle=math.radians(-150.0), limit_max_angle=math.radians(60.0),
     )
 
-    route = scenery.drape(scenery.smooth_path(ROUTE, spacing=0.05), environment, window=0.8)
-    curve = scenery.path_curve("Route", route, collection=guides)
+    route = scene_motion.drape(scene_motion.smooth_path(ROUTE, spacing=0.05), environment, window=0.8)
+    curve = scene_motion.path_curve("Route", route, collection=guides)
     curve.hide_render = True
-    moves = [scenery.start_at(route[0], scenery.headings(route)[0]), ("hold", FPS), ("walk", route, speed),
+    moves = [scene_motion.start_at(route[0], scene_motion.headings(route)[0]), ("hold", FPS), ("walk", route, speed),
              ("hold", int(1.5 * FPS))]
-    locations, yaws, kinds = scenery.choreograph(moves, fps=FPS)
-    last = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
+    locations, yaws, kinds = scene_motion.choreograph(moves, fps=FPS)
+    last = scene_motion.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
     scene.frame_end = last
 
     return scenery.finish_sample(

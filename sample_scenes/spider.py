@@ -19,13 +19,13 @@ if str(REPO) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from procedural_legs.blender import creatures, scenery  # noqa: E402
+from procedural_legs.blender import creatures, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 NAME = "spider"
 OUTPUT = Path(__file__).with_name(f"{NAME}.blend")
 FPS = 24
-# The body bone carries the motion (the armature object stays at the origin): see scenery.key_motion.
+# The body bone carries the motion (the armature object stays at the origin): see scene_motion.key_motion.
 BODY_BONE = "body"
 SPEED = 0.3  # m/s
 PLATEAU = 0.28  # m above the ground
@@ -64,19 +64,19 @@ def build(*, speed=SPEED, ground_seed=3):
     scenery.setup_legs(armature, legs, environment=environment)
 
     start = np.array([0.0, -3.4, 0.0])
-    up_ramp = scenery.drape(scenery.resample(np.array([start, [0.0, TURN[1], 0.0]]), 0.05), environment,
+    up_ramp = scene_motion.drape(scene_motion.resample(np.array([start, [0.0, TURN[1], 0.0]]), 0.05), environment,
                             window=0.7)
-    down_stairs = scenery.drape(
-        scenery.resample(np.array([[TURN[0], TURN[1], 0.0], [stairs_foot + 1.3, TURN[1], 0.0]]), 0.05),
+    down_stairs = scene_motion.drape(
+        scene_motion.resample(np.array([[TURN[0], TURN[1], 0.0], [stairs_foot + 1.3, TURN[1], 0.0]]), 0.05),
         environment, window=0.7)
     moves = [
-        scenery.start_at(up_ramp[0]), ("hold", FPS), ("walk", up_ramp, speed),
+        scene_motion.start_at(up_ramp[0]), ("hold", FPS), ("walk", up_ramp, speed),
         ("turn", -math.pi / 2, 2 * FPS), ("walk", down_stairs, speed),
         ("turn", math.pi * 0.75, 3 * FPS), ("hold", int(1.5 * FPS)),
     ]
-    locations, yaws, kinds = scenery.choreograph(moves, fps=FPS)
-    scene.frame_end = scenery.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
-    scenery.path_curve("Route", np.concatenate([up_ramp, down_stairs]), collection=guides).hide_render = True
+    locations, yaws, kinds = scene_motion.choreograph(moves, fps=FPS)
+    scene.frame_end = scene_motion.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
+    scene_motion.path_curve("Route", np.concatenate([up_ramp, down_stairs]), collection=guides).hide_render = True
 
     return scenery.finish_sample(
         NAME, scene, armature, environment, guides, kinds, camera_offset=(2.4, -2.4, 1.8), moving=("walk", "turn"),

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from . import action_api, pose, rig, rig_config
+from . import action_api, pose_math, rig, rig_config, user_channels
 from .rig import RigError
 
 # The walk reproduces the preview within this (metres, world space): checked by the tests.
@@ -289,8 +289,8 @@ def user_values(obj, channel, frames, animated):
         current = obj.path_resolve(channel.data_path)
     current = tuple(np.asarray(current, dtype=np.float64).reshape(-1).tolist())
     curves = animated.get(channel.data_path)
-    values = pose.animated_values(current, curves, frames) if curves else current
-    return pose.frame_rows(values, len(frames))
+    values = user_channels.animated_values(current, curves, frames) if curves else current
+    return pose_math.frame_rows(values, len(frames))
 
 
 # -- keys --------------------------------------------------------------------------------------------

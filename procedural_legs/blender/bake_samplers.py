@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 
 from ..core import walker
-from . import body_motion, pose, range_walk, walk_setup
+from . import body_motion, pose, pose_math, range_walk, snapshots, user_channels, walk_setup
 from . import ground as ground_mod
 from .bake_keys import BakeError, body_bone, user_values
 from .rig import RigError
@@ -175,8 +175,8 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
                                                          for axis in "xyz"):
                 return f"its Child Of constraint '{constraint.name}' leaves channels out"
     carried = {f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}' for name in carriers
-               for prop in pose.CHANNELS}
-    for path in pose.animated_channels(obj):
+               for prop in user_channels.CHANNELS}
+    for path in user_channels.animated_channels(obj):
         if path.startswith("procedural_legs"):
             return "its action animates the walk settings"
         if path.startswith("delta_"):
@@ -232,7 +232,7 @@ class DirectSampler:
                     walk = walk_setup.Walk(obj)
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
-                snapshot = pose.Snapshot()  # the user's values, as the preview records them before writing
+                snapshot = snapshots.Snapshot()  # the user's values, as the preview records them before writing
                 for name in (walk.setup.body_bone, *walk.writer.bone_names):
                     snapshot.record(obj, name)
                 depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -297,8 +297,9 @@ class DirectSampler:
         body = setup.body_bone or ""
         reader = rig_bake.reader
         for number, channel in enumerate(rig_bake.channels):
-            if (channel.bone in posed.quats and channel.prop == pose.rotation_path(bones[channel.bone].rotation_mode)):
-                values = pose.rotation_values(posed.quats[channel.bone], bones[channel.bone].rotation_mode)
+            mode = bones[channel.bone].rotation_mode if channel.bone in posed.quats else None
+            if mode is not None and channel.prop == user_channels.rotation_path(mode):
+                values = pose_math.rotation_values(posed.quats[channel.bone], mode)
             elif posed.body is not None and channel.bone == body and channel.prop in posed.body:
                 values = posed.body[channel.prop]
             else:

@@ -20,7 +20,7 @@ import zlib
 import bpy
 import numpy as np
 
-from . import pose, rig
+from . import pose, rig, user_channels
 from .cache_keys import fcurve_digest, static_channels
 from .rig import RigError
 from .snapshots import snapshot_of
@@ -29,7 +29,7 @@ from .snapshots import snapshot_of
 # What moves the body
 # --------------------------------------------------------------------------------------------------
 
-_OBJECT_PROPS = pose.CHANNELS + ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion",
+_OBJECT_PROPS = user_channels.CHANNELS + ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion",
                                     "delta_scale")
 # Object constraints that act like a parent (world = their matrix @ the object's own): the preview can
 # still put its body offset into the object's channels underneath them.
@@ -47,7 +47,7 @@ def _body_chain_names(obj, body_bone):
 def _is_body_path(path, bones):
     if path in _OBJECT_PROPS:
         return True
-    return any(path.startswith(f'pose.bones["{b}"].') and path.rsplit(".", 1)[-1] in pose.CHANNELS
+    return any(path.startswith(f'pose.bones["{b}"].') and path.rsplit(".", 1)[-1] in user_channels.CHANNELS
                for b in bones)
 
 
@@ -90,8 +90,8 @@ def body_motion_sources(obj, body_bone):
     if len(bones) > 1:
         # The analytic path takes the body bone's ancestors as evaluated at the current frame: keyed ones move the
         # body from frame to frame like an animated parent.
-        keyed = {f.data_path.rsplit(".", 1)[0] for f in pose.action_fcurves(obj)
-                 if not f.mute and f.data_path.rsplit(".", 1)[-1] in pose.CHANNELS}
+        keyed = {f.data_path.rsplit(".", 1)[0] for f in user_channels.action_fcurves(obj)
+                 if not f.mute and f.data_path.rsplit(".", 1)[-1] in user_channels.CHANNELS}
         found.extend(f"keyframes on parent bone '{name}'" for name in bones[1:] if f'pose.bones["{name}"]' in keyed)
     anim = obj.animation_data
     if anim is not None:
@@ -221,7 +221,7 @@ def anim_digest(id_, deps, keep=None):
     if anim is None:
         return None, set()
     keep = keep or (lambda _path: True)
-    fcurves = [f for f in pose.action_fcurves(id_) if keep(f.data_path)]
+    fcurves = [f for f in user_channels.action_fcurves(id_) if keep(f.data_path)]
     drivers = [d for d in anim.drivers if keep(d.data_path)]
     animated = {f.data_path for f in fcurves} | {d.data_path for d in drivers}
     nla = []
@@ -304,7 +304,7 @@ def track_key(obj, scene, snapshot=None, body_bone=None, animated=None):
     """Digest of everything the body track of ``obj`` depends on: the frame range, the body's own channels
     (static values, animation, drivers, NLA), its constraints and their targets (their animation and, for
     curves and meshes, their data), parents; never changes from frame to frame on its own."""
-    animated = pose.animated_channels(obj) if animated is None else animated
+    animated = user_channels.animated_channels(obj) if animated is None else animated
     bones = _body_chain_names(obj, body_bone)
 
     def relevant(path):
@@ -312,7 +312,7 @@ def track_key(obj, scene, snapshot=None, body_bone=None, animated=None):
 
     # The object's own channels are keyed by ``static_channels``, from the user's values: for a rig without a
     # body bone the preview writes its body offset there on every frame.
-    digest = _object_digest(obj, set(), 0, keep=relevant, extra=bones, digested=pose.CHANNELS)
+    digest = _object_digest(obj, set(), 0, keep=relevant, extra=bones, digested=user_channels.CHANNELS)
     return (scene.name, scene.frame_start, scene.frame_end, body_bone, digest,
             static_channels(obj, body_bone, snapshot, animated), body_writable(obj, body_bone))
 
@@ -464,7 +464,7 @@ def sample_body_track(obj, scene, snapshot=None):
         owner = obj if body_bone is None else obj.pose.bones[body_bone]
         entry = snapshot.values[body_bone]
         owner.rotation_mode = entry["rotation_mode"]
-        for prop in pose.CHANNELS:
+        for prop in user_channels.CHANNELS:
             setattr(owner, prop, entry[prop])
     clock = time.perf_counter()
     matrices = np.empty((end - start + 1, 4, 4), dtype=np.float64)

@@ -5,7 +5,7 @@ import zlib
 
 import numpy as np
 
-from . import pose
+from . import pose, user_channels
 
 
 def fcurve_digest(fcurves):
@@ -54,17 +54,17 @@ def static_channels(obj, body_bone, snapshot, animated):
         if snapshot is not None and snapshot.covers(bone_name):
             entry = snapshot.values[bone_name]
             mode = entry["rotation_mode"]
-            values = [entry[p] for p in pose.CHANNELS]  # tuples (``Snapshot``)
+            values = [entry[p] for p in user_channels.CHANNELS]  # tuples (``Snapshot``)
         else:
             owner = obj if bone_name is None else obj.pose.bones[bone_name]
             mode = owner.rotation_mode
-            values = [getattr(owner, p)[:] for p in pose.CHANNELS]
+            values = [getattr(owner, p)[:] for p in user_channels.CHANNELS]
         if not animated and not driven:  # nothing to leave out: the same row as below, built faster
             out.append((mode, *values))
             continue
         row = [mode]
-        for prop, value in zip(pose.CHANNELS, values, strict=True):
-            path = prop if bone_name is None else pose.bone_path(bone_name, prop)
+        for prop, value in zip(user_channels.CHANNELS, values, strict=True):
+            path = prop if bone_name is None else user_channels.bone_path(bone_name, prop)
             curves = animated.get(path, {})
             row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(value)))
         out.append(tuple(row))

@@ -12,9 +12,10 @@ Body: the core's offset (world, ``final = offset @ animated``) goes on top of th
 the body bone's (or the object's) channels: their animation at this frame when animated, else their
 static pose from the snapshot. Nothing replaces their animation and no keyframe is ever inserted.
 
-Restore: before the first write, ``Snapshot`` records every channel the preview will touch (by bone
-name, never a bpy reference); ``Snapshot.restore`` writes back the recorded values (rotation mode
-included) and, for animated channels, the animation's value at the current frame.
+Restore: before the first write, ``snapshots.Snapshot`` records every channel the preview will touch (by
+bone name, never a bpy reference); its ``restore`` writes back the recorded values (rotation mode included)
+and, for animated channels, the animation's value at the current frame. The rotation math is in
+``pose_math``, the user's own channel values in ``user_channels``.
 
 Assumed of leg bones (the Blender defaults): Inherit Rotation on, inherit scale Full, Local Location.
 """
@@ -24,300 +25,30 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from mathutils import Euler, Matrix, Quaternion, Vector
+from mathutils import Matrix, Quaternion, Vector
 
-from ..core.transforms import cross, quat_multiply
+from .pose_math import (
+    affine_inverse,
+    decompose_bases,
+    frame_rows,
+    inverse,
+    inverse3,
+    matrix_quaternions,
+    quat_axis_angle,
+    quat_between,
+    quat_matrix,
+    solve3,
+    to_matrix,
+    to_numpy,
+)
 from .rig import RigError
+from .user_channels import animated_channels, owner_of, rotation_path, user_basis, user_channels
 
-ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
-CHANNELS = ("location", *ROTATION_PATHS, "scale")
 _SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
 # ``rotation_mode`` as ``foreach_get`` reads it: the DNA value of QUATERNION (ROT_MODE_QUAT).
 _QUATERNION_MODE = 0
 _UNIT_SCALE = (1.0, 1.0, 1.0)
 _NO_LOCATION = (0.0, 0.0, 0.0)
-
-
-# --------------------------------------------------------------------------------------------------
-# Small numpy helpers
-# --------------------------------------------------------------------------------------------------
-
-
-def _np(matrix):
-    return np.array(matrix, dtype=np.float64)
-
-
-def inverse(matrix):
-    """Inverse of one 4x4 numpy matrix (mathutils: numpy's linalg costs tens of microseconds per call)."""
-    return np.array(Matrix(np.asarray(matrix, dtype=np.float64).tolist()).inverted(), dtype=np.float64)
-
-
-def _matrix(matrix):
-    """mathutils Matrix of a numpy (or nested sequence) matrix; Matrices pass through. The per-frame work on
-    single 4x4 matrices is done with mathutils: a product costs ~0.1 us there against ~1 us in numpy."""
-    return matrix if isinstance(matrix, Matrix) else Matrix(np.asarray(matrix, dtype=np.float64).tolist())
-
-
-def _solve3(a, b):
-    """Batched a^-1 b for (N,3,3) matrices and (N,3) vectors (``inverse3``: no LAPACK call)."""
-    return (inverse3(a) @ b[..., None])[..., 0]
-
-
-def inverse3(a):
-    """Inverses of (..., 3, 3) matrices by the adjugate: no LAPACK call (numpy's linalg.inv wakes OpenBLAS's
-    threads, which then spin on the CPU the walk needs)."""
-    c0, c1, c2 = a[..., :, 0], a[..., :, 1], a[..., :, 2]
-    rows = np.stack([cross(c1, c2), cross(c2, c0), cross(c0, c1)], axis=-2)
-    det = (c0 * rows[..., 0, :]).sum(axis=-1)
-    return rows / det[..., None, None]
-
-
-def affine_inverse(m):
-    """Inverses of (..., 4, 4) affine matrices (last row 0 0 0 1), as ``inverse3`` does it."""
-    m = np.asarray(m, dtype=np.float64)
-    out = np.zeros(m.shape)
-    r = inverse3(m[..., :3, :3])
-    out[..., :3, :3] = r
-    out[..., :3, 3] = -(r @ m[..., :3, 3:])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _quat_between(a, b):
-    """(N,4) unit quaternions (w, x, y, z): the smallest rotations taking directions a onto b (N,3)."""
-    a = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
-    b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-300)
-    d = np.einsum("ij,ij->i", a, b)
-    q = np.empty((len(a), 4))
-    q[:, 0] = 1.0 + d
-    q[:, 1:] = cross(a, b)
-    opposite = d < -1.0 + 1e-12
-    if opposite.any():
-        # Half a turn about any axis across a.
-        ao = a[opposite]
-        helper = np.where((np.abs(ao[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        axis = cross(ao, helper)
-        q[opposite] = np.column_stack([np.zeros(len(ao)), axis])
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def _quat_matrix(q):
-    """(N,3,3) rotation matrices of (N,4) unit quaternions."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    m = np.empty((len(q), 3, 3))
-    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    m[:, 0, 1] = 2 * (x * y - z * w)
-    m[:, 0, 2] = 2 * (x * z + y * w)
-    m[:, 1, 0] = 2 * (x * y + z * w)
-    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    m[:, 1, 2] = 2 * (y * z - x * w)
-    m[:, 2, 0] = 2 * (x * z - y * w)
-    m[:, 2, 1] = 2 * (y * z + x * w)
-    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return m
-
-
-def _quat_axis_angle(q):
-    """(N,4) axis-angle values (angle, x, y, z) of (N,4) unit quaternions."""
-    q = np.where(q[:, :1] < 0.0, -q, q)
-    s = np.linalg.norm(q[:, 1:], axis=1)
-    angle = 2.0 * np.arctan2(s, q[:, 0])
-    axis = np.where((s > 1e-12)[:, None], q[:, 1:] / np.maximum(s, 1e-300)[:, None], [0.0, 1.0, 0.0])
-    return np.column_stack([angle, axis])
-
-
-def _basis_matrix(mode, location, rotation, scale):
-    """mathutils 4x4 T(location) R(rotation given in ``mode``) S(scale)."""
-    return Matrix.LocRotScale(location, _rotation_quaternion_of(mode, rotation), scale)
-
-
-def _rotation_quaternion_of(mode, values):
-    """Quaternion (w, x, y, z) of a rotation given in ``mode`` with the values of that mode's channel."""
-    if mode == "QUATERNION":
-        q = Quaternion(values)
-        return q.normalized() if q.magnitude > 0.0 else Quaternion()
-    if mode == "AXIS_ANGLE":
-        return Quaternion(values[1:], values[0])
-    return Euler(values, mode).to_quaternion()
-
-
-_ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
-
-
-def rotation_path(mode):
-    return _ROTATION_PATHS.get(mode, "rotation_euler")
-
-
-# --------------------------------------------------------------------------------------------------
-# Animated channels
-# --------------------------------------------------------------------------------------------------
-
-
-def action_fcurves(obj):
-    """F-curves of the action ``obj`` plays: legacy ``action.fcurves`` (4.2/4.3) or, on layered actions
-    (4.4+), those of the assigned slot's channelbags."""
-    anim = obj.animation_data
-    action = anim.action if anim is not None else None
-    if action is None:
-        return []
-    if "slots" in action.bl_rna.properties:
-        slot = anim.action_slot
-        if slot is None:
-            return []
-        result = []
-        for layer in action.layers:
-            for strip in layer.strips:
-                if strip.type == "KEYFRAME":
-                    bag = strip.channelbag(slot)
-                    if bag is not None:
-                        result.extend(bag.fcurves)
-        return result
-    return list(action.fcurves)
-
-
-def animated_channels(obj):
-    """{data_path: {index: fcurve}} of ``obj``'s assigned action (F-curves only; drivers are not read)."""
-    result = {}
-    for fcurve in action_fcurves(obj):
-        if not fcurve.mute:
-            result.setdefault(fcurve.data_path, {})[fcurve.array_index] = fcurve
-    return result
-
-
-def bone_path(bone_name, prop):
-    return f'pose.bones["{bone_name}"].{prop}'
-
-
-def _owner(obj, bone_name):
-    return obj if bone_name is None else obj.pose.bones[bone_name]
-
-
-def _full_path(bone_name, prop):
-    return prop if bone_name is None else bone_path(bone_name, prop)
-
-
-# --------------------------------------------------------------------------------------------------
-# Snapshot and restore
-# --------------------------------------------------------------------------------------------------
-
-
-class Snapshot:
-    """Every channel the preview touches on one rig, as the user had it, keyed by bone name (None: the
-    object itself); restores them exactly."""
-
-    def __init__(self):
-        self.values = {}  # (bone or None) -> {"rotation_mode": str, prop: tuple}
-        self.written = {}  # (bone or None) -> {prop: tuple} last written by the preview
-        self.dirty = False  # changed since last saved on the object
-
-    def covers(self, bone_name):
-        return bone_name in self.values
-
-    def sync(self, obj, animated):
-        """Take over user edits made while the preview runs: a static channel whose value is no longer
-        what the preview last wrote was changed by the user, and that is their value from now on."""
-        bones = obj.pose.bones
-        for bone_name, written in self.written.items():
-            owner = obj if bone_name is None else bones.get(bone_name)
-            if owner is None:
-                continue
-            entry = self.values[bone_name]
-            for prop, value in written.items():
-                if animated and animated.get(_full_path(bone_name, prop)):
-                    continue
-                current = getattr(owner, prop)[:]  # a tuple
-                # NaN != NaN: a non-finite value is never taken for a user's edit (nothing finite wrote it).
-                if current != value and all(math.isfinite(v) for v in current):
-                    entry[prop] = current
-                    written[prop] = current
-                    self.dirty = True
-
-    def wrote(self, obj, bone_name, props):
-        """Remember what the preview wrote: ``props`` names channels to read back from the owner, or is a dict
-        {prop: values exactly as Blender stores them} (``_write_channels`` gives one)."""
-        entry = self.written.setdefault(bone_name, {})
-        if isinstance(props, dict):
-            entry.update(props)
-            return
-        owner = _owner(obj, bone_name)
-        for prop in props:
-            entry[prop] = tuple(getattr(owner, prop))
-
-    def to_json(self):
-        import json
-
-        return json.dumps([[name, entry] for name, entry in self.values.items()])
-
-    @classmethod
-    def from_json(cls, text):
-        import json
-
-        snapshot = cls()
-        for name, entry in json.loads(text):
-            snapshot.values[name] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in entry.items()}
-        return snapshot
-
-    def record(self, obj, bone_name):
-        if bone_name in self.values:
-            return
-        owner = _owner(obj, bone_name)
-        entry = {"rotation_mode": owner.rotation_mode}
-        for prop in CHANNELS:
-            entry[prop] = tuple(getattr(owner, prop))
-        if bone_name is not None:  # the bone's rest matrix: finds it again after a rename (``_bone_of``)
-            entry["rest"] = tuple(v for row in obj.data.bones[bone_name].matrix_local for v in row)
-        self.values[bone_name] = entry
-        self.dirty = True
-
-    def _bone_of(self, obj, bone_name, taken):
-        """The pose bone the entry of ``bone_name`` belongs to: by name, else (renamed while the preview ran)
-        the one bone not ``taken`` by another entry whose rest matrix is the one recorded; None when gone."""
-        bones = obj.pose.bones if obj.pose is not None else None
-        if bones is None:
-            return None
-        bone = bones.get(bone_name)
-        if bone is not None:
-            return bone
-        rest = self.values[bone_name].get("rest")
-        if rest is None:
-            return None
-        rest = np.array(rest, dtype=np.float64).reshape(4, 4)
-        found = [b for b in obj.data.bones if b.name not in taken
-                 and np.allclose(np.array(b.matrix_local, dtype=np.float64), rest, rtol=0.0, atol=1e-6)]
-        return bones[found[0].name] if len(found) == 1 else None
-
-    def base(self, obj, bone_name, prop, frame, animated):
-        """The user's value of a channel at ``frame``: the animation's where animated, else the snapshot's."""
-        values = tuple(self.values[bone_name][prop])
-        curves = animated.get(_full_path(bone_name, prop))
-        return animated_values(values, curves, frame) if curves else values
-
-    def restore(self, obj, frame=None):
-        """Write every recorded channel back (animated ones from their F-curves at ``frame``). A bone renamed
-        since is found by its rest matrix (``_bone_of``); a rotation mode the user changed since is kept, with
-        the recorded rotation converted into it (the preview never changes a mode)."""
-        animated = animated_channels(obj) if frame is not None else {}
-        taken = {name for name in self.values if name is not None}
-        for bone_name, entry in self.values.items():
-            owner = obj if bone_name is None else self._bone_of(obj, bone_name, taken)
-            if owner is None:
-                continue
-            mode = entry["rotation_mode"]
-            for prop in CHANNELS:
-                values = self.base(obj, bone_name, prop, frame, animated) if frame is not None else entry[prop]
-                setattr(owner, prop, values)
-            if owner.rotation_mode != mode:
-                recorded = self.base(obj, bone_name, rotation_path(mode), frame, animated) if frame is not None \
-                    else entry[rotation_path(mode)]
-                q = _rotation_quaternion_of(mode, recorded)
-                new_mode = owner.rotation_mode
-                if new_mode == "QUATERNION":
-                    owner.rotation_quaternion = q
-                elif new_mode == "AXIS_ANGLE":
-                    owner.rotation_axis_angle = tuple(_quat_axis_angle(np.array([q[:]], dtype=np.float64))[0])
-                else:
-                    owner.rotation_euler = q.to_euler(new_mode)
-        obj.update_tag()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -347,13 +78,13 @@ class ChainWriter:
             for leg in legs:
                 chain = self.chains[leg]
                 bone = bones[chain[k]]
-                rest = _np(bone.matrix_local)
+                rest = to_numpy(bone.matrix_local)
                 parent = bone.parent
-                offsets.append(inverse(_np(parent.matrix_local)) @ rest if parent is not None else rest)
+                offsets.append(inverse(to_numpy(parent.matrix_local)) @ rest if parent is not None else rest)
                 if k + 1 < len(chain):
-                    next_head = np.append(_np(bones[chain[k + 1]].head_local), 1.0)
+                    next_head = np.append(to_numpy(bones[chain[k + 1]].head_local), 1.0)
                 else:
-                    next_head = np.append(_np(bone.tail_local), 1.0)
+                    next_head = np.append(to_numpy(bone.tail_local), 1.0)
                 local_next.append((inverse(rest) @ next_head)[:3])
                 names.append(chain[k])
             self.levels.append({
@@ -406,7 +137,7 @@ class ChainWriter:
         matrices = {}
         joints_all = np.asarray(joints_armature, dtype=np.float64).tolist()  # Vector() of a list is cheap
         for leg, rows in enumerate(self.scalar):
-            parent = _matrix(root_parent_matrices[leg])
+            parent = to_matrix(root_parent_matrices[leg])
             joints = joints_all[leg]
             for k, (name, offset, local_next, connected) in enumerate(rows):
                 base = parent @ offset
@@ -471,9 +202,9 @@ class ChainWriter:
             rotation = base[..., :3, :3]
             # Both directions in the bone's own (unrotated) space.
             ahead = joints[:, :, k + 1] if every_leg else joints[:, legs, k + 1]  # the joint each bone aims at
-            want = _solve3(rotation.reshape(-1, 3, 3), (ahead - base[..., :3, 3]).reshape(-1, 3))
+            want = solve3(rotation.reshape(-1, 3, 3), (ahead - base[..., :3, 3]).reshape(-1, 3))
             have = np.broadcast_to(level["next"] if unit else level["next"] * scale, (count, len(legs), 3))
-            q = _quat_between(have.reshape(-1, 3), want).reshape(count, len(legs), 4)
+            q = quat_between(have.reshape(-1, 3), want).reshape(count, len(legs), 4)
             for i, name in enumerate(names):
                 if orientations is not None and name in orientations:
                     target = np.broadcast_to(np.asarray(orientations[name], dtype=np.float64), (*lead, 3, 3))
@@ -483,7 +214,7 @@ class ChainWriter:
                         own = rotation[given, i] / np.linalg.norm(rotation[given, i], axis=1, keepdims=True)
                         q[given, i] = matrix_quaternions(inverse3(own) @ target[given])
             pose = base  # turned in place (the product is made before it is written)
-            pose[..., :3, :3] = rotation @ _quat_matrix(q.reshape(-1, 4)).reshape(*q.shape[:2], 3, 3)
+            pose[..., :3, :3] = rotation @ quat_matrix(q.reshape(-1, 4)).reshape(*q.shape[:2], 3, 3)
             if not unit:
                 pose[..., :3, :3] *= scale[..., None, :]  # columns times the bone's own scale
             if every_leg:
@@ -550,7 +281,7 @@ class ChainWriter:
             if mode == "QUATERNION":
                 quaternion_bones.append((name, q))
             elif mode == "AXIS_ANGLE":
-                pose_bone.rotation_axis_angle = tuple(_quat_axis_angle(np.array([q], dtype=np.float64))[0])
+                pose_bone.rotation_axis_angle = tuple(quat_axis_angle(np.array([q], dtype=np.float64))[0])
             else:
                 pose_bone.rotation_euler = Quaternion(q).to_euler(mode)
         if quaternion_bones:
@@ -571,114 +302,6 @@ class ChainWriter:
 # channel values instead of writing them. Rotation conversions follow mathutils' own conventions, so the
 # values are those the per-frame path writes through mathutils.
 # --------------------------------------------------------------------------------------------------
-
-_EULER_AXES = {"X": 0, "Y": 1, "Z": 2}
-_FLT_EPSILON = 1.1920929e-07
-
-
-def frame_rows(values, count):
-    """(count, k) float array of a channel's values: a tuple of numbers and (count,) arrays (the animated
-    components), or an array."""
-    if isinstance(values, np.ndarray):
-        return np.broadcast_to(values.astype(np.float64), (count, values.shape[-1]))
-    return np.column_stack([np.broadcast_to(np.asarray(v, dtype=np.float64), (count,)) for v in values])
-
-
-def quaternions_of(mode, values):
-    """(N,4) unit quaternions of (N,k) values of the rotation channel of ``mode`` (``_rotation_quaternion_of``
-    for many rows)."""
-    values = np.asarray(values, dtype=np.float64)
-    if mode == "QUATERNION":
-        length = np.linalg.norm(values, axis=1, keepdims=True)
-        return np.where(length > 0.0, values / np.maximum(length, 1e-300), [1.0, 0.0, 0.0, 0.0])
-    if mode == "AXIS_ANGLE":
-        length = np.linalg.norm(values[:, 1:], axis=1, keepdims=True)
-        half = 0.5 * values[:, :1]
-        q = np.column_stack([np.cos(half), np.sin(half) * values[:, 1:] / np.maximum(length, 1e-300)])
-        return np.where(length > 0.0, q, [1.0, 0.0, 0.0, 0.0])
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(values), 1))
-    for axis in (_EULER_AXES[a] for a in mode):  # the first axis of the order turns first
-        half = 0.5 * values[:, axis]
-        turn = np.zeros((len(values), 4))
-        turn[:, 0] = np.cos(half)
-        turn[:, axis + 1] = np.sin(half)
-        q = quat_multiply(turn, q)
-    return q
-
-
-def basis_matrices(count, mode, location, rotation, scale):
-    """(count,4,4) numpy T(location) R(rotation given in ``mode``) S(scale) (``_basis_matrix`` for many
-    frames); each value a tuple of numbers and (count,) arrays."""
-    q = quaternions_of(mode, frame_rows(rotation, count))
-    m = np.zeros((count, 4, 4))
-    m[:, :3, :3] = _quat_matrix(q) * frame_rows(scale, count)[:, None, :]
-    m[:, :3, 3] = frame_rows(location, count)
-    m[:, 3, 3] = 1.0
-    return m
-
-
-def matrix_quaternions(rotations):
-    """(N,4) quaternions (w >= 0) of (N,3,3) rotations, columns normalised first and a mirror taken out
-    (``Matrix.to_quaternion``)."""
-    r = rotations / np.maximum(np.linalg.norm(rotations, axis=1, keepdims=True), 1e-300)
-    r = np.where((np.linalg.det(r) < 0.0)[:, None, None], -r, r)
-    # Shepperd: of the four ways to read a quaternion off the matrix, the one with the largest term is stable.
-    t = np.stack([1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2], 1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2],
-                  1.0 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2], 1.0 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2]], axis=1)
-    d0, d1, d2 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
-    s01, s02, s12 = r[:, 1, 0] + r[:, 0, 1], r[:, 0, 2] + r[:, 2, 0], r[:, 2, 1] + r[:, 1, 2]
-    ways = np.stack([np.column_stack([t[:, 0], d0, d1, d2]), np.column_stack([d0, t[:, 1], s01, s02]),
-                     np.column_stack([d1, s01, t[:, 2], s12]), np.column_stack([d2, s02, s12, t[:, 3]])], axis=1)
-    q = ways[np.arange(len(r)), np.argmax(t, axis=1)]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.where(q[:, :1] < 0.0, -q, q)
-
-
-def euler_of(quaternions, mode):
-    """(N,3) Euler angles of order ``mode`` of (N,4) quaternions, as ``Quaternion.to_euler(mode)`` picks them:
-    of the two solutions, the one with the smaller sum of absolute angles."""
-    q = np.asarray(quaternions, dtype=np.float64)
-    r = _quat_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))
-    i, j, k = (_EULER_AXES[a] for a in mode)
-    cy = np.hypot(r[:, i, i], r[:, j, i])
-    first = np.empty((len(q), 3))
-    second = np.empty((len(q), 3))
-    first[:, i] = np.arctan2(r[:, k, j], r[:, k, k])
-    first[:, j] = np.arctan2(-r[:, k, i], cy)
-    first[:, k] = np.arctan2(r[:, j, i], r[:, i, i])
-    second[:, i] = np.arctan2(-r[:, k, j], -r[:, k, k])
-    second[:, j] = np.arctan2(-r[:, k, i], -cy)
-    second[:, k] = np.arctan2(-r[:, j, i], -r[:, i, i])
-    locked = cy <= 16.0 * _FLT_EPSILON  # gimbal lock: one solution, with the last angle 0
-    if locked.any():
-        first[locked, i] = np.arctan2(-r[locked, j, k], r[locked, j, j])
-        first[locked, k] = 0.0
-        second[locked] = first[locked]
-    if (j - i) % 3 != 1:  # odd orders (XZY, YXZ, ZYX)
-        first, second = -first, -second
-    return np.where((np.abs(first).sum(axis=1) > np.abs(second).sum(axis=1))[:, None], second, first)
-
-
-def rotation_values(quaternions, mode):
-    """(N,k) values of the rotation channel of ``mode`` for (N,4) quaternions: what ``ChainWriter.write`` and
-    ``_write_channels`` put there."""
-    q = np.asarray(quaternions, dtype=np.float64)
-    if mode == "QUATERNION":
-        return q
-    if mode == "AXIS_ANGLE":
-        return _quat_axis_angle(q)
-    return euler_of(q, mode)
-
-
-def decompose_bases(bases, mode):
-    """(location (N,3), rotation (N,k) in ``mode``, scale (N,3)) of (N,4,4) bases, split as ``_write_channels``
-    splits one (``Matrix.decompose``: a mirror goes into the scale)."""
-    m = np.asarray(bases, dtype=np.float64)
-    scale = np.linalg.norm(m[:, :3, :3], axis=1)
-    scale = np.where((np.linalg.det(m[:, :3, :3]) < 0.0)[:, None], -scale, scale)
-    q = matrix_quaternions(m[:, :3, :3] / scale[:, None, :])
-    return m[:, :3, 3].copy(), rotation_values(q, mode), scale
-
 
 class FramesPose(NamedTuple):
     """What ``apply`` would write on each of F frames, and where it puts the rig (``pose_frames``)."""
@@ -717,7 +340,7 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
         owner_frame = rigid_frames(world @ np.asarray(body_frame, dtype=np.float64))
         new_basis = body_basis(np.broadcast_to(basis, (count, 4, 4)), np.asarray(body_world, dtype=np.float64)
                                @ affine_inverse(owner_frame), base)
-        mode = _owner(obj, body_bone).rotation_mode
+        mode = owner_of(obj, body_bone).rotation_mode
         location, rotation, scale = decompose_bases(new_basis, mode)
         body = {"location": location, rotation_path(mode): rotation, "scale": scale}
         if body_bone is None:
@@ -758,59 +381,6 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
     return FramesPose(body, quats, matrices, object_world)
 
 
-def user_channels(obj, snapshot, bone_names, frame, animated):
-    """{bone: location}, {bone: scale} of the user's own values (animation at ``frame`` or the snapshot)."""
-    values = snapshot.values
-    locations = {name: values[name]["location"] for name in bone_names}
-    scales = {name: values[name]["scale"] for name in bone_names}
-    if animated:
-        for name in bone_names:
-            for prop, channel in (("location", locations), ("scale", scales)):
-                curves = animated.get(bone_path(name, prop))
-                if curves:
-                    channel[name] = animated_values(channel[name], curves, frame)
-    return locations, scales
-
-
-def animated_values(values, curves, frame):
-    """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``."""
-    values = list(values)
-    for index, fcurve in curves.items():
-        if index < len(values):
-            values[index] = (fcurve.evaluate(frame) if not isinstance(frame, np.ndarray)  # frames: (F,) values
-                             else np.array([fcurve.evaluate(f) for f in frame.tolist()]))
-    return tuple(values)
-
-
-def user_channel_values(obj, snapshot, bone_name, frame, animated):
-    """(rotation mode, location, rotation in that mode, scale) of a channel owner (a bone, or the object for
-    None) as the user has it at ``frame``: the snapshot's values where the preview writes them, else the
-    owner's current ones; animated components from their F-curves."""
-    if snapshot is not None and bone_name in snapshot.values:
-        entry = snapshot.values[bone_name]
-        mode = entry["rotation_mode"]
-        location, rotation, scale = entry["location"], entry[rotation_path(mode)], entry["scale"]
-    else:
-        owner = _owner(obj, bone_name)
-        mode = owner.rotation_mode
-        location, rotation, scale = owner.location[:], getattr(owner, rotation_path(mode))[:], owner.scale[:]
-    if animated:
-        values = {"location": location, "rotation": rotation, "scale": scale}
-        for key, prop in (("location", "location"), ("rotation", rotation_path(mode)), ("scale", "scale")):
-            curves = animated.get(_full_path(bone_name, prop))
-            if curves:
-                values[key] = animated_values(values[key], curves, frame)
-        location, rotation, scale = values["location"], values["rotation"], values["scale"]
-    return mode, location, rotation, scale
-
-
-def user_basis(obj, snapshot, bone_name, frame, animated):
-    """Numpy 4x4 basis of the user's own location/rotation/scale channels of a bone (or the object); for an
-    array of frames, a (F,4,4) stack."""
-    values = user_channel_values(obj, snapshot, bone_name, frame, animated)
-    return basis_matrices(len(frame), *values) if isinstance(frame, np.ndarray) else _np(_basis_matrix(*values))
-
-
 # --------------------------------------------------------------------------------------------------
 # Body
 # --------------------------------------------------------------------------------------------------
@@ -820,7 +390,7 @@ def _write_channels(owner, basis):
     """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode.
     Returns {prop: values} of the three channels as Blender now holds them (mathutils values are float32, as
     the channels are: no read-back needed)."""
-    loc, rot, scale = _matrix(basis).decompose()
+    loc, rot, scale = to_matrix(basis).decompose()
     owner.location = loc
     owner.scale = scale
     mode = owner.rotation_mode
@@ -828,7 +398,7 @@ def _write_channels(owner, basis):
         owner.rotation_quaternion = rot
         return {"location": loc[:], "rotation_quaternion": rot[:], "scale": scale[:]}
     if mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
-        owner.rotation_axis_angle = tuple(_quat_axis_angle(np.array([rot], dtype=np.float64))[0])
+        owner.rotation_axis_angle = tuple(quat_axis_angle(np.array([rot], dtype=np.float64))[0])
         return {"location": loc[:], "rotation_axis_angle": owner.rotation_axis_angle[:], "scale": scale[:]}
     euler = rot.to_euler(mode)
     owner.rotation_euler = euler
@@ -843,10 +413,10 @@ def body_basis(user_basis_matrix, offset_world, base_world):
     posed parent @ rest offset; for an object: parent @ parent inverse). Numpy (F,4,4) stacks give a stack."""
     if isinstance(user_basis_matrix, np.ndarray) and user_basis_matrix.ndim == 3:  # many frames (the bake)
         return affine_inverse(base_world) @ offset_world @ base_world @ user_basis_matrix
-    user_basis_matrix, offset_world = _matrix(user_basis_matrix), _matrix(offset_world)
+    user_basis_matrix, offset_world = to_matrix(user_basis_matrix), to_matrix(offset_world)
     if offset_world == _IDENTITY:
         return user_basis_matrix.copy()
-    base_world = _matrix(base_world)
+    base_world = to_matrix(base_world)
     return base_world.inverted() @ offset_world @ base_world @ user_basis_matrix
 
 
@@ -860,8 +430,8 @@ _IDENTITY = Matrix.Identity(4)
 def rest_offset(obj, bone_name):
     """A bone's rest matrix relative to its parent's rest matrix (numpy)."""
     bone = obj.data.bones[bone_name]
-    rest = _np(bone.matrix_local)
-    return inverse(_np(bone.parent.matrix_local)) @ rest if bone.parent is not None else rest
+    rest = to_numpy(bone.matrix_local)
+    return inverse(to_numpy(bone.parent.matrix_local)) @ rest if bone.parent is not None else rest
 
 
 def posed_matrix(obj, evaluated, bone_name, overrides, cache):
@@ -878,7 +448,7 @@ def posed_matrix(obj, evaluated, bone_name, overrides, cache):
         result = evaluated.pose.bones[bone_name].matrix.copy()
     else:
         parent = posed_matrix(obj, evaluated, bone.parent.name, overrides, cache)
-        result = parent @ _matrix(rest_offset(obj, bone_name)) @ obj.pose.bones[bone_name].matrix_basis
+        result = parent @ to_matrix(rest_offset(obj, bone_name)) @ obj.pose.bones[bone_name].matrix_basis
     cache[bone_name] = result
     return result
 
@@ -899,7 +469,7 @@ def object_base_world(evaluated):
     float32 rounding of the channels the preview wrote on the previous frame into this frame's walk."""
     if evaluated.parent is None and not active_constraints(evaluated):
         return np.eye(4)
-    return _np(evaluated.matrix_world) @ _np(evaluated.matrix_basis.inverted())
+    return to_numpy(evaluated.matrix_world) @ to_numpy(evaluated.matrix_basis.inverted())
 
 
 class UserBody(NamedTuple):
@@ -916,7 +486,7 @@ class UserBody(NamedTuple):
 
 def user_body_matrices(user):
     """The ``UserBody`` ``user`` of one frame with mathutils Matrices (``apply`` takes either kind)."""
-    return UserBody(*(None if m is None else _matrix(m) for m in user))
+    return UserBody(*(None if m is None else to_matrix(m) for m in user))
 
 
 def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
@@ -930,7 +500,7 @@ def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
     if body_bone is None:
         return UserBody(object_world, object_base, object_basis, object_world, None)
     parent = obj.data.bones[body_bone].parent
-    parent_pose = _np(evaluated.pose.bones[parent.name].matrix) if parent is not None else np.eye(4)
+    parent_pose = to_numpy(evaluated.pose.bones[parent.name].matrix) if parent is not None else np.eye(4)
     base_armature = parent_pose @ rest_offset(obj, body_bone)
     basis = user_basis(obj, snapshot, body_bone, frame, animated)
     base = object_world @ base_armature
@@ -940,8 +510,8 @@ def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
 def foot_orientations(obj, writer, object_world, body_world, normals_world):
     """{tip bone: armature-space 3x3 Matrix}: each tip bone keeps its rest orientation carried by the body,
     tilted by the smallest rotation from the body's up to the surface normal under its foot."""
-    to_armature = _matrix(object_world).inverted().to_3x3().normalized()
-    body = to_armature @ _matrix(body_world).to_3x3().normalized()
+    to_armature = to_matrix(object_world).inverted().to_3x3().normalized()
+    body = to_armature @ to_matrix(body_world).to_3x3().normalized()
     up = body @ Vector((0.0, 0.0, 1.0))
     result = {}
     bones = obj.data.bones
@@ -970,13 +540,13 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
             snapshot.record(obj, name)
     if user is None:
         user = user_body(obj, evaluated, snapshot, body_bone, frame, animated)
-    object_world = _matrix(user.object_world)
+    object_world = to_matrix(user.object_world)
     overrides = {}
     new_basis = None
     if body_world is not None:
         snapshot.record(obj, body_bone)
-        body_world = _matrix(body_world)
-        owner_frame = _matrix(user.world) if body_frame is None else _matrix(user.world) @ _matrix(body_frame)
+        body_world = to_matrix(body_world)
+        owner_frame = to_matrix(user.world) if body_frame is None else to_matrix(user.world) @ to_matrix(body_frame)
         try:
             to_owner = _rigid(owner_frame).inverted()
         except ValueError as error:  # a scale of 0 keyed on the body or a parent bone
@@ -985,9 +555,9 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
         new_basis = body_basis(user.basis, body_world @ to_owner, user.base)
         check_writable(obj, new_basis, "body")
         if body_bone is None:
-            object_world = _matrix(user.base) @ new_basis
+            object_world = to_matrix(user.base) @ new_basis
         else:
-            overrides[body_bone] = _matrix(user.base_armature) @ new_basis
+            overrides[body_bone] = to_matrix(user.base_armature) @ new_basis
     cache = {}
     parents = [posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents]
     to_armature = np.array(object_world.inverted(), dtype=np.float64)
@@ -1002,7 +572,7 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     # a non-finite pose leaves the rig as it was (the legs were computed from ``overrides``, not the channels).
     writer.write(obj, quats)  # tags the object for update
     if new_basis is not None:
-        snapshot.wrote(obj, body_bone, _write_channels(_owner(obj, body_bone), new_basis))
+        snapshot.wrote(obj, body_bone, _write_channels(owner_of(obj, body_bone), new_basis))
     return quats
 
 

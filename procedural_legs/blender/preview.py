@@ -8,7 +8,7 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
   The cache is dropped when a setting changes (``invalidate`` from the property callbacks), when the
   setup, the rest pose, the environment, the body animation or the frame range/rate no longer match
   what it was built from (checked every frame), on undo/redo and on file load;
-- a ``pose.Snapshot`` of every channel the preview touches (``snapshots``: taken before its first write and
+- a ``snapshots.Snapshot`` of every channel the preview touches (``snapshots``: taken before its first write and
   stored on the object too), so switching the preview off, disabling the add-on, or switching off after a save
   and reload puts back exactly what the user had;
 - a status message: a failure inside the handler is caught, printed once with its traceback, kept
@@ -32,7 +32,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import gait, transforms, walker
-from . import body_motion, ground, handlers, pose, props, rig_config, walk_setup
+from . import body_motion, ground, handlers, pose, props, rig_config, user_channels, walk_setup
 from .rig import RigError
 from .snapshots import (
     clear_snapshots,
@@ -182,7 +182,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
     snapshot = snapshot_for_writing(obj)
     signature, surface = environment_surface(obj, depsgraph, shared)
-    animated = pose.animated_channels(obj)
+    animated = user_channels.animated_channels(obj)
     snapshot.sync(obj, animated)
     if walk.needs_track:
         track = body_motion.valid_track(obj, scene, snapshot)

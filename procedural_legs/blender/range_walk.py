@@ -6,7 +6,7 @@ every frame at once."""
 import bpy
 
 from ..core import transforms, walker
-from . import pose
+from . import snapshots, user_channels
 from .body_motion import in_handler, sample_body_track, scene_depsgraph, valid_track
 from .snapshots import snapshot_of
 from .walk_setup import Walk, fps, ground_for, step_together
@@ -32,7 +32,7 @@ class RangeWalk:
     def __init__(self, obj, scene, depsgraph, walk=None, snapshot=None, ground=None, frame_end=None):
         self.name = obj.name
         self.walk = walk or Walk(obj)
-        self.snapshot = snapshot or snapshot_of(obj) or pose.Snapshot()
+        self.snapshot = snapshot or snapshot_of(obj) or snapshots.Snapshot()
         self.sampled = False
         self.error = None
         if self.walk.needs_track:
@@ -46,7 +46,7 @@ class RangeWalk:
                 self.walk.reset()
                 self.walk.track = track
         self.ground = ground if ground is not None else ground_for(obj, depsgraph)[1]
-        self.animated = pose.animated_channels(obj)
+        self.animated = user_channels.animated_channels(obj)
         self.walk.inputs_key(obj, scene, depsgraph, self.snapshot, self.animated)  # as the preview: body_static
         # Where ``walk_to`` left the walk: the frame, its state and body matrix (frame None: not started).
         self.frame = self.state = self.body = None

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import fabrik, transforms, walker
-from . import pose, rig
+from . import pose_math, rig, user_channels
 from .body_motion import body_writable
 from .rig import RigError
 
@@ -71,7 +71,7 @@ class RigSetup:
         # Rounded: the world matrix is float32 and, on a rotating body (a path, keys), its determinant
         # wobbles by ~1e-7 from frame to frame; the walk must not depend on the frame it was built on.
         scale = float(f"{abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0):.6g}") or 1.0
-        body_frame = pose.inverse(rest_body) @ transforms.translation(head) @ np.diag([1 / scale] * 3 + [1.0])
+        body_frame = pose_math.inverse(rest_body) @ transforms.translation(head) @ np.diag([1 / scale] * 3 + [1.0])
         to_body_rotation = np.eye(3)  # body space axes are the armature's rest axes
 
         def body_point(p):
@@ -153,8 +153,8 @@ def walk_channels(obj):
     setup = RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
-    channels = [(body or "", prop) for prop in ("location", pose.rotation_path(owner.rotation_mode), "scale")]
+    channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
     for chain in setup.chains:
         for name in chain:
-            channels.append((name, pose.rotation_path(obj.pose.bones[name].rotation_mode)))
+            channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))
     return channels

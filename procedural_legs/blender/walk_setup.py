@@ -19,7 +19,7 @@ from mathutils import Matrix
 
 from ..core import transforms, walker
 from . import ground as ground_mod
-from . import pose
+from . import pose, pose_math, user_channels
 from .body_motion import body_motion_sources, motion_key, sampling_notice
 from .cache_keys import fcurve_digest, object_base_key, rounded_key, static_channels
 from .rig import RigError
@@ -135,7 +135,7 @@ class Walk:
             # rounding of whatever offset was written last, so a pose would depend on the frames shown before.
             # The track holds the object's world with the user's own channels (as the direct bake takes it).
             world = track.matrix(frame)
-            user = user._replace(world=world, base=world @ pose.affine_inverse(user.basis), object_world=world)
+            user = user._replace(world=world, base=world @ pose_math.affine_inverse(user.basis), object_world=world)
         return user
 
     def core_body(self, owner_world):
@@ -198,7 +198,7 @@ class Walk:
         if frame in self.states:
             return None
         if animated is None:
-            animated = pose.animated_channels(obj)
+            animated = user_channels.animated_channels(obj)
         evaluated = obj.evaluated_get(depsgraph)
         if frame - 1 in self.states:  # playback: the previous frame (no scan of the whole cache)
             f = frame - 1

@@ -10,7 +10,7 @@ from mathutils import Euler, Quaternion
 from test_bake_helpers import action_fcurves, make_rig
 from test_preview import START, hexapod, plane, scene
 
-from procedural_legs.blender import bake, pose, preview, problems, snapshots
+from procedural_legs.blender import bake, preview, problems, snapshots, user_channels
 
 NAN, INF = float("nan"), float("inf")
 
@@ -109,7 +109,7 @@ def test_the_snapshot_never_takes_a_nan_for_a_users_edit():
     user = snapshot.values["body"]["location"]
     snapshot.written["body"]["location"] = (NAN, NAN, NAN)
     body.location = (NAN, NAN, NAN)  # as if the preview had written NaN
-    snapshot.sync(obj, pose.animated_channels(obj))
+    snapshot.sync(obj, user_channels.animated_channels(obj))
     assert snapshot.values["body"]["location"] == user
 
 
@@ -226,7 +226,8 @@ def test_keys_on_the_body_bones_scale_pass_through_the_preview():
         s.frame_set(frame)
     assert tuple(obj.pose.bones["body"].scale) == pytest.approx((1.3, 1.3, 1.3), abs=1e-5)
     s.frame_set(45)
-    expected = obj.animation_data.action and pose.animated_channels(obj)['pose.bones["body"].scale'][0].evaluate(45)
+    curves = user_channels.animated_channels(obj)
+    expected = obj.animation_data.action and curves['pose.bones["body"].scale'][0].evaluate(45)
     assert obj.pose.bones["body"].scale[0] == pytest.approx(expected, abs=1e-5)
 
 

@@ -20,13 +20,15 @@ from procedural_legs.blender import (
     action_api,
     bake,
     bake_keys,
+    bake_ops,
     body_motion,
     creatures,
     ops,
     pose,
+    pose_math,
     range_walk,
     rig_config,
-    scenery,
+    scene_motion,
 )
 
 ROTATION_TOLERANCE = 1e-5  # rad (quaternion components, Euler angles, axis-angle rotations)
@@ -65,7 +67,7 @@ def rotation_error_bound(mode, values):
     """(F,) bound on the differences of rotation values: ROTATION_TOLERANCE, grown as 1 / |w| near half a
     turn, where the smallest rotation between two nearly opposite directions is ill-conditioned (float32
     rounding of 1e-7 moves its axis by 1e-7 / |w|)."""
-    w = np.abs(pose.quaternions_of(mode, values)[:, 0])
+    w = np.abs(pose_math.quaternions_of(mode, values)[:, 0])
     return ROTATION_TOLERANCE / np.maximum(w, 0.05)
 
 
@@ -83,7 +85,7 @@ def assert_same_channels(obj, frame_set, direct):
                 prop, owner.rotation_mode if owner.rotation_mode not in ("QUATERNION", "AXIS_ANGLE") else "XYZ")
             bound = rotation_error_bound(mode, b)
             if prop == "rotation_axis_angle":  # compared as rotations: at a zero angle the axis is arbitrary
-                qa, qb = pose.quaternions_of(mode, a), pose.quaternions_of(mode, b)
+                qa, qb = pose_math.quaternions_of(mode, a), pose_math.quaternions_of(mode, b)
                 error = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", qa, qb)), 0.0, 1.0))
             else:
                 error = np.abs(a - b).max(axis=1)
@@ -130,9 +132,9 @@ def test_body_bone_with_keyframes():
 
 def test_body_on_a_follow_path_walks_its_body_track():
     obj = make_rig(walk=None)
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2)),
+    curve = scene_motion.path_curve("Path", scene_motion.smooth_path(((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2)),
                                                            spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 60)
+    scene_motion.follow_path(obj, curve, 1, 60)
     assert body_motion.body_motion_sources(obj, "body")
     assert_direct_matches_frame_set(obj)
 
@@ -188,8 +190,9 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     # The preview writes its body offset into the object's own channels here: its body track stays valid.
     obj = object_bodied_rig()
     obj.rotation_mode = "XZY"
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 40)
+    route = scene_motion.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05)
+    curve = scene_motion.path_curve("Path", route)
+    scene_motion.follow_path(obj, curve, 1, 40)
     assert body_motion.body_writable(obj, None)  # the preview's offset goes under the constraint
     scene = bpy.context.scene
     states = range_walk.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
@@ -304,8 +307,8 @@ def test_what_the_direct_path_cannot_reproduce_goes_through_frame_set(spoil, rea
 
 def test_a_body_track_rig_baked_past_the_scene_range_goes_through_frame_set():
     obj = make_rig(walk=None, frames=(1, 40))
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.0, 1.0)), spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 40)
+    curve = scene_motion.path_curve("Path", scene_motion.smooth_path(((0.0, 0.0), (0.0, 1.0)), spacing=0.05))
+    scene_motion.follow_path(obj, curve, 1, 40)
     result = bake.bake(obj, 1, 50)
     assert result.method == "frame_set" and "range" in result.fallback
 
@@ -337,12 +340,12 @@ def test_the_report_says_when_and_why_a_rig_was_baked_frame_by_frame():
     obj = make_rig(frames=(1, 20))
     job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
     job.run()
-    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    bake_ops.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
     assert reports[-1][0] == {"INFO"} and "frame by frame" not in reports[-1][1]
     _driver(obj)
     job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
     job.run()
-    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    bake_ops.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
     assert reports[-1][0] == {"INFO"} and "baked frame by frame: it has drivers" in reports[-1][1]
 
 
@@ -359,8 +362,8 @@ def test_euler_conversions_pick_what_mathutils_picks(mode):
     q = _random_quaternions(np.random.default_rng(3), 400)
     reference = np.array([tuple(Quaternion(v).to_euler(mode)) for v in q])
     away_from_lock = np.abs(np.cos(reference[:, "XYZ".index(mode[1])])) > 0.1  # float32 is coarse near the lock
-    assert np.abs(pose.euler_of(q, mode) - reference)[away_from_lock].max() < 1e-5
-    back = pose.quaternions_of(mode, reference)
+    assert np.abs(pose_math.euler_of(q, mode) - reference)[away_from_lock].max() < 1e-5
+    back = pose_math.quaternions_of(mode, reference)
     expected = np.array([tuple(Euler(e, mode).to_quaternion()) for e in reference])
     assert np.minimum(np.abs(back - expected).max(axis=1), np.abs(back + expected).max(axis=1)).max() < 1e-6
 
@@ -369,11 +372,11 @@ def test_bases_split_and_compose_as_mathutils_does():
     rng = np.random.default_rng(4)
     q = _random_quaternions(rng, 200)
     location, scale = rng.normal(size=(200, 3)), rng.uniform(0.5, 2.0, size=(200, 3))
-    composed = pose.basis_matrices(200, "QUATERNION", tuple(location.T), tuple(q.T), tuple(scale.T))
+    composed = pose_math.basis_matrices(200, "QUATERNION", tuple(location.T), tuple(q.T), tuple(scale.T))
     expected = np.array([Matrix.LocRotScale(Vector(a), Quaternion(b), Vector(c)) for a, b, c in zip(
         location, q, scale, strict=True)])
     assert np.abs(composed - expected).max() < 1e-6
-    loc, rotation, size = pose.decompose_bases(composed, "QUATERNION")
+    loc, rotation, size = pose_math.decompose_bases(composed, "QUATERNION")
     parts = [Matrix(m.tolist()).decompose() for m in composed]
     assert np.abs(loc - [tuple(p[0]) for p in parts]).max() < 1e-6
     assert np.abs(rotation - [tuple(p[1]) for p in parts]).max() < 1e-6

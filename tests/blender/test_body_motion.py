@@ -20,6 +20,7 @@ from procedural_legs.blender import (
     preview,
     range_walk,
     rig,
+    scene_motion,
     scenery,
     snapshots,
     walk_setup,
@@ -55,7 +56,7 @@ def hexapod(name="Hex", detect=False):
 
 
 def curve_path(points=((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2))):
-    return scenery.path_curve("Path", scenery.smooth_path(points, spacing=0.05))
+    return scene_motion.path_curve("Path", scene_motion.smooth_path(points, spacing=0.05))
 
 
 def following_hexapod(detect=False, end=END):
@@ -63,7 +64,7 @@ def following_hexapod(detect=False, end=END):
     s = scene(end)
     obj, legs = hexapod(detect=detect)
     curve = curve_path()
-    scenery.follow_path(obj, curve, START, end)
+    scene_motion.follow_path(obj, curve, START, end)
     return s, obj, legs, curve
 
 
@@ -318,7 +319,7 @@ def test_an_armature_without_a_body_bone_on_a_follow_path_walks():
     obj = object_bodied_rig(frames=(START, end))
     _bones, legs = creatures.insect_bones(pairs=2)  # the legs object_bodied_rig added, in that order
     s = scene(end)
-    scenery.follow_path(obj, curve_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2))), START, end)
+    scene_motion.follow_path(obj, curve_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2))), START, end)
     obj.procedural_legs.live_preview = True
     walk = preview.walk_of(obj)
     assert walk.needs_track and walk.setup.body_bone is None and walk.setup.writes_body
@@ -436,7 +437,7 @@ def test_track_memory_is_bounded():
     try:
         s, obj, legs, _curve = following_hexapod()
         other, _ = hexapod("Other")
-        scenery.follow_path(other, curve_path(), START, END)
+        scene_motion.follow_path(other, curve_path(), START, END)
         body_motion.TRACK_BUDGET = 128 * (END - START + 1) + 64  # room for one track
         body_motion.ensure_body_track(obj, s)
         body_motion.ensure_body_track(other, s)

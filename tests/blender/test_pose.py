@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from mathutils import Matrix, Quaternion
 
-from procedural_legs.blender import creatures, pose, rig_config
+from procedural_legs.blender import creatures, pose, rig_config, snapshots, user_channels
 
 MODES = ["QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
 
@@ -58,7 +58,7 @@ def roundtrip(obj, chains, seed=0):
     reset(obj, chains)
     bpy.context.view_layer.update()
     writer = pose.ChainWriter(obj, chains)
-    snapshot = pose.Snapshot()
+    snapshot = snapshots.Snapshot()
     pose.apply(obj, depsgraph(), writer, snapshot, target, None, None, bpy.context.scene.frame_current)
     got = world_joints(obj, chains)
     return target, got
@@ -93,7 +93,7 @@ def test_lengths_are_kept_and_tips_reach_reachable_targets():
     angle = 0.4
     r = np.array(Matrix.Rotation(angle, 3, "Z"))
     target = np.array([(j - j[0]) @ r.T + j[0] for j in rest])
-    pose.apply(obj, depsgraph(), writer, pose.Snapshot(), target, None, None, 1)
+    pose.apply(obj, depsgraph(), writer, snapshots.Snapshot(), target, None, None, 1)
     got = world_joints(obj, chains)
     lengths = np.linalg.norm(np.diff(rest, axis=1), axis=2)
     np.testing.assert_allclose(np.linalg.norm(np.diff(got, axis=1), axis=2), lengths, atol=1e-6)
@@ -105,7 +105,7 @@ def test_twist_is_the_smallest_rotation_from_rest():
     chain = legs[0].bones
     writer = pose.ChainWriter(obj, [chain])
     rest = world_joints(obj, [chain])
-    pose.apply(obj, depsgraph(), writer, pose.Snapshot(), rest, None, None, 1)
+    pose.apply(obj, depsgraph(), writer, snapshots.Snapshot(), rest, None, None, 1)
     for name in chain:  # already at the joints: no rotation at all
         q = obj.pose.bones[name].rotation_quaternion
         assert abs(abs(q.w) - 1.0) < 1e-6
@@ -128,7 +128,7 @@ def test_body_offset_goes_on_top_of_animation_and_restore_is_exact():
     before = {pb.name: (pb.rotation_mode, tuple(pb.location), tuple(pb.rotation_quaternion),
                         tuple(pb.rotation_axis_angle), tuple(pb.rotation_euler), tuple(pb.scale))
               for pb in obj.pose.bones}
-    fcurve_count = len(pose.animated_channels(obj))
+    fcurve_count = len(user_channels.animated_channels(obj))
     animated_z = body.location.z
     user_body_world = np.array(obj.matrix_world) @ np.array(body.matrix) @ np.linalg.inv(
         np.array(obj.data.bones["body"].matrix_local))
@@ -137,7 +137,7 @@ def test_body_offset_goes_on_top_of_animation_and_restore_is_exact():
     body_world = offset @ user_body_world
     joints = world_joints(obj, chains)
     writer = pose.ChainWriter(obj, chains)
-    snapshot = pose.Snapshot()
+    snapshot = snapshots.Snapshot()
     frame_matrix = np.linalg.inv(np.array(obj.data.bones["body"].matrix_local))
     pose.apply(obj, depsgraph(), writer, snapshot, joints, body_world, "body", 5, body_frame=frame_matrix)
     bpy.context.view_layer.update()
@@ -146,13 +146,13 @@ def test_body_offset_goes_on_top_of_animation_and_restore_is_exact():
     # Legs still land on the world joints under the moved body (hips move with it, so compare tips only
     # for rigid offsets: the solver's joints were computed under the old body, so check lengths instead).
     assert body.location.z != animated_z
-    assert len(pose.animated_channels(obj)) == fcurve_count  # no keyframes inserted
+    assert len(user_channels.animated_channels(obj)) == fcurve_count  # no keyframes inserted
     snapshot.restore(obj, frame=5)
     after = {pb.name: (pb.rotation_mode, tuple(pb.location), tuple(pb.rotation_quaternion),
                        tuple(pb.rotation_axis_angle), tuple(pb.rotation_euler), tuple(pb.scale))
              for pb in obj.pose.bones}
     assert after == before  # bit for bit
-    assert len(pose.animated_channels(obj)) == fcurve_count
+    assert len(user_channels.animated_channels(obj)) == fcurve_count
 
 
 def test_object_as_body_gets_the_offset():
@@ -163,7 +163,7 @@ def test_object_as_body_gets_the_offset():
     user_world = np.array(obj.matrix_world)
     before = (tuple(obj.location), tuple(obj.rotation_euler), tuple(obj.scale))
     offset = np.array(Matrix.Translation((0.0, 0.0, 0.1)))
-    snapshot = pose.Snapshot()
+    snapshot = snapshots.Snapshot()
     pose.apply(obj, depsgraph(), pose.ChainWriter(obj, chains), snapshot, world_joints(obj, chains),
                offset @ user_world, None, 1)
     bpy.context.view_layer.update()
@@ -179,7 +179,7 @@ def test_foot_alignment_turns_the_tip_bone_to_the_surface_normal():
     body_world = np.array(obj.matrix_world)
     normal = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0])
     normals = np.tile(normal, (len(chains), 1))
-    pose.apply(obj, depsgraph(), pose.ChainWriter(obj, chains), pose.Snapshot(), joints, body_world, None, 1,
+    pose.apply(obj, depsgraph(), pose.ChainWriter(obj, chains), snapshots.Snapshot(), joints, body_world, None, 1,
                foot_normals=normals)
     bpy.context.view_layer.update()
     for chain in chains:

@@ -10,7 +10,7 @@ from pose_probe import pose_snapshot
 from test_bake_direct import object_bodied_rig
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ops, pose, preview, scenery, snapshots, walk_setup
+from procedural_legs.blender import creatures, ops, preview, scenery, snapshots, user_channels, walk_setup
 from procedural_legs.core import terrain
 
 START, END = 1, 48
@@ -131,7 +131,8 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     elif trigger == "environment_modifier":
         ground_obj.modifiers.new("Lift", "DISPLACE").strength = 0.05  # same transform, moved vertices
     elif trigger == "animation":
-        fcurve = next(f for f in pose.action_fcurves(obj) if f.data_path.endswith("location") and f.array_index == 1)
+        fcurve = next(f for f in user_channels.action_fcurves(obj)
+                      if f.data_path.endswith("location") and f.array_index == 1)
         fcurve.keyframe_points[-1].co.y = 2.0
         fcurve.update()
     elif trigger == "frame_start":
@@ -187,7 +188,7 @@ def test_an_object_moved_by_its_own_keys_costs_one_step_per_frame(body):
     assert walk.states[last].steps.sum() > 0
     # Editing one of those keys starts the walk anew.
     old = walk.states[last]
-    fcurve = next(f for f in pose.action_fcurves(obj) if f.data_path == "location")
+    fcurve = next(f for f in user_channels.action_fcurves(obj) if f.data_path == "location")
     fcurve.keyframe_points[-1].co.y = 2.0
     fcurve.update()
     s.frame_set(last)
@@ -257,7 +258,7 @@ def test_preview_off_restores_the_users_channels_bit_for_bit_and_leaves_no_keys(
     knee.keyframe_insert("rotation_euler", index=0, frame=START)
     obj.location = (0.5, 0.25, 0.0)
     s.frame_set(17)
-    fcurves_before = [(f.data_path, f.array_index, len(f.keyframe_points)) for f in pose.action_fcurves(obj)]
+    fcurves_before = [(f.data_path, f.array_index, len(f.keyframe_points)) for f in user_channels.action_fcurves(obj)]
     channels = lambda: [(pb.name, pb.rotation_mode, tuple(pb.location), tuple(pb.rotation_quaternion),  # noqa: E731
                          tuple(pb.rotation_axis_angle), tuple(pb.rotation_euler), tuple(pb.scale))
                         for pb in obj.pose.bones] + [(tuple(obj.location), tuple(obj.rotation_euler))]
@@ -270,7 +271,8 @@ def test_preview_off_restores_the_users_channels_bit_for_bit_and_leaves_no_keys(
     assert snapshots.SNAPSHOT_PROPERTY in obj.keys()
     obj.procedural_legs.live_preview = False
     assert channels() == before
-    assert [(f.data_path, f.array_index, len(f.keyframe_points)) for f in pose.action_fcurves(obj)] == fcurves_before
+    fcurves = user_channels.action_fcurves(obj)
+    assert [(f.data_path, f.array_index, len(f.keyframe_points)) for f in fcurves] == fcurves_before
     assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
     s.frame_set(18)
     s.frame_set(17)

@@ -9,7 +9,7 @@ import pytest
 from pose_probe import pose_snapshot
 from walk_checks import cached_once, same_state
 
-from procedural_legs.blender import creatures, ops, preview, range_walk, scenery, walk_setup
+from procedural_legs.blender import creatures, ops, preview, range_walk, scene_motion, scenery, walk_setup
 from procedural_legs.core import terrain, walker
 
 START, END = 1, 60
@@ -27,7 +27,7 @@ def keyed_hexapod(name="Hex", metres=1.5):
         ops.add_leg(obj, leg.bones[-1], len(leg.bones))
     t = np.linspace(0.0, 1.0, END - START + 1)
     locations = np.column_stack([np.zeros_like(t), metres * t, np.zeros_like(t)])
-    scenery.key_motion(obj, START, locations, np.zeros_like(t), bone="body")
+    scene_motion.key_motion(obj, START, locations, np.zeros_like(t), bone="body")
     return obj
 
 

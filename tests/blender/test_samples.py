@@ -145,7 +145,7 @@ def test_committed_sample_blend_is_small_and_opens_here(name):
 
 
 def test_follow_path_motion_becomes_keys_the_walk_follows():
-    from procedural_legs.blender import creatures, scenery
+    from procedural_legs.blender import creatures, scene_motion, scenery
 
     scenery.ensure_registered()
     scene = scenery.setup_scene(frame_end=60)
@@ -153,12 +153,12 @@ def test_follow_path_motion_becomes_keys_the_walk_follows():
     scenery.terrain("Ground", np.zeros((2, 2)), size=(8.0, 8.0), collection=environment)
     armature, legs = creatures.build_creature("HEXAPOD", "Hexapod")
     scenery.setup_legs(armature, legs, environment=environment)
-    route = scenery.smooth_path([(0.0, 0.0), (0.3, 1.0), (1.0, 1.8)], spacing=0.05)
-    curve = scenery.path_curve("Route", route)
-    scenery.follow_path(armature, curve, 10, 50)
+    route = scene_motion.smooth_path([(0.0, 0.0), (0.3, 1.0), (1.0, 1.8)], spacing=0.05)
+    curve = scene_motion.path_curve("Route", route)
+    scene_motion.follow_path(armature, curve, 10, 50)
     scene.frame_set(50)
     end = np.array(armature.matrix_world.translation)
-    locations, _yaws = scenery.keys_from_follow_path(armature, 1, 60, bone="body")
+    locations, _yaws = scene_motion.keys_from_follow_path(armature, 1, 60, bone="body")
     assert not armature.constraints
     np.testing.assert_allclose(locations[49], end, atol=1e-5)
     np.testing.assert_allclose(locations[-1, :2], route[-1, :2], atol=1e-3)

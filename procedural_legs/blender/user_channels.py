@@ -1,0 +1,112 @@
+"""The user's own channels of a rig: the F-curves of the action it plays, which channels they animate, and the
+values of a bone's (or the object's) location, rotation and scale as the user has them at a frame or over many
+frames (their animation where animated, else what the snapshot recorded)."""
+
+import numpy as np
+
+from .pose_math import basis_matrices, basis_matrix, to_numpy
+
+ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
+CHANNELS = ("location", *ROTATION_PATHS, "scale")
+
+_ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+
+
+def rotation_path(mode):
+    return _ROTATION_PATHS.get(mode, "rotation_euler")
+
+
+def action_fcurves(obj):
+    """F-curves of the action ``obj`` plays: legacy ``action.fcurves`` (4.2/4.3) or, on layered actions
+    (4.4+), those of the assigned slot's channelbags."""
+    anim = obj.animation_data
+    action = anim.action if anim is not None else None
+    if action is None:
+        return []
+    if "slots" in action.bl_rna.properties:
+        slot = anim.action_slot
+        if slot is None:
+            return []
+        result = []
+        for layer in action.layers:
+            for strip in layer.strips:
+                if strip.type == "KEYFRAME":
+                    bag = strip.channelbag(slot)
+                    if bag is not None:
+                        result.extend(bag.fcurves)
+        return result
+    return list(action.fcurves)
+
+
+def animated_channels(obj):
+    """{data_path: {index: fcurve}} of ``obj``'s assigned action (F-curves only; drivers are not read)."""
+    result = {}
+    for fcurve in action_fcurves(obj):
+        if not fcurve.mute:
+            result.setdefault(fcurve.data_path, {})[fcurve.array_index] = fcurve
+    return result
+
+
+def bone_path(bone_name, prop):
+    return f'pose.bones["{bone_name}"].{prop}'
+
+
+def owner_of(obj, bone_name):
+    return obj if bone_name is None else obj.pose.bones[bone_name]
+
+
+def full_path(bone_name, prop):
+    return prop if bone_name is None else bone_path(bone_name, prop)
+
+
+def user_channels(obj, snapshot, bone_names, frame, animated):
+    """{bone: location}, {bone: scale} of the user's own values (animation at ``frame`` or the snapshot)."""
+    values = snapshot.values
+    locations = {name: values[name]["location"] for name in bone_names}
+    scales = {name: values[name]["scale"] for name in bone_names}
+    if animated:
+        for name in bone_names:
+            for prop, channel in (("location", locations), ("scale", scales)):
+                curves = animated.get(bone_path(name, prop))
+                if curves:
+                    channel[name] = animated_values(channel[name], curves, frame)
+    return locations, scales
+
+
+def animated_values(values, curves, frame):
+    """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``."""
+    values = list(values)
+    for index, fcurve in curves.items():
+        if index < len(values):
+            values[index] = (fcurve.evaluate(frame) if not isinstance(frame, np.ndarray)  # frames: (F,) values
+                             else np.array([fcurve.evaluate(f) for f in frame.tolist()]))
+    return tuple(values)
+
+
+def user_channel_values(obj, snapshot, bone_name, frame, animated):
+    """(rotation mode, location, rotation in that mode, scale) of a channel owner (a bone, or the object for
+    None) as the user has it at ``frame``: the snapshot's values where the preview writes them, else the
+    owner's current ones; animated components from their F-curves."""
+    if snapshot is not None and bone_name in snapshot.values:
+        entry = snapshot.values[bone_name]
+        mode = entry["rotation_mode"]
+        location, rotation, scale = entry["location"], entry[rotation_path(mode)], entry["scale"]
+    else:
+        owner = owner_of(obj, bone_name)
+        mode = owner.rotation_mode
+        location, rotation, scale = owner.location[:], getattr(owner, rotation_path(mode))[:], owner.scale[:]
+    if animated:
+        values = {"location": location, "rotation": rotation, "scale": scale}
+        for key, prop in (("location", "location"), ("rotation", rotation_path(mode)), ("scale", "scale")):
+            curves = animated.get(full_path(bone_name, prop))
+            if curves:
+                values[key] = animated_values(values[key], curves, frame)
+        location, rotation, scale = values["location"], values["rotation"], values["scale"]
+    return mode, location, rotation, scale
+
+
+def user_basis(obj, snapshot, bone_name, frame, animated):
+    """Numpy 4x4 basis of the user's own location/rotation/scale channels of a bone (or the object); for an
+    array of frames, a (F,4,4) stack."""
+    values = user_channel_values(obj, snapshot, bone_name, frame, animated)
+    return basis_matrices(len(frame), *values) if isinstance(frame, np.ndarray) else to_numpy(basis_matrix(*values))
