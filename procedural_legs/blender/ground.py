@@ -42,6 +42,10 @@ _trees = {}  # signature -> _Tree, insertion ordered (oldest first)
 # (environment collection name or None, depsgraph mode, frame) -> (signature, bvh): one environment scan
 # per frame however many rigs share it (``begin_frame`` clears it).
 _frame_memo = {}
+# name of an environment object -> (its vertices' bytes, their crc32) as last read: the signature compares the bytes
+# read on every frame with these (a memcmp, ~10 us for 9k vertices) instead of hashing them again (~0.1 ms).
+_vertex_digests = {}
+_MAX_VERTEX_DIGESTS = 16
 stats = {"builds": 0, "hits": 0}
 
 
@@ -139,7 +143,7 @@ def _object_signature(obj, depsgraph):
             return (obj.name, matrix, 0, 0, 0)
         count = len(mesh.vertices)
         if count <= _FULL_HASH_VERTICES:
-            digest = zlib.crc32(_vertex_array(mesh))
+            digest = _vertex_digest(obj.name, _vertex_array(mesh).tobytes())
         else:
             step = max(1, count // 4096)
             digest = zlib.crc32(
@@ -149,6 +153,19 @@ def _object_signature(obj, depsgraph):
     finally:
         if owned:
             evaluated.to_mesh_clear()
+
+
+def _vertex_digest(name, data):
+    """crc32 of ``data`` (an object's vertex bytes), reused while they are the same bytes as last time."""
+    last = _vertex_digests.get(name)
+    if last is not None and last[0] == data:
+        return last[1]
+    digest = zlib.crc32(data)
+    _vertex_digests.pop(name, None)
+    _vertex_digests[name] = (data, digest)
+    while len(_vertex_digests) > _MAX_VERTEX_DIGESTS:
+        _vertex_digests.pop(next(iter(_vertex_digests)))
+    return digest
 
 
 def environment_signature(objects, depsgraph):
@@ -231,6 +248,7 @@ def tree_for(rig, depsgraph):
 def clear():
     _trees.clear()
     _frame_memo.clear()
+    _vertex_digests.clear()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -179,7 +179,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     if frame is None:
         frame = scene.frame_current + scene.frame_subframe
     walk = _walk_for(obj)
-    walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
+    walk.begin_frame_change()  # the user's body per frame, computed once (for _finish)
     snapshot = snapshot_for_writing(obj)
     signature, surface = environment_surface(obj, depsgraph, shared)
     animated = user_channels.animated_channels(obj)
@@ -212,7 +212,7 @@ def _finish(job, scene, depsgraph):
     if not walk.setup.writes_body:
         body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
     user = walk.user_matrices(walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated))
-    walk.user_memo = None
+    walk.end_frame_change(frame)
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user)
     store_snapshot(obj, snapshot)

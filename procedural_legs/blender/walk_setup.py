@@ -58,6 +58,10 @@ class Walk:
         # {frame: pose.UserBody} computed during one frame change (``user_body``), for the write-back to reuse;
         # None (nothing kept) unless the caller (the preview's handler) sets it to {} for that frame change.
         self.user_memo = None
+        # {frame: pose.UserBody} of frames stepped ahead, kept across frame changes until their write-back
+        # (``begin_frame_change``): only for a body moved by its own F-curves alone (``needs_track`` False), whose
+        # parents are the same on every frame while the cache holds (``inputs_key`` checks them).
+        self._ahead_users = {}
         self.body_static = False  # set by ``inputs_key``: no F-curve moves the body, its UserBody is the same
         self._static_user = None  # on every frame: that one UserBody (dropped by ``reset``)
         self._static_core = None  # and its core body matrix
@@ -116,6 +120,24 @@ class Walk:
         if user is None:
             user = memo[frame] = self._user_body(obj, evaluated, snapshot, frame, animated)
         return user
+
+    def begin_frame_change(self):
+        """The preview's frame change starts: ``user_body`` keeps each frame's UserBody, and a frame stepped ahead
+        during an earlier frame change finds its own again (the write-back of a frame in a block then reads the
+        user's body once, not twice); a body on a track reads its parents as evaluated now, so it keeps them for
+        this frame change only."""
+        if self.needs_track:
+            self.user_memo = {}
+            return
+        if len(self._ahead_users) > 2 * self.AHEAD_MAX:  # frames stepped past but never shown (jumps)
+            self._ahead_users.clear()
+        self.user_memo = self._ahead_users
+
+    def end_frame_change(self, frame):
+        """The pose of ``frame`` is written: its UserBody is no longer needed."""
+        if self.user_memo is self._ahead_users:
+            self._ahead_users.pop(frame, None)
+        self.user_memo = None
 
     def user_matrices(self, user):
         """``user`` (a ``user_body``) for ``pose.apply``, which takes numpy or mathutils matrices: the static body's
@@ -178,6 +200,7 @@ class Walk:
         self.stride = 1
         self.block = self.AHEAD_FIRST
         self._static_user = self._static_core = self._static_matrices = None
+        self._ahead_users.clear()
 
     def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
         """The walker state at integer ``frame`` (frames before the start frame hold the start state)."""
