@@ -66,6 +66,9 @@ def static_channels(obj, body_bone, snapshot, animated):
         for prop, value in zip(user_channels.CHANNELS, values, strict=True):
             path = prop if bone_name is None else user_channels.bone_path(bone_name, prop)
             curves = animated.get(path, {})
+            if not curves and not (driven and any((path, i) in driven for i in range(len(value)))):
+                row.append(value)  # a tuple, as the row below would rebuild it
+                continue
             row.append(tuple(None if (i in curves or (path, i) in driven) else v for i, v in enumerate(value)))
         out.append(tuple(row))
     return tuple(out)

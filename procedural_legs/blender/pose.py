@@ -42,7 +42,7 @@ from .pose_math import (
     to_numpy,
 )
 from .rig import RigError
-from .user_channels import animated_channels, owner_of, rotation_path, user_basis, user_channels
+from .user_channels import animated_channels, bone_path, owner_of, rotation_path, user_basis, user_channels
 
 _SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
 # ``rotation_mode`` as ``foreach_get`` reads it: the DNA value of QUATERNION (ROT_MODE_QUAT).
@@ -110,6 +110,9 @@ class ChainWriter:
         self.pose_index = {name: index[name] for name in self.bone_names}
         self.bone_set = frozenset(self.bone_names)
         self._static_channels = None  # (snapshot, locations, scales) of ``user_channels`` without animation
+        # The F-curve paths ``user_channels`` reads: with none of them animated, it gives what it gives unanimated.
+        self._channel_paths = frozenset(bone_path(name, prop) for name in self.bone_names
+                                        for prop in ("location", "scale"))
         # Indices in obj.pose.bones of the chain bones, in ``bone_names`` order (one foreach_set writes them).
         self.bone_indices = np.array([index[name] for name in self.bone_names], dtype=np.int64)
         # ``write``'s arrays for every pose bone's rotation mode and quaternion (values: (B,4) over flat's memory).
@@ -117,10 +120,10 @@ class ChainWriter:
         self._buffers = (np.empty(self.bone_count, dtype=np.int32), flat.reshape(-1, 4), flat)
 
     def user_channels(self, obj, snapshot, frame, animated):
-        """``user_channels`` of the chain bones. With nothing animated they come from the snapshot's entries of
-        the chain bones, which never change once recorded (only written channels are synced: the body's), so
-        they are read once per snapshot."""
-        if animated or self.bone_set & snapshot.written.keys():
+        """``user_channels`` of the chain bones. With none of their locations and scales animated (the body's keys
+        are not theirs) they come from the snapshot's entries of the chain bones, which never change once
+        recorded (only written channels are synced: the body's), so they are read once per snapshot."""
+        if (animated and not self._channel_paths.isdisjoint(animated)) or self.bone_set & snapshot.written.keys():
             return user_channels(obj, snapshot, self.bone_names, frame, animated)
         if self._static_channels is None or self._static_channels[0] is not snapshot:
             self._static_channels = (snapshot, *user_channels(obj, snapshot, self.bone_names, frame, animated))
