@@ -1,4 +1,4 @@
-"""Reading leg chains from an armature (and, later, writing solved joints back as bone rotations).
+"""Reading leg chains from an armature (writing solved joints back as bone rotations is ``pose``).
 
 Functions take an armature object and bone names, never hold bpy references between calls: undo and
 file reload invalidate them.
