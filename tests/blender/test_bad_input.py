@@ -10,7 +10,7 @@ from mathutils import Euler, Quaternion
 from test_bake_helpers import action_fcurves, make_rig
 from test_preview import START, hexapod, plane, scene
 
-from procedural_legs.blender import bake, pose, preview, problems
+from procedural_legs.blender import bake, preview, problems, snapshots, user_channels
 
 NAN, INF = float("nan"), float("inf")
 
@@ -74,12 +74,12 @@ def test_a_non_finite_or_absurd_setting_is_listed_and_the_preview_never_writes_i
     printed = capsys.readouterr().out
     assert printed.count("switched off") == 1 and "Traceback" not in printed
     assert channels(obj) == before  # the user's channels, bit for bit
-    assert preview.SNAPSHOT_PROPERTY not in obj.keys()
+    assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
     path = str(tmp_path / "bad.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
     obj = bpy.data.objects["Hex"]
-    assert channels(obj) == before and preview.SNAPSHOT_PROPERTY not in obj.keys()
+    assert channels(obj) == before and snapshots.SNAPSHOT_PROPERTY not in obj.keys()
     s = bpy.context.scene
     s.frame_set(3)
     assert channels(obj) == before
@@ -105,11 +105,11 @@ def test_the_snapshot_never_takes_a_nan_for_a_users_edit():
     obj.procedural_legs.live_preview = True
     s.frame_set(3)
     body = obj.pose.bones["body"]
-    snapshot = preview.snapshot_of(obj)
+    snapshot = snapshots.snapshot_of(obj)
     user = snapshot.values["body"]["location"]
     snapshot.written["body"]["location"] = (NAN, NAN, NAN)
     body.location = (NAN, NAN, NAN)  # as if the preview had written NaN
-    snapshot.sync(obj, pose.animated_channels(obj))
+    snapshot.sync(obj, user_channels.animated_channels(obj))
     assert snapshot.values["body"]["location"] == user
 
 
@@ -226,7 +226,8 @@ def test_keys_on_the_body_bones_scale_pass_through_the_preview():
         s.frame_set(frame)
     assert tuple(obj.pose.bones["body"].scale) == pytest.approx((1.3, 1.3, 1.3), abs=1e-5)
     s.frame_set(45)
-    expected = obj.animation_data.action and pose.animated_channels(obj)['pose.bones["body"].scale'][0].evaluate(45)
+    curves = user_channels.animated_channels(obj)
+    expected = obj.animation_data.action and curves['pose.bones["body"].scale'][0].evaluate(45)
     assert obj.pose.bones["body"].scale[0] == pytest.approx(expected, abs=1e-5)
 
 

@@ -14,8 +14,22 @@ import numpy as np
 import pytest
 from mathutils import Euler, Matrix, Quaternion, Vector
 from test_bake_helpers import make_rig, record_feet
+from walk_checks import same_state
 
-from procedural_legs.blender import action_api, bake, creatures, ops, pose, scenery, walk_setup
+from procedural_legs.blender import (
+    action_api,
+    bake,
+    bake_keys,
+    bake_ops,
+    body_motion,
+    creatures,
+    ops,
+    pose,
+    pose_math,
+    range_walk,
+    rig_config,
+    scene_motion,
+)
 
 ROTATION_TOLERANCE = 1e-5  # rad (quaternion components, Euler angles, axis-angle rotations)
 LOCATION_TOLERANCE = 1e-6  # m (and scale)
@@ -53,7 +67,7 @@ def rotation_error_bound(mode, values):
     """(F,) bound on the differences of rotation values: ROTATION_TOLERANCE, grown as 1 / |w| near half a
     turn, where the smallest rotation between two nearly opposite directions is ill-conditioned (float32
     rounding of 1e-7 moves its axis by 1e-7 / |w|)."""
-    w = np.abs(pose.quaternions_of(mode, values)[:, 0])
+    w = np.abs(pose_math.quaternions_of(mode, values)[:, 0])
     return ROTATION_TOLERANCE / np.maximum(w, 0.05)
 
 
@@ -71,7 +85,7 @@ def assert_same_channels(obj, frame_set, direct):
                 prop, owner.rotation_mode if owner.rotation_mode not in ("QUATERNION", "AXIS_ANGLE") else "XYZ")
             bound = rotation_error_bound(mode, b)
             if prop == "rotation_axis_angle":  # compared as rotations: at a zero angle the axis is arbitrary
-                qa, qb = pose.quaternions_of(mode, a), pose.quaternions_of(mode, b)
+                qa, qb = pose_math.quaternions_of(mode, a), pose_math.quaternions_of(mode, b)
                 error = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", qa, qb)), 0.0, 1.0))
             else:
                 error = np.abs(a - b).max(axis=1)
@@ -118,10 +132,10 @@ def test_body_bone_with_keyframes():
 
 def test_body_on_a_follow_path_walks_its_body_track():
     obj = make_rig(walk=None)
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2)),
+    curve = scene_motion.path_curve("Path", scene_motion.smooth_path(((0.0, 0.0), (0.0, 0.8), (0.3, 1.6), (0.9, 2.2)),
                                                            spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 60)
-    assert walk_setup.body_motion_sources(obj, "body")
+    scene_motion.follow_path(obj, curve, 1, 60)
+    assert body_motion.body_motion_sources(obj, "body")
     assert_direct_matches_frame_set(obj)
 
 
@@ -159,7 +173,7 @@ def object_bodied_rig(frames=(1, 40)):
     mesh = bpy.data.meshes.new("Ground")
     mesh.from_pydata([(-50, -50, 0), (50, -50, 0), (50, 50, 0), (-50, 50, 0)], [], [(0, 1, 2, 3)])
     bpy.context.scene.collection.objects.link(bpy.data.objects.new("Ground", mesh))
-    assert walk_setup.RigSetup.build(obj).body_bone is None
+    assert rig_config.RigSetup.build(obj).body_bone is None
     return obj
 
 
@@ -176,11 +190,12 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     # The preview writes its body offset into the object's own channels here: its body track stays valid.
     obj = object_bodied_rig()
     obj.rotation_mode = "XZY"
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 40)
-    assert walk_setup.body_writable(obj, None)  # the preview's offset goes under the constraint
+    route = scene_motion.smooth_path(((0.0, 0.0), (0.2, 0.6), (0.6, 1.2)), spacing=0.05)
+    curve = scene_motion.path_curve("Path", route)
+    scene_motion.follow_path(obj, curve, 1, 40)
+    assert body_motion.body_writable(obj, None)  # the preview's offset goes under the constraint
     scene = bpy.context.scene
-    states = walk_setup.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
+    states = range_walk.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 40)
     tips = np.array([state.joints[:, -1] for _, state in states])
     assert np.ptp(tips[:, :, 1]) > 0.5  # it walks along the path
     assert_direct_matches_frame_set(obj)
@@ -188,7 +203,7 @@ def test_object_as_the_body_on_a_follow_path_walks_its_solved_feet():
     job.run()
     assert job.result.method == "direct"
     assert np.abs(job.rigs[0].feet - tips).max() < 1e-6
-    assert np.abs(record_feet(obj, range(1, 41), preview=False) - tips).max() < bake.EXACT_TOLERANCE
+    assert np.abs(record_feet(obj, range(1, 41), preview=False) - tips).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_a_bake_range_inside_the_scene_range_walks_from_the_scene_start():
@@ -205,20 +220,20 @@ def test_range_walks_give_the_cached_walks_states_in_any_order():
     obj = make_rig(walk="ACTION", frames=(1, 150))
     scene = bpy.context.scene
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    walk = walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=150)
-    reference = walk_setup.RangeWalk(obj, scene, depsgraph)
+    walk = range_walk.RangeWalk(obj, scene, depsgraph, frame_end=150)
+    reference = range_walk.RangeWalk(obj, scene, depsgraph)
     for frame in (1, 2, 3, 70, 71, 150, 40, 41, 149):
-        (state,) = walk_setup.walk_to([walk], scene, depsgraph, frame)
+        (state,) = range_walk.walk_to([walk], scene, depsgraph, frame)
         expected = reference.walk.state_at(obj, scene, depsgraph, reference.snapshot, frame, reference.ground,
                                            reference.animated)
-        assert walk.frame == frame and state.equals(expected), frame
+        assert walk.frame == frame and same_state(state, expected), frame
 
 
 def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):
     obj = make_rig(frames=(1, 40))
     scene = bpy.context.scene
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    walks = [walk_setup.RangeWalk(obj, scene, depsgraph, frame_end=40)]
+    walks = [range_walk.RangeWalk(obj, scene, depsgraph, frame_end=40)]
     body_matrix = walks[0].walk.body_matrix
 
     def failing(obj, evaluated, snapshot, frame, animated, scene):
@@ -228,16 +243,16 @@ def test_a_body_failing_later_stops_the_walk_at_that_frame(monkeypatch):
 
     monkeypatch.setattr(walks[0].walk, "body_matrix", failing)
     for frame in range(1, 30):  # the inputs computed ahead reach frame 30: the walk goes on up to it
-        assert walk_setup.walk_to(walks, scene, depsgraph, frame)[0] is not None
+        assert range_walk.walk_to(walks, scene, depsgraph, frame)[0] is not None
     assert walks[0].error is None
-    assert walk_setup.walk_to(walks, scene, depsgraph, 30) == [None]
+    assert range_walk.walk_to(walks, scene, depsgraph, 30) == [None]
     assert "frame 30" in str(walks[0].error) and walks[0].frame == 29
 
 
 def test_direct_feet_are_the_solved_tips():
     obj = make_rig(frames=(1, 80))
     scene = bpy.context.scene
-    states = walk_setup.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 80)
+    states = range_walk.simulate_range(obj, scene, bpy.context.evaluated_depsgraph_get(), 1, 80)
     job = bake.BakeJob(scene, obj, 1, 80)
     job.run()
     assert job.result.method == "direct"
@@ -287,13 +302,13 @@ def test_what_the_direct_path_cannot_reproduce_goes_through_frame_set(spoil, rea
     preview = record_feet(obj, range(1, 31), preview=True)
     result = bake.bake(obj)
     assert result.method == "frame_set" and reason in result.fallback
-    assert np.abs(record_feet(obj, range(1, 31), preview=False) - preview).max() < bake.EXACT_TOLERANCE
+    assert np.abs(record_feet(obj, range(1, 31), preview=False) - preview).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_a_body_track_rig_baked_past_the_scene_range_goes_through_frame_set():
     obj = make_rig(walk=None, frames=(1, 40))
-    curve = scenery.path_curve("Path", scenery.smooth_path(((0.0, 0.0), (0.0, 1.0)), spacing=0.05))
-    scenery.follow_path(obj, curve, 1, 40)
+    curve = scene_motion.path_curve("Path", scene_motion.smooth_path(((0.0, 0.0), (0.0, 1.0)), spacing=0.05))
+    scene_motion.follow_path(obj, curve, 1, 40)
     result = bake.bake(obj, 1, 50)
     assert result.method == "frame_set" and "range" in result.fallback
 
@@ -310,7 +325,8 @@ def test_a_job_mixing_both_paths():
     assert [r.method for r in results] == ["direct", "frame_set"]
     for obj in (first, second):
         assert not obj.procedural_legs.live_preview
-        assert np.abs(record_feet(obj, range(1, 61), preview=False) - preview[obj.name]).max() < bake.EXACT_TOLERANCE
+        feet = record_feet(obj, range(1, 61), preview=False)
+        assert np.abs(feet - preview[obj.name]).max() < bake_keys.EXACT_TOLERANCE
 
 
 def test_switched_off_the_direct_path_is_not_used():
@@ -324,12 +340,12 @@ def test_the_report_says_when_and_why_a_rig_was_baked_frame_by_frame():
     obj = make_rig(frames=(1, 20))
     job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
     job.run()
-    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    bake_ops.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
     assert reports[-1][0] == {"INFO"} and "frame by frame" not in reports[-1][1]
     _driver(obj)
     job = bake.BakeJob(bpy.context.scene, obj, 1, 20)
     job.run()
-    bake.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
+    bake_ops.PROCEDURAL_LEGS_OT_bake._finished(stand_in, job)
     assert reports[-1][0] == {"INFO"} and "baked frame by frame: it has drivers" in reports[-1][1]
 
 
@@ -346,8 +362,8 @@ def test_euler_conversions_pick_what_mathutils_picks(mode):
     q = _random_quaternions(np.random.default_rng(3), 400)
     reference = np.array([tuple(Quaternion(v).to_euler(mode)) for v in q])
     away_from_lock = np.abs(np.cos(reference[:, "XYZ".index(mode[1])])) > 0.1  # float32 is coarse near the lock
-    assert np.abs(pose.euler_of(q, mode) - reference)[away_from_lock].max() < 1e-5
-    back = pose.quaternions_of(mode, reference)
+    assert np.abs(pose_math.euler_of(q, mode) - reference)[away_from_lock].max() < 1e-5
+    back = pose_math.quaternions_of(mode, reference)
     expected = np.array([tuple(Euler(e, mode).to_quaternion()) for e in reference])
     assert np.minimum(np.abs(back - expected).max(axis=1), np.abs(back + expected).max(axis=1)).max() < 1e-6
 
@@ -356,11 +372,11 @@ def test_bases_split_and_compose_as_mathutils_does():
     rng = np.random.default_rng(4)
     q = _random_quaternions(rng, 200)
     location, scale = rng.normal(size=(200, 3)), rng.uniform(0.5, 2.0, size=(200, 3))
-    composed = pose.basis_matrices(200, "QUATERNION", tuple(location.T), tuple(q.T), tuple(scale.T))
+    composed = pose_math.basis_matrices(200, "QUATERNION", tuple(location.T), tuple(q.T), tuple(scale.T))
     expected = np.array([Matrix.LocRotScale(Vector(a), Quaternion(b), Vector(c)) for a, b, c in zip(
         location, q, scale, strict=True)])
     assert np.abs(composed - expected).max() < 1e-6
-    loc, rotation, size = pose.decompose_bases(composed, "QUATERNION")
+    loc, rotation, size = pose_math.decompose_bases(composed, "QUATERNION")
     parts = [Matrix(m.tolist()).decompose() for m in composed]
     assert np.abs(loc - [tuple(p[0]) for p in parts]).max() < 1e-6
     assert np.abs(rotation - [tuple(p[1]) for p in parts]).max() < 1e-6
@@ -423,7 +439,7 @@ def test_a_walk_failing_half_way_rolls_back(direct, monkeypatch):
             raise ValueError("injected")
 
     monkeypatch.setattr(preview, "fault_hook", fault)
-    with pytest.raises(bake.BakeError, match="injected"):
+    with pytest.raises(bake_keys.BakeError, match="injected"):
         bake.bake(obj, direct=direct)
     monkeypatch.setattr(preview, "fault_hook", None)
     assert _rig_state(obj) == before
