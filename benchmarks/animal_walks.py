@@ -22,7 +22,7 @@ rest pose (``rest``):
 * bones: the largest change of a leg bone's length (m).
 
 The ground under a point is read from the environment mesh (a BVH ray cast, as
-``scenery.environment_height``), the same surface the walk casts its rays at.
+``scene_motion.environment_height``), the same surface the walk casts its rays at.
 Run: ``$(scripts/env.sh blender-5.0)/bin/python benchmarks/animal_walks.py [--rigs ...] [--grounds flat noise]
 [--seed N]``. ``main()`` returns the rows it prints. A measurement, not a test:
 nothing is asserted.
@@ -41,7 +41,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import ops, preview, scenery  # noqa: E402
+from procedural_legs.blender import ops, preview, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 RIGS = ("basic_quadruped", "wolf", "human")
@@ -73,7 +73,7 @@ def _scene(kind, ground, seed):
     frames = 1 + np.arange(WALK_FRAMES + STAND_FRAMES + 1)
     along = np.minimum(frames - 1, WALK_FRAMES) / WALK_FRAMES * DISTANCE
     locations = np.column_stack([np.zeros(len(frames)), -along, np.zeros(len(frames))])
-    scenery.key_transforms(obj, frames, locations, np.zeros(len(frames)))
+    scene_motion.key_transforms(obj, frames, locations, np.zeros(len(frames)))
     return obj, environment, refused
 
 
@@ -91,7 +91,7 @@ def _feet(obj):
 
 
 def _height_function(collection):
-    """xy (N,2) -> the environment's height (N,) (NaN where none): ``scenery.environment_height`` with the
+    """xy (N,2) -> the environment's height (N,) (NaN where none): ``scene_motion.environment_height`` with the
     mesh read once (the ground does not move)."""
     from mathutils import Vector
     from mathutils.bvhtree import BVHTree

@@ -8,20 +8,20 @@ Per rig (keyed by the object's ``session_uid``, never by bpy references, which u
   The cache is dropped when a setting changes (``invalidate`` from the property callbacks), when the
   setup, the rest pose, the environment, the body animation or the frame range/rate no longer match
   what it was built from (checked every frame), on undo/redo and on file load;
-- a ``pose.Snapshot`` of every channel the preview touches, taken before its first write and stored
-  on the object too (``SNAPSHOT_PROPERTY``, a hidden custom property), so switching the preview off,
-  disabling the add-on, or switching off after a save and reload puts back exactly what the user had;
+- a ``snapshots.Snapshot`` of every channel the preview touches (``snapshots``: taken before its first write and
+  stored on the object too), so switching the preview off, disabling the add-on, or switching off after a save
+  and reload puts back exactly what the user had;
 - a status message: a failure inside the handler is caught, printed once with its traceback, kept
   for the panel (``status``), and the preview is switched off for that rig only.
 
 Bodies moved by constraints (Follow Path...), drivers, NLA, an animated parent or keyed parent bones walk on a
-body track (``walk_setup.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
+body track (``body_motion.ensure_body_track``), sampled with ``scene.frame_set`` and so never from inside the handler
 (frame_set there crashes Blender). The handler suppresses itself while a track is sampled. When it finds
 no valid track it shows the rig standing at the current frame (feet on the ground under the body as it
 is now, not walking, nothing cached) and asks for one: switching the preview on, the Sample Motion
 button and the clear-cache button sample at once; in an interactive session a one-shot
 ``bpy.app.timers`` callback (``sample_pending``) samples right after the frame change. Background
-sessions have no event loop for timers: call ``walk_setup.ensure_body_track`` (the bake does), or
+sessions have no event loop for timers: call ``body_motion.ensure_body_track`` (the bake does), or
 ``sample_pending``. ``track_status`` says which it is for the panel.
 """
 
@@ -32,15 +32,22 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import gait, transforms, walker
-from . import ground, handlers, pose, walk_setup
+from . import body_motion, ground, handlers, pose, props, rig_config, user_channels, walk_setup
 from .rig import RigError
+from .snapshots import (
+    clear_snapshots,
+    delete_stored_snapshot,
+    has_snapshot,
+    pop_snapshot,
+    snapshot_for_writing,
+    snapshot_of,
+    store_snapshot,
+)
 
-SNAPSHOT_PROPERTY = "_procedural_legs_snapshot"
 # Memory for cached walker states, shared by every rig (a 6-leg state is about 1.6 kB per frame).
 CACHE_BUDGET = 256 * 1024 * 1024
 
 _caches = {}  # session_uid -> walk_setup.Walk
-_snapshots = {}  # session_uid -> pose.Snapshot
 _status = {}  # session_uid -> message of the failure that switched the preview off
 _last = {}  # session_uid -> (frame, WalkerState) last shown, for the overlay
 _stats = {"frames": 0, "suppressed": 0, "standing": 0, "batched": 0}
@@ -63,21 +70,13 @@ def invalidate(obj=None):
         _last.pop(obj.session_uid, None)
 
 
-def snapshot_of(obj):
-    """The preview's snapshot of ``obj``'s channels (the user's values), or None when it touched nothing."""
-    snapshot = _snapshots.get(obj.session_uid)
-    if snapshot is None and isinstance(obj.get(SNAPSHOT_PROPERTY), str):
-        snapshot = pose.Snapshot.from_json(obj[SNAPSHOT_PROPERTY])
-    return snapshot
-
-
 def track_status(obj, scene=None):
     """A line for the panel on the rig's body track, or None when its body needs none."""
     walk = walk_of(obj)
     if walk is None or not walk.needs_track:
         return None
     scene = scene or bpy.context.scene
-    track = walk_setup.valid_track(obj, scene, snapshot_of(obj)) if scene is not None else None
+    track = body_motion.valid_track(obj, scene, snapshot_of(obj)) if scene is not None else None
     if track is not None:
         return f"Body motion sampled: {len(track)} frames ({track.seconds * 1000:.0f} ms)"
     if obj.session_uid in _pending and _auto_sample():
@@ -105,36 +104,18 @@ def cache_bytes():
 
 
 # --------------------------------------------------------------------------------------------------
-# Snapshots
+# Restore
 # --------------------------------------------------------------------------------------------------
-
-
-def _snapshot(obj):
-    snapshot = _snapshots.get(obj.session_uid)
-    if snapshot is None:
-        text = obj.get(SNAPSHOT_PROPERTY)
-        snapshot = pose.Snapshot.from_json(text) if isinstance(text, str) else pose.Snapshot()
-        _snapshots[obj.session_uid] = snapshot
-    return snapshot
-
-
-def _store_snapshot(obj, snapshot):
-    if snapshot.dirty or SNAPSHOT_PROPERTY not in obj.keys():
-        obj[SNAPSHOT_PROPERTY] = snapshot.to_json()
-        snapshot.dirty = False
 
 
 def restore(obj, scene=None):
     """Put back every channel the preview touched on ``obj``, and forget its snapshot and cache."""
     scene = scene or bpy.context.scene
-    snapshot = _snapshots.pop(obj.session_uid, None)
-    if snapshot is None and isinstance(obj.get(SNAPSHOT_PROPERTY), str):
-        snapshot = pose.Snapshot.from_json(obj[SNAPSHOT_PROPERTY])
+    snapshot = pop_snapshot(obj)
     if snapshot is not None:
         frame = scene.frame_current + scene.frame_subframe if scene is not None else None
         snapshot.restore(obj, frame=frame)
-    if SNAPSHOT_PROPERTY in obj.keys():
-        del obj[SNAPSHOT_PROPERTY]
+    delete_stored_snapshot(obj)
     invalidate(obj)
 
 
@@ -145,8 +126,8 @@ def restore(obj, scene=None):
 
 def _walk_for(obj):
     walk = _caches.get(obj.session_uid)
-    if (walk is not None and walk.setup.key == walk_setup.setup_key(obj) and walk.name == obj.name
-            and walk.motion_key == walk_setup.motion_key(obj, walk.setup.body_bone)):
+    if (walk is not None and walk.setup.key == rig_config.setup_key(obj) and walk.name == obj.name
+            and walk.motion_key == body_motion.motion_key(obj, walk.setup.body_bone)):
         return walk
     walk = walk_setup.Walk(obj)
     _caches[obj.session_uid] = walk
@@ -198,13 +179,13 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     if frame is None:
         frame = scene.frame_current + scene.frame_subframe
     walk = _walk_for(obj)
-    walk.user_memo = {}  # the user's body per frame as this frame change computes it (for _finish)
-    snapshot = _snapshot(obj)
+    walk.begin_frame_change()  # the user's body per frame, computed once (for _finish)
+    snapshot = snapshot_for_writing(obj)
     signature, surface = environment_surface(obj, depsgraph, shared)
-    animated = pose.animated_channels(obj)
+    animated = user_channels.animated_channels(obj)
     snapshot.sync(obj, animated)
     if walk.needs_track:
-        track = walk_setup.valid_track(obj, scene, snapshot)
+        track = body_motion.valid_track(obj, scene, snapshot)
         walk.track = track
         if track is None:
             walk.reset()  # states walked on a stale track are stale too
@@ -215,7 +196,8 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
     if walk.key != inputs or walk.ground_signature != signature:
         walk.reset()
         walk.key, walk.ground_signature = inputs, signature
-    run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated)
+    run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated,
+                      ahead=True)
     return _Job(obj, walk, snapshot, surface, animated, frame, run)
 
 
@@ -230,11 +212,11 @@ def _finish(job, scene, depsgraph):
     if not walk.setup.writes_body:
         body = None  # the body's channels are driven or constrained: it stays as Blender evaluates it
     user = walk.user_matrices(walk.user_body(obj, obj.evaluated_get(depsgraph), snapshot, frame, animated))
-    walk.user_memo = None
+    walk.end_frame_change(frame)
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
                foot_rotations=walker.foot_rotations(walk.setup.config, state))
-    _store_snapshot(obj, snapshot)
+    store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
 
@@ -254,7 +236,7 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
                foot_rotations=walker.foot_rotations(walk.setup.config, state))
-    _store_snapshot(obj, snapshot)
+    store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     _stats["standing"] += 1
     return state
@@ -288,7 +270,7 @@ def sample_pending():
         if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
             continue
         try:
-            walk_setup.ensure_body_track(obj, scene)
+            body_motion.ensure_body_track(obj, scene)
         except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
             _fail(obj, error)
     return None
@@ -304,7 +286,7 @@ def ensure_tracks(scene, objects=None):
         if obj is None or obj.type != "ARMATURE" or not obj.procedural_legs.live_preview:
             continue
         try:
-            if walk_setup.ensure_body_track(obj, scene) is not None:
+            if body_motion.ensure_body_track(obj, scene) is not None:
                 count += 1
         except Exception as error:  # noqa: BLE001
             _fail(obj, error)
@@ -384,10 +366,10 @@ def live_preview_toggled(obj, context):
         invalidate(obj)
         if scene is not None and obj.name in scene.objects:
             try:
-                if not walk_setup.in_handler():
+                if not body_motion.in_handler():
                     # Outside any handler: sample a body track now when the body needs one (this goes back
                     # to the current frame, which walks the rig already).
-                    walk_setup.ensure_body_track(obj, scene)
+                    body_motion.ensure_body_track(obj, scene)
                 drive(obj, scene, bpy.context.evaluated_depsgraph_get())
             except Exception as error:  # noqa: BLE001
                 _fail(obj, error)
@@ -399,20 +381,20 @@ def live_preview_toggled(obj, context):
 def on_frame_change(scene, depsgraph=None):
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    if walk_setup.sampling():
+    if body_motion.sampling():
         _stats["suppressed"] += 1  # a body track is being sampled: the frames it steps are not walked
         return
     _stats["frames"] += 1
-    with walk_setup.handler_scope():
+    with body_motion.handler_scope():
         walk_rigs(scene, depsgraph)
 
 
 @persistent
 def on_file_load(*_args):
     invalidate()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()
     _pending.clear()
-    _snapshots.clear()
+    clear_snapshots()
     _status.clear()
     ground.clear()
 
@@ -423,21 +405,20 @@ def on_undo_redo(*_args):
     # snapshot stored beside it (SNAPSHOT_PROPERTY): that stored snapshot is the one that matches the
     # data now, so the in-memory ones (and what they remember writing) are dropped with every cache.
     invalidate()
-    walk_setup.clear_tracks()
-    _snapshots.clear()
+    body_motion.clear_tracks()
+    clear_snapshots()
     ground.clear()
 
 
 def restore_all():
     """Restore every rig the preview has touched (add-on disabled)."""
-    uids = set(_snapshots)
     for obj in list(getattr(bpy.data, "objects", ())):
         try:
-            if obj.session_uid in uids or SNAPSHOT_PROPERTY in obj.keys():
+            if has_snapshot(obj):
                 _safe_restore(obj)
         except ReferenceError:
             continue
-    _snapshots.clear()
+    clear_snapshots()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -483,11 +464,11 @@ class PROCEDURAL_LEGS_OT_clear_cache(bpy.types.Operator):
         obj = context.object
         if obj is not None and obj.type == "ARMATURE":
             invalidate(obj)
-            walk_setup.clear_tracks(obj)
+            body_motion.clear_tracks(obj)
             _status.pop(obj.session_uid, None)
         else:
             invalidate()
-            walk_setup.clear_tracks()
+            body_motion.clear_tracks()
         ground.clear()
         if context.scene is not None:
             ensure_tracks(context.scene)
@@ -510,7 +491,7 @@ class PROCEDURAL_LEGS_OT_sample_motion(bpy.types.Operator):
     def execute(self, context):
         obj, scene = context.object, context.scene
         try:
-            track = walk_setup.ensure_body_track(obj, scene, force=True)
+            track = body_motion.ensure_body_track(obj, scene, force=True)
         except RigError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -574,6 +555,9 @@ def unregister_extra():
     remove_handlers()
 
 
+props.listen(invalidate, live_preview_toggled)
+
+
 def add_handlers():
     handlers.add("frame_change_post", on_frame_change)
     handlers.add("load_post", on_file_load)
@@ -587,4 +571,4 @@ def remove_handlers():
         bpy.app.timers.unregister(sample_pending)
     _pending.clear()
     invalidate()
-    walk_setup.clear_tracks()
+    body_motion.clear_tracks()

@@ -11,7 +11,7 @@ import pytest
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_preview import plane
 
-from procedural_legs.blender import bake, creatures, ops, preview, problems, rig, scenery, walk_setup
+from procedural_legs.blender import bake, creatures, ops, preview, problems, rig, rig_config, scene_motion, scenery
 
 WALK, STAND, DISTANCE = 72, 60, 1.8
 TOUCH = 0.003  # m: a point this close to its rest height touches the ground
@@ -30,7 +30,7 @@ def _walking(kind):
     obj.procedural_legs.environment = environment
     frames = 1 + np.arange(WALK + STAND + 1)
     along = np.minimum(frames - 1, WALK) / WALK * DISTANCE
-    scenery.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
+    scene_motion.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
     return obj
 
 
@@ -131,7 +131,7 @@ def test_foot_bones_that_leave_no_chain_are_a_problem_the_walk_refuses():
     messages = [p.message for p in problems.leg_problems(obj, 0)]
     assert messages and "leave no chain above the foot" in messages[0]
     with pytest.raises(rig.RigError, match="no chain above the foot"):
-        walk_setup.RigSetup.build(obj)
+        rig_config.RigSetup.build(obj)
     leg.foot_bones = 2
     assert not problems.leg_problems(obj, 0)
-    assert walk_setup.RigSetup.build(obj).config.foot_bones.tolist() == [2]
+    assert rig_config.RigSetup.build(obj).config.foot_bones.tolist() == [2]
