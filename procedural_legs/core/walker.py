@@ -1335,10 +1335,11 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     m = np.asarray(inputs.matrix, dtype=float)
     lifted = np.flatnonzero(new.steps > before.steps)
     frames = before.foot_frames
-    if frames is None:  # a state made without feet: each foot as it lies
-        frames = foot_mod.rotations(c.feet, np.ones(c.legs), *(2 * [np.broadcast_to(np.eye(3), (c.legs, 3, 3))]),
-                                    np.zeros(c.legs))
-        frames = np.stack([frames, frames], axis=1)
+    if frames is None:  # a state made without feet: each foot flat on its foothold, heading with the body
+        frames = np.broadcast_to(np.eye(3), (c.legs, 2, 3, 3)).copy()
+        legs = c.feet.legs
+        flat = foot_mod.frames(c.feet.rows(legs), before.normals[legs], foot_mod.headings(c.feet, legs, m[:3, :3]))
+        frames[legs, 0] = frames[legs, 1] = flat
     target, normals = new.swing_target, new.normals
     if len(lifted):
         turn = np.asarray(inputs.angular_velocity, dtype=float) * new.swing_duration[:, None]

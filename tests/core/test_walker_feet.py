@@ -180,3 +180,21 @@ def test_step_many_gives_the_same_feet(batch):
         for name in ("feet", "swing_target", "progress", "normals", "foot_frames", "body_matrix"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
         np.testing.assert_allclose(got.joints, want.joints, atol=1e-12)
+
+
+def test_a_state_made_without_feet_walks_on_with_them():
+    config, specs = footed_quadruped()
+    plain, _ = footed_quadruped(kinds=(None, None, None, None))
+    mats = straight_path(30, 0.35, DT)
+    ground = terrain.flat(0.0)
+    state = walker.init_state(plain, mats[0], ground)
+    assert state.foot_frames is None
+    for m0, m1 in zip(mats[:-1], mats[1:], strict=True):
+        v, w = walker.velocities(np.array([m0, m1]), DT)
+        state = walker.step(config, state, walker.BodyInput(m1, v[1], w[1]), DT, ground)
+        rotations = walker.foot_rotations(config, state)
+        np.testing.assert_allclose(rotations @ np.swapaxes(rotations, -1, -2), np.broadcast_to(np.eye(3), (4, 3, 3)),
+                                   atol=1e-12)
+        for points, sole in _foot_points(config, specs, state).values():
+            assert np.isfinite(points).all() and np.isfinite(sole).all()
+    assert state.steps.min() >= 1
