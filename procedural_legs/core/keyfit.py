@@ -1,0 +1,345 @@
+"""Sparse Bezier keys for channels sampled on every frame (pure numpy): the fitting rule of the sparse bake.
+
+A channel is a (F, D) array of values on increasing frames (a location: D = 3, a quaternion: D = 4, one
+F-curve each, the keys shared by its components). ``fit_many`` chooses, per channel, the frames to key and
+both Bezier handles of every key (x and y, as Blender's F-curves store them) so that the curve Blender
+plays back stays within the channel's tolerance of every sample, with as few keys as it can:
+
+* a channel within tolerance of its first value everywhere gets one key;
+* the ends of every hold (a run of frames where the value does not move) are keys, so a planted foot is
+  two keys however long it stands, and its lift and landing are where the keys are;
+* between those keys, a segment is one cubic: its end values are the samples, its two inner handles
+  (at a third of the segment from each end, so the frame maps linearly to the curve parameter) are the
+  least-squares fit to the samples in between; a segment fits when no sample is further than the
+  tolerance from it. From each key the next one is the farthest frame whose segment fits (searched for
+  every channel at once, one batched fit per round): a step's swing splits at its apex;
+* a key's two handles are fitted on their own segments (free handles: a landing may be a corner); a
+  component whose handles happen to be collinear is marked aligned.
+
+``evaluate`` is Blender's F-curve Bezier evaluation (constant extrapolation, handles shortened where they
+overlap, the cubic in x solved for the curve parameter); ``fit_many`` verifies its result with it on the
+values rounded to float32 (what an F-curve stores) and keys any frame still out of tolerance.
+
+Tolerances are per channel, on the Euclidean norm of the component errors: a location's in metres
+(``1e-3``: 1 mm), a rotation's from ``rotation_tolerance`` (the angle bound for quaternion or Euler values).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+_RIDGE = 1e-6  # pulls a segment's handles towards the straight line where few samples pin them down
+_FLT_EPSILON = float(np.finfo(np.float32).eps)
+_EXACT = 0.001  # frames: Blender returns a key's own value within this distance of it
+_ALIGNED = 1e-9  # relative slope difference under which a key's handles count as collinear
+
+
+@dataclass(frozen=True, eq=False)
+class KeyCurve:
+    """The keys of one channel: ``frames`` (K,), ``values`` (K, D); handles ``left_x``/``right_x`` (K,)
+    (frames, shared by the components), ``left``/``right`` (K, D) values; ``aligned`` (K, D): the
+    component's two handles are collinear (Blender's ALIGNED handle type; FREE otherwise)."""
+
+    frames: np.ndarray
+    values: np.ndarray
+    left_x: np.ndarray
+    left: np.ndarray
+    right_x: np.ndarray
+    right: np.ndarray
+    aligned: np.ndarray
+
+    @property
+    def keys(self) -> int:
+        return len(self.frames)
+
+
+def rotation_tolerance(angle: float, mode: str = "QUATERNION") -> float:
+    """The norm tolerance on a rotation channel's values that keeps its rotation within ``angle`` radians:
+    a unit quaternion moved by ``d`` turns by at most 2 asin(|d|) (Blender normalises it); an XYZ Euler
+    rotation by at most the sum of its three angle errors, sqrt(3) |d|."""
+    if mode == "QUATERNION":
+        return float(np.sin(0.5 * angle))
+    return float(angle / np.sqrt(3.0))
+
+
+def fit(frames, values, tolerance: float, *, breaks=()) -> KeyCurve:
+    """``fit_many`` for one channel (``values`` (F,) or (F, D))."""
+    return fit_many(frames, [values], [tolerance], breaks=[breaks])[0]
+
+
+def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks: Sequence | None = None,
+             ) -> list[KeyCurve]:
+    """One ``KeyCurve`` per channel (see the module's docstring). ``frames`` (F,) increasing; ``channels``
+    (F,) or (F, D) arrays; ``tolerances`` one positive number per channel; ``breaks`` optional per channel:
+    frame indices that must be keys (a step's lift, apex and landing, say). Raises ValueError on
+    non-finite input."""
+    x = np.asarray(frames, dtype=np.float64)
+    if x.ndim != 1 or len(x) == 0 or not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0.0):
+        raise ValueError("frames must be a non-empty, finite, increasing 1-D array")
+    columns = [np.asarray(c, dtype=np.float64).reshape(len(x), -1) for c in channels]
+    tol = np.asarray(tolerances, dtype=np.float64).reshape(-1)
+    if len(tol) != len(columns):
+        raise ValueError(f"{len(columns)} channels but {len(tol)} tolerances")
+    if not np.all(np.isfinite(tol) & (tol > 0.0)):
+        raise ValueError("tolerances must be finite and positive")
+    for c in columns:
+        if not np.all(np.isfinite(c)):
+            raise ValueError("channel values must be finite")
+    if not columns:
+        return []
+    width = max(c.shape[1] for c in columns)
+    y = np.zeros((len(columns), len(x), width))
+    for i, c in enumerate(columns):
+        y[i, :, :c.shape[1]] = c
+    # what float32 storage can cost at these magnitudes, kept out of the fit's budget
+    magnitude = np.abs(y).max(axis=(1, 2))
+    inner = np.maximum(tol - 16.0 * _FLT_EPSILON * magnitude, 0.5 * tol)
+    forced = [_forced_keys(y[c], tol[c], None if breaks is None else breaks[c]) for c in range(len(y))]
+    out = [None] * len(y)
+    todo = list(range(len(y)))
+    for _round in range(8):
+        keys = _fit_keys(x, y, inner, forced, todo)
+        bad = []
+        for c in todo:
+            curve = _curve(x, y[c], keys[c], columns[c].shape[1])
+            stored = _as_stored(curve)
+            error = np.linalg.norm(evaluate(stored, x) - columns[c], axis=1)
+            out[c] = stored
+            worst = _worst_of_runs(error, tol[c])
+            if len(worst):
+                forced[c] = np.union1d(forced[c], np.union1d(keys[c], worst))
+                bad.append(c)
+        todo = bad
+        if not todo:
+            break
+    return out
+
+
+def evaluate(curve: KeyCurve, at) -> np.ndarray:
+    """(N, D) values of ``curve`` at frames ``at``, as Blender's F-curves evaluate Bezier keys (constant
+    extrapolation; handles pointing into their segment, as ``fit_many`` writes them)."""
+    t_in = np.atleast_1d(np.asarray(at, dtype=np.float64))
+    kx = curve.frames
+    count = len(kx)
+    if count == 1:
+        return np.repeat(curve.values[:1], len(t_in), axis=0)
+    seg = np.clip(np.searchsorted(kx, t_in, side="right") - 1, 0, count - 2)
+    x0, x3 = kx[seg], kx[seg + 1]
+    x1, x2 = curve.right_x[seg].copy(), curve.left_x[seg + 1].copy()
+    y0, y3 = curve.values[seg], curve.values[seg + 1]
+    y1, y2 = curve.right[seg].copy(), curve.left[seg + 1].copy()
+    # BKE_fcurve_correct_bezpart: handles whose x lengths overlap are shortened by the same factor
+    h1x, h2x = x0 - x1, x3 - x2
+    length, len1, len2 = x3 - x0, np.abs(h1x), np.abs(h2x)
+    over = (len1 + len2) > length
+    if np.any(over):
+        fac = np.where(over, length / np.where(over, len1 + len2, 1.0), 1.0)
+        x1, x2 = x0 - fac * h1x, x3 - fac * h2x
+        y1 = y0 - fac[:, None] * (y0 - y1)
+        y2 = y3 - fac[:, None] * (y3 - y2)
+    t = _solve_x(t_in, x0, x1, x2, x3)[:, None]
+    s = 1.0 - t
+    out = s * s * s * y0 + 3.0 * s * s * t * y1 + 3.0 * s * t * t * y2 + t * t * t * y3
+    flat = (np.abs(y0 - y3) < _FLT_EPSILON) & (np.abs(y1 - y2) < _FLT_EPSILON) & (np.abs(y2 - y3) < _FLT_EPSILON)
+    out = np.where(flat, y0, out)
+    # on a key (Blender's binary search threshold) and outside the keys: the key's own value
+    nearest = np.clip(np.searchsorted(kx, t_in), 0, count - 1)
+    below = np.clip(nearest - 1, 0, count - 1)
+    nearest = np.where(np.abs(kx[below] - t_in) < np.abs(kx[nearest] - t_in), below, nearest)
+    exact = np.abs(kx[nearest] - t_in) < _EXACT
+    out = np.where(exact[:, None], curve.values[nearest], out)
+    out = np.where((t_in <= kx[0])[:, None], curve.values[0], out)
+    return np.where((t_in >= kx[-1])[:, None], curve.values[-1], out)
+
+
+def _solve_x(at, x0, x1, x2, x3):
+    """The curve parameter in [0, 1] where the segment's x cubic reaches ``at`` (x monotone)."""
+    c1 = 3.0 * (x1 - x0)
+    c2 = 3.0 * (x0 - 2.0 * x1 + x2)
+    c3 = x3 - x0 + 3.0 * (x1 - x2)
+    c0 = x0 - at
+    lo = np.zeros_like(at)
+    hi = np.ones_like(at)
+    t = np.clip((at - x0) / (x3 - x0), 0.0, 1.0)
+    for _ in range(8):  # Newton, kept inside the bracket
+        f = c0 + t * (c1 + t * (c2 + t * c3))
+        lo = np.where(f < 0.0, t, lo)
+        hi = np.where(f > 0.0, t, hi)
+        d = c1 + t * (2.0 * c2 + 3.0 * t * c3)
+        step = np.where(np.abs(d) > 1e-300, f / np.where(np.abs(d) > 1e-300, d, 1.0), 0.0)
+        t_new = t - step
+        t = np.where((t_new > lo) & (t_new < hi), t_new, 0.5 * (lo + hi))
+    for _ in range(4):  # plain bisection where Newton has not converged (flat handles)
+        f = c0 + t * (c1 + t * (c2 + t * c3))
+        if np.all(np.abs(f) <= 1e-12 * (1.0 + np.abs(at))):
+            break
+        lo = np.where(f < 0.0, t, lo)
+        hi = np.where(f > 0.0, t, hi)
+        for _ in range(12):
+            t = 0.5 * (lo + hi)
+            f = c0 + t * (c1 + t * (c2 + t * c3))
+            lo = np.where(f < 0.0, t, lo)
+            hi = np.where(f > 0.0, t, hi)
+    return t
+
+
+# -- fitting ---------------------------------------------------------------------------------------
+
+
+def _forced_keys(y: np.ndarray, tol: float, breaks) -> np.ndarray:
+    """Frame indices that are keys whatever the fit: the ends, every hold's two ends, ``breaks``."""
+    count = len(y)
+    if count == 1 or np.linalg.norm(y - y[0], axis=1).max() <= tol:
+        return np.array([0])
+    still = np.linalg.norm(np.diff(y, axis=0), axis=1) <= 1e-3 * tol  # frame i -> i + 1 does not move
+    # a hold: two or more still steps in a row; its first and last frames are keys
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
+    starts, ends = edges[0::2], edges[1::2]
+    long = ends - starts >= 2
+    keys = [np.array([0, count - 1]), starts[long], ends[long]]
+    if breaks is not None and len(breaks):
+        b = np.asarray(breaks, dtype=np.int64)
+        keys.append(b[(b >= 0) & (b < count)])
+    return np.unique(np.concatenate(keys))
+
+
+def _fit_keys(x, y, tol, forced, channels) -> dict:
+    """From each channel's first key, the next key is the farthest frame (before its next forced key) whose
+    segment still fits: lengths 2, 4, 8, ... until one fails, then bisection between the last fitting and
+    the first failing length; all channels advance in lockstep, one batched fit per round. Returns
+    {channel: key indices}."""
+    count = len(x)
+    keys = {c: forced[c] for c in channels if len(forced[c]) == 1}
+    active = np.array([c for c in channels if len(forced[c]) > 1], dtype=np.int64)
+    if not len(active):
+        return keys
+    n = len(active)
+    is_key = np.zeros((n, count), dtype=bool)
+    nxt = np.empty((n, count), dtype=np.int64)  # the first forced key after each frame
+    for row, c in enumerate(active):
+        f = forced[c]
+        is_key[row, f] = True
+        nxt[row] = f[np.minimum(np.searchsorted(f, np.arange(count), side="right"), len(f) - 1)]
+    rows = np.arange(n)
+    pos = np.zeros(n, dtype=np.int64)  # the last key placed
+    good = pos + 1  # the farthest end known to fit (one frame on always does)
+    bad = np.full(n, -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
+    live = np.ones(n, dtype=bool)
+    while live.any():
+        r = rows[live]
+        end = nxt[r, pos[r]]
+        # the end to test: the forced key, or twice as far as what fits, or halfway to what does not
+        grow = np.minimum(pos[r] + 2 * (good[r] - pos[r]), end)
+        test = np.where(bad[r] < 0, grow, (good[r] + bad[r]) // 2)
+        test = np.where(good[r] >= end, end, test)
+        seg = np.stack([active[r], pos[r], test], axis=1)
+        _, _, error, _ = _fit_segments(x, y, seg)
+        fits = (error <= tol[active[r]]) | (test - pos[r] <= 1)
+        good[r] = np.where(fits, np.maximum(good[r], test), good[r])
+        bad[r] = np.where(fits, bad[r], test)
+        done = (good[r] >= end) | ((bad[r] >= 0) & (bad[r] - good[r] <= 1))
+        placed = r[done]
+        is_key[placed, good[placed]] = True
+        pos[placed] = good[placed]
+        good[placed] = pos[placed] + 1
+        bad[placed] = -1
+        live[placed] = pos[placed] < count - 1
+    for row, c in enumerate(active):
+        keys[c] = np.flatnonzero(is_key[row])
+    return keys
+
+
+def _fit_segments(x, y, seg):
+    """Least-squares inner handles of segments ``seg`` (S, 3) rows (channel, first, last frame index), in
+    buckets of similar length. Returns handle values h1, h2 (S, D), the largest error norm (S,) and the
+    frame index of the worst sample (S,)."""
+    count = len(seg)
+    h1 = np.empty((count, y.shape[2]))
+    h2 = np.empty_like(h1)
+    error = np.zeros(count)
+    worst = np.zeros(count, dtype=np.int64)
+    spans = seg[:, 2] - seg[:, 1]
+    bucket = np.ceil(np.log2(np.maximum(spans, 1))).astype(np.int64)
+    for b in np.unique(bucket):
+        rows = np.flatnonzero(bucket == b)
+        h1[rows], h2[rows], error[rows], worst[rows] = _fit_bucket(x, y, seg[rows])
+    return h1, h2, error, worst
+
+
+def _fit_bucket(x, y, seg):
+    ch, a, b = seg[:, 0], seg[:, 1], seg[:, 2]
+    width = int((b - a).max()) + 1
+    offset = np.arange(width)
+    inside = offset[None, :] <= (b - a)[:, None]
+    idx = np.minimum(a[:, None] + offset[None, :], b[:, None])
+    t = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
+    s = 1.0 - t
+    b0, b1, b2, b3 = s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t
+    b1 = np.where(inside, b1, 0.0)
+    b2 = np.where(inside, b2, 0.0)
+    y0, y3 = y[ch, a], y[ch, b]  # (S, D)
+    samples = y[ch[:, None], idx]  # (S, W, D)
+    rest = samples - b0[..., None] * y0[:, None] - b3[..., None] * y3[:, None]
+    line1, line2 = y0 + (y3 - y0) / 3.0, y0 + 2.0 * (y3 - y0) / 3.0
+    m11 = np.einsum("sw,sw->s", b1, b1) + _RIDGE
+    m12 = np.einsum("sw,sw->s", b1, b2)
+    m22 = np.einsum("sw,sw->s", b2, b2) + _RIDGE
+    r1 = np.einsum("sw,swd->sd", b1, rest) + _RIDGE * line1
+    r2 = np.einsum("sw,swd->sd", b2, rest) + _RIDGE * line2
+    det = (m11 * m22 - m12 * m12)[:, None]
+    h1 = (m22[:, None] * r1 - m12[:, None] * r2) / det
+    h2 = (m11[:, None] * r2 - m12[:, None] * r1) / det
+    played = (b0[..., None] * y0[:, None] + b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None]
+              + b3[..., None] * y3[:, None])
+    err = np.where(inside, np.linalg.norm(played - samples, axis=2), 0.0)
+    at = np.argmax(err, axis=1)
+    return h1, h2, err[np.arange(len(seg)), at], a + at
+
+
+def _curve(x, y, keys, width) -> KeyCurve:
+    """The KeyCurve of one channel keyed at ``keys`` (its handles refitted per segment)."""
+    kx = x[keys]
+    values = y[keys]
+    count = len(keys)
+    if count == 1:
+        flat = values[:, :width]
+        return KeyCurve(kx, flat, kx - 1.0, flat.copy(), kx + 1.0, flat.copy(), np.ones_like(flat, dtype=bool))
+    seg = np.stack([np.zeros(count - 1, dtype=np.int64), keys[:-1], keys[1:]], axis=1)
+    h1, h2, _, _ = _fit_segments(x, y[None], seg)
+    third = np.diff(kx) / 3.0
+    right_x = np.empty(count)
+    left_x = np.empty(count)
+    right_x[:-1] = kx[:-1] + third
+    left_x[1:] = kx[1:] - third
+    right = np.empty_like(values)
+    left = np.empty_like(values)
+    right[:-1] = h1
+    left[1:] = h2
+    # the outer handles continue the inner ones (they shape nothing: constant extrapolation)
+    left_x[0], left[0] = kx[0] - third[0], 2.0 * values[0] - right[0]
+    right_x[-1], right[-1] = kx[-1] + third[-1], 2.0 * values[-1] - left[-1]
+    slope_l = (values - left) / (kx - left_x)[:, None]
+    slope_r = (right - values) / (right_x - kx)[:, None]
+    aligned = np.abs(slope_l - slope_r) <= _ALIGNED * (1.0 + np.abs(slope_l) + np.abs(slope_r))
+    d = slice(0, width)
+    return KeyCurve(kx, values[:, d], left_x, left[:, d], right_x, right[:, d], aligned[:, d])
+
+
+def _as_stored(curve: KeyCurve) -> KeyCurve:
+    """The curve rounded to float32, as an F-curve holds it."""
+    def r(a):
+        return np.asarray(a, dtype=np.float32).astype(np.float64)
+    return KeyCurve(r(curve.frames), r(curve.values), r(curve.left_x), r(curve.left), r(curve.right_x),
+                    r(curve.right), curve.aligned)
+
+
+def _worst_of_runs(error: np.ndarray, tol: float) -> np.ndarray:
+    """The worst frame index of every run of frames off by more than ``tol``."""
+    bad = error > tol
+    if not bad.any():
+        return np.zeros(0, dtype=np.int64)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    return np.array([s + int(np.argmax(error[s:e])) for s, e in zip(edges[0::2], edges[1::2], strict=True)])
