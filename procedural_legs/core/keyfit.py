@@ -33,7 +33,7 @@ import numpy as np
 
 _RIDGE = 1e-6  # pulls a segment's handles towards the straight line where few samples pin them down
 _FLT_EPSILON = float(np.finfo(np.float32).eps)
-_EXACT = 0.001  # frames: Blender returns a key's own value within this distance of it
+_EXACT = 0.0001  # frames: Blender returns a key's own value within this distance of it (its binary search)
 _ALIGNED = 1e-9  # relative slope difference under which a key's handles count as collinear
 
 
@@ -120,7 +120,9 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
 
 def evaluate(curve: KeyCurve, at) -> np.ndarray:
     """(N, D) values of ``curve`` at frames ``at``, as Blender's F-curves evaluate Bezier keys (constant
-    extrapolation; handles pointing into their segment, as ``fit_many`` writes them)."""
+    extrapolation, float32 arithmetic for the value). Handles must point into their segment without
+    overlapping one another (as ``fit_many`` writes them): the segment's x is then monotone and has one
+    root, where Blender's solver would pick among several."""
     t_in = np.atleast_1d(np.asarray(at, dtype=np.float64))
     kx = curve.frames
     count = len(kx)
@@ -131,18 +133,23 @@ def evaluate(curve: KeyCurve, at) -> np.ndarray:
     x1, x2 = curve.right_x[seg].copy(), curve.left_x[seg + 1].copy()
     y0, y3 = curve.values[seg], curve.values[seg + 1]
     y1, y2 = curve.right[seg].copy(), curve.left[seg + 1].copy()
-    # BKE_fcurve_correct_bezpart: handles whose x lengths overlap are shortened by the same factor
-    h1x, h2x = x0 - x1, x3 - x2
-    length, len1, len2 = x3 - x0, np.abs(h1x), np.abs(h2x)
-    over = (len1 + len2) > length
-    if np.any(over):
-        fac = np.where(over, length / np.where(over, len1 + len2, 1.0), 1.0)
-        x1, x2 = x0 - fac * h1x, x3 - fac * h2x
-        y1 = y0 - fac[:, None] * (y0 - y1)
-        y2 = y3 - fac[:, None] * (y3 - y2)
-    t = _solve_x(t_in, x0, x1, x2, x3)[:, None]
-    s = 1.0 - t
-    out = s * s * s * y0 + 3.0 * s * s * t * y1 + 3.0 * s * t * t * y2 + t * t * t * y3
+    # BKE_fcurve_correct_bezpart: a handle longer (in x) than its segment is shortened to the segment
+    for hx, kx_, hy, ky in ((x1, x0, y1, y0), (x2, x3, y2, y3)):
+        length = np.abs(kx_ - hx)
+        over = length > (x3 - x0)
+        if np.any(over):
+            fac = np.where(over, (x3 - x0) / np.where(over, length, 1.0), 1.0)
+            hx[:] = kx_ - fac * (kx_ - hx)
+            hy[:] = ky - fac[:, None] * (ky - hy)
+    # the curve parameter solved in double, the value computed in float as Blender's berekeny does
+    t = _solve_x(t_in, x0, x1, x2, x3).astype(np.float32)[:, None]
+    f1, f2, f3, f4 = (np.asarray(v, dtype=np.float32) for v in (y0, y1, y2, y3))
+    three = np.float32(3.0)
+    c1 = three * (f2 - f1)
+    c2 = three * (f1 - np.float32(2.0) * f2 + f3)
+    c3 = f4 - f1 + three * (f2 - f3)
+    tt = t * t
+    out = (f1 + t * c1 + tt * c2 + tt * t * c3).astype(np.float64)
     flat = (np.abs(y0 - y3) < _FLT_EPSILON) & (np.abs(y1 - y2) < _FLT_EPSILON) & (np.abs(y2 - y3) < _FLT_EPSILON)
     out = np.where(flat, y0, out)
     # on a key (Blender's binary search threshold) and outside the keys: the key's own value
@@ -156,11 +163,14 @@ def evaluate(curve: KeyCurve, at) -> np.ndarray:
 
 
 def _solve_x(at, x0, x1, x2, x3):
-    """The curve parameter in [0, 1] where the segment's x cubic reaches ``at`` (x monotone)."""
-    c1 = 3.0 * (x1 - x0)
-    c2 = 3.0 * (x0 - 2.0 * x1 + x2)
-    c3 = x3 - x0 + 3.0 * (x1 - x2)
-    c0 = x0 - at
+    """The curve parameter in [0, 1] where the segment's x cubic reaches ``at`` (x monotone); the cubic's
+    coefficients in float, as Blender's findzero computes them before solving in double."""
+    f0, f1, f2, f3, fx = (np.asarray(v, dtype=np.float32) for v in (x0, x1, x2, x3, at))
+    three = np.float32(3.0)
+    c0 = (f0 - fx).astype(np.float64)
+    c1 = (three * (f1 - f0)).astype(np.float64)
+    c2 = (three * (f0 - np.float32(2.0) * f1 + f2)).astype(np.float64)
+    c3 = (f3 - f0 + three * (f1 - f2)).astype(np.float64)
     lo = np.zeros_like(at)
     hi = np.ones_like(at)
     t = np.clip((at - x0) / (x3 - x0), 0.0, 1.0)

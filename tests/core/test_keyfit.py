@@ -159,23 +159,24 @@ def test_breaks_are_keys_and_handles_point_into_their_segments():
 
 
 def test_evaluation_is_the_bezier_of_each_segment():
-    """Handles at thirds: the frame maps linearly to the curve parameter; overlapping handles are shortened
-    by one factor (Blender's correction), which keeps the curve within its keys' frames."""
+    """Handles at thirds: the frame maps linearly to the curve parameter; a handle longer than its segment
+    is shortened to it (Blender's correction)."""
     curve = keyfit.KeyCurve(frames=np.array([0.0, 3.0]), values=np.array([[0.0], [3.0]]),
                             left_x=np.array([-1.0, 2.0]), left=np.array([[0.0], [2.0]]),
                             right_x=np.array([1.0, 4.0]), right=np.array([[1.0], [3.0]]),
                             aligned=np.ones((2, 1), dtype=bool))
     np.testing.assert_allclose(keyfit.evaluate(curve, np.linspace(0, 3, 7))[:, 0], np.linspace(0, 3, 7),
-                               atol=1e-12)
+                               atol=1e-6)  # Blender computes the value in float
     t = 0.3
     bumped = keyfit.KeyCurve(curve.frames, curve.values, curve.left_x, np.array([[0.0], [5.0]]),
                              curve.right_x, np.array([[-2.0], [3.0]]), curve.aligned)
     expected = 3 * (1 - t) ** 2 * t * -2.0 + 3 * (1 - t) * t * t * 5.0 + t ** 3 * 3.0
-    np.testing.assert_allclose(keyfit.evaluate(bumped, [3 * t])[0, 0], expected, atol=1e-12)
-    long = keyfit.KeyCurve(curve.frames, curve.values, np.array([-1.0, -1.0]), np.array([[0.0], [3.0]]),
-                           np.array([4.0, 4.0]), np.array([[0.0], [3.0]]), curve.aligned)
-    played = keyfit.evaluate(long, np.linspace(0, 3, 31))[:, 0]
-    assert np.all(np.diff(played) >= -1e-12) and played[0] == 0.0 and played[-1] == 3.0
+    np.testing.assert_allclose(keyfit.evaluate(bumped, [3 * t])[0, 0], expected, atol=1e-6)
+    # a handle longer than its segment is shortened to it (x 4.8 -> 3, its value by the same 0.625)
+    long = keyfit.KeyCurve(curve.frames, curve.values, np.array([-1.0, 2.4]), np.array([[0.0], [2.0]]),
+                           np.array([4.8, 4.0]), np.array([[1.6], [3.0]]), curve.aligned)
+    # t = 0.5: x = (3 * 3 + 3 * 2.4 + 3) / 8 = 2.4, y = (3 * 1.0 + 3 * 2.0 + 3) / 8 = 1.5
+    np.testing.assert_allclose(keyfit.evaluate(long, [2.4])[0, 0], 1.5, atol=1e-6)
 
 
 def test_rotation_tolerance_bounds():
