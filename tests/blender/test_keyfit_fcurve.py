@@ -4,28 +4,17 @@ set) evaluate in Blender as keyfit.evaluate says, to 1e-6, on keys, between them
 import bpy
 import numpy as np
 
-from procedural_legs.blender import action_api
+from procedural_legs.blender import action_api, bake_sparse
 from procedural_legs.core import keyfit
 
 
 def write(curve, obj, data_path="location"):
-    """One F-curve per component of ``curve`` on a new action of ``obj``; returns the F-curves."""
+    """One F-curve per component of ``curve`` on a new action of ``obj`` (the sparse bake's writer)."""
     target = action_api.new_action("Fit", id_name=obj.name)
-    count = curve.keys
-    free = bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items["FREE"].value
     curves = []
     for index in range(curve.values.shape[1]):
         fcurve = action_api.new_fcurve(target, data_path, index)
-        points = fcurve.keyframe_points
-        points.add(count)
-        for prop, xs, ys in (("co", curve.frames, curve.values), ("handle_left", curve.left_x, curve.left),
-                             ("handle_right", curve.right_x, curve.right)):
-            pairs = np.empty(2 * count, dtype=np.float32)
-            pairs[0::2], pairs[1::2] = xs, ys[:, index]
-            points.foreach_set(prop, pairs)
-        points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION["BEZIER"], dtype=np.int32))
-        points.foreach_set("handle_left_type", np.full(count, free, dtype=np.int32))
-        points.foreach_set("handle_right_type", np.full(count, free, dtype=np.int32))
+        bake_sparse.write_curve(fcurve, curve, index)
         curves.append(fcurve)
     action_api.assign(obj, target)
     return curves
