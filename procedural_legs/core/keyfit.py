@@ -12,7 +12,8 @@ plays back stays within the channel's tolerance of every sample, with as few key
   (at a third of the segment from each end, so the frame maps linearly to the curve parameter) are the
   least-squares fit to the samples in between; a segment fits when no sample is further than the
   tolerance from it. From each key the next one is the farthest frame whose segment fits (searched for
-  every channel at once, one batched fit per round): a step's swing splits at its apex;
+  every channel at once, four ends per channel and round, one batched fit): a step's swing splits at
+  its apex;
 * a key's two handles are fitted on their own segments (free handles: a landing may be a corner); a
   component whose handles happen to be collinear is marked aligned.
 
@@ -216,11 +217,17 @@ def _forced_keys(y: np.ndarray, tol: float, breaks) -> np.ndarray:
     return np.unique(np.concatenate(keys))
 
 
+_TRIES = 4  # segment ends tested per channel and round
+_GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the last segment's length
+_SPLIT = np.arange(1, _TRIES + 1) / (_TRIES + 1)  # with one: fractions of the open interval
+
+
 def _fit_keys(x, y, tol, forced, channels) -> dict:
-    """From each channel's first key, the next key is the farthest frame (before its next forced key) whose
-    segment still fits: lengths 2, 4, 8, ... until one fails, then bisection between the last fitting and
-    the first failing length; all channels advance in lockstep, one batched fit per round. Returns
-    {channel: key indices}."""
+    """From each channel's first key, the next key is the farthest frame (up to its next forced key) whose
+    segment still fits. Each round tests four ends per channel: with no failing end known yet 1, 2, 4 and 8
+    times the length of the channel's last segment, then four points inside the interval between the
+    farthest end that fits and the nearest that does not, until they are neighbours; every channel advances
+    in lockstep, one batched fit per round. Returns {channel: key indices}."""
     count = len(x)
     keys = {c: forced[c] for c in channels if len(forced[c]) == 1}
     active = np.array([c for c in channels if len(forced[c]) > 1], dtype=np.int64)
@@ -237,22 +244,30 @@ def _fit_keys(x, y, tol, forced, channels) -> dict:
     pos = np.zeros(n, dtype=np.int64)  # the last key placed
     good = pos + 1  # the farthest end known to fit (one frame on always does)
     bad = np.full(n, -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
+    last = np.full(n, 4, dtype=np.int64)  # the length of the channel's last segment
     live = np.ones(n, dtype=bool)
     while live.any():
         r = rows[live]
         end = nxt[r, pos[r]]
-        # the end to test: the forced key, or twice as far as what fits, or halfway to what does not
-        grow = np.minimum(pos[r] + 2 * (good[r] - pos[r]), end)
-        test = np.where(bad[r] < 0, grow, (good[r] + bad[r]) // 2)
-        test = np.where(good[r] >= end, end, test)
-        seg = np.stack([active[r], pos[r], test], axis=1)
+        lo, hi = good[r], np.where(bad[r] < 0, end + 1, bad[r])
+        grow = pos[r][:, None] + np.ceil(last[r][:, None] * _GROW[None, :]).astype(np.int64)
+        inside = lo[:, None] + np.ceil((hi - lo)[:, None] * _SPLIT[None, :]).astype(np.int64)
+        test = np.where((bad[r] < 0)[:, None], grow, inside)
+        test = np.clip(test, lo[:, None] + 1, np.minimum(hi, end + 1)[:, None] - 1)
+        test = np.where(good[r][:, None] >= end[:, None], end[:, None], test)
+        seg = np.stack([np.repeat(active[r], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
         _, _, error, _ = _fit_segments(x, y, seg)
-        fits = (error <= tol[active[r]]) | (test - pos[r] <= 1)
-        good[r] = np.where(fits, np.maximum(good[r], test), good[r])
-        bad[r] = np.where(fits, bad[r], test)
+        fits = ((error <= np.repeat(tol[active[r]], _TRIES)) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
+        # the nearest failing end, and the farthest fitting one before it
+        failing = np.where(fits, np.iinfo(np.int64).max, test).min(axis=1)
+        fitting = np.where(fits & (test < failing[:, None]), test, -1).max(axis=1)
+        good[r] = np.maximum(good[r], fitting)
+        bad[r] = np.where(failing < np.iinfo(np.int64).max,
+                          np.where(bad[r] < 0, failing, np.minimum(bad[r], failing)), bad[r])
         done = (good[r] >= end) | ((bad[r] >= 0) & (bad[r] - good[r] <= 1))
         placed = r[done]
         is_key[placed, good[placed]] = True
+        last[placed] = np.maximum(good[placed] - pos[placed], 1)
         pos[placed] = good[placed]
         good[placed] = pos[placed] + 1
         bad[placed] = -1
@@ -264,14 +279,16 @@ def _fit_keys(x, y, tol, forced, channels) -> dict:
 
 def _fit_segments(x, y, seg):
     """Least-squares inner handles of segments ``seg`` (S, 3) rows (channel, first, last frame index), in
-    buckets of similar length. Returns handle values h1, h2 (S, D), the largest error norm (S,) and the
-    frame index of the worst sample (S,)."""
+    buckets of similar length where one padded batch would waste much. Returns handle values h1, h2 (S, D),
+    the largest error norm (S,) and the frame index of the worst sample (S,)."""
+    spans = seg[:, 2] - seg[:, 1]
+    if len(seg) * (int(spans.max()) + 1) <= 4 * int(spans.sum() + len(seg)) + 4096:
+        return _fit_bucket(x, y, seg)
     count = len(seg)
     h1 = np.empty((count, y.shape[2]))
     h2 = np.empty_like(h1)
     error = np.zeros(count)
     worst = np.zeros(count, dtype=np.int64)
-    spans = seg[:, 2] - seg[:, 1]
     bucket = np.ceil(np.log2(np.maximum(spans, 1))).astype(np.int64)
     for b in np.unique(bucket):
         rows = np.flatnonzero(bucket == b)
@@ -302,9 +319,8 @@ def _fit_bucket(x, y, seg):
     det = (m11 * m22 - m12 * m12)[:, None]
     h1 = (m22[:, None] * r1 - m12[:, None] * r2) / det
     h2 = (m11[:, None] * r2 - m12[:, None] * r1) / det
-    played = (b0[..., None] * y0[:, None] + b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None]
-              + b3[..., None] * y3[:, None])
-    err = np.where(inside, np.linalg.norm(played - samples, axis=2), 0.0)
+    miss = b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None] - rest  # played - samples
+    err = np.sqrt(np.einsum("swd,swd->sw", miss, miss))  # 0 outside the segment (its last sample repeated)
     at = np.argmax(err, axis=1)
     return h1, h2, err[np.arange(len(seg)), at], a + at
 
