@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_bad_input import all_finite, channels, posed_rig
 
-from procedural_legs.blender import preview, problems
+from procedural_legs.blender import preview, problems, snapshots
 
 # (setting, component or None): every float setting of the rig as a whole.
 FLOAT_SETTINGS = [("body_height_weight", None), ("body_tilt_weight", None), ("body_smoothing", None),
@@ -55,4 +55,4 @@ def test_any_rig_wide_floats_leave_the_pose_finite_and_restore_the_users_channel
         assert not walk.live_preview and preview.status(obj) == refused[0].message
     walk.live_preview = False
     assert channels(obj) == before
-    assert preview.SNAPSHOT_PROPERTY not in obj.keys()
+    assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
