@@ -84,6 +84,8 @@ def add_bake_parser(commands):
     keys.add_argument("--step", type=int, metavar="N", help="a key every N frames (default: every frame)")
     keys.add_argument("--reduce", type=float, nargs="?", const=0.001, metavar="METRES",
                       help="as few keys as keep the feet within METRES of the walk (default 0.001)")
+    keys.add_argument("--sparse", type=float, nargs="?", const=0.001, metavar="METRES",
+                      help="Bezier keys where the motion needs them, feet within METRES of the walk (default 0.001)")
     bake.add_argument("--nla", action="store_true", help="put each bake on an NLA track instead")
     bake.add_argument("--scene", metavar="NAME", help="scene to bake in (default: the file's active scene)")
     bake.add_argument("--quiet", "-q", action="store_true", help="print only errors")
@@ -200,7 +202,8 @@ def bake_file(args, source, target, say):
     if scene is None:
         raise CliError(NO_RIG, f"no scene named '{args.scene}'")
     rigs = _rigs(bpy, args.object)
-    mode = "REDUCE" if args.reduce is not None else "STEP" if args.step else "EVERY"
+    mode = "REDUCE" if args.reduce is not None else "SPARSE" if args.sparse is not None else \
+        "STEP" if args.step else "EVERY"
     start, end = args.frames or (scene.frame_start, scene.frame_end)
     code, ready = OK, []
     for obj in rigs:  # every rig checked first; the good ones are baked together in one pass
@@ -218,7 +221,7 @@ def bake_file(args, source, target, say):
     baked = 0
     if ready:
         job = bake.BakeJob(scene, ready, start, end, mode=mode, step=args.step or 1,
-                           tolerance=args.reduce or bake.DEFAULT_TOLERANCE, use_nla=args.nla)
+                           tolerance=args.reduce or args.sparse or bake.DEFAULT_TOLERANCE, use_nla=args.nla)
         try:
             job.run()
         except Exception as error:  # an error in the walk: nothing of this file is baked
@@ -249,9 +252,10 @@ def run_bake(args):
     if args.step is not None and args.step < 1:
         say("--step must be at least 1", error=True)
         return USAGE
-    if args.reduce is not None and not args.reduce > 0:
-        say("--reduce needs a tolerance above 0", error=True)
-        return USAGE
+    for option, value in (("--reduce", args.reduce), ("--sparse", args.sparse)):
+        if value is not None and not value > 0:
+            say(f"{option} needs a tolerance above 0", error=True)
+            return USAGE
     try:
         pairs = output_paths(args.files, args.output, args.overwrite)
     except CliError as error:

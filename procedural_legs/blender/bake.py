@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_api, rig
+from . import action_api, bake_sparse, rig
 from .bake_keys import (
     DEFAULT_TOLERANCE,
     EXACT_TOLERANCE,
@@ -53,9 +53,11 @@ from .bake_keys import (
     merge_channels,
     reduce_keys,
     walk_channels,
-    write_fcurve,
+    write_keys,
 )
 from .bake_samplers import DirectSampler, FrameSetDriver, default_driver, direct_refusal
+
+FITTED = ("REDUCE", "SPARSE")  # key modes verified against the tolerance after installing (and refined)
 
 
 @dataclass
@@ -116,7 +118,7 @@ class BakeJob:
 
     def __init__(self, scene, obj, frame_start, frame_end, *, mode="EVERY", step=1, tolerance=DEFAULT_TOLERANCE,
                  use_nla=False, interpolation="LINEAR", driver=None, verify=None, action_name=None, direct=True):
-        if mode not in {"EVERY", "STEP", "REDUCE"}:
+        if mode not in {"EVERY", "STEP", *FITTED}:
             raise ValueError(f"unknown key mode {mode!r}")
         objects = list(obj) if isinstance(obj, (list, tuple)) else [obj]
         self.scene_name = scene.name
@@ -126,7 +128,7 @@ class BakeJob:
         self.driver = driver or default_driver(scene, objects)
         # Rigs direct_refusal accepts skip frame_set (False: every rig through the driver, as before)
         self.direct = direct
-        self.verify = (mode == "REDUCE") if verify is None else verify
+        self.verify = (mode in FITTED) if verify is None else verify
         # first per-channel tolerance as a share of the foot tolerance (then verified in world space);
         # measured best on a walking hexapod
         self.guess = 0.5 if interpolation == "LINEAR" else 1.0
@@ -360,9 +362,10 @@ class _RigBake:
         _check_finite_keys(obj, frames, values)
         keys, tolerances = self._choose_keys(channels, values, frames, obj, self.legs)
         self._build(obj, frames, values, keys)
-        if tolerances and self.interpolation != "LINEAR":  # RDP already bounds linear interpolation
+        # RDP already bounds linear interpolation; sparse curves are fitted with their handles
+        if tolerances and self.mode == "REDUCE" and self.interpolation != "LINEAR":
             keys = self._fit_channels(frames, values, keys, tolerances)
-        self.values, self.keys = values, keys
+        self.values, self.keys, self.tolerances = values, keys, tolerances
         self.result.seconds["build"] = time.perf_counter() - clock
 
     def install(self):
@@ -375,14 +378,18 @@ class _RigBake:
     def refine(self, frames, attempt):
         """After a measuring pass: True when done (within the bound, or nothing more to try)."""
         errors = self.errors
-        bound = self.tolerance if self.mode == "REDUCE" else EXACT_TOLERANCE
+        bound = self.tolerance if self.mode in FITTED else EXACT_TOLERANCE
         self.result.max_foot_error = float(errors.max()) if errors.size else 0.0
         self.result.attempts.append(self.result.max_foot_error)
         bad = np.argwhere(errors > bound * 0.999)
         self.result.verified = bool(len(bad) == 0)
-        if self.mode != "REDUCE" or len(bad) == 0 or attempt == 8:
+        if self.mode not in FITTED or len(bad) == 0 or attempt == 8:
             return True
-        if attempt < 7:
+        if attempt < 7 and self.mode == "SPARSE":  # the channels moving a failing foot, fitted tighter
+            failing = self._refine({c.data_path: np.zeros(0, dtype=np.int64) for c in self.channels},
+                                   self.channels, self.legs, bad, len(frames))
+            self.tolerances, self.keys = bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing)
+        elif attempt < 7:
             self.keys = self._refine(self.keys, self.channels, self.legs, bad, len(frames))
         else:  # last resort: a key on every frame (measured once more)
             self.keys = {c.data_path: np.arange(len(frames)) for c in self.channels}
@@ -452,10 +459,13 @@ class _RigBake:
         if self.mode == "STEP":
             chosen = np.unique(np.append(np.arange(0, count, self.step_size), count - 1))
             return {c.data_path: chosen for c in channels}, None
-        # REDUCE: a first guess per channel from how far a value error moves a foot, verified later
+        # REDUCE, SPARSE: a first guess per channel from how far a value error moves a foot, verified later
         scale = float(np.max(np.abs(np.array(obj.matrix_world.to_scale())))) or 1.0
         longest = max(float(rig.read_chain(obj, leg.tip, len(leg.bones)).lengths.sum()) for leg in legs)
         span = max(longest, self._body_span(obj, legs)) * scale
+        if self.mode == "SPARSE":
+            tolerances = bake_sparse.channel_tolerances(channels, bake_sparse.SHARE * self.tolerance, span, scale)
+            return bake_sparse.fit(frames, values, tolerances), tolerances
         keys, tolerances = {}, {}
         for channel in channels:
             if channel.prop.startswith("rotation"):
@@ -491,7 +501,7 @@ class _RigBake:
                 for index in range(column.shape[1]):
                     fcurve = curves[(path, index)]
                     fcurve.keyframe_points.clear()
-                    write_fcurve(fcurve, frames[keys[path]], column[keys[path], index], self.interpolation)
+                    write_keys(fcurve, frames, column, keys[path], index, self.interpolation)
                 changed = True
             if not changed:
                 break
@@ -535,7 +545,7 @@ class _RigBake:
             for index in range(column.shape[1]):
                 fcurve = curves[(channel.data_path, index)]
                 fcurve.keyframe_points.clear()
-                write_fcurve(fcurve, frames[chosen], column[chosen, index], self.interpolation)
+                write_keys(fcurve, frames, column, chosen, index, self.interpolation)
         self.obj.update_tag()
 
     @staticmethod

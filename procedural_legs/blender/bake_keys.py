@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from . import action_api, pose_math, rig, rig_config, user_channels
+from ..core import keyfit
+from . import action_api, bake_sparse, pose_math, rig, rig_config, user_channels
 from .rig import RigError
 
 # The walk reproduces the preview within this (metres, world space): checked by the tests.
@@ -354,24 +355,34 @@ def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
     points.handles_recalc()  # fcurve.update() without its sort: the keys go in in order
 
 
+def write_keys(fcurve, frames, column, chosen, index, interpolation):
+    """Component ``index`` of a channel's ``column`` (F, size) into an empty F-curve: at the frame indices
+    ``chosen``, or as the fitted Bezier keys of ``chosen`` when it is a keyfit.KeyCurve (sparse keys)."""
+    if isinstance(chosen, keyfit.KeyCurve):
+        bake_sparse.write_curve(fcurve, chosen, index)
+    else:
+        write_fcurve(fcurve, frames[chosen], column[chosen, index], interpolation)
+
+
 def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None):
     """Write per-frame channel values into a NEW action for ``obj`` and return its ``action_api.Target``.
 
     ``frames``: (F,) increasing frame numbers. ``channel_values``: {data_path or Channel: (F, size) array};
     bone transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
-    {data_path: increasing frame indices to key} (default: every frame). The action is not assigned: the caller
-    decides (``install``); on any error it is removed again, so nothing is left half-written."""
+    {data_path: increasing frame indices to key, or a keyfit.KeyCurve} (default: every frame). The action is
+    not assigned: the caller decides (``install``); on any error it is removed again, so nothing is left
+    half-written."""
     frames = np.asarray(frames, dtype=np.float64)
     target = action_api.new_action(name or f"{obj.name}Walk", id_type="OBJECT", id_name=obj.name)
     try:
         for key, values in channel_values.items():
             channel = key if isinstance(key, Channel) else Channel.from_path(obj, key) or Channel(key, 1)
             values = np.asarray(values, dtype=np.float64).reshape(len(frames), -1)
-            chosen = np.arange(len(frames)) if keys is None else np.asarray(keys[channel.data_path])
+            chosen = np.arange(len(frames)) if keys is None else keys[channel.data_path]
             group = (groups or {}).get(channel.data_path, channel.group)
             for index in range(values.shape[1]):
                 fcurve = action_api.new_fcurve(target, channel.data_path, index, group)
-                write_fcurve(fcurve, frames[chosen], values[chosen, index], interpolation)
+                write_keys(fcurve, frames, values, chosen, index, interpolation)
     except BaseException:
         action_api.remove_action(target)
         raise

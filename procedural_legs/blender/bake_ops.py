@@ -19,6 +19,8 @@ KEY_MODE_ITEMS = (
     ("EVERY", "Every Frame", "A key on every frame: plays back exactly as the preview"),
     ("STEP", "Every N Frames", "A key every N frames (and on the last frame)"),
     ("REDUCE", "Reduced", "As few keys as keep every foot within the tolerance of the preview (checked)"),
+    ("SPARSE", "Sparse", "Bezier keys where the motion needs them (a step's lift, apex and landing, two per hold), "
+               "every foot within the tolerance of the preview (checked)"),
 )
 INTERPOLATION_ITEMS = (
     ("LINEAR", "Linear", "Straight lines between keys"),
@@ -39,7 +41,7 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
     step: IntProperty(name="Every", default=2, min=1, soft_max=100, description="Frames between keys (Every N)")
     tolerance: FloatProperty(
         name="Tolerance", default=DEFAULT_TOLERANCE, min=1e-6, soft_max=0.05, unit="LENGTH", precision=4,
-        description="Largest distance a foot may be from the preview's with reduced keys",
+        description="Largest distance a foot may be from the preview's with reduced or sparse keys",
     )
     interpolation: EnumProperty(name="Interpolation", items=INTERPOLATION_ITEMS, default="LINEAR")
     use_nla: BoolProperty(

@@ -13,6 +13,11 @@ import numpy as np
 from ..core import keyfit
 from . import action_api
 
+# Each channel's first tolerance as a share of the foot tolerance (the feet are then measured and the failing
+# channels refitted). Measured on the test hexapod walking 240 frames at 1 mm: 0.5 -> 3499 keys (max 0.37 mm),
+# 0.8 -> 3275, 1.0 -> 3159 (0.73 mm, one pass), 1.5 -> 3243 (two passes).
+SHARE = 1.0
+
 
 def channel_tolerances(channels, foot_tolerance, span, scale):
     """{data_path: norm tolerance} for ``channels`` (bake Channels): a rotation turns a foot ``span`` metres
@@ -45,11 +50,11 @@ def fit(frames, values, tolerances, breaks=None):
 
 
 def refit(frames, values, tolerances, curves, failing):
-    """After a measuring pass: the channels in ``failing`` ({data_path: frame indices of failing frames})
+    """After a measuring pass: the channels with frames in ``failing`` ({data_path: frame indices})
     fitted again with half their tolerance and those frames (and the keys they had) as keys. Returns the
     new tolerances and curves (the others unchanged)."""
     tolerances, curves = dict(tolerances), dict(curves)
-    redo = {c: v for c, v in values.items() if c.data_path in failing}
+    redo = {c: v for c, v in values.items() if len(failing.get(c.data_path, ()))}
     if not redo:
         return tolerances, curves
     frames = np.asarray(frames, dtype=np.float64)

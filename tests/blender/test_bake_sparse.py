@@ -1,0 +1,76 @@
+"""The sparse bake (issue 14 item 2): keyfit's Bezier keys on every channel, the baked playback within the
+tolerance of the live walk on every frame (checked by the bake and here), far fewer keys than a key per
+frame or the reduced bake; the default key mode is unchanged."""
+
+import bpy
+import numpy as np
+import pytest
+from test_bake_helpers import action_fcurves, make_rig, record_feet
+from test_cli import run_cli, save_rig_file
+
+from procedural_legs.blender import bake
+
+FRAMES = list(range(1, 121))
+
+
+def keys_of(obj):
+    return sum(len(fc.keyframe_points) for fc in action_fcurves(obj))
+
+
+@pytest.mark.parametrize("tolerance", [0.001, 0.003])
+def test_sparse_keys_keep_the_feet_within_the_tolerance_on_every_frame(tolerance):
+    obj = make_rig(frames=(1, 120))
+    preview = record_feet(obj, FRAMES, preview=True)
+    result = bake.bake(obj, mode="SPARSE", tolerance=tolerance)
+    assert result.verified and result.max_foot_error <= tolerance
+    played = record_feet(obj, FRAMES, preview=False)
+    assert np.linalg.norm(played - preview, axis=2).max() <= tolerance
+    assert np.ptp(played[:, :, 1]) > 0.3  # it walks
+    curves = action_fcurves(obj)
+    assert result.keys == keys_of(obj) < 0.25 * len(curves) * len(FRAMES)
+    for fcurve in curves:
+        points = fcurve.keyframe_points
+        assert {p.interpolation for p in points} == {"BEZIER"}
+        values = np.array([[*p.co, *p.handle_left, *p.handle_right] for p in points])
+        assert np.all(np.isfinite(values))
+
+
+def test_sparse_uses_fewer_keys_than_reduced():
+    obj = make_rig(frames=(1, 120))
+    reduced = bake.bake(obj, mode="REDUCE", tolerance=0.001)
+    bake.restore_previous_action(obj)
+    sparse = bake.bake(obj, mode="SPARSE", tolerance=0.001)
+    assert sparse.verified and reduced.verified
+    assert sparse.keys < 0.6 * reduced.keys
+
+
+def test_a_standing_rig_bakes_one_or_two_keys_per_curve():
+    obj = make_rig(walk=None)
+    preview = record_feet(obj, FRAMES[:60], preview=True)
+    result = bake.bake(obj, 1, 60, mode="SPARSE")
+    assert result.verified
+    assert {len(fc.keyframe_points) for fc in action_fcurves(obj)} <= {1, 2}
+    played = record_feet(obj, FRAMES[:60], preview=False)
+    assert np.linalg.norm(played - preview, axis=2).max() <= bake.DEFAULT_TOLERANCE
+
+
+def test_the_operator_offers_sparse_and_keeps_its_default():
+    props = bpy.ops.procedural_legs.bake.get_rna_type().properties["key_mode"]
+    assert "SPARSE" in {item.identifier for item in props.enum_items}
+    assert props.default == "EVERY"
+    obj = make_rig(frames=(1, 40))
+    assert bpy.ops.procedural_legs.bake(key_mode="SPARSE") == {"FINISHED"}
+    assert obj.animation_data.action == obj.procedural_legs.bake_action
+
+
+def test_the_command_line_bakes_sparse_keys(tmp_path):
+    source = save_rig_file(tmp_path / "rig.blend", frames=(1, 40))
+    code, _, err = run_cli("bake", source, "--sparse", "0.002")
+    assert code == 0, err
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "rig_baked.blend"))
+    obj = bpy.data.objects["Hexapod"]
+    points = [p for fc in action_fcurves(obj) for p in fc.keyframe_points]
+    assert points and {p.interpolation for p in points} == {"BEZIER"}
+    assert len(points) < 0.5 * len(action_fcurves(obj)) * 40
+    code, _, err = run_cli("bake", source, "--sparse", "0", "--overwrite")
+    assert code != 0 and "--sparse needs a tolerance above 0" in err
