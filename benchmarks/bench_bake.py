@@ -17,7 +17,9 @@ The walk the issue measured (``--terrain-frames``, default 1000; 0 skips it): on
 baked by our bake operator (``bpy.ops.procedural_legs.bake``) against ``bpy.ops.nla.bake`` of the same
 six-legged armature posed by IK constraints toward keyframed targets (the stepping pattern above), same
 process, interleaved; it prints the speedup (the goal: at least 4x) and the rays our bake casts per frame
-(and per frame per leg), counted in a separate, untimed run.
+(and per frame per leg), counted in a separate, untimed run. Then the same walk baked with sparse keys
+(``mode="SPARSE"``, 1 mm): keys per F-curve per step and the largest distance of a baked foot from the live
+walk on any frame.
 
 Each case is built afresh and run ``--repeat`` times (``--repeat-many`` for 50 rigs or more), the three
 measurements interleaved; medians and means are printed. Run:
@@ -158,6 +160,53 @@ def terrain_table(row):
         f"{row['nla_bake_keys']} |"])
 
 
+def _feet(obj, frames, preview):
+    """(F, L, 3) world feet of ``obj`` on every frame, posed by the live preview or by its action."""
+    tips = [leg.tip_bone for leg in obj.procedural_legs.legs if leg.enabled]
+    obj.procedural_legs.live_preview = preview
+    feet = []
+    for frame in range(1, frames + 1):
+        bpy.context.scene.frame_set(frame)
+        feet.append(bake.foot_positions(obj, tips))
+    return np.array(feet)
+
+
+def sparse_case(frames, distance, tolerance=None):
+    """The terrain walk baked with sparse keys: keys per F-curve per step (steps: the lifts of each leg in the
+    live walk, counted from its feet) and the largest distance of a baked foot from the live walk's on any
+    frame, measured here (preview on, then the baked action) besides the bake's own check."""
+    tolerance = tolerance or bake.DEFAULT_TOLERANCE
+    obj, legs, environment = _terrain_walker(frames, distance)
+    for leg in legs:
+        ops.add_leg(obj, leg.bones[-1], len(leg.bones))
+    obj.procedural_legs.environment = environment
+    live = _feet(obj, frames, preview=True)
+    moving = np.linalg.norm(np.diff(live, axis=0), axis=2) > 1e-4  # (F-1, L): over 0.1 mm a frame
+    steps = float(np.mean((np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]))
+    start = time.perf_counter()
+    result = bake.bake(obj, 1, frames, mode="SPARSE", tolerance=tolerance)
+    seconds = time.perf_counter() - start
+    played = _feet(obj, frames, preview=False)
+    per_curve = np.array([len(fc.keyframe_points) for fc in action_api.fcurves(action_api.assigned(obj))]) / steps
+    return {"frames": frames, "tolerance": tolerance, "seconds": seconds, "keys": result.keys,
+            "fcurves": len(per_curve), "steps_per_leg": steps, "keys_per_curve_step": float(per_curve.mean()),
+            "keys_per_curve_step_max": float(per_curve.max()), "deviation": float(
+                np.linalg.norm(played - live, axis=2).max()), "bake_check": result.max_foot_error,
+            "passes": len(result.attempts), "phases": dict(result.seconds)}
+
+
+def sparse_table(row):
+    return "\n".join([
+        f"The same walk baked with sparse keys (tolerance {1000 * row['tolerance']:g} mm): keys per F-curve per step "
+        "(mean / max over the F-curves; steps: lifts per leg in the live walk) and the largest distance of a baked "
+        "foot from the live walk on any frame", "",
+        "| frames | steps per leg | F-curves | keys | keys per F-curve per step (goal <= 5) | max per F-curve | "
+        "baked vs live, max mm | bake's own check mm | passes | seconds |", "|" + "---|" * 10,
+        f"| {row['frames']} | {row['steps_per_leg']:.1f} | {row['fcurves']} | {row['keys']} | "
+        f"{row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | {1000 * row['deviation']:.3f} | "
+        f"{1000 * row['bake_check']:.3f} | {row['passes']} | {row['seconds']:.2f} |"])
+
+
 def peer(count, frames):
     """(seconds, keys) of ``bpy.ops.nla.bake`` of ``count`` IK-driven hexapods."""
     return _nla_bake_ik(_hexapods(count, frames), frames)
@@ -217,6 +266,8 @@ def main(argv=None):
         if args.terrain_frames > 0:
             row = terrain_case(args.terrain_frames, args.terrain_distance, args.repeat)
             print(terrain_table(row))
+            print()
+            print(sparse_table(sparse_case(args.terrain_frames, args.terrain_distance)))
             print()
         for count in args.rigs:
             runs = args.repeat if count < 50 else args.repeat_many

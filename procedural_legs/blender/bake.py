@@ -385,10 +385,10 @@ class _RigBake:
         self.result.verified = bool(len(bad) == 0)
         if self.mode not in FITTED or len(bad) == 0 or attempt == 8:
             return True
-        if attempt < 7 and self.mode == "SPARSE":  # the channels moving a failing foot, fitted tighter
+        if attempt < 7 and self.mode == "SPARSE":  # the failing frames become keys of the channels moving them
             failing = self._refine({c.data_path: np.zeros(0, dtype=np.int64) for c in self.channels},
-                                   self.channels, self.legs, bad, len(frames))
-            self.tolerances, self.keys = bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing)
+                                   self.channels, self.legs, bad, len(frames), spread=0)
+            self.keys = {**self.keys, **bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing)}
         elif attempt < 7:
             self.keys = self._refine(self.keys, self.channels, self.legs, bad, len(frames))
         else:  # last resort: a key on every frame (measured once more)
@@ -464,7 +464,13 @@ class _RigBake:
         longest = max(float(rig.read_chain(obj, leg.tip, len(leg.bones)).lengths.sum()) for leg in legs)
         span = max(longest, self._body_span(obj, legs)) * scale
         if self.mode == "SPARSE":
-            tolerances = bake_sparse.channel_tolerances(channels, bake_sparse.SHARE * self.tolerance, span, scale)
+            levers = {}  # a leg bone turns its foot by its chain's length from it to the foot at most
+            for leg in legs:
+                chain = rig.read_chain(obj, leg.tip, len(leg.bones))
+                for i, bone in enumerate(chain.bones):
+                    levers[bone] = max(levers.get(bone, 0.0), float(chain.lengths[i:].sum()) * scale)
+            tolerances = bake_sparse.channel_tolerances(channels, bake_sparse.SHARE * self.tolerance, span, scale,
+                                                        levers)
             return bake_sparse.fit(frames, values, tolerances), tolerances
         keys, tolerances = {}, {}
         for channel in channels:
@@ -514,8 +520,9 @@ class _RigBake:
         tails = np.array([tuple(bones[leg.tip].tail_local) for leg in legs])
         return float(np.linalg.norm(tails, axis=1).max()) + float(np.linalg.norm(heads, axis=1).max())
 
-    def _refine(self, keys, channels, legs, bad, count):
-        """Key the failing frames (and their neighbours) on every channel that moves the failing feet."""
+    def _refine(self, keys, channels, legs, bad, count, spread=1):
+        """Key the failing frames (and their ``spread`` neighbours each side) on every channel that moves the
+        failing feet."""
         leg_bones = [set(leg.bones) for leg in legs]
         all_leg_bones = set().union(*leg_bones)
         new = dict(keys)
@@ -527,7 +534,7 @@ class _RigBake:
                 failing = bad[:, 0]
             if len(failing):
                 # an interpolation error spreads over the whole gap: key the neighbours too
-                extra = np.concatenate([failing - 1, failing, failing + 1])
+                extra = np.concatenate([failing + d for d in range(-spread, spread + 1)])
                 extra = extra[(extra >= 0) & (extra < count)]
                 new[channel.data_path] = np.unique(np.concatenate([keys[channel.data_path], extra]))
         return new

@@ -4,8 +4,7 @@ ALIGNED where a component's two handles are collinear).
 
 A channel's tolerance comes from the foot tolerance the user sets: how far a value error can move a foot
 (``channel_tolerances``); the bake then measures the feet of the installed action on every frame and
-refits the channels that move a failing foot with half their tolerance and the failing frames as keys
-(``refit``)."""
+keys the failing frames on the channels that move a failing foot (``refit``)."""
 
 import bpy
 import numpy as np
@@ -14,25 +13,27 @@ from ..core import keyfit
 from . import action_api
 
 # Each channel's first tolerance as a share of the foot tolerance (the feet are then measured and the failing
-# channels refitted). Measured on the test hexapod walking 240 frames at 1 mm: 0.5 -> 3499 keys (max 0.37 mm),
-# 0.8 -> 3275, 1.0 -> 3159 (0.73 mm, one pass), 1.5 -> 3243 (two passes).
-SHARE = 1.0
+# frames keyed). Measured on bench_bake's terrain walk (one hexapod, 1000 frames, 1 mm), keys per F-curve per
+# step (passes): 0.5 -> 4.93 (2), 0.6 -> 4.87 (2), 0.7 -> 4.97 (3), 1.0 -> 6.54 (3).
+SHARE = 0.6
 
 
-def channel_tolerances(channels, foot_tolerance, span, scale):
-    """{data_path: norm tolerance} for ``channels`` (bake Channels): a rotation turns a foot ``span`` metres
-    away (quaternion: a norm error d turns it by at most 2 asin(d); Euler and axis-angle: by at most sqrt(3) d
-    and 2 d), a location or scale moves it by the error times the object's ``scale``; other properties
-    (custom ones the user animates) keep 1e-6."""
+def channel_tolerances(channels, foot_tolerance, span, scale, levers=None):
+    """{data_path: norm tolerance} for ``channels`` (bake Channels): a rotation turns a foot up to its
+    bone's lever away (``levers``: {bone: metres}, a leg bone's chain length from it to its foot; else
+    ``span``, the whole rig's reach) (quaternion: a norm error d turns it by at most 2 asin(d); Euler and
+    axis-angle: by at most sqrt(3) d and 2 d), a location or scale moves it by the error times the object's
+    ``scale``; other properties (custom ones the user animates) keep 1e-6."""
     out = {}
     for channel in channels:
         prop = channel.prop
+        lever = (levers or {}).get(channel.bone, span)
         if prop == "rotation_quaternion":
-            tol = keyfit.rotation_tolerance(foot_tolerance / span)
+            tol = keyfit.rotation_tolerance(foot_tolerance / lever)
         elif prop == "rotation_euler":
-            tol = keyfit.rotation_tolerance(foot_tolerance / span, "XYZ")
+            tol = keyfit.rotation_tolerance(foot_tolerance / lever, "XYZ")
         elif prop == "rotation_axis_angle":
-            tol = 0.5 * foot_tolerance / span
+            tol = 0.5 * foot_tolerance / lever
         elif prop in {"location", "scale"}:
             tol = foot_tolerance / scale
         else:
@@ -50,27 +51,16 @@ def fit(frames, values, tolerances, breaks=None):
 
 
 def refit(frames, values, tolerances, curves, failing):
-    """After a measuring pass: the channels with frames in ``failing`` ({data_path: frame indices})
-    fitted again with half their tolerance and those frames (and the keys they had) as keys. Returns the
-    new tolerances and curves (the others unchanged)."""
-    tolerances, curves = dict(tolerances), dict(curves)
+    """After a measuring pass: the channels with frames in ``failing`` ({data_path: frame indices}) fitted
+    again with their keys and those frames as keys (so only the segments holding a failing frame change).
+    Returns the refitted channels' curves."""
     redo = {c: v for c, v in values.items() if len(failing.get(c.data_path, ()))}
     if not redo:
-        return tolerances, curves
+        return {}
     frames = np.asarray(frames, dtype=np.float64)
-    breaks = {}
-    for channel in redo:
-        path = channel.data_path
-        tolerances[path] *= 0.5
-        kept = np.searchsorted(frames, curves[path].frames)
-        breaks[path] = np.union1d(kept, failing[path])
-    curves.update(fit(frames, redo, tolerances, breaks))
-    return tolerances, curves
-
-
-def key_count(curves):
-    """Keys over all F-curves (each component of a channel is one F-curve)."""
-    return sum(c.keys * c.values.shape[1] for c in curves.values())
+    breaks = {c.data_path: np.union1d(np.searchsorted(frames, curves[c.data_path].frames), failing[c.data_path])
+              for c in redo}
+    return fit(frames, redo, tolerances, breaks)
 
 
 def _enum_value(name):
