@@ -586,6 +586,7 @@ class _RigBake:
             settings.bake_previous_slot = original.slot_identifier if original else ""
         settings.bake_static_values = json.dumps(self.static_values)
         settings.bake_action = target.action
+        _sort_first(target.action, [settings.bake_previous_action, earlier])
         settings.bake_nla_track = ""
         if self.use_nla:
             action_api.assign(obj, None)
@@ -603,6 +604,23 @@ class _RigBake:
         else:
             action_api.assign(obj, target)
         obj.procedural_legs.live_preview = False
+
+
+def _sort_first(action, rivals):
+    """Rename our new bake (underscores in front) so that it comes before ``rivals`` (the user's kept previous
+    action, the rig's earlier bake) by name, case-insensitively: the glTF exporter (one armature, its defaults)
+    and the FBX exporter (its defaults) write every action of the file that fits the rig, those too, in that
+    order, and their importers play the first, so the walk is the clip a re-import or a game engine plays.
+    Left as it is when no prefix of up to 16 underscores gets there (a rival name starting with a digit)."""
+    others = [a.name.casefold() for a in rivals if a is not None and a != action]
+    if not others or action.name.casefold() < min(others):
+        return
+    first, base = min(others), action.name
+    for count in range(1, 17):
+        action.name = "_" * count + base  # Blender adds a suffix when the name is taken
+        if action.name.casefold() < first:
+            return
+    action.name = base
 
 
 def bake(obj, frame_start=None, frame_end=None, *, scene=None, **options):

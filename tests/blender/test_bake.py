@@ -37,7 +37,8 @@ def test_every_frame_bake_replays_the_preview_within_a_tenth_of_a_millimetre():
     assert run_bake() == {"FINISHED"}
 
     action = obj.animation_data.action
-    assert action is not user_action and action.name == "HexapodWalk"
+    # named to come before the user's action: exporters write both in name order, importers play the first
+    assert action is not user_action and action.name == "_HexapodWalk"
     assert not obj.procedural_legs.live_preview  # preview off so the keys play
     played = record_feet(obj, FRAMES, preview=False)
     assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
@@ -156,7 +157,7 @@ def test_bake_on_an_nla_track():
     anim = obj.animation_data
     assert anim.action is None
     track = anim.nla_tracks[obj.procedural_legs.bake_nla_track]
-    assert track.strips[0].action.name == "HexapodWalk" and track.strips[0].frame_start == 1
+    assert track.strips[0].action.name == "_HexapodWalk" and track.strips[0].frame_start == 1
     assert obj.procedural_legs.bake_previous_action == user_action
     played = record_feet(obj, FRAMES, preview=False)
     assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
@@ -173,7 +174,7 @@ def test_restore_and_save_reload_keep_the_users_action(tmp_path):
     bpy.ops.wm.open_mainfile(filepath=path)
     obj = bpy.data.objects["Hexapod"]
     assert user_name in bpy.data.actions  # not orphaned: it survived save and reload
-    assert obj.animation_data.action.name == "HexapodWalk"
+    assert obj.animation_data.action.name == "_HexapodWalk"
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.procedural_legs.restore_action() == {"FINISHED"}
     assert obj.animation_data.action.name == user_name
@@ -185,7 +186,7 @@ def test_restore_and_save_reload_keep_the_users_action(tmp_path):
     for pose_bone in obj.pose.bones:
         assert tuple(pose_bone.rotation_quaternion) == (1.0, 0.0, 0.0, 0.0), pose_bone.name
         assert tuple(pose_bone.location) == (0.0, 0.0, 0.0), pose_bone.name
-    assert "HexapodWalk" in bpy.data.actions  # the bake is kept too
+    assert "_HexapodWalk" in bpy.data.actions  # the bake is kept too
 
 
 def test_rebake_samples_the_users_action_not_the_previous_bake():
@@ -196,7 +197,8 @@ def test_rebake_samples_the_users_action_not_the_previous_bake():
     first = obj.animation_data.action
     run_bake()
     second = obj.animation_data.action
-    assert second is not first and second.name.startswith("HexapodWalk")
+    # each bake named to come first of the user's action and the earlier bake (kept in the file)
+    assert second is not first and (first.name, second.name) == ("_HexapodWalk", "__HexapodWalk")
     assert obj.procedural_legs.bake_previous_action == user_action
     played = record_feet(obj, FRAMES, preview=False)
     assert np.abs(played - preview).max() < bake_keys.EXACT_TOLERANCE
@@ -329,7 +331,7 @@ def test_undo_returns_to_before_the_bake():
     bpy.ops.ed.undo()
     obj = bpy.data.objects["Hexapod"]
     assert _state(obj) == before
-    assert "HexapodWalk" not in bpy.data.actions
+    assert not any(a.name.endswith("HexapodWalk") for a in bpy.data.actions)
 
 
 def test_keys_go_in_without_keyframe_insert():
@@ -359,7 +361,7 @@ def test_bake_channels_writes_given_values_into_a_new_action():
 def test_invoke_in_background_bakes_at_once():
     obj = make_rig(frames=(1, 240))
     assert bpy.ops.procedural_legs.bake("INVOKE_DEFAULT") == {"FINISHED"}
-    assert obj.animation_data.action.name == "HexapodWalk"
+    assert obj.animation_data.action.name == "_HexapodWalk"
 
 
 def test_reduction_that_cannot_converge_falls_back_to_every_frame(monkeypatch):
@@ -380,7 +382,7 @@ def test_many_rigs_bake_in_one_pass_all_or_nothing():
     for obj in (first, second):
         obj.procedural_legs.live_preview = False
     results = bake.bake_many([first, second])
-    assert [r.action_name for r in results] == ["FirstWalk", "SecondWalk"]
+    assert [r.action_name for r in results] == ["_FirstWalk", "_SecondWalk"]
     for obj in (first, second):
         assert np.abs(record_feet(obj, FRAMES, preview=False) - preview[obj.name]).max() < bake_keys.EXACT_TOLERANCE
     # one rig that cannot be baked: nothing changes on the other either

@@ -58,7 +58,7 @@ def test_bakes_many_files_without_touching_the_inputs(rig_files, tmp_path):
     assert (first.read_bytes(), second.read_bytes()) == before
     bpy.ops.wm.open_mainfile(filepath=str(out_dir / "first.blend"))
     obj = bpy.data.objects["Hexapod"]
-    assert obj.animation_data.action.name == "HexapodWalk"
+    assert obj.animation_data.action.name == "_HexapodWalk"  # before HexapodUserAction
     assert obj.procedural_legs.bake_previous_action.name == "HexapodUserAction"
     assert (out_dir / "second.blend").is_file()
 

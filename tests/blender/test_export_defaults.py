@@ -1,25 +1,28 @@
 """Issue 14 item 4: a baked rig exported with the exporters' DEFAULT settings carries the walk as the clip a
 re-import plays (no hand-picked exporter option), feet within 0.1 mm of the baked rig on every frame.
 
-The spider sample (its own action ``SpiderMotion`` keys the body bone) is baked over 41 frames and written
-with ``bpy.ops.export_scene.gltf(filepath=...)`` / ``export_scene.fbx(filepath=...)`` and nothing else.
-Both exporters also take the kept previous action: glTF (one armature in the export) every action in the
-file that keys a bone, FBX every action whose paths all resolve on the rig, both ordered by action name; the
-importers then play the first, ``SpiderMotion`` (measured: feet 352 mm (glTF) and 393 mm (FBX) off)."""
+The spider sample (its own action ``SpiderMotion`` keys the body bone) is baked over 41 frames, written
+with ``bpy.ops.export_scene.gltf(filepath=...)`` / ``export_scene.fbx(filepath=...)`` and nothing else, and
+read back with the importers' defaults. Both exporters also take the kept previous action: glTF (one armature
+in the export) every action in the file that keys a bone, FBX every action whose paths all resolve on the
+rig, both ordered by action name, and the importers play the first: the bake renames its action to come
+first (``bake._sort_first``); before that the re-imports played ``SpiderMotion``, feet 352 mm (glTF) and
+393 mm (FBX) off. FBX still fails: its default simplify (``bake_anim_simplify_factor`` 1.0) moves the feet
+by up to 5.3 mm (with 0.0 the round trip is within 0.1 mm)."""
 
 import bpy
 import numpy as np
 import pytest
 from test_bake_helpers import record_feet, tips
-from test_export import exporters, import_file, imported_feet  # noqa: F401 (the fixture enables the add-ons)
+from test_export import exporters, imported_feet  # noqa: F401 (the fixture enables the add-ons)
 
 from procedural_legs.blender import action_api
 
 SAMPLE = "sample_scenes/spider.blend"
 FRAMES = 41
 
-BROKEN = ("the kept previous action travels as a second clip that sorts before the walk, and the "
-          "re-import plays it (issue 14 item 4)")
+FBX_SIMPLIFY = ("the FBX exporter's default simplify (bake_anim_simplify_factor 1.0) moves the re-imported feet "
+                "by up to 5.3 mm (issue 14 item 4)")
 
 
 def baked_spider():
@@ -33,8 +36,8 @@ def baked_spider():
     return obj, previous
 
 
-@pytest.mark.xfail(strict=True, reason=BROKEN)
-@pytest.mark.parametrize("kind", ["gltf", "fbx"])
+@pytest.mark.parametrize("kind", ["gltf", pytest.param("fbx", marks=pytest.mark.xfail(strict=True,
+                                                                                    reason=FBX_SIMPLIFY))])
 def test_default_export_plays_the_walk(tmp_path, kind):
     obj, previous = baked_spider()
     walk = obj.procedural_legs.bake_action.name
@@ -55,9 +58,14 @@ def test_default_export_plays_the_walk(tmp_path, kind):
     # the user's action is still safe in the baked file: restoring puts it back
     assert bpy.data.actions.get(previous) is not None
     bpy.ops.wm.read_homefile(use_empty=True)
-    arm = import_file(path, kind)
+    if kind == "gltf":  # the importers' defaults too (FBX: the clip starts at 0, anim_offset 1 puts it back)
+        assert bpy.ops.import_scene.gltf(filepath=str(path)) == {"FINISHED"}
+    else:
+        assert bpy.ops.import_scene.fbx(filepath=str(path)) == {"FINISHED"}
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
     played = imported_feet(arm, tip_names, lengths, frames)
     active = arm.animation_data.action.name
     assert walk in active and previous not in active, active
+    assert walk.startswith("_")  # renamed to come first
     assert np.ptp(played[:, :, 1]) > 0.05
     assert np.linalg.norm(played - baked, axis=2).max() < 1e-4
