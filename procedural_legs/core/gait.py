@@ -69,14 +69,15 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .transforms import UP, cross, horizontal, memo, normalize
 
-GAITS = ("ADAPTIVE", "TRIPOD", "RIPPLE", "WAVE", "CUSTOM")
-ADAPTIVE, TRIPOD, RIPPLE, WAVE, CUSTOM = GAITS
+GAITS = ("ADAPTIVE", "TRIPOD", "RIPPLE", "WAVE", "CUSTOM", "WALK", "TROT", "PACE", "GALLOP", "BIPED_WALK")
+ADAPTIVE, TRIPOD, RIPPLE, WAVE, CUSTOM, WALK, TROT, PACE, GALLOP, BIPED_WALK = GAITS
+ANIMAL_GAITS = (WALK, TROT, PACE, GALLOP, BIPED_WALK)  # the textbook gaits of four and two legs
 
 
 def check_gait(mode: str) -> str:
@@ -145,9 +146,35 @@ def default_partners(rest: np.ndarray, forward=(0.0, 1.0, 0.0), up=UP) -> np.nda
     return np.where(mutual, across, -1).astype(np.int64)
 
 
+# The animal gaits' phases and duty factors, from the textbook gait diagrams: M. Hildebrand, "Symmetrical gaits
+# of horses", Science 150 (1965) 701-708, and "Analysis of asymmetrical gaits", J. Mammalogy 58 (1977) 131-156
+# (lift phases here; a foot lands ``1 - duty`` of a cycle after it lifts, so footfalls keep the same order):
+# - WALK, the lateral-sequence walk: footfalls left hind, left fore, right hind, right fore a quarter cycle apart
+#   (Hildebrand's walk with lateral phase 25 %), duty 0.75 (a slow walk: three feet down at all times);
+# - TROT: diagonal pairs together (left fore with right hind), half a cycle apart, duty 0.5;
+# - PACE: lateral pairs together (left fore with left hind), half a cycle apart, duty 0.5;
+# - GALLOP, the rotary gallop of dogs and cheetahs: footfalls left hind, right hind, right fore, left fore; the
+#   hind pair 0.1 cycle apart, the fore pair half a cycle after it, also 0.1 apart. Duty 0.6: the slowest
+#   gallops (Hildebrand's asymmetrical gaits span duty 0.2-0.6); faster ones have a flight phase, which the rule
+#   that half the feet stay down (plan_floats) does not allow;
+# - BIPED_WALK: the two feet half a cycle apart, duty 0.6 (human walking: stance 60 % of the stride, two short
+#   double-support phases; J. Perry, "Gait Analysis", 1992).
+# Fore and hind legs are the front and back half of each side's legs (``fore``), left and right by the rig's
+# forward (``layout``).
+ANIMAL_DUTY = {WALK: 0.75, TROT: 0.5, PACE: 0.5, GALLOP: 0.6, BIPED_WALK: 0.6}
+GALLOP_LAG = 0.1  # the rotary gallop's lag between the two legs of the hind pair and of the fore pair (cycles)
+
+
+def fore(lay: Layout) -> np.ndarray:
+    """(L,) bool: the front half of each side's legs (the fore legs of a quadruped, both legs of a biped)."""
+    return 2 * lay.rank < lay.count
+
+
 def default_duty(mode: str, rest: np.ndarray, forward=(0.0, 1.0, 0.0), up=UP) -> float:
     mode = check_gait(mode)
     n = len(rest)
+    if mode in ANIMAL_DUTY:
+        return ANIMAL_DUTY[mode]
     if mode == TRIPOD:
         return 0.5
     if mode == RIPPLE:
@@ -164,6 +191,8 @@ def default_phase_offsets(mode: str, rest: np.ndarray, forward=(0.0, 1.0, 0.0), 
     TRIPOD: alternate legs along each side, opposite on the other side (a trot for four legs).
     RIPPLE: a back-to-front wave on each side, the two sides half a cycle apart.
     WAVE: one leg at a time, left side back to front, then right side back to front.
+    WALK, TROT, PACE, GALLOP, BIPED_WALK: the textbook gaits (see ``ANIMAL_DUTY``) on the fore/hind and
+    left/right legs (``fore``; a rig with more legs per side moves its front half as fore legs).
     ADAPTIVE / CUSTOM: zeros (CUSTOM expects offsets from the user).
     """
     mode = check_gait(mode)
@@ -173,6 +202,15 @@ def default_phase_offsets(mode: str, rest: np.ndarray, forward=(0.0, 1.0, 0.0), 
         return np.zeros(n)
     lay = layout(rest, forward, up)
     back = lay.count - 1 - lay.rank  # 0 = back-most
+    front = fore(lay)
+    if mode == WALK:  # left hind 0, left fore 1/4, right hind 1/2, right fore 3/4
+        return 0.5 * lay.side + 0.25 * front
+    if mode == TROT:  # left fore and right hind together, right fore and left hind half a cycle later
+        return 0.5 * ((front + lay.side) % 2)
+    if mode in (PACE, BIPED_WALK):  # the left legs, then the right legs half a cycle later
+        return 0.5 * lay.side.astype(float)
+    if mode == GALLOP:  # left hind 0, right hind 0.1, right fore 0.5, left fore 0.6
+        return np.where(front, 0.5 + GALLOP_LAG * (1 - lay.side), GALLOP_LAG * lay.side)
     if mode == TRIPOD:
         return 0.5 * ((lay.rank + lay.side) % 2)
     if mode == RIPPLE:
@@ -180,6 +218,56 @@ def default_phase_offsets(mode: str, rest: np.ndarray, forward=(0.0, 1.0, 0.0), 
     n_left = int((lay.side == 0).sum())
     order = np.where(lay.side == 0, back, n_left + back)
     return order / float(n)
+
+
+def together(offsets: np.ndarray, duty: float) -> list[frozenset]:
+    """Per leg, the other legs a phase gait swings with it by design: their lift phases closer (round the cycle)
+    than the swing window ``1 - duty`` (a trot's diagonal pair, a pace's lateral pair, a gallop's hind pair).
+    Neither the neighbour rule nor the pair rule keeps them apart."""
+    off = np.mod(np.asarray(offsets, dtype=float), 1.0)
+    gap = np.abs(off[:, None] - off[None, :])
+    gap = np.minimum(gap, 1.0 - gap)
+    close = gap < (1.0 - duty) - 1e-9
+    return [frozenset(np.flatnonzero(row).tolist()) - {i} for i, row in enumerate(close)]
+
+
+# -- the walk-to-trot change-over (Froude number) -------------------------------------------------------
+#
+# Animals of all sizes change gait at about the same Froude number Fr = v^2 / (g h), h the hip height: walk to
+# trot (or run) near Fr ~ 0.5 (R. McN. Alexander, "Optimization and gaits in the locomotion of vertebrates",
+# Physiol. Rev. 69 (1989) 1199-1227; Alexander & Jayes, J. Zool. 201 (1983) 135-152). So the change-over speed
+# grows with the square root of the leg: a cat (h 0.25 m) trots from 1.1 m/s, a horse (h 1.5 m) from 2.7 m/s.
+
+GRAVITY = 9.81  # m/s^2
+WALK_TROT_FROUDE = 0.5
+
+
+def froude_speed(leg_length: float, froude: float = WALK_TROT_FROUDE, g: float = GRAVITY) -> float:
+    """The speed (m/s) at Froude number ``froude`` for legs ``leg_length`` (m) long: sqrt(Fr g h)."""
+    return math.sqrt(max(froude, 0.0) * g * max(float(leg_length), 0.0))
+
+
+def leg_length(rest: np.ndarray, hips: np.ndarray, up=UP) -> float:
+    """The Froude number's h: the legs' mean hip height above their rest footholds (body space, m)."""
+    rest = np.asarray(rest, dtype=float).reshape(-1, 3)
+    if not len(rest):
+        return 0.0
+    return float(np.mean((np.asarray(hips, dtype=float).reshape(-1, 3) - rest) @ np.asarray(up, dtype=float)))
+
+
+def with_changeover(params: GaitParams, rest: np.ndarray, hips: np.ndarray, forward=(0.0, 1.0, 0.0),
+                    up=UP) -> GaitParams:
+    """``params`` with the walk-to-trot change-over: an ADAPTIVE quadruped with the pair rule (``partners``: an
+    animal) trots (``fast``, a TROT of the same legs) while its fastest rest point moves at or above
+    ``froude_speed(leg_length)``, and walks by the adaptive rule below. Other rigs and gaits: ``params``."""
+    n = len(params.reach)
+    if params.mode != ADAPTIVE or params.partners is None or n != PAIR_RULE_LEGS:
+        return params
+    duty = ANIMAL_DUTY[TROT]
+    smin, smax, t_nom = stride_params(params.reach, params.step_duration, duty)
+    trot = replace(params, mode=TROT, phase_offsets=default_phase_offsets(TROT, rest, forward, up), duty=duty,
+                   stride_min=smin, stride_max=smax, cycle_time=t_nom)
+    return replace(params, changeover_speed=froude_speed(leg_length(rest, hips, up)), fast=trot)
 
 
 # -- support polygon ---------------------------------------------------------------------------------
@@ -232,6 +320,9 @@ class GaitParams:
     stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
     horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
     partners: np.ndarray | None = None  # (L,) int64: the other leg of each left/right pair (-1: none)
+    # the walk-to-trot change-over (``with_changeover``): at or above this speed (m/s) plan as ``fast``
+    changeover_speed: float = math.inf
+    fast: GaitParams | None = None
 
 
 def stretch_radii(total_length: np.ndarray, rest_distance: np.ndarray, stretch_limit: float,
@@ -394,6 +485,11 @@ class _PlanFloats:
         # the pair rule (``PAIR_RULE_LEGS``): each leg's partner, or None when the rule does not apply
         self.partners = (np.asarray(p.partners).tolist() if p.partners is not None and 1 < n <= PAIR_RULE_LEGS
                          else None)
+        if p.mode != ADAPTIVE and n:  # legs a phase gait swings together do not keep each other down
+            with_ = together(p.phase_offsets, p.duty)
+            self.neighbours = [nb - w for nb, w in zip(self.neighbours, with_, strict=True)]
+            if self.partners is not None:
+                self.partners = [-1 if j in w else j for j, w in zip(self.partners, with_, strict=True)]
         self.predict = p.stretch_soft is not None and p.stretch_hard is not None and p.horizon is not None
         if self.predict:
             self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
@@ -471,6 +567,10 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         dy.append((ry - f[1]) / a)
     standing = speed < p.standing_speed
     adaptive = p.mode == ADAPTIVE
+    if adaptive and speed >= p.changeover_speed:  # the walk-to-trot change-over (``with_changeover``)
+        p = p.fast
+        c = p.__dict__.get("_floats") or _plan_floats_params(p)
+        adaptive = False
 
     # gait clock
     period = inf

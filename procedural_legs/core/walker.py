@@ -189,6 +189,7 @@ class WalkerConfig:
             # animals (legs with feet) keep a left/right pair from lifting together; insects and robots walk as before
             partners=_frozen(gait.default_partners(self.rest, self.forward), np.int64) if n and feet is not None
             else None)
+        gp = gait.with_changeover(gp, self.rest, self.hips, self.forward)  # quadrupeds trot at speed
         object.__setattr__(self, "gait_params", gp)
         if feet is not None:
             # A foothold of a leg with a foot is on the ground, its chain's end (the ankle) that much above it; a

@@ -153,7 +153,7 @@ def test_default_layout_tables():
     ripple = rigs.hexapod("RIPPLE")
     assert ripple.duty_factor == pytest.approx(2 / 3)
     with pytest.raises(ValueError):
-        rigs.hexapod("GALLOP")
+        rigs.hexapod("CANTER")  # not a gait here (GALLOP is)
 
 
 def test_phase_gait_lifts_on_schedule():
