@@ -34,6 +34,16 @@ def _settings_changed(self, context):
         changed(self.id_data)
 
 
+def _gait_changed(self, context):
+    # an animal gait comes with its textbook duty factor (the user may change it afterwards)
+    from ..core import gait
+
+    duty = gait.ANIMAL_DUTY.get(self.gait)
+    if duty is not None and abs(self.duty_factor - duty) > 1e-6:
+        self.duty_factor = duty
+    _settings_changed(self, context)
+
+
 CHAIN_SEPARATOR = "\n"
 
 
@@ -60,6 +70,13 @@ GAIT_ITEMS = (
     ("RIPPLE", "Ripple", "Legs on each side step in overlapping waves, the two sides half a cycle apart"),
     ("WAVE", "Wave", "One leg at a time from back to front: slow, very stable"),
     ("CUSTOM", "Custom", "Each leg steps at its own phase offset"),
+    ("WALK", "Walk (4 legs)", "Lateral-sequence walk: left hind, left fore, right hind, right fore, a quarter "
+     "cycle apart; three feet down"),
+    ("TROT", "Trot (4 legs)", "Diagonal pairs step together (left fore with right hind), half a cycle apart"),
+    ("PACE", "Pace (4 legs)", "Lateral pairs step together (left fore with left hind), half a cycle apart"),
+    ("GALLOP", "Gallop (4 legs)", "Rotary gallop: left hind, right hind, then right fore, left fore; the pairs "
+     "half a cycle apart"),
+    ("BIPED_WALK", "Walk (2 legs)", "The two feet half a cycle apart, both down for a moment at each step"),
 )
 
 SWING_CURVE_ITEMS = (
@@ -233,8 +250,9 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     )
 
     gait: EnumProperty(
-        name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_settings_changed,
-        description="How the legs take turns stepping",
+        name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_gait_changed,
+        description="How the legs take turns stepping (the adaptive rule of a four-legged animal trots at speed: "
+        "from a Froude number of 0.5, faster for longer legs)",
     )
     duty_factor: FloatProperty(
         name="Duty Factor", default=0.6, min=0.5, max=0.95, subtype="FACTOR",
