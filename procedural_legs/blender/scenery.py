@@ -307,6 +307,86 @@ def robot_mesh(armature, legs, *, body_bone="body", collection=None, scale=1.0, 
     return parts
 
 
+# ------------------------------------------------------------------------------------------ skinned meshes
+
+
+def tube_arrays(points, radii, *, sides=8):
+    """Vertices (R*sides, 3) and quad faces of a tube through the centre ``points`` (R,3) with ``radii`` (R,) or
+    (R,2) (half width along x, half height along the up-ish axis), closed at both ends; rings in order."""
+    points = np.asarray(points, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64).reshape(len(points), -1) * np.ones((1, 2))
+    angles = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    rings = []
+    for k, (point, (rx, rz)) in enumerate(zip(points, radii, strict=True)):
+        along = points[min(k + 1, len(points) - 1)] - points[max(k - 1, 0)]
+        along /= max(np.linalg.norm(along), 1e-12)
+        side = np.cross(along, (0.0, 0.0, 1.0))
+        if np.linalg.norm(side) < 1e-6:
+            side = np.cross(along, (0.0, 1.0, 0.0))
+        side /= np.linalg.norm(side)
+        up = np.cross(side, along)
+        rings.append(point + np.outer(np.cos(angles) * rx, side) + np.outer(np.sin(angles) * rz, up))
+    vertices = np.concatenate(rings)
+    k = np.arange(sides)
+    faces = [[r * sides + a, r * sides + (a + 1) % sides, (r + 1) * sides + (a + 1) % sides, (r + 1) * sides + a]
+             for r in range(len(points) - 1) for a in k.tolist()]
+    last = (len(points) - 1) * sides
+    faces += [list(range(sides - 1, -1, -1)), list(range(last, last + sides))]
+    return vertices, faces
+
+
+def skinned_mesh(name, armature, parts, *, collection=None, material=None):
+    """One mesh deformed by ``armature`` through an Armature modifier and vertex groups (a skinned character, not
+    parts parented to bones). ``parts``: (vertices (V,3) in the armature's rest space, faces, weights) with
+    ``weights`` a list of {bone name: weight} per vertex. Returns the object (parented to the armature)."""
+    vertices, faces, weights = [], [], []
+    base = 0
+    for part_vertices, part_faces, part_weights in parts:
+        vertices.append(np.asarray(part_vertices, dtype=np.float64))
+        faces += [[base + i for i in face] for face in part_faces]
+        weights += list(part_weights)
+        base += len(part_vertices)
+    obj = mesh_from_arrays(name, np.concatenate(vertices), faces, collection=collection, material=material,
+                           smooth=True)
+    groups = {}
+    for index, vertex_weights in enumerate(weights):
+        for bone, weight in vertex_weights.items():
+            if bone not in groups:
+                groups[bone] = obj.vertex_groups.new(name=bone)
+            groups[bone].add([index], float(weight), "REPLACE")
+    obj.parent = armature
+    modifier = obj.modifiers.new("Armature", "ARMATURE")
+    modifier.object = armature
+    _recalc_normals(obj)
+    return obj
+
+
+def bone_weights(armature, bone_names, points):
+    """Per point, {bone: weight} over ``bone_names`` by distance to each bone's segment (rest pose, armature
+    space): the nearest bone, blended with the second nearest where the two are about as near."""
+    bones = armature.data.bones
+    heads = np.array([tuple(bones[n].head_local) for n in bone_names])
+    tails = np.array([tuple(bones[n].tail_local) for n in bone_names])
+    seg = tails - heads
+    out = []
+    for p in np.asarray(points, dtype=np.float64):
+        t = np.clip(np.einsum("ij,ij->i", p - heads, seg) / np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12),
+                    0.0, 1.0)
+        d = np.linalg.norm(heads + t[:, None] * seg - p, axis=1)
+        order = np.argsort(d)
+        first = order[0]
+        if len(order) > 1:
+            second = order[1]
+            share = float(np.clip(0.5 - (d[second] - d[first]) / (2.0 * max(0.04, 1e-9)), 0.0, 0.5))
+        else:
+            share = 0.0
+        w = {bone_names[first]: 1.0 - share}
+        if share > 0.0:
+            w[bone_names[second]] = share
+        out.append(w)
+    return out
+
+
 # ------------------------------------------------------------------------------------- scene and camera
 
 

@@ -13,7 +13,7 @@ from procedural_legs import demo
 from procedural_legs.blender import bake_keys
 
 WALKING = ["hexapod_robot", "spider", "centipede"]
-ALL = [*WALKING, "plain_rig"]
+ALL = [*WALKING, "plain_rig", "dog"]
 MAX_BLEND_BYTES = 2 * 1024 * 1024
 
 
@@ -141,7 +141,8 @@ def test_committed_sample_blend_is_small_and_opens_here(name):
     bpy.ops.wm.open_mainfile(filepath=str(path))
     armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
     assert len(armatures) == 1
-    assert len(armatures[0].procedural_legs.legs) == {"hexapod_robot": 6, "spider": 8, "centipede": 44}.get(name, 0)
+    legs = {"hexapod_robot": 6, "spider": 8, "centipede": 44, "dog": 4}
+    assert len(armatures[0].procedural_legs.legs) == legs.get(name, 0)
 
 
 def test_follow_path_motion_becomes_keys_the_walk_follows():

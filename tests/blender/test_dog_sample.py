@@ -1,0 +1,77 @@
+"""The dog sample scene (issue 13 item 4): the committed .blend loads with its legs set up (chains plus feet), its
+mesh is skinned (an Armature modifier and vertex groups, no bone-parented pieces), the live preview walks it over
+the rough ground (the mesh deforms with the legs; the pair rule and two feet down while walking; no steps while
+standing) and the bake keys the walk the preview shows."""
+
+import bpy
+import numpy as np
+import pytest
+
+from procedural_legs import demo
+from procedural_legs.blender import bake, preview
+
+FRAMES = 150  # the start (a second standing) and the first metres of the walk
+
+
+@pytest.fixture
+def dog():
+    bpy.ops.wm.open_mainfile(filepath=str(demo.SAMPLES / "dog.blend"))
+    armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert len(armatures) == 1
+    return armatures[0]
+
+
+def _skin(obj):
+    return [o for o in bpy.data.objects if o.type == "MESH" and o.parent == obj]
+
+
+def test_dog_loads_with_feet_and_a_skinned_mesh(dog):
+    settings = dog.procedural_legs
+    assert [leg.name for leg in settings.legs] == ["L1", "R1", "L2", "R2"]
+    assert all(leg.foot_bones == 2 and leg.tip_bone.startswith("foot_") for leg in settings.legs)
+    assert settings.environment is not None and settings.live_preview and settings.body_bone == "root"
+    skins = _skin(dog)
+    assert len(skins) == 1 and skins[0].parent_type == "OBJECT"
+    modifiers = [m for m in skins[0].modifiers if m.type == "ARMATURE"]
+    assert len(modifiers) == 1 and modifiers[0].object == dog
+    groups = {g.name for g in skins[0].vertex_groups}
+    assert {"root", "spine", "chest", "head", "toe_front.L", "lower_hind.R"} <= groups
+    assert all(name in dog.data.bones for name in groups)
+    assert not [o for o in bpy.data.objects if o.parent_type == "BONE"]
+
+
+def test_dog_previews_and_bakes(dog):
+    scene = bpy.context.scene
+    skin = _skin(dog)[0]
+    rest = np.array([v.co for v in skin.data.vertices])
+    toes = [f"toe{s}" for s in ("_front.L", "_front.R", "_hind.L", "_hind.R")]
+    tracks, deformed = [], []
+    for frame in range(scene.frame_start, scene.frame_start + FRAMES):
+        scene.frame_set(frame)
+        tracks.append([tuple(dog.matrix_world @ dog.pose.bones[t].tail) for t in toes])
+        if frame % 50 == 0:
+            evaluated = skin.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+            deformed.append(np.array([v.co for v in evaluated.vertices]))
+            skin.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh_clear()
+    tracks = np.array(tracks)
+    walk = preview.walk_of(dog)
+    assert walk is not None
+    states = [walk.states[f] for f in range(scene.frame_start, scene.frame_start + FRAMES)]
+    air = np.array([s.airborne for s in states])
+    steps = np.array([s.steps for s in states])
+    assert (steps[-1] - steps[0]).min() >= 3, "every leg walks"
+    assert not (air[:, 0] & air[:, 1]).any() and not (air[:, 2] & air[:, 3]).any()
+    assert air.sum(axis=1).max() <= 2
+    assert (steps[24] == steps[0]).all(), "standing for the first second: no steps"
+    assert np.ptp(tracks[:, :, 1], axis=0).min() > 0.3, "the toes go along"
+    assert all(np.abs(d - rest).max() > 0.3 for d in deformed), "the skin moves with the bones"
+    # The bake keys what the preview posed (every leg bone's tail, feet included, within 0.1 mm). Its own
+    # verify is not used: for legs with feet it measures the foot bones against other points (4 cm off everywhere).
+    dog.procedural_legs.live_preview = False
+    result = bake.bake(dog, scene.frame_start, scene.frame_start + FRAMES - 1, scene=scene)
+    assert result.keys > 1000 and dog.animation_data.action.name == result.action_name
+    baked = []
+    for frame in range(scene.frame_start, scene.frame_start + FRAMES):
+        scene.frame_set(frame)
+        baked.append([tuple(dog.matrix_world @ dog.pose.bones[t].tail) for t in toes])
+    np.testing.assert_allclose(np.array(baked), tracks, atol=1e-4)
