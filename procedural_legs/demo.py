@@ -8,6 +8,8 @@ the sample scene scripts in ``sample_scenes/`` and matplotlib (a development dep
 needed. DIR receives:
 
 - ``hexapod_gait.png``: the gait diagram (footfall chart: per leg, the frames its foot is on the ground);
+- ``footfall_patterns.png``: the textbook footfall patterns of the gaits for four and two legs (walk, trot, pace,
+  rotary gallop, biped walk), from the phases and duty factors the walker uses;
 - ``hexapod_over_time.png``: legs in the air, static stability margin and body height over time;
 - ``hexapod_frame_NNNN.png``: a few frames rendered with Cycles on the CPU, and ``hexapod_frames.png``,
   a contact sheet of them;
@@ -223,6 +225,8 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
     time_png = plots.time_plot(walk_metrics.airborne, walk_metrics.stability, body_z, output / "hexapod_over_time.png",
                                frames=record.frames, legs=len(record.leg_names), fps=record.fps, ground_height=ground_z,
                                title="Hexapod robot: legs in the air, stability, body height")
+    gaits_png = plots.footfall_patterns(textbook_gaits(), output / "footfall_patterns.png",
+                                        title="Gaits of four and two legs (phases and duty factors after Hildebrand)")
     timings["plots"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -250,12 +254,35 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
         "bake": bake_result,
         "timings_s": timings,
         "simulate_ms_per_frame": 1000 * record.seconds / max(1, len(record.states)),
-        "files": [p.name for p in [gait_png, time_png, *images, *( [sheet] if sheet else []), blend]],
+        "files": [p.name for p in [gait_png, gaits_png, time_png, *images, *( [sheet] if sheet else []), blend]],
     }
     (output / "report.json").write_text(json.dumps(report, indent=2, default=float))
     (output / "report.txt").write_text(format_report(report))
     log(format_report(report))
     return report
+
+
+GAIT_TITLES = {"WALK": "walk (lateral sequence)", "TROT": "trot (diagonal pairs)", "PACE": "pace (lateral pairs)",
+               "GALLOP": "rotary gallop", "BIPED_WALK": "biped walk"}
+
+
+def textbook_gaits(samples=100):
+    """The animal gaits' footfall patterns over one cycle as ``plots.footfall_patterns`` takes them, from the
+    phases and duty factors the walker uses (``core.gait``) on a four-legged and a two-legged layout."""
+    from .core import gait
+
+    quadruped = np.array([[-0.15, -0.4, 0.0], [-0.15, 0.4, 0.0], [0.15, -0.4, 0.0], [0.15, 0.4, 0.0]])
+    biped = np.array([[-0.1, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    phase = np.arange(samples) / samples
+    out = []
+    for mode, title in GAIT_TITLES.items():
+        rest, names = (biped, ["left", "right"]) if mode == "BIPED_WALK" else (
+            quadruped, ["left hind", "left fore", "right hind", "right fore"])
+        offsets = gait.default_phase_offsets(mode, rest)
+        duty = gait.default_duty(mode, rest)
+        stance = np.mod(phase[:, None] - offsets[None, :], 1.0) >= 1.0 - duty
+        out.append((f"{title}: duty factor {duty:.2f}", names, stance))
+    return out
 
 
 def leg_order(names):

@@ -33,6 +33,30 @@ def _runs(values):
     return list(zip(starts.tolist(), (ends - starts).tolist(), strict=True))
 
 
+def _gait_bars(axes, contacts, frames, names):
+    """One gait diagram on ``axes``: a row per leg (first on top), a dark bar for every frame on the ground."""
+    count, legs = contacts.shape
+    width = float(np.median(np.diff(frames))) if count > 1 else 1.0
+    for row in range(legs):
+        y = legs - 1 - row  # first leg on top
+        axes.broken_barh([(frames[0] - width / 2, count * width)], (y - 0.4, 0.8), facecolors=SWING_COLOR,
+                         edgecolors="#bbbbbb", linewidth=0.5)
+        bars = [(frames[start] - width / 2, length * width) for start, length in _runs(contacts[:, row])]
+        axes.broken_barh(bars, (y - 0.4, 0.8), facecolors=STANCE_COLOR)
+    axes.set_yticks(range(legs))
+    axes.set_yticklabels(list(reversed(names)), fontsize=8 if legs <= 16 else 5)
+    axes.set_ylim(-0.6, legs - 0.4)
+    axes.set_xlim(frames[0] - width / 2, frames[-1] + width / 2)
+
+
+def _stance_legend(figure):
+    from matplotlib.patches import Patch
+
+    figure.legend(handles=[Patch(facecolor=STANCE_COLOR, label="foot on the ground (stance)"),
+                           Patch(facecolor=SWING_COLOR, edgecolor="#bbbbbb", label="foot in the air (swing)")],
+                  loc="outside lower center", ncol=2, frameon=False, fontsize=9)
+
+
 def gait_diagram(contacts, path, *, leg_names=None, frames=None, fps=None, title="Gait diagram"):
     """The standard footfall chart: one row per leg, a dark bar for every frame its foot is on the ground.
 
@@ -45,29 +69,35 @@ def gait_diagram(contacts, path, *, leg_names=None, frames=None, fps=None, title
     height = min(12.0, 1.6 + 0.28 * legs)
     figure = _figure(9.0, height)
     axes = figure.add_subplot()
-    width = float(np.median(np.diff(frames))) if count > 1 else 1.0
-    for row in range(legs):
-        y = legs - 1 - row  # first leg on top
-        axes.broken_barh([(frames[0] - width / 2, count * width)], (y - 0.4, 0.8), facecolors=SWING_COLOR,
-                         edgecolors="#bbbbbb", linewidth=0.5)
-        bars = [(frames[start] - width / 2, length * width) for start, length in _runs(contacts[:, row])]
-        axes.broken_barh(bars, (y - 0.4, 0.8), facecolors=STANCE_COLOR)
-    axes.set_yticks(range(legs))
-    axes.set_yticklabels(list(reversed(names)), fontsize=8 if legs <= 16 else 5)
-    axes.set_ylim(-0.6, legs - 0.4)
-    axes.set_xlim(frames[0] - width / 2, frames[-1] + width / 2)
+    _gait_bars(axes, contacts, frames, names)
     axes.set_xlabel("frame")
     axes.set_ylabel("leg")
     stance = contacts.mean() * 100 if contacts.size else 0.0
     axes.set_title(f"{title}  ({legs} legs, {count} frames, feet on the ground {stance:.0f}% of the time)")
-    from matplotlib.patches import Patch
-
-    figure.legend(handles=[Patch(facecolor=STANCE_COLOR, label="foot on the ground (stance)"),
-                           Patch(facecolor=SWING_COLOR, edgecolor="#bbbbbb", label="foot in the air (swing)")],
-                  loc="outside lower center", ncol=2, frameon=False, fontsize=9)
+    _stance_legend(figure)
     if fps:
         top = axes.secondary_xaxis("top", functions=(lambda f: f / fps, lambda s: s * fps))
         top.set_xlabel("time (s)")
+    figure.savefig(path)
+    return path
+
+
+def footfall_patterns(patterns, path, *, title="Footfall patterns"):
+    """Several gait diagrams over one gait cycle axis, stacked: ``patterns`` is a list of (name, leg names,
+    contacts (S, L) bool over the cycle's S samples), e.g. a textbook gait's feet on the ground at each phase.
+    Writes a PNG to ``path`` and returns the path."""
+    figure = _figure(8.0, 0.9 + sum(0.35 + 0.25 * len(names) for _name, names, _c in patterns))
+    grid = figure.subplots(len(patterns), 1, squeeze=False,
+                           gridspec_kw={"height_ratios": [max(2, len(names)) for _n, names, _c in patterns]})
+    for axes, (name, names, contacts) in zip(grid[:, 0], patterns, strict=True):
+        contacts = np.asarray(contacts, dtype=bool)
+        samples = len(contacts)
+        _gait_bars(axes, contacts, np.arange(samples) / samples, list(names))
+        axes.set_title(name, fontsize=9, loc="left")
+        axes.tick_params(axis="x", labelsize=7)
+    grid[-1, 0].set_xlabel("share of the gait cycle")
+    figure.suptitle(title)
+    _stance_legend(figure)
     figure.savefig(path)
     return path
 

@@ -108,3 +108,27 @@ def test_benchmark_runner_finds_every_benchmark_and_formats_tables():
     info = run_all.machine()
     assert info["cores"] >= 1 and info["CPU"] and info["Python"].startswith("3.")
     assert info["bpy"] != "not available"
+
+
+def test_demo_draws_the_textbook_footfall_patterns(demo_output, tmp_path):
+    width, height = _png(demo_output / "footfall_patterns.png")
+    assert width > 600 and height > 600
+    patterns = {name.split(":")[0]: (names, stance) for name, names, stance in demo.textbook_gaits()}
+    assert list(patterns) == ["walk (lateral sequence)", "trot (diagonal pairs)", "pace (lateral pairs)",
+                              "rotary gallop", "biped walk"]
+    names, walk = patterns["walk (lateral sequence)"]
+    assert names == ["left hind", "left fore", "right hind", "right fore"]
+    assert walk.sum(axis=1).min() == 3  # one foot up at a time, in the order of the rows
+    lifts = [int(np.flatnonzero(~walk[:, leg])[0]) for leg in range(4)]
+    assert lifts == sorted(lifts)
+    _, trot = patterns["trot (diagonal pairs)"]
+    assert (trot[:, 0] == trot[:, 3]).all() and (trot[:, 1] == trot[:, 2]).all() and (trot[:, 0] != trot[:, 1]).all()
+    _, pace = patterns["pace (lateral pairs)"]
+    assert (pace[:, 0] == pace[:, 1]).all() and (pace[:, 2] == pace[:, 3]).all() and (pace[:, 0] != pace[:, 2]).all()
+    _, gallop = patterns["rotary gallop"]
+    landings = [int(np.flatnonzero(gallop[:, leg] & ~np.roll(gallop[:, leg], 1))[0]) for leg in range(4)]
+    since_hind = np.mod(np.array(landings) - landings[0], len(gallop))  # footfalls round the cycle from left hind
+    assert np.argsort(since_hind).tolist() == [0, 2, 3, 1]  # left hind, right hind, right fore, left fore
+    _, biped = patterns["biped walk"]
+    assert biped.sum(axis=1).min() >= 1 and (biped.sum(axis=1) == 2).any()  # double support, never both up
+    assert _png(plots.footfall_patterns(demo.textbook_gaits(), tmp_path / "f.png"))[0] > 600
