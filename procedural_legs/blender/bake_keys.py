@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from ..core import keyfit
-from . import action_api, bake_sparse, pose_math, rig, rig_config, user_channels
+from . import action_api, bake_sparse, detect, pose_math, rig, rig_config, user_channels
 from .rig import RigError
 
 # The walk reproduces the preview within this (metres, world space): checked by the tests.
@@ -103,13 +103,18 @@ def leg_chains(obj):
             continue
         try:
             chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
+            # a leg with feet ends at its last foot bone (the walk turns every bone down to the toe), so the
+            # verify measures the point the walk places: the whole leg, chain then foot
+            names = chain.bones if not leg.foot_bones else tuple(
+                part for split in detect.foot_split(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+                for part in split)
         except RigError as error:
             raise BakeError(f"Leg '{leg.name}': {error}") from error
-        for bone in chain.bones:
+        for bone in names:
             if bone in used:
                 raise BakeError(f"Bone '{bone}' belongs to legs '{used[bone]}' and '{leg.name}'")
             used[bone] = leg.name
-        legs.append(LegBones(leg.name, chain.bones, chain.bones[-1]))
+        legs.append(LegBones(leg.name, names, names[-1]))
     if not legs:
         raise BakeError(f"'{obj.name}' has no legs to walk with: add legs first")
     return legs

@@ -65,11 +65,13 @@ def test_dog_previews_and_bakes(dog):
     assert (steps[24] == steps[0]).all(), "standing for the first second: no steps"
     assert np.ptp(tracks[:, :, 1], axis=0).min() > 0.3, "the toes go along"
     assert all(np.abs(d - rest).max() > 0.3 for d in deformed), "the skin moves with the bones"
-    # The bake keys what the preview posed (every leg bone's tail, feet included, within 0.1 mm). Its own
-    # verify is not used: for legs with feet it measures the foot bones against other points (4 cm off everywhere).
+    # The bake keys what the preview posed (every leg bone's tail, feet included, within 0.1 mm), and its own
+    # verify measures the same points: the ends of the whole legs, toes included (it used to measure the tip
+    # bones against the toes, 4 cm off on every frame).
     dog.procedural_legs.live_preview = False
-    result = bake.bake(dog, scene.frame_start, scene.frame_start + FRAMES - 1, scene=scene)
+    result = bake.bake(dog, scene.frame_start, scene.frame_start + FRAMES - 1, scene=scene, verify=True)
     assert result.keys > 1000 and dog.animation_data.action.name == result.action_name
+    assert result.method == "direct" and result.verified and result.max_foot_error < 1e-4
     baked = []
     for frame in range(scene.frame_start, scene.frame_start + FRAMES):
         scene.frame_set(frame)
