@@ -64,15 +64,15 @@ def _not_finite_message(names):
         f"(NaN, infinite or beyond {LARGEST_SETTING:g})"
 
 
-def _degenerate(matrix):
-    """Whether a 4x4 matrix (mathutils or nested sequence) is not finite or cannot be inverted."""
-    m = np.array(matrix, dtype=np.float64)
-    if not np.isfinite(m).all():
-        return True
-    lengths = np.linalg.norm(m[:3, :3], axis=0)
-    if lengths.min() < _SHORTEST_AXIS:
-        return True
-    return abs(float(np.linalg.det(m[:3, :3]))) < _FLATTEST * float(np.prod(lengths))
+def _degenerate(matrices):
+    """Whether each 4x4 matrix of ``matrices`` (mathutils or nested sequences) is not finite or cannot be inverted:
+    (N,) bool, all in one numpy pass (a few microseconds a matrix less than one by one; a walk checks some 60)."""
+    m = np.array(matrices, dtype=np.float64).reshape(-1, 4, 4)
+    bad = ~np.isfinite(m).all(axis=(1, 2))
+    m[bad] = np.eye(4)  # (already bad: kept out of the norms and determinants)
+    lengths = np.linalg.norm(m[:, :3, :3], axis=1)
+    bad |= lengths.min(axis=1) < _SHORTEST_AXIS
+    return bad | (np.abs(np.linalg.det(m[:, :3, :3])) < _FLATTEST * np.prod(lengths, axis=1))
 
 
 def matrix_problems(obj):
@@ -80,7 +80,7 @@ def matrix_problems(obj):
     axis, its own or a parent's), the rest and pose matrices of the body bone, its parents and every leg
     bone. Cheap (no scene scan): the live preview checks them whenever it builds a walk."""
     # The basis too: it follows the channels at once, the world matrix only after the next evaluation.
-    if _degenerate(obj.matrix_basis) or _degenerate(obj.matrix_world):
+    if _degenerate([obj.matrix_basis, obj.matrix_world]).any():
         scale = ", ".join(f"{v:g}" for v in obj.scale)
         return [Problem(None, f"Object '{obj.name}' has a zero or broken scale (its scale is ({scale}), or a "
                         "parent's is): the legs cannot be posed", DEGENERATE)]
@@ -95,13 +95,20 @@ def matrix_problems(obj):
             names += rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)
         except RigError:
             continue  # the leg's own problem says why
+    checked, rows = [], []  # (bone name, its pose bone or None); its rest (and pose) matrices
     for name in dict.fromkeys(names):
         bone = bones.get(name)
         pose_bone = pose_bones.get(name) if pose_bones is not None else None
         if bone is None:
             continue
-        if _degenerate(bone.matrix_local) or (pose_bone is not None and (_degenerate(pose_bone.matrix_basis)
-                                                                         or _degenerate(pose_bone.matrix))):
+        checked.append((name, pose_bone))
+        # The rest matrix stands in for a missing pose bone's: only its own verdict counts then.
+        rows.append((bone.matrix_local, *((pose_bone.matrix_basis, pose_bone.matrix) if pose_bone is not None
+                                          else (bone.matrix_local, bone.matrix_local))))
+    if rows:
+        bad = _degenerate(rows).reshape(len(rows), 3).any(axis=1)
+        if bad.any():
+            name, pose_bone = checked[int(np.argmax(bad))]
             scale = ", ".join(f"{v:g}" for v in pose_bone.scale) if pose_bone is not None else "?"
             return [Problem(None, f"Bone '{name}' has a zero or broken scale (its scale is ({scale}), or a parent "
                             "bone's is): the legs cannot be posed", DEGENERATE)]
