@@ -492,22 +492,44 @@ def user_body_matrices(user):
     return UserBody(*(None if m is None else to_matrix(m) for m in user))
 
 
-def user_body(obj, evaluated, snapshot, body_bone, frame, animated):
-    """The ``UserBody`` of ``obj``'s body owner (the object for ``body_bone`` None, else that bone) at
-    ``frame``: the user's own channels (``user_channel_values``), parents as evaluated now."""
+class BodyCarrier(NamedTuple):
+    """What ``user_body`` puts under the body owner's own basis (numpy 4x4, world space unless said): the object with
+    the user's channels, and for a body bone its base. The same on every frame while the object's own channels are
+    not animated and nothing is evaluated anew (one frame change): ``Walk`` then reuses one."""
+
+    object_basis: np.ndarray  # the user's basis of the armature object
+    object_base: np.ndarray  # the object with an identity basis
+    object_world: np.ndarray  # the object with the user's own channels
+    base_armature: np.ndarray | None  # body bone only: its armature-space matrix with an identity basis
+    base: np.ndarray | None  # body bone only: its world matrix with an identity basis
+
+
+def body_carrier(obj, evaluated, snapshot, body_bone, frame, animated):
+    """The ``BodyCarrier`` of ``obj``'s body owner at ``frame`` (an array of frames: (F,4,4) stacks)."""
     object_basis = user_basis(obj, snapshot, None, frame, animated)
     object_base = object_base_world(evaluated)
-    if isinstance(frame, np.ndarray):  # an array of frames: every matrix a numpy (F,4,4) stack
+    if isinstance(frame, np.ndarray):
         object_base = np.array(object_base)
     object_world = object_base @ object_basis
     if body_bone is None:
-        return UserBody(object_world, object_base, object_basis, object_world, None)
+        return BodyCarrier(object_basis, object_base, object_world, None, None)
     parent = obj.data.bones[body_bone].parent
     parent_pose = to_numpy(evaluated.pose.bones[parent.name].matrix) if parent is not None else np.eye(4)
     base_armature = parent_pose @ rest_offset(obj, body_bone)
+    return BodyCarrier(object_basis, object_base, object_world, base_armature, object_world @ base_armature)
+
+
+def user_body(obj, evaluated, snapshot, body_bone, frame, animated, carrier=None):
+    """The ``UserBody`` of ``obj``'s body owner (the object for ``body_bone`` None, else that bone) at
+    ``frame``: the user's own channels (``user_channel_values``), parents as evaluated now. ``carrier``: the
+    ``body_carrier`` of this ``frame`` when the caller has it already."""
+    if carrier is None:
+        carrier = body_carrier(obj, evaluated, snapshot, body_bone, frame, animated)
+    object_world = carrier.object_world
+    if body_bone is None:
+        return UserBody(object_world, carrier.object_base, carrier.object_basis, object_world, None)
     basis = user_basis(obj, snapshot, body_bone, frame, animated)
-    base = object_world @ base_armature
-    return UserBody(base @ basis, base, basis, object_world, base_armature)
+    return UserBody(carrier.base @ basis, carrier.base, basis, object_world, carrier.base_armature)
 
 
 def foot_orientations(obj, writer, object_world, body_world, normals_world):

@@ -62,6 +62,10 @@ class Walk:
         # (``begin_frame_change``): only for a body moved by its own F-curves alone (``needs_track`` False), whose
         # parents are the same on every frame while the cache holds (``inputs_key`` checks them).
         self._ahead_users = {}
+        # (memo, frame change, pose.BodyCarrier): the carrier of the body bone while ``user_memo`` is that memo during
+        # that frame change (``_user_body``); nothing above the body's own basis changes there.
+        self._carrier = None
+        self._frame_change = 0
         self.body_static = False  # set by ``inputs_key``: no F-curve moves the body, its UserBody is the same
         self._static_user = None  # on every frame: that one UserBody (dropped by ``reset``)
         self._static_core = None  # and its core body matrix
@@ -126,6 +130,7 @@ class Walk:
         during an earlier frame change finds its own again (the write-back of a frame in a block then reads the
         user's body once, not twice); a body on a track reads its parents as evaluated now, so it keeps them for
         this frame change only."""
+        self._frame_change += 1
         if self.needs_track:
             self.user_memo = {}
             return
@@ -149,7 +154,17 @@ class Walk:
         return self._static_matrices
 
     def _user_body(self, obj, evaluated, snapshot, frame, animated):
-        user = pose.user_body(obj, evaluated, snapshot, self.setup.body_bone, frame, animated)
+        body_bone = self.setup.body_bone
+        carrier = None
+        memo = self.user_memo
+        if memo is not None and body_bone is not None and (not animated or animated.keys().isdisjoint(
+                user_channels.CHANNELS)):  # the object's own channels are not animated: one carrier for every frame
+            kept = self._carrier
+            if kept is None or kept[0] is not memo or kept[1] != self._frame_change:
+                kept = self._carrier = (memo, self._frame_change,
+                                        pose.body_carrier(obj, evaluated, snapshot, body_bone, frame, animated))
+            carrier = kept[2]
+        user = pose.user_body(obj, evaluated, snapshot, body_bone, frame, animated, carrier)
         track = self.track
         if (track is not None and self.setup.body_bone is None and self.setup.writes_body and frame == int(frame)
                 and track.frame_start <= frame <= track.frame_end):
@@ -201,6 +216,7 @@ class Walk:
         self.block = self.AHEAD_FIRST
         self._static_user = self._static_core = self._static_matrices = None
         self._ahead_users.clear()
+        self._carrier = None
 
     def state_at(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None):
         """The walker state at integer ``frame`` (frames before the start frame hold the start state)."""
