@@ -315,7 +315,7 @@ class Run:
     short of ``needed``, if anything."""
 
     __slots__ = ("walk", "obj", "evaluated", "snapshot", "animated", "scene", "ground", "frame", "target", "state",
-                 "previous", "dt", "start", "error", "needed")
+                 "previous", "dt", "start", "error", "needed", "inputs")
 
     def __init__(self, walk, obj, evaluated, snapshot, animated, scene, ground, frame, target, state, previous,
                  needed=None):
@@ -326,6 +326,7 @@ class Run:
         self.dt = 1.0 / fps(scene)
         self.start = scene.frame_start
         self.error = None
+        self.inputs = None  # the body inputs of the frames still to step (``advance``)
 
 
 def _owned(state):
@@ -374,19 +375,19 @@ def step_together(walks, inputs, dt, solve, own=False):
     return states
 
 
-# From this many rigs stepped together on, ``_body_inputs`` takes their velocities in one numpy pass.
+# From this many pairs on, ``_body_inputs`` takes their velocities in one numpy pass.
 _BATCHED_VELOCITIES = 4
 
 
 def _body_inputs(previous, bodies, dt):
-    """``walker.BodyInput`` (or the error computing it raised) of each rig's body matrix ``bodies[i]`` one frame
-    (``dt``) after ``previous[i]``. Many rigs: one ``transforms.velocities_between`` of all the pairs, bit-identical
-    to ``body_velocity`` pair by pair."""
+    """``walker.BodyInput`` (or the error computing it raised) of each body matrix ``bodies[i]`` one frame (``dt``)
+    after ``previous[i]``. Many pairs: one ``transforms.velocities_between`` of all of them, bit-identical to
+    ``body_velocity`` pair by pair."""
     if len(bodies) >= _BATCHED_VELOCITIES:
         try:
             velocities, angular = transforms.velocities_between(np.array(previous), np.array(bodies), dt)
             return [walker.BodyInput(m, v, w) for m, v, w in zip(bodies, velocities, angular, strict=True)]
-        except Exception:  # noqa: BLE001 - pair by pair below, so that only the failing rigs stop
+        except Exception:  # noqa: BLE001 - pair by pair below, so that only the failing pairs stop
             pass
     inputs = []
     for p, m in zip(previous, bodies, strict=True):
@@ -397,51 +398,63 @@ def _body_inputs(previous, bodies, dt):
     return inputs
 
 
+def _run_inputs(run):
+    """The ``walker.BodyInput`` of every frame ``run`` steps (``frame + 1`` to ``target``), or in its place the error
+    computing it raised: the body matrices (``Walk.body_matrix``, which does not depend on the states: the list
+    ends at the first frame whose body fails) and the velocities from each frame's previous one, all the frames'
+    in one ``_body_inputs`` (a block of 64 frames: one numpy pass instead of 64 pair by pair)."""
+    bodies, failed = [], None
+    for frame in range(run.frame + 1, run.target + 1):
+        try:
+            bodies.append(run.walk.body_matrix(run.obj, run.evaluated, run.snapshot, frame, run.animated,
+                                               run.scene))
+        except Exception as error:  # noqa: BLE001 - the run stops when it reaches that frame
+            failed = error
+            break
+    inputs = _body_inputs([run.previous, *bodies[:-1]], bodies, run.dt) if bodies else []
+    if failed is not None:
+        inputs.append(failed)
+    return iter(inputs)
+
+
 def advance(runs, solve=True):
     """Step every run to its target frame. Runs on the same frame rate step together: each frame, every rig
     still short of its target goes through one ``walker.step_many`` call without IK (rigs sharing a ground
     object share its ray casts), which gives the states ``walker.step`` gives rig by rig (bit-identical but for
     the solved joints; joints never feed the next step), so a frame's pose does not depend on which rigs were
-    walked with it. Then the IK of every frame stepped, of every rig, is solved in one batch
+    walked with it. Each run's body inputs are computed first, for all its frames at once (``_run_inputs``).
+    Then the IK of every frame stepped, of every rig, is solved in one batch
     (``walker.solve_joints``: the joints ``step(..., solve=True)`` gives, within ~1e-12 m) and the states are
     cached. A rig whose step fails before its ``needed`` frame gets ``error`` set and stops; after it, the
     run just ends there (what was simulated ahead is kept); the others go on.
     ``solve=False`` leaves the IK out: the states' joints are None (``walker.solve_joints``)."""
     active = [r for r in runs if r.frame < r.target and r.error is None]
+    for r in active:
+        r.inputs = _run_inputs(r)
     stepped = []  # (run, frame, state) stepped without IK, solved and cached at the end
     while active:
         groups = {}
         for r in active:
             groups.setdefault(r.dt, []).append(r)
         for dt, group in groups.items():
-            bodies, ready = [], []
+            ready, inputs = [], []
             for r in group:
-                try:
-                    bodies.append(r.walk.body_matrix(r.obj, r.evaluated, r.snapshot, r.frame + 1, r.animated,
-                                                     r.scene))
-                except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
-                    _stop(r, error)
+                item = next(r.inputs)  # (the inputs reach the target, or end with what stops the run)
+                if isinstance(item, Exception):
+                    _stop(r, item)  # this rig stops, the others go on
                     continue
                 ready.append(r)
-            if not ready:
-                continue
-            inputs = _body_inputs([r.previous for r in ready], bodies, dt)
-            if any(isinstance(i, Exception) for i in inputs):
-                for r, i in zip(ready, inputs, strict=True):
-                    if isinstance(i, Exception):
-                        _stop(r, i)
-                kept = [k for k, i in enumerate(inputs) if not isinstance(i, Exception)]
-                ready, bodies, inputs = [ready[k] for k in kept], [bodies[k] for k in kept], [inputs[k] for k in kept]
+                inputs.append(item)
             if not ready:
                 continue
             states = step_together(ready, inputs, dt, False, own=True)
-            for r, m, state in zip(ready, bodies, states, strict=True):
+            for r, i, state in zip(ready, inputs, states, strict=True):
                 if state is None:
                     error, r.error = r.error, None
                     _stop(r, error)
                     continue
                 r.frame += 1
-                r.state, r.previous = state, m
+                r.state, r.previous = state, i.matrix
                 r.walk.simulated_steps += 1
                 if solve:
                     stepped.append((r, r.frame, state))
