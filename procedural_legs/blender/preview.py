@@ -171,9 +171,10 @@ def environment_surface(obj, depsgraph, shared):
     return signature, surface
 
 
-def _prepare(obj, scene, depsgraph, frame=None, shared=None):
+def _prepare(obj, scene, depsgraph, frame=None, shared=None, rigs=1):
     """Everything of ``drive`` up to the stepping: the cache checks, then a ``_Job`` (or, for a rig standing
-    while its body track is missing, the state it was posed with)."""
+    while its body track is missing, the state it was posed with). ``rigs``: how many rigs this frame change
+    walks (the block simulated ahead is shorter for many)."""
     if fault_hook is not None:
         fault_hook(obj)
     if frame is None:
@@ -197,7 +198,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None):
         walk.reset()
         walk.key, walk.ground_signature = inputs, signature
     run = walk.run_to(obj, scene, depsgraph, snapshot, walk_setup.frames_needed(frame, scene), surface, animated,
-                      ahead=True)
+                      ahead=True, rigs=rigs)
     return _Job(obj, walk, snapshot, surface, animated, frame, run)
 
 
@@ -331,14 +332,11 @@ def walk_rigs(scene, depsgraph):
     try:
         jobs = []
         shared = {}
-        for obj in scene.objects:
-            if obj.type != "ARMATURE":
-                continue
-            settings = getattr(obj, "procedural_legs", None)
-            if settings is None or not settings.live_preview:
-                continue
+        rigs = [obj for obj in scene.objects if obj.type == "ARMATURE"
+                and getattr(getattr(obj, "procedural_legs", None), "live_preview", False)]
+        for obj in rigs:
             try:
-                job = _prepare(obj, scene, depsgraph, shared=shared)
+                job = _prepare(obj, scene, depsgraph, shared=shared, rigs=len(rigs))
             except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
                 _fail(obj, error)
                 continue

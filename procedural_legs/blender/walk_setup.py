@@ -33,9 +33,12 @@ class Walk:
 
     # Simulating ahead (``run_to(..., ahead=True)``, the preview): a frame that is not cached is reached with a
     # block of frames past it, stepped without IK and solved in one batch (``advance``). The first block is
-    # short (a quick first frame); each next one of an unbroken playback is twice as long, up to AHEAD_MAX.
+    # short (a quick first frame); each next one of an unbroken playback is twice as long, up to AHEAD_MAX, and
+    # up to AHEAD_RIG_FRAMES frames of all rigs stepped together: a block is one frame's wait, and 64 frames
+    # of 100 rigs would stall the playback for some 2 s.
     AHEAD_FIRST = 4
     AHEAD_MAX = 64
+    AHEAD_RIG_FRAMES = 256
 
     def __init__(self, obj, setup=None):
         self.uid = obj.session_uid
@@ -228,10 +231,11 @@ class Walk:
             raise run.error
         return run.state
 
-    def run_to(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None, ahead=False):
+    def run_to(self, obj, scene, depsgraph, snapshot, frame, ground, animated=None, ahead=False, rigs=1):
         """None when the state at integer ``frame`` is cached, else a ``Run`` from the nearest earlier cached
         frame (the start state made and cached first when there is none) that ``advance`` steps to it.
-        ``ahead``: the run goes on past ``frame`` to the end of a block (``block_end``)."""
+        ``ahead``: the run goes on past ``frame`` to the end of a block (``block_end``; ``rigs``: how many rigs
+        the frame change steps together)."""
         start = scene.frame_start
         frame = max(int(frame), start)
         if frame in self.states:
@@ -254,17 +258,19 @@ class Walk:
                 state = walker.init_state(self.setup.config, m, ground)
                 self._store(f, state, start)
         previous = self.body_matrix(obj, evaluated, snapshot, f, animated, scene)
-        target = self.block_end(frame, scene, playing=f >= frame - 1) if ahead else frame
+        target = self.block_end(frame, scene, playing=f >= frame - 1, rigs=rigs) if ahead else frame
         return Run(self, obj, evaluated, snapshot, animated, scene, ground, f, target, state, previous, frame)
 
-    def block_end(self, frame, scene, playing):
+    def block_end(self, frame, scene, playing, rigs=1):
         """The last frame of the block simulated ahead from integer ``frame`` (never past the scene's end frame
         unless ``frame`` is): ``block`` frames long when ``playing`` (the frame before is cached, or it is the
-        start), which then doubles for the next block; else (a jump) the first block's length again."""
-        if not playing:
-            self.block = self.AHEAD_FIRST
+        start), which then doubles for the next block; else (a jump) the first block's length again. With
+        ``rigs`` stepped together a block holds at most ``AHEAD_RIG_FRAMES`` rig-frames (never under
+        ``AHEAD_FIRST`` frames)."""
+        longest = max(self.AHEAD_FIRST, min(self.AHEAD_MAX, self.AHEAD_RIG_FRAMES // max(1, int(rigs))))
+        self.block = min(self.AHEAD_FIRST if not playing else self.block, longest)
         end = min(frame + self.block - 1, max(frame, scene.frame_end))
-        self.block = min(2 * self.block, self.AHEAD_MAX)
+        self.block = min(2 * self.block, longest)
         return end
 
     def _store(self, frame, state, start):

@@ -172,3 +172,28 @@ def test_a_failure_past_the_frame_shown_stops_the_block_not_the_preview(monkeypa
     assert preview.status(obj) is None
     s.frame_set(bad)  # the frame shown fails: the preview stops, once
     assert not obj.procedural_legs.live_preview and "injected at a frame ahead" in preview.status(obj)
+
+
+def test_many_rigs_simulate_shorter_blocks(solves, monkeypatch):
+    """A block holds at most Walk.AHEAD_RIG_FRAMES frames of all the rigs stepped together (a long block is one
+    long wait), never fewer than AHEAD_FIRST frames; the states are the ones frame-by-frame walking gives."""
+    monkeypatch.setattr(walk_setup.Walk, "AHEAD_RIG_FRAMES", 24)
+    s = scene()
+    rigs = [keyed_hexapod(f"Hex{i}") for i in range(3)]
+    for i, obj in enumerate(rigs):
+        obj.location.x = 2.0 * i
+    for obj in rigs:
+        obj.procedural_legs.live_preview = True
+    solves.clear()
+    preview.invalidate()  # whatever switching on posed at once: the playback starts from an empty cache
+    s.frame_set(START)
+    for f in range(START + 1, END + 1):
+        s.frame_set(f)
+    # three rigs in each solve: the start block of 4 (3 steps), then 8 frames each (24 // 3) up to the end frame
+    assert solves == [3 * 3] + [3 * 8] * 7
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    for obj in rigs:
+        walk = preview.walk_of(obj)
+        assert cached_once(walk) == END and preview.status(obj) is None
+        for f, state in range_walk.simulate_range(obj, s, depsgraph, START, END):
+            assert same_state(state, walk.states[f]), (obj.name, f)
