@@ -14,7 +14,8 @@ Peer: the same hexapods with the same keyed body, without the add-on, each tip b
 way. IK does not look at the ground: it is measured once per run, on the flat scene.
 
 Printed per scene: per-frame mean and median (ms), their ratios to IK's mean and median, and the first
-frame's latency (the first ``frame_set`` from the empty cache: building the walk included). Every number
+frame's latency (the first ``frame_set`` from the empty cache: building the walk included) and the slowest
+frame after it (the longest stall of the playback: a block simulated ahead). Every number
 is the median over ``RUNS`` runs. Only ratios mean anything on a loaded machine (same run, same process).
 
     python benchmarks/bench_preview.py [--rigs 1 100] [--runs 3] [--ground flat rough] [--key-every 10]
@@ -133,7 +134,7 @@ def _play(scene):
 
 def _summary(times):
     return {"mean": statistics.fmean(times) * 1e3, "median": statistics.median(times) * 1e3,
-            "first": times[0] * 1e3}
+            "first": times[0] * 1e3, "slowest": max(times[1:], default=0.0) * 1e3}
 
 
 def play_preview(count, ground):
@@ -184,6 +185,7 @@ def main(rig_counts=RIG_COUNTS, grounds=GROUNDS, runs=RUNS):
                     "ik_mean_ms": ik["mean"], "ik_median_ms": ik["median"],
                     "ratio_mean": ours["mean"] / ik["mean"], "ratio_median": ours["median"] / ik["median"],
                     "ours_first_ms": ours["first"], "ik_first_ms": ik["first"],
+                    "ours_slowest_ms": ours["slowest"], "ik_slowest_ms": ik["slowest"],
                 })
     finally:
         procedural_legs.unregister()
@@ -196,14 +198,16 @@ def table(rows):
              f"{WALK_METRES:g} m walk keyed every {KEY_EVERY} frames, from an empty cache; ms, each the median of "
              "the runs", "",
              "| rigs | legs | ground | runs | ours: mean / median | IK constraints: mean / median "
-             "| ours / IK: mean / median | first frame: ours / IK |", "|" + "---|" * 8]
+             "| ours / IK: mean / median | first frame: ours / IK | slowest later frame: ours / IK |",
+             "|" + "---|" * 9]
     for r in rows:
         lines.append(
             f"| {r['rigs']} | {r['legs']} | {r['ground']} | {r['runs']} "
             f"| {r['ours_mean_ms']:.3f} / {r['ours_median_ms']:.3f} "
             f"| {r['ik_mean_ms']:.3f} / {r['ik_median_ms']:.3f} "
             f"| {r['ratio_mean']:.2f}x / {r['ratio_median']:.2f}x "
-            f"| {r['ours_first_ms']:.2f} / {r['ik_first_ms']:.2f} |")
+            f"| {r['ours_first_ms']:.2f} / {r['ik_first_ms']:.2f} "
+            f"| {r['ours_slowest_ms']:.2f} / {r['ik_slowest_ms']:.2f} |")
     return "\n".join(lines)
 
 
