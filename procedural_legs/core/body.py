@@ -131,15 +131,82 @@ def smooth(current: float, target: float, dt: float, time_constant: float) -> fl
     return target if abs(target - out) <= _SNAP else out
 
 
-def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: float):
+def reach_cap(feet: list, hips: list, radii: list) -> float:
+    """The most the hips (rows [x, y, z]) may rise along +Z before a foot leaves the sphere of its radius about its
+    hip: the least ``foot z + sqrt(radius^2 - across^2) - hip z`` over the legs whose foot is within its radius
+    across (negative: they must come down); ``inf`` when there is none."""
+    cap = math.inf
+    for (hx, hy, hz), (fx, fy, fz), r in zip(hips, feet, radii, strict=True):
+        dx, dy = fx - hx, fy - hy
+        room = r * r - (dx * dx + dy * dy)
+        if room > 0.0:
+            c = fz + math.sqrt(room) - hz
+            if c < cap:
+                cap = c
+    return cap
+
+
+def _lowest(feet: list, rest: list) -> float:
+    """The lowest planted foot's height against its rest point (rows [x, y, z])."""
+    return min(f[2] - r[2] for f, r in zip(feet, rest, strict=True))
+
+
+def _turned(tilt, origin, points: list) -> list:
+    """``points`` (rows [x, y, z]) turned by the rotation vector ``tilt`` about ``origin`` (three floats each)."""
+    r = _rotation(*tilt)
+    if r is None:
+        return points
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
+    px, py, pz = origin
+    out = []
+    for x, y, z in points:
+        x, y, z = x - px, y - py, z - pz
+        out.append((a0 * x + a1 * y + a2 * z + px, b0 * x + b1 * y + b2 * z + py, c0 * x + c1 * y + c2 * z + pz))
+    return out
+
+
+def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: float, reach=None):
     """The smoothed body offset one frame on: (height, tilt as three floats), from the planted legs' feet and rest
-    points (rows [x, y, z]) and last frame's height and tilt (three floats)."""
+    points (rows [x, y, z]) and last frame's height and tilt (three floats).
+
+    ``reach``: None, or (hips, radii, origin) of the same planted legs: their hips under the animated body (rows),
+    the radius each foot is kept within (``gait.stretch_radii``' soft one) and the body origin the tilt turns about.
+    Where the mean height would leave a planted foot beyond its radius (the ground under it dropped more than the
+    others'), the height aims lower, at ``reach_cap`` under this frame's tilt, but never below the lowest planted
+    foot's drop: on level ground (every foot as high as its rest point) nothing changes; both times
+    ``height_weight``."""
     if params.identity:
         return 0.0, (0.0, 0.0, 0.0)
     th, tt = _targets(params, feet, rest, height, tilt)
     tau = params.time_constant
     (c0, c1, c2), (t0, t1, t2) = tilt, tt
-    return smooth(height, th, dt, tau), (smooth(c0, t0, dt, tau), smooth(c1, t1, dt, tau), smooth(c2, t2, dt, tau))
+    new_tilt = (smooth(c0, t0, dt, tau), smooth(c1, t1, dt, tau), smooth(c2, t2, dt, tau))
+    hw = params.height_weight
+    if reach is not None and feet and hw != 0.0:
+        hips, radii, origin = reach
+        cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
+        if hw * cap < th:
+            th = hw * max(_lowest(feet, rest), cap)
+    return smooth(height, th, dt, tau), new_tilt
+
+
+def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list, rest: list, radii: list,
+                  height: float) -> np.ndarray:
+    """``final`` (the offset body, 4x4) lowered so no planted foot is beyond its radius from its hip (the smoothed
+    height must not pull a leg straight), by at most what takes the height offset ``height`` down to
+    ``min(0, height_weight x the lowest planted foot's drop)``: a body is never pulled below its animated height
+    on level ground. ``hips`` under ``final``; ``feet``, ``rest``, ``hips``, ``radii``: the planted legs' (rows)."""
+    if not feet:
+        return final
+    room = height - min(0.0, params.height_weight * _lowest(feet, rest))
+    if not room > 0.0:
+        return final
+    excess = -reach_cap(feet, hips, radii)
+    if not excess > 0.0:
+        return final
+    out = np.array(final, copy=True)
+    out[2, 3] -= min(excess, room)
+    return out
 
 
 def _rotation(x: float, y: float, z: float):

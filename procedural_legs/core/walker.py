@@ -20,8 +20,10 @@ One frame does, in order:
    foothold stays planted. The swing apex is raised to clear the ground sampled along the way (stairs,
    boxes); ``normals`` keeps each foothold's surface normal;
 4. move the feet in the air along their arcs (``swing.point``); planted feet are copied bit-for-bit;
-5. body height/tilt offset from the planted feet (``body.settle``), on top of the animated body, lowered
-   again if the added height would pull a planted foot out of reach;
+5. body height/tilt offset from the planted feet (``body.settle``), on top of the animated body: the mean
+   height, lower where the ground under a planted foot dropped beyond its leg's soft reach (never below the
+   lowest foot's drop), lowered again at once if the smoothed height would pull a planted foot out of reach
+   (``body.keep_in_reach``);
 6. FABRIK (``fabrik.solve``) for every chain from its rest pose under the final body, biased along the
    body's up, so the result depends only on this frame's body and feet: no jitter, no drift. A planted
    chain left MAX_ITERATIONS / STALLED (a foot near full extension converges slowly) gets
@@ -870,7 +872,7 @@ def _run_casts(gens: list) -> list:
 # settings (``_search_lifts``: one ground call per kind of cast and round) and FABRIK for every chain of every rig
 # sharing the IK settings (``_solve_rigs``). The rules exist once and the frame calls them: the planner
 # (``gait.plan_floats`` via ``_lift``), the foothold search (``_footholds_gen``), the swing (``swing.point``), the
-# body offset (``body.settle``, ``body.offset_body``, ``_keep_in_reach``) and FABRIK (``_solve``).
+# body offset (``body.settle``, ``body.offset_body``, ``body.keep_in_reach``) and FABRIK (``_solve``).
 
 _OFFSET_BITS = struct.Struct("4d").pack
 
@@ -1020,7 +1022,9 @@ class _RigFloats:
         self.hips = c.hips.tolist()
         self.body_params = c.body_params
         self.curves = c.swing_curve.tolist()
-        self.reach_radii = (c.reach_limit * c.total_length).tolist()  # _keep_in_reach
+        # body.settle keeps planted feet within the planner's soft radii, body.keep_in_reach within its hard ones
+        self.soft_radii = c.gait_params.stretch_soft.tolist()
+        self.reach_radii = c.gait_params.stretch_hard.tolist()
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
 
 
@@ -1095,28 +1099,6 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
-def _keep_in_reach(k: _RigFloats, final: np.ndarray, hips: list, feet: list, planted: list,
-                   height: float) -> np.ndarray:
-    """Lower the body by up to the height offset it was given so no planted foot ends up beyond
-    ``reach_limit`` x its chain length from its hip (the body offset must not pull a leg straight). ``hips``:
-    under ``final``; rows and flags as lists."""
-    excess = -math.inf
-    for (hx, hy, hz), (fx, fy, fz), p, limit in zip(hips, feet, planted, k.reach_radii, strict=True):
-        if p:
-            dx, dy = fx - hx, fy - hy
-            dxy2 = dx * dx + dy * dy
-            room = limit * limit - dxy2
-            if room > 0.0:  # within the reach radius across: the hip must stay below the reach sphere's top
-                e = hz - (fz + math.sqrt(room))
-                if e > excess:
-                    excess = e
-    if not excess > 0.0:
-        return final
-    out = np.array(final, copy=True)
-    out[2, 3] -= min(excess, height)
-    return out
-
-
 def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
     """One rig's frame, a generator the driver (``_step_rigs``) advances: it yields its lift request (None, or
     (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
@@ -1188,14 +1170,19 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     planted = [not a for a in air]
     fp = [f for f, p in zip(feet, planted, strict=True) if p]
     rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt)
+    reach = None
+    if fp:
+        reach = ([q for q, p in zip(_apply_list(ml, k.hips), planted, strict=True) if p],
+                 [r for r, p in zip(k.soft_radii, planted, strict=True) if p], origin)
+    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt, reach)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
     final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
-    if h > 0.0 and fp:
-        final = _keep_in_reach(k, final, hips_est if settled else _apply_list(final.tolist(), k.hips), feet, planted,
-                               h)
+    if fp:
+        hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
+        final = body_mod.keep_in_reach(k.body_params, final, [q for q, p in zip(hips, planted, strict=True) if p], fp,
+                                       rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h)
     feet_a = state.feet if feet is s_feet else np.array(feet)
 
     # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs

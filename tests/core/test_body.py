@@ -84,3 +84,38 @@ def test_offset_matrix_rotates_about_the_pivot_then_lifts():
     np.testing.assert_allclose(off[:3, :3], tf.rotation_from_vector(tilt), atol=1e-15)
     np.testing.assert_allclose(off[:3, :3] @ PIVOT + off[:3, 3], PIVOT + [0.0, 0.0, 0.07], atol=1e-15)
     assert (body.offset_matrix(0.0, np.zeros(3), PIVOT) == np.eye(4)).all()
+
+
+def test_a_foot_in_a_dip_brings_the_body_down_within_reach_and_level_ground_is_unchanged():
+    p = body.BodyParams(1.0, 0.0, 0.0)
+    rest = [[-0.4, 0.3, 0.0], [0.4, 0.3, 0.0], [-0.4, -0.3, 0.0], [0.4, -0.3, 0.0]]
+    hips = [[x, y, 0.5] for x, y, _ in rest]
+    radii = [0.55] * 4
+    origin = (0.0, 0.0, 0.5)
+    # level ground: the mean (0), whatever the radii say (the feet are as high as their rest points)
+    assert body.settle(p, rest, rest, 0.0, (0.0, 0.0, 0.0), 0.1, (hips, [0.45] * 4, origin))[0] == 0.0
+    # one foot 0.2 m down: the mean (-0.05) leaves it 0.65 m from its hip; the body comes down to 0.55 m from it
+    feet = [list(r) for r in rest]
+    feet[0][2] = -0.2
+    h, _ = body.settle(p, feet, rest, 0.0, (0.0, 0.0, 0.0), 0.1, (hips, radii, origin))
+    assert h == pytest.approx(-0.2 + 0.55 - 0.5)
+    assert body.settle(p, feet, rest, 0.0, (0.0, 0.0, 0.0), 0.1)[0] == pytest.approx(-0.05)  # no reach given
+    # never below the lowest foot's drop (a tighter radius: the hip would have to go under the foot's rest gap)
+    h, _ = body.settle(p, feet, rest, 0.0, (0.0, 0.0, 0.0), 0.1, (hips, [0.3] * 4, origin))
+    assert h == pytest.approx(-0.2)
+    # half the height weight: half of it
+    h, _ = body.settle(body.BodyParams(0.5, 0.0, 0.0), feet, rest, 0.0, (0.0, 0.0, 0.0), 0.1, (hips, radii, origin))
+    assert h == pytest.approx(0.5 * (-0.2 + 0.55 - 0.5))
+
+
+def test_keep_in_reach_lowers_at_once_but_not_below_the_lowest_drop():
+    p = body.BodyParams(1.0, 0.0, 0.1)
+    final = tf.translation([0.0, 0.0, 0.0])
+    feet, rest, hips = [[0.0, 0.0, -0.3]], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.5]]
+    # the hip 0.8 m above the foot, radius 0.6: 0.2 m down, allowed (the height 0 may go down to -0.3)
+    out = body.keep_in_reach(p, final, hips, feet, rest, [0.6], 0.0)
+    assert out[2, 3] == pytest.approx(-0.2)
+    out = body.keep_in_reach(p, final, hips, feet, rest, [0.4], 0.0)
+    assert out[2, 3] == pytest.approx(-0.3)  # the lowest foot's drop
+    level = [[0.0, 0.0, 0.0]]
+    assert body.keep_in_reach(p, final, hips, level, level, [0.4], 0.0) is final  # level ground: untouched
