@@ -60,10 +60,11 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
       lift if that would block it: a neighbour of a waiting due leg stays planted, and the free
       ``max_airborne`` slots are kept for the waiting due legs.
     - CRITICAL: ``t_hard <= dt`` (the foot passes the hard limit by the next frame, or already has: a
-      teleport, a body faster than its legs). A critical leg lifts first of all and overrides the neighbour
-      rule, ``max_airborne`` and the support polygon, the alternative being a planted foot its chain cannot
-      reach; it never makes all legs airborne. (If the walker then finds no foothold for it, the foot stays
-      planted and out of reach, which its IK status shows: see walker.)
+      teleport, a body faster than its legs; of two already past, the one farther past first: else a leg
+      whose steps keep landing past its limit could keep its partner waiting). A critical leg lifts first of
+      all and overrides the neighbour rule, ``max_airborne`` and the support polygon, the alternative being a
+      planted foot its chain cannot reach; it never makes all legs airborne. (If the walker then finds no
+      foothold for it, the foot stays planted and out of reach, which its IK status shows: see walker.)
 """
 
 from __future__ import annotations
@@ -507,6 +508,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     due = critical = None
     t_soft = t_hard = None
     predict = hips is not None and hip_velocity is not None and c.predict and n > 0
+    crit_score_scale = max(dt, 1e-9)
     if predict:
         due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
         settle = p.settle_threshold
@@ -520,7 +522,10 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                 continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
             if leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt):
                 critical[i] = True
-                t_hard[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
+                t = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
+                if t == 0.0:  # already past: the farther past, the sooner (a negative time, in hard radii)
+                    t = -(sqrt(ax * ax + ay * ay + az * az) - hard) / hard * crit_score_scale
+                t_hard[i] = t
             elif soft_by:
                 due[i] = True
                 t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, soft)
@@ -530,7 +535,6 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         max_air_hard = max(n - 1, 1) if n > 1 else n
     else:  # a quadruped keeps two feet down, a biped one, even for a critical step
         max_air_hard = n // 2
-    crit_score_scale = max(dt, 1e-9)
     threshold = p.trend_threshold
     settle = p.settle_threshold
 

@@ -154,6 +154,11 @@ class WalkerConfig:
     rest_distance: np.ndarray = field(init=False, repr=False)  # (L,) |rest - hip|, body space
     foot_bones: np.ndarray = field(init=False, repr=False)  # (L,) int64 foot bones per leg (0: none)
     search_radius: np.ndarray = field(init=False, repr=False)  # (L,) footholds this close to the hip at landing
+    # (L,) each: the body height weight, the ankle's height above the sole at rest (0: no foot) and the most the body
+    # comes down for a foothold in a dip (half the hip's height above the rest sole), for the foothold search
+    height_weights: np.ndarray = field(init=False, repr=False)
+    ankle_height: np.ndarray = field(init=False, repr=False)
+    crouch: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         mode = gait.check_gait(self.gait)
@@ -199,6 +204,12 @@ class WalkerConfig:
             radius = radius.copy()
             radius[legs] = np.maximum(radius[legs], hard[legs]) + feet.height[legs]
         object.__setattr__(self, "search_radius", _frozen(radius))
+        ankle = feet.height if feet is not None else np.zeros(n)
+        object.__setattr__(self, "ankle_height", _frozen(ankle))
+        object.__setattr__(self, "height_weights", _frozen(np.full(n, float(self.height_weight))))
+        gap = np.asarray(self.hips, dtype=float).reshape(-1, 3)[:, 2] - np.asarray(self.rest, dtype=float).reshape(
+            -1, 3)[:, 2] + ankle if n else np.zeros(0)
+        object.__setattr__(self, "crouch", _frozen(0.5 * np.maximum(gap, 0.0)))
 
     @property
     def legs(self) -> int:
@@ -625,15 +636,15 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-               start: np.ndarray | None = None):
+               start: np.ndarray | None = None, height: np.ndarray | None = None):
     """``_footholds_gen`` of one rig run on its own (see there; ``rest_w``: the rest points of all its legs)."""
     return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w[idx], hip_landing, ground, rest_landing,
-                                      start)])[0]
+                                      start, height)])[0]
 
 
 def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-                   start: np.ndarray | None = None):
+                   start: np.ndarray | None = None, height: np.ndarray | None = None):
     """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays): aims (m,3), their rest points (m,3),
     hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing: init).
     Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way, see
@@ -647,10 +658,19 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
        the body) and a little outward past the aim. Each is checked like the aim, casting only what it
        needs (``_first_good``). None: not ok (the leg stays planted).
 
+    ``height`` (m,): the body's height offset (the state's) of each lifting leg's rig, with ``rest_landing``: a
+    foothold lower than the leg's rest point at landing is judged from the hip as low as the body will come down
+    for it once it is planted (``_dive``).
+
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
     the queries of many searches sharing a ground go out as one call."""
+    dive = None
+    if height is not None and rest_landing is not None:
+        w = search.height_weight[idx]
+        dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
+                search.crouch[idx])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
-                                                                       ground)
+                                                                       ground, dive=dive)
     if good.all():
         return good, pts, nrm, apex
     ok = good.copy()
@@ -681,7 +701,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
     valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k) & np.isfinite(cand).all(axis=1)
     found, p2, n2, a2 = yield from _first_good(search, idx, cand, np.repeat(retry, k), valid, k, hip_landing, start,
-                                               ground)
+                                               ground, dive)
     ok[retry] = found
     out_p[retry] = p2
     out_n[retry] = n2
@@ -690,7 +710,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
 
 
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
-                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground):
+                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground, dive: tuple | None = None):
     """For each of ``len(cand) // k`` legs, the first good of its ``k`` candidates (rows ``rows`` of the lifting legs
     ``idx``; ``valid`` False: skipped) as ``_probe`` would judge them all, casting only what is needed: no ray for
     a candidate farther across from the hip than the reach radius; the down-casts of the others in one round; then,
@@ -709,7 +729,7 @@ def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np
         (h, p, q), = yield [(ground, "down", cand[sel] + search.ray_height * UP, _down_rays(len(sel)),
                              np.full(len(sel), search.cast_length))]
         hit[sel], pts[sel], nrm[sel] = h, p, q
-    landing = (hit & (nrm[:, 2] >= search.cos_limit) & (np.linalg.norm(pts - hips, axis=1) <= radius)).reshape(r, k)
+    landing = (hit & (nrm[:, 2] >= search.cos_limit) & _in_reach(pts, hips, radius, dive, rows)).reshape(r, k)
     found = np.zeros(r, bool)
     out_p, out_n, out_a = np.zeros((r, 3)), np.zeros((r, 3)), np.zeros(r)
     while landing.any():
@@ -717,13 +737,27 @@ def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np
         first = np.argmax(landing[legs_left], axis=1)
         at = legs_left * k + first
         good, _, _, apex, _, _, _ = yield from _probe(search, idx, cand[at], rows[at], hip_landing, start, ground,
-                                                      down=(hit[at], pts[at], nrm[at]))
+                                                      down=(hit[at], pts[at], nrm[at]), dive=dive)
         done = legs_left[good]
         found[done] = True
         out_p[done], out_n[done], out_a[done] = pts[at[good]], nrm[at[good]], apex[good]
         landing[done] = False
         landing[legs_left[~good], first[~good]] = False
     return found, out_p, out_n, out_a
+
+
+def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple | None,
+              rows: np.ndarray | None) -> np.ndarray:
+    """Footholds ``pts`` (N,3) within ``radius`` (N,) of their ``hips`` (N,3). With ``dive`` ((m,) arrays of the
+    lifting legs: the body height plus ``height_weight`` x the rest sole's height at landing, ``height_weight``,
+    the most the body crouches) a foothold below the rest sole is judged from the hip lowered by what the body
+    will come down for it (``body.settle`` takes the body down to the lowest planted foot's drop times the
+    height weight), at most the crouch; ``rows``: each candidate's lifting leg (None: one each)."""
+    e = pts - hips
+    if dive is not None:
+        base, w, most = dive if rows is None else (d[rows] for d in dive)
+        e[:, 2] += np.clip(base - w * pts[:, 2], 0.0, most)
+    return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
 
 
 def _down_rays(n: int) -> np.ndarray:
@@ -734,14 +768,14 @@ def _down_rays(n: int) -> np.ndarray:
 
 
 def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           start: np.ndarray | None, ground: Ground, down: tuple | None = None):
+           start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None):
     """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
     ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
     calls:
 
     - a down-cast from ``ray_height`` above the candidate (``down``: its (hit, points, normals), already cast):
       it must hit a surface no steeper than ``slope_limit`` within ``reach_limit`` x the chain length of the
-      hip at landing;
+      hip at landing (lowered as the body will come down for a foothold in a dip: ``_in_reach``);
     - with ``ledge_search``, a horizontal cast from the hip at landing toward the candidate: a surface
       steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
     - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
@@ -800,8 +834,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
         wall_pts[side] = w_pts
         wall_nrm[side] = w_nrm
-    e = pts - hips
-    good = hit & (nrm[:, 2] >= search.cos_limit) & (np.sqrt(np.einsum("ij,ij->i", e, e)) <= search.radius[legs])
+    good = hit & (nrm[:, 2] >= search.cos_limit) & _in_reach(pts, hips, search.radius[legs], dive, rows)
     good &= ~wall
     apex = search.step_height[legs]
     if ks > 0:
@@ -905,6 +938,9 @@ class WalkerBatch:
         self.search_radius = cat(lambda c: c.search_radius)
         self.step_height = cat(lambda c: c.step_height)
         self.max_apex = cat(lambda c: c.max_apex)
+        self.height_weights = cat(lambda c: c.height_weights)
+        self.ankle_height = cat(lambda c: c.ankle_height)
+        self.crouch = cat(lambda c: c.crouch)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
@@ -1137,7 +1173,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         yield None
     else:
         ok, pts, nrm, apx = yield (idx, aims, [rest_w[i] for i in idx], hip_landing, rest_landing,
-                                   [feet_now[i] for i in idx])
+                                   [feet_now[i] for i in idx], [state.body_height] * len(idx))
         if not all(ok):
             for i, found in zip(idx, ok, strict=True):
                 if not found:
@@ -1215,18 +1251,18 @@ def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
     for rigs in groups.values():
         cfg = b.configs[rigs[0]]
         if len(rigs) == 1:
-            legs, aims, rest, hip_landing, rest_landing, start = lifts[rigs[0]]
+            legs, aims, rest, hip_landing, rest_landing, start, height = lifts[rigs[0]]
             search = _search_of(cfg)
         else:
             parts = [lifts[r] for r in rigs]
             legs = [b.starts[r] + i for r, part in zip(rigs, parts, strict=True) for i in part[0]]
-            aims, rest, hip_landing, rest_landing, start = ([row for part in parts for row in part[j]]
-                                                            for j in range(1, 6))
+            aims, rest, hip_landing, rest_landing, start, height = ([row for part in parts for row in part[j]]
+                                                                    for j in range(1, 7))
             search = _search_legs(b, cfg)
         members.append(rigs)
         gens.append(_footholds_gen(search, np.array(legs, dtype=np.intp), np.array(aims), np.array(rest),
                                    np.array(hip_landing), grounds[rigs[0]], np.array(rest_landing),
-                                   start=np.array(start)))
+                                   start=np.array(start), height=np.array(height)))
     for rigs, found in zip(members, _run_casts(gens), strict=True):
         ok, pts, nrm, apx = (a.tolist() for a in found)
         if len(rigs) == 1:
@@ -1261,6 +1297,9 @@ class _SearchLegs:
         self.step_height = np.asarray(legs.step_height, dtype=float)
         self.max_apex = np.asarray(legs.max_apex, dtype=float)
         self.swing_curve = np.asarray(legs.swing_curve)
+        self.height_weight = np.asarray(legs.height_weights, dtype=float)
+        self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
+        self.crouch = np.asarray(legs.crouch, dtype=float)
 
 
 def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:

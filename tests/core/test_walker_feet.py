@@ -198,3 +198,23 @@ def test_a_state_made_without_feet_walks_on_with_them():
         for points, sole in _foot_points(config, specs, state).values():
             assert np.isfinite(points).all() and np.isfinite(sole).all()
     assert state.steps.min() >= 1
+
+
+def test_the_body_comes_down_a_ledge_its_legs_cannot_reach_from_the_animated_height():
+    """The rig walks off a platform onto ground 0.1 m lower (a third of its body height) at a constant animated
+    height: the front feet's footholds below the ledge are out of reach from the hips at that height, so the body
+    comes down for them (the search judges them from the hip as low as the body will come down, the body settles
+    to keep the planted feet in reach). Before, the front feet stayed on the platform and were left a metre
+    behind (their chains missing them by 1.09 m)."""
+    config, _ = footed_quadruped()
+    drop = 0.1
+    ground = terrain.union(terrain.flat(-drop), terrain.box((0.0, -1.0, -0.5), (2.0, 2.6, 1.0)))  # top 0 up to y 0.3
+    states = _walk(config, straight_path(150, 0.3, DT), ground)
+    for s in states:
+        ends = s.joints[np.arange(config.legs), config.joint_counts - 1]
+        miss = np.linalg.norm(ends - walker._ik_targets(config, s), axis=1)
+        assert miss[s.planted].max() < 1e-3
+    last = states[-1]
+    assert (last.steps >= 5).all()
+    assert np.all(last.feet[:, 2] < -drop + 0.1)  # every foot below the ledge at the end (ankles 0.04-0.08 up)
+    assert last.body_matrix[2, 3] < BODY_HEIGHT - 0.07  # the body came down

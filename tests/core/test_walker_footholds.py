@@ -23,14 +23,15 @@ class Counting:
         return self.ground(origins, directions, max_distance)
 
 
-def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, ground):
+def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, ground, dive=None):
     """The rule spelled out: every valid candidate checked in full by ``_probe`` in one round, the first good
     one of each leg taken."""
     n = len(cand)
     good, pts, nrm, apex = np.zeros(n, bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
     sel = np.flatnonzero(valid)
     if len(sel):
-        g, p, q, a, *_ = yield from walker._probe(config, idx, cand[sel], rows[sel], hip_landing, start, ground)
+        g, p, q, a, *_ = yield from walker._probe(config, idx, cand[sel], rows[sel], hip_landing, start, ground,
+                                                  dive=dive)
         good[sel], pts[sel], nrm[sel], apex[sel] = g, p, q, a
     good = good.reshape(-1, k)
     found = good.any(axis=1)
@@ -43,6 +44,7 @@ def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, grou
 def test_search_picks_what_checking_every_candidate_picks_with_fewer_rays(ground_name, monkeypatch):
     g = GROUNDS[ground_name]
     rng = np.random.default_rng(4)
+    heights = np.random.default_rng(5)  # every other case judges footholds in dips from a hip coming down
     staged, full = Counting(g), Counting(g)
     moved = 0
     for t in range(300):
@@ -58,10 +60,11 @@ def test_search_picks_what_checking_every_candidate_picks_with_fewer_rays(ground
         hips = tf.apply(m, np.asarray(cfg.hips)[idx]) + rng.normal(size=(len(idx), 3)) * 0.05
         start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
         rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
-        got = walker._footholds(cfg, idx, aim, rest_w, hips, staged, rest_landing, start=start)
+        height = heights.uniform(-0.05, 0.1, len(idx)) if t % 2 else None
+        got = walker._footholds(cfg, idx, aim, rest_w, hips, staged, rest_landing, start=start, height=height)
         with monkeypatch.context() as patch:
             patch.setattr(walker, "_first_good", _every_candidate)
-            want = walker._footholds(cfg, idx, aim, rest_w, hips, full, rest_landing, start=start)
+            want = walker._footholds(cfg, idx, aim, rest_w, hips, full, rest_landing, start=start, height=height)
         for a, b in zip(got, want, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape
             np.testing.assert_array_equal(a, b)
