@@ -6,8 +6,10 @@ rolling mesh terrain, ``terrain.noise(0.3, 3.0, seed)``, within +-0.3 m): Detect
 ground collection as the environment, the armature object keyed to walk 4 m forward (Rigify's creatures face
 -Y) in 160 frames (linear keys at constant height), then to stand for 100 frames; the live preview walks it
 one ``frame_set`` per frame from frame 1. Measured on the whole foot of each leg: the tails of the leg's tip
-bone and of every bone below it (its descendants), each against the height it has above the ground in the
-rest pose (``rest``):
+bone and of every bone below it (its descendants), each against its height in the rest pose (``rest``: above the
+rest pose's own floor, z = 0 in the armature, where the rig stands; on the noise terrain the ground under the
+rest pose is not that floor, and measuring against it had counted correctly planted feet as sunk or lifted by
+up to 20 mm):
 
 * sink (mm): the most a point goes below its rest height above the ground under it (ground + rest - z);
 * under (mm): the most a point goes below the ground itself;
@@ -135,8 +137,7 @@ def walk(kind, ground, seed=1):
     rest_tails = [np.array([tuple(obj.data.bones[n].tail_local) for n in names]) for names in points]
     rest_lengths = [np.array([obj.data.bones[n].length for n in names]) for names in bones]
     height = _height_function(environment)
-    rest_ground = [height(t[:, :2]) for t in rest_tails]
-    rest_height = [t[:, 2] - g for t, g in zip(rest_tails, rest_ground, strict=True)]
+    rest_height = [t[:, 2] for t in rest_tails]  # the rest pose stands on its own floor, z = 0
     obj.procedural_legs.live_preview = True
     track = []  # per frame: per leg (P, 3) points and (P,) height above rest height
     airborne = []  # per frame: the walker's feet in the air (its state)
