@@ -19,24 +19,24 @@ TOUCH = 0.003  # m: a point this close to its rest height touches the ground
 pytestmark = pytest.mark.usefixtures("rigify")
 
 
-def _walking(kind, ground="flat"):
-    """The rig keyed to walk then stand, on a plane (``flat``) or on animal_walks' rolling terrain (``noise``:
-    ``terrain.noise(0.3, 3.0, 1)``, +-0.3 m, as a 0.05 m mesh)."""
+def _walking(kind, ground="flat", walk=WALK, distance=DISTANCE, stand=STAND):
+    """The rig keyed to walk ``distance`` in ``walk`` frames then stand ``stand`` frames, on a plane (``flat``) or
+    on animal_walks' rolling terrain (``noise``: ``terrain.noise(0.3, 3.0, 1)``, +-0.3 m, as a 0.05 m mesh)."""
     scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, 1 + WALK + STAND
+    scene.frame_start, scene.frame_end = 1, 1 + walk + stand
     environment = scenery.new_collection("Environment")
     if ground == "flat":
         environment.objects.link(plane())
     else:
-        scenery.terrain("Ground", terrain.noise(0.3, 3.0, 1).height_at, size=(5.0, 6.0), resolution=0.05,
-                        center=(0.0, -1.0), collection=environment)
+        scenery.terrain("Ground", terrain.noise(0.3, 3.0, 1).height_at, size=(5.0, 7.0), resolution=0.05,
+                        center=(0.0, -2.0), collection=environment)
     getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
     obj = bpy.context.object
     bpy.ops.object.mode_set(mode="OBJECT")
     ops.detect_legs(obj)
     obj.procedural_legs.environment = environment
-    frames = 1 + np.arange(WALK + STAND + 1)
-    along = np.minimum(frames - 1, WALK) / WALK * DISTANCE
+    frames = 1 + np.arange(walk + stand + 1)
+    along = np.minimum(frames - 1, walk) / walk * distance
     scene_motion.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
     return obj
 
@@ -121,15 +121,16 @@ def test_feet_stay_planted_on_rough_ground(kind):
     stay reached. Must hold (as measured, animal_walks on bpy 5.0: pair up 0, < 2 (1) down 0; quadrupeds sink
     2.6 / 1.4 mm, under 0.2 mm, slide 2.6 / 1.9 mm): a left/right pair never both up and two of four (one of
     two) feet touching on every walking frame, in the walker's states and in the pose; bone lengths within 1e-4;
-    standing still (within 10 um over the last 20 frames); quadrupeds: no point more than 3 mm under the ground
+    standing still (the last 20 of 100 standing frames); quadrupeds: no point more than 3 mm under the ground
     or under its rest height above it, a touching point slides at most 3 mm (the flat-ground bound is 2 mm: not
     reached here). Not yet reached: the human's feet go 5.7 mm under the ground and 9.8 mm under their rest
     height (the foot laid on a slope)."""
-    obj = _walking(kind, "noise")
+    walk = 160  # animal_walks' walk: 4 m (0.6 m/s), over the hollows where the fore feet were left behind
+    obj = _walking(kind, "noise", walk, 4.0, 100)
     obj.procedural_legs.live_preview = True
     frames, lengths, rest = _track(obj)
     states = preview.walk_of(obj).states
-    air = np.array([states[f].airborne for f in range(1, 1 + WALK)])
+    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
     obj.procedural_legs.live_preview = False
     legs = obj.procedural_legs.legs
     need = 2 if len(rest) == 4 else 1
@@ -147,7 +148,7 @@ def test_feet_stay_planted_on_rough_ground(kind):
         down, moved = _touch_and_slide(above, np.array([f[i][:, :2] for f in frames]))
         touching.append(down)
         slide = max(slide, moved)
-    touching = np.array(touching).T[:WALK]  # (walking frames, legs)
+    touching = np.array(touching).T[:walk]  # (walking frames, legs)
     for group in {leg.group for leg in legs}:
         pair = [i for i, leg in enumerate(legs) if leg.group == group]
         assert not (air[:, pair[0]] & air[:, pair[1]]).any()
@@ -156,9 +157,8 @@ def test_feet_stay_planted_on_rough_ground(kind):
     assert touching.sum(axis=1).min() >= need
     rest_lengths = np.array([obj.data.bones[n].length for leg in legs for n in _leg_bones(obj, leg)])
     assert np.abs(lengths - rest_lengths).max() < 1e-4
-    standing = np.array([np.concatenate(f) for f in frames[-STAND // 3:]])
-    # the body still settles onto the ground it stopped on (smoothing, time constant 0.15 s): a few um
-    assert np.abs(standing - standing[0]).max() < 1e-5
+    standing = np.array([np.concatenate(f) for f in frames[-20:]])  # the body settled onto the ground it stopped on
+    assert np.abs(standing - standing[0]).max() < 1e-6
     if need == 2:
         assert sink <= 0.003 and under <= 0.003
         assert slide <= 0.003
