@@ -48,10 +48,12 @@ from .bake_keys import (
     body_bone,
     capture_static,
     foot_positions,
+    key_ends,
     leg_chains,
     make_continuous,
     merge_channels,
     reduce_keys,
+    splice_keys,
     walk_channels,
     write_keys,
 )
@@ -117,7 +119,8 @@ class BakeJob:
     the frames, not one per rig. ``direct=False`` samples every rig through the driver."""
 
     def __init__(self, scene, obj, frame_start, frame_end, *, mode="EVERY", step=1, tolerance=DEFAULT_TOLERANCE,
-                 use_nla=False, interpolation="LINEAR", driver=None, verify=None, action_name=None, direct=True):
+                 use_nla=False, interpolation="LINEAR", driver=None, verify=None, action_name=None, direct=True,
+                 into_bake=False):
         if mode not in {"EVERY", "STEP", *FITTED}:
             raise ValueError(f"unknown key mode {mode!r}")
         objects = list(obj) if isinstance(obj, (list, tuple)) else [obj]
@@ -128,6 +131,9 @@ class BakeJob:
         self.driver = driver or default_driver(scene, objects)
         # Rigs direct_refusal accepts skip frame_set (False: every rig through the driver, as before)
         self.direct = direct
+        # True: frames start..end are baked into each rig's existing bake (``baked_target``), keys outside them
+        # unchanged, instead of into a new action
+        self.into_bake = into_bake
         self.verify = (mode in FITTED) if verify is None else verify
         # first per-channel tolerance as a share of the foot tolerance (then verified in world space);
         # measured best on a walking hexapod
@@ -182,6 +188,8 @@ class BakeJob:
         scene = self.scene
         for rig_bake in self.rigs:  # every rig checked before anything changes
             rig_bake.legs = check_bakeable(rig_bake.obj, self.frame_start, self.frame_end)
+            if self.into_bake:
+                baked_target(rig_bake.obj)  # refuses the user's own action before anything changes
         names = [r.obj_name for r in self.rigs]
         if len(set(names)) != len(names):
             raise BakeError("The same armature is listed twice")
@@ -251,7 +259,10 @@ class BakeJob:
 
         scene.frame_set(original_frame)
         for rig_bake in self.rigs:
-            rig_bake.finalize(frames)
+            if self.into_bake:
+                rig_bake.splice(frames)
+            else:
+                rig_bake.finalize(frames)
         self._undo.clear()
         yield 1.0
 
@@ -405,6 +416,35 @@ class _RigBake:
         self.result.keys = sum(len(fc.keyframe_points) for fc in curves)
         self._created = None  # installed: no longer ours to remove
         self._undo.clear()
+        self.samples = self.values = None
+
+    def splice(self, frames):
+        """Range bake: the keys of the bake just made (installed only to be verified) go into the rig's earlier
+        bake at its frames, that bake's keys outside them unchanged; then the rig is put back as it was (playing
+        the earlier bake, the settings as they were) and the new action removed."""
+        name, created = self.obj_name, self._created
+        self._created = None
+        try:
+            self.rollback()  # the rig, its settings and its earlier bake's fake user as before this job
+            target = baked_target(bpy.data.objects[name])
+            curves = {(fc.data_path, fc.array_index): fc for fc in action_api.fcurves(target)}
+            start, end = float(frames[0]), float(frames[-1])
+            added = 0
+            for source in action_api.fcurves(created):
+                fcurve = curves.get((source.data_path, source.array_index))
+                if fcurve is None:
+                    group = source.group.name if source.group is not None else ""
+                    fcurve = action_api.new_fcurve(target, source.data_path, source.array_index, group)
+                key_ends(source, start, end)
+                added += splice_keys(fcurve, start, end, source)[1]
+        finally:
+            action_api.remove_action(created)
+        bpy.data.objects[name].update_tag()
+        self.result.frames = len(frames)
+        self.result.channels = len(self.channels)
+        self.result.action_name = target.action.name
+        self.result.fcurves = len(action_api.fcurves(target))
+        self.result.keys = added
         self.samples = self.values = None
 
     # -- helpers -------------------------------------------------------------------------------------
@@ -629,6 +669,47 @@ def bake(obj, frame_start=None, frame_end=None, *, scene=None, **options):
     start = scene.frame_start if frame_start is None else frame_start
     end = scene.frame_end if frame_end is None else frame_end
     return BakeJob(scene, obj, start, end, **options).run()
+
+
+def baked_target(obj):
+    """The ``action_api.Target`` of ``obj``'s own earlier bake, which a range bake or clear changes: the action
+    it plays or the NLA track it holds when that is its bake; raises BakeError otherwise (no bake, or the rig
+    plays another action: the user's own is never written into)."""
+    settings = obj.procedural_legs
+    if settings.bake_action is None:
+        raise BakeError(f"'{obj.name}' has no baked action: bake the whole walk first (a range goes into a bake)")
+    current = action_api.assigned(obj)
+    if current is not None and current.action == settings.bake_action:
+        return current
+    track = _bake_track(obj)
+    if current is None and track is not None:
+        strip = next(s for s in track.strips if s.action == settings.bake_action)
+        return action_api.Target(settings.bake_action, getattr(strip, "action_slot", None))
+    playing = f"plays '{current.action.name}'" if current is not None else "plays no action"
+    raise BakeError(f"'{obj.name}' {playing}, not its bake '{settings.bake_action.name}': a range is baked into or "
+                    "cleared from the rig's own bake only, never the user's action (Restore or assign the bake)")
+
+
+def bake_range(obj, frame_start, frame_end, *, scene=None, **options):
+    """Bake frames ``frame_start``..``frame_end`` of ``obj``'s walk into its existing bake (``baked_target``),
+    keys outside the range unchanged (the walk at the start comes from the scene's start, as in a full bake);
+    returns a BakeResult (``keys``: the keys written), raises BakeError and changes nothing when it cannot."""
+    return BakeJob(scene or bpy.context.scene, obj, frame_start, frame_end, into_bake=True, **options).run()
+
+
+def clear_range(obj, frame_start, frame_end):
+    """Remove every key at frames ``frame_start``..``frame_end`` from ``obj``'s own bake (``baked_target``), keys
+    outside unchanged bit for bit; returns the number of keys removed; raises BakeError (nothing changed)."""
+    if obj is None or obj.type != "ARMATURE":
+        raise BakeError("Select an armature")
+    if obj.library is not None or not obj.is_editable:
+        raise BakeError(f"'{obj.name}' is linked from a library and cannot be changed: make it local or override it")
+    if frame_end < frame_start:
+        raise BakeError(f"Empty frame range {frame_start}-{frame_end}: the end comes before the start")
+    target = baked_target(obj)
+    removed = sum(splice_keys(fc, float(frame_start), float(frame_end))[0] for fc in action_api.fcurves(target))
+    obj.update_tag()
+    return removed
 
 
 def bake_many(objects, frame_start=None, frame_end=None, *, scene=None, **options):

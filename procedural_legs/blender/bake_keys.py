@@ -395,3 +395,82 @@ def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpol
 
 
 # -- the whole bake ----------------------------------------------------------------------------------
+
+
+# -- ranges of an existing bake ----------------------------------------------------------------------
+
+# Everything a key holds, read and written back as stored (enums and flags as ints): keys outside a range go
+# back bit for bit, with no handle recalculation (which would move the neighbours' auto handles).
+_KEY_FLOATS = (("co", 2), ("handle_left", 2), ("handle_right", 2), ("back", 1), ("amplitude", 1), ("period", 1))
+_KEY_INTS = ("handle_left_type", "handle_right_type", "interpolation", "easing", "type")
+
+
+def read_keys(fcurve):
+    """{property: (K, size) float32 or (K,) int32 array} of every key of ``fcurve``."""
+    points = fcurve.keyframe_points
+    count = len(points)
+    data = {}
+    for prop, size in _KEY_FLOATS:
+        array = np.empty(count * size, dtype=np.float32)
+        points.foreach_get(prop, array)
+        data[prop] = array.reshape(count, size)
+    for prop in _KEY_INTS:
+        array = np.empty(count, dtype=np.int32)
+        points.foreach_get(prop, array)
+        data[prop] = array
+    return data
+
+
+def splice_keys(fcurve, frame_start, frame_end, source=None):
+    """Replace the keys of ``fcurve`` at frames ``frame_start``..``frame_end`` (inclusive) by ``source``'s keys
+    in that range (another F-curve; None: no keys there, a clear). Every key outside the range is written back
+    exactly as it was (co, handles, interpolation, ...); returns (keys removed, keys added)."""
+    old = read_keys(fcurve)
+    x = old["co"][:, 0]
+    before, after = x < frame_start, x > frame_end
+    if source is not None:
+        new = read_keys(source)
+        nx = new["co"][:, 0]
+        inside = (nx >= frame_start) & (nx <= frame_end)
+    else:
+        new, inside = old, np.zeros(len(x), dtype=bool)
+    merged = {prop: np.concatenate([old[prop][before], new[prop][inside], old[prop][after]]) for prop in old}
+    removed = int(len(x) - before.sum() - after.sum())
+    _write_keys(fcurve, merged)
+    return removed, int(inside.sum())
+
+
+def key_ends(fcurve, frame_start, frame_end):
+    """Give ``fcurve`` (keys sorted) a key at ``frame_start`` and at ``frame_end`` where it has none (a fitted
+    curve keys a channel that does not move once): the curve's value there, flat handles, the nearest key's
+    interpolation, so that spliced into a longer curve it holds its own values up to both ends."""
+    data = read_keys(fcurve)
+    x = data["co"][:, 0]
+    if not len(x):
+        return
+    rows = []
+    for frame in (frame_start, frame_end):
+        if not np.any(x == np.float32(frame)):
+            nearest = int(np.argmin(np.abs(x - frame)))
+            row = {prop: values[nearest:nearest + 1].copy() for prop, values in data.items()}
+            value = fcurve.evaluate(frame)
+            row["co"][0] = (frame, value)
+            row["handle_left"][0] = (frame - 1.0 / 3.0, value)
+            row["handle_right"][0] = (frame + 1.0 / 3.0, value)
+            row["handle_left_type"][0] = row["handle_right_type"][0] = _handle_value("FREE")
+            rows.append(row)
+    if rows:
+        merged = {prop: np.concatenate([values, *(row[prop] for row in rows)]) for prop, values in data.items()}
+        order = np.argsort(merged["co"][:, 0], kind="stable")
+        _write_keys(fcurve, {prop: values[order] for prop, values in merged.items()})
+
+
+def _write_keys(fcurve, data):
+    """Replace every key of ``fcurve`` by ``data`` (``read_keys``' arrays, sorted by frame), as given."""
+    points = fcurve.keyframe_points
+    points.clear()
+    count = len(data["co"])
+    if count:
+        points.add(count)
+        for prop, values in data.items():
+            points.foreach_set(prop, values.reshape(-1))

@@ -6,13 +6,22 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
-from .bake import BakeError, BakeJob, check_bakeable, playing_bake, restore_previous_action
+from .bake import BakeError, BakeJob, baked_target, check_bakeable, clear_range, playing_bake, restore_previous_action
 from .bake_keys import DEFAULT_TOLERANCE
 
 
 def _armature(context):
     obj = context.object
     return obj if obj is not None and obj.type == "ARMATURE" else None
+
+
+def _baked_armature(operator, context):
+    """The active armature when it has a bake (an operator's poll: else None and the operator's poll message)."""
+    obj = _armature(context)
+    if obj is None or obj.procedural_legs.bake_action is None:
+        operator.poll_message_set("Bake the walk first")
+        return None
+    return obj
 
 
 KEY_MODE_ITEMS = (
@@ -28,15 +37,26 @@ INTERPOLATION_ITEMS = (
 )
 
 
-class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
+class _FrameRange:
+    """The frames an operator works on: Start..End, the scene's range where they are not set."""
+
+    frame_start: IntProperty(name="Start", description="First frame (default: the scene's start)")
+    frame_end: IntProperty(name="End", description="Last frame (default: the scene's end)")
+
+    def _frames(self, context):
+        scene = context.scene
+        start = self.frame_start if self.properties.is_property_set("frame_start") else scene.frame_start
+        end = self.frame_end if self.properties.is_property_set("frame_end") else scene.frame_end
+        return start, end
+
+
+class PROCEDURAL_LEGS_OT_bake(_FrameRange, bpy.types.Operator):
     """Bake the walk into a new action on the armature (the previous action is kept and can be restored)"""
 
     bl_idname = "procedural_legs.bake"
     bl_label = "Bake Walk"
     bl_options = {"REGISTER", "UNDO"}
 
-    frame_start: IntProperty(name="Start", description="First frame to bake (default: the scene's start)")
-    frame_end: IntProperty(name="End", description="Last frame to bake (default: the scene's end)")
     key_mode: EnumProperty(name="Keys", items=KEY_MODE_ITEMS, default="EVERY")
     step: IntProperty(name="Every", default=2, min=1, soft_max=100, description="Frames between keys (Every N)")
     tolerance: FloatProperty(
@@ -47,6 +67,11 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
     use_nla: BoolProperty(
         name="NLA Track", default=False,
         description="Put the bake on a new NLA track instead of making it the active action",
+    )
+    into_bake: BoolProperty(
+        name="Into Baked Action", default=False,
+        description="Bake only frames Start..End into the rig's existing baked action: its keys outside them are "
+                    "kept exactly (never the user's own action)",
     )
 
     _job = None
@@ -61,14 +86,17 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
         return True
 
     def _make_job(self, context):
-        scene = context.scene
-        start = self.frame_start if self.properties.is_property_set("frame_start") else scene.frame_start
-        end = self.frame_end if self.properties.is_property_set("frame_end") else scene.frame_end
-        return BakeJob(scene, _armature(context), start, end, mode=self.key_mode, step=self.step,
-                       tolerance=self.tolerance, use_nla=self.use_nla, interpolation=self.interpolation)
+        start, end = self._frames(context)
+        return BakeJob(context.scene, _armature(context), start, end, mode=self.key_mode, step=self.step,
+                       tolerance=self.tolerance, use_nla=self.use_nla, interpolation=self.interpolation,
+                       into_bake=self.into_bake)
 
     def _finished(self, job):
         r = job.result
+        if job.into_bake:
+            self.report({"INFO"}, f"Baked frames {job.frame_start}-{job.frame_end} of '{job.obj_name}' into "
+                                  f"'{r.action_name}': {r.keys} keys, the keys outside kept{r.slow_path_note}")
+            return {"FINISHED"}
         where = f"NLA track '{r.nla_track}'" if r.nla_track else "the active action"
         checked = f", feet within {r.max_foot_error * 1000:.2f} mm" if r.verified else ""
         if r.attempts and not r.verified:
@@ -83,6 +111,8 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
         try:
             check_bakeable(obj, 0, 0)
             job = self._make_job(context)
+            if self.into_bake:
+                baked_target(obj)
         except BakeError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -106,6 +136,8 @@ class PROCEDURAL_LEGS_OT_bake(bpy.types.Operator):
         try:
             check_bakeable(_armature(context), 0, 0)
             self._job = self._make_job(context)
+            if self.into_bake:
+                baked_target(_armature(context))
         except BakeError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -160,9 +192,8 @@ class PROCEDURAL_LEGS_OT_restore_action(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = _armature(context)
-        if obj is None or obj.procedural_legs.bake_action is None:
-            cls.poll_message_set("Bake the walk first")
+        obj = _baked_armature(cls, context)
+        if obj is None:
             return False
         if not playing_bake(obj):
             cls.poll_message_set("The armature is not playing its bake")
@@ -180,6 +211,30 @@ class PROCEDURAL_LEGS_OT_restore_action(bpy.types.Operator):
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         self.report({"INFO"}, f"Restored action '{name}'" if name else "Removed the baked action from the rig")
+        return {"FINISHED"}
+
+
+class PROCEDURAL_LEGS_OT_clear_baked_range(_FrameRange, bpy.types.Operator):
+    """Remove the keys of frames Start..End from the armature's baked action (the keys outside are kept exactly)"""
+
+    bl_idname = "procedural_legs.clear_baked_range"
+    bl_label = "Clear Baked Range"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _baked_armature(cls, context) is not None
+
+    def execute(self, context):
+        start, end = self._frames(context)
+        obj = _armature(context)
+        try:
+            removed = clear_range(obj, start, end)
+        except BakeError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Cleared frames {start}-{end} of '{obj.procedural_legs.bake_action.name}': "
+                              f"{removed} keys removed, the keys outside kept")
         return {"FINISHED"}
 
 
@@ -201,7 +256,12 @@ class PROCEDURAL_LEGS_PT_bake(bpy.types.Panel):
         column.operator("procedural_legs.bake", icon="REC")
         column.operator("procedural_legs.restore_action", icon="LOOP_BACK")
         if settings.bake_action is not None:
+            row = column.row(align=True)
+            row.operator("procedural_legs.bake", text="Bake Range Into Bake", icon="REC").into_bake = True
+            row.operator("procedural_legs.clear_baked_range", text="Clear Range", icon="X")
+        if settings.bake_action is not None:
             column.label(text=f"Baked: {settings.bake_action.name}", icon="ACTION")
 
 
-CLASSES = (PROCEDURAL_LEGS_OT_bake, PROCEDURAL_LEGS_OT_restore_action, PROCEDURAL_LEGS_PT_bake)
+CLASSES = (PROCEDURAL_LEGS_OT_bake, PROCEDURAL_LEGS_OT_restore_action, PROCEDURAL_LEGS_OT_clear_baked_range,
+           PROCEDURAL_LEGS_PT_bake)
