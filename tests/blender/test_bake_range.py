@@ -159,3 +159,24 @@ def test_undo_restores_the_keys_before_the_range(operation):
     assert any(changed[c]["co"].tobytes() != before[c]["co"].tobytes() for c in before)
     bpy.ops.ed.undo()
     _assert_bit_identical(before, _keys(bpy.data.objects["Hexapod"]))
+
+
+def test_a_bake_on_an_nla_track_takes_a_range_too():
+    obj = make_rig(frames=(1, 120))
+    assert bpy.ops.procedural_legs.bake(use_nla=True) == {"FINISHED"}
+    baked = obj.procedural_legs.bake_action
+    assert obj.animation_data.action is None and baked is not None
+
+    def keys():
+        return {(fc.data_path, fc.array_index): bake_keys.read_keys(fc) for fc in action_fcurves(obj, baked)}
+
+    before = keys()
+    assert bpy.ops.procedural_legs.clear_baked_range(frame_start=A, frame_end=B) == {"FINISHED"}
+    assert all(len(d["co"]) == 0 for d in _split(keys(), inside=True).values())
+    assert bpy.ops.procedural_legs.bake(frame_start=A, frame_end=B, into_bake=True) == {"FINISHED"}
+    after = keys()
+    _assert_bit_identical(_split(before, inside=False), _split(after, inside=False))
+    for curve, data in _split(after, inside=True).items():
+        assert np.abs(data["co"][:, 1] - _split(before, inside=True)[curve]["co"][:, 1]).max() <= 1e-6, curve
+    assert obj.animation_data.action is None and len(obj.animation_data.nla_tracks) == 1
+    assert obj.procedural_legs.bake_action == baked and obj.procedural_legs.bake_nla_track
