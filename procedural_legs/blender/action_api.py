@@ -23,6 +23,11 @@ _NEW_TAKES_GROUP = LAYERED and "group_name" in bpy.types.ActionChannelbagFCurves
 INTERPOLATION = {"CONSTANT": 0, "LINEAR": 1, "BEZIER": 2}
 
 
+def handle_type(name):
+    """The integer ``foreach_set`` takes for a key's handle type ``name`` ("FREE", "ALIGNED", "AUTO_CLAMPED"...)."""
+    return bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items[name].value
+
+
 @dataclass
 class Target:
     """Where keys go: an action and, for layered actions, the slot of the ID it animates (else None)."""

@@ -339,10 +339,6 @@ def reduce_keys(values, tolerance):
     return np.flatnonzero(keep)
 
 
-def _handle_value(name):
-    return bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items[name].value
-
-
 def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
     """Fill an empty F-curve with one key per frame (``frames`` increasing) in one go (no keyframe_insert)."""
     count = len(frames)
@@ -354,7 +350,7 @@ def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
     points.foreach_set("co", co)
     points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION[interpolation], dtype=np.int32))
     if interpolation == "BEZIER":
-        handles = np.full(count, _handle_value("AUTO_CLAMPED"), dtype=np.int32)
+        handles = np.full(count, action_api.handle_type("AUTO_CLAMPED"), dtype=np.int32)
         points.foreach_set("handle_left_type", handles)
         points.foreach_set("handle_right_type", handles)
     points.handles_recalc()  # fcurve.update() without its sort: the keys go in in order
@@ -392,9 +388,6 @@ def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpol
         action_api.remove_action(target)
         raise
     return target
-
-
-# -- the whole bake ----------------------------------------------------------------------------------
 
 
 # -- ranges of an existing bake ----------------------------------------------------------------------
@@ -457,7 +450,7 @@ def key_ends(fcurve, frame_start, frame_end):
             row["co"][0] = (frame, value)
             row["handle_left"][0] = (frame - 1.0 / 3.0, value)
             row["handle_right"][0] = (frame + 1.0 / 3.0, value)
-            row["handle_left_type"][0] = row["handle_right_type"][0] = _handle_value("FREE")
+            row["handle_left_type"][0] = row["handle_right_type"][0] = action_api.handle_type("FREE")
             rows.append(row)
     if rows:
         merged = {prop: np.concatenate([values, *(row[prop] for row in rows)]) for prop, values in data.items()}

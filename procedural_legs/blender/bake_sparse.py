@@ -6,7 +6,6 @@ A channel's tolerance comes from the foot tolerance the user sets: how far a val
 (``channel_tolerances``); the bake then measures the feet of the installed action on every frame and
 keys the failing frames on the channels that move a failing foot (``refit``)."""
 
-import bpy
 import numpy as np
 
 from ..core import keyfit
@@ -63,10 +62,6 @@ def refit(frames, values, tolerances, curves, failing):
     return fit(frames, redo, tolerances, breaks)
 
 
-def _enum_value(name):
-    return bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items[name].value
-
-
 def write_curve(fcurve, curve, index):
     """Fill an empty F-curve with component ``index`` of ``curve`` (a keyfit.KeyCurve): Bezier keys, both
     handles set (x and y) as fitted; no handle recalculation, which would move them."""
@@ -79,6 +74,7 @@ def write_curve(fcurve, curve, index):
         pairs[0::2], pairs[1::2] = xs, ys[:, index]
         points.foreach_set(prop, pairs)
     points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION["BEZIER"], dtype=np.int32))
-    types = np.where(curve.aligned[:, index], _enum_value("ALIGNED"), _enum_value("FREE")).astype(np.int32)
+    types = np.where(curve.aligned[:, index], action_api.handle_type("ALIGNED"),
+                     action_api.handle_type("FREE")).astype(np.int32)
     points.foreach_set("handle_left_type", types)
     points.foreach_set("handle_right_type", types)
