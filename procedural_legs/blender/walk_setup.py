@@ -486,22 +486,18 @@ def _solve_and_store(stepped):
     by run, so that only the failing runs stop (an error when they stepped their ``needed`` frame in it)."""
     try:
         solved = walker.solve_joints([r.walk.setup.config for r, _f, _s in stepped], [s for _r, _f, s in stepped])
-    except Exception:  # noqa: BLE001 - find the failing run(s) one by one below
+    except Exception as error:  # noqa: BLE001 - find the failing run(s) one by one below
         by_run = {}
         for row in stepped:
             by_run.setdefault(id(row[0]), []).append(row)
-        if len(by_run) == 1:
+        if len(by_run) == 1:  # this rig stops, the others go on
             run, frame = stepped[0][0], stepped[0][1]
-            try:
-                solved = walker.solve_joints([run.walk.setup.config] * len(stepped), [s for _r, _f, s in stepped])
-            except Exception as error:  # noqa: BLE001 - this rig stops, the others go on
-                run.frame, run.target = frame - 1, frame - 1
-                _stop(run, error)
-                return
-        else:
-            for rows in by_run.values():
-                _solve_and_store(rows)
+            run.frame, run.target = frame - 1, frame - 1
+            _stop(run, error)
             return
+        for rows in by_run.values():
+            _solve_and_store(rows)
+        return
     for (r, frame, state), (joints, status) in zip(stepped, solved, strict=True):
         state = walker.with_joints(state, joints, status)
         r.walk._store(frame, state, r.start)

@@ -197,3 +197,31 @@ def test_many_rigs_simulate_shorter_blocks(solves, monkeypatch):
         assert cached_once(walk) == END and preview.status(obj) is None
         for f, state in range_walk.simulate_range(obj, s, depsgraph, START, END):
             assert same_state(state, walk.states[f]), (obj.name, f)
+
+
+def test_a_failing_ik_solve_stops_only_its_rig(monkeypatch):
+    """When the batched IK of a block fails, the rigs are solved one by one: the failing rig's preview stops with
+    one report, the other walks on with the states it would have had alone."""
+    s = scene()
+    good, bad = keyed_hexapod("Good"), keyed_hexapod("Bad")
+    bad.location.x = 2.0
+    solve_joints = walker.solve_joints
+
+    def failing(configs, states):
+        walk = preview.walk_of(bad)
+        if walk is not None and any(c is walk.setup.config for c in configs):
+            raise ValueError("solver broke")
+        return solve_joints(configs, states)
+
+    for obj in (good, bad):
+        obj.procedural_legs.live_preview = True
+    preview.invalidate()
+    monkeypatch.setattr(walker, "solve_joints", failing)
+    for f in range(START, 30):
+        s.frame_set(f)
+    assert preview.status(good) is None and good.procedural_legs.live_preview
+    assert "solver broke" in (preview.status(bad) or "") and not bad.procedural_legs.live_preview
+    monkeypatch.setattr(walker, "solve_joints", solve_joints)
+    walk = preview.walk_of(good)
+    for f, state in range_walk.simulate_range(good, s, bpy.context.evaluated_depsgraph_get(), START, 29):
+        assert same_state(state, walk.states[f]), f
