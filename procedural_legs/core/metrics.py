@@ -19,6 +19,10 @@ not measured (reported as NaN). Units: metres; frames are the states' order.
   ``config``; NaN otherwise); ``overstretched_frames`` counts frames where it exceeds 1 (a planted foot
   its chain cannot reach), ``unsolved_planted`` the planted (leg, frame) pairs whose IK status is not
   SOLVED (tip off its foothold by more than the solver's tolerance).
+
+``segment_crossings(states, config, ground)`` (separate: it casts rays) checks every leg segment, joint to
+joint, against the environment: a ray from each joint to the next through the walker's ground query, a hit
+short of the next joint is a crossing (the foot's own touch, within ``tolerance`` of the chain's end, is not).
 """
 
 from __future__ import annotations
@@ -170,3 +174,40 @@ def measure(states, config=None, height_at=None) -> WalkMetrics:
         stretch = np.where(np.isfinite(ratio), ratio, 0.0)
     return WalkMetrics(f, legs, slide_max, slide_total, penetration, landing_error, airborne, steps,
                        stability, seg_err, reach_err, int(landed.sum()), stretch, unsolved)
+
+
+SEGMENT_TOLERANCE = 1e-3  # m: a hit this close to the chain's end is the foot touching its surface
+
+
+def segment_crossings(states, config, ground, tolerance: float = SEGMENT_TOLERANCE) -> np.ndarray:
+    """(F,L) bool: leg ``l``'s chain crosses the environment on frame ``f``: a ray cast through ``ground`` (the
+    walker's ground query) from a joint toward the next one hits a surface before it (on the chain's last
+    segment: more than ``tolerance`` before the chain's end, where the foot touches its surface; nor a hit within
+    ``tolerance`` of the state's foot, its foothold: a chain's tip off its foot is the IK's error). One ground call
+    for every segment of every frame; states need their ``joints``."""
+    f = len(states)
+    legs = config.legs
+    if not f or not legs:
+        return np.zeros((f, legs), bool)
+    joints = np.array([s.joints for s in states], dtype=float)  # (F,L,J,3)
+    a, b = joints[:, :, :-1], joints[:, :, 1:]
+    seg = b - a
+    length = np.linalg.norm(seg, axis=3)  # (F,L,J-1)
+    counts = np.asarray(config.joint_counts)
+    real = np.arange(seg.shape[2])[None, :] < (counts[:, None] - 1)  # (L,J-1)
+    last = np.arange(seg.shape[2])[None, :] == (counts[:, None] - 2)
+    use = real[None] & (length > 1e-12)
+    o, d, n = a[use], seg[use], length[use]
+    reach = n - np.where(np.broadcast_to(last[None], use.shape)[use], tolerance, 0.0)
+    out = np.zeros(use.shape, bool)
+    keep = reach > 0.0
+    if keep.any():
+        o, d, n, reach = o[keep], d[keep], n[keep], reach[keep]
+        hit, pts, _ = ground(o, d / n[:, None], float(n.max()))
+        hit = np.asarray(hit, dtype=bool)
+        along = np.einsum("ij,ij->i", np.asarray(pts, dtype=float) - o, d / n[:, None])
+        rows = np.flatnonzero(use.ravel())[keep]
+        feet = np.broadcast_to(np.array([s.feet for s in states], dtype=float)[:, :, None], seg.shape)[use][keep]
+        touch = np.linalg.norm(np.asarray(pts, dtype=float) - feet, axis=1) <= tolerance  # on the foothold itself
+        out.ravel()[rows] = hit & (along < reach) & ~touch
+    return out.any(axis=2)

@@ -137,6 +137,7 @@ class WalkerConfig:
     ik_retry_iterations: int = 64  # planted chains left unsolved get this many more iterations (0 = off)
     ledge_search: bool = True  # wall / ledge search when the planned foothold is unusable
     wall_margin: float = 0.02  # m kept between a foothold and a wall in front of it
+    leg_clearance: bool = True  # footholds whose line to the hip at landing crosses the environment are refused
     keep_support: bool = True
     trend_threshold: float = 1.0
     settle_threshold: float = 0.1  # in reaches: standing feet displaced more than this step back
@@ -665,13 +666,22 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
     the queries of many searches sharing a ground go out as one call."""
+    stance = None
+    if rest_landing is not None:
+        # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
+        # standing), until the foot is about its reach behind the rest point
+        lead = horizontal(aim - rest_landing)
+        size = np.sqrt(np.einsum("ij,ij->i", lead, lead))
+        moving = size > 1e-6 * search.radius[idx]
+        ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
+        stance = (rest_landing, ahead, np.where(moving, search.reach[idx], 0.0))
     dive = None
     if height is not None and rest_landing is not None:
         w = search.height_weight[idx]
         dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
                 search.crouch[idx])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
-                                                                       ground, dive=dive)
+                                                                       ground, dive=dive, stance=stance)
     if good.all():
         return good, pts, nrm, apex
     ok = good.copy()
@@ -702,7 +712,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
     valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k) & np.isfinite(cand).all(axis=1)
     found, p2, n2, a2 = yield from _first_good(search, idx, cand, np.repeat(retry, k), valid, k, hip_landing, start,
-                                               ground, dive)
+                                               ground, dive, stance)
     ok[retry] = found
     out_p[retry] = p2
     out_n[retry] = n2
@@ -711,7 +721,8 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
 
 
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
-                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground, dive: tuple | None = None):
+                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground, dive: tuple | None = None,
+                stance: tuple | None = None):
     """For each of ``len(cand) // k`` legs, the first good of its ``k`` candidates (rows ``rows`` of the lifting legs
     ``idx``; ``valid`` False: skipped) as ``_probe`` would judge them all, casting only what is needed: no ray for
     a candidate farther across from the hip than the reach radius; the down-casts of the others in one round; then,
@@ -738,7 +749,7 @@ def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np
         first = np.argmax(landing[legs_left], axis=1)
         at = legs_left * k + first
         good, _, _, apex, _, _, _ = yield from _probe(search, idx, cand[at], rows[at], hip_landing, start, ground,
-                                                      down=(hit[at], pts[at], nrm[at]), dive=dive)
+                                                      down=(hit[at], pts[at], nrm[at]), dive=dive, stance=stance)
         done = legs_left[good]
         found[done] = True
         out_p[done], out_n[done], out_a[done] = pts[at[good]], nrm[at[good]], apex[good]
@@ -769,7 +780,8 @@ def _down_rays(n: int) -> np.ndarray:
 
 
 def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None):
+           start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None,
+           stance: tuple | None = None):
     """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
     ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
     calls:
@@ -781,7 +793,14 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
       steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
     - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
       (``swing.clearance_apex``): an obstacle the arc cannot clear even at ``max_apex`` rejects it (land
-      before it instead).
+      before it instead);
+    - with ``leg_clearance``, in a second round for the candidates still good, a cast from just above the
+      foothold (``_CHORD_LIFT`` along its normal) to the hip at landing: the leg (its knees bend up, above that
+      line) stands over the ground there only if the line is clear; a riser or a box edge across it (a foot at
+      the foot of a step, its leg reaching over the step's edge) rejects it. With ``stance`` (rest points at
+      landing, the unit direction the body goes (the aim's lead over its rest point, 0 standing) and how far
+      behind its rest point a foot lifts (its reach)) the line to where the hip will be when the foot lifts
+      again is cast too: the hip at landing moved on by the candidate's lead plus that reach.
 
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
     normals (N,3)). A generator like ``_footholds_gen``."""
@@ -800,6 +819,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
         sp[:, 2] += above
         origins, dists = sp, above + 2.0 * search.max_ray_distance
+        if search.leg_clearance:  # the ground under the leg beside the path: toward the hip at landing
+            toward = np.repeat(hips, ks, axis=0) - sp
+            toward[:, 2] = 0.0
+            origins = np.concatenate([origins, *(sp + f * toward for f in _UNDER_LEG)])
+            dists = np.tile(dists, 1 + len(_UNDER_LEG))
         if down is None:
             origins = np.concatenate([cand + rh * UP, origins])
             dists = np.concatenate([np.full(n, search.cast_length), dists])
@@ -839,14 +863,61 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     good &= ~wall
     apex = search.step_height[legs]
     if ks > 0:
-        heights = np.where(hit_along, z_along, -np.inf).reshape(n, ks)
+        heights = np.where(hit_along, z_along, -np.inf).reshape(-1, n, ks)
+        if search.leg_clearance:
+            # a line from the foot to the hip clears ground z at a fraction f of the way toward the hip when the
+            # foot is at least (z - f * hip z) / (1 - f) high: that much ground under the path (the leg, its
+            # knees up, is above the line)
+            f = _UNDER_LEG[:, None, None]
+            heights = np.concatenate([heights[:1], (heights[1:] - f * hips[None, :, 2:3]) / (1.0 - f)])
+        heights = heights.max(axis=0)
         target = np.where(hit[:, None], pts, cand)
         need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
                                     margin=search.clearance_margin)
         cap = search.max_apex[legs]
         good &= need <= cap + 1e-12
         apex = np.minimum(need, cap)
+    if search.leg_clearance:
+        late = None
+        if stance is not None:
+            rest_l, ahead, reach = stance if rows is None else (x[rows] for x in stance)
+            travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
+            late = hips + ahead * travel[:, None]
+        good = yield from _chord_clear(good, pts, nrm, hips, late, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
+
+
+_UNDER_LEG = np.array([0.15, 0.4])  # the swing's ground samples beside the path: fractions of the way to the hip
+_CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
+
+
+def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, late: np.ndarray | None,
+                 ground: Ground, cast: float):
+    """``good`` with the candidates whose line from just above the foothold to the hip at landing (and, with
+    ``late``, to the hip where it will be when the foot lifts again) hits the environment refused (one round of
+    casts, only for the good ones; a generator like ``_probe``). Every ray is cast ``cast`` metres, the hits past
+    its hip dropped: the ground sees the same query for a candidate whatever else is cast with it (a heightfield
+    marches a ray in steps of the call's longest ray)."""
+    rows = np.flatnonzero(good)
+    if not len(rows):
+        return good
+    origins = pts[rows] + _CHORD_LIFT * nrm[rows]
+    ends = hips[rows]
+    if late is not None:
+        rows, origins, ends = np.concatenate([rows, rows]), np.concatenate([origins, origins]), np.concatenate(
+            [ends, late[rows]])
+    span = ends - origins
+    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    rows, origins, span, length = (a[length > 1e-9] for a in (rows, origins, span, length))
+    if not len(rows):
+        return good
+    (hit, pts, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], np.full(len(rows), cast))]
+    hit = hit & (np.einsum("ij,ij->i", pts - origins, span) < length * length)
+    if not hit.any():
+        return good
+    good = good.copy()
+    good[rows[hit]] = False
+    return good
 
 
 def _run_casts(gens: list) -> list:
@@ -937,6 +1008,7 @@ class WalkerBatch:
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
         self.total_length = cat(lambda c: c.total_length)
         self.search_radius = cat(lambda c: c.search_radius)
+        self.reach = cat(lambda c: c.reach)
         self.step_height = cat(lambda c: c.step_height)
         self.max_apex = cat(lambda c: c.max_apex)
         self.height_weights = cat(lambda c: c.height_weights)
@@ -1281,7 +1353,8 @@ def _search_key(c: WalkerConfig) -> tuple:
     """Configs with equal keys search footholds with the same settings (their legs can share one search)."""
     return memo(c, "_search_key", lambda: (
         float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
-        bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin)))
+        bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin),
+        bool(c.leg_clearance)))
 
 
 class _SearchLegs:
@@ -1290,11 +1363,12 @@ class _SearchLegs:
 
     def __init__(self, c: WalkerConfig, legs):
         for name in ("ray_height", "max_ray_distance", "ledge_search", "wall_margin", "clearance_samples",
-                     "clearance_margin"):
+                     "clearance_margin", "leg_clearance"):
             setattr(self, name, getattr(c, name))
         self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
         self.cast_length = self.ray_height + self.max_ray_distance
         self.radius = np.asarray(legs.search_radius, dtype=float)
+        self.reach = np.asarray(legs.reach, dtype=float)
         self.step_height = np.asarray(legs.step_height, dtype=float)
         self.max_apex = np.asarray(legs.max_apex, dtype=float)
         self.swing_curve = np.asarray(legs.swing_curve)

@@ -11,6 +11,7 @@ import pytest
 
 from procedural_legs import demo
 from procedural_legs.blender import bake_keys
+from procedural_legs.core import metrics
 
 WALKING = ["hexapod_robot", "spider", "centipede"]
 ALL = [*WALKING, "plain_rig", "dog"]
@@ -44,6 +45,25 @@ def test_sample_walk_meets_the_metrics(walks, name):
     standing = demo.steps_while_standing(record, sample.standing, sample.settle)
     assert len(standing) >= 2, "the scene stands before and after walking"
     assert all(steps == 0 for _range, steps in standing), standing
+
+
+@pytest.mark.parametrize("name", WALKING)
+def test_no_leg_segment_crosses_the_environment(walks, name):
+    """Issue 15 item 3: a ray from every joint to the next against the environment's BVH hits nothing before
+    it (the foot's touch at the chain's end aside), on every frame: before the foothold search refused
+    footholds whose line to the hip crosses the environment, the hexapod's shins cut a box on 22 of 702 frames
+    and the spider's its stairs' nosings on 32 of 803."""
+    _sample, record, _m = walks[name]
+    crossing = metrics.segment_crossings(record.states, record.config, record.height_at.ground)
+    assert not crossing.any(), [int(f) for f in record.frames[crossing.any(axis=1)]]
+
+
+def test_no_dog_leg_segment_crosses_the_environment():
+    sample = demo.build_sample("dog")
+    record = demo.record_walk(bpy.data.objects[sample.rig], bpy.context.scene)
+    assert len(record.states) > 400
+    crossing = metrics.segment_crossings(record.states, record.config, record.height_at.ground)
+    assert not crossing.any(), [int(f) for f in record.frames[crossing.any(axis=1)]]
 
 
 def test_spider_turns_in_place_and_climbs(walks):

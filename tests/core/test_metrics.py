@@ -42,3 +42,16 @@ def test_metrics_detect_slide_penetration_and_steps():
     clean = metrics.measure([s0, s0], cfg, g).summary()
     assert clean["slide_max"] == 0 and clean["penetration_max"] == 0
     assert np.isnan(metrics.measure([s0], None, None).summary()["penetration_max"])
+
+
+def test_segment_crossings_find_a_leg_through_a_box_not_a_foot_on_the_ground():
+    cfg = rigs.hexapod()
+    g = terrain.flat()
+    s0 = walker.init_state(cfg, rigs.body(), g)
+    assert not metrics.segment_crossings([s0], cfg, g).any(), "feet touching the ground are no crossing"
+    sunk = dataclasses.replace(s0, joints=s0.joints - [0.0, 0.0, 0.01])  # every foot 1 cm into the ground
+    assert metrics.segment_crossings([s0, sunk], cfg, g).tolist() == [[False] * 6, [True] * 6]
+    knee = s0.joints[1, 2]  # a box between leg R1's knee and its foot
+    tip = s0.joints[1, 3]
+    block = terrain.union(g, terrain.box((knee + tip) / 2, (0.02, 0.02, 0.02)))
+    assert metrics.segment_crossings([s0], cfg, block)[0].tolist() == [False, True, False, False, False, False]

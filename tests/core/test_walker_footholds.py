@@ -23,7 +23,7 @@ class Counting:
         return self.ground(origins, directions, max_distance)
 
 
-def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, ground, dive=None):
+def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, ground, dive=None, stance=None):
     """The rule spelled out: every valid candidate checked in full by ``_probe`` in one round, the first good
     one of each leg taken."""
     n = len(cand)
@@ -31,7 +31,7 @@ def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, grou
     sel = np.flatnonzero(valid)
     if len(sel):
         g, p, q, a, *_ = yield from walker._probe(config, idx, cand[sel], rows[sel], hip_landing, start, ground,
-                                                  dive=dive)
+                                                  dive=dive, stance=stance)
         good[sel], pts[sel], nrm[sel], apex[sel] = g, p, q, a
     good = good.reshape(-1, k)
     found = good.any(axis=1)
@@ -86,6 +86,7 @@ def test_no_ray_for_fallbacks_out_of_reach():
     ok, pts, _, _ = walker._footholds(cfg, idx, aim, rest_w, hips, g, rest_w[idx], start=rest_w[idx])
     assert ok[0]  # the shortened step or the rest point
     assert np.linalg.norm(pts[0] - hips[0]) <= cfg.reach_limit * cfg.total_length[0]
-    # the aim's full check (1 down + 8 along the swing + 1 wall) + the in-reach fallbacks' down-casts + one full
-    # check of the first that lands: far fewer than the 13 fallbacks' full checks (130 rays)
-    assert g.rays < 40, g.rays
+    # the aim's full check (1 down + 8 along the swing and 16 beside it under the leg + 1 wall) + the in-reach
+    # fallbacks' down-casts + one full check of the first that lands (with its two leg-clearance casts): far fewer
+    # than the 13 fallbacks' full checks (some 360 rays)
+    assert g.rays < 70, g.rays
