@@ -54,7 +54,18 @@ import numpy as np
 from . import body as body_mod
 from . import fabrik, gait, swing
 from . import foot as foot_mod
-from .transforms import UP, apply, apply_vectors, body_velocities, horizontal, memo, normalize, rotation_from_vector
+from . import surface as surface_mod
+from .transforms import (
+    UP,
+    apply,
+    apply_vectors,
+    body_velocities,
+    horizontal,
+    inverse_rigid,
+    memo,
+    normalize,
+    rotation_from_vector,
+)
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -138,6 +149,7 @@ class WalkerConfig:
     ledge_search: bool = True  # wall / ledge search when the planned foothold is unusable
     wall_margin: float = 0.02  # m kept between a foothold and a wall in front of it
     leg_clearance: bool = True  # footholds whose line to the hip at landing crosses the environment are refused
+    surface: str = surface_mod.GROUND  # GROUND: world +Z up; CLIMB: up is the surface's under the feet (surface.py)
     keep_support: bool = True
     trend_threshold: float = 1.0
     settle_threshold: float = 0.1  # in reaches: standing feet displaced more than this step back
@@ -168,6 +180,7 @@ class WalkerConfig:
         if frame not in LIMIT_FRAMES:
             raise ValueError(f"limit_frame must be one of {LIMIT_FRAMES}, got {self.limit_frame!r}")
         object.__setattr__(self, "limit_frame", frame)
+        object.__setattr__(self, "surface", surface_mod.check_surface(self.surface))
         n = len(self.rest)
         total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
         object.__setattr__(self, "total_length", total)
@@ -341,6 +354,8 @@ class WalkerState:
     body_matrix: np.ndarray
     foot_frames: np.ndarray | None = None  # (L,2,3,3) rigs with feet: each foot's lift-off and landing frame
     foot_pitch: np.ndarray | None = None  # (L,) rigs with feet: each foot's heel-up roll about its toes
+    surface: np.ndarray | None = None  # (4,4) climbing rigs: the surface frame (world from frame, surface.py)
+    swing_up: np.ndarray | None = None  # (L,3) climbing rigs: the direction each swing rises along
 
     @property
     def planted(self) -> np.ndarray:
@@ -616,7 +631,9 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         body_tilt=_frozen(tilt), joints=_frozen(res.positions), steps=_frozen(np.zeros(n), np.int64),
         ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final),
         foot_frames=None if foot_frames is None else _frozen(foot_frames),
-        foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)))
+        foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)),
+        surface=_frozen(np.eye(4)) if config.surface == surface_mod.CLIMB else None,
+        swing_up=_frozen(normals) if config.surface == surface_mod.CLIMB else None)
 
 
 _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
@@ -646,7 +663,7 @@ def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: n
 
 def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-                   start: np.ndarray | None = None, height: np.ndarray | None = None):
+                   start: np.ndarray | None = None, height: np.ndarray | None = None, fan: bool = True):
     """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays): aims (m,3), their rest points (m,3),
     hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing: init).
     Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way, see
@@ -665,7 +682,13 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     for it once it is planted (``_dive``).
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
-    the queries of many searches sharing a ground go out as one call."""
+    the queries of many searches sharing a ground go out as one call.
+
+    A climbing rig's search (``fan``) first casts from each hip at landing toward its aim: a surface hit on the
+    way (a wall ahead, the ceiling once on the wall) is the foothold where it is hit, within the slope limit and
+    the reach; the other legs search as above (``_reach_toward``)."""
+    if search.climb and fan:
+        return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height))
     stance = None
     if rest_landing is not None:
         # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
@@ -718,6 +741,42 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     out_n[retry] = n2
     out_a[retry] = a2
     return ok, out_p, out_n, out_a
+
+
+_REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hip toward it, is in the way
+
+
+def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray, hip_landing: np.ndarray,
+                  ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None,
+                  height: np.ndarray | None):
+    """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): a cast from each hip at landing toward its
+    aim; a surface hit more than ``_REACH_MARGIN`` short of the aim, facing the hip, within the slope limit and the
+    reach radius is the foothold (apex: the step height); the other legs search as a rig on the ground does."""
+    m = len(idx)
+    span = aim - hip_landing
+    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    rows = np.flatnonzero(length > 1e-9)
+    ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
+    apex = np.array(search.step_height[idx], dtype=float)
+    if len(rows):
+        d = span[rows] / length[rows, None]
+        (hit, p, q), = yield [(ground, "reach", hip_landing[rows], d, length[rows])]
+        along = np.einsum("ij,ij->i", p - hip_landing[rows], d)
+        away = p - hip_landing[rows]
+        took = (hit & (along < length[rows] - _REACH_MARGIN) & (q[:, 2] >= search.cos_limit)
+                & (np.einsum("ij,ij->i", q, d) < 0.0)
+                & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
+        ok[rows[took]], pts[rows[took]], nrm[rows[took]] = True, p[took], q[took]
+    rest_rows = np.flatnonzero(~ok)
+    if len(rest_rows):
+        def part(a):
+            return None if a is None else np.asarray(a)[rest_rows]
+
+        found = yield from _footholds_gen(search, idx[rest_rows], aim[rest_rows], rest[rest_rows],
+                                          hip_landing[rest_rows], ground, part(rest_landing), part(start),
+                                          part(height), fan=False)
+        ok[rest_rows], pts[rest_rows], nrm[rest_rows], apex[rest_rows] = found
+    return ok, pts, nrm, apex
 
 
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
@@ -1015,6 +1074,7 @@ class WalkerBatch:
         self.ankle_height = cat(lambda c: c.ankle_height)
         self.crouch = cat(lambda c: c.crouch)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
+        self.climbing = [r for r, c in enumerate(cfgs) if c.surface == surface_mod.CLIMB]  # rigs in surface frames
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
         for r, c in enumerate(cfgs):
@@ -1091,6 +1151,13 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
     goes on at once to its state (its lists still in the cache); only the lifting rigs wait for the searches. The IK
     is attached to the new states (not yet handed out) at the end."""
     R = len(states)
+    given = states
+    if b.climbing:  # climbing rigs step in their surface frames (surface.py)
+        states, grounds = list(states), list(grounds)
+        for r in b.climbing:
+            frame = given[r].surface
+            states[r] = dataclasses.replace(given[r], **surface_mod.moved_fields(given[r], inverse_rigid(frame)))
+            grounds[r] = surface_mod.FrameGround(grounds[r], frame)
     frames, lifts, out, bodies = [None] * R, [None] * R, [None] * R, [None] * R
     for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
         f = _rig_frame(c, s, x, dt)
@@ -1111,7 +1178,26 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
+    for r in b.climbing:
+        out[r] = _climbed(b.configs[r], given[r], out[r], dt)
     return out
+
+
+def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, dt: float) -> WalkerState:
+    """A climbing rig's state ``new`` (stepped in the surface frame of ``before``, the world state it was stepped
+    from) in the world, its frame turned toward the surface under its planted feet (``surface.turn``); feet planted
+    in both keep their world positions bit for bit."""
+    frame = np.asarray(before.surface, dtype=float)
+    planted = new.planted
+    target = surface_mod.surface_normal(new.swing_target, new.normals)
+    turned = frame @ surface_mod.turn(new.body_matrix, target, dt, c.smoothing)
+    moved = surface_mod.moved_fields(new, frame)
+    kept = planted & before.planted & (new.steps == before.steps)
+    if kept.any():
+        feet = np.array(moved["feet"], copy=True)
+        feet[kept] = before.feet[kept]
+        moved["feet"] = _frozen(feet)
+    return dataclasses.replace(new, surface=_frozen(turned), **moved)
 
 
 def _finish(frame, found):
@@ -1242,6 +1328,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
+    up = state.swing_up
     if not idx:
         yield None
     else:
@@ -1266,6 +1353,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
             swing_start, swing_target, duration, apex, normals, steps = (
                 _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
                                                            (apex, ap), (normals, nr), (steps, sp)))
+            if up is not None:  # a climbing rig's swings rise away from the surface left and the one landed on
+                up = np.array(up, copy=True)
+                up[lifted] = surface_mod.swing_up(state.normals[lifted], normals[lifted])
+                up.setflags(write=False)
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1273,7 +1364,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
-            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i])
+            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i]) if up is None else swing.point(
+                ss[i], tg[i], p, ap[i], k.curves[i], up[i].tolist())
 
     # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
     planted = [not a for a in air]
@@ -1307,6 +1399,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
         lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
         ik_status=None, body_matrix=final)
+    if up is not None:
+        new.__dict__.update(swing_up=up, surface=state.surface)
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
     return new, (final, feet_a, planted)
 
@@ -1354,7 +1448,7 @@ def _search_key(c: WalkerConfig) -> tuple:
     return memo(c, "_search_key", lambda: (
         float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
         bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin),
-        bool(c.leg_clearance)))
+        bool(c.leg_clearance), c.surface))
 
 
 class _SearchLegs:
@@ -1365,6 +1459,7 @@ class _SearchLegs:
         for name in ("ray_height", "max_ray_distance", "ledge_search", "wall_margin", "clearance_samples",
                      "clearance_margin", "leg_clearance"):
             setattr(self, name, getattr(c, name))
+        self.climb = c.surface == surface_mod.CLIMB
         self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
         self.cast_length = self.ray_height + self.max_ray_distance
         self.radius = np.asarray(legs.search_radius, dtype=float)

@@ -211,3 +211,28 @@ def preview_walk(frames: int, speed: float, dt: float = 1.0 / PREVIEW_FPS, z: fl
     """The preview walk: the body moves along +Y at ``speed`` at a constant height (it does not follow the
     ground; the core's body offset does)."""
     return np.array([body(0.0, speed * i * dt, 0.0, z) for i in range(frames)])
+
+
+def spider_legs() -> list[LegSpec]:
+    """Eight 4-bone legs like the Blender spider's (creatures.insect_bones, 4 pairs, span 0.6 m, splayed 30 degrees
+    fore and aft), hips ``BODY_HEIGHT`` above the feet, ordered L1, R1, ... L4, R4 (front to back)."""
+    legs = []
+    shape = [(0.09, 0.0), (0.24, 0.15), (0.18, -0.12), (0.09, None)]
+    for pair in range(4):
+        y = 0.3 - 0.6 * (pair + 0.5) / 4
+        angle = 0.5236 * (1.0 - 2.0 * (pair + 0.5) / 4)
+        for side, sx in (("L", -1.0), ("R", 1.0)):
+            out = np.array([sx * np.cos(angle), np.sin(angle), 0.0])
+            p = np.array([sx * 0.15, y, 0.0])
+            joints = [p]
+            for across, up in shape:
+                p = p + out * across
+                p = np.array([p[0], p[1], -BODY_HEIGHT if up is None else p[2] + up])
+                joints.append(p)
+            legs.append(LegSpec(joints=np.array(joints), reach=0.1, step_height=0.06, step_duration=0.25,
+                                name=f"{side}{pair + 1}"))
+    return legs
+
+
+def spider(**options) -> WalkerConfig:
+    return WalkerConfig.from_legs(spider_legs(), **options)

@@ -1,0 +1,120 @@
+"""Surface modes (issue 15 items 1 and 2): a climbing rig (``WalkerConfig.surface = "CLIMB"``) walks in its surface
+frame, which turns toward the surface under its feet; GROUND (the default) is the walk as before (the pinned
+reference walks are GROUND walks)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import rigs
+
+from procedural_legs.core import metrics, surface, terrain, walker
+
+DT = 1 / 30
+
+
+def box_room():
+    """Floor (z = 0) 3 x 4 m, four walls 2.2 m high (the one ahead: y = 2) and a ceiling at z = 2: solid boxes that
+    do not overlap (a ray from inside a box misses it)."""
+    return terrain.union(terrain.box((0, 0, -0.1), (3, 4, 0.2)), terrain.box((0, 2.1, 1), (3, 0.2, 2.4)),
+                         terrain.box((0, -2.1, 1), (3, 0.2, 2.4)), terrain.box((1.6, 0, 1), (0.2, 4.4, 2.4)),
+                         terrain.box((-1.6, 0, 1), (0.2, 4.4, 2.4)), terrain.box((0, 0, 2.1), (3, 4, 0.2)))
+
+
+def climber(**options):
+    return rigs.spider(surface="CLIMB", slope_limit=np.radians(100.0), **options)
+
+
+@pytest.fixture(scope="module")
+def up_the_wall():
+    """The spider keyed straight forward (+y, 0.3 m/s) across the floor into the wall: 300 frames (10 s)."""
+    cfg = climber()
+    mats = rigs.straight_path(300, 0.3, DT, start=(0.0, 0.5))
+    return cfg, mats, walker.simulate(cfg, mats, DT, box_room())
+
+
+def test_surface_mode_is_checked():
+    assert rigs.spider().surface == surface.GROUND
+    assert rigs.spider(surface="climb").surface == surface.CLIMB
+    with pytest.raises(ValueError):
+        rigs.spider(surface="WALL")
+    state = walker.init_state(rigs.spider(), rigs.body(), terrain.flat())
+    assert state.surface is None and state.swing_up is None  # a ground rig's state is as before
+
+
+def _ride(states, ground):
+    """Per state: the distance from the body's origin along its down to the surface under it (NaN: none)."""
+    out = []
+    for s in states:
+        b = s.body_matrix
+        hit, pts, _ = ground(b[None, :3, 3], -b[None, :3, 2], 5.0)
+        out.append(np.linalg.norm(pts[0] - b[:3, 3]) if hit[0] else np.nan)
+    return np.array(out)
+
+
+def _depth(room, points):
+    """How deep each point (N,3) is inside the room's solid boxes (0 outside)."""
+    depth = np.zeros(len(points))
+    for part in room.grounds:
+        for lo, hi in zip(part.lo, part.hi, strict=True):
+            depth = np.maximum(depth, np.minimum(points - lo, hi - points).min(axis=1))
+    return depth
+
+
+def test_spider_keyed_into_a_wall_walks_up_it(up_the_wall):
+    cfg, mats, states = up_the_wall
+    room = box_room()
+    bodies = np.array([s.body_matrix for s in states])
+    # the keys go on through the wall (y 0.5 -> 3.5 m at z = 0.3); the body turns its up to the wall's normal
+    # (-y), goes up the wall at its ride height off it, and over the concave edge onto the ceiling
+    assert mats[-1][1, 3] > 3.4 and np.allclose(mats[:, 2, 3], rigs.BODY_HEIGHT)
+    wall = slice(160, 236)
+    assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99, "the body's up is the wall's normal"
+    assert bodies[235, 2, 3] > 1.4, "up the wall"
+    assert (bodies[:, 1, 3] < 2.0 - 0.25).all(), "the body stays off the wall"
+    planted_on_wall = [s.feet[s.planted, 1] for s in states[180:230]]
+    assert all((y > 2.0 - 1e-9).all() for y in planted_on_wall), "every planted foot on the wall"
+    assert bodies[-1, :3, 2] @ [0.0, 0.0, -1.0] > 0.99 and bodies[-1, 2, 3] > 1.5, "on the ceiling"
+    ride = _ride(states, room)
+    assert np.abs(ride[:100] / rigs.BODY_HEIGHT - 1.0).max() < 0.02, "on the floor"
+    assert np.abs(ride[wall] / rigs.BODY_HEIGHT - 1.0).max() < 0.2, "on the wall"
+    feet = np.array([s.feet for s in states])
+    assert _depth(room, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside a surface"
+    m = metrics.measure(states, cfg).summary()
+    assert m["all_legs_up_frames"] == 0 and m["airborne_max"] <= 4
+    assert m["slide_max"] == 0.0, "planted feet keep their world positions bit for bit"
+    assert m["segment_error_max"] < 1e-4 and m["steps_min"] >= 8
+
+
+def test_climbing_is_deterministic_from_any_state(up_the_wall):
+    """Scrub / jump: stepping on from a stored state gives the stored states again."""
+    cfg, mats, states = up_the_wall
+    v, w = walker.velocities(mats, DT)
+    for start in (100, 170, 250):
+        s = states[start]
+        for f in range(start + 1, start + 20):
+            s = walker.step(cfg, s, walker.BodyInput(mats[f], v[f], w[f]), DT, box_room())
+            np.testing.assert_allclose(s.body_matrix, states[f].body_matrix, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(s.feet, states[f].feet, rtol=0, atol=1e-12)
+
+
+def test_climbing_rigs_step_together_as_one_by_one(up_the_wall):
+    """``step_many`` with a climbing and a ground rig gives each its own ``step``."""
+    cfg, mats, states = up_the_wall
+    ground_cfg = rigs.spider()
+    g = box_room()
+    v, w = walker.velocities(mats, DT)
+    a, b = states[150], walker.init_state(ground_cfg, mats[150], g)
+    for f in range(151, 171):
+        x = walker.BodyInput(mats[f], v[f], w[f])
+        both = walker.step_many([cfg, ground_cfg], [a, b], [x, x], DT, g)
+        one = walker.step(cfg, a, x, DT, g), walker.step(ground_cfg, b, x, DT, g)
+        for got, want in zip(both, one, strict=True):
+            assert got.equals(dataclasses.replace(want, joints=got.joints))
+            np.testing.assert_allclose(got.joints, want.joints, rtol=0, atol=1e-12)
+        a, b = both
+
+
+def test_swings_rise_away_from_both_surfaces():
+    np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, -1.0, 0]]), [[0, -np.sqrt(0.5), np.sqrt(0.5)]])
+    np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, 0, -1.0]]), [[0, 0, -1.0]])
