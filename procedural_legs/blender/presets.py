@@ -35,7 +35,7 @@ _VALUE_TYPES = {"BOOLEAN", "INT", "FLOAT", "STRING", "ENUM"}
 # a leg's chain_bones follows its tip_bone and chain_length by itself).
 PRESET_SETTINGS = frozenset({
     "body_bone", "body_height_weight", "body_tilt_weight", "body_smoothing", "max_ray_distance", "slope_limit",
-    "align_feet", "gait", "duty_factor", "stride", "max_airborne", "respect_neighbours", "preview_walk",
+    "surface_mode", "align_feet", "gait", "duty_factor", "stride", "max_airborne", "respect_neighbours", "preview_walk",
     "preview_velocity", "preview_turn_rate", "show_rest", "show_reach", "show_footholds", "show_trend",
     "show_support",
 })

@@ -241,8 +241,17 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         description="How far above and below a foothold the ground is searched", update=_settings_changed,
     )
     slope_limit: FloatProperty(
-        name="Slope Limit", default=math.radians(50.0), min=0.0, max=math.radians(90.0), subtype="ANGLE",
-        description="Steepest surface a foot may stand on", update=_settings_changed,
+        name="Slope Limit", default=math.radians(50.0), min=0.0, max=math.radians(180.0), subtype="ANGLE",
+        description="Steepest surface a foot may stand on, against the world's up (Ground) or the body's (Climb: "
+        "above 90 degrees to step from the floor onto a wall)", update=_settings_changed,
+    )
+    surface_mode: EnumProperty(
+        name="Surface", default="GROUND", update=_settings_changed,
+        items=[("GROUND", "Ground", "Gravity along the world's -Z: rays straight down, the body's height and tilt on "
+                "top of its animation"),
+               ("CLIMB", "Climb", "Any surface the legs reach (walls, ceilings): the body's up and height follow "
+                "the surface under its feet, its animation is its motion on that surface")],
+        description="What is up for this rig: the world's (Ground) or the surface's under its feet (Climb)",
     )
     align_feet: BoolProperty(
         name="Align Feet", default=False, description="Turn each foot bone to the surface it stands on",

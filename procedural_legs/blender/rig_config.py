@@ -126,7 +126,7 @@ class RigSetup:
             # Knee hinges turn with each leg's hip yaw, so a foot stepping out of its rest plane stays reachable.
             limit_frame="LEG" if limits is not None else "BODY",
             height_weight=height_weight, tilt_weight=tilt_weight,
-            smoothing=settings.body_smoothing, slope_limit=settings.slope_limit,
+            smoothing=settings.body_smoothing, slope_limit=settings.slope_limit, surface=settings.surface_mode,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
             ik_tolerance=IK_TOLERANCE,
         )

@@ -118,7 +118,7 @@ class PROCEDURAL_LEGS_PT_walk(_LegsPanel, bpy.types.Panel):
         for name in ("body_height_weight", "body_tilt_weight", "body_smoothing"):
             layout.prop(settings, name)
         layout.prop(settings, "environment")
-        for name in ("max_ray_distance", "slope_limit", "align_feet"):
+        for name in ("surface_mode", "max_ray_distance", "slope_limit", "align_feet"):
             layout.prop(settings, name)
 
 

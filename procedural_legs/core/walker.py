@@ -930,6 +930,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             f = _UNDER_LEG[:, None, None]
             heights = np.concatenate([heights[:1], (heights[1:] - f * hips[None, :, 2:3]) / (1.0 - f)])
         heights = heights.max(axis=0)
+        if search.climb:
+            # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
+            # behind, higher over the path than any arc could rise) are no obstacle on the way
+            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + search.max_apex[legs, None]
+            heights = np.where(heights > top, -np.inf, heights)
         target = np.where(hit[:, None], pts, cand)
         need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
                                     margin=search.clearance_margin)

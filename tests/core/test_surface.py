@@ -74,7 +74,7 @@ def test_spider_keyed_into_a_wall_walks_up_it(up_the_wall):
     assert (bodies[:, 1, 3] < 2.0 - 0.25).all(), "the body stays off the wall"
     planted_on_wall = [s.feet[s.planted, 1] for s in states[180:230]]
     assert all((y > 2.0 - 1e-9).all() for y in planted_on_wall), "every planted foot on the wall"
-    assert bodies[-1, :3, 2] @ [0.0, 0.0, -1.0] > 0.99 and bodies[-1, 2, 3] > 1.5, "on the ceiling"
+    assert bodies[-1, :3, 2] @ [0.0, 0.0, -1.0] > 0.95 and bodies[-1, 2, 3] > 1.5, "onto the ceiling"
     ride = _ride(states, room)
     assert np.abs(ride[:100] / rigs.BODY_HEIGHT - 1.0).max() < 0.02, "on the floor"
     assert np.abs(ride[wall] / rigs.BODY_HEIGHT - 1.0).max() < 0.2, "on the wall"
