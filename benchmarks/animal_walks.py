@@ -47,6 +47,7 @@ from procedural_legs.blender import ops, preview, scene_motion, scenery  # noqa:
 from procedural_legs.core import terrain  # noqa: E402
 
 RIGS = ("basic_quadruped", "wolf", "human")
+OTHER_RIGS = ("horse", "cat", "bird", "basic_human")  # Rigify's other metarigs with legs (--rigs)
 GROUNDS = ("flat", "noise")
 WALK_FRAMES = 160
 STAND_FRAMES = 100
@@ -216,7 +217,7 @@ def _table(rows):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rigs", nargs="*", default=list(RIGS), choices=RIGS)
+    parser.add_argument("--rigs", nargs="*", default=list(RIGS), choices=RIGS + OTHER_RIGS)
     parser.add_argument("--grounds", nargs="*", default=list(GROUNDS), choices=GROUNDS)
     parser.add_argument("--seed", type=int, default=1, help="the noise terrain's seed")
     args = parser.parse_args(argv)

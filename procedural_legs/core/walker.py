@@ -134,7 +134,7 @@ class WalkerConfig:
     reach_limit: float = 0.98  # footholds within this fraction of the chain length from the hip; also the
     #                            hard limit of a planted foot (gait: CRITICAL, a forced step)
     stretch_limit: float = 0.9  # planted feet predicted past this fraction of the chain length get priority
-    ik_retry_iterations: int = 64  # planted chains left unsolved get this many more iterations (0 = off)
+    ik_retry_iterations: int = 256  # planted chains left unsolved get up to this many more iterations (0 = off)
     ledge_search: bool = True  # wall / ledge search when the planned foothold is unusable
     wall_margin: float = 0.02  # m kept between a foothold and a wall in front of it
     keep_support: bool = True
@@ -606,7 +606,7 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
     if final is m:
         final = np.array(m, copy=True)
-    res = _solve(config, final, feet)
+    res = _solve(config, final, feet, np.ones(n, dtype=bool))  # every foot starts planted: the planted retry too
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -1136,6 +1136,17 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
+_LANDING = 1e-9  # a swing this close to its end lands (the frames' sum of dt / duration falls short of 1 by rounding)
+
+
+def _advanced(progress: float, share: float) -> float:
+    """A swing's progress after a frame that is ``share`` of its duration: 1 (landed) once it is within ``_LANDING`` of
+    the end, so a swing of a whole number of frames lands on its last frame rather than one frame later at
+    0.9999999999999999 (hanging a frame over its foothold, out of the body's support and the planted IK)."""
+    p = progress + share
+    return 1.0 if p >= 1.0 - _LANDING else p
+
+
 def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
     """One rig's frame, a generator the driver (``_step_rigs``) advances: it yields its lift request (None, or
     (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
@@ -1153,7 +1164,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # 1. advance swings
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
-    progress = [min(p + dt / d, 1.0) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
+    progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
     air = [p < 1.0 for p in progress]
     feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet, air, strict=True)]
     feet_now = s_feet

@@ -118,13 +118,12 @@ def _touch_and_slide(above, xy):
 @pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human"])
 def test_feet_stay_planted_on_rough_ground(kind):
     """Issue 13 item 3 on the noise terrain: the body comes down (and goes up) with the ground, so the planted feet
-    stay reached. Must hold (as measured, animal_walks on bpy 5.0: pair up 0, < 2 (1) down 0; quadrupeds sink
-    2.6 / 1.4 mm, under 0.2 mm, slide 2.6 / 1.9 mm): a left/right pair never both up and two of four (one of
-    two) feet touching on every walking frame, in the walker's states and in the pose; bone lengths within 1e-4;
-    standing still (the last 20 of 100 standing frames); quadrupeds: no point more than 3 mm under the ground
-    or under its rest height above it, a touching point slides at most 3 mm (the flat-ground bound is 2 mm: not
-    reached here). Not yet reached: the human's feet go 5.7 mm under the ground and 9.8 mm under their rest
-    height (the foot laid on a slope)."""
+    stay reached. Must hold (the issue's numbers; animal_walks on bpy 5.0 measured sink 2.6 / 1.4 / 1.7 mm, under
+    0.2 / 0.2 / 1.7 mm, slide 1.6 / 1.2 / 1.0 mm for basic quadruped / wolf / human, pair up 0, < 2 (1) down 0):
+    a left/right pair never both up and two of four (one of two) feet touching on every walking frame, in the
+    walker's states and in the pose; bone lengths within 1e-4; standing still (the last 20 of 100 standing
+    frames); no point more than 3 mm under the ground or under its rest height above it; a touching point slides
+    at most 2 mm."""
     walk = 160  # animal_walks' walk: 4 m (0.6 m/s), over the hollows where the fore feet were left behind
     obj = _walking(kind, "noise", walk, 4.0, 100)
     obj.procedural_legs.live_preview = True
@@ -159,9 +158,8 @@ def test_feet_stay_planted_on_rough_ground(kind):
     assert np.abs(lengths - rest_lengths).max() < 1e-4
     standing = np.array([np.concatenate(f) for f in frames[-20:]])  # the body settled onto the ground it stopped on
     assert np.abs(standing - standing[0]).max() < 1e-6
-    if need == 2:
-        assert sink <= 0.003 and under <= 0.003
-        assert slide <= 0.003
+    assert sink <= 0.003 and under <= 0.003
+    assert slide <= 0.002
 
 
 def test_foot_bones_zero_is_the_old_model_and_the_bake_keys_the_feet():

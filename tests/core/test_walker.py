@@ -318,7 +318,8 @@ def test_hinge_knees_are_respected_every_frame_and_feet_still_land(path):
     legs, limits = _hinge_knees()
     cfg = walker.WalkerConfig.from_legs(legs, limits=limits, limit_frame="LEG")
     g = GROUNDS["noise"] if path == "straight_noise" else terrain.flat()
-    mats = rigs.straight_path(150, 0.3, DT) if path == "straight_noise" else rigs.circle_path(150, 0.3, 1.5, DT)
+    # (0.35 m/s on the circle: fast enough that the hinges reach their limits)
+    mats = rigs.straight_path(150, 0.3, DT) if path == "straight_noise" else rigs.circle_path(150, 0.35, 1.5, DT)
     states, m = _walk(cfg, g, rigs.terrain_following(mats, g.height_at))
     s = _check_walk(cfg, states, m)
     assert s["steps_min"] >= 3 and s["unsolved_planted"] == 0
