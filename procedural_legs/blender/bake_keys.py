@@ -125,8 +125,9 @@ def body_bone(obj, legs):
     '' when the object itself is the body."""
     if hasattr(rig, "body_bone_name"):  # the preview's own rule, when present
         name = rig.body_bone_name(obj)
-        if name is None and obj.procedural_legs.body_bone:
-            raise BakeError(f"Body bone '{obj.procedural_legs.body_bone}' is not in armature '{obj.name}'")
+        label, named = rig.body_setting(obj)
+        if name is None and named:
+            raise BakeError(f"{label} '{named}' is not in armature '{obj.name}'")
         return name or ""
     name = obj.procedural_legs.body_bone
     if name:

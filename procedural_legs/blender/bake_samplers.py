@@ -137,8 +137,11 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
       (its sampled body track, ``body_motion.ensure_body_track``; the bake range within the scene's range,
       which the track covers; under an object the preview writes as the body, a Child Of using every
       channel);
-    * a ground that cannot change over the frames (``_ground_moves``).
+    * a ground that cannot change over the frames (``_ground_moves``);
+    * bone rotations output (in Controls output the rig's constraints pose the legs: only Blender evaluates them).
     Foot alignment is handled."""
+    if obj.procedural_legs.output_mode == "CONTROLS":  # the rig's own constraints pose its legs from the controls
+        return "it drives the rig's controls (Controls output)"
     anim = obj.animation_data
     if anim is not None:
         if body_motion.nla_in_use(anim):

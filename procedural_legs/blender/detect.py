@@ -25,10 +25,11 @@ The rules, in order:
    a dog's toe (digitigrade), a horse's pastern and hoof (unguligrade), none for a spider's tarsus.
 7. A Rigify-generated rig (``ORG-`` and ``DEF-`` bones) walks on its deform skeleton: its legs are found on
    the ``DEF-`` bones only (twist segments included in the chain), and each records the rig's IK foot
-   control (``foot_ik.L``) and pole (``thigh_ik_target.L``) when they exist. ``ORG-``/``MCH-`` bones and
-   the control bones never become legs. A plain rig with IK constraints (``ik_chains``) gets one leg per
-   constraint that comes down to the ground: the constraint's bone and its ``chain_count`` bones, with
-   its target and pole bones recorded as controls.
+   control (``foot_ik.L``) and pole (``thigh_ik_target.L``) when they exist; its ``torso`` control carries
+   the body. ``ORG-``/``MCH-`` bones and the control bones never become legs. A plain rig with IK
+   constraints (``ik_chains``) gets one leg per constraint that comes down to the ground: the constraint's
+   bone and its ``chain_count`` bones, with its target and pole bones recorded as controls. Legs found
+   with controls walk through them (Controls output, ``ops.detect_legs``).
 8. Legs are paired by mirrored names (``.L``/``.R``, ``_l``/``_r``, ``-L``, ``Left``/``Right``, ``L_``
    prefixes...) and, for names without a side, by mirrored position (x -> -x). Pairs are numbered front
    (+Y) to back; the side comes from the name, else from x (+X is the creature's left, as in
@@ -51,6 +52,7 @@ SOLE_HEIGHT = 0.03  # share of the hip's height above a foot's lowest point with
 MAX_FOOT = 3
 MAX_DEFORM_CHAIN = 8  # a deform chain with twist segments (the leg setting's own maximum)
 MECHANISM_PREFIXES = ("ORG-", "DEF-", "MCH-")  # Rigify's bones nobody animates
+RIGIFY_BODY = "torso"  # the control of a Rigify-generated rig that carries the body
 
 # (regex, side) tried in order on the bone name; group "stem" must remain once the side token is removed.
 _SIDE_PATTERNS = (
@@ -95,6 +97,7 @@ class Detection:
     legs: list
     skipped: list
     ground: float  # world height of the ground the legs reach
+    body_control: str = ""  # the rig's control that carries the body (Rigify's torso), if it has one
 
 
 def name_side(name):
@@ -151,7 +154,7 @@ def _deform_legs(bones, matrix, up, tolerance):
         target = _side_suffixed((with_heel or candidates)[0], "_ik") if candidates else ""
         pole = _side_suffixed(stems[0], "_ik_target") if target else ""
         legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else ""))
-    return Detection(legs, found.skipped, found.ground)
+    return Detection(legs, found.skipped, found.ground, RIGIFY_BODY if RIGIFY_BODY in names else "")
 
 
 def _ik_legs(bones, matrix, up, tolerance, ik_chains):

@@ -93,6 +93,11 @@ def detect_legs(armature, replace=True):
             leg.name = found.target_control  # the name the animator knows the foot by
         added.append(leg.name)
     settings.active_leg_index = 0
+    # Legs found by their IK controls (a Rigify-generated rig, plain IK constraints) walk through those controls:
+    # the rig's constraints override any rotation written into the leg bones (Rigify's torso carries the body).
+    if added and all(leg.target_control for leg in settings.legs):
+        settings.output_mode = "CONTROLS"
+        settings.body_control = detection.body_control
     return detection, added, refused
 
 

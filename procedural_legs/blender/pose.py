@@ -412,23 +412,29 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
 # --------------------------------------------------------------------------------------------------
 
 
-def _write_channels(owner, basis):
-    """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode.
-    Returns {prop: values} of the three channels as Blender now holds them (mathutils values are float32, as
-    the channels are: no read-back needed)."""
-    loc, rot, scale = to_matrix(basis).decompose()
+def _write_channels(owner, basis, scale=True):
+    """Write a 4x4 basis (mathutils or numpy) into an owner's location/rotation/scale in its own rotation mode
+    (``scale`` False: location and rotation only, the owner's scale left as it is). Returns {prop: values} of the
+    channels written as Blender now holds them (mathutils values are float32, as the channels are: no read-back
+    needed)."""
+    loc, rot, size = to_matrix(basis).decompose()
     owner.location = loc
-    owner.scale = scale
+    written = {"location": loc[:]}
+    if scale:
+        owner.scale = size
+        written["scale"] = size[:]
     mode = owner.rotation_mode
     if mode == "QUATERNION":
         owner.rotation_quaternion = rot
-        return {"location": loc[:], "rotation_quaternion": rot[:], "scale": scale[:]}
-    if mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
+        written["rotation_quaternion"] = rot[:]
+    elif mode == "AXIS_ANGLE":  # not rot.to_axis_angle(): its float acos loses up to 1e-3 rad near angle 0
         owner.rotation_axis_angle = tuple(quat_axis_angle(np.array([rot], dtype=np.float64))[0])
-        return {"location": loc[:], "rotation_axis_angle": owner.rotation_axis_angle[:], "scale": scale[:]}
-    euler = rot.to_euler(mode)
-    owner.rotation_euler = euler
-    return {"location": loc[:], "rotation_euler": euler[:], "scale": scale[:]}
+        written["rotation_axis_angle"] = owner.rotation_axis_angle[:]
+    else:
+        euler = rot.to_euler(mode)
+        owner.rotation_euler = euler
+        written["rotation_euler"] = euler[:]
+    return written
 
 
 def body_basis(user_basis_matrix, offset_world, base_world):
@@ -587,18 +593,20 @@ def foot_bone_orientations(writer, object_world, foot_rotations):
 
 
 def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone, frame, *, body_frame=None,
-          animated=None, foot_normals=None, user=None, foot_rotations=None):
+          animated=None, foot_normals=None, user=None, foot_rotations=None, controls=None):
     """Pose ``obj`` for one frame. ``joints_world`` (L,J,3) solved joints; ``body_world`` the core's final
     body matrix (world, rigid) or None to leave the body as the user has it; ``body_frame`` maps the
     owner's frame to the core's body frame (``core body = owner world @ body_frame``); ``foot_normals``
     (L,3) world surface normals to align each tip bone to (``foot_orientations``), or None; ``user``: the
     body's ``user_body`` at ``frame`` when the caller has it already; ``foot_rotations`` (L,3,3) the world
-    rotation of each leg's foot from rest (``walker.foot_rotations``), given to its foot bones, or None."""
+    rotation of each leg's foot from rest (``walker.foot_rotations``), given to its foot bones, or None;
+    ``controls``: a ``controls.ControlWriter`` (Controls output): the leg controls are posed instead of the leg
+    bones (``_apply_controls``)."""
     if animated is None:
         animated = animated_channels(obj)
         snapshot.sync(obj, animated)
     evaluated = obj.evaluated_get(depsgraph) if depsgraph is not None else obj
-    if not writer.bone_set <= snapshot.values.keys():
+    if controls is None and not writer.bone_set <= snapshot.values.keys():
         for name in writer.bone_names:
             snapshot.record(obj, name)
     if user is None:
@@ -621,6 +629,13 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
             object_world = to_matrix(user.base) @ new_basis
         else:
             overrides[body_bone] = to_matrix(user.base_armature) @ new_basis
+    if controls is not None:
+        _apply_controls(obj, evaluated, controls, snapshot, joints_world, body_world, object_world,
+                        to_matrix(user.world) if body_frame is None else to_matrix(user.world) @ to_matrix(body_frame),
+                        overrides, foot_rotations)
+        if new_basis is not None:
+            snapshot.wrote(obj, body_bone, _write_channels(owner_of(obj, body_bone), new_basis))
+        return None
     cache = {}
     parents = [posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents]
     to_armature = np.array(object_world.inverted(), dtype=np.float64)
@@ -639,6 +654,31 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     if new_basis is not None:
         snapshot.wrote(obj, body_bone, _write_channels(owner_of(obj, body_bone), new_basis))
     return quats
+
+
+def _apply_controls(obj, evaluated, controls, snapshot, joints_world, body_world, object_world, owner_frame,
+                    overrides, foot_rotations):
+    """Controls output of ``apply``: each control's basis (location and rotation; its scale is left to the user)
+    that puts it where ``controls.matrices`` says, under its parent as posed now (``posed_matrix``: the body's
+    new basis in ``overrides``). Every value is checked before any is written."""
+    to_armature = to_numpy(object_world.inverted())
+    joints = np.asarray(joints_world, dtype=np.float64) @ to_armature[:3, :3].T + to_armature[:3, 3]
+    unscale = to_armature[:3, :3] / np.linalg.norm(to_armature[:3, :3], axis=1, keepdims=True)
+    body = to_numpy(_rigid(to_matrix(body_world) if body_world is not None else owner_frame))[:3, :3]
+    turns = np.array([unscale @ (foot_rotations[leg] if foot and foot_rotations is not None else body)
+                      for leg, foot in enumerate(controls.feet)])
+    cache = {}
+    bases = {}
+    for name, matrix in controls.matrices(joints, turns).items():
+        base = posed_matrix(obj, evaluated, controls.parents[name], overrides, cache) @ to_matrix(
+            rest_offset(obj, name))
+        bases[name] = base.inverted_safe() @ to_matrix(matrix)
+        check_writable(obj, bases[name], "control pose")
+    bones = obj.pose.bones
+    for name, basis in bases.items():
+        snapshot.record(obj, name)
+        snapshot.wrote(obj, name, _write_channels(bones[name], basis, scale=False))
+    obj.update_tag(refresh={"DATA"})
 
 
 def check_writable(obj, rows, what):

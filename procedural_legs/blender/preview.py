@@ -216,7 +216,7 @@ def _finish(job, scene, depsgraph):
     walk.end_frame_change(frame)
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
-               foot_rotations=walker.foot_rotations(walk.setup.config, state))
+               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls)
     store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     return state
@@ -236,7 +236,7 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     normals = state.normals if obj.procedural_legs.align_feet else None
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
-               foot_rotations=walker.foot_rotations(walk.setup.config, state))
+               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls)
     store_snapshot(obj, snapshot)
     _last[obj.session_uid] = (frame, state)
     _stats["standing"] += 1

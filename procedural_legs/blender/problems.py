@@ -4,6 +4,7 @@ the live preview and the bake refuse a leg with the same message (``leg_problems
 Every message names its leg, so it reads the same in the panel, an operator report or a log.
 """
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -22,6 +23,7 @@ UNREACHABLE = "UNREACHABLE"  # the rest position is farther from the hip than th
 NOT_FINITE = "NOT_FINITE"  # a setting is NaN, infinite or absurdly large (FloatProperty limits clamp inf to
 # 3.4e38 and let NaN through)
 DEGENERATE = "DEGENERATE"  # the object's or a bone's matrix is singular or not finite (a scale of 0...)
+NO_CONTROL = "NO_CONTROL"  # Controls output: a leg has no target control, or a control is part of a leg
 NO_ENVIRONMENT = "NO_ENVIRONMENT"  # no mesh for the feet to stand on
 NO_LEGS = "NO_LEGS"
 NOT_ARMATURE = "NOT_ARMATURE"
@@ -218,6 +220,8 @@ def _leg_problems(obj, index, leg, body, used):
         elif body not in _ancestors(bones[chain.bones[0]]):
             found.append(Problem(index, f"Leg '{name}': chain is not attached to the body bone '{body}'",
                                  NOT_ATTACHED))
+    if obj.procedural_legs.output_mode == "CONTROLS":
+        found += _control_problems(obj, index, name, leg)
     length = float(chain.lengths.sum())
     distance = float(np.linalg.norm(np.array(leg.rest_position) - chain.joints[0]))
     if math.isfinite(distance) and distance > length * (1.0 + _REACH_SLACK) + 1e-9:
@@ -227,15 +231,40 @@ def _leg_problems(obj, index, leg, body, used):
     return found
 
 
+def _control_problems(obj, index, name, leg):
+    """Controls output: the leg's target control (needed) and pole control (optional) exist and are not bones of
+    a leg's chain or foot (the rig's constraints pose those from the controls)."""
+    bones = obj.data.bones
+    if not leg.target_control:
+        return [Problem(index, f"Leg '{name}' has no target control: Controls output moves the rig's IK foot "
+                        "control (Detect Legs finds it; or pick it, or use Bone Rotations output)", NO_CONTROL)]
+    found = []
+    leg_bones = set()
+    for other in obj.procedural_legs.legs:
+        with contextlib.suppress(RigError, KeyError):  # a leg with a missing bone has its own problem
+            leg_bones.update(part for split in detect.foot_split(obj, other.tip_bone, other.chain_length,
+                                                                 other.foot_bones) for part in split)
+    for label, control in (("target", leg.target_control), ("pole", leg.pole_control)):
+        if not control:
+            continue
+        if control not in bones:
+            found.append(Problem(index, f"Leg '{name}': {label} control '{control}' is missing (renamed or "
+                                 "deleted?)", MISSING_BONE))
+        elif control in leg_bones:
+            found.append(Problem(index, f"Leg '{name}': {label} control '{control}' is a bone of a leg: pick the "
+                                 "control the rig's IK constraint aims at", NO_CONTROL))
+    return found
+
+
 def find_problems(obj, view_layer=None):
     """Everything wrong with the leg setup of armature ``obj``: a list of Problem, rig-wide first."""
     if obj is None or obj.type != "ARMATURE":
         return [Problem(None, "Not an armature", NOT_ARMATURE)]
     settings = obj.procedural_legs
     found = value_problems(obj)
-    if settings.body_bone and settings.body_bone not in obj.data.bones:
-        found.append(Problem(None, f"Body bone '{settings.body_bone}' is missing (renamed or deleted?)",
-                             MISSING_BONE))
+    label, named = rig.body_setting(obj)
+    if named and named not in obj.data.bones:
+        found.append(Problem(None, f"{label} '{named}' is missing (renamed or deleted?)", MISSING_BONE))
     if not settings.legs:
         found.append(Problem(None, "No legs yet: detect them or add them from selected bones", NO_LEGS))
     elif not environment_objects(obj, view_layer):

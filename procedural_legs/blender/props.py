@@ -195,13 +195,24 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
     target_control: StringProperty(
         name="Target Control",
         description="The rig's own IK control for this foot (Rigify's foot_ik.L, an IK constraint's target), "
-        "found by Detect Legs. Recorded only: the output mode that drives the rig's controls is not built yet",
+        "found by Detect Legs. In Controls output mode the walk moves it where the foot goes (keeping its rest "
+        "offset to the foot) and the rig's constraints pose the leg",
+        update=_settings_changed,
     )
     pole_control: StringProperty(
         name="Pole Control",
-        description="The rig's own IK pole control for this leg, found by Detect Legs. Recorded only: the "
-        "output mode that drives the rig's controls is not built yet",
+        description="The rig's own IK pole control for this leg, found by Detect Legs (optional). In Controls "
+        "output mode the walk places it along the knee's bend direction, at its rest distance from the knee",
+        update=_settings_changed,
     )
+
+
+OUTPUT_MODE_ITEMS = (
+    ("BONES", "Bone Rotations", "The walk writes the rotation of every leg bone (rigs without IK controls)"),
+    ("CONTROLS", "Rig Controls", "The walk moves each leg's target control (and pole control) and the body "
+     "control; the rig's own constraints pose the legs (Rigify-generated rigs, game rigs with IK constraints). "
+     "The bake keys the controls"),
+)
 
 
 class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
@@ -213,6 +224,17 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     body_bone: StringProperty(
         name="Body Bone",
         description="Bone that carries the legs; empty: the common ancestor of the leg roots, else the object",
+        update=_settings_changed,
+    )
+    output_mode: EnumProperty(
+        name="Output", items=OUTPUT_MODE_ITEMS, default="BONES", update=_settings_changed,
+        description="What the walk writes: the leg bones' rotations, or the rig's own IK controls (set by Detect "
+        "Legs on a rig whose legs have IK controls)",
+    )
+    body_control: StringProperty(
+        name="Body Control",
+        description="Controls output: the rig's control that carries the body and gets its height and tilt "
+        "(Rigify's torso, set by Detect Legs); empty: the Body Bone rule",
         update=_settings_changed,
     )
     body_height_weight: FloatProperty(

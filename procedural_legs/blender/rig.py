@@ -85,18 +85,29 @@ def leg_root_parent(armature, tip_bone, chain_length):
     return parent.name if parent is not None else None
 
 
+def body_setting(obj):
+    """``(label, bone name)`` of the setting that names the body in the rig's output mode: the Body Control in
+    Controls mode when set, else the Body Bone; the name is '' when neither is set."""
+    settings = obj.procedural_legs
+    if settings.output_mode == "CONTROLS" and settings.body_control:
+        return "Body control", settings.body_control
+    return "Body bone", settings.body_bone
+
+
 def body_bone_name(obj):
     """The bone that carries the legs of armature ``obj``, or None for the object itself.
 
-    ``settings.body_bone`` when set (None when that bone does not exist: the problems box says so);
+    In Controls output mode ``settings.body_control`` when set, else ``settings.body_bone`` when set (None when
+    that bone does not exist: the problems box says so);
     otherwise the common ancestor of the bones the leg chains hang from, or None when a chain starts at a
     root bone or the chains share no ancestor. Legs whose bones are missing are left out. A connected
     ancestor (a Rigify spine's hips) ignores its location, so the body cannot be raised by it: then its
     nearest unconnected ancestor is the body."""
     settings = obj.procedural_legs
     bones = obj.data.bones
-    if settings.body_bone:
-        return settings.body_bone if settings.body_bone in bones else None
+    named = body_setting(obj)[1]
+    if named:
+        return named if named in bones else None
     parents = []
     for leg in settings.legs:
         try:

@@ -16,6 +16,7 @@ import numpy as np
 from ..core import fabrik, transforms, walker
 from . import detect, pose_math, rig, user_channels
 from .body_motion import body_writable
+from .controls import ControlWriter
 from .rig import RigError
 
 LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
@@ -46,6 +47,7 @@ class RigSetup:
     scale: float
     key: tuple
     writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
+    output_mode: str = "BONES"  # settings.output_mode: BONES (leg bone rotations) or CONTROLS (the rig's controls)
 
     @classmethod
     def build(cls, obj):
@@ -53,8 +55,9 @@ class RigSetup:
         settings = obj.procedural_legs
         chains, indices, specs = [], [], []
         body_bone = rig.body_bone_name(obj)
-        if settings.body_bone and body_bone is None:
-            raise RigError(f"Body bone '{settings.body_bone}' is not in armature '{obj.name}'")
+        label, named = rig.body_setting(obj)
+        if named and body_bone is None:
+            raise RigError(f"{label} '{named}' is not in armature '{obj.name}'")
         bones = obj.data.bones
         rest_body = np.array(bones[body_bone].matrix_local, dtype=np.float64) if body_bone else np.eye(4)
         # The core's body origin (its tilt pivot and the point kept over the support polygon): the centre
@@ -131,7 +134,7 @@ class RigSetup:
             ik_tolerance=IK_TOLERANCE,
         )
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body)
+                   writes_body, settings.output_mode)
 
 
 def _chain_and_foot(obj, leg):
@@ -161,12 +164,16 @@ def setup_key(obj):
 
 def walk_channels(obj):
     """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
-    leg bone's rotation (in its rotation mode), and the body bone's (or the object's) location, rotation
-    and scale. The bake keys exactly these."""
+    leg bone's rotation (in its rotation mode), or in Controls output each leg control's location and rotation,
+    and the body bone's (or the object's) location, rotation and scale. The bake keys exactly these."""
     setup = RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
+    if setup.output_mode == "CONTROLS":  # the controls' location and rotation (``controls``), not the leg bones
+        for name in ControlWriter(obj, setup).names:
+            channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
+        return channels
     for chain in setup.chains:
         for name in chain:
             channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))

@@ -85,7 +85,7 @@ class PROCEDURAL_LEGS_PT_leg(_LegsPanel, bpy.types.Panel):
         for name in ("chain_length", "foot_bones", "rest_position", "reach", "step_height", "step_duration",
                      "swing_curve", "upward_bias", "side", "group", "phase_offset"):
             layout.prop(leg, name)
-        if leg.target_control or leg.pole_control:
+        if obj.procedural_legs.output_mode == "CONTROLS" or leg.target_control or leg.pole_control:
             layout.prop_search(leg, "target_control", obj.data, "bones")
             layout.prop_search(leg, "pole_control", obj.data, "bones")
         layout.prop(leg, "use_pole")
@@ -114,6 +114,9 @@ class PROCEDURAL_LEGS_PT_walk(_LegsPanel, bpy.types.Panel):
         else:
             layout.prop(settings, "duty_factor")
             layout.prop(settings, "stride")
+        layout.prop(settings, "output_mode")
+        if settings.output_mode == "CONTROLS":
+            layout.prop_search(settings, "body_control", context.object.data, "bones")
         layout.prop_search(settings, "body_bone", context.object.data, "bones")
         for name in ("body_height_weight", "body_tilt_weight", "body_smoothing"):
             layout.prop(settings, name)

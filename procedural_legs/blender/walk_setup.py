@@ -22,6 +22,7 @@ from . import ground as ground_mod
 from . import pose, pose_math, user_channels
 from .body_motion import body_motion_sources, motion_key, sampling_notice
 from .cache_keys import fcurve_digest, object_base_key, rounded_key, static_channels
+from .controls import ControlWriter
 from .rig import RigError
 from .rig_config import RigSetup
 
@@ -45,6 +46,8 @@ class Walk:
         self.name = obj.name
         self.setup = setup or RigSetup.build(obj)
         self.writer = pose.ChainWriter(obj, self.setup.chains, self.setup.config.foot_bones)
+        # Controls output: the leg controls the walk poses instead of the leg bones (None: bone rotations)
+        self.controls = ControlWriter(obj, self.setup) if self.setup.output_mode == "CONTROLS" else None
         self.states = {}  # frame -> WalkerState
         self.bodies = {}  # frame -> sampled animated body matrix (before the core's offset)
         self.key = None

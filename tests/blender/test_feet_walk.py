@@ -24,12 +24,7 @@ def _walking(kind, ground="flat", walk=WALK, distance=DISTANCE, stand=STAND):
     on animal_walks' rolling terrain (``noise``: ``terrain.noise(0.3, 3.0, 1)``, +-0.3 m, as a 0.05 m mesh)."""
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 1 + walk + stand
-    environment = scenery.new_collection("Environment")
-    if ground == "flat":
-        environment.objects.link(plane())
-    else:
-        scenery.terrain("Ground", terrain.noise(0.3, 3.0, 1).height_at, size=(5.0, 7.0), resolution=0.05,
-                        center=(0.0, -2.0), collection=environment)
+    environment = ground_collection(ground)
     getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
     obj = bpy.context.object
     bpy.ops.object.mode_set(mode="OBJECT")
@@ -39,6 +34,17 @@ def _walking(kind, ground="flat", walk=WALK, distance=DISTANCE, stand=STAND):
     along = np.minimum(frames - 1, walk) / walk * distance
     scene_motion.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
     return obj
+
+
+def ground_collection(ground):
+    """A collection "Environment" with a plane (``flat``) or animal_walks' rolling terrain (``noise``)."""
+    environment = scenery.new_collection("Environment")
+    if ground == "flat":
+        environment.objects.link(plane())
+    else:
+        scenery.terrain("Ground", terrain.noise(0.3, 3.0, 1).height_at, size=(5.0, 7.0), resolution=0.05,
+                        center=(0.0, -2.0), collection=environment)
+    return environment
 
 
 def _foot_bones(obj, leg):

@@ -1,0 +1,113 @@
+"""Controls output (``output_mode`` CONTROLS): where the walk puts a rig's own IK controls, so that the rig's
+constraints pose its legs (a Rigify-generated rig, a game rig with IK constraints).
+
+Per leg, the *target control* (``leg.target_control``) keeps its rest offset to the foot: the foot as the walk
+lays it on the ground (the ankle, the chain's end, turned by the foot's rotation from rest; a leg without foot
+bones turns with the body), so ``control = T(ankle) @ turn @ T(-ankle at rest) @ control at rest`` in armature
+space. The optional *pole control* goes along the knee's bend direction (the knee's offset from the line hip to
+ankle), at its rest distance from the knee, turned as the foot is. The body's height and tilt go on the body
+control (``body_control``, the body owner: ``rig.body_bone_name``), as on the body bone in bone mode.
+
+``ControlWriter`` holds the rest data (names, never bpy references); ``pose.apply`` turns its armature-space
+matrices into the controls' channels.
+"""
+
+import numpy as np
+
+from .pose_math import to_numpy
+
+
+class ControlWriter:
+    """Rest data of a rig's leg controls for the legs of a ``rig_config.RigSetup`` (its used legs, in order)."""
+
+    def __init__(self, obj, setup):
+        bones = obj.data.bones
+        settings = obj.procedural_legs
+        feet = setup.config.foot_bones
+        self.targets, self.poles, self.feet = [], [], []
+        self.ankle_index, self.knee_index = [], []
+        self.target_offsets, self.pole_offsets, self.pole_distances, self.pole_directions = [], [], [], []
+        for leg, (chain, index) in enumerate(zip(setup.chains, setup.leg_indices, strict=True)):
+            count = int(feet[leg]) if feet is not None else 0
+            names = chain[:len(chain) - count]  # hip to ankle
+            joints = np.array([tuple(bones[n].head_local) for n in names] + [tuple(bones[names[-1]].tail_local)],
+                              dtype=np.float64)
+            ankle = joints[-1]
+            settings_leg = settings.legs[index]
+            target = settings_leg.target_control
+            self.targets.append(target)
+            self.feet.append(count > 0)
+            self.ankle_index.append(len(names))
+            rest = to_numpy(bones[target].matrix_local)
+            rest[:3, 3] -= ankle  # the control's rest matrix seen from the ankle at rest
+            self.target_offsets.append(rest)
+            pole = settings_leg.pole_control if settings_leg.pole_control in bones else ""
+            knee = _knee(joints) if pole else None
+            if knee is None:
+                pole = ""
+            self.poles.append(pole)
+            self.knee_index.append(knee)
+            if pole:
+                rest = to_numpy(bones[pole].matrix_local)
+                offset = rest[:3, 3] - joints[knee]
+                distance = float(np.linalg.norm(offset))
+                self.pole_distances.append(distance)
+                self.pole_directions.append(offset / distance if distance > 1e-12 else _bend(*joints[[0, knee, -1]]))
+                self.pole_offsets.append(rest)
+            else:
+                self.pole_distances.append(0.0)
+                self.pole_directions.append(None)
+                self.pole_offsets.append(None)
+        self.names = tuple(self.targets) + tuple(p for p in self.poles if p)
+        self.parents = {name: (bones[name].parent.name if bones[name].parent is not None else None)
+                        for name in self.names}
+
+    def matrices(self, joints, turns):
+        """{control: armature-space 4x4 matrix}. ``joints`` (L,J,3) the solved joints in armature space,
+        ``turns`` (L,3,3) each foot's armature-space rotation from rest."""
+        result = {}
+        for leg, target in enumerate(self.targets):
+            turn = np.eye(4)
+            turn[:3, :3] = turns[leg]
+            ankle = joints[leg, self.ankle_index[leg]]
+            matrix = turn @ self.target_offsets[leg]
+            matrix[:3, 3] += ankle
+            result[target] = matrix
+            pole = self.poles[leg]
+            if pole:
+                knee = joints[leg, self.knee_index[leg]]
+                hip = joints[leg, 0]
+                bend = _bend(hip, knee, ankle)
+                if bend is None:  # a straight leg: the rest direction from the knee, turned with the foot
+                    bend = turns[leg] @ self.pole_directions[leg]
+                matrix = turn @ self.pole_offsets[leg]
+                matrix[:3, 3] = knee + self.pole_distances[leg] * bend
+                result[pole] = matrix
+        return result
+
+
+def _bend(hip, knee, ankle):
+    """Unit direction of ``knee``'s offset from the line ``hip``-``ankle``, or None for a straight leg."""
+    axis = ankle - hip
+    length = float(np.linalg.norm(axis))
+    if length < 1e-9:
+        return None
+    axis = axis / length
+    offset = knee - hip
+    offset = offset - axis * float(offset @ axis)
+    size = float(np.linalg.norm(offset))
+    return offset / size if size > 1e-6 * length else None
+
+
+def _knee(joints):
+    """Index of the interior joint farthest from the line from the hip to the ankle at rest (the knee), None for
+    a chain of one bone or a straight one."""
+    best, farthest = None, 0.0
+    for k in range(1, len(joints) - 1):
+        axis = joints[-1] - joints[0]
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+        offset = joints[k] - joints[0]
+        distance = float(np.linalg.norm(offset - axis * float(offset @ axis)))
+        if distance > farthest:
+            best, farthest = k, distance
+    return best

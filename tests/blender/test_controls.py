@@ -1,0 +1,327 @@
+"""Controls output (issue 14 item 1): a rig with IK controls walks through them, its own constraints posing the
+legs. Rigify-generated rigs (Detect Legs proposes the foot IK controls, Controls output and the torso as body
+control) keyed to walk 4 m in 160 frames then stand, over flat and noise ground: the feet read on the DEF bones
+keep animal_walks' thresholds live and baked; preview off gives every channel back bit for bit; the bake keys
+the controls only and its deform bones carry the walk through a default glTF export. A plain IK rig (two-bone
+legs, an IK constraint to a target bone, a pole) walks in Controls output too."""
+
+import bpy
+import numpy as np
+import pytest
+from test_detect_feet import generated, rigify  # noqa: F401 - the fixture
+from test_export import exporters, imported_feet  # noqa: F401 - the fixture enables the exporters
+from test_feet_walk import _touch_and_slide, ground_collection
+
+from procedural_legs.blender import (
+    action_api,
+    bake,
+    creatures,
+    detect,
+    ops,
+    preview,
+    problems,
+    rig,
+    scene_motion,
+)
+from procedural_legs.blender.creatures import BoneSpec
+
+WALK, STAND, DISTANCE = 160, 40, 4.0  # animal_walks' walk: 4 m in 160 frames (0.6 m/s at 24 fps)
+pytestmark = pytest.mark.usefixtures("rigify")
+
+
+def _key_walk(obj, walk, distance, stand):
+    """The object keyed to walk ``distance`` along -Y (Rigify's creatures face -Y) in ``walk`` frames, then stand."""
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 1 + walk + stand
+    frames = 1 + np.arange(walk + stand + 1)
+    along = np.minimum(frames - 1, walk) / walk * distance
+    scene_motion.key_transforms(obj, frames, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(frames)))
+
+
+def _rigify_walking(kind, ground="flat", walk=WALK, distance=DISTANCE, stand=STAND):
+    environment = ground_collection(ground)
+    obj = generated(kind)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    ops.detect_legs(obj)
+    obj.procedural_legs.environment = environment
+    _key_walk(obj, walk, distance, stand)
+    return obj
+
+
+def _foot_points(obj, leg):
+    """The leg's foot points: the tails of its tip bone, its foot bones and every bone below them."""
+    chain, foot = detect.foot_split(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+    last = obj.data.bones[(foot or chain)[-1]]
+    return [chain[-1], *foot, *(b.name for b in last.children_recursive)]
+
+
+def _track(obj, frames):
+    """(F, points, 3) world tails of every leg's foot points (``_foot_points``), the legs one after another."""
+    scene = bpy.context.scene
+    names = [n for leg in obj.procedural_legs.legs for n in _foot_points(obj, leg)]
+    out = []
+    for frame in frames:
+        scene.frame_set(frame)
+        w = np.array(obj.matrix_world)
+        out.append(np.array([tuple(obj.pose.bones[n].tail) for n in names]) @ w[:3, :3].T + w[:3, 3])
+    return np.array(out)
+
+
+def _channels(obj):
+    """Every pose bone's and the object's transform channels, as Blender holds them."""
+    owners = [obj, *obj.pose.bones]
+    return [tuple(tuple(getattr(o, p)) for p in ("location", "rotation_quaternion", "rotation_euler",
+                                                   "rotation_axis_angle", "scale")) for o in owners]
+
+
+def _measure(obj, points, air, walk):
+    """animal_walks' numbers of a walk from its DEF foot points (F, P, 3) and the walker's airborne flags:
+    {under: deepest point under the ground, sink: deepest under its rest height above it, slide: most a
+    touching point moved, pair_up: walking frames with both legs of a pair up, down: fewest feet down}."""
+    legs = obj.procedural_legs.legs
+    ground = scene_motion.environment_height(obj.procedural_legs.environment, points.reshape(-1, 3)[:, :2])
+    ground = ground.reshape(points.shape[:2])
+    assert np.isfinite(ground).all()
+    rest = np.array([obj.data.bones[n].tail_local[2] for leg in legs for n in _foot_points(obj, leg)])
+    z = points[..., 2]
+    above = z - ground - rest
+    sizes = [len(_foot_points(obj, leg)) for leg in legs]
+    touching, slide, at = [], 0.0, 0
+    for size in sizes:
+        down, moved = _touch_and_slide(above[:, at:at + size], points[:, at:at + size, :2])
+        touching.append(down)
+        slide = max(slide, moved)
+        at += size
+    touching = np.array(touching).T[:walk]
+    pair_up = 0
+    for group in {leg.group for leg in legs}:
+        pair = [i for i, leg in enumerate(legs) if leg.group == group]
+        pair_up += int((air[:, pair[0]] & air[:, pair[1]]).sum())
+    return {"under": max(0.0, -float((z - ground).min())), "sink": max(0.0, -float(above.min())), "slide": slide,
+            "pair_up": pair_up, "down": int((~air).sum(axis=1).min()), "touching": int(touching.sum(axis=1).min())}
+
+
+def _live(obj, walk):
+    scene = bpy.context.scene
+    frames = list(range(scene.frame_start, scene.frame_end + 1))
+    scene.frame_set(frames[-1])  # where the preview is switched off
+    before = _channels(obj)
+    obj.procedural_legs.live_preview = True
+    points = _track(obj, frames)
+    assert preview.status(obj) is None
+    states = preview.walk_of(obj).states
+    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
+    obj.procedural_legs.live_preview = False
+    return frames, points, air, before
+
+
+def _controls(obj):
+    legs = obj.procedural_legs.legs
+    return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control}
+
+
+def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
+    obj = generated("basic_quadruped")
+    ops.detect_legs(obj)
+    settings = obj.procedural_legs
+    assert [leg.target_control for leg in settings.legs] == ["foot_ik.L", "foot_ik.R", "front_foot_ik.L",
+                                                            "front_foot_ik.R"]
+    assert settings.output_mode == "CONTROLS" and settings.body_control == "torso"
+    assert rig.body_bone_name(obj) == "torso"
+    assert problems.find_problems(obj) == [problem for problem in problems.find_problems(obj)
+                                           if problem.code == problems.NO_ENVIRONMENT]
+    bones = obj.data.bones
+    for leg in settings.legs:
+        chain, foot = detect.foot_split(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+        assert all(n.startswith("DEF-") for n in chain + foot)  # the controls are not leg bones, nor ORG/MCH
+        # The chain the rig's IK solves: MCH-<thigh>_ik, MCH-<shin>_ik (and the paw's foot), with the DEF chain's
+        # hip, knee and ankle, and its length (the twist segments lie on their bone).
+        stem = leg.target_control[:-len("_foot_ik.L")] if leg.target_control.startswith("front") else ""
+        prefix = f"{stem}_" if stem else ""
+        side = leg.target_control[-2:]
+        ik = [f"MCH-{prefix}thigh_ik{side}", f"MCH-{prefix}shin_ik{side}"]
+        ik_joints = [np.array(bones[n].head_local) for n in ik] + [np.array(bones[ik[-1]].tail_local)]
+        def_joints = {n: np.array(bones[n].head_local) for n in chain}
+        assert np.allclose(ik_joints[0], def_joints[chain[0]], atol=1e-6)
+        assert np.allclose(ik_joints[1], def_joints[f"DEF-{prefix}shin{side}"], atol=1e-6)
+        ik_length = sum(bones[n].length for n in ik)
+        def_length = sum(bones[n].length for n in chain if "thigh" in n or "shin" in n)
+        assert abs(ik_length - def_length) < 1e-5
+        assert any(c.type == "IK" and c.chain_count == 2 for c in obj.pose.bones[ik[-1]].constraints)
+
+
+def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_baked():
+    """animal_walks' thresholds on the DEF bones (flat): no point more than 3 mm under the ground, a touching
+    point slides at most 2 mm, at least two feet down and never a left/right pair up; preview off restores
+    every channel bit for bit; the dense bake keys the controls only and plays the live walk within 10 um."""
+    obj = _rigify_walking("basic_quadruped")
+    frames, points, air, before = _live(obj, WALK)
+    assert _channels(obj) == before  # every control, the torso, every other bone and the object, bit for bit
+    found = _measure(obj, points, air, WALK)
+    print("flat live", found)
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
+    assert np.ptp(points[:, :, 1]) > 3.5  # it really walked
+    result = bake.bake(obj)
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
+    assert bones == _controls(obj) | {"torso"}, bones
+    assert result.method == "frame_set"
+    baked = _track(obj, frames)
+    assert np.abs(baked - points).max() < 1e-5
+    assert _measure(obj, baked, air, WALK) == found
+
+
+def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_sparse():
+    """The noise terrain (+-0.3 m): the thresholds reached are asserted (measured on bpy 5.0: printed); the
+    sparse bake is verified within its 1 mm on every frame."""
+    obj = _rigify_walking("basic_quadruped", "noise")
+    frames, points, air, before = _live(obj, WALK)
+    assert _channels(obj) == before
+    found = _measure(obj, points, air, WALK)
+    print("noise live", found)
+    assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.003
+    result = bake.bake(obj, mode="SPARSE")
+    print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
+    assert result.verified and result.max_foot_error <= 1e-3
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    assert {path.split('"')[1] for path in paths if path.startswith("pose.bones")} == _controls(obj) | {"torso"}
+    baked = _track(obj, frames)
+    assert np.abs(baked - points).max() < 2e-3
+
+
+GLTF_SHEAR = ("Rigify's leg IK (legacy solver, ik_stretch 0.1 on its MCH bones) scales the leg bones by up to 0.9 % "
+              "even within reach, volume kept: the DEF shins' local transforms then hold a shear (0.5 %) that "
+              "glTF's TRS cannot carry: feet 5.1 mm off (the thighs 3 um)")
+
+
+@pytest.mark.parametrize("bound", [0.01, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
+def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path, bound):
+    """The bake with the exporter's and importer's defaults: the re-import plays the walk (the DEF feet go 1.5 m
+    along it), within ``bound`` of the baked rig on every frame sampled."""
+    obj = _rigify_walking("basic_quadruped", walk=60, distance=1.5, stand=0)
+    assert bake.bake(obj).method == "frame_set"
+    walk = obj.procedural_legs.bake_action.name
+    frames = list(range(1, 61, 4))
+    names = [leg.tip_bone for leg in obj.procedural_legs.legs]
+    lengths = {name: obj.data.bones[name].length for name in names}
+    baked = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        w = np.array(obj.matrix_world)
+        baked.append([w[:3, :3] @ np.array(obj.pose.bones[n].tail) + w[:3, 3] for n in names])
+    baked = np.array(baked)
+    path = tmp_path / "walk.glb"
+    assert bpy.ops.export_scene.gltf(filepath=str(path)) == {"FINISHED"}
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert bpy.ops.import_scene.gltf(filepath=str(path)) == {"FINISHED"}
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE" and names[0] in o.data.bones)  # not the metarig
+    assert walk in arm.animation_data.action.name
+    played = imported_feet(arm, names, lengths, frames)
+    assert np.ptp(played[:, :, 1]) > 1.0
+    assert np.linalg.norm(played - baked, axis=2).max() < bound
+
+
+# -- a plain IK rig ----------------------------------------------------------------------------------
+
+def _plain_ik_rig():
+    """A biped: two-bone legs (thigh, shin) and a foot, an IK constraint on each shin aimed at a foot control at
+    the ankle (the foot copies its rotation), a pole control in front of the knee."""
+    specs = [BoneSpec("root", (0, 0, 0), (0, 0.3, 0)), BoneSpec("pelvis", (0, 0, 1.0), (0, 0, 1.2), "root")]
+    for side, x in (("L", 0.15), ("R", -0.15)):
+        specs += [
+            BoneSpec(f"thigh.{side}", (x, 0, 1.0), (x, -0.05, 0.55), "pelvis"),
+            BoneSpec(f"shin.{side}", (x, -0.05, 0.55), (x, 0, 0.1), f"thigh.{side}", True),
+            BoneSpec(f"foot.{side}", (x, 0, 0.1), (x, -0.2, 0.0), f"shin.{side}", True),
+            BoneSpec(f"foot_ctrl.{side}", (x, 0, 0.1), (x, -0.2, 0.0), "root"),
+            BoneSpec(f"knee_ctrl.{side}", (x, -0.6, 0.55), (x, -0.7, 0.55), "root"),
+        ]
+    obj = creatures.build_armature("IKRig", specs)
+    for side in "LR":
+        ik = obj.pose.bones[f"shin.{side}"].constraints.new("IK")
+        ik.target, ik.subtarget, ik.chain_count = obj, f"foot_ctrl.{side}", 2
+        ik.pole_target, ik.pole_subtarget = obj, f"knee_ctrl.{side}"
+        copy = obj.pose.bones[f"foot.{side}"].constraints.new("COPY_ROTATION")
+        copy.target, copy.subtarget = obj, f"foot_ctrl.{side}"
+    # the pole angle that keeps the rest pose as it is
+    bpy.context.view_layer.update()
+    rest = np.array(obj.data.bones["shin.L"].tail_local)
+    best = None
+    for angle in np.radians([-90.0, 0.0, 90.0, 180.0]):
+        for side in "LR":
+            obj.pose.bones[f"shin.{side}"].constraints[0].pole_angle = angle
+        bpy.context.view_layer.update()
+        knee = np.array(obj.pose.bones["thigh.L"].tail)
+        error = float(np.linalg.norm(knee - np.array(obj.data.bones["thigh.L"].tail_local)))
+        if best is None or error < best[0]:
+            best = (error, angle)
+    for side in "LR":
+        obj.pose.bones[f"shin.{side}"].constraints[0].pole_angle = best[1]
+    bpy.context.view_layer.update()
+    assert best[0] < 1e-4 and np.linalg.norm(np.array(obj.pose.bones["shin.L"].tail) - rest) < 1e-4
+    return obj
+
+
+def test_plain_ik_rig_walks_in_controls_output():
+    """One leg per constraint, Controls output; the walk moves the foot and knee controls and the rig's IK puts
+    each ankle where the walk's chain ends (within 0.1 mm) and each knee on the walk's bend side."""
+    environment = ground_collection("flat")
+    obj = _plain_ik_rig()
+    ops.detect_legs(obj)
+    settings = obj.procedural_legs
+    assert [(leg.tip_bone, leg.chain_length, leg.target_control, leg.pole_control) for leg in settings.legs] == [
+        ("shin.L", 2, "foot_ctrl.L", "knee_ctrl.L"), ("shin.R", 2, "foot_ctrl.R", "knee_ctrl.R")]
+    assert settings.output_mode == "CONTROLS" and settings.body_control == ""
+    settings.environment = environment
+    _key_walk(obj, 48, 1.2, 12)
+    scene = bpy.context.scene
+    scene.frame_set(scene.frame_end)
+    before = _channels(obj)
+    settings.live_preview = True
+    ankles, knees, walked = [], [], []
+    for frame in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(frame)
+        w = np.array(obj.matrix_world)
+        ankles.append([w[:3, :3] @ np.array(obj.pose.bones[f"shin.{s}"].tail) + w[:3, 3] for s in "LR"])
+        knees.append([w[:3, :3] @ np.array(obj.pose.bones[f"thigh.{s}"].tail) + w[:3, 3] for s in "LR"])
+        walked.append(preview.walk_of(obj).states[frame].joints)
+    assert preview.status(obj) is None
+    settings.live_preview = False
+    assert _channels(obj) == before
+    ankles, knees, walked = np.array(ankles), np.array(knees), np.array(walked)
+    assert np.ptp(ankles[:, :, 1]) > 1.0
+    assert np.abs(ankles - walked[:, :, 2]).max() < 1e-4
+    assert np.abs(knees - walked[:, :, 1]).max() < 3e-3  # measured 1.1 mm (Blender's IK, its pole plane)
+    result = bake.bake(obj)
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    # the controls and the body (the Body Bone rule: the pelvis); the object's own keys are the user's
+    assert {p.split('"')[1] for p in paths if p.startswith("pose.bones")} == _controls(obj) | {"pelvis"}
+    assert rig.body_bone_name(obj) == "pelvis"
+    assert result.verified or result.max_foot_error < 1e-4
+
+
+def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses():
+    environment = ground_collection("flat")
+    obj = _plain_ik_rig()
+    ops.detect_legs(obj)
+    settings = obj.procedural_legs
+    settings.environment = environment
+    settings.legs[1].target_control = ""
+    found = problems.find_problems(obj)
+    assert [(p.leg_index, p.code) for p in found] == [(1, problems.NO_CONTROL)]
+    assert "no target control" in found[0].message
+    settings.legs[1].target_control = "shin.L"  # a bone of a leg
+    assert [(p.leg_index, p.code) for p in problems.find_problems(obj)] == [(1, problems.NO_CONTROL)]
+    settings.legs[1].target_control = "gone"
+    assert [(p.leg_index, p.code) for p in problems.find_problems(obj)] == [(1, problems.MISSING_BONE)]
+    settings.body_control = "nothing"
+    assert problems.MISSING_BONE in [p.code for p in problems.find_problems(obj) if p.leg_index is None]
+    settings.body_control = ""
+    _key_walk(obj, 10, 0.2, 0)
+    action = obj.animation_data.action
+    with pytest.raises(bake.BakeError, match="target control 'gone' is missing"):
+        bake.bake(obj)
+    assert obj.animation_data.action == action and settings.bake_action is None
+    settings.output_mode = "BONES"  # bone rotations need no control
+    assert [p for p in problems.find_problems(obj) if p.leg_index is not None] == []
