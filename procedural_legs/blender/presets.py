@@ -37,12 +37,12 @@ PRESET_SETTINGS = frozenset({
     "body_bone", "body_height_weight", "body_tilt_weight", "body_smoothing", "max_ray_distance", "slope_limit",
     "align_feet", "gait", "duty_factor", "stride", "max_airborne", "respect_neighbours", "preview_walk",
     "preview_velocity", "preview_turn_rate", "show_rest", "show_reach", "show_footholds", "show_trend",
-    "show_support",
+    "show_support", "output_mode", "body_control",
 })
 PRESET_LEG_SETTINGS = frozenset({
     "name", "enabled", "tip_bone", "chain_length", "rest_position", "reach", "step_height", "step_duration",
     "swing_curve", "upward_bias", "use_pole", "pole_position", "limit_mode", "limit_min_angle", "limit_max_angle",
-    "limit_cone_angle", "phase_offset", "side", "group",
+    "limit_cone_angle", "phase_offset", "side", "group", "target_control", "pole_control",
 })
 # A preset of a thousand legs is about 700 kB; its literals nest 4 deep (dict, list, dict, tuple).
 MAX_PRESET_BYTES = 8 * 1024 * 1024
@@ -100,7 +100,8 @@ def apply_dict(settings, data):
 
 
 def bone_names(obj):
-    """Every bone name the setup of ``obj`` refers to (the legs' chains, the body bone), sorted."""
+    """Every bone name the setup of ``obj`` refers to (the legs' chains and controls, the body bone and control),
+    sorted."""
     from . import rig
 
     names = set()
@@ -110,8 +111,8 @@ def bone_names(obj):
             names.update(rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length))
         except rig.RigError:
             names.add(leg.tip_bone)
-    if settings.body_bone:
-        names.add(settings.body_bone)
+        names.update((leg.target_control, leg.pole_control))
+    names.update((settings.body_bone, settings.body_control))
     return sorted(n for n in names if n)
 
 

@@ -8,6 +8,7 @@ legs, an IK constraint to a target bone, a pole) walks in Controls output too.""
 import bpy
 import numpy as np
 import pytest
+from test_cli import run_cli
 from test_detect_feet import generated, rigify  # noqa: F401 - the fixture
 from test_export import exporters, imported_feet  # noqa: F401 - the fixture enables the exporters
 from test_feet_walk import _touch_and_slide, ground_collection
@@ -18,6 +19,7 @@ from procedural_legs.blender import (
     creatures,
     detect,
     ops,
+    presets,
     preview,
     problems,
     rig,
@@ -266,15 +268,11 @@ def _plain_ik_rig():
 def test_plain_ik_rig_walks_in_controls_output():
     """One leg per constraint, Controls output; the walk moves the foot and knee controls and the rig's IK puts
     each ankle where the walk's chain ends (within 0.1 mm) and each knee on the walk's bend side."""
-    environment = ground_collection("flat")
-    obj = _plain_ik_rig()
-    ops.detect_legs(obj)
+    obj = _plain_ik_walking()
     settings = obj.procedural_legs
     assert [(leg.tip_bone, leg.chain_length, leg.target_control, leg.pole_control) for leg in settings.legs] == [
         ("shin.L", 2, "foot_ctrl.L", "knee_ctrl.L"), ("shin.R", 2, "foot_ctrl.R", "knee_ctrl.R")]
     assert settings.output_mode == "CONTROLS" and settings.body_control == ""
-    settings.environment = environment
-    _key_walk(obj, 48, 1.2, 12)
     scene = bpy.context.scene
     scene.frame_set(scene.frame_end)
     before = _channels(obj)
@@ -302,11 +300,8 @@ def test_plain_ik_rig_walks_in_controls_output():
 
 
 def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses():
-    environment = ground_collection("flat")
-    obj = _plain_ik_rig()
-    ops.detect_legs(obj)
+    obj = _plain_ik_walking(10, 0.2, 0)
     settings = obj.procedural_legs
-    settings.environment = environment
     settings.legs[1].target_control = ""
     found = problems.find_problems(obj)
     assert [(p.leg_index, p.code) for p in found] == [(1, problems.NO_CONTROL)]
@@ -318,10 +313,78 @@ def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses(
     settings.body_control = "nothing"
     assert problems.MISSING_BONE in [p.code for p in problems.find_problems(obj) if p.leg_index is None]
     settings.body_control = ""
-    _key_walk(obj, 10, 0.2, 0)
     action = obj.animation_data.action
     with pytest.raises(bake.BakeError, match="target control 'gone' is missing"):
         bake.bake(obj)
     assert obj.animation_data.action == action and settings.bake_action is None
     settings.output_mode = "BONES"  # bone rotations need no control
     assert [p for p in problems.find_problems(obj) if p.leg_index is not None] == []
+
+
+def _plain_ik_walking(walk=48, distance=1.2, stand=12):
+    environment = ground_collection("flat")
+    obj = _plain_ik_rig()
+    ops.detect_legs(obj)
+    obj.procedural_legs.environment = environment
+    _key_walk(obj, walk, distance, stand)
+    return obj
+
+
+def _keys(target):
+    return {(fc.data_path, fc.array_index): [tuple(k.co) + tuple(k.handle_left) + tuple(k.handle_right)
+                                             for k in fc.keyframe_points] for fc in action_api.fcurves(target)}
+
+
+def test_controls_output_range_bake_keeps_every_key_outside_and_its_preset_keeps_the_controls():
+    obj = _plain_ik_walking()
+    bake.bake(obj)
+    target = action_api.assigned(obj)
+    full = _keys(target)
+    assert {path.split('"')[1] for path, _ in full if path.startswith("pose.bones")} == _controls(obj) | {"pelvis"}
+    for fcurve in action_api.fcurves(target):  # spoil the range: the range bake must put the walk back
+        for key in fcurve.keyframe_points:
+            if 20 <= key.co[0] <= 30:
+                key.co[1] += 0.5
+    result = bake.bake_range(obj, 20, 30)
+    assert result.keys > 0
+    after = _keys(action_api.assigned(obj))
+    for channel, keys in full.items():
+        outside = [k for k in keys if not 20 <= k[0] <= 30]
+        assert [k for k in after[channel] if not 20 <= k[0] <= 30] == outside
+        inside = np.array([k[1] for k in keys if 20 <= k[0] <= 30])
+        assert np.abs(np.array([k[1] for k in after[channel] if 20 <= k[0] <= 30]) - inside).max() < 1e-6
+    data = presets.settings_to_dict(obj.procedural_legs)
+    assert data["settings"]["output_mode"] == "CONTROLS"
+    assert [(leg["target_control"], leg["pole_control"]) for leg in data["legs"]] == [
+        ("foot_ctrl.L", "knee_ctrl.L"), ("foot_ctrl.R", "knee_ctrl.R")]
+    assert {"foot_ctrl.L", "knee_ctrl.R"} <= set(presets.bone_names(obj))
+
+
+def _ankles(obj, frames):
+    scene = bpy.context.scene
+    out = []
+    for frame in frames:
+        scene.frame_set(frame)
+        w = np.array(obj.matrix_world)
+        out.append([w[:3, :3] @ np.array(obj.pose.bones[f"shin.{s}"].tail) + w[:3, 3] for s in "LR"])
+    return np.array(out)
+
+
+def test_command_line_bakes_the_controls(tmp_path):
+    """``python -m procedural_legs bake`` on a file whose rig has Controls output: the controls are keyed and play
+    the bake made in Blender."""
+    obj = _plain_ik_walking(24, 0.6, 0)
+    path = tmp_path / "ik.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    frames = list(range(1, 26))
+    bake.bake(obj)
+    expected = _ankles(obj, frames)
+    assert np.ptp(expected[:, :, 1]) > 0.4
+    bpy.ops.wm.read_homefile(use_empty=True)
+    code, out, err = run_cli("bake", path, "--output", tmp_path / "baked.blend")
+    assert code == 0, err
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "baked.blend"))
+    obj = bpy.data.objects["IKRig"]
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    assert {p.split('"')[1] for p in paths if p.startswith("pose.bones")} == _controls(obj) | {"pelvis"}
+    assert np.abs(_ankles(obj, frames) - expected).max() < 1e-5
