@@ -18,12 +18,30 @@ def _ours(function):
     return getattr(function, TAG, False)
 
 
+def _remove_copies(handlers, function):
+    for existing in [f for f in handlers if _ours(f) and f.__name__ == function.__name__]:
+        handlers.remove(existing)
+
+
 def add(kind, function):
     """Register ``function`` in ``bpy.app.handlers.<kind>``, replacing any earlier copy of it."""
     handlers = getattr(bpy.app.handlers, kind)
-    for existing in [f for f in handlers if _ours(f) and f.__name__ == function.__name__]:
-        handlers.remove(existing)
+    _remove_copies(handlers, function)
     handlers.append(tagged(function))
+
+
+def add_each(pairs):
+    """``add`` each (kind, function) of ``pairs``."""
+    for kind, function in pairs:
+        add(kind, function)
+
+
+def remove(function):
+    """Remove every copy of ``function`` (ours, by name) from every kind of handler."""
+    for kind in dir(bpy.app.handlers):
+        handlers = getattr(bpy.app.handlers, kind)
+        if isinstance(handlers, list):
+            _remove_copies(handlers, function)
 
 
 def remove_all():

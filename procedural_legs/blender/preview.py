@@ -98,6 +98,16 @@ def status(obj):
     return _status.get(obj.session_uid)
 
 
+def shown(obj):
+    """(frame, WalkerState) of the pose last written on ``obj`` (for the overlay and puppet mode), or None."""
+    return _last.get(obj.session_uid)
+
+
+def show(obj, frame, state):
+    """``state`` is the pose now written on ``obj`` (puppet mode writes poses outside the walk)."""
+    _last[obj.session_uid] = (frame, state)
+
+
 def cache_bytes():
     """Bytes held by every rig's cached states (at most ``CACHE_BUDGET``)."""
     return sum(walk.nbytes() for walk in _caches.values())
@@ -124,7 +134,8 @@ def restore(obj, scene=None):
 # --------------------------------------------------------------------------------------------------
 
 
-def _walk_for(obj):
+def walk_for(obj):
+    """The rig's ``walk_setup.Walk``, built anew when its setup, name or body motion sources changed."""
     walk = _caches.get(obj.session_uid)
     if (walk is not None and walk.setup.key == rig_config.setup_key(obj) and walk.name == obj.name
             and walk.motion_key == body_motion.motion_key(obj, walk.setup.body_bone)):
@@ -179,7 +190,7 @@ def _prepare(obj, scene, depsgraph, frame=None, shared=None, rigs=1):
         fault_hook(obj)
     if frame is None:
         frame = scene.frame_current + scene.frame_subframe
-    walk = _walk_for(obj)
+    walk = walk_for(obj)
     walk.begin_frame_change()  # the user's body per frame, computed once (for _finish)
     snapshot = snapshot_for_writing(obj)
     signature, surface = environment_surface(obj, depsgraph, shared)
@@ -218,7 +229,7 @@ def _finish(job, scene, depsgraph):
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
                foot_rotations=walker.foot_rotations(walk.setup.config, state))
     store_snapshot(obj, snapshot)
-    _last[obj.session_uid] = (frame, state)
+    show(obj, frame, state)
     return state
 
 
@@ -238,7 +249,7 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
                foot_rotations=walker.foot_rotations(walk.setup.config, state))
     store_snapshot(obj, snapshot)
-    _last[obj.session_uid] = (frame, state)
+    show(obj, frame, state)
     _stats["standing"] += 1
     return state
 
@@ -294,18 +305,26 @@ def ensure_tracks(scene, objects=None):
     return count
 
 
-def _fail(obj, error):
+def report_failure(statuses, obj, error, feature, prefix=""):
+    """Keep the message of ``error`` in ``statuses`` (session_uid -> message, for the panel) and print it once
+    (with its traceback unless it is a ``RigError``, whose message says what to fix): ``feature`` of the rig
+    switched off. Returns the message."""
     uid = obj.session_uid
     if isinstance(error, RigError):
-        message = str(error)
+        message = f"{prefix}{error}"
     else:
-        message = f"Live preview stopped: {type(error).__name__}: {error}"
-    first = _status.get(uid) != message
-    _status[uid] = message
+        message = f"{feature[:1].upper()}{feature[1:]} stopped: {type(error).__name__}: {error}"
+    first = statuses.get(uid) != message
+    statuses[uid] = message
     if first:
-        print(f"procedural_legs: live preview of '{obj.name}' switched off: {message}")
+        print(f"procedural_legs: {feature} of '{obj.name}' switched off: {message}")
         if not isinstance(error, RigError):
             traceback.print_exception(error)
+    return message
+
+
+def _fail(obj, error):
+    report_failure(_status, obj, error, "live preview")
     settings = obj.procedural_legs
     if settings.live_preview:
         settings.live_preview = False  # its update callback restores the rig's channels
@@ -362,17 +381,24 @@ def live_preview_toggled(obj, context):
     if obj.procedural_legs.live_preview:
         _status.pop(obj.session_uid, None)
         invalidate(obj)
-        if scene is not None and obj.name in scene.objects:
-            try:
-                if not body_motion.in_handler():
-                    # Outside any handler: sample a body track now when the body needs one (this goes back
-                    # to the current frame, which walks the rig already).
-                    body_motion.ensure_body_track(obj, scene)
-                drive(obj, scene, bpy.context.evaluated_depsgraph_get())
-            except Exception as error:  # noqa: BLE001
-                _fail(obj, error)
+        show_walk(obj, scene)
     else:
         _safe_restore(obj, scene)
+
+
+def show_walk(obj, scene):
+    """Pose ``obj`` (live preview on) with its walk at ``scene``'s current frame, outside the frame handler; a
+    failure switches its preview off with the message (``_fail``), nothing raises."""
+    if scene is None or obj.name not in scene.objects:
+        return
+    try:
+        if not body_motion.in_handler():
+            # Outside any handler: sample a body track now when the body needs one (this goes back to the current
+            # frame, which walks the rig already).
+            body_motion.ensure_body_track(obj, scene)
+        drive(obj, scene, bpy.context.evaluated_depsgraph_get())
+    except Exception as error:  # noqa: BLE001
+        _fail(obj, error)
 
 
 @persistent
@@ -553,14 +579,12 @@ def unregister_extra():
     remove_handlers()
 
 
-props.listen(invalidate, live_preview_toggled)
+props.listen(changed=invalidate, live_preview_toggled=live_preview_toggled)
 
 
 def add_handlers():
-    handlers.add("frame_change_post", on_frame_change)
-    handlers.add("load_post", on_file_load)
-    handlers.add("undo_post", on_undo_redo)
-    handlers.add("redo_post", on_undo_redo)
+    handlers.add_each((("frame_change_post", on_frame_change), ("load_post", on_file_load),
+                       ("undo_post", on_undo_redo), ("redo_post", on_undo_redo)))
 
 
 def remove_handlers():

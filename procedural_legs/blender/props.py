@@ -19,13 +19,17 @@ from bpy.props import (
 
 # What a settings change does to the live preview, which owns the cached walks (``listen``): the preview sits
 # above these settings and registers its callbacks here when imported, so the settings never import it.
-_listeners = {"changed": None, "live_preview_toggled": None}
+_listeners = {"changed": None, "live_preview_toggled": None, "puppet_toggled": None}
 
 
-def listen(changed, live_preview_toggled):
+def listen(**callbacks):
     """``changed(obj)`` runs on any edit of a setting of armature ``obj`` (cached walks are stale);
-    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off."""
-    _listeners["changed"], _listeners["live_preview_toggled"] = changed, live_preview_toggled
+    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off; ``puppet_toggled(obj,
+    context)`` when its puppet mode is (``blender/puppet.py``). Each module passes the callbacks it owns."""
+    unknown = callbacks.keys() - _listeners.keys()
+    if unknown:
+        raise TypeError(f"props.listen: no such callback {sorted(unknown)}")
+    _listeners.update(callbacks)
 
 
 def _settings_changed(self, context):
@@ -58,10 +62,17 @@ def _chain_changed(self, context):
     _settings_changed(self, context)
 
 
-def _live_preview_toggled(self, context):
-    toggled = _listeners["live_preview_toggled"]
-    if toggled is not None:
-        toggled(self.id_data, context)
+def _toggled(kind):
+    def update(self, context):
+        toggled = _listeners[kind]
+        if toggled is not None:
+            toggled(self.id_data, context)
+
+    return update
+
+
+_live_preview_toggled = _toggled("live_preview_toggled")
+_puppet_toggled = _toggled("puppet_toggled")
 
 
 GAIT_ITEMS = (
@@ -276,6 +287,14 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     live_preview: BoolProperty(
         name="Live Preview", default=False,
         description="Walk the legs in the viewport whenever the frame changes", update=_live_preview_toggled,
+    )
+    puppet: BoolProperty(
+        name="Puppet", default=False,
+        description="With Live Preview on and the timeline stopped, the legs step in real time while you move the "
+        "body (G, R, dragging a control), to block out a walk by hand. Wall-clock time, not frames: not "
+        "deterministic, and never what playback, scrubbing or a bake show. Switching it off poses the walk of "
+        "the current frame again; it switches itself off when a file is loaded",
+        update=_puppet_toggled,
     )
     preview_walk: BoolProperty(
         name="Preview Walk", default=False,

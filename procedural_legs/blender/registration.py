@@ -7,9 +7,9 @@ after all classes, in module order) and ``unregister_extra()`` (run first, in re
 
 import bpy
 
-from . import bake_ops, ops, overlay, presets, preview, props, ui
+from . import bake_ops, ops, overlay, presets, preview, props, puppet, ui
 
-MODULES = (props, ops, presets, ui, overlay, preview, bake_ops)
+MODULES = (props, ops, presets, ui, overlay, preview, puppet, bake_ops)
 CLASSES = tuple(cls for module in MODULES for cls in getattr(module, "CLASSES", ()))
 
 

@@ -127,7 +127,7 @@ class PROCEDURAL_LEGS_PT_preview(_LegsPanel, bpy.types.Panel):
     bl_parent_id = "PROCEDURAL_LEGS_PT_main"
 
     def draw(self, context):
-        from . import preview
+        from . import preview, puppet
 
         layout = self.layout
         layout.use_property_split = True
@@ -136,6 +136,7 @@ class PROCEDURAL_LEGS_PT_preview(_LegsPanel, bpy.types.Panel):
         if settings.preview_walk:
             layout.prop(settings, "preview_velocity")
             layout.prop(settings, "preview_turn_rate")
+        puppet.draw_toggle(layout, context)
         preview.draw_preview_section(layout, context)
 
 

@@ -50,7 +50,7 @@ def operator_exists(name):
 def observe():
     from importlib import import_module
     handlers = {{}}
-    for kind in ("frame_change_post", "load_post", "undo_post", "redo_post"):
+    for kind in ("frame_change_post", "load_post", "undo_post", "redo_post", "depsgraph_update_post"):
         handlers[kind] = sum(1 for f in getattr(bpy.app.handlers, kind)
                              if getattr(f, "_procedural_legs_handler", False))
     return {{
@@ -95,7 +95,8 @@ def test_install_enable_disable_reenable(extension_zip, tmp_path):
     assert states["module_loaded"]
     # The installed copy is the zip's, in the isolated user folder, not the source checkout.
     assert "extensions" in states["module_file"] and str(REPO) not in states["module_file"]
-    one_each = {"frame_change_post": 1, "load_post": 1, "undo_post": 1, "redo_post": 1}
+    one_each = {"frame_change_post": 1, "load_post": 2, "undo_post": 2, "redo_post": 2,  # preview's, puppet's
+                "depsgraph_update_post": 1}
     none = dict.fromkeys(one_each, 0)
     for key in ("installed", "enabled_0", "enabled_1", "after_reenable"):
         state = states[key]

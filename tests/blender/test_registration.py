@@ -7,7 +7,7 @@ import bpy
 import procedural_legs
 from procedural_legs.blender import handlers, overlay, preview, registration
 
-OUR_HANDLER_KINDS = {"frame_change_post": 1, "load_post": 1, "undo_post": 1, "redo_post": 1}
+OUR_HANDLER_KINDS = {"frame_change_post": 1, "load_post": 2, "undo_post": 2, "redo_post": 2, "depsgraph_update_post": 1}
 
 
 def test_registered_once_with_every_handler():
