@@ -19,13 +19,17 @@ from bpy.props import (
 
 # What a settings change does to the live preview, which owns the cached walks (``listen``): the preview sits
 # above these settings and registers its callbacks here when imported, so the settings never import it.
-_listeners = {"changed": None, "live_preview_toggled": None}
+_listeners = {"changed": None, "live_preview_toggled": None, "puppet_toggled": None}
 
 
-def listen(changed, live_preview_toggled):
+def listen(**callbacks):
     """``changed(obj)`` runs on any edit of a setting of armature ``obj`` (cached walks are stale);
-    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off."""
-    _listeners["changed"], _listeners["live_preview_toggled"] = changed, live_preview_toggled
+    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off; ``puppet_toggled(obj,
+    context)`` when its puppet mode is (``blender/puppet.py``). Each module passes the callbacks it owns."""
+    unknown = callbacks.keys() - _listeners.keys()
+    if unknown:
+        raise TypeError(f"props.listen: no such callback {sorted(unknown)}")
+    _listeners.update(callbacks)
 
 
 def _settings_changed(self, context):
@@ -58,10 +62,17 @@ def _chain_changed(self, context):
     _settings_changed(self, context)
 
 
-def _live_preview_toggled(self, context):
-    toggled = _listeners["live_preview_toggled"]
-    if toggled is not None:
-        toggled(self.id_data, context)
+def _toggled(kind):
+    def update(self, context):
+        toggled = _listeners[kind]
+        if toggled is not None:
+            toggled(self.id_data, context)
+
+    return update
+
+
+_live_preview_toggled = _toggled("live_preview_toggled")
+_puppet_toggled = _toggled("puppet_toggled")
 
 
 GAIT_ITEMS = (
@@ -195,13 +206,24 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
     target_control: StringProperty(
         name="Target Control",
         description="The rig's own IK control for this foot (Rigify's foot_ik.L, an IK constraint's target), "
-        "found by Detect Legs. Recorded only: the output mode that drives the rig's controls is not built yet",
+        "found by Detect Legs. In Controls output mode the walk moves it where the foot goes (keeping its rest "
+        "offset to the foot) and the rig's constraints pose the leg",
+        update=_settings_changed,
     )
     pole_control: StringProperty(
         name="Pole Control",
-        description="The rig's own IK pole control for this leg, found by Detect Legs. Recorded only: the "
-        "output mode that drives the rig's controls is not built yet",
+        description="The rig's own IK pole control for this leg, found by Detect Legs (optional). In Controls "
+        "output mode the walk places it along the knee's bend direction, at its rest distance from the knee",
+        update=_settings_changed,
     )
+
+
+OUTPUT_MODE_ITEMS = (
+    ("BONES", "Bone Rotations", "The walk writes the rotation of every leg bone (rigs without IK controls)"),
+    ("CONTROLS", "Rig Controls", "The walk moves each leg's target control (and pole control) and the body "
+     "control; the rig's own constraints pose the legs (Rigify-generated rigs, game rigs with IK constraints). "
+     "The bake keys the controls"),
+)
 
 
 class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
@@ -213,6 +235,17 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     body_bone: StringProperty(
         name="Body Bone",
         description="Bone that carries the legs; empty: the common ancestor of the leg roots, else the object",
+        update=_settings_changed,
+    )
+    output_mode: EnumProperty(
+        name="Output", items=OUTPUT_MODE_ITEMS, default="BONES", update=_settings_changed,
+        description="What the walk writes: the leg bones' rotations, or the rig's own IK controls (set by Detect "
+        "Legs on a rig whose legs have IK controls)",
+    )
+    body_control: StringProperty(
+        name="Body Control",
+        description="Controls output: the rig's control that carries the body and gets its height and tilt "
+        "(Rigify's torso, set by Detect Legs); empty: the Body Bone rule",
         update=_settings_changed,
     )
     body_height_weight: FloatProperty(
@@ -285,6 +318,14 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     live_preview: BoolProperty(
         name="Live Preview", default=False,
         description="Walk the legs in the viewport whenever the frame changes", update=_live_preview_toggled,
+    )
+    puppet: BoolProperty(
+        name="Puppet", default=False,
+        description="With Live Preview on and the timeline stopped, the legs step in real time while you move the "
+        "body (G, R, dragging a control), to block out a walk by hand. Wall-clock time, not frames: not "
+        "deterministic, and never what playback, scrubbing or a bake show. Switching it off poses the walk of "
+        "the current frame again; it switches itself off when a file is loaded",
+        update=_puppet_toggled,
     )
     preview_walk: BoolProperty(
         name="Preview Walk", default=False,
