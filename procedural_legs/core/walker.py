@@ -35,10 +35,11 @@ A planted foot genuinely beyond its chain's reach (a teleport, a body faster tha
 anywhere for the forced step) is not dragged: it stays on its foothold, its chain points straight at it
 and ``ik_status`` says UNREACHABLE until the foot lifts (``metrics`` counts such frames).
 
-World +Z is up (rays go straight down). ``ground(origins (N,3), directions (N,3), max_distance) -> (hit
-(N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world. Nothing is global,
-nothing random; the input state is never modified (its arrays are read-only) and the same inputs give a
-bit-identical state.
+World +Z is up (rays go straight down) for a rig with ``surface`` GROUND (the default); a CLIMB rig is stepped the
+same way in its surface frame, whose +Z is the surface's up (``surface.py``). ``ground(origins (N,3), directions
+(N,3), max_distance) -> (hit (N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world.
+Nothing is global, nothing random; the input state is never modified (its arrays are read-only) and the same inputs
+give a bit-identical state.
 """
 
 from __future__ import annotations
