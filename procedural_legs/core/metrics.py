@@ -211,3 +211,16 @@ def segment_crossings(states, config, ground, tolerance: float = SEGMENT_TOLERAN
         touch = np.linalg.norm(np.asarray(pts, dtype=float) - feet, axis=1) <= tolerance  # on the foothold itself
         out.ravel()[rows] = hit & (along < reach) & ~touch
     return out.any(axis=2)
+
+
+def ride_heights(states, ground, distance: float = 5.0) -> np.ndarray:
+    """(F,) per state: how far the surface lies under the body's origin along its down (its body matrix's -z),
+    through the walker's ground query, up to ``distance``; NaN where nothing is hit."""
+    if not len(states):
+        return np.zeros(0)
+    bodies = np.array([s.body_matrix for s in states], dtype=float)
+    origins = bodies[:, :3, 3]
+    down = -bodies[:, :3, 2] / np.linalg.norm(bodies[:, :3, 2], axis=1)[:, None]
+    hit, pts, _ = ground(origins, down, float(distance))
+    return np.where(np.asarray(hit, dtype=bool), np.linalg.norm(np.asarray(pts, dtype=float) - origins, axis=1),
+                    np.nan)

@@ -14,9 +14,11 @@ which the surface the rig stands on lies level. Each frame of a climbing rig:
    limit (against the frame's up: set it above 90 degrees to climb a wall from the floor) and the reach allow;
    each foothold keeps its normal, and a foot swings along the sum of the normals of the surface it leaves and
    the one it lands on (``swing_up``: away from both);
-3. after the step, the frame turns toward the surface under the feet (``turn``): the unit mean of the planted
-   feet's normals and the normal of the plane through them, about the body's origin, smoothed with the body's
-   time constant; the body keeps its ride height through the ground rules (``body.settle``) in the new frame.
+3. after the step, the frame turns toward the surface under the footholds (``turn``; planted feet and swing
+   targets: the unit mean of their normals and the normal of the plane through them) about the animated body's
+   origin and moves that surface to the animated body's ride height under it (its height over its rest points),
+   smoothed with the body's time constant; the ground rules (``body.settle``) add their offsets in the new
+   frame.
 
 The state handed out is in the world (``in_frame`` with the frame); planted feet keep their world positions
 bit for bit. Nothing here sees bpy.
@@ -118,22 +120,38 @@ def surface_normal(feet: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     return mean
 
 
-def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constant: float) -> np.ndarray:
-    """(4,4) rigid turn about the body's origin that brings its up (``body``'s z axis) toward ``target_up``
-    by the share ``1 - exp(-dt / time_constant)`` of the angle between them (all of it with no time
-    constant); identity without a target."""
+def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constant: float,
+         plane: tuple | None = None) -> np.ndarray:
+    """(4,4) rigid turn about the origin of ``body`` (the animated body in the frame) that brings its up (its z
+    axis) toward ``target_up`` by the share ``1 - exp(-dt / time_constant)`` of the angle between them (all of it
+    with no time constant) and, with ``plane`` (footholds (N,3), their normals (N,3), the height (m) the body rides
+    above them), moves each foothold's surface that share of the way to that height under the body along its
+    normal (their mean: at a concave edge the wall ahead pushes the body back as the floor holds it up); identity
+    without a target."""
     if target_up is None:
         return np.eye(4)
+    share = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
     up = body[:3, 2] / np.linalg.norm(body[:3, 2])
+    pivot = body[:3, 3]
     axis = np.cross(up, target_up)
     s = float(np.linalg.norm(axis))
-    c = float(up @ target_up)
-    angle = math.atan2(s, c)
-    if angle < 1e-12:
-        return np.eye(4)
-    if s < 1e-12:  # opposite: about the body's forward axis
-        axis, s = body[:3, 1] / np.linalg.norm(body[:3, 1]), 1.0
-    share = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
-    r = rotation_from_vector(axis / s * angle * share)
-    pivot = body[:3, 3]
-    return compose(r, pivot - r @ pivot)
+    angle = math.atan2(s, float(up @ target_up))
+    r = np.eye(3)
+    if angle >= 1e-12:
+        if s < 1e-12:  # opposite: about the body's forward axis
+            axis, s = body[:3, 1] / np.linalg.norm(body[:3, 1]), 1.0
+        r = rotation_from_vector(axis / s * angle * share)
+    shift = pivot - r @ pivot
+    if plane is not None:
+        # the plane through the footholds to the ride height under the body, along its normal; and no foothold's
+        # own surface nearer than ``_NEAREST`` of that height (at a concave edge: the wall ahead pushes back)
+        points, normals, height = (np.asarray(x, dtype=float) for x in plane)
+        centre = points.mean(axis=0)
+        shift = shift + share * (float(height) - float((pivot - centre) @ target_up)) * target_up
+        near = np.maximum(_NEAREST * float(height) - np.einsum("ij,ij->i", pivot + shift - points, normals), 0.0)
+        if near.any():
+            shift = shift + normals[np.argmax(near)] * near.max()
+    return compose(r, shift)
+
+
+_NEAREST = 0.8  # share of the ride height no surface under a foothold comes nearer the climbing body than

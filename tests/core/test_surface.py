@@ -27,9 +27,10 @@ def climber(**options):
 
 @pytest.fixture(scope="module")
 def up_the_wall():
-    """The spider keyed straight forward (+y, 0.3 m/s) across the floor into the wall: 300 frames (10 s)."""
+    """The spider keyed straight forward (+y, 0.3 m/s) across the floor into the wall: 460 frames (15 s; the keys
+    go on through the wall and out of the room)."""
     cfg = climber()
-    mats = rigs.straight_path(300, 0.3, DT, start=(0.0, 0.5))
+    mats = rigs.straight_path(460, 0.3, DT, start=(0.0, 0.5))
     return cfg, mats, walker.simulate(cfg, mats, DT, box_room())
 
 
@@ -42,16 +43,6 @@ def test_surface_mode_is_checked():
     assert state.surface is None and state.swing_up is None  # a ground rig's state is as before
 
 
-def _ride(states, ground):
-    """Per state: the distance from the body's origin along its down to the surface under it (NaN: none)."""
-    out = []
-    for s in states:
-        b = s.body_matrix
-        hit, pts, _ = ground(b[None, :3, 3], -b[None, :3, 2], 5.0)
-        out.append(np.linalg.norm(pts[0] - b[:3, 3]) if hit[0] else np.nan)
-    return np.array(out)
-
-
 def _depth(room, points):
     """How deep each point (N,3) is inside the room's solid boxes (0 outside)."""
     depth = np.zeros(len(points))
@@ -61,29 +52,31 @@ def _depth(room, points):
     return depth
 
 
-def test_spider_keyed_into_a_wall_walks_up_it(up_the_wall):
+def test_spider_keyed_into_a_wall_walks_up_it_and_across_the_ceiling(up_the_wall):
     cfg, mats, states = up_the_wall
     room = box_room()
     bodies = np.array([s.body_matrix for s in states])
-    # the keys go on through the wall (y 0.5 -> 3.5 m at z = 0.3); the body turns its up to the wall's normal
-    # (-y), goes up the wall at its ride height off it, and over the concave edge onto the ceiling
-    assert mats[-1][1, 3] > 3.4 and np.allclose(mats[:, 2, 3], rigs.BODY_HEIGHT)
-    wall = slice(160, 236)
-    assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99, "the body's up is the wall's normal"
-    assert bodies[235, 2, 3] > 1.4, "up the wall"
-    assert (bodies[:, 1, 3] < 2.0 - 0.25).all(), "the body stays off the wall"
-    planted_on_wall = [s.feet[s.planted, 1] for s in states[180:230]]
+    ride = metrics.ride_heights(states, room) / rigs.BODY_HEIGHT
+    # the keys go on at z = 0.3 through the wall (y = 2); the body goes up the wall, over the concave edge and
+    # along the ceiling, its up the surface's normal and its ride height over it
+    assert mats[-1][1, 3] > 4.0 and np.allclose(mats[:, 2, 3], rigs.BODY_HEIGHT)
+    floor, wall, ceiling = slice(0, 100), slice(180, 251), slice(340, 460)
+    assert np.abs(ride[floor] - 1.0).max() < 0.02
+    assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99 and np.abs(ride[wall] - 1.0).max() < 0.05
+    assert (bodies[ceiling, :3, 2] @ [0.0, 0.0, -1.0]).min() > 0.99 and np.abs(ride[ceiling] - 1.0).max() < 0.05
+    assert bodies[wall, 2, 3].ptp() > 0.6 and bodies[ceiling, 1, 3].ptp() > 1.0, "it walks on the wall and ceiling"
+    assert (bodies[:, 1, 3] < 2.0 - 0.2).all() and (bodies[:, 2, 3] < 2.0 - 0.2).all(), "the body stays off"
+    planted_on_wall = [s.feet[s.planted, 1] for s in states[200:260]]
     assert all((y > 2.0 - 1e-9).all() for y in planted_on_wall), "every planted foot on the wall"
-    assert bodies[-1, :3, 2] @ [0.0, 0.0, -1.0] > 0.95 and bodies[-1, 2, 3] > 1.5, "onto the ceiling"
-    ride = _ride(states, room)
-    assert np.abs(ride[:100] / rigs.BODY_HEIGHT - 1.0).max() < 0.02, "on the floor"
-    assert np.abs(ride[wall] / rigs.BODY_HEIGHT - 1.0).max() < 0.2, "on the wall"
     feet = np.array([s.feet for s in states])
     assert _depth(room, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside a surface"
     m = metrics.measure(states, cfg).summary()
-    assert m["all_legs_up_frames"] == 0 and m["airborne_max"] <= 4
+    assert m["all_legs_up_frames"] == 0 and m["airborne_max"] <= 4 and m["overstretched_frames"] == 0
     assert m["slide_max"] == 0.0, "planted feet keep their world positions bit for bit"
-    assert m["segment_error_max"] < 1e-4 and m["steps_min"] >= 8
+    assert m["segment_error_max"] < 1e-4 and m["steps_min"] >= 15
+    # not yet: the front legs cut the surfaces at the two edges (not elsewhere)
+    crossing = np.flatnonzero(metrics.segment_crossings(states, cfg, room).any(axis=1))
+    assert all(100 <= f <= 150 or 260 <= f <= 300 for f in crossing), crossing
 
 
 def test_climbing_is_deterministic_from_any_state(up_the_wall):
