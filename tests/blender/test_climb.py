@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from procedural_legs import demo
-from procedural_legs.blender import bake_keys, creatures, scene_motion, scenery
+from procedural_legs.blender import bake_keys, creatures, preview, scene_motion, scenery
 from procedural_legs.core import metrics
 
 FPS = 30
@@ -88,6 +88,16 @@ def test_preview_poses_the_climbing_spider():
         assert np.isfinite(feet).all()
         np.testing.assert_allclose(feet, state.joints[np.arange(len(tips)), record.config.joint_counts - 1],
                                    atol=1e-4)
+    # scrub and jump: from an empty cache straight to frames on the wall and on the ceiling, then back: the pose the
+    # playback showed there, within 1e-6 m
+    played = {}
+    for frame in (190, 340):
+        scene.frame_set(frame)
+        played[frame] = bake_keys.foot_positions(armature, tips)
+    preview.invalidate()
+    for frame in (340, 190, 340):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(bake_keys.foot_positions(armature, tips), played[frame], rtol=0, atol=1e-6)
 
 
 def test_ground_mode_stops_at_the_wall():
