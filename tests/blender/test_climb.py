@@ -17,7 +17,7 @@ FPS = 30
 FRAMES = 360  # the keys: 10 s (3 m) then still
 
 
-def _room(surface="CLIMB"):
+def _room(surface="CLIMB", keyed=True):
     scenery.ensure_registered()
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = scenery.setup_scene(frame_end=FRAMES, fps=FPS)
@@ -29,10 +29,14 @@ def _room(surface="CLIMB"):
     settings.surface_mode = surface
     settings.slope_limit = math.radians(100.0)
     settings.max_ray_distance = 0.8  # rays start 0.8 m over a foothold: under the ceiling (2.2 m)
-    route = scene_motion.resample(np.array([[0.0, 0.5, 0.0], [0.0, 3.5, 0.0]]), 0.05)
-    locations, yaws, _kinds = scene_motion.choreograph([scene_motion.start_at(route[0]), ("walk", route, 0.3)],
-                                                       fps=FPS)
-    scene_motion.key_motion(armature, 1, locations, yaws, bone="body")
+    if keyed:
+        route = scene_motion.resample(np.array([[0.0, 0.5, 0.0], [0.0, 3.5, 0.0]]), 0.05)
+        locations, yaws, _kinds = scene_motion.choreograph([scene_motion.start_at(route[0]), ("walk", route, 0.3)],
+                                                           fps=FPS)
+        scene_motion.key_motion(armature, 1, locations, yaws, bone="body")
+    else:  # the Preview Walk: constant velocity from the rest pose at the origin
+        settings.preview_walk = True
+        settings.preview_velocity = (0.0, 0.3, 0.0)
     settings.live_preview = True
     return scene, armature.name
 
@@ -105,3 +109,15 @@ def test_ground_mode_stops_at_the_wall():
     record = demo.record_walk(bpy.data.objects[name], scene)
     bodies = np.array([s.body_matrix for s in record.states])
     assert np.abs(bodies[:, 2, 3] - bodies[0, 2, 3]).max() < 0.05, "a ground rig does not climb"
+
+
+def test_preview_walk_climbs():
+    """The Preview Walk (a constant velocity, no keys) walks up the wall too."""
+    scene, name = _room(keyed=False)
+    scene.frame_end = 300
+    record = demo.record_walk(bpy.data.objects[name], scene)
+    bodies = np.array([s.body_matrix for s in record.states])
+    assert bodies[0, 1, 3] == 0.0 and bodies[-1, 2, 3] > 1.4
+    assert (bodies[210:300, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99
+    m = metrics.measure(record.states, record.config).summary()
+    assert m["all_legs_up_frames"] == 0 and m["slide_max"] < 1e-3 and m["overstretched_frames"] == 0
