@@ -750,24 +750,34 @@ _REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hi
 def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray, hip_landing: np.ndarray,
                   ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None,
                   height: np.ndarray | None):
-    """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): a cast from each hip at landing toward its
-    aim; a surface hit more than ``_REACH_MARGIN`` short of the aim, facing the hip, within the slope limit and the
-    reach radius is the foothold (apex: the step height); the other legs search as a rig on the ground does."""
+    """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): two casts from each hip at landing, one
+    toward its aim, one toward the point a reach (the leg's) above it and a reach beyond: a surface hit on the first
+    more than ``_REACH_MARGIN`` short of the aim, else one hit on the second (a wall just past the aim), facing the
+    hip, within the slope limit and the reach radius is the foothold (apex: the step height); the other legs search
+    as a rig on the ground does."""
     m = len(idx)
-    span = aim - hip_landing
-    length = np.sqrt(np.einsum("ij,ij->i", span, span))
-    rows = np.flatnonzero(length > 1e-9)
     ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
     apex = np.array(search.step_height[idx], dtype=float)
+    reach = search.reach[idx]
+    high = aim + reach[:, None] * UP
+    spans = [aim - hip_landing, high - hip_landing]
+    lengths = [np.sqrt(np.einsum("ij,ij->i", v, v)) for v in spans]
+    rows = np.flatnonzero((lengths[0] > 1e-9) & (lengths[1] > 1e-9))
     if len(rows):
-        d = span[rows] / length[rows, None]
-        (hit, p, q), = yield [(ground, "reach", hip_landing[rows], d, length[rows])]
-        along = np.einsum("ij,ij->i", p - hip_landing[rows], d)
-        away = p - hip_landing[rows]
-        took = (hit & (along < length[rows] - _REACH_MARGIN) & (q[:, 2] >= search.cos_limit)
-                & (np.einsum("ij,ij->i", q, d) < 0.0)
-                & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
-        ok[rows[took]], pts[rows[took]], nrm[rows[took]] = True, p[took], q[took]
+        d = [v[rows] / n[rows, None] for v, n in zip(spans, lengths, strict=True)]
+        cast = [lengths[0][rows], lengths[1][rows] + reach[rows]]
+        (hit, p, q), = yield [(ground, "reach", np.concatenate([hip_landing[rows]] * 2), np.concatenate(d),
+                               np.concatenate(cast))]
+        k = len(rows)
+        took = np.zeros(k, bool)
+        for j, end in ((0, lengths[0][rows] - _REACH_MARGIN), (1, cast[1])):
+            h, pj, qj = hit[j * k:(j + 1) * k], p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
+            away = pj - hip_landing[rows]
+            good = (~took & h & (np.einsum("ij,ij->i", away, d[j]) < end) & (qj[:, 2] >= search.cos_limit)
+                    & (np.einsum("ij,ij->i", qj, d[j]) < 0.0)
+                    & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
+            ok[rows[good]], pts[rows[good]], nrm[rows[good]] = True, pj[good], qj[good]
+            took |= good
     rest_rows = np.flatnonzero(~ok)
     if len(rest_rows):
         def part(a):
