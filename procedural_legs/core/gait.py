@@ -241,6 +241,10 @@ def together(offsets: np.ndarray, duty: float) -> list[frozenset]:
 
 GRAVITY = 9.81  # m/s^2
 WALK_TROT_FROUDE = 0.5
+# A trotting animal walks again only once it is this much slower than the change-over speed (the hysteresis that
+# keeps a body moving about that speed from flickering between the gaits; animals show it too: the trot-to-walk
+# change is at a lower speed than the walk-to-trot one, A. E. Minetti et al., J. exp. Biol. 186 (1994) 153-164).
+TROT_WALK_SHARE = 0.8
 
 
 def froude_speed(leg_length: float, froude: float = WALK_TROT_FROUDE, g: float = GRAVITY) -> float:
@@ -256,11 +260,23 @@ def leg_length(rest: np.ndarray, hips: np.ndarray, up=UP) -> float:
     return float(np.mean((np.asarray(hips, dtype=float).reshape(-1, 3) - rest) @ np.asarray(up, dtype=float)))
 
 
+def top_speed(reach: np.ndarray, step_duration: np.ndarray, duty: float) -> float:
+    """The fastest (m/s) a gait of duty factor ``duty`` goes on legs of ``reach`` and ``step_duration`` with its feet
+    within 0.9 reach of rest (``stride_params``' bound): a foot's stance sweeps ``duty`` of the stride, at most 1.8
+    reach, and its swing, ``1 - duty`` of the cycle, takes at least the step duration, so
+    v = stride / cycle <= 1.8 reach (1 - duty) / (duty step_duration) (shortest reach, longest step)."""
+    if not len(reach):
+        return 0.0
+    return 1.8 * float(np.min(reach)) * (1.0 - duty) / (duty * max(float(np.max(step_duration)), 1e-9))
+
+
 def with_changeover(params: GaitParams, rest: np.ndarray, hips: np.ndarray, forward=(0.0, 1.0, 0.0),
                     up=UP) -> GaitParams:
     """``params`` with the walk-to-trot change-over: an ADAPTIVE quadruped with the pair rule (``partners``: an
-    animal) trots (``fast``, a TROT of the same legs) while its fastest rest point moves at or above
-    ``froude_speed(leg_length)``, and walks by the adaptive rule below. Other rigs and gaits: ``params``."""
+    animal) trots (``fast``, a TROT of the same legs) from ``changeover_speed`` of its fastest rest point on:
+    ``froude_speed(leg_length)``, or lower where its walk (duty ``ANIMAL_DUTY[WALK]``) cannot go that fast on its
+    legs (``top_speed``: a walk faster than that over-stretches them), and walks by the adaptive rule again below
+    ``TROT_WALK_SHARE`` of it (``changeback_speed``). Other rigs and gaits: ``params``."""
     n = len(params.reach)
     if params.mode != ADAPTIVE or params.partners is None or n != PAIR_RULE_LEGS:
         return params
@@ -268,7 +284,9 @@ def with_changeover(params: GaitParams, rest: np.ndarray, hips: np.ndarray, forw
     smin, smax, t_nom = stride_params(params.reach, params.step_duration, duty)
     trot = replace(params, mode=TROT, phase_offsets=default_phase_offsets(TROT, rest, forward, up), duty=duty,
                    stride_min=smin, stride_max=smax, cycle_time=t_nom)
-    return replace(params, changeover_speed=froude_speed(leg_length(rest, hips, up)), fast=trot)
+    speed = min(froude_speed(leg_length(rest, hips, up)), top_speed(params.reach, params.step_duration,
+                                                                    ANIMAL_DUTY[WALK]))
+    return replace(params, changeover_speed=speed, changeback_speed=TROT_WALK_SHARE * speed, fast=trot)
 
 
 # -- support polygon ---------------------------------------------------------------------------------
@@ -295,6 +313,7 @@ class Plan:
     lift_cycle: np.ndarray  # (L,) int64: cycle in which each leg last lifted (phase gaits)
     standing: bool
     trend: float  # largest trend before any lift (diagnostic)
+    fast: bool = False  # planned as ``params.fast`` (the walk-to-trot change-over): pass it on to the next frame
 
 
 @dataclass(frozen=True)
@@ -321,8 +340,10 @@ class GaitParams:
     stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
     horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
     partners: np.ndarray | None = None  # (L,) int64: the other leg of each left/right pair (-1: none)
-    # the walk-to-trot change-over (``with_changeover``): at or above this speed (m/s) plan as ``fast``
+    # the walk-to-trot change-over (``with_changeover``): at or above this speed (m/s) plan as ``fast``, and on as
+    # ``fast`` down to ``changeback_speed`` once ``fast`` (the planner's ``fast`` flag)
     changeover_speed: float = math.inf
+    changeback_speed: float = math.inf
     fast: GaitParams | None = None
 
 
@@ -431,25 +452,26 @@ def trend(rest_world, feet, reach):
 def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airborne: np.ndarray,
          body_origin: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, dt: float,
          phase: float, cycle: int, lift_cycle: np.ndarray, hips: np.ndarray | None = None,
-         hip_velocity: np.ndarray | None = None) -> Plan:
+         hip_velocity: np.ndarray | None = None, fast: bool = False) -> Plan:
     """Decide this frame's lifts: ``plan_floats`` (the planner) on arrays, with the diagnostics of a ``Plan``.
 
     rest_world: (L,3) rest points under the animated body; feet: (L,3) planted feet, or swing targets for
     legs in the air; airborne: (L,) legs mid-swing; body_origin (3,), velocity (3,) m/s, angular_velocity
     (3,) rad/s (world); phase/cycle/lift_cycle: the gait clock from the previous frame. hips (L,3) and
     hip_velocity (L,3) (world, m and m/s): the chain roots and their velocity, for the over-stretch
-    prediction (needs ``params.stretch_soft`` / ``stretch_hard`` / ``horizon``; off when any is None).
+    prediction (needs ``params.stretch_soft`` / ``stretch_hard`` / ``horizon``; off when any is None). fast: the
+    previous frame's ``Plan.fast`` (the change-over's hysteresis).
     """
     rest = np.asarray(rest_world, dtype=float).reshape(-1, 3)
     feet = np.asarray(feet, dtype=float).reshape(-1, 3)
     origin = np.asarray(body_origin, dtype=float)
     v = np.asarray(velocity, dtype=float)
     w = np.asarray(angular_velocity, dtype=float)
-    lift, target, duration, new_phase, new_cycle, new_lift_cycle = plan_floats(
+    lift, target, duration, new_phase, new_cycle, new_lift_cycle, new_fast = plan_floats(
         params, rest.tolist(), feet.tolist(), np.asarray(airborne, dtype=bool).tolist(), origin.tolist(), v.tolist(),
         w.tolist(), float(dt), float(phase), int(cycle), np.asarray(lift_cycle, dtype=np.int64).tolist(),
         None if hips is None else np.asarray(hips, dtype=float).tolist(),
-        None if hip_velocity is None else np.asarray(hip_velocity, dtype=float).tolist())
+        None if hip_velocity is None else np.asarray(hip_velocity, dtype=float).tolist(), bool(fast))
     n = len(rest)
     u = horizontal(v + cross(w, rest - origin))
     standing = (float(np.linalg.norm(u, axis=1).max()) if n else 0.0) < params.standing_speed
@@ -458,7 +480,7 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
         d = displacements(rest, feet, params.reach)
         trend_size = max(float(np.linalg.norm(d.sum(axis=0))), float(np.einsum("ij,ij->", d, normalize(u))))
     return Plan(np.array(lift, dtype=bool), np.array(target, dtype=float).reshape(n, 3), np.array(duration),
-                new_phase, new_cycle, np.array(new_lift_cycle, dtype=np.int64), standing, trend_size)
+                new_phase, new_cycle, np.array(new_lift_cycle, dtype=np.int64), standing, trend_size, new_fast)
 
 
 # -- the planner in Python floats (a few legs) ------------------------------------------------------------
@@ -534,10 +556,10 @@ def _trend_exact(dx: list, dy: list) -> tuple[float, list]:
 
 def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list, body_origin, velocity,
                 angular_velocity, dt: float, phase: float, cycle: int, lift_cycle: list, hips: list | None = None,
-                hip_velocity: list | None = None) -> tuple:
+                hip_velocity: list | None = None, fast: bool = False) -> tuple:
     """The planner (see ``plan`` for the arguments, here lists ([x, y, z] rows, bools, ints) and floats): returns
-    (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints), the first six fields of
-    ``plan``'s ``Plan``."""
+    (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints, fast), ``plan``'s
+    ``Plan`` without its diagnostics."""
     p = params
     c = p.__dict__.get("_floats") or _plan_floats_params(p)
     sqrt, inf = math.sqrt, math.inf
@@ -568,7 +590,8 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         dy.append((ry - f[1]) / a)
     standing = speed < p.standing_speed
     adaptive = p.mode == ADAPTIVE
-    if adaptive and speed >= p.changeover_speed:  # the walk-to-trot change-over (``with_changeover``)
+    fast = adaptive and (speed >= p.changeover_speed or (fast and speed >= p.changeback_speed))
+    if fast:  # the walk-to-trot change-over (``with_changeover``), with its hysteresis
         p = p.fast
         c = p.__dict__.get("_floats") or _plan_floats_params(p)
         adaptive = False
@@ -802,7 +825,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         target[k] = aim
         dx[k] = (rx - aim[0]) / reach[k]
         dy[k] = (ry - aim[1]) / reach[k]
-    return lift, target, duration, float(new_phase), int(new_cycle), lift_cycle
+    return lift, target, duration, float(new_phase), int(new_cycle), lift_cycle, fast
 
 
 def initial_lift_cycle(params: GaitParams, phase: float = 0.0, cycle: int = 0) -> np.ndarray:

@@ -315,9 +315,10 @@ class WalkerState:
     gaits); steps (L,) int64 lifts so far; joints (L,J,3) solved chain; ik_status (L,) int8
     (fabrik.Status); both None when stepped with ``solve=False`` (see ``solve_joints``). Per creature:
     time, phase in [0,1), cycle, body_height, body_tilt (3,) rotation vector (smoothed body offset),
-    body_matrix (4,4) final body (offset @ animated). Unchanged arrays may be shared with the previous state.
+    body_matrix (4,4) final body (offset @ animated), fast (the gait's change-over). Unchanged arrays may be
+    shared with the previous state.
 
-    For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 192 bytes of
+    For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 200 bytes of
     per-creature data (``nbytes``, ``bytes_per_leg``).
     """
 
@@ -340,6 +341,7 @@ class WalkerState:
     body_matrix: np.ndarray
     foot_frames: np.ndarray | None = None  # (L,2,3,3) rigs with feet: each foot's lift-off and landing frame
     foot_pitch: np.ndarray | None = None  # (L,) rigs with feet: each foot's heel-up roll about its toes
+    fast: bool = False  # planned as the gait's ``fast`` one (an animal's trot: ``gait.with_changeover``)
 
     @property
     def planted(self) -> np.ndarray:
@@ -356,12 +358,12 @@ class WalkerState:
     @property
     def nbytes(self) -> int:
         """Bytes held by this state's arrays plus its scalars (8 bytes each)."""
-        return sum(a.nbytes for a in self._arrays()) + 8 * 5
+        return sum(a.nbytes for a in self._arrays()) + 8 * 6
 
     @property
     def bytes_per_leg(self) -> float:
         legs = len(self.feet)
-        per_creature = self.body_tilt.nbytes + self.body_matrix.nbytes + 8 * 5
+        per_creature = self.body_tilt.nbytes + self.body_matrix.nbytes + 8 * 6
         return (self.nbytes - per_creature) / max(legs, 1)
 
     def copy(self) -> WalkerState:
@@ -1115,15 +1117,15 @@ def _velocities_at(v, w, origin, points) -> list:
 
 
 def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
-    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
-    when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
-    None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
-    lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
-        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel)
+          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, fast: bool):
+    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``, ``fast``: the state's) and,
+    when it lifts legs, what their foothold search needs: (phase, cycle, fast, the plan's lift cycles (a new list,
+    or None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
+    lift, target, duration, phase, cycle, lift_cycle, fast = gait.plan_floats(
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
-        return phase, cycle, None, idx, [], [], [], []
+        return phase, cycle, fast, None, idx, [], [], [], []
     rest = [rest_w[i] for i in idx]
     dur, hip_landing, rest_landing = [], [], []
     for i, (rx, ry, rz), (ux, uy, uz) in zip(idx, rest, _velocities_at(v, w, origin, rest), strict=True):
@@ -1133,7 +1135,7 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
         hip_landing.append([hx + hvx * du, hy + hvy * du, hz + hvz * du])
         rest_landing.append([rx + ux * du, ry + uy * du, rz + uz * du])
         dur.append(du)
-    return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
+    return phase, cycle, fast, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
 _LANDING = 1e-9  # a swing this close to its end lands (the frames' sum of dt / duration falls short of 1 by rounding)
@@ -1176,8 +1178,9 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
-    phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
-        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel)
+    phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
+        state.fast)
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
@@ -1245,7 +1248,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
         swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
         lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
-        ik_status=None, body_matrix=final)
+        ik_status=None, body_matrix=final, foot_frames=None, foot_pitch=None, fast=fast)
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
     return new, (final, feet_a, planted)
 

@@ -137,9 +137,16 @@ def animal(hip_height):
 def test_change_over_speed_scales_with_the_square_root_of_the_leg():
     cat, horse = animal(0.25), animal(1.5)
     v_cat, v_horse = cat.gait_params.changeover_speed, horse.gait_params.changeover_speed
-    assert v_cat == pytest.approx(math.sqrt(0.5 * 9.81 * 0.88 * 0.25))  # Fr = v^2 / (g h) = 0.5, h hip to ankle
-    assert v_horse / v_cat == pytest.approx(math.sqrt(1.5 / 0.25))
-    assert 0.9 < v_cat < 1.2 and 2.2 < v_horse < 2.9
+    # These legs (reach 0.6 hip height, steps of 0.2 s sqrt(h / 0.25)) walk at most 1.8 reach (1 - 0.75) /
+    # (0.75 step) fast, under their Froude speed: they change over there, before the walk over-stretches them.
+    froude = math.sqrt(0.5 * 9.81 * 0.88 * 0.25)  # Fr = v^2 / (g h) = 0.5, h hip to ankle
+    walk_top = 1.8 * 0.6 * 0.25 * 0.25 / (0.75 * 0.2)
+    assert v_cat == pytest.approx(min(froude, walk_top)) and walk_top < froude
+    assert v_horse / v_cat == pytest.approx(math.sqrt(1.5 / 0.25))  # both speeds grow so
+    assert cat.gait_params.changeback_speed == pytest.approx(gait.TROT_WALK_SHARE * v_cat)
+    # Legs that reach far enough walk up to the Froude speed.
+    long = dataclasses.replace(cat.gait_params, reach=5.0 * cat.gait_params.reach)
+    assert gait.with_changeover(long, cat.rest, cat.hips, cat.forward).changeover_speed == pytest.approx(froude)
     # insects, robots and non-adaptive gaits: no change-over
     assert rigs.quadruped("ADAPTIVE").gait_params.changeover_speed == math.inf
     assert footed_quadruped(gait="WALK")[0].gait_params.changeover_speed == math.inf
@@ -160,3 +167,27 @@ def test_each_animal_walks_below_its_change_over_speed_and_trots_above(hip_heigh
             groups = _groups(_lifts(air))
             diagonal = [legs for _, legs in groups if legs in ({0, 3}, {1, 2})]
             assert len(diagonal) >= 0.8 * len(groups) and len(groups) >= 6, groups
+
+
+def test_the_change_over_has_hysteresis():
+    """Speeding up past the change-over speed the animal trots; slowing to between the trot-to-walk speed and it,
+    it trots on (no flicker about the change-over speed); below the trot-to-walk speed it walks again."""
+    config = animal(0.25)
+    up, down = config.gait_params.changeover_speed, config.gait_params.changeback_speed
+    dt = DT / 2
+    ground = terrain.flat(-0.25)
+    speeds = np.concatenate([np.full(150, 0.7 * up), np.full(150, 1.15 * up), np.full(150, 0.5 * (up + down)),
+                             np.full(150, 0.9 * down)])
+    y = np.concatenate([[0.0], np.cumsum(speeds[1:] * dt)])
+    mats = np.array([rigs.body(0.0, yy, 0.0, 0.0) for yy in y])
+    state = walker.init_state(config, mats[0], ground)
+    fast = []
+    for m0, m1 in zip(mats[:-1], mats[1:], strict=True):
+        v, w = walker.velocities(np.array([m0, m1]), dt)
+        state = walker.step(config, state, walker.BodyInput(m1, v[1], w[1]), dt, ground)
+        fast.append(state.fast)
+    fast = np.array([False, *fast])
+    assert not fast[:150].any()  # walking below the change-over
+    assert fast[160:300].all()  # trotting above it
+    assert fast[300:450].all()  # and on, a little slower (no change back at the change-over speed itself)
+    assert not fast[460:].any()  # walking again below the trot-to-walk speed

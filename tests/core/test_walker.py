@@ -118,7 +118,7 @@ def test_state_size():
     cfg = rigs.hexapod()
     s = walker.init_state(cfg, rigs.body(), terrain.flat())
     assert s.bytes_per_leg == 233.0  # 3-bone legs: documented in WalkerState
-    assert s.nbytes == 6 * 233 + 192
+    assert s.nbytes == 6 * 233 + 200
     assert s.nbytes < 2048
 
 
