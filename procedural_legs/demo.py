@@ -242,11 +242,17 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
     scene.frame_set(scene.frame_start)
     blend = output / "hexapod_walk.blend"
     scenery.save_blend(blend)
+    frame_range = [int(scene.frame_start), int(scene.frame_end)]
+
+    t = time.perf_counter()
+    dog_png, dog_trot = dog_gait(output)  # (opens the dog's file: the hexapod's scene is gone)
+    timings["dog gait"] = time.perf_counter() - t
+    log(f"the dog sample trots over frames {dog_trot[0]}-{dog_trot[1]}" if dog_trot else "the dog sample never trots")
     timings["total"] = time.perf_counter() - started
 
     report = {
         "scene": sample.description,
-        "frames": [int(scene.frame_start), int(scene.frame_end)],
+        "frames": frame_range,
         "legs": len(record.leg_names),
         "metrics": summary,
         "steps_per_leg": dict(zip(record.leg_names, walk_metrics.steps.tolist(), strict=True)),
@@ -254,12 +260,35 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
         "bake": bake_result,
         "timings_s": timings,
         "simulate_ms_per_frame": 1000 * record.seconds / max(1, len(record.states)),
-        "files": [p.name for p in [gait_png, gaits_png, time_png, *images, *( [sheet] if sheet else []), blend]],
+        "dog_trot_frames": list(dog_trot) if dog_trot else None,
+        "files": [p.name for p in [gait_png, gaits_png, time_png, *images, *( [sheet] if sheet else []), blend,
+                                   dog_png]],
     }
     (output / "report.json").write_text(json.dumps(report, indent=2, default=float))
     (output / "report.txt").write_text(format_report(report))
     log(format_report(report))
     return report
+
+
+def dog_gait(output):
+    """The dog sample's gait diagram (``dog_gait.png``: sample_scenes/dog.blend opened, its walk simulated as the
+    preview walks it: a walk, a turn in place, a trot, standing) and the first and last frame it trots (None:
+    never). Opens the file: run it after the demo's own scene is saved."""
+    import bpy
+
+    from . import plots
+
+    bpy.ops.wm.open_mainfile(filepath=str(SAMPLES / "dog.blend"))
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    record = record_walk(obj)
+    trot = record.frames[[bool(s.fast) for s in record.states]]
+    span = (int(trot[0]), int(trot[-1])) if len(trot) else None
+    order = leg_order(record.leg_names)
+    title = "Dog: walk, turn" + (f", trot {span[0]}-{span[1]}" if span else "")
+    path = plots.gait_diagram(record.contacts[:, order], output / "dog_gait.png",
+                              leg_names=[record.leg_names[i] for i in order], frames=record.frames, fps=record.fps,
+                              title=title)
+    return path, span
 
 
 GAIT_TITLES = {"WALK": "walk (lateral sequence)", "TROT": "trot (diagonal pairs)", "PACE": "pace (lateral pairs)",

@@ -1,11 +1,12 @@
-"""Sample scene: a dog with a skinned mesh walking over rough ground and turning (issue 13 item 4).
+"""Sample scene: a dog with a skinned mesh walking, turning and trotting over rough ground (issue 13 item 4).
 
 The dog-like armature of ``plain_rig`` (spine, chest, neck and head, a tail, four legs of upper, lower and
 foot bones with a toe under each foot) carries one mesh deformed by an Armature modifier through vertex
 groups (body, head, tail and legs, blended at the joints), not bone-parented pieces. Its legs are set up
 by Detect Legs as a user would: each a chain (upper, lower) plus a foot (foot and toe bones, Foot Bones 2)
-laid on the ground. The body bone (root) walks a curve over rolling rough ground, turns in place, walks
-on and stands; the adaptive gait keeps a left/right pair from lifting together and two feet down.
+laid on the ground. The body bone (root) walks a curve over rolling rough ground, turns in place, trots on
+and stands; the adaptive gait keeps a left/right pair from lifting together and two feet down, and changes
+over from its walk to a trot (diagonal pairs) at the speed the dog's legs can walk (``gait.with_changeover``).
 
 Run with Blender's Python (the bpy module) from the checkout:
 ``python sample_scenes/dog.py [--output sample_scenes/dog.blend]``, or
@@ -30,8 +31,9 @@ from procedural_legs.core import terrain  # noqa: E402
 NAME = "dog"
 OUTPUT = Path(__file__).with_name(f"{NAME}.blend")
 ROUTE = [(0.0, -3.0), (0.0, -1.8), (0.5, -0.6), (1.3, 0.2)]
-ROUTE_ON = [(1.3, 0.2), (0.4, 0.9), (-0.2, 2.0)]
-SPEED = 0.4  # m/s
+ROUTE_ON = [(1.3, 0.2), (0.4, 0.9), (-0.2, 2.0), (0.1, 2.8)]
+SPEED = 0.4  # m/s: a walk
+TROT_SPEED = 0.9  # m/s: a trot (the dog's change-over: 0.54 m/s, back to the walk below 0.43 m/s)
 FPS = 24
 BODY_BONE = "root"
 BODY = ("root", "spine", "chest")
@@ -85,7 +87,7 @@ def dog_mesh(armature, collection, fur):
     return scenery.skinned_mesh("Dog Skin", armature, parts, collection=collection, material=fur)
 
 
-def build(*, speed=SPEED, ground_seed=3):
+def build(*, speed=SPEED, trot_speed=TROT_SPEED, ground_seed=3):
     scene = scenery.setup_scene(fps=FPS)
     scene.name = "Dog"
     environment = scenery.new_collection("Environment")
@@ -115,13 +117,14 @@ def build(*, speed=SPEED, ground_seed=3):
     turn = scene_motion.headings(route_on)[0] - scene_motion.headings(route)[-1]
     turn = (turn + math.pi) % (2 * math.pi) - math.pi
     moves = [scene_motion.start_at(route[0], scene_motion.headings(route)[0]), ("hold", FPS), ("walk", route, speed),
-             ("turn", turn, 2 * FPS), ("walk", route_on, speed), ("hold", int(1.5 * FPS))]
+             ("turn", turn, 4 * FPS), ("walk", route_on, trot_speed), ("hold", int(1.5 * FPS))]
     locations, yaws, kinds = scene_motion.choreograph(moves, fps=FPS)
     scene.frame_end = scene_motion.key_motion(armature, 1, locations, yaws, bone=BODY_BONE)
 
     return scenery.finish_sample(
         NAME, scene, armature, environment, guides, kinds, camera_offset=(2.2, -2.0, 1.3), moving=("walk", "turn"),
-        body_bone=BODY_BONE, settle=FPS, description="dog: a skinned mesh, feet, rough ground, a turn in place",
+        body_bone=BODY_BONE, settle=FPS,
+        description="dog: a skinned mesh, feet, rough ground, a turn in place, walk then trot",
     )
 
 

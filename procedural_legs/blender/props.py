@@ -252,7 +252,7 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     gait: EnumProperty(
         name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_gait_changed,
         description="How the legs take turns stepping (the adaptive rule of a four-legged animal trots at speed: "
-        "from a Froude number of 0.5, faster for longer legs)",
+        "from a Froude number of 0.5, faster for longer legs, or earlier where its legs cannot walk that fast)",
     )
     duty_factor: FloatProperty(
         name="Duty Factor", default=0.6, min=0.5, max=0.95, subtype="FACTOR",

@@ -31,10 +31,15 @@ def demo_output(tmp_path_factory):
 
 
 def test_demo_writes_the_gait_diagram_and_the_time_plot(demo_output):
-    gait = [p for p in demo_output.glob("*.png") if "gait" in p.name]
-    assert len(gait) == 1
-    width, height = _png(gait[0])
-    assert width > 600 and height > 200
+    gait = sorted(p.name for p in demo_output.glob("*.png") if "gait" in p.name)
+    assert gait == ["dog_gait.png", "hexapod_gait.png"]
+    for name in gait:
+        width, height = _png(demo_output / name)
+        assert width > 600 and height > 200
+    # the dog sample walks, turns and trots (test_dog_sample checks the footfalls): its trot is in the report
+    report = json.loads((demo_output / "report.json").read_text())
+    first, last = report["dog_trot_frames"]
+    assert 300 < first < last and "dog_gait.png" in report["files"]
     width, height = _png(demo_output / "hexapod_over_time.png")
     assert width > 600 and height > 400
 

@@ -1,7 +1,7 @@
 """The dog sample scene (issue 13 item 4): the committed .blend loads with its legs set up (chains plus feet), its
 mesh is skinned (an Armature modifier and vertex groups, no bone-parented pieces), the live preview walks it over
 the rough ground (the mesh deforms with the legs; the pair rule and two feet down while walking; no steps while
-standing) and the bake keys the walk the preview shows."""
+standing), walks then trots (diagonal pairs) and the bake keys the walk the preview shows."""
 
 import bpy
 import numpy as np
@@ -77,3 +77,40 @@ def test_dog_previews_and_bakes(dog):
         scene.frame_set(frame)
         baked.append([tuple(dog.matrix_world @ dog.pose.bones[t].tail) for t in toes])
     np.testing.assert_allclose(np.array(baked), tracks, atol=1e-4)
+
+
+def _lift_groups(air, frames):
+    """[(frame, {legs})] of the lifts in ``frames`` (a range of indices into ``air``), lifts within a frame of the
+    group's first joined."""
+    groups = []
+    for f in frames:
+        for leg in np.flatnonzero(air[f] & ~air[f - 1]).tolist():
+            if groups and f - groups[-1][0] <= 1 and leg not in groups[-1][1]:
+                groups[-1][1].add(leg)
+            else:
+                groups.append((f, {leg}))
+    return groups
+
+
+def test_dog_walks_then_trots(dog):
+    """The walk (0.4 m/s) and the turn in place are walked, one foot lifting at a time in the main; the last stretch
+    (0.9 m/s, over the dog's change-over speed of 0.54 m/s) is trotted: one span of trot frames (no flicker
+    between the gaits), its lifts in diagonal pairs (L1 with R2, R1 with L2); the pair rule and two feet down
+    throughout."""
+    scene = bpy.context.scene
+    for frame in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(frame)
+    walk = preview.walk_of(dog)
+    states = [walk.states[f] for f in range(scene.frame_start, scene.frame_end + 1)]
+    fast = np.array([s.fast for s in states])
+    air = np.array([s.airborne for s in states])
+    assert not (air[:, 0] & air[:, 1]).any() and not (air[:, 2] & air[:, 3]).any()
+    assert air.sum(axis=1).max() <= 2
+    trot = np.flatnonzero(fast)
+    assert len(trot) >= 60 and np.all(np.diff(trot) == 1), "one span of trot"
+    assert trot[0] > 0.6 * len(states), "the walk and the turn come first"
+    walking = _lift_groups(air, range(1, trot[0]))
+    assert len(walking) >= 30 and sum(len(legs) == 1 for _, legs in walking) >= 0.8 * len(walking)
+    trotting = _lift_groups(air, range(trot[0] + 12, trot[-1] + 1))  # after the first strides of the change-over
+    diagonal = [legs for _, legs in trotting if legs in ({0, 3}, {1, 2})]
+    assert len(trotting) >= 8 and len(diagonal) >= 0.8 * len(trotting), trotting
