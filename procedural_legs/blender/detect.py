@@ -448,9 +448,10 @@ def foot_split(obj, tip_bone, chain_length, foot_bones):
 def foot_rest(obj, tip_bone, chain_length, foot_bones):
     """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, +Z up): ``foot_split``'s
     names; ``points`` (len(foot) + 1, 3) the ankle (the chain's end) and each foot bone's tail; ``sole``
-    (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes) that
-    lie within ``SOLE_HEIGHT`` of the hip's height above the lowest of them. Without foot bones ``points``
-    and ``sole`` are None. Raises RigError when the foot leaves no chain above it."""
+    (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes; for the
+    deform bones of a Rigify-generated rig, those below their ORG- twins too: the heel) that lie within
+    ``SOLE_HEIGHT`` of the hip's height above the lowest of them. Without foot bones ``points`` and ``sole``
+    are None. Raises RigError when the foot leaves no chain above it."""
     chain, foot = foot_split(obj, tip_bone, chain_length, foot_bones)
     if not foot:
         return chain, foot, None, None
@@ -459,7 +460,10 @@ def foot_rest(obj, tip_bone, chain_length, foot_bones):
                        f"{len(foot) - 1})")
     bones = obj.data.bones
     points = np.array([tuple(bones[foot[0]].head_local)] + [tuple(bones[n].tail_local) for n in foot])
-    below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot]
+    # A Rigify-generated rig's deform foot has no heel: its ORG- twin's bones below (ORG-heel.02.L) are the sole too.
+    twins = [bones[twin] for n in foot if n.startswith("DEF-") and (twin := "ORG-" + n[len("DEF-"):]) in bones]
+    below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot] + [
+        d.name for twin in twins for d in twin.children_recursive]
     candidates = np.array([tuple(p) for n in dict.fromkeys(below) for p in (bones[n].head_local, bones[n].tail_local)])
     lowest = float(candidates[:, 2].min())
     hip = float(bones[chain[0]].head_local[2]) - lowest

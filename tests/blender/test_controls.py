@@ -193,6 +193,27 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     assert np.abs(baked - points).max() < 2e-3
 
 
+@pytest.mark.parametrize("kind", ["wolf", "human"])
+def test_rigify_wolf_and_human_walk_through_their_controls(kind):
+    """The other generated rigs on flat ground, live (measured on bpy 5.0: wolf under 0.1 mm, sink 0.1 mm, slide
+    1.8 mm; human under 0, sink 0.5 mm, slide 0.1 mm; on the noise: wolf sink 1.4 mm, slide 3.1 mm, human sink
+    3.1 mm, slide 1.1 mm, under 0). The human's deform foot has no heel: its sole is the ORG- foot's heel."""
+    obj = _rigify_walking(kind)
+    legs = obj.procedural_legs.legs
+    assert obj.procedural_legs.output_mode == "CONTROLS" and len(legs) == (2 if kind == "human" else 4)
+    for leg in legs:
+        sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
+        assert abs(float(sole[:, 2].min())) < 1e-3  # the sole at the rig's floor
+    frames, points, air, before = _live(obj, WALK)
+    assert _channels(obj) == before
+    found = _measure(obj, points, air, WALK)
+    print(kind, "flat live", found)
+    need = 1 if kind == "human" else 2
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert found["pair_up"] == 0 and found["down"] >= need and found["touching"] >= need
+    assert np.ptp(points[:, :, 1]) > 3.5
+
+
 GLTF_SHEAR = ("Rigify's leg IK (legacy solver, ik_stretch 0.1 on its MCH bones) scales the leg bones by up to 0.9 % "
               "even within reach, volume kept: the DEF shins' local transforms then hold a shear (0.5 %) that "
               "glTF's TRS cannot carry: feet 5.1 mm off (the thighs 3 um)")
