@@ -42,7 +42,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import action_api, bake, creatures, ops, scene_motion, scenery  # noqa: E402
+from procedural_legs.blender import action_api, bake, creatures, ops, rig, scene_motion, scenery  # noqa: E402
 from procedural_legs.blender import ground as ground_mod  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
@@ -182,17 +182,31 @@ def sparse_case(frames, distance, tolerance=None):
     obj.procedural_legs.environment = environment
     live = _feet(obj, frames, preview=True)
     moving = np.linalg.norm(np.diff(live, axis=0), axis=2) > 1e-4  # (F-1, L): over 0.1 mm a frame
-    steps = float(np.mean((np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]))
+    leg_steps = (np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]
+    steps = float(np.mean(leg_steps))
     start = time.perf_counter()
     result = bake.bake(obj, 1, frames, mode="SPARSE", tolerance=tolerance)
     seconds = time.perf_counter() - start
     played = _feet(obj, frames, preview=False)
-    per_curve = np.array([len(fc.keyframe_points) for fc in action_api.fcurves(action_api.assigned(obj))]) / steps
+    curves = action_api.fcurves(action_api.assigned(obj))
+    keys = np.array([len(fc.keyframe_points) for fc in curves])
+    per_curve = keys / steps
+    # each leg bone's F-curves against the steps of its own leg (the body's and the object's: the mean)
+    leg_of = {name: leg for leg, setting in enumerate(obj.procedural_legs.legs)
+              for name in rig.chain_bone_names(obj, setting.tip_bone, setting.chain_length)}
+    own = keys / np.array([leg_steps[leg_of[b]] if (b := _bone_of(fc.data_path)) in leg_of else steps
+                           for fc in curves], dtype=np.float64)
     return {"frames": frames, "tolerance": tolerance, "seconds": seconds, "keys": result.keys,
-            "fcurves": len(per_curve), "steps_per_leg": steps, "keys_per_curve_step": float(per_curve.mean()),
-            "keys_per_curve_step_max": float(per_curve.max()), "deviation": float(
+            "fcurves": len(per_curve), "steps_per_leg": steps, "steps_of_each_leg": leg_steps.tolist(),
+            "keys_per_curve_step": float(per_curve.mean()), "keys_per_curve_step_max": float(per_curve.max()),
+            "keys_per_curve_own_step_max": float(own.max()),
+            "worst_curve": f"{curves[int(np.argmax(own))].data_path}", "deviation": float(
                 np.linalg.norm(played - live, axis=2).max()), "bake_check": result.max_foot_error,
             "passes": len(result.attempts), "phases": dict(result.seconds)}
+
+
+def _bone_of(data_path):
+    return data_path.split('"')[1] if data_path.startswith('pose.bones["') else None
 
 
 def sparse_table(row):
@@ -201,9 +215,11 @@ def sparse_table(row):
         "(mean / max over the F-curves; steps: lifts per leg in the live walk) and the largest distance of a baked "
         "foot from the live walk on any frame", "",
         "| frames | steps per leg | F-curves | keys | keys per F-curve per step (goal <= 5) | max per F-curve | "
-        "baked vs live, max mm | bake's own check mm | passes | seconds |", "|" + "---|" * 10,
-        f"| {row['frames']} | {row['steps_per_leg']:.1f} | {row['fcurves']} | {row['keys']} | "
-        f"{row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | {1000 * row['deviation']:.3f} | "
+        "max per F-curve per step of its own leg | baked vs live, max mm | bake's own check mm | passes | seconds |",
+        "|" + "---|" * 11,
+        f"| {row['frames']} | {row['steps_per_leg']:.1f} ({'/'.join(map(str, row['steps_of_each_leg']))}) | "
+        f"{row['fcurves']} | {row['keys']} | {row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | "
+        f"{row['keys_per_curve_own_step_max']:.2f} ({row['worst_curve']}) | {1000 * row['deviation']:.3f} | "
         f"{1000 * row['bake_check']:.3f} | {row['passes']} | {row['seconds']:.2f} |"])
 
 

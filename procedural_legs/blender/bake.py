@@ -396,9 +396,11 @@ class _RigBake:
         self.result.verified = bool(len(bad) == 0)
         if self.mode not in FITTED or len(bad) == 0 or attempt == 8:
             return True
-        if attempt < 7 and self.mode == "SPARSE":  # the failing frames become keys of the channels moving them
+        if attempt < 7 and self.mode == "SPARSE":
+            # the worst frame of each run of a foot's failing frames becomes a key of the channels moving it
             failing = self._refine({c.data_path: np.zeros(0, dtype=np.int64) for c in self.channels},
-                                   self.channels, self.legs, bad, len(frames), spread=0)
+                                   self.channels, self.legs, bake_sparse.worst_failing(errors, bound * 0.999),
+                                   len(frames), spread=0)
             self.keys = {**self.keys, **bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing)}
         elif attempt < 7:
             self.keys = self._refine(self.keys, self.channels, self.legs, bad, len(frames))

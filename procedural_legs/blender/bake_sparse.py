@@ -62,6 +62,14 @@ def refit(frames, values, tolerances, curves, failing):
     return fit(frames, redo, tolerances, breaks)
 
 
+def worst_failing(errors, bound):
+    """(N, 2) rows (frame index, leg) of the worst frame of each run of frames where a foot's error (``errors``
+    (F, L)) exceeds ``bound``: what ``refit`` keys. A key on every failing frame would key a whole run, where one
+    key at its worst frame brings its neighbours back within the bound too (measured again afterwards)."""
+    rows = [(frame, leg) for leg in range(errors.shape[1]) for frame in keyfit.worst_of_runs(errors[:, leg], bound)]
+    return np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+
 def write_curve(fcurve, curve, index):
     """Fill an empty F-curve with component ``index`` of ``curve`` (a keyfit.KeyCurve): Bezier keys, both
     handles set (x and y) as fitted; no handle recalculation, which would move them."""

@@ -9,11 +9,11 @@ plays back stays within the channel's tolerance of every sample, with as few key
 * the ends of every hold (a run of frames where the value does not move) are keys, so a planted foot is
   two keys however long it stands, and its lift and landing are where the keys are;
 * between those keys, a segment is one cubic: its end values are the samples, its two inner handles
-  (at a third of the segment from each end, so the frame maps linearly to the curve parameter) are the
-  least-squares fit to the samples in between; a segment fits when no sample is further than the
-  tolerance from it. From each key the next one is the farthest frame whose segment fits (searched for
-  every channel at once, four ends per channel and round, one batched fit): a step's swing splits at
-  its apex;
+  are the least-squares fit to the samples in between, their lengths the pair of ``HANDLE_FRACTIONS`` that fits
+  best (at thirds of the segment the frame maps linearly to the curve parameter; shorter or longer handles
+  ease in or out); a segment fits when no sample is further than the tolerance from it. From each key
+  the next one is the farthest frame whose segment fits (searched for every channel at once, four ends per
+  channel and round, one batched fit): a step's swing splits at its apex;
 * a key's two handles are fitted on their own segments (free handles: a landing may be a corner); a
   component whose handles happen to be collinear is marked aligned.
 
@@ -109,7 +109,7 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
             stored = _as_stored(curve)
             error = np.linalg.norm(evaluate(stored, x) - columns[c], axis=1)
             out[c] = stored
-            worst = _worst_of_runs(error, tol[c])
+            worst = worst_of_runs(error, tol[c])
             if len(worst):
                 forced[c] = np.union1d(forced[c], np.union1d(keys[c], worst))
                 bad.append(c)
@@ -256,7 +256,7 @@ def _fit_keys(x, y, tol, forced, channels) -> dict:
         test = np.clip(test, lo[:, None] + 1, np.minimum(hi, end + 1)[:, None] - 1)
         test = np.where(good[r][:, None] >= end[:, None], end[:, None], test)
         seg = np.stack([np.repeat(active[r], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
-        _, _, error, _ = _fit_segments(x, y, seg)
+        error = _fit_segments(x, y, seg, np.repeat(tol[active[r]], _TRIES))[2]
         fits = ((error <= np.repeat(tol[active[r]], _TRIES)) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
         # the nearest failing end, and the farthest fitting one before it
         failing = np.where(fits, np.iinfo(np.int64).max, test).min(axis=1)
@@ -277,40 +277,90 @@ def _fit_keys(x, y, tol, forced, channels) -> dict:
     return keys
 
 
-def _fit_segments(x, y, seg):
-    """Least-squares inner handles of segments ``seg`` (S, 3) rows (channel, first, last frame index), in
-    buckets of similar length where one padded batch would waste much. Returns handle values h1, h2 (S, D),
-    the largest error norm (S,) and the frame index of the worst sample (S,)."""
+# The handle lengths a segment may take, as fractions (a, b) of its length for the first key's right handle and the
+# second key's left handle: thirds (the frame maps linearly to the curve parameter) first, then shorter and longer
+# ones (an ease: a step's landing settles fast then slowly). Each segment takes the pair that fits it best.
+# Measured on bench_bake's terrain walk (one hexapod, 1000 frames, 1 mm): keys per F-curve per step 5.06 -> 4.82
+# (mean), 6.42 -> 6.15 (the worst F-curve, a knee); thirds alone against all nine pairs.
+HANDLE_FRACTIONS = ((1.0 / 3.0, 1.0 / 3.0),) + tuple(
+    (a, b) for a in (1.0 / 3.0, 0.15, 0.5) for b in (1.0 / 3.0, 0.15, 0.5) if (a, b) != (1.0 / 3.0, 1.0 / 3.0))
+_TABLE = np.linspace(0.0, 1.0, 1025)  # curve parameters where ``_parameter``'s tables sample x
+_tables = {}
+
+
+def _parameter(u, a, b):
+    """The curve parameter t in [0, 1] where a segment's x reaches ``u`` (its share of the segment, in [0, 1]) for
+    handle fractions ``a``, ``b`` (a + b <= 1: x is monotone): the table's interpolation, then Newton."""
+    if a == b == 1.0 / 3.0:
+        return u
+    c1, c2, c3 = 3.0 * a, 3.0 * (1.0 - b) - 6.0 * a, 1.0 - 3.0 * (1.0 - b) + 3.0 * a
+    table = _tables.get((a, b))
+    if table is None:
+        table = _tables[(a, b)] = _TABLE * (c1 + _TABLE * (c2 + _TABLE * c3))
+    t = np.interp(u, table, _TABLE)
+    for _ in range(3):
+        f = t * (c1 + t * (c2 + t * c3)) - u
+        d = c1 + t * (2.0 * c2 + 3.0 * t * c3)
+        t = np.clip(t - f / np.maximum(d, 1e-9), 0.0, 1.0)
+    return t
+
+
+_RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
+
+
+def _fit_segments(x, y, seg, tol=None):
+    """Least-squares inner handles of segments ``seg`` (S, 3) rows (channel, first, last frame index), each with
+    the handle lengths of ``HANDLE_FRACTIONS`` that fit it best, in buckets of similar length where one padded batch
+    would waste much. ``tol`` (S,): where given, only segments that miss it at thirds by at most ``_RESCUE`` times
+    are fitted with the other lengths (the search only asks whether a segment fits). Returns handle values h1, h2
+    (S, D), the largest error norm (S,), the frame index of the worst sample (S,) and the handle fractions a, b (S,)."""
     spans = seg[:, 2] - seg[:, 1]
     if len(seg) * (int(spans.max()) + 1) <= 4 * int(spans.sum() + len(seg)) + 4096:
-        return _fit_bucket(x, y, seg)
+        return _fit_bucket(x, y, seg, tol)
     count = len(seg)
-    h1 = np.empty((count, y.shape[2]))
-    h2 = np.empty_like(h1)
-    error = np.zeros(count)
-    worst = np.zeros(count, dtype=np.int64)
+    out = (np.empty((count, y.shape[2])), np.empty((count, y.shape[2])), np.zeros(count),
+           np.zeros(count, dtype=np.int64), np.zeros(count), np.zeros(count))
     bucket = np.ceil(np.log2(np.maximum(spans, 1))).astype(np.int64)
     for b in np.unique(bucket):
         rows = np.flatnonzero(bucket == b)
-        h1[rows], h2[rows], error[rows], worst[rows] = _fit_bucket(x, y, seg[rows])
-    return h1, h2, error, worst
+        for target, value in zip(out, _fit_bucket(x, y, seg[rows], None if tol is None else tol[rows]), strict=True):
+            target[rows] = value
+    return out
 
 
-def _fit_bucket(x, y, seg):
+def _fit_bucket(x, y, seg, tol=None):
     ch, a, b = seg[:, 0], seg[:, 1], seg[:, 2]
     width = int((b - a).max()) + 1
     offset = np.arange(width)
     inside = offset[None, :] <= (b - a)[:, None]
     idx = np.minimum(a[:, None] + offset[None, :], b[:, None])
-    t = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
+    u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
+    data = (u, inside, y[ch[:, None], idx], y[ch, a], y[ch, b], a)  # samples (S, W, D), end values (S, D)
+    best = _fit_handles(*data, *HANDLE_FRACTIONS[0])
+    rows = np.arange(len(seg)) if tol is None else np.flatnonzero((best[2] > tol) & (best[2] <= _RESCUE * tol))
+    if not len(rows):
+        return best
+    data = tuple(d[rows] for d in data)
+    found = tuple(v[rows] for v in best)
+    for fa, fb in HANDLE_FRACTIONS[1:]:
+        fit = _fit_handles(*data, fa, fb)
+        better = fit[2] < found[2]  # thirds kept where nothing fits better
+        found = tuple(np.where(better[:, None] if new.ndim == 2 else better, new, old)
+                      for new, old in zip(fit, found, strict=True))
+    for target, value in zip(best, found, strict=True):
+        target[rows] = value
+    return best
+
+
+def _fit_handles(u, inside, samples, y0, y3, first, fa, fb):
+    """``_fit_bucket``'s segments with handle fractions ``fa``, ``fb``: (h1, h2, error, worst frame, fa, fb)."""
+    t = _parameter(u, fa, fb)
     s = 1.0 - t
     b0, b1, b2, b3 = s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t
     b1 = np.where(inside, b1, 0.0)
     b2 = np.where(inside, b2, 0.0)
-    y0, y3 = y[ch, a], y[ch, b]  # (S, D)
-    samples = y[ch[:, None], idx]  # (S, W, D)
     rest = samples - b0[..., None] * y0[:, None] - b3[..., None] * y3[:, None]
-    line1, line2 = y0 + (y3 - y0) / 3.0, y0 + 2.0 * (y3 - y0) / 3.0
+    line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)  # the handles on the straight line
     m11 = np.einsum("sw,sw->s", b1, b1) + _RIDGE
     m12 = np.einsum("sw,sw->s", b1, b2)
     m22 = np.einsum("sw,sw->s", b2, b2) + _RIDGE
@@ -322,7 +372,8 @@ def _fit_bucket(x, y, seg):
     miss = b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None] - rest  # played - samples
     err = np.sqrt(np.einsum("swd,swd->sw", miss, miss))  # 0 outside the segment (its last sample repeated)
     at = np.argmax(err, axis=1)
-    return h1, h2, err[np.arange(len(seg)), at], a + at
+    count = len(u)
+    return h1, h2, err[np.arange(count), at], first + at, np.full(count, fa), np.full(count, fb)
 
 
 def _curve(x, y, keys, width) -> KeyCurve:
@@ -334,19 +385,19 @@ def _curve(x, y, keys, width) -> KeyCurve:
         flat = values[:, :width]
         return KeyCurve(kx, flat, kx - 1.0, flat.copy(), kx + 1.0, flat.copy(), np.ones_like(flat, dtype=bool))
     seg = np.stack([np.zeros(count - 1, dtype=np.int64), keys[:-1], keys[1:]], axis=1)
-    h1, h2, _, _ = _fit_segments(x, y[None], seg)
-    third = np.diff(kx) / 3.0
+    h1, h2, _, _, fa, fb = _fit_segments(x, y[None], seg)
+    gap = np.diff(kx)
     right_x = np.empty(count)
     left_x = np.empty(count)
-    right_x[:-1] = kx[:-1] + third
-    left_x[1:] = kx[1:] - third
+    right_x[:-1] = kx[:-1] + fa * gap
+    left_x[1:] = kx[1:] - fb * gap
     right = np.empty_like(values)
     left = np.empty_like(values)
     right[:-1] = h1
     left[1:] = h2
     # the outer handles continue the inner ones (they shape nothing: constant extrapolation)
-    left_x[0], left[0] = kx[0] - third[0], 2.0 * values[0] - right[0]
-    right_x[-1], right[-1] = kx[-1] + third[-1], 2.0 * values[-1] - left[-1]
+    left_x[0], left[0] = 2.0 * kx[0] - right_x[0], 2.0 * values[0] - right[0]
+    right_x[-1], right[-1] = 2.0 * kx[-1] - left_x[-1], 2.0 * values[-1] - left[-1]
     slope_l = (values - left) / (kx - left_x)[:, None]
     slope_r = (right - values) / (right_x - kx)[:, None]
     aligned = np.abs(slope_l - slope_r) <= _ALIGNED * (1.0 + np.abs(slope_l) + np.abs(slope_r))
@@ -362,7 +413,7 @@ def _as_stored(curve: KeyCurve) -> KeyCurve:
                     r(curve.right), curve.aligned)
 
 
-def _worst_of_runs(error: np.ndarray, tol: float) -> np.ndarray:
+def worst_of_runs(error: np.ndarray, tol: float) -> np.ndarray:
     """The worst frame index of every run of frames off by more than ``tol``."""
     bad = error > tol
     if not bad.any():

@@ -8,7 +8,7 @@ import pytest
 from test_bake_helpers import action_fcurves, make_rig, record_feet
 from test_cli import run_cli, save_rig_file
 
-from procedural_legs.blender import bake
+from procedural_legs.blender import bake, rig
 
 FRAMES = list(range(1, 121))
 
@@ -74,3 +74,52 @@ def test_the_command_line_bakes_sparse_keys(tmp_path):
     assert len(points) < 0.5 * len(action_fcurves(obj)) * 40
     code, _, err = run_cli("bake", source, "--sparse", "0", "--overwrite")
     assert code != 0 and "--sparse needs a tolerance above 0" in err
+
+
+def _pose_rotations(obj, frames, *, preview):
+    """(F, B, 4) every pose bone's quaternion and (F, 3) the body bone's location at each frame."""
+    scene = bpy.context.scene
+    obj.procedural_legs.live_preview = preview
+    rotations, body = [], []
+    for frame in frames:
+        scene.frame_set(frame)
+        rotations.append([tuple(b.rotation_quaternion) for b in obj.pose.bones])
+        body.append(tuple(obj.pose.bones["body"].location))
+    return np.array(rotations), np.array(body)
+
+
+def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree():
+    """Issue 14 item 2's target on a hexapod walking 240 frames at 0.6 m/s: at most five keys per F-curve per
+    step on average and on every channel of the body and the object, a lift, an apex and a landing per step.
+    Not on the legs' own joints: their rotations turn on through the stance as the body passes over the planted
+    foot, which takes two or three cubic segments at 1 mm besides the swing's two, 5.6 keys a step of the knees
+    of the fore legs here (the longest stance) and 5.3-7.2 on bench_bake's rough terrain: bounded at 6.5 here."""
+    frames = list(range(1, 241))
+    obj = make_rig(frames=(1, 240))
+    live = record_feet(obj, frames, preview=True)
+    live_rotations, live_body = _pose_rotations(obj, frames, preview=True)
+    moving = np.linalg.norm(np.diff(live, axis=0), axis=2) > 1e-4
+    steps = (np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]
+    assert steps.min() >= 8
+    result = bake.bake(obj, mode="SPARSE", tolerance=0.001)
+    assert result.verified
+    leg_of = {name: i for i, leg in enumerate(obj.procedural_legs.legs)
+              for name in rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)}
+    per_step = []
+    for fcurve in action_fcurves(obj):
+        path = fcurve.data_path
+        bone = path.split('"')[1] if path.startswith('pose.bones["') else None
+        keys = len(fcurve.keyframe_points)
+        per_step.append(keys / steps.mean())
+        if bone in leg_of:
+            assert keys / steps[leg_of[bone]] <= 6.5, path
+        else:
+            assert keys / steps.mean() <= 5.0, path
+    assert np.mean(per_step) <= 5.0
+    played = record_feet(obj, frames, preview=False)
+    assert np.linalg.norm(played - live, axis=2).max() <= 0.001
+    rotations, body = _pose_rotations(obj, frames, preview=False)
+    dots = np.abs(np.sum(rotations * live_rotations, axis=2))
+    dots /= np.linalg.norm(rotations, axis=2) * np.linalg.norm(live_rotations, axis=2)
+    assert np.degrees(2.0 * np.arccos(np.clip(dots, 0.0, 1.0))).max() <= 0.5
+    assert np.linalg.norm(body - live_body, axis=1).max() <= 0.001
