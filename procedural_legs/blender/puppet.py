@@ -168,7 +168,7 @@ def _write(obj, depsgraph, entry, user, frame):
     snapshot.sync(obj, animated)  # the body the user moved is their body from now on (as the preview takes it)
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, None, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, user=user,
-               foot_rotations=walker.foot_rotations(entry.config, state))
+               foot_rotations=walker.foot_rotations(entry.config, state), controls=walk.controls)
     store_snapshot(obj, snapshot)
     preview.show(obj, frame, state)
 

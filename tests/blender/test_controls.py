@@ -388,3 +388,40 @@ def test_command_line_bakes_the_controls(tmp_path):
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
     assert {p.split('"')[1] for p in paths if p.startswith("pose.bones")} == _controls(obj) | {"pelvis"}
     assert np.abs(_ankles(obj, frames) - expected).max() < 1e-5
+
+
+def test_puppet_mode_moves_the_controls_and_the_rigs_ik_follows():
+    """Puppet mode in Controls output: the legs step through the foot controls as the rig is moved by hand (the
+    object, 0.8 m along -Y in 1.6 s), the rig's own IK puts each ankle where the puppet's walk has it."""
+    from procedural_legs.blender import puppet
+
+    environment = ground_collection("flat")
+    obj = _plain_ik_rig()
+    ops.detect_legs(obj)
+    settings = obj.procedural_legs
+    settings.environment = environment
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 20
+    scene.frame_set(1)
+    before = _channels(obj)
+    settings.live_preview = True
+    settings.puppet = True
+    controls = {name: tuple(obj.pose.bones[name].location) for name in _controls(obj)}
+    for _ in range(48):
+        obj.location.y -= 0.8 / 48
+        bpy.context.view_layer.update()
+        puppet.update(1.0 / 30.0, scene)
+    for _ in range(30):
+        bpy.context.view_layer.update()
+        puppet.update(1.0 / 30.0, scene)
+    state = preview.shown(obj)[1]
+    assert (state.steps >= 2).all() and puppet.status(obj) is None
+    assert all(tuple(obj.pose.bones[name].location) != values for name, values in controls.items())
+    bpy.context.view_layer.update()  # (no frame change: that would pose the walk of the frame again)
+    w = np.array(obj.matrix_world)
+    ankles = np.array([w[:3, :3] @ np.array(obj.pose.bones[f"shin.{s}"].tail) + w[:3, 3] for s in "LR"])
+    assert np.abs(ankles - state.joints[:, 2]).max() < 1e-4
+    assert np.abs(ankles[:, 1] + 0.8).max() < 0.2  # came along
+    settings.live_preview = False
+    after = _channels(obj)
+    assert after[1:] == before[1:]  # every bone as the user had it; the object where it was moved

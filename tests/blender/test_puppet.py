@@ -108,7 +108,8 @@ def test_switching_off_poses_the_walk_again_and_the_preview_still_restores_the_u
     assert tuple(obj.pose.bones["body"].location)[:2] == pytest.approx((0.3, 0.6), abs=1e-6)
 
 
-def test_puppet_never_changes_playback_or_scrubbing():
+def _keyed_body_rig():
+    """A hexapod whose body bone is keyed to walk 1.2 m from START to END (the user's own motion)."""
     plane()
     s = scene()
     obj, _ = hexapod(walk=False)
@@ -116,6 +117,11 @@ def test_puppet_never_changes_playback_or_scrubbing():
     body.keyframe_insert("location", frame=START)
     body.location = (0.0, 1.2, 0.0)
     body.keyframe_insert("location", frame=END)
+    return s, obj, body
+
+
+def test_puppet_never_changes_playback_or_scrubbing():
+    s, obj, body = _keyed_body_rig()
     obj.procedural_legs.live_preview = True
     played = visit(s, obj, range(START, 25))
     s.frame_set(12)
@@ -238,3 +244,27 @@ def test_undo_starts_the_puppet_again_from_the_rig_as_it_is():
     state = preview.shown(obj)[1]
     np.testing.assert_allclose(tip_world(obj, legs), state.feet, atol=2e-4)
     assert (state.steps == 0).all() and np.isfinite(state.joints).all()
+
+
+def test_a_bake_after_puppeteering_is_the_bake_without():
+    from procedural_legs.blender import action_api, bake
+
+    s, obj, body = _keyed_body_rig()
+
+    def baked():
+        curves = action_api.fcurves(action_api.assigned(obj))
+        return {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points] for fc in curves}
+
+    bake.bake(obj, START, END)
+    first = baked()
+    bake.restore_previous_action(obj)
+    obj.procedural_legs.live_preview = True
+    s.frame_set(12)
+    obj.procedural_legs.puppet = True
+    _move(s, obj, (0.3, 0.5, 0.0), 1.0)
+    assert preview.shown(obj)[1].steps.sum() > 0
+    bake.bake(obj, START, END)
+    second = baked()
+    assert second.keys() == first.keys()
+    for key, values in first.items():
+        np.testing.assert_allclose(second[key], values, atol=1e-6, err_msg=str(key))
