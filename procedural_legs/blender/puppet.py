@@ -8,11 +8,11 @@ walks), writes only the leg bones (the body stays exactly where the user puts it
 tilt are left out while puppeteering), and a frame change hands the rig back to the preview's walk (the next
 update starts again from the pose the preview shows).
 
-- ``on_depsgraph_update`` (``depsgraph_update_post``) only wakes the timer; the timer (``tick``, every
+- ``on_depsgraph_update_puppet`` (``depsgraph_update_post``) only wakes the timer; the timer (``tick``, every
   ``INTERVAL`` seconds while a rig is awake) calls ``update`` with the wall-clock time since its last call
   (at most ``MAX_DT``). A rig whose body has not moved and whose feet have all been down for ``QUIET_SECONDS``
-  sleeps (nothing stepped or written) until its body moves again. Background sessions run no timers: call
-  ``update(dt)``, as the timer does.
+  sleeps (nothing stepped or written) until its body moves again; so does a rig just (re)started at a frame.
+  Background sessions run no timers: call ``update(dt)``, as the timer does.
 - The pose is the preview's: ``pose.apply`` through the preview's ``Snapshot`` (``snapshots``), so switching
   Puppet off (or Live Preview, or disabling the add-on) puts back what the user had as the preview does;
   switching Puppet off poses the walk of the current frame again (``preview.show_walk``).
@@ -36,6 +36,7 @@ from .snapshots import Snapshot, snapshot_for_writing, store_snapshot
 INTERVAL = 1.0 / 60.0  # seconds between two updates of the timer while a rig is awake
 MAX_DT = 0.1  # the longest step one update takes (a pause of the event loop is not a leap of the walk)
 QUIET_SECONDS = 1.0  # a rig sleeps once its body has not moved and its feet were down this long
+_SHOWN = 1e-5  # the body read from its channels (float32) is the walk's shown body within this
 
 _puppets = {}  # session_uid -> _Puppet
 _status = {}  # session_uid -> message of the failure that switched puppet mode off
@@ -127,17 +128,18 @@ def _update_rig(obj, scene, depsgraph, dt):
     _signature, surface = preview.environment_surface(obj, depsgraph, None)
     surface.body_origin = m[:3, 3]
     if entry is None or entry.walk is not walk or entry.frame != frame:
-        # (Re)start from the pose the preview shows at this frame, else standing under the body as it is.
+        # (Re)start, asleep until the body moves, from the pose the preview shows at this frame (nothing written:
+        # a leg it shows in the air stays there), else standing under the body as it is.
         config = _puppet_config(walk.setup.config)
         shown = preview.shown(obj)
         if shown is not None and shown[0] == frame and shown[1].joints is not None:
-            _puppets[obj.session_uid] = _Puppet(walk, config, frame, shown[1], shown[1].body_matrix.copy())
-            entry = _puppets[obj.session_uid]
-            if _same(m, entry.body):
+            entry = _puppets[obj.session_uid] = _Puppet(walk, config, frame, shown[1], m, QUIET_SECONDS)
+            if np.abs(m - shown[1].body_matrix).max() <= _SHOWN:
                 return 0
+            entry.body = shown[1].body_matrix  # moved since it was shown: that move is stepped now
         else:
             state = walker.init_state(config, m, surface)
-            entry = _puppets[obj.session_uid] = _Puppet(walk, config, frame, state, m)
+            entry = _puppets[obj.session_uid] = _Puppet(walk, config, frame, state, m, QUIET_SECONDS)
             _write(obj, depsgraph, entry, user, frame)
             return 1
     moved = not _same(m, entry.body)

@@ -134,9 +134,11 @@ def test_puppet_never_changes_playback_or_scrubbing():
     for frames in (range(START, 25), [20, 3, 17]):
         for f, values in visit(s, obj, frames).items():
             np.testing.assert_allclose(values, played[f], atol=1e-6, err_msg=f"frame {f}")
-    # After a frame change the puppet starts again from the pose the walk shows there.
-    _updates(s, 1)
+    # After a frame change the puppet starts again from the pose the walk shows there, and leaves it as it is
+    # until the body moves (a leg the walk shows in the air stays there).
+    _updates(s, 10)
     np.testing.assert_allclose(pose_snapshot(obj), played[17], atol=1e-6)
+    assert not puppet.awake()
 
 
 def played_steps(s, obj, frame):
