@@ -193,6 +193,27 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     assert np.abs(baked - points).max() < 2e-3
 
 
+@pytest.mark.parametrize("kind", ["wolf", "human"])
+def test_rigify_wolf_and_human_walk_through_their_controls(kind):
+    """The other generated rigs on flat ground, live (measured on bpy 5.0: wolf under 0.1 mm, sink 0.1 mm, slide
+    1.8 mm; human under 0, sink 0.5 mm, slide 0.1 mm; on the noise: wolf sink 1.4 mm, slide 3.1 mm, human sink
+    3.1 mm, slide 1.1 mm, under 0). The human's deform foot has no heel: its sole is the ORG- foot's heel."""
+    obj = _rigify_walking(kind)
+    legs = obj.procedural_legs.legs
+    assert obj.procedural_legs.output_mode == "CONTROLS" and len(legs) == (2 if kind == "human" else 4)
+    for leg in legs:
+        sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
+        assert abs(float(sole[:, 2].min())) < 1e-3  # the sole at the rig's floor
+    frames, points, air, before = _live(obj, WALK)
+    assert _channels(obj) == before
+    found = _measure(obj, points, air, WALK)
+    print(kind, "flat live", found)
+    need = 1 if kind == "human" else 2
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert found["pair_up"] == 0 and found["down"] >= need and found["touching"] >= need
+    assert np.ptp(points[:, :, 1]) > 3.5
+
+
 GLTF_SHEAR = ("Rigify's leg IK (legacy solver, ik_stretch 0.1 on its MCH bones) scales the leg bones by up to 0.9 % "
               "even within reach, volume kept: the DEF shins' local transforms then hold a shear (0.5 %) that "
               "glTF's TRS cannot carry: feet 5.1 mm off (the thighs 3 um)")
@@ -388,3 +409,40 @@ def test_command_line_bakes_the_controls(tmp_path):
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
     assert {p.split('"')[1] for p in paths if p.startswith("pose.bones")} == _controls(obj) | {"pelvis"}
     assert np.abs(_ankles(obj, frames) - expected).max() < 1e-5
+
+
+def test_puppet_mode_moves_the_controls_and_the_rigs_ik_follows():
+    """Puppet mode in Controls output: the legs step through the foot controls as the rig is moved by hand (the
+    object, 0.8 m along -Y in 1.6 s), the rig's own IK puts each ankle where the puppet's walk has it."""
+    from procedural_legs.blender import puppet
+
+    environment = ground_collection("flat")
+    obj = _plain_ik_rig()
+    ops.detect_legs(obj)
+    settings = obj.procedural_legs
+    settings.environment = environment
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 20
+    scene.frame_set(1)
+    before = _channels(obj)
+    settings.live_preview = True
+    settings.puppet = True
+    controls = {name: tuple(obj.pose.bones[name].location) for name in _controls(obj)}
+    for _ in range(48):
+        obj.location.y -= 0.8 / 48
+        bpy.context.view_layer.update()
+        puppet.update(1.0 / 30.0, scene)
+    for _ in range(30):
+        bpy.context.view_layer.update()
+        puppet.update(1.0 / 30.0, scene)
+    state = preview.shown(obj)[1]
+    assert (state.steps >= 2).all() and puppet.status(obj) is None
+    assert all(tuple(obj.pose.bones[name].location) != values for name, values in controls.items())
+    bpy.context.view_layer.update()  # (no frame change: that would pose the walk of the frame again)
+    w = np.array(obj.matrix_world)
+    ankles = np.array([w[:3, :3] @ np.array(obj.pose.bones[f"shin.{s}"].tail) + w[:3, 3] for s in "LR"])
+    assert np.abs(ankles - state.joints[:, 2]).max() < 1e-4
+    assert np.abs(ankles[:, 1] + 0.8).max() < 0.2  # came along
+    settings.live_preview = False
+    after = _channels(obj)
+    assert after[1:] == before[1:]  # every bone as the user had it; the object where it was moved
