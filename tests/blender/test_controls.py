@@ -150,6 +150,10 @@ def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_con
         def_length = sum(bones[n].length for n in chain if "thigh" in n or "shin" in n)
         assert abs(ik_length - def_length) < 1e-5
         assert any(c.type == "IK" and c.chain_count == 2 for c in obj.pose.bones[ik[-1]].constraints)
+    # its metarig has no controls: Bone Rotations output, as before
+    metarig = bpy.data.objects["metarig"]
+    ops.detect_legs(metarig)
+    assert metarig.procedural_legs.output_mode == "BONES" and len(metarig.procedural_legs.legs) == 4
 
 
 def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_baked():
@@ -337,7 +341,18 @@ def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses(
     action = obj.animation_data.action
     with pytest.raises(bake.BakeError, match="target control 'gone' is missing"):
         bake.bake(obj)
+    bpy.context.view_layer.objects.active = obj
+    with pytest.raises(RuntimeError, match="target control 'gone' is missing"):  # an ERROR report, CANCELLED
+        bpy.ops.procedural_legs.bake()
     assert obj.animation_data.action == action and settings.bake_action is None
+    bpy.context.scene.frame_set(bpy.context.scene.frame_end)
+    before = _channels(obj)
+    settings.live_preview = True  # the preview refuses the leg with the same message and writes nothing
+    bpy.context.scene.frame_set(5)
+    assert "target control 'gone' is missing" in (preview.status(obj) or "")
+    settings.live_preview = False
+    bpy.context.scene.frame_set(bpy.context.scene.frame_end)
+    assert _channels(obj) == before
     settings.output_mode = "BONES"  # bone rotations need no control
     assert [p for p in problems.find_problems(obj) if p.leg_index is not None] == []
 
