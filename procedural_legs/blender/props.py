@@ -19,13 +19,17 @@ from bpy.props import (
 
 # What a settings change does to the live preview, which owns the cached walks (``listen``): the preview sits
 # above these settings and registers its callbacks here when imported, so the settings never import it.
-_listeners = {"changed": None, "live_preview_toggled": None}
+_listeners = {"changed": None, "live_preview_toggled": None, "puppet_toggled": None}
 
 
-def listen(changed, live_preview_toggled):
+def listen(**callbacks):
     """``changed(obj)`` runs on any edit of a setting of armature ``obj`` (cached walks are stale);
-    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off."""
-    _listeners["changed"], _listeners["live_preview_toggled"] = changed, live_preview_toggled
+    ``live_preview_toggled(obj, context)`` when its live preview is switched on or off; ``puppet_toggled(obj,
+    context)`` when its puppet mode is (``blender/puppet.py``). Each module passes the callbacks it owns."""
+    unknown = callbacks.keys() - _listeners.keys()
+    if unknown:
+        raise TypeError(f"props.listen: no such callback {sorted(unknown)}")
+    _listeners.update(callbacks)
 
 
 def _settings_changed(self, context):
@@ -58,10 +62,17 @@ def _chain_changed(self, context):
     _settings_changed(self, context)
 
 
-def _live_preview_toggled(self, context):
-    toggled = _listeners["live_preview_toggled"]
-    if toggled is not None:
-        toggled(self.id_data, context)
+def _toggled(kind):
+    def update(self, context):
+        toggled = _listeners[kind]
+        if toggled is not None:
+            toggled(self.id_data, context)
+
+    return update
+
+
+_live_preview_toggled = _toggled("live_preview_toggled")
+_puppet_toggled = _toggled("puppet_toggled")
 
 
 GAIT_ITEMS = (
@@ -263,8 +274,17 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         description="How far above and below a foothold the ground is searched", update=_settings_changed,
     )
     slope_limit: FloatProperty(
-        name="Slope Limit", default=math.radians(50.0), min=0.0, max=math.radians(90.0), subtype="ANGLE",
-        description="Steepest surface a foot may stand on", update=_settings_changed,
+        name="Slope Limit", default=math.radians(50.0), min=0.0, max=math.radians(180.0), subtype="ANGLE",
+        description="Steepest surface a foot may stand on, against the world's up (Ground) or the body's (Climb: "
+        "above 90 degrees to step from the floor onto a wall)", update=_settings_changed,
+    )
+    surface_mode: EnumProperty(
+        name="Surface", default="GROUND", update=_settings_changed,
+        items=[("GROUND", "Ground", "Gravity along the world's -Z: rays straight down, the body's height and tilt on "
+                "top of its animation"),
+               ("CLIMB", "Climb", "Any surface the legs reach (walls, ceilings): the body's up and height follow "
+                "the surface under its feet, its animation is its motion on that surface")],
+        description="What is up for this rig: the world's (Ground) or the surface's under its feet (Climb)",
     )
     align_feet: BoolProperty(
         name="Align Feet", default=False, description="Turn each foot bone to the surface it stands on",
@@ -274,7 +294,7 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     gait: EnumProperty(
         name="Gait", items=GAIT_ITEMS, default="ADAPTIVE", update=_gait_changed,
         description="How the legs take turns stepping (the adaptive rule of a four-legged animal trots at speed: "
-        "from a Froude number of 0.5, faster for longer legs)",
+        "from a Froude number of 0.5, faster for longer legs, or earlier where its legs cannot walk that fast)",
     )
     duty_factor: FloatProperty(
         name="Duty Factor", default=0.6, min=0.5, max=0.95, subtype="FACTOR",
@@ -298,6 +318,14 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     live_preview: BoolProperty(
         name="Live Preview", default=False,
         description="Walk the legs in the viewport whenever the frame changes", update=_live_preview_toggled,
+    )
+    puppet: BoolProperty(
+        name="Puppet", default=False,
+        description="With Live Preview on and the timeline stopped, the legs step in real time while you move the "
+        "body (G, R, dragging a control), to block out a walk by hand. Wall-clock time, not frames: not "
+        "deterministic, and never what playback, scrubbing or a bake show. Switching it off poses the walk of "
+        "the current frame again; it switches itself off when a file is loaded",
+        update=_puppet_toggled,
     )
     preview_walk: BoolProperty(
         name="Preview Walk", default=False,

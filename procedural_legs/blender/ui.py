@@ -121,7 +121,7 @@ class PROCEDURAL_LEGS_PT_walk(_LegsPanel, bpy.types.Panel):
         for name in ("body_height_weight", "body_tilt_weight", "body_smoothing"):
             layout.prop(settings, name)
         layout.prop(settings, "environment")
-        for name in ("max_ray_distance", "slope_limit", "align_feet"):
+        for name in ("surface_mode", "max_ray_distance", "slope_limit", "align_feet"):
             layout.prop(settings, name)
 
 
@@ -130,7 +130,7 @@ class PROCEDURAL_LEGS_PT_preview(_LegsPanel, bpy.types.Panel):
     bl_parent_id = "PROCEDURAL_LEGS_PT_main"
 
     def draw(self, context):
-        from . import preview
+        from . import preview, puppet
 
         layout = self.layout
         layout.use_property_split = True
@@ -139,6 +139,7 @@ class PROCEDURAL_LEGS_PT_preview(_LegsPanel, bpy.types.Panel):
         if settings.preview_walk:
             layout.prop(settings, "preview_velocity")
             layout.prop(settings, "preview_turn_rate")
+        puppet.draw_toggle(layout, context)
         preview.draw_preview_section(layout, context)
 
 

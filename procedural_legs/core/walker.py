@@ -35,10 +35,11 @@ A planted foot genuinely beyond its chain's reach (a teleport, a body faster tha
 anywhere for the forced step) is not dragged: it stays on its foothold, its chain points straight at it
 and ``ik_status`` says UNREACHABLE until the foot lifts (``metrics`` counts such frames).
 
-World +Z is up (rays go straight down). ``ground(origins (N,3), directions (N,3), max_distance) -> (hit
-(N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world. Nothing is global,
-nothing random; the input state is never modified (its arrays are read-only) and the same inputs give a
-bit-identical state.
+World +Z is up (rays go straight down) for a rig with ``surface`` GROUND (the default); a CLIMB rig is stepped the
+same way in its surface frame, whose +Z is the surface's up (``surface.py``). ``ground(origins (N,3), directions
+(N,3), max_distance) -> (hit (N,), points (N,3), normals (N,3))`` is the only way the simulation sees the world.
+Nothing is global, nothing random; the input state is never modified (its arrays are read-only) and the same inputs
+give a bit-identical state.
 """
 
 from __future__ import annotations
@@ -54,7 +55,18 @@ import numpy as np
 from . import body as body_mod
 from . import fabrik, gait, swing
 from . import foot as foot_mod
-from .transforms import UP, apply, apply_vectors, body_velocities, horizontal, memo, normalize, rotation_from_vector
+from . import surface as surface_mod
+from .transforms import (
+    UP,
+    apply,
+    apply_vectors,
+    body_velocities,
+    horizontal,
+    inverse_rigid,
+    memo,
+    normalize,
+    rotation_from_vector,
+)
 
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -134,9 +146,11 @@ class WalkerConfig:
     reach_limit: float = 0.98  # footholds within this fraction of the chain length from the hip; also the
     #                            hard limit of a planted foot (gait: CRITICAL, a forced step)
     stretch_limit: float = 0.9  # planted feet predicted past this fraction of the chain length get priority
-    ik_retry_iterations: int = 64  # planted chains left unsolved get this many more iterations (0 = off)
+    ik_retry_iterations: int = 256  # planted chains left unsolved get up to this many more iterations (0 = off)
     ledge_search: bool = True  # wall / ledge search when the planned foothold is unusable
     wall_margin: float = 0.02  # m kept between a foothold and a wall in front of it
+    leg_clearance: bool = True  # footholds whose line to the hip at landing crosses the environment are refused
+    surface: str = surface_mod.GROUND  # GROUND: world +Z up; CLIMB: up is the surface's under the feet (surface.py)
     keep_support: bool = True
     trend_threshold: float = 1.0
     settle_threshold: float = 0.1  # in reaches: standing feet displaced more than this step back
@@ -167,6 +181,7 @@ class WalkerConfig:
         if frame not in LIMIT_FRAMES:
             raise ValueError(f"limit_frame must be one of {LIMIT_FRAMES}, got {self.limit_frame!r}")
         object.__setattr__(self, "limit_frame", frame)
+        object.__setattr__(self, "surface", surface_mod.check_surface(self.surface))
         n = len(self.rest)
         total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
         object.__setattr__(self, "total_length", total)
@@ -315,9 +330,10 @@ class WalkerState:
     gaits); steps (L,) int64 lifts so far; joints (L,J,3) solved chain; ik_status (L,) int8
     (fabrik.Status); both None when stepped with ``solve=False`` (see ``solve_joints``). Per creature:
     time, phase in [0,1), cycle, body_height, body_tilt (3,) rotation vector (smoothed body offset),
-    body_matrix (4,4) final body (offset @ animated). Unchanged arrays may be shared with the previous state.
+    body_matrix (4,4) final body (offset @ animated), fast (the gait's change-over). Unchanged arrays may be
+    shared with the previous state.
 
-    For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 192 bytes of
+    For a 3-bone leg (J = 4) that is 8*(3+3+3+1+1+1+3+1+1+12) + 1 = 233 bytes per leg, plus 200 bytes of
     per-creature data (``nbytes``, ``bytes_per_leg``).
     """
 
@@ -340,6 +356,9 @@ class WalkerState:
     body_matrix: np.ndarray
     foot_frames: np.ndarray | None = None  # (L,2,3,3) rigs with feet: each foot's lift-off and landing frame
     foot_pitch: np.ndarray | None = None  # (L,) rigs with feet: each foot's heel-up roll about its toes
+    fast: bool = False  # planned as the gait's ``fast`` one (an animal's trot: ``gait.with_changeover``)
+    surface: np.ndarray | None = None  # (4,4) climbing rigs: the surface frame (world from frame, surface.py)
+    swing_up: np.ndarray | None = None  # (L,3) climbing rigs: the direction each swing rises along
 
     @property
     def planted(self) -> np.ndarray:
@@ -356,12 +375,12 @@ class WalkerState:
     @property
     def nbytes(self) -> int:
         """Bytes held by this state's arrays plus its scalars (8 bytes each)."""
-        return sum(a.nbytes for a in self._arrays()) + 8 * 5
+        return sum(a.nbytes for a in self._arrays()) + 8 * 6
 
     @property
     def bytes_per_leg(self) -> float:
         legs = len(self.feet)
-        per_creature = self.body_tilt.nbytes + self.body_matrix.nbytes + 8 * 5
+        per_creature = self.body_tilt.nbytes + self.body_matrix.nbytes + 8 * 6
         return (self.nbytes - per_creature) / max(legs, 1)
 
     def copy(self) -> WalkerState:
@@ -606,7 +625,7 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
     if final is m:
         final = np.array(m, copy=True)
-    res = _solve(config, final, feet)
+    res = _solve(config, final, feet, np.ones(n, dtype=bool))  # every foot starts planted: the planted retry too
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -615,7 +634,9 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         body_tilt=_frozen(tilt), joints=_frozen(res.positions), steps=_frozen(np.zeros(n), np.int64),
         ik_status=_frozen(res.status, np.int8), body_matrix=_frozen(final),
         foot_frames=None if foot_frames is None else _frozen(foot_frames),
-        foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)))
+        foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)),
+        surface=_frozen(np.eye(4)) if config.surface == surface_mod.CLIMB else None,
+        swing_up=_frozen(normals) if config.surface == surface_mod.CLIMB else None)
 
 
 _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
@@ -645,7 +666,7 @@ def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: n
 
 def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-                   start: np.ndarray | None = None, height: np.ndarray | None = None):
+                   start: np.ndarray | None = None, height: np.ndarray | None = None, fan: bool = True):
     """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays): aims (m,3), their rest points (m,3),
     hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing: init).
     Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way, see
@@ -664,14 +685,29 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     for it once it is planted (``_dive``).
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
-    the queries of many searches sharing a ground go out as one call."""
+    the queries of many searches sharing a ground go out as one call.
+
+    A climbing rig's search (``fan``) first casts from each hip at landing toward its aim: a surface hit on the
+    way (a wall ahead, the ceiling once on the wall) is the foothold where it is hit, within the slope limit and
+    the reach; the other legs search as above (``_reach_toward``)."""
+    if search.climb and fan:
+        return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height))
+    stance = None
+    if rest_landing is not None:
+        # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
+        # standing), until the foot is about its reach behind the rest point
+        lead = horizontal(aim - rest_landing)
+        size = np.sqrt(np.einsum("ij,ij->i", lead, lead))
+        moving = size > 1e-6 * search.radius[idx]
+        ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
+        stance = (rest_landing, ahead, np.where(moving, search.reach[idx], 0.0))
     dive = None
     if height is not None and rest_landing is not None:
         w = search.height_weight[idx]
         dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
                 search.crouch[idx])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
-                                                                       ground, dive=dive)
+                                                                       ground, dive=dive, stance=stance)
     if good.all():
         return good, pts, nrm, apex
     ok = good.copy()
@@ -702,7 +738,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     cand = np.stack([g[0] for g in groups], axis=1).reshape(r * k, 3)
     valid = np.stack([g[1] for g in groups], axis=1).reshape(r * k) & np.isfinite(cand).all(axis=1)
     found, p2, n2, a2 = yield from _first_good(search, idx, cand, np.repeat(retry, k), valid, k, hip_landing, start,
-                                               ground, dive)
+                                               ground, dive, stance)
     ok[retry] = found
     out_p[retry] = p2
     out_n[retry] = n2
@@ -710,8 +746,45 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     return ok, out_p, out_n, out_a
 
 
+_REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hip toward it, is in the way
+
+
+def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray, hip_landing: np.ndarray,
+                  ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None,
+                  height: np.ndarray | None):
+    """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): a cast from each hip at landing toward its
+    aim; a surface hit more than ``_REACH_MARGIN`` short of the aim, facing the hip, within the slope limit and the
+    reach radius is the foothold (apex: the step height); the other legs search as a rig on the ground does."""
+    m = len(idx)
+    span = aim - hip_landing
+    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    rows = np.flatnonzero(length > 1e-9)
+    ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
+    apex = np.array(search.step_height[idx], dtype=float)
+    if len(rows):
+        d = span[rows] / length[rows, None]
+        (hit, p, q), = yield [(ground, "reach", hip_landing[rows], d, length[rows])]
+        along = np.einsum("ij,ij->i", p - hip_landing[rows], d)
+        away = p - hip_landing[rows]
+        took = (hit & (along < length[rows] - _REACH_MARGIN) & (q[:, 2] >= search.cos_limit)
+                & (np.einsum("ij,ij->i", q, d) < 0.0)
+                & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
+        ok[rows[took]], pts[rows[took]], nrm[rows[took]] = True, p[took], q[took]
+    rest_rows = np.flatnonzero(~ok)
+    if len(rest_rows):
+        def part(a):
+            return None if a is None else np.asarray(a)[rest_rows]
+
+        found = yield from _footholds_gen(search, idx[rest_rows], aim[rest_rows], rest[rest_rows],
+                                          hip_landing[rest_rows], ground, part(rest_landing), part(start),
+                                          part(height), fan=False)
+        ok[rest_rows], pts[rest_rows], nrm[rest_rows], apex[rest_rows] = found
+    return ok, pts, nrm, apex
+
+
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
-                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground, dive: tuple | None = None):
+                hip_landing: np.ndarray, start: np.ndarray | None, ground: Ground, dive: tuple | None = None,
+                stance: tuple | None = None):
     """For each of ``len(cand) // k`` legs, the first good of its ``k`` candidates (rows ``rows`` of the lifting legs
     ``idx``; ``valid`` False: skipped) as ``_probe`` would judge them all, casting only what is needed: no ray for
     a candidate farther across from the hip than the reach radius; the down-casts of the others in one round; then,
@@ -738,7 +811,7 @@ def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np
         first = np.argmax(landing[legs_left], axis=1)
         at = legs_left * k + first
         good, _, _, apex, _, _, _ = yield from _probe(search, idx, cand[at], rows[at], hip_landing, start, ground,
-                                                      down=(hit[at], pts[at], nrm[at]), dive=dive)
+                                                      down=(hit[at], pts[at], nrm[at]), dive=dive, stance=stance)
         done = legs_left[good]
         found[done] = True
         out_p[done], out_n[done], out_a[done] = pts[at[good]], nrm[at[good]], apex[good]
@@ -769,7 +842,8 @@ def _down_rays(n: int) -> np.ndarray:
 
 
 def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
-           start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None):
+           start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None,
+           stance: tuple | None = None):
     """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
     ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
     calls:
@@ -781,7 +855,14 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
       steeper than the slope limit in between (a wall) means the foothold lies behind or inside it;
     - with a swing ``start`` and ``clearance_samples`` > 0, down-casts along the swing
       (``swing.clearance_apex``): an obstacle the arc cannot clear even at ``max_apex`` rejects it (land
-      before it instead).
+      before it instead);
+    - with ``leg_clearance``, in a second round for the candidates still good, a cast from just above the
+      foothold (``_CHORD_LIFT`` along its normal) to the hip at landing: the leg (its knees bend up, above that
+      line) stands over the ground there only if the line is clear; a riser or a box edge across it (a foot at
+      the foot of a step, its leg reaching over the step's edge) rejects it. With ``stance`` (rest points at
+      landing, the unit direction the body goes (the aim's lead over its rest point, 0 standing) and how far
+      behind its rest point a foot lifts (its reach)) the line to where the hip will be when the foot lifts
+      again is cast too: the hip at landing moved on by the candidate's lead plus that reach.
 
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
     normals (N,3)). A generator like ``_footholds_gen``."""
@@ -800,6 +881,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
         sp[:, 2] += above
         origins, dists = sp, above + 2.0 * search.max_ray_distance
+        if search.leg_clearance:  # the ground under the leg beside the path: toward the hip at landing
+            toward = np.repeat(hips, ks, axis=0) - sp
+            toward[:, 2] = 0.0
+            origins = np.concatenate([origins, *(sp + f * toward for f in _UNDER_LEG)])
+            dists = np.tile(dists, 1 + len(_UNDER_LEG))
         if down is None:
             origins = np.concatenate([cand + rh * UP, origins])
             dists = np.concatenate([np.full(n, search.cast_length), dists])
@@ -839,14 +925,66 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     good &= ~wall
     apex = search.step_height[legs]
     if ks > 0:
-        heights = np.where(hit_along, z_along, -np.inf).reshape(n, ks)
+        heights = np.where(hit_along, z_along, -np.inf).reshape(-1, n, ks)
+        if search.leg_clearance:
+            # a line from the foot to the hip clears ground z at a fraction f of the way toward the hip when the
+            # foot is at least (z - f * hip z) / (1 - f) high: that much ground under the path (the leg, its
+            # knees up, is above the line)
+            f = _UNDER_LEG[:, None, None]
+            heights = np.concatenate([heights[:1], (heights[1:] - f * hips[None, :, 2:3]) / (1.0 - f)])
+        heights = heights.max(axis=0)
+        if search.climb:
+            # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
+            # behind, higher over the path than any arc could rise) are no obstacle on the way
+            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + search.max_apex[legs, None]
+            heights = np.where(heights > top, -np.inf, heights)
         target = np.where(hit[:, None], pts, cand)
         need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
                                     margin=search.clearance_margin)
         cap = search.max_apex[legs]
         good &= need <= cap + 1e-12
         apex = np.minimum(need, cap)
+    if search.leg_clearance:
+        late = None
+        if stance is not None:
+            rest_l, ahead, reach = stance if rows is None else (x[rows] for x in stance)
+            travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
+            late = hips + ahead * travel[:, None]
+        good = yield from _chord_clear(good, pts, nrm, hips, late, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
+
+
+_UNDER_LEG = np.array([0.15, 0.4])  # the swing's ground samples beside the path: fractions of the way to the hip
+_CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
+
+
+def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, late: np.ndarray | None,
+                 ground: Ground, cast: float):
+    """``good`` with the candidates whose line from just above the foothold to the hip at landing (and, with
+    ``late``, to the hip where it will be when the foot lifts again) hits the environment refused (one round of
+    casts, only for the good ones; a generator like ``_probe``). Every ray is cast ``cast`` metres, the hits past
+    its hip dropped: the ground sees the same query for a candidate whatever else is cast with it (a heightfield
+    marches a ray in steps of the call's longest ray)."""
+    rows = np.flatnonzero(good)
+    if not len(rows):
+        return good
+    origins = pts[rows] + _CHORD_LIFT * nrm[rows]
+    ends = hips[rows]
+    if late is not None:
+        rows, origins, ends = np.concatenate([rows, rows]), np.concatenate([origins, origins]), np.concatenate(
+            [ends, late[rows]])
+    span = ends - origins
+    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    rows, origins, span, length = (a[length > 1e-9] for a in (rows, origins, span, length))
+    if not len(rows):
+        return good
+    (hit, pts, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], np.full(len(rows), cast))]
+    hit = hit & (np.einsum("ij,ij->i", pts - origins, span) < length * length)
+    if not hit.any():
+        return good
+    good = good.copy()
+    good[rows[hit]] = False
+    return good
 
 
 def _run_casts(gens: list) -> list:
@@ -937,12 +1075,14 @@ class WalkerBatch:
         self.swing_curve = cat(lambda c: c.swing_curve, np.int8)
         self.total_length = cat(lambda c: c.total_length)
         self.search_radius = cat(lambda c: c.search_radius)
+        self.reach = cat(lambda c: c.reach)
         self.step_height = cat(lambda c: c.step_height)
         self.max_apex = cat(lambda c: c.max_apex)
         self.height_weights = cat(lambda c: c.height_weights)
         self.ankle_height = cat(lambda c: c.ankle_height)
         self.crouch = cat(lambda c: c.crouch)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
+        self.climbing = [r for r, c in enumerate(cfgs) if c.surface == surface_mod.CLIMB]  # rigs in surface frames
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
         for r, c in enumerate(cfgs):
@@ -1019,6 +1159,13 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
     goes on at once to its state (its lists still in the cache); only the lifting rigs wait for the searches. The IK
     is attached to the new states (not yet handed out) at the end."""
     R = len(states)
+    given = states
+    if b.climbing:  # climbing rigs step in their surface frames (surface.py)
+        states, grounds = list(states), list(grounds)
+        for r in b.climbing:
+            frame = given[r].surface
+            states[r] = dataclasses.replace(given[r], **surface_mod.moved_fields(given[r], inverse_rigid(frame)))
+            grounds[r] = surface_mod.FrameGround(grounds[r], frame)
     frames, lifts, out, bodies = [None] * R, [None] * R, [None] * R, [None] * R
     for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
         f = _rig_frame(c, s, x, dt)
@@ -1039,7 +1186,26 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
+    for r in b.climbing:
+        out[r] = _climbed(b.configs[r], given[r], out[r], dt)
     return out
+
+
+def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, dt: float) -> WalkerState:
+    """A climbing rig's state ``new`` (stepped in the surface frame of ``before``, the world state it was stepped
+    from) in the world, its frame turned toward the surface under its planted feet (``surface.turn``); feet planted
+    in both keep their world positions bit for bit."""
+    frame = np.asarray(before.surface, dtype=float)
+    planted = new.planted
+    target = surface_mod.surface_normal(new.swing_target, new.normals)
+    turned = frame @ surface_mod.turn(new.body_matrix, target, dt, c.smoothing)
+    moved = surface_mod.moved_fields(new, frame)
+    kept = planted & before.planted & (new.steps == before.steps)
+    if kept.any():
+        feet = np.array(moved["feet"], copy=True)
+        feet[kept] = before.feet[kept]
+        moved["feet"] = _frozen(feet)
+    return dataclasses.replace(new, surface=_frozen(turned), **moved)
 
 
 def _finish(frame, found):
@@ -1115,15 +1281,15 @@ def _velocities_at(v, w, origin, points) -> list:
 
 
 def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list):
-    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``: the state's) and,
-    when it lifts legs, what their foothold search needs: (phase, cycle, the plan's lift cycles (a new list, or
-    None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
-    lift, target, duration, phase, cycle, lift_cycle = gait.plan_floats(
-        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel)
+          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, fast: bool):
+    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``, ``fast``: the state's) and,
+    when it lifts legs, what their foothold search needs: (phase, cycle, fast, the plan's lift cycles (a new list,
+    or None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
+    lift, target, duration, phase, cycle, lift_cycle, fast = gait.plan_floats(
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
-        return phase, cycle, None, idx, [], [], [], []
+        return phase, cycle, fast, None, idx, [], [], [], []
     rest = [rest_w[i] for i in idx]
     dur, hip_landing, rest_landing = [], [], []
     for i, (rx, ry, rz), (ux, uy, uz) in zip(idx, rest, _velocities_at(v, w, origin, rest), strict=True):
@@ -1133,7 +1299,18 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
         hip_landing.append([hx + hvx * du, hy + hvy * du, hz + hvz * du])
         rest_landing.append([rx + ux * du, ry + uy * du, rz + uz * du])
         dur.append(du)
-    return phase, cycle, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
+    return phase, cycle, fast, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
+
+
+_LANDING = 1e-9  # a swing this close to its end lands (the frames' sum of dt / duration falls short of 1 by rounding)
+
+
+def _advanced(progress: float, share: float) -> float:
+    """A swing's progress after a frame that is ``share`` of its duration: 1 (landed) once it is within ``_LANDING`` of
+    the end, so a swing of a whole number of frames lands on its last frame rather than one frame later at
+    0.9999999999999999 (hanging a frame over its foothold, out of the body's support and the planted IK)."""
+    p = progress + share
+    return 1.0 if p >= 1.0 - _LANDING else p
 
 
 def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
@@ -1153,7 +1330,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # 1. advance swings
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
-    progress = [min(p + dt / d, 1.0) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
+    progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
     air = [p < 1.0 for p in progress]
     feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet, air, strict=True)]
     feet_now = s_feet
@@ -1165,11 +1342,13 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
-    phase, cycle, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
-        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel)
+    phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
+        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
+        state.fast)
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
+    up = state.swing_up
     if not idx:
         yield None
     else:
@@ -1194,6 +1373,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
             swing_start, swing_target, duration, apex, normals, steps = (
                 _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
                                                            (apex, ap), (normals, nr), (steps, sp)))
+            if up is not None:  # a climbing rig's swings rise away from the surface left and the one landed on
+                up = np.array(up, copy=True)
+                up[lifted] = surface_mod.swing_up(state.normals[lifted], normals[lifted])
+                up.setflags(write=False)
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1201,7 +1384,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
-            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i])
+            feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i]) if up is None else swing.point(
+                ss[i], tg[i], p, ap[i], k.curves[i], up[i].tolist())
 
     # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
     planted = [not a for a in air]
@@ -1234,7 +1418,9 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
         swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
         lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
-        ik_status=None, body_matrix=final)
+        ik_status=None, body_matrix=final, foot_frames=None, foot_pitch=None, fast=fast)
+    if up is not None:
+        new.__dict__.update(swing_up=up, surface=state.surface)
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
     return new, (final, feet_a, planted)
 
@@ -1281,7 +1467,8 @@ def _search_key(c: WalkerConfig) -> tuple:
     """Configs with equal keys search footholds with the same settings (their legs can share one search)."""
     return memo(c, "_search_key", lambda: (
         float(c.ray_height), float(c.max_ray_distance), float(c.slope_limit), float(c.reach_limit),
-        bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin)))
+        bool(c.ledge_search), float(c.wall_margin), int(c.clearance_samples), float(c.clearance_margin),
+        bool(c.leg_clearance), c.surface))
 
 
 class _SearchLegs:
@@ -1290,11 +1477,13 @@ class _SearchLegs:
 
     def __init__(self, c: WalkerConfig, legs):
         for name in ("ray_height", "max_ray_distance", "ledge_search", "wall_margin", "clearance_samples",
-                     "clearance_margin"):
+                     "clearance_margin", "leg_clearance"):
             setattr(self, name, getattr(c, name))
+        self.climb = c.surface == surface_mod.CLIMB
         self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
         self.cast_length = self.ray_height + self.max_ray_distance
         self.radius = np.asarray(legs.search_radius, dtype=float)
+        self.reach = np.asarray(legs.reach, dtype=float)
         self.step_height = np.asarray(legs.step_height, dtype=float)
         self.max_apex = np.asarray(legs.max_apex, dtype=float)
         self.swing_curve = np.asarray(legs.swing_curve)
