@@ -5,8 +5,9 @@ Per leg, the *target control* (``leg.target_control``) keeps its rest offset to 
 lays it on the ground (the ankle, the chain's end, turned by the foot's rotation from rest; a leg without foot
 bones turns with the body), so ``control = T(ankle) @ turn @ T(-ankle at rest) @ control at rest`` in armature
 space. The optional *pole control* goes along the knee's bend direction (the knee's offset from the line hip to
-ankle), at its rest distance from the knee, turned as the foot is. The body's height and tilt go on the body
-control (``body_control``, the body owner: ``rig.body_bone_name``), as on the body bone in bone mode.
+ankle), at its rest distance from the knee, turned as the foot is, when an IK constraint of the rig uses it as its
+pole (``_used_poles``: Rigify's stays put while its Pole Vector switch is off). The body's height and tilt go on
+the body control (``body_control``, the body owner: ``rig.body_bone_name``), as on the body bone in bone mode.
 
 ``ControlWriter`` holds the rest data (names, never bpy references); ``pose.apply`` turns its armature-space
 matrices into the controls' channels.
@@ -24,6 +25,7 @@ class ControlWriter:
         bones = obj.data.bones
         settings = obj.procedural_legs
         feet = setup.config.foot_bones
+        used_poles = _used_poles(obj)
         self.targets, self.poles, self.feet = [], [], []
         self.ankle_index, self.knee_index = [], []
         self.target_offsets, self.pole_offsets, self.pole_distances, self.pole_directions = [], [], [], []
@@ -41,7 +43,7 @@ class ControlWriter:
             rest = to_numpy(bones[target].matrix_local)
             rest[:3, 3] -= ankle  # the control's rest matrix seen from the ankle at rest
             self.target_offsets.append(rest)
-            pole = settings_leg.pole_control if settings_leg.pole_control in bones else ""
+            pole = settings_leg.pole_control if settings_leg.pole_control in used_poles else ""
             knee = _knee(joints) if pole else None
             if knee is None:
                 pole = ""
@@ -84,6 +86,14 @@ class ControlWriter:
                 matrix[:3, 3] = knee + self.pole_distances[leg] * bend
                 result[pole] = matrix
         return result
+
+
+def _used_poles(obj):
+    """Bones of ``obj`` an acting IK constraint (not muted, some influence) takes as its pole: a pole control no
+    constraint uses (Rigify's ``thigh_ik_target.L`` while its Pole Vector switch is off) is left alone, as the
+    rig leaves it, and never keyed."""
+    return {c.pole_subtarget for pose_bone in obj.pose.bones for c in pose_bone.constraints
+            if c.type == "IK" and not c.mute and c.influence > 0.0 and c.pole_target == obj and c.pole_subtarget}
 
 
 def _bend(hip, knee, ankle):

@@ -213,7 +213,8 @@ class PROCEDURAL_LEGS_PG_leg(bpy.types.PropertyGroup):
     pole_control: StringProperty(
         name="Pole Control",
         description="The rig's own IK pole control for this leg, found by Detect Legs (optional). In Controls "
-        "output mode the walk places it along the knee's bend direction, at its rest distance from the knee",
+        "output mode the walk places it along the knee's bend direction, at its rest distance from the knee, when an "
+        "IK constraint of the rig uses it as its pole (Rigify's while its Pole Vector switch is on)",
         update=_settings_changed,
     )
 

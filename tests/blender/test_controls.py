@@ -117,9 +117,11 @@ def _live(obj, walk):
     return frames, points, air, before
 
 
-def _controls(obj):
+def _controls(obj, poles=True):
+    """The leg controls the walk moves: the targets, and the poles (``poles``: a Rigify rig's are not used while
+    its Pole Vector switch is off, its default)."""
     legs = obj.procedural_legs.legs
-    return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control}
+    return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control and poles}
 
 
 def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
@@ -171,7 +173,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
     result = bake.bake(obj)
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
     bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj) | {"torso"}, bones
+    assert bones == _controls(obj, poles=False) | {"torso"}, bones  # not the poles Rigify does not use
+    assert all(leg.pole_control for leg in obj.procedural_legs.legs)
     assert result.method == "frame_set"
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 1e-5
@@ -192,7 +195,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    assert {path.split('"')[1] for path in paths if path.startswith("pose.bones")} == _controls(obj) | {"torso"}
+    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
+    assert bones == _controls(obj, poles=False) | {"torso"}
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 2e-3
 
