@@ -117,9 +117,11 @@ def _live(obj, walk):
     return frames, points, air, before
 
 
-def _controls(obj):
+def _controls(obj, poles=True):
+    """The leg controls the walk moves: the targets, and the poles (``poles``: a Rigify rig's are not used while
+    its Pole Vector switch is off, its default)."""
     legs = obj.procedural_legs.legs
-    return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control}
+    return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control and poles}
 
 
 def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
@@ -150,6 +152,10 @@ def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_con
         def_length = sum(bones[n].length for n in chain if "thigh" in n or "shin" in n)
         assert abs(ik_length - def_length) < 1e-5
         assert any(c.type == "IK" and c.chain_count == 2 for c in obj.pose.bones[ik[-1]].constraints)
+    # its metarig has no controls: Bone Rotations output, as before
+    metarig = bpy.data.objects["metarig"]
+    ops.detect_legs(metarig)
+    assert metarig.procedural_legs.output_mode == "BONES" and len(metarig.procedural_legs.legs) == 4
 
 
 def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_baked():
@@ -167,7 +173,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
     result = bake.bake(obj)
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
     bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj) | {"torso"}, bones
+    assert bones == _controls(obj, poles=False) | {"torso"}, bones  # not the poles Rigify does not use
+    assert all(leg.pole_control for leg in obj.procedural_legs.legs)
     assert result.method == "frame_set"
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 1e-5
@@ -188,7 +195,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
     paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    assert {path.split('"')[1] for path in paths if path.startswith("pose.bones")} == _controls(obj) | {"torso"}
+    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
+    assert bones == _controls(obj, poles=False) | {"torso"}
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 2e-3
 
@@ -337,7 +345,18 @@ def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses(
     action = obj.animation_data.action
     with pytest.raises(bake.BakeError, match="target control 'gone' is missing"):
         bake.bake(obj)
+    bpy.context.view_layer.objects.active = obj
+    with pytest.raises(RuntimeError, match="target control 'gone' is missing"):  # an ERROR report, CANCELLED
+        bpy.ops.procedural_legs.bake()
     assert obj.animation_data.action == action and settings.bake_action is None
+    bpy.context.scene.frame_set(bpy.context.scene.frame_end)
+    before = _channels(obj)
+    settings.live_preview = True  # the preview refuses the leg with the same message and writes nothing
+    bpy.context.scene.frame_set(5)
+    assert "target control 'gone' is missing" in (preview.status(obj) or "")
+    settings.live_preview = False
+    bpy.context.scene.frame_set(bpy.context.scene.frame_end)
+    assert _channels(obj) == before
     settings.output_mode = "BONES"  # bone rotations need no control
     assert [p for p in problems.find_problems(obj) if p.leg_index is not None] == []
 
