@@ -3,6 +3,7 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
+from ..core import gait
 from . import detect, presets, rig
 from .rig import RigError
 
@@ -69,6 +70,19 @@ def add_leg(armature, tip_bone, chain_length, foot_bones=0):
     return leg
 
 
+def _similar_step_durations(armature, legs):
+    """The legs with feet (an animal's) step in the time of their size (``gait.similar_step_duration`` of their mean
+    hip height over their rest footholds): a cat's steps are quicker than a horse's. Legs without feet (insects,
+    spiders, robots) keep the default."""
+    feet = [leg for leg in legs if leg.foot_bones]
+    if not feet:
+        return
+    hips = [rig.read_chain(armature, leg.tip_bone, leg.chain_length).joints[0] for leg in feet]
+    duration = gait.similar_step_duration(gait.leg_length([tuple(leg.rest_position) for leg in feet], hips))
+    for leg in feet:
+        leg.step_duration = max(duration, 0.01)
+
+
 def detect_legs(armature, replace=True):
     """Find the legs of ``armature`` (``detect.detect``) and add them; returns (detection, added names,
     [(DetectedLeg, reason)] refused). With ``replace`` the old legs go first, only when legs were found."""
@@ -93,6 +107,7 @@ def detect_legs(armature, replace=True):
             leg.name = found.target_control  # the name the animator knows the foot by
         added.append(leg.name)
     settings.active_leg_index = 0
+    _similar_step_durations(armature, [leg for leg in settings.legs if leg.name in added])
     # Legs found by their IK controls (a Rigify-generated rig, plain IK constraints) walk through those controls:
     # the rig's constraints override any rotation written into the leg bones (Rigify's torso carries the body).
     if added and all(leg.target_control for leg in settings.legs):

@@ -252,6 +252,17 @@ def froude_speed(leg_length: float, froude: float = WALK_TROT_FROUDE, g: float =
     return math.sqrt(max(froude, 0.0) * g * max(float(leg_length), 0.0))
 
 
+# Dynamic similarity (Alexander & Jayes 1983): animals of one shape moving at one Froude number move alike, their
+# times in proportion to sqrt(h / g). A foot's swing takes STEP_TIME sqrt(h / g): 0.25 s on legs 0.67 m high (the
+# Rigify quadruped and wolf, whose walks were tuned at 0.25 s), 0.14 s on a cat's 0.22 m, 0.30 s on a human's 1 m.
+STEP_TIME = 0.95
+
+
+def similar_step_duration(leg_length: float, g: float = GRAVITY) -> float:
+    """The step duration (s) of legs ``leg_length`` (m, ``leg_length``'s h) high by dynamic similarity."""
+    return STEP_TIME * math.sqrt(max(float(leg_length), 0.0) / g)
+
+
 def leg_length(rest: np.ndarray, hips: np.ndarray, up=UP) -> float:
     """The Froude number's h: the legs' mean hip height above their rest footholds (body space, m)."""
     rest = np.asarray(rest, dtype=float).reshape(-1, 3)
