@@ -7,14 +7,18 @@ ground collection as the environment, the armature object keyed to walk 4 m forw
 -Y) in 160 frames (linear keys at constant height), then to stand for 100 frames; the live preview walks it
 one ``frame_set`` per frame from frame 1. Measured on the whole foot of each leg: the tails of the leg's tip
 bone and of every bone below it (its descendants), each against its height in the rest pose (``rest``: above the
-rest pose's own floor, z = 0 in the armature, where the rig stands; on the noise terrain the ground under the
-rest pose is not that floor, and measuring against it had counted correctly planted feet as sunk or lifted by
-up to 20 mm):
+floor the foot stands on at rest, its sole's lowest point, which the walk lays on the ground: z = 0 in the
+armature for the Rigify quadruped, wolf and human; the cat's hind paws stand 3.2 mm above it, which had counted
+as 3.2 mm of sink and widened every touch to 6.2 mm of rise; on the noise terrain the ground under the rest pose
+is not that floor, and measuring against it had counted correctly planted feet as sunk or lifted by up to 20 mm):
 
 * sink (mm): the most a point goes below its rest height above the ground under it (ground + rest - z);
 * under (mm): the most a point goes below the ground itself;
-* slide (mm): a point *touches* while it is within 3 mm of its rest height; the most a point moves
-  horizontally during one touch, from where that touch began;
+* slide (mm): a point of the sole (a point the foot touches the ground with at rest: ``detect.foot_rest``'s
+  sole, the lowest points within 3 % of the hip's height; a leg without foot bones: its tip) *touches* while it is
+  within 3 mm of its rest height; the most a point moves horizontally during one touch, from where that touch
+  began (a point higher up, a horse's fetlock 94 mm above its hoof's tip, touches nothing: it swings forward as
+  the hoof rolls over its tip, and had counted as a 2.4 mm slide);
 * pair up: frames on which both feet of a left/right pair (Detect Legs' pairs) touch nowhere (pair up walking:
   of the walking frames 1-160);
 * < 2 down: walking frames (1-160) with fewer than two feet touching (one for a biped);
@@ -43,7 +47,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import ops, preview, scene_motion, scenery  # noqa: E402
+from procedural_legs.blender import detect, ops, preview, scene_motion, scenery  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
 RIGS = ("basic_quadruped", "wolf", "human")
@@ -80,8 +84,21 @@ def _scene(kind, ground, seed):
     return obj, environment, refused
 
 
+def _sole(obj, leg, names):
+    """(P,) whether each foot point bone's rest tail is a point of the leg's sole (``detect.foot_rest``; its
+    lowest tail when none is) and the height of the foot's floor at rest (the sole's lowest point, which the walk
+    lays on the ground); all points and the lowest tail for a leg without foot bones."""
+    sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
+    tails = np.array([tuple(obj.data.bones[n].tail_local) for n in names])
+    if sole is None:
+        return np.ones(len(names), dtype=bool), float(tails[:, 2].min())
+    on = np.linalg.norm(tails[:, None] - sole[None], axis=-1).min(axis=1) < 1e-6
+    return (on if on.any() else tails[:, 2] <= tails[:, 2].min()), float(sole[:, 2].min())
+
+
 def _feet(obj):
-    """Per leg: its name, its pair and side, the foot point bones (tip and descendants) and its bones."""
+    """Per leg: its name, its pair and side, the foot point bones (tip and descendants), its bones and which of
+    the points are its sole."""
     feet = []
     for leg in obj.procedural_legs.legs:
         tip = obj.data.bones[leg.tip_bone]
@@ -89,7 +106,8 @@ def _feet(obj):
         while len(chain) < leg.chain_length and obj.data.bones[chain[-1]].parent is not None:
             chain.append(obj.data.bones[chain[-1]].parent.name)
         below = [b.name for b in tip.children_recursive]
-        feet.append((leg.name, leg.group, leg.side, [tip.name] + below, chain + below))
+        feet.append((leg.name, leg.group, leg.side, [tip.name] + below, chain + below,
+                     _sole(obj, leg, [tip.name] + below)))
     return feet
 
 
@@ -133,12 +151,13 @@ def walk(kind, ground, seed=1):
     obj, environment, refused = _scene(kind, ground, seed)
     feet = _feet(obj)
     scene = bpy.context.scene
-    points = [names for _, _, _, names, _ in feet]
-    bones = [names for _, _, _, _, names in feet]
+    points = [names for _, _, _, names, _, _ in feet]
+    bones = [names for _, _, _, _, names, _ in feet]
+    soles = [sole for *_, sole in feet]  # (mask, floor) per leg
     rest_tails = [np.array([tuple(obj.data.bones[n].tail_local) for n in names]) for names in points]
     rest_lengths = [np.array([obj.data.bones[n].length for n in names]) for names in bones]
     height = _height_function(environment)
-    rest_height = [t[:, 2] for t in rest_tails]  # the rest pose stands on its own floor, z = 0
+    rest_height = [t[:, 2] - floor for t, (_, floor) in zip(rest_tails, soles, strict=True)]
     obj.procedural_legs.live_preview = True
     track = []  # per frame: per leg (P, 3) points and (P,) height above rest height
     airborne = []  # per frame: the walker's feet in the air (its state)
@@ -161,8 +180,7 @@ def walk(kind, ground, seed=1):
     under = max(max(0.0, -float(r[2].min())) for row in track for r in row)
     slide = 0.0
     for i in range(legs):
-        count = len(points[i])
-        for k in range(count):
+        for k in np.flatnonzero(soles[i][0]):
             anchor = None
             for row in track:
                 p, above, _ = row[i]
@@ -172,9 +190,10 @@ def walk(kind, ground, seed=1):
                     slide = max(slide, float(np.linalg.norm(p[k, :2] - anchor)))
                 else:
                     anchor = None
-    down = np.array([[bool(np.any(r[1] <= TOUCH)) for r in row] for row in track])  # (F, L)
+    down = np.array([[bool(np.any(r[1][sole] <= TOUCH)) for r, (sole, _) in zip(row, soles, strict=True)]
+                     for row in track])  # (F, L): some sole point touches
     pairs = {}
-    for i, (_, group, side, _, _) in enumerate(feet):
+    for i, (_, group, side, *_) in enumerate(feet):
         pairs.setdefault(group, {})[side] = i
     both_up = np.zeros(len(track), dtype=bool)
     for sides in pairs.values():
