@@ -11,7 +11,18 @@ import pytest
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_preview import plane
 
-from procedural_legs.blender import bake, creatures, ops, preview, problems, rig, rig_config, scene_motion, scenery
+from procedural_legs.blender import (
+    bake,
+    creatures,
+    detect,
+    ops,
+    preview,
+    problems,
+    rig,
+    rig_config,
+    scene_motion,
+    scenery,
+)
 from procedural_legs.core import terrain
 
 WALK, STAND, DISTANCE = 72, 60, 1.8
@@ -56,6 +67,22 @@ def _leg_bones(obj, leg):
     return list(rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)) + _foot_bones(obj, leg)[1:]
 
 
+def _soles(obj, rest):
+    """Per leg: (P,) which of ``_track``'s rest points are on its sole (``detect.foot_rest``; all for a leg without
+    foot bones), and those rest points with their heights over the floor the foot stands on at rest (its sole's
+    lowest point, which the walk lays on the ground: the cat's hind paws stand 3.2 mm over the armature's z = 0).
+    animal_walks' measure."""
+    out = []
+    for leg, points in zip(obj.procedural_legs.legs, rest, strict=True):
+        sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
+        if sole is None:
+            out.append((np.ones(len(points), dtype=bool), points - [0.0, 0.0, points[:, 2].min()]))
+            continue
+        on = np.linalg.norm(points[:, None] - sole[None], axis=-1).min(axis=1) < 1e-6
+        out.append((on if on.any() else points[:, 2] <= points[:, 2].min(), points - [0.0, 0.0, sole[:, 2].min()]))
+    return out
+
+
 def _track(obj):
     """Per frame: per leg, the world tails of its tip bone and every bone below it; and every leg bone's length
     (its chain's and the bones below its tip)."""
@@ -74,12 +101,14 @@ def _track(obj):
     return frames, np.array(lengths), rest
 
 
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human"])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse"])
 def test_feet_keep_their_rest_shape_on_the_ground(kind):
     obj = _walking(kind)
     assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
     obj.procedural_legs.live_preview = True
     frames, lengths, rest = _track(obj)
+    soles = _soles(obj, rest)
+    rest = [points for _, points in soles]
     states = preview.walk_of(obj).states
     air = np.array([states[f].airborne for f in range(1, 1 + WALK)])
     obj.procedural_legs.live_preview = False
@@ -97,7 +126,7 @@ def test_feet_keep_their_rest_shape_on_the_ground(kind):
         above = np.array([f[i][:, 2] - rest[i][:, 2] for f in frames])  # (F, P) height over the rest height
         xy = np.array([f[i][:, :2] for f in frames])
         sink = max(sink, -float(above.min()))
-        slide = max(slide, _touch_and_slide(above, xy)[1])
+        slide = max(slide, _touch_and_slide(above, xy, soles[i][0])[1])
         stepped += int(np.any(above.min(axis=1) > 0.02))
     assert stepped == legs  # every foot left the ground at some time
     assert sink <= 0.003  # no foot point under its rest height (the ground is flat)
@@ -106,11 +135,14 @@ def test_feet_keep_their_rest_shape_on_the_ground(kind):
     assert np.abs(standing - standing[0]).max() < 1e-6  # a standing creature does not move
 
 
-def _touch_and_slide(above, xy):
-    """(F, P) heights over the rest heights and (F, P, 2) positions of one leg's points: (touching (F,): some point
-    within TOUCH of its rest height, the most a point moves during one touch)."""
+def _touch_and_slide(above, xy, sole=None):
+    """(F, P) heights over the rest heights and (F, P, 2) positions of one leg's points, ``sole`` (P,) which of them
+    touch the ground at rest (None: all): (touching (F,): some sole point within TOUCH of its rest height, the most
+    a sole point moves during one touch)."""
+    sole = np.ones(above.shape[1], dtype=bool) if sole is None else np.asarray(sole)
+    above = np.where(sole, above, np.inf)  # a point above the sole (a fetlock over a rolling hoof) touches nothing
     slide = 0.0
-    for k in range(above.shape[1]):
+    for k in np.flatnonzero(sole):
         start = None
         for f in range(len(above)):
             if above[f, k] <= TOUCH:
@@ -134,6 +166,8 @@ def test_feet_stay_planted_on_rough_ground(kind):
     obj = _walking(kind, "noise", walk, 4.0, 100)
     obj.procedural_legs.live_preview = True
     frames, lengths, rest = _track(obj)
+    soles = _soles(obj, rest)
+    rest = [points for _, points in soles]
     states = preview.walk_of(obj).states
     air = np.array([states[f].airborne for f in range(1, 1 + walk)])
     obj.procedural_legs.live_preview = False
@@ -150,7 +184,7 @@ def test_feet_stay_planted_on_rough_ground(kind):
         z = np.array([f[i][:, 2] for f in frames])
         above = z - g - rest[i][:, 2]
         sink, under = max(sink, -float(above.min())), max(under, -float((z - g).min()))
-        down, moved = _touch_and_slide(above, np.array([f[i][:, :2] for f in frames]))
+        down, moved = _touch_and_slide(above, np.array([f[i][:, :2] for f in frames]), soles[i][0])
         touching.append(down)
         slide = max(slide, moved)
     touching = np.array(touching).T[:walk]  # (walking frames, legs)
