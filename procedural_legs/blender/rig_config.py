@@ -131,10 +131,22 @@ class RigSetup:
             height_weight=height_weight, tilt_weight=tilt_weight,
             smoothing=settings.body_smoothing, slope_limit=settings.slope_limit, surface=settings.surface_mode,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
-            ik_tolerance=IK_TOLERANCE,
+            ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs),
         )
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
                    writes_body, settings.output_mode)
+
+
+def clearance_margin(specs):
+    """The swing's margin over the ground sampled along its path (``WalkerConfig.clearance_margin``, 20 mm), at
+    most a tenth of the shortest leg: a bird's 70 mm legs (their apex capped at 0.6 of the leg, 42 mm) cannot
+    arc 20 mm over flat ground as near the ends of a swing as its samples lie (the arc there is 0.42 of the
+    apex), so every foothold was refused and its feet never left the ground. Legs of 0.2 m and longer (the
+    hexapod, spider and centipede creatures, the Rigify quadruped, wolf, human and horse) keep 20 mm (the cat's
+    0.18 m fore legs: 18 mm)."""
+    shortest = min(float(np.linalg.norm(np.diff(np.asarray(spec.joints, dtype=float), axis=0), axis=1).sum())
+                   for spec in specs)
+    return min(walker.WalkerConfig.clearance_margin, 0.1 * shortest)
 
 
 def _chain_and_foot(obj, leg):

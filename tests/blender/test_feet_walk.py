@@ -101,7 +101,7 @@ def _track(obj):
     return frames, np.array(lengths), rest
 
 
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse"])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "bird"])
 def test_feet_keep_their_rest_shape_on_the_ground(kind):
     obj = _walking(kind)
     assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
