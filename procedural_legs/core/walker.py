@@ -173,6 +173,10 @@ class WalkerConfig:
     height_weights: np.ndarray = field(init=False, repr=False)
     ankle_height: np.ndarray = field(init=False, repr=False)
     crouch: np.ndarray = field(init=False, repr=False)
+    # (L,4) for the leg-clearance check of a foothold: the chain's last interior joint (the knee over the foot) at
+    # rest, from the hip, along (the rest point's horizontal way from the hip, its left, up), and the chain's last
+    # segment length (0: no such joint, or the rest point under the hip)
+    knee: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         mode = gait.check_gait(self.gait)
@@ -226,6 +230,7 @@ class WalkerConfig:
         gap = np.asarray(self.hips, dtype=float).reshape(-1, 3)[:, 2] - np.asarray(self.rest, dtype=float).reshape(
             -1, 3)[:, 2] + ankle if n else np.zeros(0)
         object.__setattr__(self, "crouch", _frozen(0.5 * np.maximum(gap, 0.0)))
+        object.__setattr__(self, "knee", _frozen(_rest_knees(self)))
 
     @property
     def legs(self) -> int:
@@ -844,6 +849,42 @@ def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple
     return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
 
 
+def _rest_knees(c: WalkerConfig) -> np.ndarray:
+    """``WalkerConfig.knee`` of config ``c``."""
+    n = len(c.rest)
+    out = np.zeros((n, 4))
+    for i in range(n):
+        k = int(c.joint_counts[i])
+        hip = np.asarray(c.hips[i], dtype=float)
+        way = np.asarray(c.rest[i], dtype=float) - hip
+        way[2] = 0.0
+        size = float(np.sqrt(way @ way))
+        if k < 3 or size <= 1e-9:
+            continue
+        way /= size
+        off = c.chain_rest[i, k - 2] - hip
+        out[i] = off[0] * way[0] + off[1] * way[1], off[1] * way[0] - off[0] * way[1], off[2], c.lengths[i, k - 2]
+    return out
+
+
+def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """(N,3) where a leg's last segment (``knee``: rows of ``WalkerConfig.knee``) ends, standing on footholds
+    ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid out around
+    the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment from the
+    foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
+    way = rest - hips
+    way -= nrm * np.einsum("ij,ij->i", way, nrm)[:, None]
+    size = np.sqrt(np.einsum("ij,ij->i", way, way))
+    ok = (size > 1e-9) & (knee[:, 3] > 0.0)
+    way = way / np.where(ok, size, 1.0)[:, None]
+    at = hips + knee[:, :1] * way + knee[:, 1:2] * np.cross(nrm, way) + knee[:, 2:3] * nrm
+    seg = at - pts
+    span = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+    ok &= span > 1e-9
+    end = pts + seg * (knee[:, 3] / np.where(ok, span, 1.0))[:, None]
+    return np.where(ok[:, None], end, np.nan)
+
+
 def _down_rays(n: int) -> np.ndarray:
     """(n,3) straight-down unit vectors (a new array per query: the ground may keep or change it)."""
     d = np.zeros((n, 3))
@@ -955,12 +996,15 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         good &= need <= cap + 1e-12
         apex = np.minimum(need, cap)
     if search.leg_clearance:
-        late = None
+        ends = [hips]
         if stance is not None:
             rest_l, ahead, reach = stance if rows is None else (x[rows] for x in stance)
             travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
-            late = hips + ahead * travel[:, None]
-        good = yield from _chord_clear(good, pts, nrm, hips, late, ground, search.cast_length)
+            moved = ahead * travel[:, None]
+            knee = search.knee[legs]
+            ends += [hips + moved, _knee_ends(knee, pts, nrm, hips, rest_l),
+                     _knee_ends(knee, pts, nrm, hips + moved, rest_l + moved)]
+        good = yield from _chord_clear(good, pts, nrm, ends, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
 
@@ -968,23 +1012,20 @@ _UNDER_LEG = np.array([0.15, 0.4])  # the swing's ground samples beside the path
 _CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
 
 
-def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, late: np.ndarray | None,
-                 ground: Ground, cast: float):
-    """``good`` with the candidates whose line from just above the foothold to the hip at landing (and, with
-    ``late``, to the hip where it will be when the foot lifts again) hits the environment refused (one round of
-    casts, only for the good ones; a generator like ``_probe``). Every ray is cast ``cast`` metres, the hits past
-    its hip dropped: the ground sees the same query for a candidate whatever else is cast with it (a heightfield
-    marches a ray in steps of the call's longest ray)."""
+def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: list, ground: Ground, cast: float):
+    """``good`` with the candidates whose line from just above the foothold to any of ``ends`` ((N,3) each, NaN
+    rows: none; the hip at landing, where it will be when the foot lifts again, the leg's last segment at both)
+    hits the environment refused (one round of casts, only for the good ones; a generator like ``_probe``). Every
+    ray is cast ``cast`` metres, the hits past its end dropped: the ground sees the same query for a candidate
+    whatever else is cast with it (a heightfield marches a ray in steps of the call's longest ray)."""
     rows = np.flatnonzero(good)
     if not len(rows):
         return good
-    origins = pts[rows] + _CHORD_LIFT * nrm[rows]
-    ends = hips[rows]
-    if late is not None:
-        rows, origins, ends = np.concatenate([rows, rows]), np.concatenate([origins, origins]), np.concatenate(
-            [ends, late[rows]])
+    start = pts[rows] + _CHORD_LIFT * nrm[rows]
+    rows, origins, ends = (np.concatenate(a) for a in zip(*((rows, start, e[rows]) for e in ends), strict=True))
     span = ends - origins
     length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    length = np.where(np.isfinite(length), length, 0.0)
     rows, origins, span, length = (a[length > 1e-9] for a in (rows, origins, span, length))
     if not len(rows):
         return good
@@ -1091,6 +1132,7 @@ class WalkerBatch:
         self.height_weights = cat(lambda c: c.height_weights)
         self.ankle_height = cat(lambda c: c.ankle_height)
         self.crouch = cat(lambda c: c.crouch)
+        self.knee = cat(lambda c: c.knee).reshape(-1, 4)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
         self.climbing = [r for r, c in enumerate(cfgs) if c.surface == surface_mod.CLIMB]  # rigs in surface frames
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
@@ -1504,6 +1546,7 @@ class _SearchLegs:
         self.height_weight = np.asarray(legs.height_weights, dtype=float)
         self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
         self.crouch = np.asarray(legs.crouch, dtype=float)
+        self.knee = np.asarray(legs.knee, dtype=float)
 
 
 def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:

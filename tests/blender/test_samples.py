@@ -48,12 +48,7 @@ def test_sample_walk_meets_the_metrics(walks, name):
 
 
 @pytest.mark.parametrize("name", [
-    "hexapod_robot",
-    # since main's gait changes of 2026-12-20 (merged at b31c616), the spider's rear leg L4 stands at the foot of
-    # the stairs on frames 598-602 with its metatarsus over the first tread's nosing: its tibia joint is splayed
-    # back out of the plane over the foot-to-hip line the foothold search checks
-    pytest.param("spider", marks=pytest.mark.xfail(strict=True, reason="a splayed leg over a nosing, 5 frames")),
-    "centipede"])
+    "hexapod_robot", "spider", "centipede"])
 def test_no_leg_segment_crosses_the_environment(walks, name):
     """Issue 15 item 3: a ray from every joint to the next against the environment's BVH hits nothing before
     it (the foot's touch at the chain's end aside), on every frame: before the foothold search refused
