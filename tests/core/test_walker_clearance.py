@@ -38,3 +38,28 @@ def test_the_boxes_cut_legs_without_the_rule():
                                                          rigs.straight_path(FRAMES, 0.3, DT), DT, _field(seed)),
                                          rigs.hexapod(), _field(seed)).any(axis=1).sum()) for seed in range(4)]
     assert sum(cut) > 50, cut
+
+
+@pytest.mark.parametrize("knee_y, refused", [(-0.15, True), (0.15, False)])
+def test_a_knee_splayed_back_over_an_edge_refuses_the_foothold(knee_y, refused):
+    """A foot 5 cm past a 10 cm step's edge, its hip 30 cm up and 5 cm behind the edge: the line from the foot to
+    the hip clears the edge (15 cm over it) either way, but a knee at rest 15 cm behind the hip puts the leg's last
+    segment through the edge (6 cm up where it passes it): that foothold is refused; the same leg with its knee 15 cm
+    ahead of the hip stands there."""
+    leg = walker.LegSpec(joints=[[-0.1, 0.0, 0.0], [-0.3, knee_y, 0.0], [-0.35, 0.1, -0.3]], reach=0.1,
+                         step_height=0.05, step_duration=0.2)
+    cfg = walker.WalkerConfig.from_legs([leg])
+    g = terrain.union(terrain.flat(), terrain.box((-0.35, -0.2, 0.05), (0.6, 0.5, 0.1)))
+    m = np.eye(4)
+    m[2, 3] = 0.3
+    rest_w = np.asarray(cfg.rest) + m[:3, 3]
+    hips = np.asarray(cfg.hips) + m[:3, 3]
+    idx = np.array([0])
+    ok, pts, _, _ = walker._footholds(cfg, idx, rest_w, rest_w, hips, g, rest_w)
+    at_aim = bool(ok[0]) and np.linalg.norm(pts[0] - rest_w[0]) < 1e-9
+    assert at_aim != refused, (ok, pts, rest_w)
+    if refused and ok[0]:  # the foothold it takes instead: its last segment toward the knee clears the step
+        knee = walker._knee_ends(cfg.knee[idx], pts, np.array([[0.0, 0.0, 1.0]]), hips, rest_w)
+        d = knee[0] - pts[0]
+        hit, hp, _ = g((pts[0] + [0.0, 0.0, 2e-3])[None], (d / np.linalg.norm(d))[None], float(np.linalg.norm(d)))
+        assert not hit[0], hp
