@@ -305,6 +305,13 @@ def _parameter(u, a, b):
     return t
 
 
+# Measured, not adopted (bench_bake's terrain walk, 1000 frames, 1 mm, bpy 5.0; 17,419 keys, 5.03 keys per F-curve per
+# step, 2 passes here): the fit alone (fit_many on the bake's first channels and tolerances: 4,261 keys) improves by
+# 1% with each unforced key's value fitted with its segment's handles (least squares, the next segment starting on
+# it) and by 2-5% with Lawson's reweighting towards the least largest error on top, 3-9x slower; but the bake then
+# needs more keys (17,990-20,065, 3-4 passes): every channel's error sits near its tolerance on most frames (not 0 on
+# the keys), a leg's joints add up at its foot, and the foot check keys more frames. Per-channel fits are not the
+# lever towards 5 keys per step; fitting a leg's channels together against its foot error is.
 _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
 
 
