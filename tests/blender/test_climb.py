@@ -63,7 +63,7 @@ def test_spider_walks_up_the_wall_onto_the_ceiling(climb):
     assert np.abs(ride[floor] - 1.0).max() < 0.05
     assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99 and np.abs(ride[wall] - 1.0).max() < 0.05
     assert (bodies[ceiling, :3, 2] @ [0.0, 0.0, -1.0]).min() > 0.99 and np.abs(ride[ceiling] - 1.0).max() < 0.05
-    assert bodies[wall, 2, 3].ptp() > 0.7, "up the wall"
+    assert np.ptp(bodies[wall, 2, 3]) > 0.7, "up the wall"
     assert (bodies[:, 1, 3] < 2.0 - 0.2).all() and (bodies[:, 2, 3] < 2.2 - 0.2).all(), "the body stays off"
     planted = [s.feet[s.planted] for s in record.states[180:256]]
     assert all(((p[:, 1] > 2.0 - 1e-3) | (p[:, 2] > 2.2 - 1e-3)).all() for p in planted), "off the floor"

@@ -64,7 +64,7 @@ def test_spider_keyed_into_a_wall_walks_up_it_and_across_the_ceiling(up_the_wall
     assert np.abs(ride[floor] - 1.0).max() < 0.02
     assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99 and np.abs(ride[wall] - 1.0).max() < 0.05
     assert (bodies[ceiling, :3, 2] @ [0.0, 0.0, -1.0]).min() > 0.99 and np.abs(ride[ceiling] - 1.0).max() < 0.05
-    assert bodies[wall, 2, 3].ptp() > 0.6 and bodies[ceiling, 1, 3].ptp() > 1.0, "it walks on the wall and ceiling"
+    assert np.ptp(bodies[wall, 2, 3]) > 0.6 and np.ptp(bodies[ceiling, 1, 3]) > 1.0, "it walks on the wall and ceiling"
     assert (bodies[:, 1, 3] < 2.0 - 0.2).all() and (bodies[:, 2, 3] < 2.0 - 0.2).all(), "the body stays off"
     planted = [s.feet[s.planted] for s in states[190:241]]
     assert all(((p[:, 1] > 2.0 - 1e-9) | (p[:, 2] > 2.0 - 1e-9)).all() for p in planted), "off the floor"
