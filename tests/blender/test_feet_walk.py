@@ -101,17 +101,23 @@ def _track(obj):
     return frames, np.array(lengths), rest
 
 
+def _preview_walk(obj, walk):
+    """The live preview's walk of ``obj``, tracked frame by frame: (frames, lengths, soles, each sole's rest
+    points, (walk, L) airborne in the walker's states), the preview switched off again."""
+    obj.procedural_legs.live_preview = True
+    frames, lengths, rest = _track(obj)
+    soles = _soles(obj, rest)
+    states = preview.walk_of(obj).states
+    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
+    obj.procedural_legs.live_preview = False
+    return frames, lengths, soles, [points for _, points in soles], air
+
+
 @pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "bird"])
 def test_feet_keep_their_rest_shape_on_the_ground(kind):
     obj = _walking(kind)
     assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
-    obj.procedural_legs.live_preview = True
-    frames, lengths, rest = _track(obj)
-    soles = _soles(obj, rest)
-    rest = [points for _, points in soles]
-    states = preview.walk_of(obj).states
-    air = np.array([states[f].airborne for f in range(1, 1 + WALK)])
-    obj.procedural_legs.live_preview = False
+    frames, lengths, soles, rest, air = _preview_walk(obj, WALK)
     # Item 2's rules: never both legs of a left/right pair up, at least two of four (one of two) feet down.
     for group in {leg.group for leg in obj.procedural_legs.legs}:
         pair = [i for i, leg in enumerate(obj.procedural_legs.legs) if leg.group == group]
@@ -164,13 +170,7 @@ def test_feet_stay_planted_on_rough_ground(kind):
     at most 2 mm."""
     walk = 160  # animal_walks' walk: 4 m (0.6 m/s), over the hollows where the fore feet were left behind
     obj = _walking(kind, "noise", walk, 4.0, 100)
-    obj.procedural_legs.live_preview = True
-    frames, lengths, rest = _track(obj)
-    soles = _soles(obj, rest)
-    rest = [points for _, points in soles]
-    states = preview.walk_of(obj).states
-    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
-    obj.procedural_legs.live_preview = False
+    frames, lengths, soles, rest, air = _preview_walk(obj, walk)
     legs = obj.procedural_legs.legs
     need = 2 if len(rest) == 4 else 1
     ground = scene_motion.environment_height(obj.procedural_legs.environment,
