@@ -151,6 +151,14 @@ def _lowest(feet: list, rest: list) -> float:
     return min(f[2] - r[2] for f, r in zip(feet, rest, strict=True))
 
 
+def tilt_rise(tilt, origin, points: list) -> list:
+    """How much the rotation vector ``tilt`` about ``origin`` (three floats each) raises each of ``points`` (rows
+    [x, y, z]): a pitched body carries the hips at one end up by that much, so the drop of a foot under them is
+    measured against its rest point raised by it (``settle``, ``keep_in_reach``, the walker's foothold dive)."""
+    turned = _turned(tilt, origin, points)
+    return [0.0] * len(points) if turned is points else [t[2] - p[2] for t, p in zip(turned, points, strict=True)]
+
+
 def _turned(tilt, origin, points: list) -> list:
     """``points`` (rows [x, y, z]) turned by the rotation vector ``tilt`` about ``origin`` (three floats each)."""
     r = _rotation(*tilt)
@@ -173,8 +181,9 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
     the radius each foot is kept within (``gait.stretch_radii``' soft one) and the body origin the tilt turns about.
     Where the mean height would leave a planted foot beyond its radius (the ground under it dropped more than the
     others'), the height aims lower, at ``reach_cap`` under this frame's tilt, but never below the lowest planted
-    foot's drop: on level ground (every foot as high as its rest point) nothing changes; both times
-    ``height_weight``."""
+    foot's drop, against its rest point under the tilted body (``tilt_rise``: a body pitched nose down on a slope
+    carries its hind hips up, and comes down for the hind feet as far as they dropped below those hips): on level
+    ground (every foot as high as its rest point, no tilt) nothing changes; both times ``height_weight``."""
     if params.identity:
         return 0.0, (0.0, 0.0, 0.0)
     th, tt = _targets(params, feet, rest, height, tilt)
@@ -186,19 +195,24 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
         hips, radii, origin = reach
         cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
         if hw * cap < th:
-            th = hw * max(_lowest(feet, rest), cap)
+            rise = tilt_rise(new_tilt, origin, rest)
+            th = hw * max(min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True)), cap)
     return smooth(height, th, dt, tau), new_tilt
 
 
 def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list, rest: list, radii: list,
-                  height: float) -> np.ndarray:
+                  height: float, tilt=(0.0, 0.0, 0.0), origin=(0.0, 0.0, 0.0)) -> np.ndarray:
     """``final`` (the offset body, 4x4) lowered so no planted foot is beyond its radius from its hip (the smoothed
     height must not pull a leg straight), by at most what takes the height offset ``height`` down to
-    ``min(0, height_weight x the lowest planted foot's drop)``: a body is never pulled below its animated height
-    on level ground. ``hips`` under ``final``; ``feet``, ``rest``, ``hips``, ``radii``: the planted legs' (rows)."""
+    ``min(0, height_weight x the lowest planted foot's drop)``, against its rest point under the body tilted by
+    ``tilt`` about ``origin`` (``tilt_rise``): a body is never pulled below its animated height on level ground.
+    ``hips`` under ``final``; ``feet``, ``rest`` (under the animated body), ``hips``, ``radii``: the planted legs'
+    (rows)."""
     if not feet:
         return final
-    room = height - min(0.0, params.height_weight * _lowest(feet, rest))
+    rise = tilt_rise(tilt, origin, rest)
+    lowest = min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True))
+    room = height - min(0.0, params.height_weight * lowest)
     if not room > 0.0:
         return final
     excess = -reach_cap(feet, hips, radii)

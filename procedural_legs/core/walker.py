@@ -685,9 +685,10 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
        the body) and a little outward past the aim. Each is checked like the aim, casting only what it
        needs (``_first_good``). None: not ok (the leg stays planted).
 
-    ``height`` (m,): the body's height offset (the state's) of each lifting leg's rig, with ``rest_landing``: a
-    foothold lower than the leg's rest point at landing is judged from the hip as low as the body will come down
-    for it once it is planted (``_dive``).
+    ``height`` (m,): the body's offset at each lifting leg's rest point (the state's height plus what its tilt
+    raises the point, ``body.tilt_rise``), with ``rest_landing``: a foothold lower than the leg's rest point at
+    landing under the tilted body is judged from the hip as low as the body will come down for it once it is
+    planted (``_in_reach``'s dive).
 
     A generator (``_run_casts`` drives it): it yields its ground queries and receives their results, so
     the queries of many searches sharing a ground go out as one call.
@@ -1408,8 +1409,9 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     if not idx:
         yield None
     else:
-        ok, pts, nrm, apx = yield (idx, aims, [rest_w[i] for i in idx], hip_landing, rest_landing,
-                                   [feet_now[i] for i in idx], [state.body_height] * len(idx))
+        rest_lift = [rest_w[i] for i in idx]
+        ok, pts, nrm, apx = yield (idx, aims, rest_lift, hip_landing, rest_landing, [feet_now[i] for i in idx],
+                                   [state.body_height + u for u in body_mod.tilt_rise(s_tilt, origin, rest_lift)])
         if not all(ok):
             for i, found in zip(idx, ok, strict=True):
                 if not found:
@@ -1459,7 +1461,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     if fp:
         hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
         final = body_mod.keep_in_reach(k.body_params, final, [q for q, p in zip(hips, planted, strict=True) if p], fp,
-                                       rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h)
+                                       rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h, tilt,
+                                       origin)
     feet_a = state.feet if feet is s_feet else np.array(feet)
 
     # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs

@@ -119,3 +119,25 @@ def test_keep_in_reach_lowers_at_once_but_not_below_the_lowest_drop():
     assert out[2, 3] == pytest.approx(-0.3)  # the lowest foot's drop
     level = [[0.0, 0.0, 0.0]]
     assert body.keep_in_reach(p, final, hips, level, level, [0.4], 0.0) is final  # level ground: untouched
+
+
+def test_a_pitched_body_comes_down_for_the_feet_under_the_end_it_carries_up():
+    """The drop a body may come down by is measured against the rest points under the tilted body: pitched by 0.1
+    rad about an origin on the floor, the end 1 m ahead carries its hip sin(0.1) up (``tilt_rise``), so a foot
+    there at its rest height, out of its hip's reach, brings the body down by that much (before: not at all, its
+    drop against the untilted rest point being 0); the other end's hip goes down and needs nothing."""
+    tilt, origin = (0.1, 0.0, 0.0), (0.0, 0.0, 0.0)
+    rest = [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]
+    assert body.tilt_rise(tilt, origin, rest) == pytest.approx([np.sin(0.1), -np.sin(0.1)])
+    assert body.tilt_rise((0.0, 0.0, 0.0), origin, rest) == [0.0, 0.0]
+    hips = [[x, y, 0.5] for x, y, _ in rest]
+    p = body.BodyParams(1.0, 1.0, 0.0)  # two feet: the tilt stays as it is
+    h, kept = body.settle(p, rest, rest, 0.0, tilt, 0.1, (hips, [0.5, 0.5], origin))
+    assert kept == tilt and h == pytest.approx(-np.sin(0.1))
+    assert body.settle(p, rest, rest, 0.0, (0.0, 0.0, 0.0), 0.1, (hips, [0.5, 0.5], origin))[0] == 0.0  # level
+    # keep_in_reach: the hip 0.6 m over its foot (radius 0.5) comes down 0.1 m, at most what the tilt raised it
+    final = tf.translation([0.0, 0.0, 0.0])
+    feet, one = [[0.0, 1.0, 0.0]], [[0.0, 1.0, 0.6]]
+    out = body.keep_in_reach(p, final, one, feet, feet, [0.5], 0.0, tilt, origin)
+    assert out[2, 3] == pytest.approx(-np.sin(0.1))
+    assert body.keep_in_reach(p, final, one, feet, feet, [0.5], 0.0) is final  # untilted: its drop is 0

@@ -141,7 +141,7 @@ def test_legs_without_a_foot_walk_as_before_beside_legs_with_one():
 def test_a_foot_turns_with_the_body_on_landing_and_keeps_its_heading_while_planted():
     config, specs = footed_quadruped()
     frames = 120
-    yaw = np.linspace(0.0, np.pi / 2, frames)
+    yaw = np.concatenate([np.linspace(0.0, np.pi / 2, frames), np.full(20, np.pi / 2)])  # then stands
     mats = np.array([np.array([[np.cos(a), -np.sin(a), 0, 0], [np.sin(a), np.cos(a), 0, 0], [0, 0, 1, BODY_HEIGHT],
                                [0, 0, 0, 1.0]]) for a in yaw])
     states = _walk(config, mats)
