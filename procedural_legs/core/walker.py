@@ -55,6 +55,7 @@ import numpy as np
 from . import body as body_mod
 from . import fabrik, gait, swing
 from . import foot as foot_mod
+from . import spine as spine_mod
 from . import surface as surface_mod
 from .transforms import (
     UP,
@@ -161,6 +162,7 @@ class WalkerConfig:
     max_apex: np.ndarray | None = None  # (L,) cap on the raised apex (default 0.6 x leg length)
     forward: tuple[float, float, float] = (0.0, 1.0, 0.0)
     feet: foot_mod.Feet | None = None  # the legs' feet (``foot.rig_feet``), None: no leg has one
+    spine: spine_mod.Spine | None = None  # leg groups hung along a bending spine (``spine.py``), None: a rigid body
     ik_tolerance: float = 1e-4
     ik_iterations: int = 16
     gait_params: gait.GaitParams = field(init=False, repr=False)
@@ -187,6 +189,8 @@ class WalkerConfig:
         object.__setattr__(self, "limit_frame", frame)
         object.__setattr__(self, "surface", surface_mod.check_surface(self.surface))
         n = len(self.rest)
+        if self.spine is not None and len(self.spine.group) != n:
+            raise ValueError(f"spine: {len(self.spine.group)} legs grouped, the rig has {n}")
         total = _frozen(self.lengths.sum(axis=1)) if n else _frozen(np.zeros(0))
         object.__setattr__(self, "total_length", total)
         feet = self.feet
@@ -364,6 +368,8 @@ class WalkerState:
     fast: bool = False  # planned as the gait's ``fast`` one (an animal's trot: ``gait.with_changeover``)
     surface: np.ndarray | None = None  # (4,4) climbing rigs: the surface frame (world from frame, surface.py)
     swing_up: np.ndarray | None = None  # (L,3) climbing rigs: the direction each swing rises along
+    spine_height: np.ndarray | None = None  # (G,) rigs with a spine: each leg group's smoothed height target
+    spine_bend: np.ndarray | None = None  # (G,) rigs with a spine: each group's bend (radians; group 0's 0)
 
     @property
     def planted(self) -> np.ndarray:
@@ -469,14 +475,14 @@ def _take_limits(limits: fabrik.JointLimits | None, rows: np.ndarray) -> fabrik.
                               max_angle=limits.max_angle[rows], cone_angle=limits.cone_angle[rows])
 
 
-def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None):
+def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None, bend=None):
     """FABRIK for every chain from its rest pose under body ``m`` (with ``limit_frame`` LEG the rest chain
     and its limit axes first turned about the body's up with the hip's yaw toward the foot, and no upward
     bias on hinged legs). Planted
     chains that end MAX_ITERATIONS or STALLED (a foot near full extension converges slowly) are solved
     again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
-    is kept."""
-    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet)
+    is kept. ``bend``: a spine rig's bend (``WalkerState.spine_bend``; None: its rest)."""
+    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet, bend)
     # np.broadcast_to(up, roots.shape): the same read-only view of the one row, without its checks
     ups = np.ndarray(roots.shape, float, up, 0, (0, up.strides[0]))
     ups.setflags(write=False)
@@ -488,14 +494,21 @@ def _has_pole(config: WalkerConfig) -> bool:
     return memo(config, "_has_pole", lambda: bool(np.isfinite(config.pole).all(axis=1).any()))
 
 
-def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
-    """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m``."""
-    seed = apply(m, config.chain_rest)
+def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, bend=None):
+    """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m`` (and a spine
+    rig's ``bend``: each group's chains, poles and limit axes carried by it)."""
+    bent = bend is not None and config.spine is not None and any(b != 0.0 for b in bend)
+    seed = apply(m, spine_mod.bent_points(config.spine, bend, config.chain_rest) if bent else config.chain_rest)
     roots = seed[:, 0]
     z = m[:3, 2].ravel(order="K")  # np.linalg.norm's own steps (a contiguous copy, its dot), without its overhead
     up = m[:3, 2] / math.sqrt(z.dot(z))
-    pole = apply(m, config.pole) if _has_pole(config) else None
-    limits = _world_limits(config.limits, m)
+    pole = None
+    if _has_pole(config):
+        pole = apply(m, spine_mod.bent_points(config.spine, bend, config.pole) if bent else config.pole)
+    limits = config.limits
+    if bent and limits is not None:
+        limits = dataclasses.replace(limits, axis=spine_mod.bent_vectors(config.spine, bend, limits.axis))
+    limits = _world_limits(limits, m)
     bias = config.up_bias
     if limits is not None and config.limit_frame == "LEG":
         # a hip yaw turns the leg's plane (and its knee axes) toward the foot: seed and axes alike. The
@@ -556,12 +569,15 @@ def _solve_frames_inputs(config: WalkerConfig, finals: list):
     return seed, seed[:, 0], up, pole, np.tile(config.up_bias, len(m))
 
 
-def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False):
+def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False, bends=None):
     """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``.
     ``frames``: the configs come in runs of one rig's frames (``solve_joints``): then without joint limits each
-    run's inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``')."""
+    run's inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``'). ``bends``: per
+    entry a spine rig's bend or None (all None when not given); a bent entry takes ``_solve_inputs``' path."""
     c = configs[0]
-    if frames and c.limits is None:
+    if bends is None:
+        bends = [None] * len(configs)
+    if frames and c.limits is None and all(b is None for b in bends):
         # runs of one rig's frames (several rigs' runs when they share a chunk): each run's inputs together
         starts = [i for i in range(len(configs)) if i == 0 or configs[i] is not configs[i - 1]] + [len(configs)]
         runs = [(configs[a], a, b) for a, b in zip(starts, starts[1:], strict=False)]
@@ -575,7 +591,7 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list, frames:
         counts = np.concatenate([np.tile(rig.joint_counts, b - a) for rig, a, b in runs])
         return _solve_with(c, seed, lengths, counts, roots, np.concatenate(feet), up, pole, None, bias,
                            np.concatenate(planted))
-    ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
+    ins = [_solve_inputs(c, m, f, b) for c, m, f, b in zip(configs, finals, feet, bends, strict=True)]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])
     up = np.repeat(np.array([x[2] for x in ins]), [c.legs for c in configs], axis=0)
@@ -630,7 +646,11 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
     if final is m:
         final = np.array(m, copy=True)
-    res = _solve(config, final, feet, np.ones(n, dtype=bool))  # every foot starts planted: the planted retry too
+    heights = bend = None
+    if config.spine is not None:
+        heights, final, bend = _spine_of(config, [0.0] * config.spine.groups, m, final, feet.tolist(),
+                                         rest_w.tolist(), [True] * n, 1.0, 0.0)
+    res = _solve(config, final, feet, np.ones(n, dtype=bool), bend)  # every foot starts planted: the retry too
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -641,7 +661,33 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
         foot_frames=None if foot_frames is None else _frozen(foot_frames),
         foot_pitch=None if foot_frames is None else _frozen(np.zeros(n)),
         surface=_frozen(np.eye(4)) if config.surface == surface_mod.CLIMB else None,
-        swing_up=_frozen(normals) if config.surface == surface_mod.CLIMB else None)
+        swing_up=_frozen(normals) if config.surface == surface_mod.CLIMB else None,
+        spine_height=None if heights is None else _frozen(heights),
+        spine_bend=None if bend is None else _frozen(bend))
+
+
+def _spine_of(c: WalkerConfig, heights: list, m: np.ndarray, final: np.ndarray, feet: list, rest: list,
+              planted: list, dt: float, tau: float):
+    """``spine.settle`` of a rig with a spine: (heights, the final body lifted (a new array), bend)."""
+    k = _rig_floats(c)
+    heights, lift, bend = spine_mod.settle(c.spine, heights, feet, rest, planted, _apply_list(m.tolist(), k.hips),
+                                           final, k.hips, k.reach_radii, c.height_weight, dt, tau)
+    final = np.array(final, copy=True)
+    final[2, 3] += lift
+    return heights, final, bend
+
+
+def _bent_rest(config: WalkerConfig, bend) -> np.ndarray:
+    """The chains' rest joints in body space, each group's carried by its spine bend (``bend`` None: as at rest)."""
+    if bend is None or config.spine is None:
+        return config.chain_rest
+    return spine_mod.bent_points(config.spine, bend, config.chain_rest)
+
+
+def hips_of(config: WalkerConfig, state: WalkerState, legs=None) -> np.ndarray:
+    """World hips of ``state`` (rows ``legs``, default all): its body's, carried by its spine's bend."""
+    rest = _bent_rest(config, state.spine_bend)[:, 0]
+    return apply(state.body_matrix, rest if legs is None else rest[legs])
 
 
 _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search)
@@ -1234,7 +1280,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         if c.feet is not None:  # the feet (ankles) of the legs that have one; the body is the frame's own
             out[r] = _feet_of(c, states[r], out[r], inputs[r], grounds[r])
             if bodies[r] is not None:
-                bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]))
+                bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]), bodies[r][3])
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
@@ -1373,7 +1419,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     """One rig's frame, a generator the driver (``_step_rigs``) advances: it yields its lift request (None, or
     (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
     receives the footholds found ((ok, points, normals, apex) lists; None without a request); it returns the new
-    state without IK (joints and ik_status None) and what the IK needs: (final body, feet (L,3), planted flags).
+    state without IK (joints and ik_status None) and what the IK needs: (final body, feet (L,3), planted flags, the
+    spine's bend or None).
     Unchanged arrays are shared with ``state``."""
     k = _rig_floats(cfg)
     m = np.asarray(inputs.matrix, dtype=float)
@@ -1460,6 +1507,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
         final = body_mod.keep_in_reach(k.body_params, final, [q for q, p in zip(hips, planted, strict=True) if p], fp,
                                        rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h)
+    heights = bend = None
+    if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
+        heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
+                                         k.body_params.time_constant)
     feet_a = state.feet if feet is s_feet else np.array(feet)
 
     # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs
@@ -1477,8 +1528,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         ik_status=None, body_matrix=final, foot_frames=None, foot_pitch=None, fast=fast)
     if up is not None:
         new.__dict__.update(swing_up=up, surface=state.surface)
+    if heights is not None:
+        new.__dict__.update(spine_height=_frozen(heights), spine_bend=_frozen(bend))
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
-    return new, (final, feet_a, planted)
+    return new, (final, feet_a, planted, bend)
 
 
 def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
@@ -1632,7 +1685,7 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     toes = ~air  # planted, or rolling up about its toes at lift-off
     if toes.any():
         rows = legs[toes]
-        hips = apply(new.body_matrix, c.hips[rows])
+        hips = hips_of(c, new, rows)
         needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips,
                                         _STRETCH_REACH * c.total_length[rows])
         pitch = pitch.copy()
@@ -1681,8 +1734,8 @@ def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | Non
 
 
 def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
-    """FABRIK for every rig's (final body, feet, planted flags): rigs with the same IK settings and joint count
-    share one ``fabrik.solve``. Returns (joints, ik_status) per rig, read-only."""
+    """FABRIK for every rig's (final body, feet, planted flags, spine bend or None): rigs with the same IK settings
+    and joint count share one ``fabrik.solve``. Returns (joints, ik_status) per rig, read-only."""
     cfgs = b.configs
     out = [None] * len(bodies)
     for r, c in enumerate(cfgs):
@@ -1690,11 +1743,11 @@ def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
             out[r] = (_frozen(np.zeros((0, c.chain_rest.shape[1], 3))), _frozen(np.zeros(0, np.int8), np.int8))
     for rigs in b.solve_groups:
         if len(rigs) == 1:
-            final, feet, planted = bodies[rigs[0]]
-            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted))
+            final, feet, planted, bend = bodies[rigs[0]]
+            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted), bend)
         else:
             res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
-                               [np.array(bodies[r][2]) for r in rigs])
+                               [np.array(bodies[r][2]) for r in rigs], bends=[bodies[r][3] for r in rigs])
         _split_solved(res, cfgs, rigs, out)
     return out
 
@@ -1751,11 +1804,12 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
             if len(chunk) == 1:
                 j = chunk[0]
                 res = _solve(cfgs[j], states[j].body_matrix, _ik_targets(cfgs[j], states[j]),
-                             _ik_planted(cfgs[j], states[j]))
+                             _ik_planted(cfgs[j], states[j]), states[j].spine_bend)
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
                                    [_ik_targets(cfgs[j], states[j]) for j in chunk],
-                                   [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True)
+                                   [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True,
+                                   bends=[states[j].spine_bend for j in chunk])
             _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs
