@@ -236,7 +236,8 @@ class DirectSampler:
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
                 snapshot = snapshots.Snapshot()  # the user's values, as the preview records them before writing
-                for name in (walk.setup.body_bone, *walk.writer.bone_names):
+                for name in (walk.setup.body_bone, *walk.writer.bone_names,
+                             *(walk.spine.names if walk.spine is not None else ())):
                     snapshot.record(obj, name)
                 depsgraph = bpy.context.evaluated_depsgraph_get()
                 _, surface = preview.environment_surface(obj, depsgraph, shared)
@@ -296,9 +297,12 @@ class DirectSampler:
         feet = None
         if setup.config.feet is not None:
             feet = np.stack([walker.foot_rotations(setup.config, s) for s in states])
+        spine = None
+        if walk.walk.spine is not None and bodies is not None:
+            spine = (walk.walk.spine, np.stack([s.spine_bend for s in states]))
         posed = pose.pose_frames(obj, evaluated, walk.walk.writer, walk.snapshot, joints, bodies, setup.body_bone,
                                  frames, body_frame=setup.body_frame, animated=walk.animated, foot_normals=normals,
-                                 owner_world=owner_world, foot_rotations=feet)
+                                 owner_world=owner_world, foot_rotations=feet, spine=spine)
         bones = obj.pose.bones
         body = setup.body_bone or ""
         reader = rig_bake.reader

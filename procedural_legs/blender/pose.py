@@ -332,14 +332,15 @@ class FramesPose(NamedTuple):
 
 
 def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body_bone, frames, *, body_frame,
-                animated, foot_normals=None, owner_world=None, foot_rotations=None):
+                animated, foot_normals=None, owner_world=None, foot_rotations=None, spine=None):
     """``apply`` on every frame of ``frames`` at once, writing nothing: ``joints_world`` (F,L,J,3),
     ``body_world`` (F,4,4) or None, ``foot_normals`` (F,L,3) or None, ``foot_rotations`` (F,L,3,3) or None,
     as ``apply`` takes them per frame.
     ``snapshot`` must cover the chain bones. Parents are as evaluated now, so nothing above the body and the
     chain roots may move over the frames, except what ``owner_world`` (F,4,4) gives: the body owner's world
     with the user's channels on each frame (a body track), when the object itself is carried by something
-    that moves. Returns a ``FramesPose``."""
+    that moves. ``spine``: (``SpineWriter``, bends (F,G)) of a rig whose spine bends (their rotations come back in
+    the quaternions too). Returns a ``FramesPose``."""
     frames = np.asarray(frames, dtype=np.float64)
     count = len(frames)
     user = user_body(obj, evaluated, snapshot, body_bone, frames, animated)
@@ -366,6 +367,11 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
             object_world = base @ new_basis
         else:
             overrides[body_bone] = np.asarray(user.base_armature, dtype=np.float64) @ new_basis
+    spine_quats = {}
+    if spine is not None:
+        spine_bases = spine[0].bases(obj, snapshot, spine[1], frames, animated)
+        spine[0].override(obj, evaluated, spine_bases, overrides)
+        spine_quats = {name: matrix_quaternions(b[:, :3, :3]) for name, b in spine_bases.items()}
     cache = {}
     parents = [np.asarray(posed_matrix(obj, evaluated, p, overrides, cache), dtype=np.float64)
                for p in writer.root_parents]
@@ -404,7 +410,59 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
             for name, matrix in foot_bone_orientations(writer, object_world[f], foot_rotations[f]).items():
                 orientations[name][f] = matrix
     quats, matrices = writer.rotations_batched(joints_arm, parents, locations, scales, orientations)
-    return FramesPose(body, quats, matrices, object_world)
+    return FramesPose(body, {**quats, **spine_quats}, matrices, object_world)
+
+
+# --------------------------------------------------------------------------------------------------
+# Spine
+# --------------------------------------------------------------------------------------------------
+
+
+class SpineWriter:
+    """The spine bones a rig's leg groups bend (``RigSetup.spine_bones``, ``core.spine``): each bone of a group turns
+    by the group's bend shared equally among them, about the body's across axis (``axis``, armature space) as the
+    bone's rest sees it, on top of the user's own basis."""
+
+    def __init__(self, obj, spine_bones, axis):
+        bones = obj.data.bones
+        a = np.asarray(axis, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        self.names = tuple(name for names in spine_bones for name in names)
+        self.groups = tuple(g for g, names in enumerate(spine_bones) for _ in names)
+        self.shares = tuple(1.0 / len(names) for names in spine_bones for _ in names)
+        self.axes = tuple(to_numpy(bones[name].matrix_local)[:3, :3].T @ a for name in self.names)
+        self.offsets = tuple(rest_offset(obj, name) for name in self.names)
+        self.parents = tuple(bones[name].parent.name for name in self.names)
+
+    def bases(self, obj, snapshot, bend, frame, animated):
+        """{bone: its new basis}, numpy (4,4) for one frame's ``bend`` (G,), (F,4,4) for frames' (F,G)."""
+        bend = np.asarray(bend, dtype=np.float64)
+        out = {}
+        for name, group, share, axis in zip(self.names, self.groups, self.shares, self.axes, strict=True):
+            half = 0.5 * share * np.atleast_1d(bend[..., group])
+            turn = np.broadcast_to(np.eye(4), (len(half), 4, 4)).copy()
+            turn[:, :3, :3] = quat_matrix(np.column_stack([np.cos(half), np.sin(half)[:, None] * axis]))
+            basis = np.asarray(user_basis(obj, snapshot, name, frame, animated), dtype=np.float64) @ turn
+            out[name] = basis if bend.ndim == 2 else basis[0]
+        return out
+
+    def override(self, obj, evaluated, bases, overrides):
+        """Put the spine bones' armature-space pose matrices with ``bases`` into ``overrides`` (body side first, under
+        the overrides already there: the body's): mathutils for one frame, numpy (F,4,4) stacks for frames."""
+        for name, parent, offset in zip(self.names, self.parents, self.offsets, strict=True):
+            above = posed_matrix(obj, evaluated, parent, overrides, {})
+            basis = bases[name]
+            if basis.ndim == 3:
+                overrides[name] = np.asarray(above, dtype=np.float64) @ offset @ basis
+            else:
+                overrides[name] = to_matrix(above) @ to_matrix(offset) @ to_matrix(basis)
+
+    def write(self, obj, snapshot, bases):
+        """Write one frame's ``bases`` (location and rotation) into the spine bones, recorded for the restore."""
+        bones = obj.pose.bones
+        for name in self.names:
+            snapshot.record(obj, name)
+            snapshot.wrote(obj, name, _write_channels(bones[name], bases[name], scale=False))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -593,7 +651,7 @@ def foot_bone_orientations(writer, object_world, foot_rotations):
 
 
 def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone, frame, *, body_frame=None,
-          animated=None, foot_normals=None, user=None, foot_rotations=None, controls=None):
+          animated=None, foot_normals=None, user=None, foot_rotations=None, controls=None, spine=None):
     """Pose ``obj`` for one frame. ``joints_world`` (L,J,3) solved joints; ``body_world`` the core's final
     body matrix (world, rigid) or None to leave the body as the user has it; ``body_frame`` maps the
     owner's frame to the core's body frame (``core body = owner world @ body_frame``); ``foot_normals``
@@ -601,7 +659,8 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     body's ``user_body`` at ``frame`` when the caller has it already; ``foot_rotations`` (L,3,3) the world
     rotation of each leg's foot from rest (``walker.foot_rotations``), given to its foot bones, or None;
     ``controls``: a ``controls.ControlWriter`` (Controls output): the leg controls are posed instead of the leg
-    bones (``_apply_controls``)."""
+    bones (``_apply_controls``); ``spine``: (``SpineWriter``, the state's ``spine_bend``) of a rig whose spine bends,
+    or None."""
     if animated is None:
         animated = animated_channels(obj)
         snapshot.sync(obj, animated)
@@ -629,6 +688,11 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
             object_world = to_matrix(user.base) @ new_basis
         else:
             overrides[body_bone] = to_matrix(user.base_armature) @ new_basis
+    spine_bases = None
+    if spine is not None:
+        spine_bases = spine[0].bases(obj, snapshot, spine[1], frame, animated)
+        check_writable(obj, [row for b in spine_bases.values() for row in b.tolist()], "spine pose")
+        spine[0].override(obj, evaluated, spine_bases, overrides)
     if controls is not None:
         _apply_controls(obj, evaluated, controls, snapshot, joints_world, body_world, object_world,
                         to_matrix(user.world) if body_frame is None else to_matrix(user.world) @ to_matrix(body_frame),
@@ -653,6 +717,8 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
     writer.write(obj, quats)  # tags the object for update
     if new_basis is not None:
         snapshot.wrote(obj, body_bone, _write_channels(owner_of(obj, body_bone), new_basis))
+    if spine_bases is not None:
+        spine[0].write(obj, snapshot, spine_bases)
     return quats
 
 

@@ -37,7 +37,7 @@ PRESET_SETTINGS = frozenset({
     "body_bone", "body_height_weight", "body_tilt_weight", "body_smoothing", "max_ray_distance", "slope_limit",
     "surface_mode", "align_feet", "gait", "duty_factor", "stride", "max_airborne", "respect_neighbours", "preview_walk",
     "preview_velocity", "preview_turn_rate", "show_rest", "show_reach", "show_footholds", "show_trend",
-    "show_support", "output_mode", "body_control",
+    "show_support", "output_mode", "body_control", "spine_bend",
 })
 PRESET_LEG_SETTINGS = frozenset({
     "name", "enabled", "tip_bone", "chain_length", "rest_position", "reach", "step_height", "step_duration",

@@ -227,7 +227,8 @@ def _finish(job, scene, depsgraph):
     walk.end_frame_change(frame)
     pose.apply(obj, depsgraph, walk.writer, snapshot, joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
-               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls)
+               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls,
+               spine=walk.spine_pose(state) if body is not None else None)
     store_snapshot(obj, snapshot)
     show(obj, frame, state)
     return state
@@ -247,7 +248,8 @@ def _stand(obj, scene, depsgraph, walk, snapshot, surface, animated, frame):
     normals = state.normals if obj.procedural_legs.align_feet else None
     pose.apply(obj, depsgraph, walk.writer, snapshot, state.joints, body, walk.setup.body_bone, frame,
                body_frame=walk.body_frame_matrix, animated=animated, foot_normals=normals, user=user,
-               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls)
+               foot_rotations=walker.foot_rotations(walk.setup.config, state), controls=walk.controls,
+               spine=walk.spine_pose(state) if body is not None else None)
     store_snapshot(obj, snapshot)
     show(obj, frame, state)
     _stats["standing"] += 1

@@ -264,6 +264,13 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         description="Time constant of the body's height and tilt changes, in seconds (0: no smoothing)",
         update=_settings_changed,
     )
+    spine_bend: BoolProperty(
+        name="Bend Spine", default=True,
+        description="When the legs hang from different bones of a spine (fore legs on the chest, hind legs on the "
+        "pelvis), the spine bones between them pitch so each group of legs carries its own part of the body at its "
+        "feet's height (Bone Rotations output only). Off: the body tilts as one rigid piece",
+        update=_settings_changed,
+    )
 
     environment: PointerProperty(
         type=bpy.types.Collection, name="Environment",

@@ -74,7 +74,7 @@ def awake():
 
 
 def _puppet_config(config):
-    return dataclasses.replace(config, height_weight=0.0, tilt_weight=0.0)
+    return dataclasses.replace(config, height_weight=0.0, tilt_weight=0.0, spine=None)
 
 
 def _current_body(obj, body_bone, evaluated, frame):

@@ -8,12 +8,13 @@ its height/tilt offset on them: such a rig walks with the body exactly as Blende
 offset is off, ``RigSetup.writes_body`` False).
 """
 
+import dataclasses
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import fabrik, transforms, walker
+from ..core import fabrik, spine, transforms, walker
 from . import detect, pose_math, rig, user_channels
 from .body_motion import body_writable
 from .controls import ControlWriter
@@ -48,6 +49,7 @@ class RigSetup:
     key: tuple
     writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
     output_mode: str = "BONES"  # settings.output_mode: BONES (leg bone rotations) or CONTROLS (the rig's controls)
+    spine_bones: tuple = ()  # per leg group of ``config.spine``, the bones bending for it, body side first (() none)
 
     @classmethod
     def build(cls, obj):
@@ -123,6 +125,9 @@ class RigSetup:
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
+        groups = ()
+        if writes_body and height_weight > 0.0 and settings.spine_bend and settings.output_mode == "BONES":
+            groups = spine_groups(obj, body_bone, [chain[0] for chain in chains])
         config = walker.WalkerConfig.from_legs(
             specs, gait=settings.gait, duty_factor=settings.duty_factor, max_airborne=settings.max_airborne,
             neighbours=neighbours, limits=limits,
@@ -133,8 +138,61 @@ class RigSetup:
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
             ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs),
         )
+        spine_bones = ()
+        if groups:
+            legs, spine_bones = groups
+            joints = [[body_point(bones[name].head_local) for name in names] for names in spine_bones]
+            config = dataclasses.replace(config, spine=spine.Spine.build(legs, joints, _across(config.forward)))
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body, settings.output_mode)
+                   writes_body, settings.output_mode, spine_bones)
+
+
+def _across(forward):
+    """The body's across axis (body space): forward x up, the axis a spine pitches about."""
+    return np.cross(np.asarray(forward, dtype=float), [0.0, 0.0, 1.0])
+
+
+def spine_groups(obj, body_bone, hips):
+    """The leg groups of a spine (``core.spine``): ``(group per leg, bones bending per group)``, or () when the legs
+    do not hang from different bones of one chain below the body.
+
+    Each leg (its chain's first bone ``hips[i]``) hangs from the bones between the body and its hip; its group's bone
+    is the last of them that carries another leg too (the chest both fore legs hang from through their shoulders;
+    none: the body itself). The groups' bones must lie along one chain (each below the one before): group 0 is the
+    one nearest the body, and a further group's bending bones are those between the group before and its own bone
+    (Rigify's quadruped: the hind legs on spine.005, the fore legs on spine.008 through spine.006 and .007). Legs
+    that share their parent, all insects, spiders and robots, have one group: no spine."""
+    bones = obj.data.bones
+    paths = []
+    for hip in hips:
+        path, bone = [], bones[hip].parent
+        while bone is not None and bone.name != body_bone:
+            path.append(bone.name)
+            bone = bone.parent
+        if bone is None and body_bone is not None:
+            return ()  # the leg does not hang below the body
+        paths.append(path[::-1])  # body side first
+    keys = []
+    for path in paths:
+        shared = [name for name in path if sum(name in other for other in paths) >= 2]
+        keys.append(shared[-1] if shared else None)
+
+    def chain_to(key):  # the bones from the body to a group's bone
+        if key is None:
+            return []
+        path = paths[keys.index(key)]
+        return path[:path.index(key) + 1]
+
+    order = sorted(set(keys), key=lambda k: len(chain_to(k)))
+    if len(order) < 2:
+        return ()
+    chains = [chain_to(k) for k in order]
+    bending = []
+    for before, now in zip(chains, chains[1:], strict=False):
+        if now[:len(before)] != before or len(now) == len(before):
+            return ()  # not one chain: the groups branch
+        bending.append(tuple(now[len(before):]))
+    return [order.index(k) for k in keys], ((), *bending)
 
 
 def clearance_margin(specs):
@@ -176,8 +234,9 @@ def setup_key(obj):
 
 def walk_channels(obj):
     """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
-    leg bone's rotation (in its rotation mode), or in Controls output each leg control's location and rotation,
-    and the body bone's (or the object's) location, rotation and scale. The bake keys exactly these."""
+    leg bone's rotation (in its rotation mode) and each spine bone's the leg groups bend (``spine_groups``), or in
+    Controls output each leg control's location and rotation, and the body bone's (or the object's) location,
+    rotation and scale. The bake keys exactly these."""
     setup = RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
@@ -186,7 +245,6 @@ def walk_channels(obj):
         for name in ControlWriter(obj, setup).names:
             channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
         return channels
-    for chain in setup.chains:
-        for name in chain:
-            channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))
+    for name in (*(n for chain in setup.chains for n in chain), *(n for names in setup.spine_bones for n in names)):
+        channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))
     return channels

@@ -46,6 +46,9 @@ class Walk:
         self.name = obj.name
         self.setup = setup or RigSetup.build(obj)
         self.writer = pose.ChainWriter(obj, self.setup.chains, self.setup.config.foot_bones)
+        # the spine bones the leg groups bend (None: a rigid body)
+        self.spine = pose.SpineWriter(obj, self.setup.spine_bones, self.setup.config.spine.axis) \
+            if self.setup.spine_bones else None
         # Controls output: the leg controls the walk poses instead of the leg bones (None: bone rotations)
         self.controls = ControlWriter(obj, self.setup) if self.setup.output_mode == "CONTROLS" else None
         self.states = {}  # frame -> WalkerState
@@ -79,6 +82,10 @@ class Walk:
         self.body_frame_matrix = Matrix(self.setup.body_frame.tolist())  # setup.body_frame for mathutils
         self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
         self.block = self.AHEAD_FIRST  # frames of the next block simulated ahead
+
+    def spine_pose(self, state):
+        """``pose.apply``'s ``spine`` for ``state``: (the spine writer, its bend), or None for a rigid body."""
+        return None if self.spine is None else (self.spine, state.spine_bend)
 
     # Inputs ------------------------------------------------------------------------------------------
 

@@ -14,8 +14,9 @@ Each frame (``settle``), after the body offset:
   rest z), smoothed like the body (``body.smooth``, its time constant); a group with no foot down keeps its value;
 - group 0's hips are brought to their target by a lift of the whole body along world +Z (``lift``), never higher
   than its planted feet can reach (``body.reach_cap``, the hard radii);
-- every further group, in order, gets the bend that brings its hips' mean height to its target (no higher than
-  its planted feet reach), within +-``max_bend``.
+- every further group, in order, gets the bend that brings its hips' mean height to its target, or lower, to where
+  its planted feet reach (the lift may have taken them past it) but, as ``body.keep_in_reach``, never below its
+  animated height on level ground, within +-``max_bend``.
 
 On level ground at ride height every target and every current height is 0: no lift, no bend. A rig whose legs share
 one parent has no spine (``WalkerConfig.spine`` None) and walks as before, bit for bit. Python floats, like
@@ -32,8 +33,9 @@ import numpy as np
 from .body import reach_cap, smooth
 
 MAX_BEND = math.radians(30.0)
-_ITERATIONS = 6  # secant steps of a group's bend (its rise is nearly linear in the angle)
+_ITERATIONS = 8  # secant steps of a group's bend (its rise is nearly linear in the angle)
 _EXACT = 1e-9  # m: a rise this small is none (flat ground at ride height bends nothing)
+HOLD = 1e-5  # rad: a bend this close to last frame's keeps last frame's (``settle``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,19 +167,22 @@ def _bend_for(final, base, joints, axis, hips, rise: float, bound: float) -> flo
         a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
         b = max(-bound, min(bound, b))
         fb = f(b)
-        if abs(fb) < 1e-7:
+        if abs(fb) < 1e-13:
             break
     return b
 
 
 def settle(spine: Spine, heights, feet: list, rest: list, planted: list, hips_animated: list, final: np.ndarray,
-           hips: list, radii: list, height_weight: float, dt: float, time_constant: float):
+           hips: list, radii: list, height_weight: float, dt: float, time_constant: float, previous=None):
     """One frame of the spine: ``(heights, lift, bend)``, the groups' smoothed height targets (a list per group),
     the lift of the body (m, along world +Z) and each group's bend (a list, group 0's 0).
 
     ``heights``: last frame's; ``feet``, ``rest`` (rows [x, y, z], world: the rest points under the animated body),
     ``planted`` (bools), ``hips_animated`` (the hips under the animated body, world), every leg's; ``final``: the
-    offset body (4,4); ``hips``: body space; ``radii``: the hard radius each planted foot is kept within."""
+    offset body (4,4); ``hips``: body space; ``radii``: the hard radius each planted foot is kept within;
+    ``previous``: last frame's bend (None: none), kept where the new one is within ``HOLD`` of it (the body's
+    smoothing comes to rest in steps of a few 1e-7 rad that the bend would pass on to the legs of a standing
+    creature)."""
     groups = spine.groups
     group = spine.group.tolist()
     sums, counts = [0.0] * groups, [0] * groups
@@ -191,32 +196,61 @@ def settle(spine: Spine, heights, feet: list, rest: list, planted: list, hips_an
     members = [[i for i, g in enumerate(group) if g == k] for k in range(groups)]
     animated = [sum(hips_animated[i][2] for i in legs) / len(legs) if legs else 0.0 for legs in members]
 
-    def room(base, legs):  # the most these legs' hips may rise before a planted foot leaves its radius
+    def room(body, base, legs):  # the most these legs' hips may rise before a planted foot leaves its radius
         down = [i for i in legs if planted[i]]
         if not down:
             return math.inf
-        return reach_cap([feet[i] for i in down], [_world(fm, base, hips[i]) for i in down], [radii[i] for i in down])
+        return reach_cap([feet[i] for i in down], [_world(body, base, hips[i]) for i in down],
+                         [radii[i] for i in down])
 
     lift = 0.0
     if members[0]:
         lift = new[0] - (_mean_z(fm, _IDENTITY, [hips[i] for i in members[0]]) - animated[0])
         if abs(lift) < _EXACT:
             lift = 0.0
-        lift = min(lift, max(room(_IDENTITY, range(len(group))), 0.0))
-    if lift != 0.0:
-        fm[2][3] += lift
-    bend = [0.0] * groups
+        lift = min(lift, max(room(fm, _IDENTITY, members[0]), 0.0))
+    bend, short = _bends(spine, fm, lift, new, members, animated, feet, rest, planted, hips, height_weight, room)
+    for _ in range(_ITERATIONS):  # a group's bound bend cannot bring its hips down to its feet: a lower lift
+        if not (short > 1e-6 and lift > 0.0):
+            break
+        lift = max(0.0, lift - short)
+        bend, short = _bends(spine, fm, lift, new, members, animated, feet, rest, planted, hips, height_weight, room)
+    if previous is not None:
+        bend = [float(b) if abs(a - b) < HOLD else a for a, b in zip(bend, previous, strict=True)]
+    return new, lift, bend
+
+
+def _bends(spine, fm, lift, heights, members, animated, feet, rest, planted, hips, height_weight, room):
+    """``settle``'s bends under the body ``fm`` (4x4 rows; lifted by ``lift`` in place) and how far the planted feet
+    of the group the farthest out of reach are beyond it after them (0: none)."""
+    lifted = [list(row) for row in fm]
+    lifted[2][3] += lift
+    bend = [0.0] * spine.groups
+    short = 0.0
     base = _IDENTITY
-    for g in range(1, groups):
+    for g in range(1, spine.groups):
         legs = members[g]
         if legs:
-            rise = new[g] - (_mean_z(fm, base, [hips[i] for i in legs]) - animated[g])
-            rise = min(rise, max(room(base, legs), 0.0))
-            if abs(rise) >= _EXACT:
-                bend[g] = _bend_for(fm, base, spine.joints[g], spine.axis, [hips[i] for i in legs], rise,
+            now = _mean_z(lifted, base, [hips[i] for i in legs]) - animated[g]
+            rise = heights[g] - now
+            down = [i for i in legs if planted[i]]
+            if down:  # down to where its planted feet reach (a lift they cannot follow), as body.keep_in_reach: never
+                # below its animated height on level ground (nor its lowest planted foot's drop)
+                floor = min(0.0, height_weight * min(feet[i][2] - rest[i][2] for i in down)) - now
+                rise = max(min(rise, room(lifted, base, legs)), min(rise, floor))
+            for _ in range(_ITERATIONS):  # the bend moves the hips along as well as up: down by what that takes
+                if abs(rise) < _EXACT:
+                    break
+                bend[g] = _bend_for(lifted, base, spine.joints[g], spine.axis, [hips[i] for i in legs], rise,
                                     spine.max_bend)
+                over = -room(lifted, _bent(base, spine.joints[g], spine.axis, bend[g]), legs)
+                if not (over > 1e-7 and rise > 0.0):
+                    break
+                rise -= over
         base = _bent(base, spine.joints[g], spine.axis, bend[g])
-    return new, lift, bend
+        if legs and bend[g] != 0.0:
+            short = max(short, -room(lifted, base, legs))
+    return bend, short
 
 
 def _world(fm, base, p):

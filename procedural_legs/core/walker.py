@@ -667,11 +667,11 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
 
 
 def _spine_of(c: WalkerConfig, heights: list, m: np.ndarray, final: np.ndarray, feet: list, rest: list,
-              planted: list, dt: float, tau: float):
+              planted: list, dt: float, tau: float, previous=None):
     """``spine.settle`` of a rig with a spine: (heights, the final body lifted (a new array), bend)."""
     k = _rig_floats(c)
     heights, lift, bend = spine_mod.settle(c.spine, heights, feet, rest, planted, _apply_list(m.tolist(), k.hips),
-                                           final, k.hips, k.reach_radii, c.height_weight, dt, tau)
+                                           final, k.hips, k.reach_radii, c.height_weight, dt, tau, previous)
     final = np.array(final, copy=True)
     final[2, 3] += lift
     return heights, final, bend
@@ -1510,7 +1510,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     heights = bend = None
     if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
         heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
-                                         k.body_params.time_constant)
+                                         k.body_params.time_constant, state.spine_bend.tolist())
     feet_a = state.feet if feet is s_feet else np.array(feet)
 
     # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs
