@@ -124,3 +124,25 @@ def test_spine_is_checked():
     rigid, bent = _configs()
     with pytest.raises(ValueError):
         dataclasses.replace(rigid, spine=spine.Spine.build([0, 1], [[], [[0.0, 0.0, 0.0]]], [1.0, 0.0, 0.0]))
+
+
+def test_step_many_and_solve_joints_walk_a_spine_as_step_does():
+    """One rule for step and step_many: a spine rig stepped with a rigid rig in one batch, and its IK solved later
+    for all frames at once (solve_joints), gives step's states (bends, bodies bit for bit, joints within 1e-12 m)."""
+    rigid, bent = _configs()
+    ground = terrain.steps(0.06, 10.0, direction=(0.0, 1.0), start=0.8, count=1)
+    mats, states = _walk(bent, ground, frames=120)
+    v, w = walker.velocities(mats, DT)
+    many = [walker.init_state(rigid, mats[0], ground), walker.init_state(bent, mats[0], ground)]
+    later = [states[0]]
+    for i in range(1, len(mats)):
+        inputs = walker.BodyInput(mats[i], v[i], w[i])
+        many = walker.step_many([rigid, bent], many, [inputs, inputs], DT, ground)
+        later.append(walker.step(bent, later[-1], inputs, DT, ground, solve=False))
+        assert np.array_equal(many[1].spine_bend, states[i].spine_bend)
+        assert np.array_equal(many[1].body_matrix, states[i].body_matrix)
+        np.testing.assert_allclose(many[1].joints, states[i].joints, atol=1e-12)
+    solved = walker.solve_joints([bent] * (len(later) - 1), later[1:])
+    for s, (joints, _) in zip(states[1:], solved, strict=True):
+        np.testing.assert_allclose(joints, s.joints, atol=1e-12)
+    assert max(float(np.abs(s.spine_bend).max()) for s in states) > 0.01
