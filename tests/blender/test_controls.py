@@ -11,7 +11,7 @@ import pytest
 from test_cli import run_cli
 from test_detect_feet import generated, rigify  # noqa: F401 - the fixture
 from test_export import exporters, imported_feet  # noqa: F401 - the fixture enables the exporters
-from test_feet_walk import _touch_and_slide, ground_collection
+from test_feet_walk import _soles, _touch_and_slide, ground_collection
 
 from procedural_legs.blender import (
     action_api,
@@ -26,6 +26,7 @@ from procedural_legs.blender import (
     scene_motion,
 )
 from procedural_legs.blender.creatures import BoneSpec
+from procedural_legs.core import walker
 
 WALK, STAND, DISTANCE = 160, 40, 4.0  # animal_walks' walk: 4 m in 160 frames (0.6 m/s at 24 fps)
 pytestmark = pytest.mark.usefixtures("rigify")
@@ -78,19 +79,21 @@ def _channels(obj):
 
 def _measure(obj, points, air, walk):
     """animal_walks' numbers of a walk from its DEF foot points (F, P, 3) and the walker's airborne flags:
-    {under: deepest point under the ground, sink: deepest under its rest height above it, slide: most a
-    touching point moved, pair_up: walking frames with both legs of a pair up, down: fewest feet down}."""
+    {under: deepest point under the ground, sink: deepest under its rest height above it (over the floor its
+    foot stands on at rest), slide: most a point of a sole (``detect.foot_rest``) moved while touching, pair_up:
+    walking frames with both legs of a pair up, down: fewest feet down, touching: fewest soles touching}."""
     legs = obj.procedural_legs.legs
     ground = scene_motion.environment_height(obj.procedural_legs.environment, points.reshape(-1, 3)[:, :2])
     ground = ground.reshape(points.shape[:2])
     assert np.isfinite(ground).all()
-    rest = np.array([obj.data.bones[n].tail_local[2] for leg in legs for n in _foot_points(obj, leg)])
+    rest = [np.array([tuple(obj.data.bones[n].tail_local) for n in _foot_points(obj, leg)]) for leg in legs]
+    soles = _soles(obj, rest)
     z = points[..., 2]
-    above = z - ground - rest
-    sizes = [len(_foot_points(obj, leg)) for leg in legs]
+    above = z - ground - np.concatenate([points_over_floor[:, 2] for _, points_over_floor in soles])
     touching, slide, at = [], 0.0, 0
-    for size in sizes:
-        down, moved = _touch_and_slide(above[:, at:at + size], points[:, at:at + size, :2])
+    for sole, _ in soles:
+        size = len(sole)
+        down, moved = _touch_and_slide(above[:, at:at + size], points[:, at:at + size, :2], sole)
         touching.append(down)
         slide = max(slide, moved)
         at += size
@@ -104,6 +107,8 @@ def _measure(obj, points, air, walk):
 
 
 def _live(obj, walk):
+    """The live preview's walk tracked frame by frame, then switched off: (frames, the DEF foot points (F, P, 3),
+    the walker's airborne flags (walk, L), every channel before, the foot points where the walk lays them)."""
     scene = bpy.context.scene
     frames = list(range(scene.frame_start, scene.frame_end + 1))
     scene.frame_set(frames[-1])  # where the preview is switched off
@@ -111,10 +116,29 @@ def _live(obj, walk):
     obj.procedural_legs.live_preview = True
     points = _track(obj, frames)
     assert preview.status(obj) is None
-    states = preview.walk_of(obj).states
-    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
+    walked = preview.walk_of(obj)
+    air = np.array([walked.states[f].airborne for f in range(1, 1 + walk)])
+    laid = _laid_feet(obj, walked, frames)
     obj.procedural_legs.live_preview = False
-    return frames, points, air, before
+    return frames, points, air, before, laid
+
+
+def _laid_feet(obj, walked, frames):
+    """(F, P, 3) world points of ``_track`` where the walk lays them: each leg's chain end (its solved ankle) and
+    the bones below it turned by the foot's rotation from rest (``walker.foot_rotations``) about it."""
+    bones = obj.data.bones
+    w = np.array(obj.matrix_world)
+    out = []
+    for frame in frames:
+        state = walked.states[frame]
+        turns = walker.foot_rotations(walked.setup.config, state)
+        row = []
+        for i, leg in enumerate(obj.procedural_legs.legs):
+            names = _foot_points(obj, leg)
+            rest = np.array([tuple(bones[n].tail_local) for n in names]) @ w[:3, :3].T
+            row.append(state.joints[i][-1] + (rest - rest[0]) @ turns[i].T)  # names[0]: the chain's end
+        out.append(np.concatenate(row))
+    return np.array(out)
 
 
 def _controls(obj, poles=True):
@@ -160,13 +184,15 @@ def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_con
 
 def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_baked():
     """animal_walks' thresholds on the DEF bones (flat): no point more than 3 mm under the ground, a touching
-    point slides at most 2 mm, at least two feet down and never a left/right pair up; preview off restores
-    every channel bit for bit; the dense bake keys the controls only and plays the live walk within 10 um."""
+    point of a sole slides at most 2 mm, at least two feet down and never a left/right pair up; the rig's own
+    IK puts every DEF foot point where the walk lays it; preview off restores every channel bit for bit; the
+    dense bake keys the controls only and plays the live walk within 10 um."""
     obj = _rigify_walking("basic_quadruped")
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before  # every control, the torso, every other bone and the object, bit for bit
     found = _measure(obj, points, air, WALK)
-    print("flat live", found)
+    print("flat live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
     assert np.ptp(points[:, :, 1]) > 3.5  # it really walked
@@ -182,15 +208,17 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
 
 
 def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_sparse():
-    """The noise terrain (+-0.3 m): the thresholds reached are asserted (measured on bpy 5.0: printed); the
-    sparse bake is verified within its 1 mm on every frame."""
+    """The noise terrain (+-0.3 m): animal_walks' thresholds (measured on bpy 5.0: under 0.1 mm, sink 2.6 mm, a
+    sole slides 0.1 mm, the DEF feet within 0.13 mm of where the walk lays them); the sparse bake is verified
+    within its 1 mm on every frame."""
     obj = _rigify_walking("basic_quadruped", "noise")
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before
     found = _measure(obj, points, air, WALK)
-    print("noise live", found)
+    print("noise live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
-    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.003
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     result = bake.bake(obj, mode="SPARSE")
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
@@ -201,24 +229,26 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     assert np.abs(baked - points).max() < 2e-3
 
 
-@pytest.mark.parametrize("kind", ["wolf", "human"])
-def test_rigify_wolf_and_human_walk_through_their_controls(kind):
-    """The other generated rigs on flat ground, live (measured on bpy 5.0: wolf under 0.1 mm, sink 0.1 mm, slide
-    1.8 mm; human under 0, sink 0.5 mm, slide 0.1 mm; on the noise: wolf sink 1.4 mm, slide 3.1 mm, human sink
-    3.1 mm, slide 1.1 mm, under 0). The human's deform foot has no heel: its sole is the ORG- foot's heel."""
-    obj = _rigify_walking(kind)
+@pytest.mark.parametrize(("kind", "ground"), [("wolf", "flat"), ("wolf", "noise"), ("human", "flat")])
+def test_rigify_wolf_and_human_walk_through_their_controls(kind, ground):
+    """The other generated rigs live, animal_walks' thresholds (measured on bpy 5.0, a sole's slide: wolf flat 1.1
+    mm, noise 0.75 mm (sink 1.4 mm); human flat 0.2 mm (sink 0); the DEF feet within 0.13 mm (wolf) and 0.22 mm
+    (human) of where the walk lays them). Not the human on the noise: sink 3.1 mm. The human's deform foot has no
+    heel: its sole is the ORG- foot's heel."""
+    obj = _rigify_walking(kind, ground)
     legs = obj.procedural_legs.legs
     assert obj.procedural_legs.output_mode == "CONTROLS" and len(legs) == (2 if kind == "human" else 4)
     for leg in legs:
         sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
         assert abs(float(sole[:, 2].min())) < 1e-3  # the sole at the rig's floor
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before
     found = _measure(obj, points, air, WALK)
-    print(kind, "flat live", found)
+    print(kind, ground, "live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
     need = 1 if kind == "human" else 2
     assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
     assert found["pair_up"] == 0 and found["down"] >= need and found["touching"] >= need
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     assert np.ptp(points[:, :, 1]) > 3.5
 
 
