@@ -20,7 +20,8 @@ DEFAULT_TOLERANCE = 1e-3
 
 ROTATION_PROPERTY = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
 EULER = ("rotation_euler", 3)
-SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
+SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3,
+         "ik_stretch": 1}  # a bone's IK Stretch: Controls output keys it (0) on the legs' IK chains
 OBJECT_GROUP = "Object Transforms"
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
@@ -177,7 +178,7 @@ def capture_static(obj, channels, animated_paths):
     for channel in channels:
         if channel.prop and channel.data_path not in animated_paths:
             owner = obj.pose.bones[channel.bone] if channel.bone else obj
-            result.append([channel.bone, channel.prop, list(getattr(owner, channel.prop))])
+            result.append([channel.bone, channel.prop, np.atleast_1d(getattr(owner, channel.prop)).tolist()])
     return result
 
 
@@ -194,8 +195,8 @@ def apply_static(obj, values):
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value):
             continue
         owner = obj.pose.bones.get(bone) if bone else obj
-        if owner is not None:
-            setattr(owner, prop, value)
+        if owner is not None and (bone or prop != "ik_stretch"):
+            setattr(owner, prop, value if SIZES[prop] > 1 else value[0])
     obj.update_tag()
 
 

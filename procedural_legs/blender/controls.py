@@ -9,6 +9,16 @@ ankle), at its rest distance from the knee, turned as the foot is, when an IK co
 pole (``_used_poles``: Rigify's stays put while its Pole Vector switch is off). The body's height and tilt go on
 the body control (``body_control``, the body owner: ``rig.body_bone_name``), as on the body bone in bone mode.
 
+The legs do not stretch while the walk drives them: every bone with some IK Stretch in the chain of an IK
+constraint (with Stretch on) that a leg's target control moves (its target follows the control) is given an IK
+Stretch of 0 (``stretchy``, written by ``pose.apply``, given back when the preview stops, keyed by the bake), on
+every frame the walk's leg is within SAFE_REACH of the rig's own reach (``straight``), the rig's value otherwise.
+Blender's IK solver otherwise uses that stretch even with the target within reach: Rigify's legs (IK
+Stretch 0.1 on their MCH bones) scaled by up to 0.9 % as they bent away from rest (by about 3 % of the change in
+the hip-to-target distance, shorter as well as longer), and a baked walk's deform bones then held a shear that a
+glTF or FBX export cannot carry (feet 5.2 mm off in glTF). Rigify's IK Stretch slider does not help: it only
+keeps the target within 103.5 % of the leg's length.
+
 ``ControlWriter`` holds the rest data (names, never bpy references); ``pose.apply`` turns its armature-space
 matrices into the controls' channels.
 """
@@ -16,6 +26,8 @@ matrices into the controls' channels.
 import numpy as np
 
 from .pose_math import to_numpy
+
+SAFE_REACH = 0.99  # share of the rig's own reach (``ControlWriter.straight``) within which its legs need no stretch
 
 
 class ControlWriter:
@@ -61,6 +73,12 @@ class ControlWriter:
                 self.pole_directions.append(None)
                 self.pole_offsets.append(None)
         self.names = tuple(self.targets) + tuple(p for p in self.poles if p)
+        self.stretch_bones, self.straight = [], []
+        for leg, (chain, target) in enumerate(zip(setup.chains, self.targets, strict=True)):
+            names, reach = _stretchy(obj, target, chain[0], chain[self.ankle_index[leg] - 1])
+            self.stretch_bones.append(names)
+            self.straight.append(reach)
+        self.stretchy = tuple(dict.fromkeys(n for names in self.stretch_bones for n in names))
         self.parents = {name: (bones[name].parent.name if bones[name].parent is not None else None)
                         for name in self.names}
 
@@ -94,6 +112,66 @@ def _used_poles(obj):
     rig leaves it, and never keyed."""
     return {c.pole_subtarget for pose_bone in obj.pose.bones for c in pose_bone.constraints
             if c.type == "IK" and not c.mute and c.influence > 0.0 and c.pole_target == obj and c.pole_subtarget}
+
+
+def _stretchy(obj, target, hip, ankle):
+    """(names, reach) of one leg: the bones with some IK Stretch in the chains of ``obj``'s IK constraints with
+    Stretch on whose target moves with the leg's ``target`` control (``_moved_by``; muted ones too: a switch may
+    turn them on), and the shortest length of those chains that run from the leg's ``hip`` bone's head to the
+    ``ankle`` bone's tail at rest (inf without one): beyond SAFE_REACH of it the walk's leg is too straight for
+    the rig to follow without stretching (Rigify's front paw turns its foot 80 % toward the knee of such a chain,
+    and its wrist then lies beyond the reach of thigh and shin)."""
+    moved = _moved_by(obj, (target,))
+    bones = obj.data.bones
+    start, end = np.array(bones[hip].head_local), np.array(bones[ankle].tail_local)
+    found, reach = [], np.inf
+    for pose_bone in obj.pose.bones:
+        for constraint in pose_bone.constraints:
+            if constraint.type != "IK" or not constraint.use_stretch or constraint.target != obj \
+                    or not moved(constraint.subtarget):
+                continue
+            bone, chain = pose_bone, []
+            while bone is not None and (constraint.chain_count <= 0 or len(chain) < constraint.chain_count):
+                chain.append(bone.name)
+                bone = bone.parent
+            found += [n for n in chain if obj.pose.bones[n].ik_stretch > 0.0 and n not in found]
+            length = sum(bones[n].length for n in chain)
+            aim = np.array(bones[constraint.subtarget].head_local)  # where the IK puts the chain's end
+            if max(np.linalg.norm(np.array(bones[chain[-1]].head_local) - start),
+                   np.linalg.norm(aim - end)) < 1e-3 * length:
+                reach = min(reach, length)
+    return tuple(found), reach
+
+
+def _moved_by(obj, targets):
+    """A test of whether a bone of ``obj`` moves with one of ``targets``: it is one, or its parent or a bone one of
+    its constraints follows (their targets in ``obj``) does. Rigify's leg IK aims at a bone under the heel
+    control, which hangs from the end of a second IK chain aimed at a bone under the foot control."""
+    pose_bones = obj.pose.bones
+    targets = set(targets)
+
+    def follows(name):
+        bone = pose_bones[name]
+        found = [bone.parent.name] if bone.parent is not None else []
+        for constraint in bone.constraints:
+            for target in getattr(constraint, "targets", None) or (constraint,):
+                if getattr(target, "target", None) == obj and getattr(target, "subtarget", "") in pose_bones:
+                    found.append(target.subtarget)
+        return found
+
+    def moved(name):
+        stack, seen = [name], {name}
+        while stack:
+            current = stack.pop()
+            if current in targets:
+                return True
+            for other in follows(current) if current in pose_bones else ():
+                if other not in seen:
+                    seen.add(other)
+                    stack.append(other)
+        return False
+
+    return moved
 
 
 def _bend(hip, knee, ankle):

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from mathutils import Matrix, Quaternion, Vector
 
+from .controls import SAFE_REACH
 from .pose_math import (
     affine_inverse,
     decompose_bases,
@@ -678,6 +679,14 @@ def _apply_controls(obj, evaluated, controls, snapshot, joints_world, body_world
     for name, basis in bases.items():
         snapshot.record(obj, name)
         snapshot.wrote(obj, name, _write_channels(bones[name], basis, scale=False))
+    for leg, names in enumerate(controls.stretch_bones):  # no IK stretch while the walk drives it (``controls``)
+        reach = float(np.linalg.norm(joints[leg, controls.ankle_index[leg]] - joints[leg, 0]))
+        bent = reach <= SAFE_REACH * controls.straight[leg]
+        for name in names:
+            snapshot.record(obj, name)
+            value = 0.0 if bent else snapshot.values[name].get("ik_stretch", bones[name].ik_stretch)
+            if bones[name].ik_stretch != value:
+                bones[name].ik_stretch = value
     obj.update_tag(refresh={"DATA"})
 
 

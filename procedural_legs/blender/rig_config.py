@@ -176,16 +176,18 @@ def setup_key(obj):
 
 def walk_channels(obj):
     """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
-    leg bone's rotation (in its rotation mode), or in Controls output each leg control's location and rotation,
-    and the body bone's (or the object's) location, rotation and scale. The bake keys exactly these."""
+    leg bone's rotation (in its rotation mode), or in Controls output each leg control's location and rotation
+    and the IK Stretch of the chains they move (``ControlWriter.stretchy``), and the body bone's (or the object's)
+    location, rotation and scale. The bake keys exactly these."""
     setup = RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
     if setup.output_mode == "CONTROLS":  # the controls' location and rotation (``controls``), not the leg bones
-        for name in ControlWriter(obj, setup).names:
+        writer = ControlWriter(obj, setup)
+        for name in writer.names:
             channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
-        return channels
+        return channels + [(name, "ik_stretch") for name in writer.stretchy]  # 0 while the walk drives them
     for chain in setup.chains:
         for name in chain:
             channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))

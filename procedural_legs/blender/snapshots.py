@@ -80,6 +80,7 @@ class Snapshot:
             entry[prop] = tuple(getattr(owner, prop))
         if bone_name is not None:  # the bone's rest matrix: finds it again after a rename (``_bone_of``)
             entry["rest"] = tuple(v for row in obj.data.bones[bone_name].matrix_local for v in row)
+            entry["ik_stretch"] = owner.ik_stretch  # Controls output sets it to 0 on the legs' IK chains
         self.values[bone_name] = entry
         self.dirty = True
 
@@ -120,6 +121,9 @@ class Snapshot:
             for prop in CHANNELS:
                 values = self.base(obj, bone_name, prop, frame, animated) if frame is not None else entry[prop]
                 setattr(owner, prop, values)
+            stretch = entry.get("ik_stretch")
+            if isinstance(stretch, float) and owner.ik_stretch != stretch:
+                owner.ik_stretch = stretch
             if owner.rotation_mode != mode:
                 recorded = self.base(obj, bone_name, rotation_path(mode), frame, animated) if frame is not None \
                     else entry[rotation_path(mode)]

@@ -71,10 +71,12 @@ def _track(obj, frames):
 
 
 def _channels(obj):
-    """Every pose bone's and the object's transform channels, as Blender holds them."""
+    """Every pose bone's and the object's transform channels, and each pose bone's IK Stretch, as Blender holds
+    them."""
     owners = [obj, *obj.pose.bones]
     return [tuple(tuple(getattr(o, p)) for p in ("location", "rotation_quaternion", "rotation_euler",
-                                                   "rotation_axis_angle", "scale")) for o in owners]
+                                                   "rotation_axis_angle", "scale")) + (getattr(o, "ik_stretch", None),)
+            for o in owners]
 
 
 def _measure(obj, points, air, walk):
@@ -148,6 +150,27 @@ def _controls(obj, poles=True):
     return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control and poles}
 
 
+def _keyed_bones(obj):
+    """The bones whose transform channels the assigned action keys."""
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    return {path.split('"')[1] for path in paths if path.startswith("pose.bones") and not path.endswith("ik_stretch")}
+
+
+def _assert_keyed_unstretched(obj):
+    """The bake keys the IK Stretch of every Rigify leg IK chain bone (the MCH ``*_ik`` thighs and shins, the
+    paws' ``*_ik2``, the hind paws' ``*_ik3``) and nothing else of theirs: 0 on every frame but where a leg is
+    within 1 % of straight (there the rig's own 0.1). (``_channels``: the rig's own values are back with the
+    preview off.)"""
+    curves = [fc for fc in action_api.fcurves(action_api.assigned(obj)) if fc.data_path.endswith("ik_stretch")]
+    names = {fc.data_path.split('"')[1] for fc in curves}
+    legs = len(obj.procedural_legs.legs)
+    assert all(n.startswith("MCH-") and "_ik" in n for n in names) and len(names) == legs * 5, sorted(names)
+    scene = bpy.context.scene
+    played = np.array([[fc.evaluate(f) for fc in curves] for f in range(scene.frame_start, scene.frame_end + 1)])
+    assert np.all((np.abs(played) < 1e-6) | (np.abs(played - 0.1) < 1e-6))
+    assert (np.abs(played) < 1e-6).mean() > 0.8
+
+
 def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
     obj = generated("basic_quadruped")
     ops.detect_legs(obj)
@@ -197,9 +220,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
     assert np.ptp(points[:, :, 1]) > 3.5  # it really walked
     result = bake.bake(obj)
-    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj, poles=False) | {"torso"}, bones  # not the poles Rigify does not use
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}  # not the poles Rigify does not use
+    _assert_keyed_unstretched(obj)
     assert all(leg.pole_control for leg in obj.procedural_legs.legs)
     assert result.method == "frame_set"
     baked = _track(obj, frames)
@@ -222,9 +244,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     result = bake.bake(obj, mode="SPARSE")
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
-    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj, poles=False) | {"torso"}
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}
+    _assert_keyed_unstretched(obj)
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 2e-3
 
@@ -252,15 +273,21 @@ def test_rigify_wolf_and_human_walk_through_their_controls(kind, ground):
     assert np.ptp(points[:, :, 1]) > 3.5
 
 
-GLTF_SHEAR = ("Rigify's leg IK (legacy solver, ik_stretch 0.1 on its MCH bones) scales the leg bones by up to 0.9 % "
-              "even within reach, volume kept: the DEF shins' local transforms then hold a shear (0.5 %) that "
-              "glTF's TRS cannot carry: feet 5.1 mm off (the thighs 3 um)")
+GLTF_SHEAR = ("Rigify's front paws cannot follow a walk's leg within 1 % of straight without stretching (the paw "
+              "turns its foot 80 % toward the knee of its second IK chain: the wrist then lies beyond the reach of "
+              "thigh and shin): there the rig's own IK Stretch acts, scales the shins and the DEF shins' local "
+              "transforms hold a shear glTF's TRS cannot carry: feet 0.98 mm off on those frames")
 
 
-@pytest.mark.parametrize("bound", [0.01, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
+@pytest.mark.parametrize("bound", [2e-3, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
 def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path, bound):
     """The bake with the exporter's and importer's defaults: the re-import plays the walk (the DEF feet go 1.5 m
-    along it), within ``bound`` of the baked rig on every frame sampled."""
+    along it), within ``bound`` of the baked rig on every frame sampled (measured 0.98 mm on bpy 5.0, 5.2 mm
+    before the legs' IK stopped stretching, 0.004 mm with no stretch on any frame). The legs' IK does not stretch
+    while the walk drives it (the bake keys IK Stretch 0 on their chains) unless a leg is within 1 % of straight:
+    Rigify's IK (ik_stretch 0.1 on its MCH bones) scales the leg bones by about 3 % of the change in the hip's
+    distance to the IK target from rest, by up to 0.9 % in a walk, and the DEF shins' local transforms then hold
+    a shear that glTF's TRS cannot carry."""
     obj = _rigify_walking("basic_quadruped", walk=60, distance=1.5, stand=0)
     assert bake.bake(obj).method == "frame_set"
     walk = obj.procedural_legs.bake_action.name
