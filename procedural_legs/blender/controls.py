@@ -74,8 +74,9 @@ class ControlWriter:
                 self.pole_offsets.append(None)
         self.names = tuple(self.targets) + tuple(p for p in self.poles if p)
         self.stretch_bones, self.straight = [], []
+        followers = _followers(obj)
         for leg, (chain, target) in enumerate(zip(setup.chains, self.targets, strict=True)):
-            names, reach = _stretchy(obj, target, chain[0], chain[self.ankle_index[leg] - 1])
+            names, reach = _stretchy(obj, _moved_by(followers, target), chain[0], chain[self.ankle_index[leg] - 1])
             self.stretch_bones.append(names)
             self.straight.append(reach)
         self.stretchy = tuple(dict.fromkeys(n for names in self.stretch_bones for n in names))
@@ -114,21 +115,20 @@ def _used_poles(obj):
             if c.type == "IK" and not c.mute and c.influence > 0.0 and c.pole_target == obj and c.pole_subtarget}
 
 
-def _stretchy(obj, target, hip, ankle):
+def _stretchy(obj, moved, hip, ankle):
     """(names, reach) of one leg: the bones with some IK Stretch in the chains of ``obj``'s IK constraints with
-    Stretch on whose target moves with the leg's ``target`` control (``_moved_by``; muted ones too: a switch may
-    turn them on), and the shortest length of those chains that run from the leg's ``hip`` bone's head to the
-    ``ankle`` bone's tail at rest (inf without one): beyond SAFE_REACH of it the walk's leg is too straight for
-    the rig to follow without stretching (Rigify's front paw turns its foot 80 % toward the knee of such a chain,
-    and its wrist then lies beyond the reach of thigh and shin)."""
-    moved = _moved_by(obj, (target,))
+    Stretch on whose target is in ``moved`` (the bones that move with the leg's target control, ``_moved_by``;
+    muted constraints too: a switch may turn them on), and the shortest length of those chains that run from the
+    leg's ``hip`` bone's head to the ``ankle`` bone's tail at rest (inf without one): beyond SAFE_REACH of it the
+    walk's leg is too straight for the rig to follow without stretching (Rigify's front paw turns its foot 80 %
+    toward the knee of such a chain, and its wrist then lies beyond the reach of thigh and shin)."""
     bones = obj.data.bones
     start, end = np.array(bones[hip].head_local), np.array(bones[ankle].tail_local)
     found, reach = [], np.inf
     for pose_bone in obj.pose.bones:
         for constraint in pose_bone.constraints:
             if constraint.type != "IK" or not constraint.use_stretch or constraint.target != obj \
-                    or not moved(constraint.subtarget):
+                    or constraint.subtarget not in moved:
                 continue
             bone, chain = pose_bone, []
             while bone is not None and (constraint.chain_count <= 0 or len(chain) < constraint.chain_count):
@@ -143,34 +143,29 @@ def _stretchy(obj, target, hip, ankle):
     return tuple(found), reach
 
 
-def _moved_by(obj, targets):
-    """A test of whether a bone of ``obj`` moves with one of ``targets``: it is one, or its parent or a bone one of
-    its constraints follows (their targets in ``obj``) does. Rigify's leg IK aims at a bone under the heel
-    control, which hangs from the end of a second IK chain aimed at a bone under the foot control."""
-    pose_bones = obj.pose.bones
-    targets = set(targets)
-
-    def follows(name):
-        bone = pose_bones[name]
-        found = [bone.parent.name] if bone.parent is not None else []
-        for constraint in bone.constraints:
+def _followers(obj):
+    """{bone: names of the bones that follow it}: its children and the bones with a constraint that targets it (in
+    ``obj``; Rigify's leg IK aims at a bone under the heel control, which hangs from the end of a second IK chain
+    aimed at a bone under the foot control)."""
+    out = {}
+    for pose_bone in obj.pose.bones:
+        if pose_bone.parent is not None:
+            out.setdefault(pose_bone.parent.name, []).append(pose_bone.name)
+        for constraint in pose_bone.constraints:
             for target in getattr(constraint, "targets", None) or (constraint,):
-                if getattr(target, "target", None) == obj and getattr(target, "subtarget", "") in pose_bones:
-                    found.append(target.subtarget)
-        return found
+                if getattr(target, "target", None) == obj and getattr(target, "subtarget", ""):
+                    out.setdefault(target.subtarget, []).append(pose_bone.name)
+    return out
 
-    def moved(name):
-        stack, seen = [name], {name}
-        while stack:
-            current = stack.pop()
-            if current in targets:
-                return True
-            for other in follows(current) if current in pose_bones else ():
-                if other not in seen:
-                    seen.add(other)
-                    stack.append(other)
-        return False
 
+def _moved_by(followers, name):
+    """The bones that move with bone ``name``: it and, in turn, the ``followers`` of each."""
+    moved, stack = {name}, [name]
+    while stack:
+        for other in followers.get(stack.pop(), ()):
+            if other not in moved:
+                moved.add(other)
+                stack.append(other)
     return moved
 
 
