@@ -227,6 +227,9 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 1e-5
     assert _measure(obj, baked, air, WALK) == found
+    bake.restore_previous_action(obj)  # the bake taken off: the rig's own IK Stretch is back
+    bpy.context.scene.frame_set(frames[-1])
+    assert _channels(obj) == before
 
 
 def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_sparse():
