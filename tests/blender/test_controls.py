@@ -11,7 +11,7 @@ import pytest
 from test_cli import run_cli
 from test_detect_feet import generated, rigify  # noqa: F401 - the fixture
 from test_export import exporters, imported_feet  # noqa: F401 - the fixture enables the exporters
-from test_feet_walk import _touch_and_slide, ground_collection
+from test_feet_walk import _soles, _touch_and_slide, ground_collection
 
 from procedural_legs.blender import (
     action_api,
@@ -26,6 +26,7 @@ from procedural_legs.blender import (
     scene_motion,
 )
 from procedural_legs.blender.creatures import BoneSpec
+from procedural_legs.core import walker
 
 WALK, STAND, DISTANCE = 160, 40, 4.0  # animal_walks' walk: 4 m in 160 frames (0.6 m/s at 24 fps)
 pytestmark = pytest.mark.usefixtures("rigify")
@@ -70,27 +71,31 @@ def _track(obj, frames):
 
 
 def _channels(obj):
-    """Every pose bone's and the object's transform channels, as Blender holds them."""
+    """Every pose bone's and the object's transform channels, and each pose bone's IK Stretch, as Blender holds
+    them."""
     owners = [obj, *obj.pose.bones]
     return [tuple(tuple(getattr(o, p)) for p in ("location", "rotation_quaternion", "rotation_euler",
-                                                   "rotation_axis_angle", "scale")) for o in owners]
+                                                   "rotation_axis_angle", "scale")) + (getattr(o, "ik_stretch", None),)
+            for o in owners]
 
 
 def _measure(obj, points, air, walk):
     """animal_walks' numbers of a walk from its DEF foot points (F, P, 3) and the walker's airborne flags:
-    {under: deepest point under the ground, sink: deepest under its rest height above it, slide: most a
-    touching point moved, pair_up: walking frames with both legs of a pair up, down: fewest feet down}."""
+    {under: deepest point under the ground, sink: deepest under its rest height above it (over the floor its
+    foot stands on at rest), slide: most a point of a sole (``detect.foot_rest``) moved while touching, pair_up:
+    walking frames with both legs of a pair up, down: fewest feet down, touching: fewest soles touching}."""
     legs = obj.procedural_legs.legs
     ground = scene_motion.environment_height(obj.procedural_legs.environment, points.reshape(-1, 3)[:, :2])
     ground = ground.reshape(points.shape[:2])
     assert np.isfinite(ground).all()
-    rest = np.array([obj.data.bones[n].tail_local[2] for leg in legs for n in _foot_points(obj, leg)])
+    rest = [np.array([tuple(obj.data.bones[n].tail_local) for n in _foot_points(obj, leg)]) for leg in legs]
+    soles = _soles(obj, rest)
     z = points[..., 2]
-    above = z - ground - rest
-    sizes = [len(_foot_points(obj, leg)) for leg in legs]
+    above = z - ground - np.concatenate([points_over_floor[:, 2] for _, points_over_floor in soles])
     touching, slide, at = [], 0.0, 0
-    for size in sizes:
-        down, moved = _touch_and_slide(above[:, at:at + size], points[:, at:at + size, :2])
+    for sole, _ in soles:
+        size = len(sole)
+        down, moved = _touch_and_slide(above[:, at:at + size], points[:, at:at + size, :2], sole)
         touching.append(down)
         slide = max(slide, moved)
         at += size
@@ -104,6 +109,8 @@ def _measure(obj, points, air, walk):
 
 
 def _live(obj, walk):
+    """The live preview's walk tracked frame by frame, then switched off: (frames, the DEF foot points (F, P, 3),
+    the walker's airborne flags (walk, L), every channel before, the foot points where the walk lays them)."""
     scene = bpy.context.scene
     frames = list(range(scene.frame_start, scene.frame_end + 1))
     scene.frame_set(frames[-1])  # where the preview is switched off
@@ -111,10 +118,29 @@ def _live(obj, walk):
     obj.procedural_legs.live_preview = True
     points = _track(obj, frames)
     assert preview.status(obj) is None
-    states = preview.walk_of(obj).states
-    air = np.array([states[f].airborne for f in range(1, 1 + walk)])
+    walked = preview.walk_of(obj)
+    air = np.array([walked.states[f].airborne for f in range(1, 1 + walk)])
+    laid = _laid_feet(obj, walked, frames)
     obj.procedural_legs.live_preview = False
-    return frames, points, air, before
+    return frames, points, air, before, laid
+
+
+def _laid_feet(obj, walked, frames):
+    """(F, P, 3) world points of ``_track`` where the walk lays them: each leg's chain end (its solved ankle) and
+    the bones below it turned by the foot's rotation from rest (``walker.foot_rotations``) about it."""
+    bones = obj.data.bones
+    w = np.array(obj.matrix_world)
+    out = []
+    for frame in frames:
+        state = walked.states[frame]
+        turns = walker.foot_rotations(walked.setup.config, state)
+        row = []
+        for i, leg in enumerate(obj.procedural_legs.legs):
+            names = _foot_points(obj, leg)
+            rest = np.array([tuple(bones[n].tail_local) for n in names]) @ w[:3, :3].T
+            row.append(state.joints[i][-1] + (rest - rest[0]) @ turns[i].T)  # names[0]: the chain's end
+        out.append(np.concatenate(row))
+    return np.array(out)
 
 
 def _controls(obj, poles=True):
@@ -122,6 +148,27 @@ def _controls(obj, poles=True):
     its Pole Vector switch is off, its default)."""
     legs = obj.procedural_legs.legs
     return {leg.target_control for leg in legs} | {leg.pole_control for leg in legs if leg.pole_control and poles}
+
+
+def _keyed_bones(obj):
+    """The bones whose transform channels the assigned action keys."""
+    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
+    return {path.split('"')[1] for path in paths if path.startswith("pose.bones") and not path.endswith("ik_stretch")}
+
+
+def _assert_keyed_unstretched(obj):
+    """The bake keys the IK Stretch of every Rigify leg IK chain bone (the MCH ``*_ik`` thighs and shins, the
+    paws' ``*_ik2``, the hind paws' ``*_ik3``) and nothing else of theirs: 0 on every frame but where a leg is
+    within 1 % of straight (there the rig's own 0.1). (``_channels``: the rig's own values are back with the
+    preview off.)"""
+    curves = [fc for fc in action_api.fcurves(action_api.assigned(obj)) if fc.data_path.endswith("ik_stretch")]
+    names = {fc.data_path.split('"')[1] for fc in curves}
+    legs = len(obj.procedural_legs.legs)
+    assert all(n.startswith("MCH-") and "_ik" in n for n in names) and len(names) == legs * 5, sorted(names)
+    scene = bpy.context.scene
+    played = np.array([[fc.evaluate(f) for fc in curves] for f in range(scene.frame_start, scene.frame_end + 1)])
+    assert np.all((np.abs(played) < 1e-6) | (np.abs(played - 0.1) < 1e-6))
+    assert (np.abs(played) < 1e-6).mean() > 0.8
 
 
 def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
@@ -160,77 +207,90 @@ def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_con
 
 def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_baked():
     """animal_walks' thresholds on the DEF bones (flat): no point more than 3 mm under the ground, a touching
-    point slides at most 2 mm, at least two feet down and never a left/right pair up; preview off restores
-    every channel bit for bit; the dense bake keys the controls only and plays the live walk within 10 um."""
+    point of a sole slides at most 2 mm, at least two feet down and never a left/right pair up; the rig's own
+    IK puts every DEF foot point where the walk lays it; preview off restores every channel bit for bit; the
+    dense bake keys the controls only and plays the live walk within 10 um."""
     obj = _rigify_walking("basic_quadruped")
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before  # every control, the torso, every other bone and the object, bit for bit
     found = _measure(obj, points, air, WALK)
-    print("flat live", found)
+    print("flat live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
     assert np.ptp(points[:, :, 1]) > 3.5  # it really walked
     result = bake.bake(obj)
-    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj, poles=False) | {"torso"}, bones  # not the poles Rigify does not use
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}  # not the poles Rigify does not use
+    _assert_keyed_unstretched(obj)
     assert all(leg.pole_control for leg in obj.procedural_legs.legs)
     assert result.method == "frame_set"
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 1e-5
     assert _measure(obj, baked, air, WALK) == found
+    bake.restore_previous_action(obj)  # the bake taken off: the rig's own IK Stretch is back
+    bpy.context.scene.frame_set(frames[-1])
+    assert _channels(obj) == before
 
 
 def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_sparse():
-    """The noise terrain (+-0.3 m): the thresholds reached are asserted (measured on bpy 5.0: printed); the
-    sparse bake is verified within its 1 mm on every frame."""
+    """The noise terrain (+-0.3 m): animal_walks' thresholds (measured on bpy 5.0: under 0.1 mm, sink 2.6 mm, a
+    sole slides 0.1 mm, the DEF feet within 0.13 mm of where the walk lays them); the sparse bake is verified
+    within its 1 mm on every frame."""
     obj = _rigify_walking("basic_quadruped", "noise")
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before
     found = _measure(obj, points, air, WALK)
-    print("noise live", found)
+    print("noise live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
-    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.003
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     result = bake.bake(obj, mode="SPARSE")
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
-    paths = {fc.data_path for fc in action_api.fcurves(action_api.assigned(obj))}
-    bones = {path.split('"')[1] for path in paths if path.startswith("pose.bones")}
-    assert bones == _controls(obj, poles=False) | {"torso"}
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}
+    _assert_keyed_unstretched(obj)
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 2e-3
 
 
-@pytest.mark.parametrize("kind", ["wolf", "human"])
-def test_rigify_wolf_and_human_walk_through_their_controls(kind):
-    """The other generated rigs on flat ground, live (measured on bpy 5.0: wolf under 0.1 mm, sink 0.1 mm, slide
-    1.8 mm; human under 0, sink 0.5 mm, slide 0.1 mm; on the noise: wolf sink 1.4 mm, slide 3.1 mm, human sink
-    3.1 mm, slide 1.1 mm, under 0). The human's deform foot has no heel: its sole is the ORG- foot's heel."""
-    obj = _rigify_walking(kind)
+@pytest.mark.parametrize(("kind", "ground"), [("wolf", "flat"), ("wolf", "noise"), ("human", "flat")])
+def test_rigify_wolf_and_human_walk_through_their_controls(kind, ground):
+    """The other generated rigs live, animal_walks' thresholds (measured on bpy 5.0, a sole's slide: wolf flat 1.1
+    mm, noise 0.75 mm (sink 1.4 mm); human flat 0.2 mm (sink 0); the DEF feet within 0.13 mm (wolf) and 0.22 mm
+    (human) of where the walk lays them). Not the human on the noise: sink 3.1 mm. The human's deform foot has no
+    heel: its sole is the ORG- foot's heel."""
+    obj = _rigify_walking(kind, ground)
     legs = obj.procedural_legs.legs
     assert obj.procedural_legs.output_mode == "CONTROLS" and len(legs) == (2 if kind == "human" else 4)
     for leg in legs:
         sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)[3]
         assert abs(float(sole[:, 2].min())) < 1e-3  # the sole at the rig's floor
-    frames, points, air, before = _live(obj, WALK)
+    frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before
     found = _measure(obj, points, air, WALK)
-    print(kind, "flat live", found)
+    print(kind, ground, "live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
     need = 1 if kind == "human" else 2
     assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
     assert found["pair_up"] == 0 and found["down"] >= need and found["touching"] >= need
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
     assert np.ptp(points[:, :, 1]) > 3.5
 
 
-GLTF_SHEAR = ("Rigify's leg IK (legacy solver, ik_stretch 0.1 on its MCH bones) scales the leg bones by up to 0.9 % "
-              "even within reach, volume kept: the DEF shins' local transforms then hold a shear (0.5 %) that "
-              "glTF's TRS cannot carry: feet 5.1 mm off (the thighs 3 um)")
+GLTF_SHEAR = ("Rigify's front paws cannot follow a walk's leg within 1 % of straight without stretching (the paw "
+              "turns its foot 80 % toward the knee of its second IK chain: the wrist then lies beyond the reach of "
+              "thigh and shin): there the rig's own IK Stretch acts, scales the shins and the DEF shins' local "
+              "transforms hold a shear glTF's TRS cannot carry: feet 0.98 mm off on those frames")
 
 
-@pytest.mark.parametrize("bound", [0.01, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
+@pytest.mark.parametrize("bound", [2e-3, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
 def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path, bound):
     """The bake with the exporter's and importer's defaults: the re-import plays the walk (the DEF feet go 1.5 m
-    along it), within ``bound`` of the baked rig on every frame sampled."""
+    along it), within ``bound`` of the baked rig on every frame sampled (measured 0.98 mm on bpy 5.0, 5.2 mm
+    before the legs' IK stopped stretching, 0.004 mm with no stretch on any frame). The legs' IK does not stretch
+    while the walk drives it (the bake keys IK Stretch 0 on their chains) unless a leg is within 1 % of straight:
+    Rigify's IK (ik_stretch 0.1 on its MCH bones) scales the leg bones by about 3 % of the change in the hip's
+    distance to the IK target from rest, by up to 0.9 % in a walk, and the DEF shins' local transforms then hold
+    a shear that glTF's TRS cannot carry."""
     obj = _rigify_walking("basic_quadruped", walk=60, distance=1.5, stand=0)
     assert bake.bake(obj).method == "frame_set"
     walk = obj.procedural_legs.bake_action.name
