@@ -20,6 +20,9 @@ not measured (reported as NaN). Units: metres; frames are the states' order.
   its chain cannot reach), ``unsolved_planted`` the planted (leg, frame) pairs whose IK status is not
   SOLVED (tip off its foothold by more than the solver's tolerance).
 
+``surface_heights(states)``: the body's height above the nearest surface its planted feet stand on (a climbing
+body's ride height, at concave edges too); ``ride_heights(states, ground)`` measures along the body's down.
+
 ``segment_crossings(states, config, ground)`` (separate: it casts rays) checks every leg segment, joint to
 joint, against the environment: a ray from each joint to the next through the walker's ground query, a hit
 short of the next joint is a crossing (the foot's own touch, within ``tolerance`` of the chain's end, is not).
@@ -224,3 +227,17 @@ def ride_heights(states, ground, distance: float = 5.0) -> np.ndarray:
     hit, pts, _ = ground(origins, down, float(distance))
     return np.where(np.asarray(hit, dtype=bool), np.linalg.norm(np.asarray(pts, dtype=float) - origins, axis=1),
                     np.nan)
+
+
+def surface_heights(states) -> np.ndarray:
+    """(F,) per state: how high the body's origin is above the nearest of the surfaces its planted feet stand on
+    (each foothold's plane: the distance along its normal; on one surface, its ride height over it; at a concave
+    edge, standing on floor and wall, the nearer of the two); NaN with no foot planted. No rays: the footholds and
+    their normals are the state's."""
+    out = np.full(len(states), np.nan)
+    for i, s in enumerate(states):
+        planted = np.asarray(s.planted)
+        if planted.any():
+            origin = np.asarray(s.body_matrix, dtype=float)[:3, 3]
+            out[i] = np.einsum("ij,ij->i", origin - s.feet[planted], s.normals[planted]).min()
+    return out

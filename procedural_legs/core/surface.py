@@ -14,11 +14,14 @@ which the surface the rig stands on lies level. Each frame of a climbing rig:
    limit (against the frame's up: set it above 90 degrees to climb a wall from the floor) and the reach allow;
    each foothold keeps its normal, and a foot swings along the sum of the normals of the surface it leaves and
    the one it lands on (``swing_up``: away from both);
-3. after the step, the frame turns toward the surface under the footholds (``turn``; planted feet and swing
+3. the chains are solved with their knees bent toward ``knee_poles``: away from the surface under each foot and
+   the body's (at a concave edge a front leg on the wall ahead bends its knee back off the wall);
+4. after the step, the frame turns toward the surface under the footholds (``turn``; planted feet and swing
    targets: the unit mean of their normals and the normal of the plane through them) about the animated body's
    origin and moves that surface to the animated body's ride height under it (its height over its rest points),
-   smoothed with the body's time constant; the ground rules (``body.settle``) add their offsets in the new
-   frame.
+   smoothed with the body's time constant, the nearest foothold's surface no farther than 1.1 and none nearer
+   than 0.85 of that height. The body's height and tilt are the frame's alone (the ground rules' height and tilt
+   weights, ``body.settle``, are 0 for a climbing rig: two rules for one height fight at an edge).
 
 The state handed out is in the world (``in_frame`` with the frame); planted feet keep their world positions
 bit for bit. Nothing here sees bpy.
@@ -96,6 +99,25 @@ def swing_up(leaving: np.ndarray, landing: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-6, s / np.maximum(n, 1e-300), landing)
 
 
+def knee_poles(roots: np.ndarray, feet: np.ndarray, normals: np.ndarray, up: np.ndarray,
+               pole: np.ndarray | None = None) -> np.ndarray:
+    """(L,3) the points a climbing rig's knees bend toward (``fabrik.solve``'s pole): away from the surface under each
+    foot and the body's own, the middle of hip ``roots`` (L,3) and foot ``feet`` (L,3) moved by their distance along
+    the unit sum of the foothold's normal ``normals`` (L,3) and the body's ``up`` ((3,) or (L,3)); on the body's
+    surface that is straight up from the leg, so its knees stay where the upward bias bends them; at a concave edge
+    (a front foot on the wall ahead) the knees turn back off the wall. Rows of ``pole`` that are finite (a leg's own
+    pole) are kept."""
+    roots = np.asarray(roots, dtype=float)
+    feet = np.asarray(feet, dtype=float)
+    way = swing_up(np.broadcast_to(np.asarray(up, dtype=float), roots.shape), normals)
+    span = np.sqrt(np.einsum("ij,ij->i", feet - roots, feet - roots))
+    out = 0.5 * (roots + feet) + way * span[:, None]
+    if pole is not None:
+        own = np.isfinite(pole).all(axis=1)
+        out = np.where(own[:, None], pole, out)
+    return out
+
+
 def surface_normal(feet: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     """The unit normal of the surface under planted ``feet`` (N,3) with ``normals`` (N,3): the mean of their
     normals plus the normal of the plane through them (least squares, turned to the mean's side) when they
@@ -126,8 +148,10 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
     axis) toward ``target_up`` by the share ``1 - exp(-dt / time_constant)`` of the angle between them (all of it
     with no time constant) and, with ``plane`` (footholds (N,3), their normals (N,3), the height (m) the body rides
     above them), moves each foothold's surface that share of the way to that height under the body along its
-    normal (their mean: at a concave edge the wall ahead pushes the body back as the floor holds it up); identity
-    without a target."""
+    normal (their mean: at a concave edge the wall ahead pushes the body back as the floor holds it up), then down
+    along the target up until the nearest foothold's surface is within ``_FARTHEST`` of the height, and off any
+    foothold's surface nearer than ``_NEAREST`` of it (the pivot's move only: the turn itself is about the pivot);
+    identity without a target."""
     if target_up is None:
         return np.eye(4)
     share = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
@@ -141,17 +165,27 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
         if s < 1e-12:  # opposite: about the body's forward axis
             axis, s = body[:3, 1] / np.linalg.norm(body[:3, 1]), 1.0
         r = rotation_from_vector(axis / s * angle * share)
-    shift = pivot - r @ pivot
+    move = np.zeros(3)  # where the pivot goes
     if plane is not None:
         # the plane through the footholds to the ride height under the body, along its normal; and no foothold's
         # own surface nearer than ``_NEAREST`` of that height (at a concave edge: the wall ahead pushes back)
         points, normals, height = (np.asarray(x, dtype=float) for x in plane)
         centre = points.mean(axis=0)
-        shift = shift + share * (float(height) - float((pivot - centre) @ target_up)) * target_up
-        near = np.maximum(_NEAREST * float(height) - np.einsum("ij,ij->i", pivot + shift - points, normals), 0.0)
+        move = share * (float(height) - float((pivot - centre) @ target_up)) * target_up
+        gap = np.einsum("ij,ij->i", pivot + move - points, normals)
+        nearest = int(np.argmin(gap))
+        far = float(gap[nearest]) - _FARTHEST * float(height)
+        toward = float(normals[nearest] @ target_up)
+        if far > 0.0 and toward > 0.1:  # the nearest of them no farther than ``_FARTHEST`` of it, down along the
+            # body's up (at a concave edge the plane through the footholds cuts the corner: the body that high over it
+            # is farther from the floor and the wall)
+            move = move - target_up * (far / toward)
+            gap = gap - (normals @ target_up) * (far / toward)
+        near = np.maximum(_NEAREST * float(height) - gap, 0.0)
         if near.any():
-            shift = shift + normals[np.argmax(near)] * near.max()
-    return compose(r, shift)
+            move = move + normals[np.argmax(near)] * near.max()
+    return compose(r, pivot - r @ pivot + move)
 
 
-_NEAREST = 0.8  # share of the ride height no surface under a foothold comes nearer the climbing body than
+_NEAREST = 0.85  # share of the ride height no surface under a foothold comes nearer the climbing body than
+_FARTHEST = 1.1  # share of the ride height the nearest surface under a foothold is at most from the climbing body

@@ -238,6 +238,8 @@ class WalkerConfig:
 
     @property
     def body_params(self) -> body_mod.BodyParams:
+        if self.surface == surface_mod.CLIMB:  # a climbing rig's height and tilt are its surface frame's (surface.turn)
+            return body_mod.BodyParams(0.0, 0.0, self.smoothing)
         return body_mod.BodyParams(self.height_weight, self.tilt_weight, self.smoothing)
 
     @classmethod
@@ -469,14 +471,15 @@ def _take_limits(limits: fabrik.JointLimits | None, rows: np.ndarray) -> fabrik.
                               max_angle=limits.max_angle[rows], cone_angle=limits.cone_angle[rows])
 
 
-def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None):
+def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None,
+           normals: np.ndarray | None = None):
     """FABRIK for every chain from its rest pose under body ``m`` (with ``limit_frame`` LEG the rest chain
     and its limit axes first turned about the body's up with the hip's yaw toward the foot, and no upward
     bias on hinged legs). Planted
     chains that end MAX_ITERATIONS or STALLED (a foot near full extension converges slowly) are solved
     again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
-    is kept."""
-    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet)
+    is kept. A climbing rig's knees bend toward ``surface.knee_poles`` of the feet's ``normals``."""
+    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet, normals)
     # np.broadcast_to(up, roots.shape): the same read-only view of the one row, without its checks
     ups = np.ndarray(roots.shape, float, up, 0, (0, up.strides[0]))
     ups.setflags(write=False)
@@ -488,13 +491,15 @@ def _has_pole(config: WalkerConfig) -> bool:
     return memo(config, "_has_pole", lambda: bool(np.isfinite(config.pole).all(axis=1).any()))
 
 
-def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray):
+def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, normals: np.ndarray | None = None):
     """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m``."""
     seed = apply(m, config.chain_rest)
     roots = seed[:, 0]
     z = m[:3, 2].ravel(order="K")  # np.linalg.norm's own steps (a contiguous copy, its dot), without its overhead
     up = m[:3, 2] / math.sqrt(z.dot(z))
     pole = apply(m, config.pole) if _has_pole(config) else None
+    if normals is not None and config.surface == surface_mod.CLIMB:
+        pole = surface_mod.knee_poles(roots, feet, normals, up, pole)
     limits = _world_limits(config.limits, m)
     bias = config.up_bias
     if limits is not None and config.limit_frame == "LEG":
@@ -540,9 +545,10 @@ def _solve_with(config: WalkerConfig, seed, lengths, counts, roots, feet, up, po
     return fabrik.FabrikResult(positions, iterations, distance, status)
 
 
-def _solve_frames_inputs(config: WalkerConfig, finals: list):
-    """``_solve_inputs`` of one rig (no joint limits) at many body matrices at once, concatenated: (seed, roots,
-    up, pole or None, bias), equal to its rows within a few ulps (batched products)."""
+def _solve_frames_inputs(config: WalkerConfig, finals: list, feet: list | None = None, normals: list | None = None):
+    """``_solve_inputs`` of one rig (no joint limits) at many body matrices (with their frames' feet and normals)
+    at once, concatenated: (seed, roots, up, pole or None, bias), equal to its rows within a few ulps (batched
+    products)."""
     m = np.array(finals)
     rot_t = m[:, :3, :3].transpose(0, 2, 1)
     shift = m[:, None, :3, 3]
@@ -553,11 +559,15 @@ def _solve_frames_inputs(config: WalkerConfig, finals: list):
     pole = None
     if _has_pole(config):
         pole = (config.pole[None] @ rot_t + shift).reshape(-1, 3)
+    if normals is not None and config.surface == surface_mod.CLIMB:
+        pole = surface_mod.knee_poles(seed[:, 0], np.concatenate(feet), np.concatenate(normals), up, pole)
     return seed, seed[:, 0], up, pole, np.tile(config.up_bias, len(m))
 
 
-def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False):
-    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``.
+def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False,
+                 normals: list | None = None):
+    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve`` (``normals``:
+    each rig's feet's, for the climbing rigs' knee poles).
     ``frames``: the configs come in runs of one rig's frames (``solve_joints``): then without joint limits each
     run's inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``')."""
     c = configs[0]
@@ -565,7 +575,8 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list, frames:
         # runs of one rig's frames (several rigs' runs when they share a chunk): each run's inputs together
         starts = [i for i in range(len(configs)) if i == 0 or configs[i] is not configs[i - 1]] + [len(configs)]
         runs = [(configs[a], a, b) for a, b in zip(starts, starts[1:], strict=False)]
-        parts = [_solve_frames_inputs(rig, finals[a:b]) for rig, a, b in runs]
+        parts = [_solve_frames_inputs(rig, finals[a:b]) if normals is None or rig.surface != surface_mod.CLIMB
+                 else _solve_frames_inputs(rig, finals[a:b], feet[a:b], normals[a:b]) for rig, a, b in runs]
         seed, roots, up, bias = (np.concatenate([part[k] for part in parts]) for k in (0, 1, 2, 4))
         pole = None
         if any(part[3] is not None for part in parts):
@@ -575,7 +586,8 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list, frames:
         counts = np.concatenate([np.tile(rig.joint_counts, b - a) for rig, a, b in runs])
         return _solve_with(c, seed, lengths, counts, roots, np.concatenate(feet), up, pole, None, bias,
                            np.concatenate(planted))
-    ins = [_solve_inputs(c, m, f) for c, m, f in zip(configs, finals, feet, strict=True)]
+    ins = [_solve_inputs(c, m, f, None if normals is None else normals[i])
+           for i, (c, m, f) in enumerate(zip(configs, finals, feet, strict=True))]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])
     up = np.repeat(np.array([x[2] for x in ins]), [c.legs for c in configs], axis=0)
@@ -630,7 +642,7 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     final = body_mod.offset_body(h, tilt, m, m[:3, 3].tolist())
     if final is m:
         final = np.array(m, copy=True)
-    res = _solve(config, final, feet, np.ones(n, dtype=bool))  # every foot starts planted: the planted retry too
+    res = _solve(config, final, feet, np.ones(n, dtype=bool), normals)  # every foot starts planted: the planted retry
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -760,8 +772,9 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
     """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): two casts from each hip at landing, one
     toward its aim, one toward the point a reach (the leg's) above it and a reach beyond: a surface hit on the first
     more than ``_REACH_MARGIN`` short of the aim, else one hit on the second (a wall just past the aim), facing the
-    hip, within the slope limit and the reach radius is the foothold (apex: the step height); the other legs search
-    as a rig on the ground does."""
+    hip, within the slope limit and the reach radius, and with ``leg_clearance`` clear of the environment on the line
+    to the hip and on the leg's last segment toward its knee (``_knee_ends``, ``_chord_clear``), is the foothold
+    (apex: the step height); the other legs search as a rig on the ground does."""
     m = len(idx)
     ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
     apex = np.array(search.step_height[idx], dtype=float)
@@ -776,15 +789,22 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
         (hit, p, q), = yield [(ground, "reach", np.concatenate([hip_landing[rows]] * 2), np.concatenate(d),
                                np.concatenate(cast))]
         k = len(rows)
+        ends = np.concatenate([lengths[0][rows] - _REACH_MARGIN, cast[1]])
+        away = p - np.concatenate([hip_landing[rows]] * 2)
+        dirs = np.concatenate(d)
+        good = (hit & (np.einsum("ij,ij->i", away, dirs) < ends) & (q[:, 2] >= search.cos_limit)
+                & (np.einsum("ij,ij->i", q, dirs) < 0.0)
+                & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= np.tile(search.radius[idx[rows]], 2)))
+        if search.leg_clearance:  # its line to the hip and its last segment toward the knee clear (as on the ground)
+            hips = np.concatenate([hip_landing[rows]] * 2)
+            rest_l = np.concatenate([(rest if rest_landing is None else rest_landing)[rows]] * 2)
+            knees = _knee_ends(np.tile(search.knee[idx[rows]], (2, 1)), p, q, hips, rest_l)
+            good = yield from _chord_clear(good, p, q, [hips, knees], ground, search.cast_length)
         took = np.zeros(k, bool)
-        for j, end in ((0, lengths[0][rows] - _REACH_MARGIN), (1, cast[1])):
-            h, pj, qj = hit[j * k:(j + 1) * k], p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
-            away = pj - hip_landing[rows]
-            good = (~took & h & (np.einsum("ij,ij->i", away, d[j]) < end) & (qj[:, 2] >= search.cos_limit)
-                    & (np.einsum("ij,ij->i", qj, d[j]) < 0.0)
-                    & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
-            ok[rows[good]], pts[rows[good]], nrm[rows[good]] = True, pj[good], qj[good]
-            took |= good
+        for j in (0, 1):
+            gj, pj, qj = good[j * k:(j + 1) * k] & ~took, p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
+            ok[rows[gj]], pts[rows[gj]], nrm[rows[gj]] = True, pj[gj], qj[gj]
+            took |= gj
     rest_rows = np.flatnonzero(~ok)
     if len(rest_rows):
         def part(a):
@@ -1236,7 +1256,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             if bodies[r] is not None:
                 bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]))
     if solve:
-        for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
+        for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [s.normals for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
     for r in b.climbing:
         out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt)
@@ -1680,9 +1700,10 @@ def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | Non
     return foot_mod.rotations(config.feet, state.progress, state.foot_frames[:, 0], state.foot_frames[:, 1], pitch)
 
 
-def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
-    """FABRIK for every rig's (final body, feet, planted flags): rigs with the same IK settings and joint count
-    share one ``fabrik.solve``. Returns (joints, ik_status) per rig, read-only."""
+def _solve_rigs(b: WalkerBatch, bodies: list, normals: list) -> list:
+    """FABRIK for every rig's (final body, feet, planted flags) with its feet's ``normals`` (the climbing rigs' knee
+    poles): rigs with the same IK settings and joint count share one ``fabrik.solve``. Returns (joints, ik_status)
+    per rig, read-only."""
     cfgs = b.configs
     out = [None] * len(bodies)
     for r, c in enumerate(cfgs):
@@ -1691,10 +1712,10 @@ def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
     for rigs in b.solve_groups:
         if len(rigs) == 1:
             final, feet, planted = bodies[rigs[0]]
-            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted))
+            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted), normals[rigs[0]])
         else:
             res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
-                               [np.array(bodies[r][2]) for r in rigs])
+                               [np.array(bodies[r][2]) for r in rigs], normals=[normals[r] for r in rigs])
         _split_solved(res, cfgs, rigs, out)
     return out
 
@@ -1751,11 +1772,12 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
             if len(chunk) == 1:
                 j = chunk[0]
                 res = _solve(cfgs[j], states[j].body_matrix, _ik_targets(cfgs[j], states[j]),
-                             _ik_planted(cfgs[j], states[j]))
+                             _ik_planted(cfgs[j], states[j]), states[j].normals)
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
                                    [_ik_targets(cfgs[j], states[j]) for j in chunk],
-                                   [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True)
+                                   [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True,
+                                   normals=[states[j].normals for j in chunk])
             _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs

@@ -59,11 +59,11 @@ def test_spider_walks_up_the_wall_onto_the_ceiling(climb):
     ride = metrics.ride_heights(record.states, record.height_at.ground) / 0.3
     # the keys go on at z = 0 through the wall (y = 2); the body turns its up to the wall's normal (-y), goes up
     # it, over the concave edge onto the ceiling, and stands there when the keys end, at its ride height
-    floor, wall, ceiling = slice(0, 80), slice(165, 241), slice(340, 360)
+    floor, wall, ceiling = slice(0, 80), slice(170, 216), slice(340, 360)
     assert np.abs(ride[floor] - 1.0).max() < 0.05
     assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99 and np.abs(ride[wall] - 1.0).max() < 0.05
     assert (bodies[ceiling, :3, 2] @ [0.0, 0.0, -1.0]).min() > 0.99 and np.abs(ride[ceiling] - 1.0).max() < 0.05
-    assert np.ptp(bodies[wall, 2, 3]) > 0.7, "up the wall"
+    assert bodies[wall.stop, 2, 3] - bodies[130, 2, 3] > 0.7, "up the wall"
     assert (bodies[:, 1, 3] < 2.0 - 0.2).all() and (bodies[:, 2, 3] < 2.2 - 0.2).all(), "the body stays off"
     planted = [s.feet[s.planted] for s in record.states[180:256]]
     assert all(((p[:, 1] > 2.0 - 1e-3) | (p[:, 2] > 2.2 - 1e-3)).all() for p in planted), "off the floor"
@@ -74,10 +74,12 @@ def test_spider_walks_up_the_wall_onto_the_ceiling(climb):
     m = metrics.measure(record.states, record.config).summary()
     assert m["all_legs_up_frames"] == 0 and m["slide_max"] < 1e-3 and m["segment_error_max"] < 1e-4
     assert m["overstretched_frames"] == 0
-    # not yet: leg segments cut the room at the two edges (not elsewhere)
+    # no leg segment cuts the room on any frame (the knees bend off the wall and the ceiling at the edges), and the
+    # body keeps within 20 % of its ride height above the nearest surface it stands on, at the edges too
     crossing = record.frames[metrics.segment_crossings(record.states, record.config,
                                                        record.height_at.ground).any(axis=1)]
-    assert all(110 <= f <= 150 or 260 <= f <= 300 for f in crossing), crossing
+    assert not len(crossing), crossing
+    assert np.abs(metrics.surface_heights(record.states) / 0.3 - 1.0).max() < 0.2
 
 
 def test_preview_poses_the_climbing_spider():

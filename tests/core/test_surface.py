@@ -60,13 +60,13 @@ def test_spider_keyed_into_a_wall_walks_up_it_and_across_the_ceiling(up_the_wall
     # the keys go on at z = 0.3 through the wall (y = 2); the body goes up the wall, over the concave edge and
     # along the ceiling, its up the surface's normal and its ride height over it
     assert mats[-1][1, 3] > 4.0 and np.allclose(mats[:, 2, 3], rigs.BODY_HEIGHT)
-    floor, wall, ceiling = slice(0, 80), slice(180, 241), slice(340, 460)
+    floor, wall, ceiling = slice(0, 80), slice(150, 216), slice(290, 460)
     assert np.abs(ride[floor] - 1.0).max() < 0.02
     assert (bodies[wall, :3, 2] @ [0.0, -1.0, 0.0]).min() > 0.99 and np.abs(ride[wall] - 1.0).max() < 0.05
     assert (bodies[ceiling, :3, 2] @ [0.0, 0.0, -1.0]).min() > 0.99 and np.abs(ride[ceiling] - 1.0).max() < 0.05
     assert np.ptp(bodies[wall, 2, 3]) > 0.6 and np.ptp(bodies[ceiling, 1, 3]) > 1.0, "it walks on the wall and ceiling"
     assert (bodies[:, 1, 3] < 2.0 - 0.2).all() and (bodies[:, 2, 3] < 2.0 - 0.2).all(), "the body stays off"
-    planted = [s.feet[s.planted] for s in states[190:241]]
+    planted = [s.feet[s.planted] for s in states[165:216]]
     assert all(((p[:, 1] > 2.0 - 1e-9) | (p[:, 2] > 2.0 - 1e-9)).all() for p in planted), "off the floor"
     feet = np.array([s.feet for s in states])
     assert _depth(room, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside a surface"
@@ -74,9 +74,12 @@ def test_spider_keyed_into_a_wall_walks_up_it_and_across_the_ceiling(up_the_wall
     assert m["all_legs_up_frames"] == 0 and m["airborne_max"] <= 4 and m["overstretched_frames"] == 0
     assert m["slide_max"] == 0.0, "planted feet keep their world positions bit for bit"
     assert m["segment_error_max"] < 1e-4 and m["steps_min"] >= 15
-    # not yet: the front legs cut the surfaces at the two edges (not elsewhere)
+    # no leg cuts a surface, at the two edges too (the knees bend off the wall and the ceiling); the body keeps within
+    # 20 % of its ride height above the nearest surface it stands on on every frame
     crossing = np.flatnonzero(metrics.segment_crossings(states, cfg, room).any(axis=1))
-    assert all(100 <= f <= 150 or 240 <= f <= 300 for f in crossing), crossing
+    assert not len(crossing), crossing
+    height = metrics.surface_heights(states) / rigs.BODY_HEIGHT
+    assert np.abs(height - 1.0).max() < 0.2
 
 
 def test_climbing_is_deterministic_from_any_state(up_the_wall):
@@ -111,3 +114,20 @@ def test_climbing_rigs_step_together_as_one_by_one(up_the_wall):
 def test_swings_rise_away_from_both_surfaces():
     np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, -1.0, 0]]), [[0, -np.sqrt(0.5), np.sqrt(0.5)]])
     np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, 0, -1.0]]), [[0, 0, -1.0]])
+
+
+def test_climbing_knees_solved_later_match_step(up_the_wall):
+    """``solve_joints`` (the bake's and the preview's batch IK) bends a climbing rig's knees toward the same poles
+    as ``step``: frames stepped without IK over the concave edge, solved afterwards in one batch."""
+    cfg, mats, states = up_the_wall
+    v, w = walker.velocities(mats, DT)
+    s, unsolved = states[110], []
+    for f in range(111, 141):
+        s = walker.step(cfg, s, walker.BodyInput(mats[f], v[f], w[f]), DT, box_room(), solve=False)
+        unsolved.append(s)
+    solved = walker.solve_joints([cfg] * len(unsolved), unsolved)
+    for f, (joints, status) in zip(range(111, 141), solved, strict=True):
+        np.testing.assert_allclose(joints, states[f].joints, rtol=0, atol=1e-9)
+        assert (status == states[f].ik_status).all()
+    one = walker.solve_joints([cfg], unsolved[:1])[0][0]  # one state: the per-state path
+    np.testing.assert_allclose(one, states[111].joints, rtol=0, atol=1e-9)
