@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .surface import surface_gaps
+
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull (H,2) of points (N,2) (Andrew's monotone chain, collinear dropped)."""
@@ -229,15 +231,16 @@ def ride_heights(states, ground, distance: float = 5.0) -> np.ndarray:
                     np.nan)
 
 
-def surface_heights(states) -> np.ndarray:
-    """(F,) per state: how high the body's origin is above the nearest of the surfaces its planted feet stand on
-    (each foothold's plane: the distance along its normal; on one surface, its ride height over it; at a concave
-    edge, standing on floor and wall, the nearer of the two); NaN with no foot planted. No rays: the footholds and
-    their normals are the state's."""
+def surface_heights(states, slack: float = 0.03) -> np.ndarray:
+    """(F,) per state: how high the body's origin is above the nearest of the surfaces its feet stand on or step onto
+    (every leg's foothold: a planted foot's, a foot in the air's swing target, with their normals), by
+    ``surface.surface_gaps``: each foothold's plane, the distance along its normal; on one surface, its ride height
+    over it; at a concave edge, standing on floor and wall, the nearer of the two; over a convex edge, the top of a
+    box and its face, the distance to the edge or to the top. No rays: the footholds and their normals are the
+    state's. ``slack`` (m): how far a foothold lies behind another's plane before they make a convex edge."""
     out = np.full(len(states), np.nan)
     for i, s in enumerate(states):
-        planted = np.asarray(s.planted)
-        if planted.any():
+        if len(s.swing_target):
             origin = np.asarray(s.body_matrix, dtype=float)[:3, 3]
-            out[i] = np.einsum("ij,ij->i", origin - s.feet[planted], s.normals[planted]).min()
+            out[i] = surface_gaps(origin, s.swing_target, s.normals, slack)[0].min()
     return out

@@ -20,8 +20,11 @@ which the surface the rig stands on lies level. Each frame of a climbing rig:
    targets: the unit mean of their normals and the normal of the plane through them) about the animated body's
    origin and moves that surface to the animated body's ride height under it (its height over its rest points),
    smoothed with the body's time constant, the nearest foothold's surface no farther than 1.1 and none nearer
-   than 0.85 of that height. The body's height and tilt are the frame's alone (the ground rules' height and tilt
-   weights, ``body.settle``, are 0 for a climbing rig: two rules for one height fight at an edge).
+   than 0.85 of that height (``surface_gaps``: a surface's plane, or over a convex edge the solid of the two,
+   a box's top and face); a surface too near (a wall or a box's face ahead) is the height kept that frame, not the
+   plane's. The body's height and tilt are the frame's alone (the ground rules' height and tilt weights,
+   ``body.settle``, are 0 for a climbing rig: two rules for one height fight at an edge). A swing between two
+   surfaces across a convex edge rises high enough to pass outside it (``convex_apex``).
 
 The state handed out is in the world (``in_frame`` with the frame); planted feet keep their world positions
 bit for bit. Nothing here sees bpy.
@@ -33,6 +36,7 @@ import math
 
 import numpy as np
 
+from . import swing as swing_mod
 from .transforms import apply, apply_vectors, compose, inverse_rigid, rotation_from_vector
 
 GROUND = "GROUND"
@@ -118,6 +122,34 @@ def knee_poles(roots: np.ndarray, feet: np.ndarray, normals: np.ndarray, up: np.
     return out
 
 
+def convex_apex(start: np.ndarray, target: np.ndarray, leaving: np.ndarray, landing: np.ndarray, up: np.ndarray,
+                codes: np.ndarray, margin: float, slack: float, samples: int = 16) -> np.ndarray:
+    """(N,) the apex (m, along ``up`` (N,3): ``swing_up``) a swing from ``start`` (N,3) on a surface with normal
+    ``leaving`` (N,3) to ``target`` (N,3) on one with normal ``landing`` (N,3) needs to pass ``margin`` outside a
+    convex edge between them (each foothold more than ``slack`` behind the other's plane: from a box's face over its
+    top edge, or from the top down its far face; the straight segment between them runs through the box): at
+    ``samples`` points of the path (``swing.point``'s travel and arc for the curve ``codes`` (N,)) the foot is in
+    front of one of the two planes by ``margin``. 0 where the surfaces make no convex edge."""
+    start, target = np.asarray(start, dtype=float), np.asarray(target, dtype=float)
+    leaving, landing, up = (np.asarray(x, dtype=float) for x in (leaving, landing, up))
+    a = -np.einsum("ij,ij->i", target - start, leaving)  # how far the target lies behind the surface left
+    b = -np.einsum("ij,ij->i", start - target, landing)  # and the start behind the one landed on
+    out = np.zeros(len(start))
+    convex = (a > slack) & (b > slack)
+    if not convex.any():
+        return out
+    params = swing_mod.sample_params(samples)
+    t = swing_mod.travel(params)[None, :]  # (1,K)
+    lift = swing_mod.arc(np.broadcast_to(params, (len(start), samples)), np.asarray(codes)[:, None])  # (N,K)
+    ua = np.einsum("ij,ij->i", up, leaving)[:, None]
+    ub = np.einsum("ij,ij->i", up, landing)[:, None]
+    # in front of the surface left by margin: -t a + L lift ua >= margin; of the one landed on: -(1 - t) b + L lift ub
+    need_a = np.where(ua > 1e-6, (margin + t * a[:, None]) / np.maximum(lift * ua, 1e-9), np.inf)
+    need_b = np.where(ub > 1e-6, (margin + (1.0 - t) * b[:, None]) / np.maximum(lift * ub, 1e-9), np.inf)
+    need = np.minimum(need_a, need_b).max(axis=1)
+    return np.where(convex & np.isfinite(need), need, 0.0)
+
+
 def surface_normal(feet: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     """The unit normal of the surface under planted ``feet`` (N,3) with ``normals`` (N,3): the mean of their
     normals plus the normal of the plane through them (least squares, turned to the mean's side) when they
@@ -142,6 +174,35 @@ def surface_normal(feet: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     return mean
 
 
+def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, slack: float) -> tuple:
+    """How far ``pivot`` (3,) is from the surface under each foothold ``points`` (N,3) with ``normals`` (N,3), and the
+    unit direction away from it: (gaps (N,), directions (N,3)). A foothold's surface is its plane, except across a
+    convex edge: where two footholds on surfaces turned more than 20 degrees apart lie behind each other's planes by
+    more than ``slack`` together (the top of a box and its face), the two are one solid, whose distance is the larger
+    of the two planes' where the pivot is behind one of them (over the top, past the face's plane) and the distance to
+    their edge where it is in front of both. At a concave edge (floor and wall: each foothold in front of the other's
+    plane) each plane counts."""
+    pivot = np.asarray(pivot, dtype=float)
+    points = np.asarray(points, dtype=float)
+    normals = np.asarray(normals, dtype=float)
+    gaps = np.einsum("ij,ij->i", pivot - points, normals)
+    ways = normals.copy()
+    behind = np.einsum("ijk,ik->ij", points[None, :, :] - points[:, None, :], normals)  # [i, j]: j over i's plane
+    convex = (behind + behind.T < -slack) & (normals @ normals.T < _TURNED)
+    plane = gaps.copy()
+    for i in np.flatnonzero(convex.any(axis=1)):
+        others = np.flatnonzero(convex[i])
+        j = int(others[np.argmax(plane[others])])
+        a, b = float(plane[i]), float(plane[j])
+        if a > 0.0 and b > 0.0:  # in front of both: the edge
+            way = a * normals[i] + b * normals[j]
+            size = float(np.sqrt(way @ way))
+            gaps[i], ways[i] = size, way / max(size, 1e-300)
+        elif b > a:
+            gaps[i], ways[i] = b, normals[j]
+    return gaps, ways
+
+
 def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constant: float,
          plane: tuple | None = None) -> np.ndarray:
     """(4,4) rigid turn about the origin of ``body`` (the animated body in the frame) that brings its up (its z
@@ -150,8 +211,9 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
     above them), moves each foothold's surface that share of the way to that height under the body along its
     normal (their mean: at a concave edge the wall ahead pushes the body back as the floor holds it up), then down
     along the target up until the nearest foothold's surface is within ``_FARTHEST`` of the height, and off any
-    foothold's surface nearer than ``_NEAREST`` of it (the pivot's move only: the turn itself is about the pivot);
-    identity without a target."""
+    foothold's surface nearer than ``_NEAREST`` of it, that alone then (the plane's move dropped: holding both would
+    pin the body where it is, at a box's face below its top); distances by ``surface_gaps``. The moves are the
+    pivot's (the turn itself is about the pivot). Identity without a target."""
     if target_up is None:
         return np.eye(4)
     share = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
@@ -172,20 +234,28 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
         points, normals, height = (np.asarray(x, dtype=float) for x in plane)
         centre = points.mean(axis=0)
         move = share * (float(height) - float((pivot - centre) @ target_up)) * target_up
-        gap = np.einsum("ij,ij->i", pivot + move - points, normals)
+        slack = _SLACK * float(height)
+        gap, way = surface_gaps(pivot + move, points, normals, slack)
         nearest = int(np.argmin(gap))
         far = float(gap[nearest]) - _FARTHEST * float(height)
-        toward = float(normals[nearest] @ target_up)
+        toward = float(way[nearest] @ target_up)
         if far > 0.0 and toward > 0.1:  # the nearest of them no farther than ``_FARTHEST`` of it, down along the
             # body's up (at a concave edge the plane through the footholds cuts the corner: the body that high over it
             # is farther from the floor and the wall)
             move = move - target_up * (far / toward)
-            gap = gap - (normals @ target_up) * (far / toward)
+            gap, way = surface_gaps(pivot + move, points, normals, slack)
         near = np.maximum(_NEAREST * float(height) - gap, 0.0)
         if near.any():
-            move = move + normals[np.argmax(near)] * near.max()
+            # a surface in the way (a wall ahead, a box's face): that is the height kept, not the plane's (both at
+            # once would hold the body where it is: the face's up the way on, the plane's across it)
+            move = np.zeros(3)
+            gap, way = surface_gaps(pivot, points, normals, slack)
+            near = np.maximum(_NEAREST * float(height) - gap, 0.0)
+            move = move + way[np.argmax(near)] * near.max()
     return compose(r, pivot - r @ pivot + move)
 
 
 _NEAREST = 0.85  # share of the ride height no surface under a foothold comes nearer the climbing body than
+_TURNED = math.cos(math.radians(20.0))  # surfaces turned further apart than this make an edge (surface_gaps)
+_SLACK = 0.1  # share of the ride height a foothold lies behind another's plane before the two make a convex edge
 _FARTHEST = 1.1  # share of the ride height the nearest surface under a foothold is at most from the climbing body

@@ -1256,11 +1256,22 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             if bodies[r] is not None:
                 bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]))
     if solve:
-        for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [s.normals for s in out]), strict=True):
+        for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [_knee_normals(s) for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
     for r in b.climbing:
         out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt)
     return out
+
+
+def _knee_normals(state: WalkerState) -> np.ndarray:
+    """The normals a climbing rig's knees bend away from (``surface.knee_poles``): a planted foot's surface's, and
+    for a foot in the air from the way its swing rises at lift-off (away from the surface it left and the one it
+    lands on: off a box's edge it goes over) to its landing surface's, along its progress. A ground rig's state: its
+    normals (unused)."""
+    if state.swing_up is None or state.planted.all():
+        return state.normals
+    p = np.clip(state.progress, 0.0, 1.0)[:, None]
+    return (1.0 - p) * state.swing_up + p * state.normals
 
 
 def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float) -> WalkerState:
@@ -1378,6 +1389,8 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     return phase, cycle, fast, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
+_CONVEX_SLACK = 0.5  # share of a leg's step height a foothold lies behind another's surface: a convex edge between
+
 _LANDING = 1e-9  # a swing this close to its end lands (the frames' sum of dt / duration falls short of 1 by rounding)
 
 
@@ -1453,6 +1466,15 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                 up = np.array(up, copy=True)
                 up[lifted] = surface_mod.swing_up(state.normals[lifted], normals[lifted])
                 up.setflags(write=False)
+                # and high enough to pass outside a convex edge between them (a box's top edge)
+                over = surface_mod.convex_apex(swing_start[lifted], swing_target[lifted], state.normals[lifted],
+                                               normals[lifted], up[lifted], cfg.swing_curve[lifted],
+                                               cfg.clearance_margin, _CONVEX_SLACK * cfg.step_height[lifted])
+                if (over > apex[lifted]).any():
+                    apex = np.array(apex, copy=True)
+                    apex[lifted] = np.minimum(np.maximum(apex[lifted], over), cfg.max_apex[lifted])
+                    apex.setflags(write=False)
+                    ap = apex.tolist()
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1772,12 +1794,12 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
             if len(chunk) == 1:
                 j = chunk[0]
                 res = _solve(cfgs[j], states[j].body_matrix, _ik_targets(cfgs[j], states[j]),
-                             _ik_planted(cfgs[j], states[j]), states[j].normals)
+                             _ik_planted(cfgs[j], states[j]), _knee_normals(states[j]))
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
                                    [_ik_targets(cfgs[j], states[j]) for j in chunk],
                                    [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True,
-                                   normals=[states[j].normals for j in chunk])
+                                   normals=[_knee_normals(states[j]) for j in chunk])
             _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs

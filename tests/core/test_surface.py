@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import rigs
 
-from procedural_legs.core import metrics, surface, terrain, walker
+from procedural_legs.core import metrics, surface, swing, terrain, walker
 
 DT = 1 / 30
 
@@ -111,9 +111,80 @@ def test_climbing_rigs_step_together_as_one_by_one(up_the_wall):
         a, b = both
 
 
+def box_on_the_floor():
+    """A floor (z = 0) and a box 0.5 m high, 1.2 m deep (y 1.5 to 2.7) and 3 m wide across the way."""
+    return terrain.union(terrain.box((0, 2, -0.1), (4, 8, 0.2)), terrain.box((0, 2.1, 0.25), (3, 1.2, 0.5)))
+
+
+def _off_surface(ground, points):
+    """How far each point (N,3) is from the nearest face of the ground's solid boxes (inside or out)."""
+    out = np.full(len(points), np.inf)
+    for part in ground.grounds:
+        for lo, hi in zip(part.lo, part.hi, strict=True):
+            outside = np.linalg.norm(np.maximum(np.maximum(lo - points, points - hi), 0.0), axis=1)
+            inside = np.maximum(np.minimum(points - lo, hi - points).min(axis=1), 0.0)
+            out = np.minimum(out, outside + inside)
+    return out
+
+
+def test_spider_climbs_over_a_box():
+    """Convex edges (issue 15 item 3): keyed straight forward across the floor into a box, the spider goes up its face,
+    over the top edge, across the top, down its far face (the fan finds it past the edge) and on across the floor;
+    every planted foot on a surface, none inside, no leg crossing the box, the body within 20 % of its ride height
+    above the surface under it (at the convex edges: the distance to the edge or the top)."""
+    cfg, g = climber(), box_on_the_floor()
+    mats = rigs.straight_path(560, 0.3, DT, start=(0.0, 0.0))
+    states = walker.simulate(cfg, mats, DT, g)
+    bodies = np.array([s.body_matrix for s in states])
+    assert (bodies[230:261, 2, 2] > 0.99).all() and np.abs(bodies[230:261, 2, 3] - 0.8).max() < 0.02, "on the top"
+    assert (bodies[440:, 2, 2] > 0.99).all() and np.abs(bodies[440:, 2, 3] - 0.3).max() < 0.01, "on the floor beyond"
+    assert bodies[-1, 1, 3] > 4.5, "walked on"
+    far_face = [s.feet[s.planted & (s.normals[:, 1] > 0.99)] for s in states]
+    assert any(len(f) and np.abs(f[:, 1] - 2.7).max() < 1e-9 for f in far_face), "down the far face"
+    for s in states:
+        assert _off_surface(g, s.feet[s.planted]).max() < 1e-3, "every planted foot on a surface"
+    feet = np.array([s.feet for s in states])
+    assert _depth(g, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside"
+    assert not metrics.segment_crossings(states, cfg, g).any()
+    assert np.abs(metrics.surface_heights(states) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
+    m = metrics.measure(states, cfg).summary()
+    assert m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0 and m["slide_max"] == 0.0
+    assert m["segment_error_max"] < 1e-4
+
+
 def test_swings_rise_away_from_both_surfaces():
     np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, -1.0, 0]]), [[0, -np.sqrt(0.5), np.sqrt(0.5)]])
     np.testing.assert_allclose(surface.swing_up([[0, 0, 1.0]], [[0, 0, -1.0]]), [[0, 0, -1.0]])
+
+
+def test_surface_gaps_at_edges():
+    """A concave edge (floor and wall): each plane counts; a convex one (a box's top and face): the edge or the top."""
+    floor_wall = (np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.5]]), np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]))
+    gaps, _ = surface.surface_gaps([0.0, 0.8, 0.3], *floor_wall, 0.03)
+    np.testing.assert_allclose(gaps, [0.3, 0.2])
+    top_face = (np.array([[0.0, 1.2, 0.5], [0.0, 1.0, 0.2]]), np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]))
+    gaps, ways = surface.surface_gaps([0.0, 0.7, 0.9], *top_face, 0.03)  # in front of both: the edge (y 1, z 0.5)
+    np.testing.assert_allclose(gaps, [0.5, 0.5])
+    np.testing.assert_allclose(ways[0], [0.0, -0.6, 0.8])
+    gaps, _ = surface.surface_gaps([0.0, 1.1, 0.8], *top_face, 0.03)  # over the top, past the face's plane
+    np.testing.assert_allclose(gaps, [0.3, 0.3])
+
+
+def test_convex_apex_clears_the_edge():
+    """A swing from a box's face over its top edge rises high enough to pass outside the edge; not between a floor
+    and a wall (concave)."""
+    start, target = np.array([[0.0, 1.0, 0.4]]), np.array([[0.0, 1.2, 0.5]])
+    face, top = np.array([[0.0, -1.0, 0.0]]), np.array([[0.0, 0.0, 1.0]])
+    up = surface.swing_up(face, top)
+    apex = surface.convex_apex(start, target, face, top, up, np.array([1]), 0.01, 0.01)
+    assert apex[0] > 0.0
+    p = swing.position(np.repeat(start, 101, axis=0), np.repeat(target, 101, axis=0), np.linspace(0.0, 1.0, 101),
+                       np.full(101, apex[0]), np.ones(101, np.int8), np.repeat(up, 101, axis=0))
+    outside = np.maximum(1.0 - p[:, 1], p[:, 2] - 0.5)  # in front of the face or over the top
+    assert outside[1:-1].min() > 0.0
+    assert surface.convex_apex(target, start, top, face, up, np.array([1]), 0.01, 0.01)[0] > 0.0  # and back
+    assert surface.convex_apex(np.array([[0.0, 0.5, 0.0]]), np.array([[0.0, 1.0, 0.3]]), top, face, up,
+                               np.array([1]), 0.01, 0.01)[0] == 0.0
 
 
 def test_climbing_knees_solved_later_match_step(up_the_wall):
