@@ -44,6 +44,7 @@ give a bit-identical state.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import struct
@@ -763,6 +764,17 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     return ok, out_p, out_n, out_a
 
 
+def _swing_only(search: _SearchLegs) -> _SearchLegs:
+    """``search`` without the wall and leg-clearance casts: ``_probe`` then checks a foothold found otherwise (a
+    climbing rig's reach casts) only for its swing's clearance."""
+    found = search.__dict__.get("_swing_only")
+    if found is None:
+        found = copy.copy(search)
+        found.ledge_search = found.leg_clearance = False
+        search._swing_only = found
+    return found
+
+
 _REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hip toward it, is in the way
 
 
@@ -805,6 +817,16 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
             gj, pj, qj = good[j * k:(j + 1) * k] & ~took, p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
             ok[rows[gj]], pts[rows[gj]], nrm[rows[gj]] = True, pj[gj], qj[gj]
             took |= gj
+        found = np.flatnonzero(ok)
+        if start is not None and search.clearance_samples > 0 and len(found):
+            # the swing's apex clears what lies on the way (a box's top stepped onto from the floor, or off it down
+            # to the floor beside its face), as the ground search's casts along the swing make it; one it cannot
+            # clear goes to the ground search
+            clear, _, _, over, _, _, _ = yield from _probe(
+                _swing_only(search), idx[found], pts[found], None, hip_landing[found], start[found], ground,
+                down=(np.ones(len(found), bool), pts[found], nrm[found]))
+            apex[found] = over
+            ok[found] = clear
     rest_rows = np.flatnonzero(~ok)
     if len(rest_rows):
         def part(a):
