@@ -13,6 +13,8 @@ needed. DIR receives:
 - ``hexapod_over_time.png``: legs in the air, static stability margin and body height over time;
 - ``hexapod_frame_NNNN.png``: a few frames rendered with Cycles on the CPU, and ``hexapod_frames.png``,
   a contact sheet of them;
+- ``climbing_spider_gait.png`` and ``climbing_spider_frame_NNNN.png``: the climbing spider sample's gait diagram
+  (floor, wall, ceiling, far wall, floor) and a frame of it rendered on the ceiling;
 - ``report.txt`` (and ``report.json``): foot slide, penetration, steps, stability margin, timings;
 - ``hexapod_walk.blend``: the scene with the walk baked into an action.
 """
@@ -248,6 +250,10 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
     dog_png, dog_trot = dog_gait(output)  # (opens the dog's file: the hexapod's scene is gone)
     timings["dog gait"] = time.perf_counter() - t
     log(f"the dog sample trots over frames {dog_trot[0]}-{dog_trot[1]}" if dog_trot else "the dog sample never trots")
+    t = time.perf_counter()
+    climb_pngs = climbing_pictures(output, renders=min(renders, 1), width=width, height=height, samples=samples)
+    timings["climbing spider"] = time.perf_counter() - t
+    log(f"the climbing spider: {', '.join(p.name for p in climb_pngs)}")
     timings["total"] = time.perf_counter() - started
 
     report = {
@@ -262,7 +268,7 @@ def run(output, *, frames=None, renders=4, width=320, height=180, samples=8, bak
         "simulate_ms_per_frame": 1000 * record.seconds / max(1, len(record.states)),
         "dog_trot_frames": list(dog_trot) if dog_trot else None,
         "files": [p.name for p in [gait_png, gaits_png, time_png, *images, *( [sheet] if sheet else []), blend,
-                                   dog_png]],
+                                   dog_png, *climb_pngs]],
     }
     (output / "report.json").write_text(json.dumps(report, indent=2, default=float))
     (output / "report.txt").write_text(format_report(report))
@@ -289,6 +295,30 @@ def dog_gait(output):
                               leg_names=[record.leg_names[i] for i in order], frames=record.frames, fps=record.fps,
                               title=title)
     return path, span
+
+
+def climbing_pictures(output, *, renders=1, width=320, height=180, samples=8):
+    """The climbing spider sample (built from its script: the scene before is gone): its gait diagram
+    (``climbing_spider_gait.png``) and ``renders`` frames rendered while it walks on the ceiling, seen through the
+    room's open side. Returns the PNG paths."""
+    from . import plots
+
+    sample = build_sample("climbing_spider")
+    import bpy
+
+    scene = bpy.context.scene
+    obj = bpy.data.objects[sample.rig]
+    record = record_walk(obj, scene)
+    order = leg_order(record.leg_names)
+    paths = [plots.gait_diagram(record.contacts[:, order], Path(output) / "climbing_spider_gait.png",
+                                leg_names=[record.leg_names[i] for i in order], frames=record.frames, fps=record.fps,
+                                title="Climbing spider: floor, wall, ceiling, wall, floor")]
+    if renders > 0:
+        up = np.array([s.body_matrix[:3, 2] for s in record.states])
+        ceiling = record.frames[up[:, 2] < -0.99]
+        picks = [int(ceiling[len(ceiling) * (k + 1) // (renders + 1)]) for k in range(renders)] if len(ceiling) else []
+        paths += render_frames(scene, picks, output, "climbing_spider", width=width, height=height, samples=samples)
+    return paths
 
 
 GAIT_TITLES = {"WALK": "walk (lateral sequence)", "TROT": "trot (diagonal pairs)", "PACE": "pace (lateral pairs)",

@@ -32,7 +32,7 @@ def demo_output(tmp_path_factory):
 
 def test_demo_writes_the_gait_diagram_and_the_time_plot(demo_output):
     gait = sorted(p.name for p in demo_output.glob("*.png") if "gait" in p.name)
-    assert gait == ["dog_gait.png", "hexapod_gait.png"]
+    assert gait == ["climbing_spider_gait.png", "dog_gait.png", "hexapod_gait.png"]
     for name in gait:
         width, height = _png(demo_output / name)
         assert width > 600 and height > 200
@@ -51,6 +51,8 @@ def test_demo_renders_frames_and_a_contact_sheet(demo_output):
         assert _png(path) == (320, 180)
     width, height = _png(demo_output / "hexapod_frames.png")
     assert width >= 640 and height >= 180
+    climbing = sorted(demo_output.glob("climbing_spider_frame_*.png"))  # the climbing spider on the ceiling
+    assert len(climbing) == 1 and _png(climbing[0]) == (320, 180)
 
 
 def test_demo_report_and_baked_blend(demo_output):

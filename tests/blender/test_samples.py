@@ -14,7 +14,8 @@ from procedural_legs.blender import bake_keys
 from procedural_legs.core import metrics
 
 WALKING = ["hexapod_robot", "spider", "centipede"]
-ALL = [*WALKING, "plain_rig", "dog"]
+CLIMBING = ["climbing_spider"]  # Surface Climb: its floor is not the only ground (no heights from above)
+ALL = [*WALKING, "plain_rig", "dog", *CLIMBING]
 MAX_BLEND_BYTES = 2 * 1024 * 1024
 
 
@@ -22,7 +23,7 @@ MAX_BLEND_BYTES = 2 * 1024 * 1024
 def walks():
     """Each walking scene built and simulated once for the module: (sample, record, metrics summary)."""
     out = {}
-    for name in WALKING:
+    for name in [*WALKING, *CLIMBING]:
         sample = demo.build_sample(name)
         obj = bpy.data.objects[sample.rig]
         record = demo.record_walk(obj, bpy.context.scene)
@@ -48,7 +49,7 @@ def test_sample_walk_meets_the_metrics(walks, name):
 
 
 @pytest.mark.parametrize("name", [
-    "hexapod_robot", "spider", "centipede"])
+    "hexapod_robot", "spider", "centipede", "climbing_spider"])
 def test_no_leg_segment_crosses_the_environment(walks, name):
     """Issue 15 item 3: a ray from every joint to the next against the environment's BVH hits nothing before
     it (the foot's touch at the chain's end aside), on every frame: before the foothold search refused
@@ -76,6 +77,26 @@ def test_spider_turns_in_place_and_climbs(walks):
     assert bodies[:, 2, 3].max() - bodies[0, 2, 3] > 0.2, "up the ramp onto the plateau"
     steps = record.states[-1].steps - record.states[0].steps
     assert steps.min() >= 10
+
+
+def test_climbing_spider_goes_round_the_room(walks):
+    """Issue 15 item 4: across the floor, up the end wall, along the ceiling, down the far end wall and back across the
+    floor; every planted foot on a surface (a ray back along its normal from 5 mm over it meets the surface there),
+    the body within 20 % of its ride height above the surface under it, planted feet never slide, never all up."""
+    sample, record, _m = walks["climbing_spider"]
+    bodies = np.array([s.body_matrix for s in record.states])
+    up = bodies[:, :3, 2]
+    assert (up @ [0.0, -1.0, 0.0]).max() > 0.99 and (up @ [0.0, 0.0, -1.0]).max() > 0.99, "on the wall, the ceiling"
+    assert (up @ [0.0, 1.0, 0.0]).max() > 0.99, "down the far wall"
+    assert bodies[:, 2, 3].max() > 1.2 and abs(bodies[-1, 2, 3] - 0.3) < 0.01 and bodies[-1, 2, 2] > 0.99, "back down"
+    for s in record.states:
+        feet, normals = s.feet[s.planted], s.normals[s.planted]
+        hit, pts, _ = record.height_at.ground(feet + 5e-3 * normals, -normals, 0.02)
+        assert np.asarray(hit).all() and np.abs(np.linalg.norm(np.asarray(pts) - feet, axis=1)).max() < 1e-3
+    assert np.abs(metrics.surface_heights(record.states) / 0.3 - 1.0).max() < 0.2
+    m = metrics.measure(record.states, record.config).summary()
+    assert m["slide_max"] < demo.MAX_SLIDE and m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0
+    assert m["segment_error_max"] < 1e-6 and m["steps_min"] >= 10
 
 
 def test_centipede_is_the_scale_case(walks):
@@ -143,7 +164,7 @@ def test_sample_scripts_run_headless_and_save_small_files(tmp_path):
         assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
         assert path.exists() and 0 < path.stat().st_size < MAX_BLEND_BYTES
         outputs[name] = path
-    for name in WALKING:
+    for name in [*WALKING, *CLIMBING]:
         bpy.ops.wm.open_mainfile(filepath=str(outputs[name]))
         armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
         assert len(armatures) == 1
@@ -162,7 +183,7 @@ def test_committed_sample_blend_is_small_and_opens_here(name):
     bpy.ops.wm.open_mainfile(filepath=str(path))
     armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
     assert len(armatures) == 1
-    legs = {"hexapod_robot": 6, "spider": 8, "centipede": 44, "dog": 4}
+    legs = {"hexapod_robot": 6, "spider": 8, "centipede": 44, "dog": 4, "climbing_spider": 8}
     assert len(armatures[0].procedural_legs.legs) == legs.get(name, 0)
 
 
