@@ -44,6 +44,7 @@ give a bit-identical state.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import struct
@@ -242,6 +243,8 @@ class WalkerConfig:
 
     @property
     def body_params(self) -> body_mod.BodyParams:
+        if self.surface == surface_mod.CLIMB:  # a climbing rig's height and tilt are its surface frame's (surface.turn)
+            return body_mod.BodyParams(0.0, 0.0, self.smoothing)
         return body_mod.BodyParams(self.height_weight, self.tilt_weight, self.smoothing)
 
     @classmethod
@@ -475,14 +478,16 @@ def _take_limits(limits: fabrik.JointLimits | None, rows: np.ndarray) -> fabrik.
                               max_angle=limits.max_angle[rows], cone_angle=limits.cone_angle[rows])
 
 
-def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None, bend=None):
+def _solve(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, planted: np.ndarray | None = None, bend=None,
+           normals: np.ndarray | None = None):
     """FABRIK for every chain from its rest pose under body ``m`` (with ``limit_frame`` LEG the rest chain
     and its limit axes first turned about the body's up with the hip's yaw toward the foot, and no upward
     bias on hinged legs). Planted
     chains that end MAX_ITERATIONS or STALLED (a foot near full extension converges slowly) are solved
     again from that result with ``ik_retry_iterations`` more iterations and no bias; the better of the two
-    is kept. ``bend``: a spine rig's bend (``WalkerState.spine_bend``; None: its rest)."""
-    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet, bend)
+    is kept. ``bend``: a spine rig's bend (``WalkerState.spine_bend``; None: its rest). A climbing rig's knees bend
+    toward ``surface.knee_poles`` of the feet's ``normals``."""
+    seed, roots, up, pole, limits, bias = _solve_inputs(config, m, feet, bend, normals)
     # np.broadcast_to(up, roots.shape): the same read-only view of the one row, without its checks
     ups = np.ndarray(roots.shape, float, up, 0, (0, up.strides[0]))
     ups.setflags(write=False)
@@ -494,9 +499,10 @@ def _has_pole(config: WalkerConfig) -> bool:
     return memo(config, "_has_pole", lambda: bool(np.isfinite(config.pole).all(axis=1).any()))
 
 
-def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, bend=None):
+def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, bend=None, normals: np.ndarray | None = None):
     """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m`` (and a spine
-    rig's ``bend``: each group's chains, poles and limit axes carried by it)."""
+    rig's ``bend``: each group's chains, poles and limit axes carried by it; a climbing rig's knee poles from the
+    feet's ``normals``)."""
     bent = bend is not None and config.spine is not None and any(b != 0.0 for b in bend)
     seed = apply(m, spine_mod.bent_points(config.spine, bend, config.chain_rest) if bent else config.chain_rest)
     roots = seed[:, 0]
@@ -505,6 +511,8 @@ def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, bend=No
     pole = None
     if _has_pole(config):
         pole = apply(m, spine_mod.bent_points(config.spine, bend, config.pole) if bent else config.pole)
+    if normals is not None and config.surface == surface_mod.CLIMB:
+        pole = surface_mod.knee_poles(roots, feet, normals, up, pole)
     limits = config.limits
     if bent and limits is not None:
         limits = dataclasses.replace(limits, axis=spine_mod.bent_vectors(config.spine, bend, limits.axis))
@@ -553,9 +561,10 @@ def _solve_with(config: WalkerConfig, seed, lengths, counts, roots, feet, up, po
     return fabrik.FabrikResult(positions, iterations, distance, status)
 
 
-def _solve_frames_inputs(config: WalkerConfig, finals: list):
-    """``_solve_inputs`` of one rig (no joint limits) at many body matrices at once, concatenated: (seed, roots,
-    up, pole or None, bias), equal to its rows within a few ulps (batched products)."""
+def _solve_frames_inputs(config: WalkerConfig, finals: list, feet: list | None = None, normals: list | None = None):
+    """``_solve_inputs`` of one rig (no joint limits) at many body matrices (with their frames' feet and normals)
+    at once, concatenated: (seed, roots, up, pole or None, bias), equal to its rows within a few ulps (batched
+    products)."""
     m = np.array(finals)
     rot_t = m[:, :3, :3].transpose(0, 2, 1)
     shift = m[:, None, :3, 3]
@@ -566,11 +575,15 @@ def _solve_frames_inputs(config: WalkerConfig, finals: list):
     pole = None
     if _has_pole(config):
         pole = (config.pole[None] @ rot_t + shift).reshape(-1, 3)
+    if normals is not None and config.surface == surface_mod.CLIMB:
+        pole = surface_mod.knee_poles(seed[:, 0], np.concatenate(feet), np.concatenate(normals), up, pole)
     return seed, seed[:, 0], up, pole, np.tile(config.up_bias, len(m))
 
 
-def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False, bends=None):
-    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve``.
+def _solve_group(configs: list, finals: list, feet: list, planted: list, frames: bool = False, bends=None,
+                normals: list | None = None):
+    """``_solve`` for several rigs with the same IK settings and joint count in one ``fabrik.solve`` (``normals``:
+    each rig's feet's, for the climbing rigs' knee poles).
     ``frames``: the configs come in runs of one rig's frames (``solve_joints``): then without joint limits each
     run's inputs are computed together (``_solve_frames_inputs``, within ulps of ``_solve_inputs``'). ``bends``: per
     entry a spine rig's bend or None (all None when not given); a bent entry takes ``_solve_inputs``' path."""
@@ -581,7 +594,8 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list, frames:
         # runs of one rig's frames (several rigs' runs when they share a chunk): each run's inputs together
         starts = [i for i in range(len(configs)) if i == 0 or configs[i] is not configs[i - 1]] + [len(configs)]
         runs = [(configs[a], a, b) for a, b in zip(starts, starts[1:], strict=False)]
-        parts = [_solve_frames_inputs(rig, finals[a:b]) for rig, a, b in runs]
+        parts = [_solve_frames_inputs(rig, finals[a:b]) if normals is None or rig.surface != surface_mod.CLIMB
+                 else _solve_frames_inputs(rig, finals[a:b], feet[a:b], normals[a:b]) for rig, a, b in runs]
         seed, roots, up, bias = (np.concatenate([part[k] for part in parts]) for k in (0, 1, 2, 4))
         pole = None
         if any(part[3] is not None for part in parts):
@@ -591,7 +605,8 @@ def _solve_group(configs: list, finals: list, feet: list, planted: list, frames:
         counts = np.concatenate([np.tile(rig.joint_counts, b - a) for rig, a, b in runs])
         return _solve_with(c, seed, lengths, counts, roots, np.concatenate(feet), up, pole, None, bias,
                            np.concatenate(planted))
-    ins = [_solve_inputs(c, m, f, b) for c, m, f, b in zip(configs, finals, feet, bends, strict=True)]
+    ins = [_solve_inputs(c, m, f, b, None if normals is None else normals[i])
+           for i, (c, m, f, b) in enumerate(zip(configs, finals, feet, bends, strict=True))]
     seed = np.concatenate([x[0] for x in ins])
     roots = np.concatenate([x[1] for x in ins])
     up = np.repeat(np.array([x[2] for x in ins]), [c.legs for c in configs], axis=0)
@@ -650,7 +665,7 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     if config.spine is not None:
         heights, final, bend = _spine_of(config, [0.0] * config.spine.groups, m, final, feet.tolist(),
                                          rest_w.tolist(), [True] * n, 1.0, 0.0)
-    res = _solve(config, final, feet, np.ones(n, dtype=bool), bend)  # every foot starts planted: the retry too
+    res = _solve(config, final, feet, np.ones(n, dtype=bool), bend, normals)  # every foot starts planted: the retry too
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -798,6 +813,17 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     return ok, out_p, out_n, out_a
 
 
+def _swing_only(search: _SearchLegs) -> _SearchLegs:
+    """``search`` without the wall and leg-clearance casts: ``_probe`` then checks a foothold found otherwise (a
+    climbing rig's reach casts) only for its swing's clearance."""
+    found = search.__dict__.get("_swing_only")
+    if found is None:
+        found = copy.copy(search)
+        found.ledge_search = found.leg_clearance = False
+        search._swing_only = found
+    return found
+
+
 _REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hip toward it, is in the way
 
 
@@ -807,8 +833,9 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
     """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): two casts from each hip at landing, one
     toward its aim, one toward the point a reach (the leg's) above it and a reach beyond: a surface hit on the first
     more than ``_REACH_MARGIN`` short of the aim, else one hit on the second (a wall just past the aim), facing the
-    hip, within the slope limit and the reach radius is the foothold (apex: the step height); the other legs search
-    as a rig on the ground does."""
+    hip, within the slope limit and the reach radius, and with ``leg_clearance`` clear of the environment on the line
+    to the hip and on the leg's last segment toward its knee (``_knee_ends``, ``_chord_clear``), is the foothold
+    (apex: the step height); the other legs search as a rig on the ground does."""
     m = len(idx)
     ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
     apex = np.array(search.step_height[idx], dtype=float)
@@ -823,15 +850,32 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
         (hit, p, q), = yield [(ground, "reach", np.concatenate([hip_landing[rows]] * 2), np.concatenate(d),
                                np.concatenate(cast))]
         k = len(rows)
+        ends = np.concatenate([lengths[0][rows] - _REACH_MARGIN, cast[1]])
+        away = p - np.concatenate([hip_landing[rows]] * 2)
+        dirs = np.concatenate(d)
+        good = (hit & (np.einsum("ij,ij->i", away, dirs) < ends) & (q[:, 2] >= search.cos_limit)
+                & (np.einsum("ij,ij->i", q, dirs) < 0.0)
+                & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= np.tile(search.radius[idx[rows]], 2)))
+        if search.leg_clearance:  # its line to the hip and its last segment toward the knee clear (as on the ground)
+            hips = np.concatenate([hip_landing[rows]] * 2)
+            rest_l = np.concatenate([(rest if rest_landing is None else rest_landing)[rows]] * 2)
+            knees = _knee_ends(np.tile(search.knee[idx[rows]], (2, 1)), p, q, hips, rest_l)
+            good = yield from _chord_clear(good, p, q, [hips, knees], ground, search.cast_length)
         took = np.zeros(k, bool)
-        for j, end in ((0, lengths[0][rows] - _REACH_MARGIN), (1, cast[1])):
-            h, pj, qj = hit[j * k:(j + 1) * k], p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
-            away = pj - hip_landing[rows]
-            good = (~took & h & (np.einsum("ij,ij->i", away, d[j]) < end) & (qj[:, 2] >= search.cos_limit)
-                    & (np.einsum("ij,ij->i", qj, d[j]) < 0.0)
-                    & (np.sqrt(np.einsum("ij,ij->i", away, away)) <= search.radius[idx[rows]]))
-            ok[rows[good]], pts[rows[good]], nrm[rows[good]] = True, pj[good], qj[good]
-            took |= good
+        for j in (0, 1):
+            gj, pj, qj = good[j * k:(j + 1) * k] & ~took, p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
+            ok[rows[gj]], pts[rows[gj]], nrm[rows[gj]] = True, pj[gj], qj[gj]
+            took |= gj
+        found = np.flatnonzero(ok)
+        if start is not None and search.clearance_samples > 0 and len(found):
+            # the swing's apex clears what lies on the way (a box's top stepped onto from the floor, or off it down
+            # to the floor beside its face), as the ground search's casts along the swing make it; one it cannot
+            # clear goes to the ground search
+            clear, _, _, over, _, _, _ = yield from _probe(
+                _swing_only(search), idx[found], pts[found], None, hip_landing[found], start[found], ground,
+                down=(np.ones(len(found), bool), pts[found], nrm[found]))
+            apex[found] = over
+            ok[found] = clear
     rest_rows = np.flatnonzero(~ok)
     if len(rest_rows):
         def part(a):
@@ -1283,11 +1327,22 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             if bodies[r] is not None:
                 bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]), bodies[r][3])
     if solve:
-        for state, (joints, status) in zip(out, _solve_rigs(b, bodies), strict=True):
+        for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [_knee_normals(s) for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
     for r in b.climbing:
         out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt)
     return out
+
+
+def _knee_normals(state: WalkerState) -> np.ndarray:
+    """The normals a climbing rig's knees bend away from (``surface.knee_poles``): a planted foot's surface's, and
+    for a foot in the air from the way its swing rises at lift-off (away from the surface it left and the one it
+    lands on: off a box's edge it goes over) to its landing surface's, along its progress. A ground rig's state: its
+    normals (unused)."""
+    if state.swing_up is None or state.planted.all():
+        return state.normals
+    p = np.clip(state.progress, 0.0, 1.0)[:, None]
+    return (1.0 - p) * state.swing_up + p * state.normals
 
 
 def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float) -> WalkerState:
@@ -1405,6 +1460,8 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     return phase, cycle, fast, lift_cycle, idx, dur, [target[i] for i in idx], hip_landing, rest_landing
 
 
+_CONVEX_SLACK = 0.5  # share of a leg's step height a foothold lies behind another's surface: a convex edge between
+
 _LANDING = 1e-9  # a swing this close to its end lands (the frames' sum of dt / duration falls short of 1 by rounding)
 
 
@@ -1482,6 +1539,15 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                 up = np.array(up, copy=True)
                 up[lifted] = surface_mod.swing_up(state.normals[lifted], normals[lifted])
                 up.setflags(write=False)
+                # and high enough to pass outside a convex edge between them (a box's top edge)
+                over = surface_mod.convex_apex(swing_start[lifted], swing_target[lifted], state.normals[lifted],
+                                               normals[lifted], up[lifted], cfg.swing_curve[lifted],
+                                               cfg.clearance_margin, _CONVEX_SLACK * cfg.step_height[lifted])
+                if (over > apex[lifted]).any():
+                    apex = np.array(apex, copy=True)
+                    apex[lifted] = np.minimum(np.maximum(apex[lifted], over), cfg.max_apex[lifted])
+                    apex.setflags(write=False)
+                    ap = apex.tolist()
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1736,9 +1802,10 @@ def foot_rotations(config: WalkerConfig, state: WalkerState) -> np.ndarray | Non
     return foot_mod.rotations(config.feet, state.progress, state.foot_frames[:, 0], state.foot_frames[:, 1], pitch)
 
 
-def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
-    """FABRIK for every rig's (final body, feet, planted flags, spine bend or None): rigs with the same IK settings
-    and joint count share one ``fabrik.solve``. Returns (joints, ik_status) per rig, read-only."""
+def _solve_rigs(b: WalkerBatch, bodies: list, normals: list) -> list:
+    """FABRIK for every rig's (final body, feet, planted flags, spine bend or None) with its feet's ``normals`` (the
+    climbing rigs' knee poles): rigs with the same IK settings and joint count share one ``fabrik.solve``. Returns
+    (joints, ik_status) per rig, read-only."""
     cfgs = b.configs
     out = [None] * len(bodies)
     for r, c in enumerate(cfgs):
@@ -1747,10 +1814,11 @@ def _solve_rigs(b: WalkerBatch, bodies: list) -> list:
     for rigs in b.solve_groups:
         if len(rigs) == 1:
             final, feet, planted, bend = bodies[rigs[0]]
-            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted), bend)
+            res = _solve(cfgs[rigs[0]], final, feet, np.array(planted), bend, normals[rigs[0]])
         else:
             res = _solve_group([cfgs[r] for r in rigs], [bodies[r][0] for r in rigs], [bodies[r][1] for r in rigs],
-                               [np.array(bodies[r][2]) for r in rigs], bends=[bodies[r][3] for r in rigs])
+                               [np.array(bodies[r][2]) for r in rigs], bends=[bodies[r][3] for r in rigs],
+                               normals=[normals[r] for r in rigs])
         _split_solved(res, cfgs, rigs, out)
     return out
 
@@ -1807,12 +1875,13 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
             if len(chunk) == 1:
                 j = chunk[0]
                 res = _solve(cfgs[j], states[j].body_matrix, _ik_targets(cfgs[j], states[j]),
-                             _ik_planted(cfgs[j], states[j]), states[j].spine_bend)
+                             _ik_planted(cfgs[j], states[j]), states[j].spine_bend, _knee_normals(states[j]))
             else:
                 res = _solve_group([cfgs[j] for j in chunk], [states[j].body_matrix for j in chunk],
                                    [_ik_targets(cfgs[j], states[j]) for j in chunk],
                                    [_ik_planted(cfgs[j], states[j]) for j in chunk], frames=True,
-                                   bends=[states[j].spine_bend for j in chunk])
+                                   bends=[states[j].spine_bend for j in chunk],
+                                   normals=[_knee_normals(states[j]) for j in chunk])
             _split_solved(res, cfgs, chunk, out)
             if i is not None:
                 chunk, chains = [i], cfgs[i].legs
