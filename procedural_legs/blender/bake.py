@@ -302,6 +302,7 @@ class _RigBake:
         self._undo = []  # callables restoring the rig, newest last
         self._created = None
         self.legs = []
+        self.leg_fits = []  # the legs a sparse bake fits together against their feet (bake_sparse.LegFit)
 
     @property
     def obj(self):
@@ -401,7 +402,8 @@ class _RigBake:
             failing = self._refine({c.data_path: np.zeros(0, dtype=np.int64) for c in self.channels},
                                    self.channels, self.legs, bake_sparse.worst_failing(errors, bound * 0.999),
                                    len(frames), spread=0)
-            self.keys = {**self.keys, **bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing)}
+            self.keys = {**self.keys, **bake_sparse.refit(frames, self.values, self.tolerances, self.keys, failing,
+                                                          self.leg_fits)}
         elif attempt < 7:
             self.keys = self._refine(self.keys, self.channels, self.legs, bad, len(frames))
         else:  # last resort: a key on every frame (measured once more)
@@ -511,9 +513,9 @@ class _RigBake:
                 chain = rig.read_chain(obj, leg.tip, len(leg.bones))
                 for i, bone in enumerate(chain.bones):
                     levers[bone] = max(levers.get(bone, 0.0), float(chain.lengths[i:].sum()) * scale)
-            tolerances = bake_sparse.channel_tolerances(channels, bake_sparse.SHARE * self.tolerance, span, scale,
-                                                        levers)
-            return bake_sparse.fit(frames, values, tolerances), tolerances
+            tolerances, self.leg_fits = bake_sparse.plan(obj, legs, values, self.feet, self.tolerance, span, scale,
+                                                         levers)
+            return bake_sparse.fit(frames, values, tolerances, legs=self.leg_fits), tolerances
         keys, tolerances = {}, {}
         for channel in channels:
             if channel.prop.startswith("rotation"):

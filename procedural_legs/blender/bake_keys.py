@@ -92,6 +92,7 @@ class LegBones:
     name: str
     bones: tuple  # root first; the last one is the foot
     tip: str
+    points: tuple = ()  # the bones whose tails the foot stands on: the chain's last bone (the ankle) and the foot's
 
 
 def leg_chains(obj):
@@ -105,16 +106,16 @@ def leg_chains(obj):
             chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
             # a leg with feet ends at its last foot bone (the walk turns every bone down to the toe), so the
             # verify measures the point the walk places: the whole leg, chain then foot
-            names = chain.bones if not leg.foot_bones else tuple(
-                part for split in detect.foot_split(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
-                for part in split)
+            split = (chain.bones, ()) if not leg.foot_bones else detect.foot_split(
+                obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+            names = tuple(split[0]) + tuple(split[1])
         except RigError as error:
             raise BakeError(f"Leg '{leg.name}': {error}") from error
         for bone in names:
             if bone in used:
                 raise BakeError(f"Bone '{bone}' belongs to legs '{used[bone]}' and '{leg.name}'")
             used[bone] = leg.name
-        legs.append(LegBones(leg.name, names, names[-1]))
+        legs.append(LegBones(leg.name, names, names[-1], tuple(split[0][-1:]) + tuple(split[1])))
     if not legs:
         raise BakeError(f"'{obj.name}' has no legs to walk with: add legs first")
     return legs

@@ -71,12 +71,29 @@ def fit(frames, values, tolerance: float, *, breaks=()) -> KeyCurve:
     return fit_many(frames, [values], [tolerance], breaks=[breaks])[0]
 
 
+@dataclass(frozen=True, eq=False)
+class Points:
+    """Points that several channels move together (a leg's foot and sole): ``channels`` (indices into
+    ``fit_many``'s channels) are keyed at the same frames and a segment of them fits when every point stays within
+    ``tolerance`` of where the samples put it (each channel within its own tolerance too: a rotation's 0.5 degree).
+    ``jacobians`` {channel index: (F, P, 3, D)}: how the P points move with each of the D components of each channel
+    that moves them, on every frame: their error is taken as the sum over those channels of jacobian @ (played -
+    sampled value), linear in the channels' errors (the second order term at a 1 mm tolerance is of the order of
+    a micrometre). Channels in ``jacobians`` but not in ``channels`` are fitted on their own first (a body the legs
+    hang from): their errors then count against the points' tolerance."""
+
+    channels: tuple
+    jacobians: dict
+    tolerance: float
+
+
 def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks: Sequence | None = None,
-             ) -> list[KeyCurve]:
+             groups: Sequence[Points] = ()) -> list[KeyCurve]:
     """One ``KeyCurve`` per channel (see the module's docstring). ``frames`` (F,) increasing; ``channels``
     (F,) or (F, D) arrays; ``tolerances`` one positive number per channel; ``breaks`` optional per channel:
-    frame indices that must be keys (a step's lift, apex and landing, say). Raises ValueError on
-    non-finite input."""
+    frame indices that must be keys (a step's lift, apex and landing, say); ``groups``: ``Points`` whose
+    channels are fitted together against the points' error (their keys shared) instead of one by one. Raises
+    ValueError on non-finite input."""
     x = np.asarray(frames, dtype=np.float64)
     if x.ndim != 1 or len(x) == 0 or not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0.0):
         raise ValueError("frames must be a non-empty, finite, increasing 1-D array")
@@ -99,10 +116,27 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
     magnitude = np.abs(y).max(axis=(1, 2))
     inner = np.maximum(tol - 16.0 * _FLT_EPSILON * magnitude, 0.5 * tol)
     forced = [_forced_keys(y[c], tol[c], None if breaks is None else breaks[c]) for c in range(len(y))]
+    groups = [_Group.of(g, columns, tol, inner, forced, breaks, len(x)) for g in groups]
+    grouped = {c for g in groups for c in g.channels}
     out = [None] * len(y)
-    todo = list(range(len(y)))
+    _fit_alone(x, y, columns, tol, inner, forced, [c for c in range(len(y)) if c not in grouped], out)
+    for g in groups:
+        for c in g.upstream:
+            if out[c] is None:
+                raise ValueError(f"channel {c} moves points of two groups")
+    _fit_groups(x, groups, out, columns, tol)
+    return out
+
+
+def _fit_alone(x, y, columns, tol, inner, forced, todo, out):
+    """Channels fitted one by one into ``out``: the keys searched, the stored curve measured, the worst frame of
+    each run out of tolerance keyed, until every one fits."""
+    forced = list(forced)
     for _round in range(8):
-        keys = _fit_keys(x, y, inner, forced, todo)
+        if not todo:
+            break
+        keys = _fit_keys(x, forced, todo, lambda seg: _fit_segments(x, y, seg, inner[seg[:, 0]])[2] /
+                         inner[seg[:, 0]])
         bad = []
         for c in todo:
             curve = _curve(x, y[c], keys[c], columns[c].shape[1])
@@ -114,9 +148,170 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
                 forced[c] = np.union1d(forced[c], np.union1d(keys[c], worst))
                 bad.append(c)
         todo = bad
+
+
+@dataclass(eq=False)
+class _Group:
+    """A ``Points`` group as the fit uses it: its moving channels' values side by side (F, D), their jacobians
+    (F, Q, D) with the points' coordinates flattened (Q = 3 P), and the channels fitted before it."""
+
+    channels: list  # own channels that move (a constant one is fitted alone, one key, and counts as upstream)
+    upstream: list  # channels fitted before the group whose errors move its points
+    widths: list
+    y: np.ndarray
+    jac: np.ndarray
+    points: Points
+    ctol: np.ndarray  # the own channels' tolerances (inner: float32 storage kept out)
+    forced: np.ndarray
+
+    @classmethod
+    def of(cls, group, columns, tol, inner, forced, breaks, count):
+        own = [c for c in group.channels if len(forced[c]) > 1]
+        if not (np.isfinite(group.tolerance) and group.tolerance > 0.0):
+            raise ValueError("a group's tolerance must be finite and positive")
+        jac = [np.asarray(group.jacobians[c], dtype=np.float64).reshape(count, -1, columns[c].shape[1])
+               for c in own]
+        for j in jac + [np.asarray(group.jacobians[c]) for c in group.jacobians if c not in own]:
+            if not np.all(np.isfinite(j)):
+                raise ValueError("jacobians must be finite")
+        widths = [columns[c].shape[1] for c in own]
+        y = np.concatenate([columns[c] for c in own], axis=1) if own else np.zeros((count, 0))
+        scale = np.repeat([inner[c] for c in own], widths) if own else np.ones(0)
+        wanted = [np.asarray(breaks[c], dtype=np.int64) for c in own if breaks is not None and len(breaks[c])]
+        group_forced = _forced_keys(y / scale, 1.0, np.concatenate(wanted) if wanted else None) if own else \
+            np.array([0])
+        return cls(own, [c for c in group.jacobians if c not in own], widths, y,
+                   np.concatenate(jac, axis=2) if jac else np.zeros((count, 0, 0)), group,
+                   np.array([inner[c] for c in own]), group_forced)
+
+
+class _GroupArrays:
+    """Every group padded to the same shape for batched segment fits: values Y (G, F, D); per frame the normal
+    matrix K = J^T J / tol^2 + diag(1 / channel tol^2) (G, F, D, D) and J^T base / tol^2 (G, F, D); the jacobians J
+    (G, F, Q, D), the upstream channels' point errors base (G, F, Q) and each point's tolerance there (G, F, P):
+    where the upstream channels alone miss the points' tolerance, the group must not make it worse."""
+
+    def __init__(self, groups, base):
+        count = len(groups[0].y)
+        d = max(1, max(g.y.shape[1] for g in groups))
+        q = max(3, max(g.jac.shape[1] for g in groups))
+        n = max(1, max(len(g.channels) for g in groups))
+        size = len(groups)
+        self.y = np.zeros((size, count, d))
+        self.jac = np.zeros((size, count, q, d))
+        self.base = np.zeros((size, count, q))
+        self.weight = np.ones((size, d))  # 1 / tol^2 of each component's channel (padding: 1)
+        self.member = np.zeros((size, d, n))  # component -> own channel
+        self.ctol = np.ones((size, n))
+        for i, (g, b) in enumerate(zip(groups, base, strict=True)):
+            width, rows = g.y.shape[1], g.jac.shape[1]
+            self.y[i, :, :width] = g.y
+            self.jac[i, :, :rows, :width] = g.jac
+            self.base[i, :, :b.shape[1]] = b
+            self.weight[i, :width] = np.repeat(1.0 / g.ctol ** 2, g.widths)
+            self.member[i, np.arange(width), np.repeat(np.arange(len(g.widths)), g.widths)] = 1.0
+            self.ctol[i, :len(g.ctol)] = g.ctol
+        self.tol = np.array([g.points.tolerance for g in groups])
+        scaled = self.jac / self.tol[:, None, None, None]
+        self.k = np.einsum("gfqd,gfqe->gfde", scaled, scaled)
+        self.k[..., np.arange(d), np.arange(d)] += self.weight[:, None, :]
+        self.jb = np.einsum("gfqd,gfq->gfd", scaled, self.base / self.tol[:, None, None])
+        base_norm = np.linalg.norm(self.base.reshape(size, count, -1, 3), axis=3)
+        self.ptol = np.maximum(self.tol[:, None, None], base_norm)
+
+    def segments(self, x, seg, rescue=False):
+        """``_fit_segments`` for segments (S, 3) rows (group, first, last frame index), every channel of a group
+        fitted at once against its points: (h1, h2 (S, D), error over tolerance (S,), worst frame, a, b)."""
+        return _bucketed(seg, self.y.shape[2], lambda rows: self._bucket(x, seg[rows], rescue))
+
+    def _bucket(self, x, seg, rescue):
+        g, a, b = seg[:, 0], seg[:, 1], seg[:, 2]
+        offset = np.arange(int((b - a).max()) + 1)
+        inside = offset[None, :] <= (b - a)[:, None]
+        idx = np.minimum(a[:, None] + offset[None, :], b[:, None])
+        u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
+        gi = g[:, None]
+        data = (u, inside, self.y[gi, idx], self.y[g, a], self.y[g, b], self.k[gi, idx], self.jb[gi, idx],
+                self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], g, a)
+        return _best_fractions(lambda rows, fa, fb: self._handles(tuple(v[rows] for v in data), fa, fb), len(seg),
+                               1.0 if rescue else None)
+
+    def _handles(self, data, fa, fb):
+        u, inside, samples, y0, y3, k, jb, jac, base, ptol, g, first = data
+        b1, b2, rest = _inner_weights(u, inside, samples, y0, y3, fa, fb)
+        v = np.einsum("swde,swe->swd", k, rest) - jb  # the normal equations' right side per frame
+        d = y0.shape[1]
+        ridge = _RIDGE * self.weight[g]
+        normal = np.empty((len(u), 2 * d, 2 * d))
+        normal[:, :d, :d] = np.einsum("sw,swde->sde", b1 * b1, k)
+        normal[:, :d, d:] = np.einsum("sw,swde->sde", b1 * b2, k)
+        normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
+        normal[:, d:, d:] = np.einsum("sw,swde->sde", b2 * b2, k)
+        diagonal = np.arange(2 * d)
+        normal[:, diagonal, diagonal] += np.concatenate([ridge, ridge], axis=1)
+        line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)
+        right = np.concatenate([np.einsum("sw,swd->sd", b1, v) + ridge * line1,
+                                np.einsum("sw,swd->sd", b2, v) + ridge * line2], axis=1)
+        h = np.linalg.solve(normal, right[..., None])[..., 0]
+        h1, h2 = h[:, :d], h[:, d:]
+        miss = b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None] - rest  # played - samples (S, W, D)
+        points = base + np.einsum("swqd,swd->swq", jac, miss)
+        over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol  # (S, W, P)
+        channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g])) / self.ctol[g][:, None]
+        err = np.where(inside, np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
+        at = np.argmax(err, axis=1)
+        count = len(u)
+        return h1, h2, err[np.arange(count), at], first + at, np.full(count, fa), np.full(count, fb)
+
+    def measure(self, i, played):
+        """(F,) error over tolerance of group ``i`` on every frame with its channels played as ``played`` (F, D)."""
+        width = played.shape[1]
+        miss = played - self.y[i, :, :width]
+        points = self.base[i] + np.einsum("fqd,fd->fq", self.jac[i, :, :, :width], miss)
+        over = np.linalg.norm(points.reshape(len(points), -1, 3), axis=2) / self.ptol[i]
+        channel = np.sqrt((miss * miss) @ self.member[i, :width]) / self.ctol[i]
+        return np.maximum(over.max(axis=1), channel.max(axis=1))
+
+
+def _fit_groups(x, groups, out, columns, tol):
+    """The groups' channels into ``out``, each group's keys shared by its channels: searched as ``_fit_alone``
+    searches one channel's, a segment fitting when the group's points (with the upstream channels' errors as
+    they play, already in ``out``) and each channel stay within their tolerances; then measured as stored."""
+    groups = [g for g in groups if g.channels]
+    if not groups:
+        return
+    base = []
+    for g in groups:
+        error = np.zeros((len(x), g.jac.shape[1]))
+        for c in g.upstream:
+            jac = np.asarray(g.points.jacobians[c], dtype=np.float64).reshape(len(x), -1, columns[c].shape[1])
+            error += np.einsum("fqd,fd->fq", jac, evaluate(out[c], x) - columns[c])
+        base.append(error)
+    arrays = _GroupArrays(groups, base)
+    forced = [g.forced for g in groups]
+    todo = list(range(len(groups)))
+    for _round in range(8):
         if not todo:
             break
-    return out
+        keys = _fit_keys(x, forced, todo, lambda seg: arrays.segments(x, seg, rescue=True)[2])
+        bad = []
+        for i in todo:
+            g, k = groups[i], keys[i]
+            seg = np.stack([np.full(len(k) - 1, i), k[:-1], k[1:]], axis=1)
+            h1, h2, _, _, fa, fb = arrays.segments(x, seg) if len(k) > 1 else (None,) * 6
+            played, start = [], 0
+            for c, width in zip(g.channels, g.widths, strict=True):
+                part = slice(start, start + width)
+                handles = None if len(k) == 1 else (h1[:, part], h2[:, part], fa, fb)
+                out[c] = _as_stored(_curve(x, columns[c], k, width, handles))
+                played.append(evaluate(out[c], x))
+                start += width
+            error = arrays.measure(i, np.concatenate(played, axis=1))
+            worst = worst_of_runs(error, 1.0)
+            if len(worst):
+                forced[i] = np.union1d(forced[i], np.union1d(k, worst))
+                bad.append(i)
+        todo = bad
 
 
 def evaluate(curve: KeyCurve, at) -> np.ndarray:
@@ -222,10 +417,11 @@ _GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the 
 _SPLIT = np.arange(1, _TRIES + 1) / (_TRIES + 1)  # with one: fractions of the open interval
 
 
-def _fit_keys(x, y, tol, forced, channels) -> dict:
-    """From each channel's first key, the next key is the farthest frame (up to its next forced key) whose
-    segment still fits. Each round tests four ends per channel: with no failing end known yet 1, 2, 4 and 8
-    times the length of the channel's last segment, then four points inside the interval between the
+def _fit_keys(x, forced, channels, error) -> dict:
+    """From each channel's (or group's) first key, the next key is the farthest frame (up to its next forced key)
+    whose segment still fits: ``error`` (S, 3) rows (channel, first, last frame index) -> (S,) the segments' errors
+    over their tolerance (1: just fits). Each round tests four ends per channel: with no failing end known yet 1,
+    2, 4 and 8 times the length of the channel's last segment, then four points inside the interval between the
     farthest end that fits and the nearest that does not, until they are neighbours; every channel advances
     in lockstep, one batched fit per round. Returns {channel: key indices}."""
     count = len(x)
@@ -256,8 +452,7 @@ def _fit_keys(x, y, tol, forced, channels) -> dict:
         test = np.clip(test, lo[:, None] + 1, np.minimum(hi, end + 1)[:, None] - 1)
         test = np.where(good[r][:, None] >= end[:, None], end[:, None], test)
         seg = np.stack([np.repeat(active[r], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
-        error = _fit_segments(x, y, seg, np.repeat(tol[active[r]], _TRIES))[2]
-        fits = ((error <= np.repeat(tol[active[r]], _TRIES)) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
+        fits = ((error(seg) <= 1.0) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
         # the nearest failing end, and the farthest fitting one before it
         failing = np.where(fits, np.iinfo(np.int64).max, test).min(axis=1)
         fitting = np.where(fits & (test < failing[:, None]), test, -1).max(axis=1)
@@ -317,20 +512,27 @@ _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is 
 
 def _fit_segments(x, y, seg, tol=None):
     """Least-squares inner handles of segments ``seg`` (S, 3) rows (channel, first, last frame index), each with
-    the handle lengths of ``HANDLE_FRACTIONS`` that fit it best, in buckets of similar length where one padded batch
-    would waste much. ``tol`` (S,): where given, only segments that miss it at thirds by at most ``_RESCUE`` times
-    are fitted with the other lengths (the search only asks whether a segment fits). Returns handle values h1, h2
-    (S, D), the largest error norm (S,), the frame index of the worst sample (S,) and the handle fractions a, b (S,)."""
+    the handle lengths of ``HANDLE_FRACTIONS`` that fit it best. ``tol`` (S,): where given, only segments that miss
+    it at thirds by at most ``_RESCUE`` times are fitted with the other lengths (the search only asks whether a
+    segment fits). Returns handle values h1, h2 (S, D), the largest error norm (S,), the frame index of the worst
+    sample (S,) and the handle fractions a, b (S,)."""
+    return _bucketed(seg, y.shape[2], lambda rows: _fit_bucket(x, y, seg[rows], None if tol is None else tol[rows]))
+
+
+def _bucketed(seg, width, fit):
+    """``fit(rows)`` of segments ``seg`` (S, 3) in buckets of similar length where one padded batch would waste
+    much: the (h1, h2, error, worst, a, b) of every segment."""
     spans = seg[:, 2] - seg[:, 1]
+    every = np.arange(len(seg))
     if len(seg) * (int(spans.max()) + 1) <= 4 * int(spans.sum() + len(seg)) + 4096:
-        return _fit_bucket(x, y, seg, tol)
+        return fit(every)
     count = len(seg)
-    out = (np.empty((count, y.shape[2])), np.empty((count, y.shape[2])), np.zeros(count),
+    out = (np.empty((count, width)), np.empty((count, width)), np.zeros(count),
            np.zeros(count, dtype=np.int64), np.zeros(count), np.zeros(count))
     bucket = np.ceil(np.log2(np.maximum(spans, 1))).astype(np.int64)
     for b in np.unique(bucket):
-        rows = np.flatnonzero(bucket == b)
-        for target, value in zip(out, _fit_bucket(x, y, seg[rows], None if tol is None else tol[rows]), strict=True):
+        rows = every[bucket == b]
+        for target, value in zip(out, fit(rows), strict=True):
             target[rows] = value
     return out
 
@@ -343,30 +545,43 @@ def _fit_bucket(x, y, seg, tol=None):
     idx = np.minimum(a[:, None] + offset[None, :], b[:, None])
     u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
     data = (u, inside, y[ch[:, None], idx], y[ch, a], y[ch, b], a)  # samples (S, W, D), end values (S, D)
-    best = _fit_handles(*data, *HANDLE_FRACTIONS[0])
-    rows = np.arange(len(seg)) if tol is None else np.flatnonzero((best[2] > tol) & (best[2] <= _RESCUE * tol))
+    return _best_fractions(lambda rows, fa, fb: _fit_handles(*(d[rows] for d in data), fa, fb), len(seg), tol)
+
+
+def _best_fractions(fit, count, tol=None):
+    """The (h1, h2, error, worst, a, b) of ``count`` segments with the ``HANDLE_FRACTIONS`` that fit each best:
+    ``fit(rows, a, b)`` fits rows of them; thirds first, the others only where thirds miss ``tol`` (S,) by at most
+    ``_RESCUE`` times (every segment without ``tol``)."""
+    every = np.arange(count)
+    best = fit(every, *HANDLE_FRACTIONS[0])
+    rows = every if tol is None else np.flatnonzero((best[2] > tol) & (best[2] <= _RESCUE * tol))
     if not len(rows):
         return best
-    data = tuple(d[rows] for d in data)
     found = tuple(v[rows] for v in best)
     for fa, fb in HANDLE_FRACTIONS[1:]:
-        fit = _fit_handles(*data, fa, fb)
-        better = fit[2] < found[2]  # thirds kept where nothing fits better
-        found = tuple(np.where(better[:, None] if new.ndim == 2 else better, new, old)
-                      for new, old in zip(fit, found, strict=True))
+        new = fit(rows, fa, fb)
+        better = new[2] < found[2]  # thirds kept where nothing fits better
+        found = tuple(np.where(better[:, None] if n.ndim == 2 else better, n, old)
+                      for n, old in zip(new, found, strict=True))
     for target, value in zip(best, found, strict=True):
         target[rows] = value
     return best
 
 
-def _fit_handles(u, inside, samples, y0, y3, first, fa, fb):
-    """``_fit_bucket``'s segments with handle fractions ``fa``, ``fb``: (h1, h2, error, worst frame, fa, fb)."""
+def _inner_weights(u, inside, samples, y0, y3, fa, fb):
+    """The Bernstein weights b1, b2 (S, W) of a segment's inner handles at its samples' curve parameters (0 past
+    the segment's end, where its last sample is repeated), and what the handles must make up (S, W, D): the samples
+    less the end keys' share."""
     t = _parameter(u, fa, fb)
     s = 1.0 - t
     b0, b1, b2, b3 = s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t
-    b1 = np.where(inside, b1, 0.0)
-    b2 = np.where(inside, b2, 0.0)
     rest = samples - b0[..., None] * y0[:, None] - b3[..., None] * y3[:, None]
+    return np.where(inside, b1, 0.0), np.where(inside, b2, 0.0), rest
+
+
+def _fit_handles(u, inside, samples, y0, y3, first, fa, fb):
+    """``_fit_bucket``'s segments with handle fractions ``fa``, ``fb``: (h1, h2, error, worst frame, fa, fb)."""
+    b1, b2, rest = _inner_weights(u, inside, samples, y0, y3, fa, fb)
     line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)  # the handles on the straight line
     m11 = np.einsum("sw,sw->s", b1, b1) + _RIDGE
     m12 = np.einsum("sw,sw->s", b1, b2)
@@ -383,8 +598,9 @@ def _fit_handles(u, inside, samples, y0, y3, first, fa, fb):
     return h1, h2, err[np.arange(count), at], first + at, np.full(count, fa), np.full(count, fb)
 
 
-def _curve(x, y, keys, width) -> KeyCurve:
-    """The KeyCurve of one channel keyed at ``keys`` (its handles refitted per segment)."""
+def _curve(x, y, keys, width, handles=None) -> KeyCurve:
+    """The KeyCurve of one channel keyed at ``keys``: its handles refitted per segment, or ``handles`` (h1, h2, a,
+    b) of each segment as a group's fit gave them."""
     kx = x[keys]
     values = y[keys]
     count = len(keys)
@@ -392,7 +608,10 @@ def _curve(x, y, keys, width) -> KeyCurve:
         flat = values[:, :width]
         return KeyCurve(kx, flat, kx - 1.0, flat.copy(), kx + 1.0, flat.copy(), np.ones_like(flat, dtype=bool))
     seg = np.stack([np.zeros(count - 1, dtype=np.int64), keys[:-1], keys[1:]], axis=1)
-    h1, h2, _, _, fa, fb = _fit_segments(x, y[None], seg)
+    if handles is None:
+        h1, h2, _, _, fa, fb = _fit_segments(x, y[None], seg)
+    else:
+        h1, h2, fa, fb = handles
     gap = np.diff(kx)
     right_x = np.empty(count)
     left_x = np.empty(count)
