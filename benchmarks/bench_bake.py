@@ -18,8 +18,9 @@ baked by our bake operator (``bpy.ops.procedural_legs.bake``) against ``bpy.ops.
 six-legged armature posed by IK constraints toward keyframed targets (the stepping pattern above), same
 process, interleaved; it prints the speedup (the goal: at least 4x) and the rays our bake casts per frame
 (and per frame per leg), counted in a separate, untimed run. Then the same walk baked with sparse keys
-(``mode="SPARSE"``, 1 mm): keys per F-curve per step and the largest distance of a baked foot from the live
-walk on any frame.
+(``mode="SPARSE"``, 1 mm), each leg's keys shared by its rotations and per rotation: keys per F-curve per step
+(the leg joints' and the body's apart), the largest distance of a baked foot from the live walk on any frame and
+the bake's seconds.
 
 Each case is built afresh and run ``--repeat`` times (``--repeat-many`` for 50 rigs or more), the three
 measurements interleaved; medians and means are printed. Run:
@@ -42,7 +43,16 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
-from procedural_legs.blender import action_api, bake, creatures, ops, rig, scene_motion, scenery  # noqa: E402
+from procedural_legs.blender import (  # noqa: E402
+    action_api,
+    bake,
+    bake_sparse,
+    creatures,
+    ops,
+    rig,
+    scene_motion,
+    scenery,
+)
 from procedural_legs.blender import ground as ground_mod  # noqa: E402
 from procedural_legs.core import terrain  # noqa: E402
 
@@ -171,11 +181,13 @@ def _feet(obj, frames, preview):
     return np.array(feet)
 
 
-def sparse_case(frames, distance, tolerance=None):
+def sparse_case(frames, distance, tolerance=None, shared=True):
     """The terrain walk baked with sparse keys: keys per F-curve per step (steps: the lifts of each leg in the
     live walk, counted from its feet) and the largest distance of a baked foot from the live walk's on any
-    frame, measured here (preview on, then the baked action) besides the bake's own check."""
+    frame, measured here (preview on, then the baked action) besides the bake's own check. ``shared``: the keys of
+    a leg fitted together at the same frames on all its rotations (``bake_sparse.SHARED_KEYS``), else per rotation."""
     tolerance = tolerance or bake.DEFAULT_TOLERANCE
+    bake_sparse.SHARED_KEYS, before = shared, bake_sparse.SHARED_KEYS
     obj, legs, environment = _terrain_walker(frames, distance)
     for leg in legs:
         ops.add_leg(obj, leg.bones[-1], len(leg.bones))
@@ -185,7 +197,10 @@ def sparse_case(frames, distance, tolerance=None):
     leg_steps = (np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]
     steps = float(np.mean(leg_steps))
     start = time.perf_counter()
-    result = bake.bake(obj, 1, frames, mode="SPARSE", tolerance=tolerance)
+    try:
+        result = bake.bake(obj, 1, frames, mode="SPARSE", tolerance=tolerance)
+    finally:
+        bake_sparse.SHARED_KEYS = before
     seconds = time.perf_counter() - start
     played = _feet(obj, frames, preview=False)
     curves = action_api.fcurves(action_api.assigned(obj))
@@ -196,7 +211,10 @@ def sparse_case(frames, distance, tolerance=None):
               for name in rig.chain_bone_names(obj, setting.tip_bone, setting.chain_length)}
     own = keys / np.array([leg_steps[leg_of[b]] if (b := _bone_of(fc.data_path)) in leg_of else steps
                            for fc in curves], dtype=np.float64)
-    return {"frames": frames, "tolerance": tolerance, "seconds": seconds, "keys": result.keys,
+    joint = np.array([_bone_of(fc.data_path) in leg_of for fc in curves])
+    return {"frames": frames, "tolerance": tolerance, "shared": shared, "seconds": seconds, "keys": result.keys,
+            "joints_mean": float(own[joint].mean()), "joints_max": float(own[joint].max()),
+            "others_mean": float(own[~joint].mean()), "others_max": float(own[~joint].max()),
             "fcurves": len(per_curve), "steps_per_leg": steps, "steps_of_each_leg": leg_steps.tolist(),
             "keys_per_curve_step": float(per_curve.mean()), "keys_per_curve_step_max": float(per_curve.max()),
             "keys_per_curve_own_step_max": float(own.max()),
@@ -209,18 +227,26 @@ def _bone_of(data_path):
     return data_path.split('"')[1] if data_path.startswith('pose.bones["') else None
 
 
-def sparse_table(row):
-    return "\n".join([
-        f"The same walk baked with sparse keys (tolerance {1000 * row['tolerance']:g} mm): keys per F-curve per step "
-        "(mean / max over the F-curves; steps: lifts per leg in the live walk) and the largest distance of a baked "
-        "foot from the live walk on any frame", "",
-        "| frames | steps per leg | F-curves | keys | keys per F-curve per step (goal <= 5) | max per F-curve | "
-        "max per F-curve per step of its own leg | baked vs live, max mm | bake's own check mm | passes | seconds |",
-        "|" + "---|" * 11,
-        f"| {row['frames']} | {row['steps_per_leg']:.1f} ({'/'.join(map(str, row['steps_of_each_leg']))}) | "
-        f"{row['fcurves']} | {row['keys']} | {row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | "
-        f"{row['keys_per_curve_own_step_max']:.2f} ({row['worst_curve']}) | {1000 * row['deviation']:.3f} | "
-        f"{1000 * row['bake_check']:.3f} | {row['passes']} | {row['seconds']:.2f} |"])
+def sparse_table(rows):
+    """The sparse rows (``sparse_case``) as a Markdown table."""
+    rows = rows if isinstance(rows, list) else [rows]
+    lines = [
+        f"The same walk baked with sparse keys (tolerance {1000 * rows[0]['tolerance']:g} mm): keys per F-curve per "
+        "step (mean / max over the F-curves; steps: lifts per leg in the live walk; the leg joints' against their own "
+        "leg's steps, the body's and the object's against the mean) and the largest distance of a baked foot from the "
+        "live walk on any frame; a leg's keys shared by its rotations or per rotation", "",
+        "| frames | steps per leg | leg keys | F-curves | keys | keys per F-curve per step (goal <= 5) | "
+        "max per F-curve | leg joints per own step, mean / max | body and object, mean / max | worst F-curve | "
+        "baked vs live, max mm | bake's own check mm | passes | seconds |", "|" + "---|" * 14]
+    for row in rows:
+        lines.append(
+            f"| {row['frames']} | {row['steps_per_leg']:.1f} ({'/'.join(map(str, row['steps_of_each_leg']))}) | "
+            f"{'shared' if row['shared'] else 'per rotation'} | {row['fcurves']} | {row['keys']} | "
+            f"{row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | {row['joints_mean']:.2f} / "
+            f"{row['joints_max']:.2f} | {row['others_mean']:.2f} / {row['others_max']:.2f} | "
+            f"{row['keys_per_curve_own_step_max']:.2f} ({row['worst_curve']}) | {1000 * row['deviation']:.3f} | "
+            f"{1000 * row['bake_check']:.3f} | {row['passes']} | {row['seconds']:.2f} |")
+    return "\n".join(lines)
 
 
 def peer(count, frames):
@@ -283,7 +309,8 @@ def main(argv=None):
             row = terrain_case(args.terrain_frames, args.terrain_distance, args.repeat)
             print(terrain_table(row))
             print()
-            print(sparse_table(sparse_case(args.terrain_frames, args.terrain_distance)))
+            print(sparse_table([sparse_case(args.terrain_frames, args.terrain_distance, shared=shared)
+                                for shared in (True, False)]))
             print()
         for count in args.rigs:
             runs = args.repeat if count < 50 else args.repeat_many

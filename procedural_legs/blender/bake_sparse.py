@@ -47,7 +47,7 @@ def fit(frames, values, tolerances, breaks=None, legs=()):
     channels = list(values)
     number = {c.data_path: i for i, c in enumerate(channels)}
     groups = [keyfit.Points(tuple(number[p] for p in leg.own), {number[p]: j for p, j in leg.jacobians.items()},
-                            leg.tolerance) for leg in legs]
+                            leg.tolerance, SHARED_KEYS) for leg in legs]
     curves = keyfit.fit_many(frames, [values[c] for c in channels], [tolerances[c.data_path] for c in channels],
                              breaks=None if breaks is None else [breaks.get(c.data_path, ()) for c in channels],
                              groups=groups)
@@ -73,26 +73,27 @@ def refit(frames, values, tolerances, curves, failing, legs=()):
 
 # -- legs fitted together against their feet ---------------------------------------------------------------------
 
-# The body's and the object's channels (fitted first, alone) take this share of the foot tolerance when the legs are
-# fitted against their feet (the legs then take what is left on each frame). Measured on bench_bake's terrain walk
-# (one hexapod, 1000 frames, 1 mm): keys 15,326 (0.2), 15,224 (0.3), 15,050 (0.45); the legs' keys the same.
-BODY_SHARE = 0.45
 HALF_DEGREE = float(np.radians(0.5))
+# A leg fitted together keys its rotations at the same frames (what animators prefer: a pose per key). False: each
+# rotation then drops the keys it does not need (keyfit.Points.shared). Measured on bench_bake's terrain walk (1000
+# frames, 1 mm): 14,861 keys shared, 14,737 per rotation (1% fewer; the leg joints 4.97 -> 4.93 keys per F-curve per
+# own step): the joints of a leg move together.
+SHARED_KEYS = True
 _DELTA = 1e-5  # a channel component's step for the jacobians (central differences)
 _MATCH = 0.02  # of the tolerance: how close the numpy pose must put the feet to where Blender put them
 
 
 def plan(obj, legs, values, feet, tolerance, span, scale, levers):
     """(tolerances, leg fits) of a sparse bake of ``values`` ({Channel: (F, size)}) sampled with the feet at ``feet``
-    (F, L, 3): the legs ``leg_fits`` accepts are fitted together against their feet, each of their rotations
-    within half a degree, the channels they hang from (the body, the object) within ``BODY_SHARE`` of the foot
-    tolerance; without any such leg every channel takes ``SHARE`` of it (``channel_tolerances``)."""
+    (F, L, 3): every channel takes ``SHARE`` of the foot tolerance (``channel_tolerances``) but those of the legs
+    ``leg_fits`` accepts, fitted together against their feet (which takes what the channels they hang from, the
+    body and the object, leave on each frame; their fit makes up for the body's error where it can), each of their
+    rotations within half a degree. Measured on bench_bake's terrain walk (1000 frames, 1 mm): the body's share
+    0.2 -> 15,326 keys, 0.45 -> 15,050, 0.6 -> 14,861 (the legs' keys 5.01 -> 4.97 per F-curve per own step);
+    0.8 -> 14,701 but the feet 1.27 mm off (where the body alone misses, the legs may only not make it worse)."""
     fits = leg_fits(obj, legs, values, feet, tolerance)
     tolerances = channel_tolerances(values, SHARE * tolerance, span, scale, levers)
     if fits:
-        leg_bones = {bone for leg in legs for bone in leg.bones}
-        body = channel_tolerances(values, BODY_SHARE * tolerance, span, scale, levers)
-        tolerances.update({c.data_path: body[c.data_path] for c in values if c.bone not in leg_bones})
         grouped = {path for leg in fits for path in leg.own}
         tolerances.update(channel_tolerances([c for c in values if c.data_path in grouped], HALF_DEGREE, 1.0, 1.0))
     return tolerances, fits

@@ -80,11 +80,13 @@ class Points:
     that moves them, on every frame: their error is taken as the sum over those channels of jacobian @ (played -
     sampled value), linear in the channels' errors (the second order term at a 1 mm tolerance is of the order of
     a micrometre). Channels in ``jacobians`` but not in ``channels`` are fitted on their own first (a body the legs
-    hang from): their errors then count against the points' tolerance."""
+    hang from): their errors then count against the points' tolerance. ``shared`` False: after the shared fit, each
+    channel drops the keys it does not need (``_thin``), the points still within tolerance."""
 
     channels: tuple
     jacobians: dict
     tolerance: float
+    shared: bool = True
 
 
 def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks: Sequence | None = None,
@@ -124,7 +126,7 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
         for c in g.upstream:
             if out[c] is None:
                 raise ValueError(f"channel {c} moves points of two groups")
-    _fit_groups(x, groups, out, columns, tol)
+    _fit_groups(x, groups, out, columns)
     return out
 
 
@@ -188,10 +190,11 @@ class _Group:
 class _GroupArrays:
     """Every group padded to the same shape for batched segment fits: values Y (G, F, D); per frame the normal
     matrix K = J^T J / tol^2 + diag(1 / channel tol^2) (G, F, D, D) and J^T base / tol^2 (G, F, D); the jacobians J
-    (G, F, Q, D), the upstream channels' point errors base (G, F, Q) and each point's tolerance there (G, F, P):
-    where the upstream channels alone miss the points' tolerance, the group must not make it worse."""
+    (G, F, Q, D), the other channels' point errors base (G, F, Q) and each point's tolerance there (G, F, P):
+    where the upstream channels alone (``allowed``, else ``base``) miss the points' tolerance, the group must not
+    make it worse."""
 
-    def __init__(self, groups, base):
+    def __init__(self, groups, base, allowed=None):
         count = len(groups[0].y)
         d = max(1, max(g.y.shape[1] for g in groups))
         q = max(3, max(g.jac.shape[1] for g in groups))
@@ -216,8 +219,10 @@ class _GroupArrays:
         self.k = np.einsum("gfqd,gfqe->gfde", scaled, scaled)
         self.k[..., np.arange(d), np.arange(d)] += self.weight[:, None, :]
         self.jb = np.einsum("gfqd,gfq->gfd", scaled, self.base / self.tol[:, None, None])
-        base_norm = np.linalg.norm(self.base.reshape(size, count, -1, 3), axis=3)
-        self.ptol = np.maximum(self.tol[:, None, None], base_norm)
+        upstream = np.zeros_like(self.base)
+        for i, b in enumerate(base if allowed is None else allowed):
+            upstream[i, :, :b.shape[1]] = b
+        self.ptol = np.maximum(self.tol[:, None, None], np.linalg.norm(upstream.reshape(size, count, -1, 3), axis=3))
 
     def segments(self, x, seg, rescue=False):
         """``_fit_segments`` for segments (S, 3) rows (group, first, last frame index), every channel of a group
@@ -233,16 +238,23 @@ class _GroupArrays:
         gi = g[:, None]
         data = (u, inside, self.y[gi, idx], self.y[g, a], self.y[g, b], self.k[gi, idx], self.jb[gi, idx],
                 self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], g, a)
-        return _best_fractions(lambda rows, fa, fb: self._handles(tuple(v[rows] for v in data), fa, fb), len(seg),
+        return _best_fractions(lambda rows, pairs: self._handles(tuple(v[rows] for v in data), pairs), len(seg),
                                1.0 if rescue else None)
 
-    def _handles(self, data, fa, fb):
+    def _handles(self, data, pairs):
+        """The segments of ``data`` fitted with each pair of handle fractions of ``pairs``, in one batch: (h1, h2,
+        error over tolerance, worst frame, a, b), the pairs one after the other."""
         u, inside, samples, y0, y3, k, jb, jac, base, ptol, g, first = data
-        b1, b2, rest = _inner_weights(u, inside, samples, y0, y3, fa, fb)
-        v = np.einsum("swde,swe->swd", k, rest) - jb  # the normal equations' right side per frame
+        weights = [_inner_weights(u, inside, samples, y0, y3, fa, fb) for fa, fb in pairs]
+        b1, b2, rest = (np.concatenate(part) for part in zip(*weights, strict=True))  # (P S, W[, D])
+        fa = np.repeat([pair[0] for pair in pairs], len(u))[:, None]
+        fb = np.repeat([pair[1] for pair in pairs], len(u))[:, None]
+        tile = np.tile(np.arange(len(u)), len(pairs))
+        k, y0, y3, g = k[tile], y0[tile], y3[tile], g[tile]
+        v = np.einsum("swde,swe->swd", k, rest) - jb[tile]  # the normal equations' right side per frame
         d = y0.shape[1]
         ridge = _RIDGE * self.weight[g]
-        normal = np.empty((len(u), 2 * d, 2 * d))
+        normal = np.empty((len(g), 2 * d, 2 * d))
         normal[:, :d, :d] = np.einsum("sw,swde->sde", b1 * b1, k)
         normal[:, :d, d:] = np.einsum("sw,swde->sde", b1 * b2, k)
         normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
@@ -252,16 +264,15 @@ class _GroupArrays:
         line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)
         right = np.concatenate([np.einsum("sw,swd->sd", b1, v) + ridge * line1,
                                 np.einsum("sw,swd->sd", b2, v) + ridge * line2], axis=1)
-        h = np.linalg.solve(normal, right[..., None])[..., 0]
+        h = _solve_spd(normal, right)
         h1, h2 = h[:, :d], h[:, d:]
         miss = b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None] - rest  # played - samples (S, W, D)
-        points = base + np.einsum("swqd,swd->swq", jac, miss)
-        over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol  # (S, W, P)
+        points = base[tile] + np.einsum("swqd,swd->swq", jac[tile], miss)
+        over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile]  # (S, W, P)
         channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g])) / self.ctol[g][:, None]
-        err = np.where(inside, np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
+        err = np.where(inside[tile], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
         at = np.argmax(err, axis=1)
-        count = len(u)
-        return h1, h2, err[np.arange(count), at], first + at, np.full(count, fa), np.full(count, fb)
+        return h1, h2, err[np.arange(len(g)), at], first[tile] + at, fa[:, 0], fb[:, 0]
 
     def measure(self, i, played):
         """(F,) error over tolerance of group ``i`` on every frame with its channels played as ``played`` (F, D)."""
@@ -273,7 +284,21 @@ class _GroupArrays:
         return np.maximum(over.max(axis=1), channel.max(axis=1))
 
 
-def _fit_groups(x, groups, out, columns, tol):
+def _solve_spd(a, b):
+    """Solutions x of a x = b for (S, n, n) symmetric positive definite matrices and (S, n) right sides, by
+    Gaussian elimination in numpy (no pivoting needed): LAPACK's batched solve wakes OpenBLAS's threads for every
+    small matrix (20x slower on two busy cores)."""
+    n = a.shape[1]
+    m = np.concatenate([a, b[:, :, None]], axis=2)
+    for j in range(n - 1):
+        m[:, j + 1:, j:] -= (m[:, j + 1:, j] / m[:, j, j][:, None])[:, :, None] * m[:, j, None, j:]
+    x = np.empty_like(b)
+    for j in range(n - 1, -1, -1):
+        x[:, j] = (m[:, j, n] - np.einsum("sk,sk->s", m[:, j, j + 1:n], x[:, j + 1:])) / m[:, j, j]
+    return x
+
+
+def _fit_groups(x, groups, out, columns):
     """The groups' channels into ``out``, each group's keys shared by its channels: searched as ``_fit_alone``
     searches one channel's, a segment fitting when the group's points (with the upstream channels' errors as
     they play, already in ``out``) and each channel stay within their tolerances; then measured as stored."""
@@ -312,6 +337,70 @@ def _fit_groups(x, groups, out, columns, tol):
                 forced[i] = np.union1d(forced[i], np.union1d(k, worst))
                 bad.append(i)
         todo = bad
+    thin = [i for i, g in enumerate(groups) if not g.points.shared and len(g.channels) > 1]
+    if thin:
+        _thin(x, [groups[i] for i in thin], [base[i] for i in thin], out, columns)
+
+
+def _thin(x, groups, base, out, columns):
+    """Per-channel keys from shared ones: each channel of each group in turn (the groups batched) drops every other
+    key (not forced) whose two segments, fitted again as one with the other channels as they now play, keep the
+    group's points and the channel within their tolerances; twice over the channels. A group whose stored result
+    misses anywhere gets its shared keys back."""
+    shared = {c: out[c] for g in groups for c in g.channels}
+
+    def error_of(g, c, start, width):  # (F, Q): channel c's error at the points
+        return np.einsum("fqd,fd->fq", g.jac[:, :, start:start + width], evaluate(out[c], x) - columns[c])
+
+    for _sweep in range(2):
+        for j in range(max(len(g.channels) for g in groups)):
+            for parity in (1, 2):
+                members = [(g, b) for g, b in zip(groups, base, strict=True) if j < len(g.channels)]
+                singles, others = [], []
+                for g, b in members:
+                    starts = np.cumsum([0] + g.widths)
+                    others.append(b + sum(error_of(g, c, starts[o], width) for o, (c, width) in
+                                          enumerate(zip(g.channels, g.widths, strict=True)) if o != j))
+                    singles.append(_Group([g.channels[j]], [], [g.widths[j]], columns[g.channels[j]],
+                                          g.jac[:, :, starts[j]:starts[j + 1]], g.points, g.ctol[j:j + 1], g.forced))
+                rows = []
+                for i, ((g, _), single) in enumerate(zip(members, singles, strict=True)):
+                    keys = np.searchsorted(x, out[single.channels[0]].frames)
+                    drop = np.arange(parity, len(keys) - 1, 2)
+                    rows += [(i, keys[m - 1], keys[m + 1], m) for m in drop[~np.isin(keys[drop], g.forced)]]
+                if not rows:
+                    continue
+                rows = np.array(rows, dtype=np.int64)
+                arrays = _GroupArrays(singles, others, [b for _, b in members])
+                h1, h2, err, _, fa, fb = arrays.segments(x, rows[:, :3])
+                for i, single in enumerate(singles):
+                    c, mine = single.channels[0], (rows[:, 0] == i) & (err <= 1.0)
+                    if mine.any():
+                        out[c] = _merged(x, columns[c], out[c], rows[mine, 3], h1[mine], h2[mine], fa[mine], fb[mine],
+                                         single.widths[0])
+    for g, b in zip(groups, base, strict=True):
+        played = np.concatenate([evaluate(out[c], x) for c in g.channels], axis=1)
+        if (_GroupArrays([g], [b]).measure(0, played) > 1.0).any():
+            for c in g.channels:
+                out[c] = shared[c]
+
+
+def _merged(x, y, curve, drop, h1, h2, fa, fb, width):
+    """``curve`` (stored) without its keys at positions ``drop``, each pair of segments around one of them
+    becoming one with handles h1, h2 and fractions fa, fb; the other segments as they were."""
+    kx = curve.frames
+    gap = np.diff(kx)
+    old = (curve.right[:-1], curve.left[1:], (curve.right_x[:-1] - kx[:-1]) / gap, (kx[1:] - curve.left_x[1:]) / gap)
+    keep = np.ones(len(kx), dtype=bool)
+    keep[drop] = False
+    # segment m - 1 (starting at the key before a dropped one) takes the merged handles; segment m goes
+    seg_h1, seg_h2, seg_fa, seg_fb = (np.array(v, dtype=np.float64) for v in old)
+    seg_h1[drop - 1], seg_h2[drop - 1], seg_fa[drop - 1], seg_fb[drop - 1] = h1, h2, fa, fb
+    segments = np.ones(len(kx) - 1, dtype=bool)
+    segments[drop] = False
+    keys = np.searchsorted(x, kx[keep])
+    return _as_stored(_curve(x, y, keys, width, (seg_h1[segments], seg_h2[segments], seg_fa[segments],
+                                                  seg_fb[segments])))
 
 
 def evaluate(curve: KeyCurve, at) -> np.ndarray:
@@ -545,27 +634,33 @@ def _fit_bucket(x, y, seg, tol=None):
     idx = np.minimum(a[:, None] + offset[None, :], b[:, None])
     u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
     data = (u, inside, y[ch[:, None], idx], y[ch, a], y[ch, b], a)  # samples (S, W, D), end values (S, D)
-    return _best_fractions(lambda rows, fa, fb: _fit_handles(*(d[rows] for d in data), fa, fb), len(seg), tol)
+    return _best_fractions(lambda rows, pairs: _each_pair(lambda r, fa, fb: _fit_handles(*(d[r] for d in data), fa, fb),
+                                                         rows, pairs), len(seg), tol)
 
 
 def _best_fractions(fit, count, tol=None):
     """The (h1, h2, error, worst, a, b) of ``count`` segments with the ``HANDLE_FRACTIONS`` that fit each best:
-    ``fit(rows, a, b)`` fits rows of them; thirds first, the others only where thirds miss ``tol`` (S,) by at most
-    ``_RESCUE`` times (every segment without ``tol``)."""
+    ``fit(rows, pairs)`` fits rows of them with each pair of fractions (the results of the pairs one after the
+    other); thirds first, the others only where thirds miss ``tol`` (S,) by at most ``_RESCUE`` times (every
+    segment without ``tol``); thirds kept where nothing fits better."""
     every = np.arange(count)
-    best = fit(every, *HANDLE_FRACTIONS[0])
+    best = fit(every, HANDLE_FRACTIONS[:1])
     rows = every if tol is None else np.flatnonzero((best[2] > tol) & (best[2] <= _RESCUE * tol))
     if not len(rows):
         return best
-    found = tuple(v[rows] for v in best)
-    for fa, fb in HANDLE_FRACTIONS[1:]:
-        new = fit(rows, fa, fb)
-        better = new[2] < found[2]  # thirds kept where nothing fits better
-        found = tuple(np.where(better[:, None] if n.ndim == 2 else better, n, old)
-                      for n, old in zip(new, found, strict=True))
-    for target, value in zip(best, found, strict=True):
-        target[rows] = value
+    others = fit(rows, HANDLE_FRACTIONS[1:])
+    pairs = len(HANDLE_FRACTIONS)
+    errors = np.concatenate([best[2][rows], others[2]]).reshape(pairs, len(rows))
+    choice = np.argmin(errors, axis=0) * len(rows) + np.arange(len(rows))  # the first of the least
+    for target, first, new in zip(best, best, others, strict=True):
+        target[rows] = np.concatenate([first[rows], new])[choice]
     return best
+
+
+def _each_pair(fit, rows, pairs):
+    """``fit(rows, a, b)`` for each pair (a, b) of ``pairs``, concatenated (``_best_fractions``' ``fit``)."""
+    results = [fit(rows, fa, fb) for fa, fb in pairs]
+    return tuple(np.concatenate(parts) for parts in zip(*results, strict=True))
 
 
 def _inner_weights(u, inside, samples, y0, y3, fa, fb):

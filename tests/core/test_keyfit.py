@@ -182,3 +182,82 @@ def test_evaluation_is_the_bezier_of_each_segment():
 def test_rotation_tolerance_bounds():
     assert keyfit.rotation_tolerance(HALF_DEGREE) == pytest.approx(np.sin(HALF_DEGREE / 2))
     assert keyfit.rotation_tolerance(HALF_DEGREE, "XYZ") == pytest.approx(HALF_DEGREE / np.sqrt(3))
+
+
+# -- channels fitted together against the points they move (a leg's joints against its foot) -------------------
+
+L1, L2 = 0.25, 0.3
+
+
+def _two_link_walk(frames):
+    """A planar two-link leg whose hip (channel 0, its height wobbling) walks forward while its foot plants for 24
+    frames and swings for 12 (an arc 4 cm high): the joint angles (channels 1, 2) by inverse kinematics, the foot."""
+    t = np.asarray(frames, dtype=float)
+    hip = np.stack([0.01 * t, 0.45 + 0.01 * np.sin(0.3 * t)], axis=1)
+    cycle, phase = np.divmod(t, 36.0)
+    swing = np.clip((phase - 24.0) / 12.0, 0.0, 1.0)
+    foot = np.stack([0.36 * (cycle + swing) + 0.1, 0.04 * np.sin(np.pi * swing)], axis=1)
+    d = foot - hip
+    r = np.linalg.norm(d, axis=1)
+    knee = np.arccos(np.clip((r * r - L1 * L1 - L2 * L2) / (2 * L1 * L2), -1.0, 1.0))
+    hip_angle = np.arctan2(d[:, 1], d[:, 0]) - np.arctan2(L2 * np.sin(knee), L1 + L2 * np.cos(knee))
+    return hip, hip_angle[:, None], knee[:, None], foot
+
+
+def _two_link_foot(hip, a1, a2):
+    a1, a2 = a1[:, 0], a2[:, 0]
+    return hip + np.stack([L1 * np.cos(a1) + L2 * np.cos(a1 + a2), L1 * np.sin(a1) + L2 * np.sin(a1 + a2)], axis=1)
+
+
+def _two_link_jacobians(a1, a2):
+    """{channel: (F, 1, 3, D)}: the foot (z = 0) against the hip's location and the two angles."""
+    a1, a2 = a1[:, 0], a2[:, 0]
+    count = len(a1)
+    hip = np.zeros((count, 1, 3, 2))
+    hip[:, 0, 0, 0] = hip[:, 0, 1, 1] = 1.0
+    j1, j2 = np.zeros((count, 1, 3, 1)), np.zeros((count, 1, 3, 1))
+    j2[:, 0, 0, 0], j2[:, 0, 1, 0] = -L2 * np.sin(a1 + a2), L2 * np.cos(a1 + a2)
+    j1[:, 0, 0, 0] = -L1 * np.sin(a1) + j2[:, 0, 0, 0]
+    j1[:, 0, 1, 0] = L1 * np.cos(a1) + j2[:, 0, 1, 0]
+    return {0: hip, 1: j1, 2: j2}
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_a_legs_joints_fitted_together_keep_its_foot_within_the_tolerance(shared):
+    """The angles fitted against the foot (forward kinematics of the played curves within 1 mm on every frame,
+    each angle within half a degree), the hip's height fitted first on its own (its error counts at the foot):
+    fewer keys than each angle fitted within its share of the foot tolerance (the sparse bake's other way); with
+    ``shared`` the angles keyed at the same frames, else each keeps only the keys it needs."""
+    frames = np.arange(0.0, 360.0)
+    hip, a1, a2, foot = _two_link_walk(frames)
+    assert np.abs(_two_link_foot(hip, a1, a2) - foot).max() < 1e-12
+    angle = np.radians(0.5)
+    group = keyfit.Points((1, 2), _two_link_jacobians(a1, a2), 1e-3, shared)
+    curves = keyfit.fit_many(frames, [hip, a1, a2], [3e-4, angle, angle], groups=[group])
+    played = [keyfit.evaluate(c, frames) for c in curves]
+    assert np.linalg.norm(played[0] - hip, axis=1).max() <= 3e-4
+    assert np.linalg.norm(_two_link_foot(*played) - foot, axis=1).max() <= 1e-3
+    assert max(np.abs(played[i] - v).max() for i, v in ((1, a1), (2, a2))) <= angle
+    if shared:
+        np.testing.assert_array_equal(curves[1].frames, curves[2].frames)
+    else:  # each angle keyed at some of the shared keys' frames
+        together = keyfit.fit_many(frames, [hip, a1, a2], [3e-4, angle, angle],
+                                   groups=[keyfit.Points((1, 2), group.jacobians, 1e-3)])
+        for c in (1, 2):
+            assert set(curves[c].frames) <= set(together[c].frames)
+    # each angle within its share of the foot tolerance (0.6 mm over its lever to the foot)
+    alone = keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.6e-3 / (L1 + L2), 0.6e-3 / L2])
+    assert curves[1].keys + curves[2].keys < alone[1].keys + alone[2].keys  # measured 72 against 85
+
+
+def test_a_group_refuses_non_finite_jacobians_and_bad_tolerances():
+    frames = np.arange(0.0, 72.0)
+    hip, a1, a2, _ = _two_link_walk(frames)
+    jacobians = _two_link_jacobians(a1, a2)
+    jacobians[2] = jacobians[2].copy()
+    jacobians[2][5] = np.nan
+    with pytest.raises(ValueError):
+        keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.01, 0.01], groups=[keyfit.Points((1, 2), jacobians, 1e-3)])
+    with pytest.raises(ValueError):
+        keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.01, 0.01],
+                        groups=[keyfit.Points((1, 2), _two_link_jacobians(a1, a2), 0.0)])
