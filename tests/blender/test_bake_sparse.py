@@ -90,10 +90,10 @@ def _pose_rotations(obj, frames, *, preview):
 
 def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree():
     """Issue 14 item 2's target on a hexapod walking 240 frames at 0.6 m/s: at most five keys per F-curve per
-    step on average and on every channel of the body and the object, a lift, an apex and a landing per step.
-    Not on the legs' own joints: their rotations turn on through the stance as the body passes over the planted
-    foot, which takes two or three cubic segments at 1 mm besides the swing's two, 5.6 keys a step of the knees
-    of the fore legs here (the longest stance) and 5.3-7.2 on bench_bake's rough terrain: bounded at 6.5 here."""
+    step on every F-curve (a leg's joints against its own steps), a lift, an apex and a landing per step. The legs'
+    rotations are fitted together against their feet (each within half a degree), keyed at the same frames:
+    measured 4.5 keys a step at most (the fore legs, the longest stance; 5.6 with each rotation fitted alone within
+    its share of the foot tolerance), 3.5 on average; on bench_bake's rough terrain 5.8 at most, 4.3 on average."""
     frames = list(range(1, 241))
     obj = make_rig(frames=(1, 240))
     live = record_feet(obj, frames, preview=True)
@@ -106,16 +106,17 @@ def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree
     leg_of = {name: i for i, leg in enumerate(obj.procedural_legs.legs)
               for name in rig.chain_bone_names(obj, leg.tip_bone, leg.chain_length)}
     per_step = []
+    leg_keys = {}  # leg: the key frames of its rotations' F-curves (one set: shared)
     for fcurve in action_fcurves(obj):
         path = fcurve.data_path
         bone = path.split('"')[1] if path.startswith('pose.bones["') else None
         keys = len(fcurve.keyframe_points)
         per_step.append(keys / steps.mean())
+        assert keys / (steps[leg_of[bone]] if bone in leg_of else steps.mean()) <= 5.0, path
         if bone in leg_of:
-            assert keys / steps[leg_of[bone]] <= 6.5, path
-        else:
-            assert keys / steps.mean() <= 5.0, path
-    assert np.mean(per_step) <= 5.0
+            leg_keys.setdefault(leg_of[bone], set()).add(tuple(p.co[0] for p in fcurve.keyframe_points))
+    assert np.mean(per_step) <= 4.0
+    assert sorted(leg_keys) == list(range(6)) and all(len(frames) == 1 for frames in leg_keys.values())
     played = record_feet(obj, frames, preview=False)
     assert np.linalg.norm(played - live, axis=2).max() <= 0.001
     rotations, body = _pose_rotations(obj, frames, preview=False)
@@ -123,3 +124,24 @@ def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree
     dots /= np.linalg.norm(rotations, axis=2) * np.linalg.norm(live_rotations, axis=2)
     assert np.degrees(2.0 * np.arccos(np.clip(dots, 0.0, 1.0))).max() <= 0.5
     assert np.linalg.norm(body - live_body, axis=1).max() <= 0.001
+
+
+def test_a_leg_numpy_cannot_pose_is_fitted_channel_by_channel():
+    """A leg whose foot the rig's kinematics in numpy does not put where Blender does (a Limit Rotation constraint
+    on its knee, which the walk's rotations do not know of) is fitted channel by channel as before; the other five
+    legs against their feet; the bake within the tolerance on every frame, as the live walk plays."""
+    obj = make_rig(frames=(1, 120))
+    knee = obj.procedural_legs.legs[0].tip_bone
+    limit = obj.pose.bones[knee].constraints.new("LIMIT_ROTATION")
+    limit.use_limit_x = limit.use_limit_z = True
+    limit.min_x, limit.max_x = -0.2, 0.2
+    limit.owner_space = "LOCAL"
+    preview = record_feet(obj, FRAMES, preview=True)
+    job = bake.BakeJob(bpy.context.scene, obj, 1, 120, mode="SPARSE", tolerance=0.001)
+    result = job.run()
+    assert result.verified and result.method == "frame_set"
+    fitted = [fit.own for fit in job.rigs[0].leg_fits]
+    assert len(fitted) == 5 and not any(f'"{knee}"' in path for own in fitted for path in own)
+    played = record_feet(obj, FRAMES, preview=False)
+    assert np.linalg.norm(played - preview, axis=2).max() <= 0.001
+    assert np.ptp(played[:, 0, 1]) > 0.3  # the constrained leg walks too
