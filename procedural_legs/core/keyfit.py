@@ -16,6 +16,10 @@ plays back stays within the channel's tolerance of every sample, with as few key
   channel and round, one batched fit): a step's swing splits at its apex;
 * a key's two handles are fitted on their own segments (free handles: a landing may be a corner); a
   component whose handles happen to be collinear is marked aligned.
+* channels that move the same points (a leg's rotations, its foot) can be fitted together (``Points``): keys
+  at the same frames, a segment accepted when the points stay within their tolerance (and each channel within
+  its own), the handles of all of them the least-squares fit of the points' and the channels' errors at once,
+  so one joint's error may make up for another's at the foot.
 
 ``evaluate`` is Blender's F-curve Bezier evaluation (constant extrapolation, handles shortened where they
 overlap, the cubic in x solved for the curve parameter); ``fit_many`` verifies its result with it on the
@@ -595,7 +599,8 @@ def _parameter(u, a, b):
 # it) and by 2-5% with Lawson's reweighting towards the least largest error on top, 3-9x slower; but the bake then
 # needs more keys (17,990-20,065, 3-4 passes): every channel's error sits near its tolerance on most frames (not 0 on
 # the keys), a leg's joints add up at its foot, and the foot check keys more frames. Per-channel fits are not the
-# lever towards 5 keys per step; fitting a leg's channels together against its foot error is.
+# lever towards 5 keys per step; fitting a leg's channels together against its foot error is (``Points``: 17,419 ->
+# 14,861 keys, 5.03 -> 4.29 keys per F-curve per step, one pass).
 _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
 
 
