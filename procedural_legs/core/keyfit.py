@@ -258,23 +258,40 @@ class _GroupArrays:
         v = np.einsum("swde,swe->swd", k, rest) - jb[tile]  # the normal equations' right side per frame
         d = y0.shape[1]
         ridge = _RIDGE * self.weight[g]
-        normal = np.empty((len(g), 2 * d, 2 * d))
-        normal[:, :d, :d] = np.einsum("sw,swde->sde", b1 * b1, k)
-        normal[:, :d, d:] = np.einsum("sw,swde->sde", b1 * b2, k)
-        normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
-        normal[:, d:, d:] = np.einsum("sw,swde->sde", b2 * b2, k)
-        diagonal = np.arange(2 * d)
-        normal[:, diagonal, diagonal] += np.concatenate([ridge, ridge], axis=1)
         line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)
-        right = np.concatenate([np.einsum("sw,swd->sd", b1, v) + ridge * line1,
-                                np.einsum("sw,swd->sd", b2, v) + ridge * line2], axis=1)
-        h = _solve_spd(normal, right)
+
+        def solve(rows, omega):  # the handles of segments ``rows``, their frames weighted by omega; the errors
+            w1, w2, kk = omega * b1[rows], omega * b2[rows], k[rows]
+            normal = np.empty((len(rows), 2 * d, 2 * d))
+            normal[:, :d, :d] = np.einsum("sw,swde->sde", w1 * b1[rows], kk)
+            normal[:, :d, d:] = np.einsum("sw,swde->sde", w1 * b2[rows], kk)
+            normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
+            normal[:, d:, d:] = np.einsum("sw,swde->sde", w2 * b2[rows], kk)
+            diagonal = np.arange(2 * d)
+            normal[:, diagonal, diagonal] += np.concatenate([ridge[rows], ridge[rows]], axis=1)
+            right = np.concatenate([np.einsum("sw,swd->sd", w1, v[rows]) + ridge[rows] * line1[rows],
+                                    np.einsum("sw,swd->sd", w2, v[rows]) + ridge[rows] * line2[rows]], axis=1)
+            h = _solve_spd(normal, right)
+            miss = b1[rows, :, None] * h[:, None, :d] + b2[rows, :, None] * h[:, None, d:] - rest[rows]
+            points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], miss)
+            over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile[rows]]
+            channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g[rows]]))
+            channel /= self.ctol[g[rows]][:, None]
+            return h, np.where(inside[tile[rows]], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
+
+        every = np.arange(len(g))
+        h, err = solve(every, np.ones(b1.shape))
+        # segments that just miss: Lawson's reweighting towards the least largest error (frames weighted by their
+        # error), the best of the rounds kept
+        rows = every[(err.max(axis=1) > 1.0) & (err.max(axis=1) <= _LAWSON_RANGE)]
+        omega = np.ones((len(rows), b1.shape[1]))
+        for _round in range(LAWSON if len(rows) else 0):
+            omega = omega * (0.5 + err[rows] / err[rows].max(axis=1, keepdims=True))
+            omega /= omega.max(axis=1, keepdims=True)
+            new_h, new_err = solve(rows, omega)
+            better = new_err.max(axis=1) < err[rows].max(axis=1)
+            h[rows[better]], err[rows[better]] = new_h[better], new_err[better]
         h1, h2 = h[:, :d], h[:, d:]
-        miss = b1[..., None] * h1[:, None] + b2[..., None] * h2[:, None] - rest  # played - samples (S, W, D)
-        points = base[tile] + np.einsum("swqd,swd->swq", jac[tile], miss)
-        over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile]  # (S, W, P)
-        channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g])) / self.ctol[g][:, None]
-        err = np.where(inside[tile], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
         at = np.argmax(err, axis=1)
         return h1, h2, err[np.arange(len(g)), at], first[tile] + at, fa[:, 0], fb[:, 0]
 
@@ -600,7 +617,15 @@ def _parameter(u, a, b):
 # needs more keys (17,990-20,065, 3-4 passes): every channel's error sits near its tolerance on most frames (not 0 on
 # the keys), a leg's joints add up at its foot, and the foot check keys more frames. Per-channel fits are not the
 # lever towards 5 keys per step; fitting a leg's channels together against its foot error is (``Points``: 17,419 ->
-# 14,861 keys, 5.03 -> 4.29 keys per F-curve per step, one pass).
+# 14,537 keys, 5.03 -> 4.20 keys per F-curve per step, one pass).
+# A leg's segment that just misses (by at most _LAWSON_RANGE times) is fitted again LAWSON times with its frames
+# weighted by their error (Lawson's reweighting towards the least largest error), the best fit kept. Measured on
+# bench_bake's terrain walk (1000 frames, 1 mm), the legs fitted together: 14,861 keys (none), 14,681 (one round),
+# 14,537 (two; the leg joints 4.97 -> 4.86 keys per F-curve per own step, at most 5.83 -> 5.70), 14,369 (four, the
+# fit twice as slow); the range 2.0 keys as 1.3 does. (Per channel it did not pay: see above; against the foot it
+# does, the foot being what is measured.)
+LAWSON = 2
+_LAWSON_RANGE = 1.3
 _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
 
 

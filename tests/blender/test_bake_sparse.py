@@ -93,7 +93,7 @@ def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree
     step on every F-curve (a leg's joints against its own steps), a lift, an apex and a landing per step. The legs'
     rotations are fitted together against their feet (each within half a degree), keyed at the same frames:
     measured 4.5 keys a step at most (the fore legs, the longest stance; 5.6 with each rotation fitted alone within
-    its share of the foot tolerance), 3.5 on average; on bench_bake's rough terrain 5.8 at most, 4.3 on average."""
+    its share of the foot tolerance), 3.5 on average; on bench_bake's rough terrain 5.7 at most, 4.2 on average."""
     frames = list(range(1, 241))
     obj = make_rig(frames=(1, 240))
     live = record_feet(obj, frames, preview=True)
