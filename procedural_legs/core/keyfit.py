@@ -306,17 +306,29 @@ class _GroupArrays:
 
 
 def _solve_spd(a, b):
-    """Solutions x of a x = b for (S, n, n) symmetric positive definite matrices and (S, n) right sides, by
-    Gaussian elimination in numpy (no pivoting needed): LAPACK's batched solve wakes OpenBLAS's threads for every
-    small matrix (20x slower on two busy cores)."""
+    """Solutions x of a x = b for (S, n, n) symmetric positive definite matrices and (S, n) right sides: numpy's
+    Cholesky (LAPACK's unblocked one at these sizes), then the two triangular solves in numpy. Not LAPACK's batched
+    solve: it wakes OpenBLAS's threads for every small matrix (20x slower on two busy cores)."""
     n = a.shape[1]
-    m = np.concatenate([a, b[:, :, None]], axis=2)
-    for j in range(n - 1):
-        m[:, j + 1:, j:] -= (m[:, j + 1:, j] / m[:, j, j][:, None])[:, :, None] * m[:, j, None, j:]
-    x = np.empty_like(b)
-    for j in range(n - 1, -1, -1):
-        x[:, j] = (m[:, j, n] - np.einsum("sk,sk->s", m[:, j, j + 1:n], x[:, j + 1:])) / m[:, j, j]
-    return x
+    try:
+        low = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:  # not positive definite in floating point: Gaussian elimination, no pivoting
+        m = np.concatenate([a, b[:, :, None]], axis=2)
+        for j in range(n - 1):
+            m[:, j + 1:, j:] -= (m[:, j + 1:, j] / m[:, j, j][:, None])[:, :, None] * m[:, j, None, j:]
+        low, b = None, m
+    if low is not None:  # forward: L z = b, column by column
+        right = b.copy()
+        for j in range(n):
+            right[:, j] /= low[:, j, j]
+            right[:, j + 1:] -= low[:, j + 1:, j] * right[:, j, None]
+        upper = low.transpose(0, 2, 1)
+    else:
+        upper, right = b[:, :, :n], b[:, :, n].copy()
+    for j in range(n - 1, -1, -1):  # back: U x = right, column by column
+        right[:, j] /= upper[:, j, j]
+        right[:, :j] -= upper[:, :j, j] * right[:, j, None]
+    return right
 
 
 def _fit_groups(x, groups, out, columns):
