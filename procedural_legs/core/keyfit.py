@@ -125,13 +125,41 @@ def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks:
     groups = [_Group.of(g, columns, tol, inner, forced, breaks, len(x)) for g in groups]
     grouped = {c for g in groups for c in g.channels}
     out = [None] * len(y)
-    _fit_alone(x, y, columns, tol, inner, forced, [c for c in range(len(y)) if c not in grouped], out)
-    for g in groups:
-        for c in g.upstream:
-            if out[c] is None:
-                raise ValueError(f"channel {c} moves points of two groups")
-    _fit_groups(x, groups, out, columns)
+    todo = [c for c in range(len(y)) if c not in grouped]
+    for _round in range(4):
+        _fit_alone(x, y, columns, tol, inner, forced, todo, out)
+        for g in groups:
+            for c in g.upstream:
+                if out[c] is None:
+                    raise ValueError(f"channel {c} moves points of two groups")
+        # where the channels fitted alone already move a group's points by more than its tolerance, they are keyed
+        # (the worst frame of each run) and fitted again: the group then has some budget on every frame
+        base = [_upstream_error(x, g, out, columns) for g in groups]
+        todo = []
+        for g, b in zip(groups, base, strict=True):
+            if not g.channels:
+                continue
+            worst = worst_of_runs(np.linalg.norm(b.reshape(len(x), -1, 3), axis=2).max(axis=1),
+                                  g.points.tolerance)
+            for c in g.upstream if len(worst) else ():
+                if len(forced[c]) > 1:  # a channel that does not move keeps its one key
+                    forced[c] = np.union1d(forced[c], np.union1d(np.searchsorted(x, out[c].frames), worst))
+                    todo.append(c)
+        todo = sorted(set(todo))
+        if not todo:
+            break
+    _fit_groups(x, groups, base, out, columns)
     return out
+
+
+def _upstream_error(x, group, out, columns):
+    """(F, Q) how far the channels fitted before ``group`` (in ``out``) move its points, as they play."""
+    points = np.shape(next(iter(group.points.jacobians.values())))[1] if group.points.jacobians else 0
+    error = np.zeros((len(x), 3 * points))
+    for c in group.upstream:
+        jac = np.asarray(group.points.jacobians[c], dtype=np.float64).reshape(len(x), -1, columns[c].shape[1])
+        error += np.einsum("fqd,fd->fq", jac, evaluate(out[c], x) - columns[c])
+    return error
 
 
 def _fit_alone(x, y, columns, tol, inner, forced, todo, out):
@@ -331,20 +359,14 @@ def _solve_spd(a, b):
     return right
 
 
-def _fit_groups(x, groups, out, columns):
+def _fit_groups(x, groups, base, out, columns):
     """The groups' channels into ``out``, each group's keys shared by its channels: searched as ``_fit_alone``
     searches one channel's, a segment fitting when the group's points (with the upstream channels' errors as
-    they play, already in ``out``) and each channel stay within their tolerances; then measured as stored."""
+    they play, ``base``) and each channel stay within their tolerances; then measured as stored."""
+    base = [b for g, b in zip(groups, base, strict=True) if g.channels]
     groups = [g for g in groups if g.channels]
     if not groups:
         return
-    base = []
-    for g in groups:
-        error = np.zeros((len(x), g.jac.shape[1]))
-        for c in g.upstream:
-            jac = np.asarray(g.points.jacobians[c], dtype=np.float64).reshape(len(x), -1, columns[c].shape[1])
-            error += np.einsum("fqd,fd->fq", jac, evaluate(out[c], x) - columns[c])
-        base.append(error)
     arrays = _GroupArrays(groups, base)
     forced = [g.forced for g in groups]
     todo = list(range(len(groups)))

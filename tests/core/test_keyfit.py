@@ -261,3 +261,11 @@ def test_a_group_refuses_non_finite_jacobians_and_bad_tolerances():
     with pytest.raises(ValueError):
         keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.01, 0.01],
                         groups=[keyfit.Points((1, 2), _two_link_jacobians(a1, a2), 0.0)])
+
+
+def test_a_group_that_does_not_move_gets_one_key_per_channel():
+    frames = np.arange(0.0, 40.0)
+    hip, a1, a2, _ = _two_link_walk(np.zeros(40))
+    jacobians = _two_link_jacobians(a1, a2)
+    curves = keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.01, 0.01], groups=[keyfit.Points((1, 2), jacobians, 1e-3)])
+    assert [c.keys for c in curves] == [1, 1, 1]
