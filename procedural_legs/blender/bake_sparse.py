@@ -76,8 +76,8 @@ def refit(frames, values, tolerances, curves, failing, legs=()):
 HALF_DEGREE = float(np.radians(0.5))
 # A leg fitted together keys its rotations at the same frames (what animators prefer: a pose per key). False: each
 # rotation then drops the keys it does not need (keyfit.Points.shared). Measured on bench_bake's terrain walk (1000
-# frames, 1 mm): 14,537 keys shared, 14,445 per rotation (1% fewer; the leg joints 4.86 -> 4.83 keys per F-curve per
-# own step): the joints of a leg move together.
+# frames, 1 mm): 14,241 keys shared, 14,173 per rotation (0.5% fewer; the leg joints 4.74 -> 4.72 keys per F-curve
+# per own step): the joints of a leg move together.
 SHARED_KEYS = True
 _DELTA = 1e-5  # a channel component's step for the jacobians (central differences)
 _MATCH = 0.02  # of the tolerance: how close the numpy pose must put the feet to where Blender put them
