@@ -12,6 +12,8 @@ Each frame (``settle``), after the body offset:
 
 - each group's height target is the body's rule on its own planted feet (``height_weight`` x the mean of foot z -
   rest z), smoothed like the body (``body.smooth``, its time constant); a group with no foot down keeps its value;
+  a group whose hips are held below its target (by its feet's reach or its bound) takes their height instead, so
+  the target never winds up past them (a foot lifting off, its reach no longer holding them, would let them jump);
 - group 0's hips are brought to their target by a lift of the whole body along world +Z (``lift``), never higher
   than its planted feet can reach (``body.reach_cap``, the hard radii);
 - every further group, in order, gets the bend that brings its hips' mean height to its target, or lower, to where
@@ -35,6 +37,7 @@ from .body import reach_cap, smooth
 MAX_BEND = math.radians(30.0)
 _ITERATIONS = 8  # secant steps of a group's bend (its rise is nearly linear in the angle)
 _EXACT = 1e-9  # m: a rise this small is none (flat ground at ride height bends nothing)
+_WINDUP = 1e-6  # m: a group's hips held this far below its height target take their height as the target
 HOLD = 1e-5  # rad: a bend this close to last frame's keeps last frame's (``settle``)
 
 
@@ -217,6 +220,13 @@ def settle(spine: Spine, heights, feet: list, rest: list, planted: list, hips_an
         bend, short = _bends(spine, fm, lift, new, members, animated, feet, rest, planted, hips, height_weight, room)
     if previous is not None:
         bend = [float(b) if abs(a - b) < HOLD else a for a, b in zip(bend, previous, strict=True)]
+    lifted = [list(row) for row in fm]
+    lifted[2][3] += lift
+    for g, (base, legs) in enumerate(zip(transforms(spine, bend), members, strict=True)):
+        if legs:  # a group held below its target (its feet's reach) aims from where it is, not from the target
+            reached = _mean_z(lifted, base, [hips[i] for i in legs]) - animated[g]
+            if reached < new[g] - _WINDUP:
+                new[g] = reached
     return new, lift, bend
 
 

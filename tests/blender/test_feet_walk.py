@@ -159,15 +159,7 @@ def _touch_and_slide(above, xy, sole=None):
     return (above <= TOUCH).any(axis=1), slide
 
 
-# With Bend Spine on (its default) the horse and the cat miss by a hair on this terrain: the horse's hind toe dips
-# 3.3 mm under its rest height on one frame of a toe-off (frame 112), the cat's hind paw slides 2.05 mm rolling onto
-# its toes when left behind; both pass with the spine rigid (as before the spine bend). Issue 13's notes.
-SPINE_NOISE = "issue 13: with the spine bend the horse's toe-off dips 3.3 mm, the cat's paw slides 2.05 mm"
-
-
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human",
-                                  *(pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=SPINE_NOISE))
-                                    for k in ("horse", "cat"))])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "cat"])
 def test_feet_stay_planted_on_rough_ground(kind):
     """Issue 13 item 3 on the noise terrain: the body comes down (and goes up) with the ground, so the planted feet
     stay reached. Must hold (the issue's numbers; animal_walks on bpy 5.0 measured sink 2.6 / 1.4 / 1.7 mm, under
