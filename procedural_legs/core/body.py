@@ -146,9 +146,11 @@ def reach_cap(feet: list, hips: list, radii: list) -> float:
     return cap
 
 
-def _lowest(feet: list, rest: list) -> float:
-    """The lowest planted foot's height against its rest point (rows [x, y, z])."""
-    return min(f[2] - r[2] for f, r in zip(feet, rest, strict=True))
+def _lowest(feet: list, rest: list, tilt, origin) -> float:
+    """The lowest planted foot's height against its rest point (rows [x, y, z]) under the body tilted by ``tilt``
+    about ``origin`` (``tilt_rise``)."""
+    rise = tilt_rise(tilt, origin, rest)
+    return min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True))
 
 
 def tilt_rise(tilt, origin, points: list) -> list:
@@ -195,8 +197,7 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
         hips, radii, origin = reach
         cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
         if hw * cap < th:
-            rise = tilt_rise(new_tilt, origin, rest)
-            th = hw * max(min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True)), cap)
+            th = hw * max(_lowest(feet, rest, new_tilt, origin), cap)
     return smooth(height, th, dt, tau), new_tilt
 
 
@@ -210,9 +211,7 @@ def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list,
     (rows)."""
     if not feet:
         return final
-    rise = tilt_rise(tilt, origin, rest)
-    lowest = min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True))
-    room = height - min(0.0, params.height_weight * lowest)
+    room = height - min(0.0, params.height_weight * _lowest(feet, rest, tilt, origin))
     if not room > 0.0:
         return final
     excess = -reach_cap(feet, hips, radii)
