@@ -16,7 +16,7 @@ from test_controls import _rigify_walking
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_feet_walk import _walking
 
-from procedural_legs.blender import preview, problems, snapshots
+from procedural_legs.blender import bake, preview, problems, snapshots
 
 pytestmark = pytest.mark.usefixtures("rigify")
 
@@ -104,3 +104,29 @@ def test_any_rig_wide_floats_leave_animal_and_control_rigs_finite_and_restored(b
     assert channels(obj) == before_channels
     assert _stretches(obj) == before_stretch
     assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
+
+
+@pytest.mark.parametrize("build", [_spine_rig, _controls_rig], ids=["spine_bend", "controls"])
+def test_a_non_finite_walk_is_never_written_into_the_spine_controls_or_ik_stretch(build, monkeypatch, capsys):
+    """With the setting checks bypassed, a NaN smoothing makes the walk itself non-finite (body, spine bend,
+    control matrices): the last guard still refuses the frame, switches the preview off once, and the bake
+    writes no action."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    obj = build()
+    before_channels, before_stretch = _at(obj, 6)
+    user_action = obj.animation_data.action
+    monkeypatch.setattr(problems, "value_problems", lambda obj: [], raising=False)
+    obj.procedural_legs.body_smoothing = float("nan")
+    capsys.readouterr()
+    obj.procedural_legs.live_preview = True
+    for frame in range(1, 7):
+        bpy.context.scene.frame_set(frame)
+        values_now = [v for row in channels(obj) for part in row[2:] for v in part]
+        assert all(math.isfinite(v) for v in values_now + [s for _, s in _stretches(obj)])
+    assert not obj.procedural_legs.live_preview and "non-finite" in preview.status(obj)
+    assert capsys.readouterr().out.count("switched off") == 1
+    assert channels(obj) == before_channels and _stretches(obj) == before_stretch
+    actions = set(bpy.data.actions)
+    with pytest.raises(bake.BakeError, match="non-finite"):
+        bake.bake(obj)
+    assert set(bpy.data.actions) == actions and obj.animation_data.action == user_action
