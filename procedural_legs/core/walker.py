@@ -503,18 +503,17 @@ def _solve_inputs(config: WalkerConfig, m: np.ndarray, feet: np.ndarray, bend=No
     """(seed, roots, up (3,), pole or None, limits or None, bias (L,)) of ``_solve`` for body ``m`` (and a spine
     rig's ``bend``: each group's chains, poles and limit axes carried by it; a climbing rig's knee poles from the
     feet's ``normals``)."""
-    bent = bend is not None and config.spine is not None and any(b != 0.0 for b in bend)
-    seed = apply(m, spine_mod.bent_points(config.spine, bend, config.chain_rest) if bent else config.chain_rest)
+    seed = apply(m, _bent(config, bend, config.chain_rest))
     roots = seed[:, 0]
     z = m[:3, 2].ravel(order="K")  # np.linalg.norm's own steps (a contiguous copy, its dot), without its overhead
     up = m[:3, 2] / math.sqrt(z.dot(z))
     pole = None
     if _has_pole(config):
-        pole = apply(m, spine_mod.bent_points(config.spine, bend, config.pole) if bent else config.pole)
+        pole = apply(m, _bent(config, bend, config.pole))
     if normals is not None and config.surface == surface_mod.CLIMB:
         pole = surface_mod.knee_poles(roots, feet, normals, up, pole)
     limits = config.limits
-    if bent and limits is not None:
+    if limits is not None and bend is not None and config.spine is not None and any(b != 0.0 for b in bend):
         limits = dataclasses.replace(limits, axis=spine_mod.bent_vectors(config.spine, bend, limits.axis))
     limits = _world_limits(limits, m)
     bias = config.up_bias
@@ -692,16 +691,17 @@ def _spine_of(c: WalkerConfig, heights: list, m: np.ndarray, final: np.ndarray, 
     return heights, final, bend
 
 
-def _bent_rest(config: WalkerConfig, bend) -> np.ndarray:
-    """The chains' rest joints in body space, each group's carried by its spine bend (``bend`` None: as at rest)."""
+def _bent(config: WalkerConfig, bend, points: np.ndarray) -> np.ndarray:
+    """Body-space per-leg ``points`` (the chains' rest joints, poles), each group's carried by its spine bend
+    (``bend`` None or no spine: as they are)."""
     if bend is None or config.spine is None:
-        return config.chain_rest
-    return spine_mod.bent_points(config.spine, bend, config.chain_rest)
+        return points
+    return spine_mod.bent_points(config.spine, bend, points)
 
 
 def hips_of(config: WalkerConfig, state: WalkerState, legs=None) -> np.ndarray:
     """World hips of ``state`` (rows ``legs``, default all): its body's, carried by its spine's bend."""
-    rest = _bent_rest(config, state.spine_bend)[:, 0]
+    rest = _bent(config, state.spine_bend, config.chain_rest)[:, 0]
     return apply(state.body_matrix, rest if legs is None else rest[legs])
 
 
