@@ -21,7 +21,7 @@ import bpy
 import numpy as np
 
 from . import pose, rig, user_channels
-from .cache_keys import fcurve_digest, static_channels
+from .cache_keys import fcurve_digest, floats_key, rna_digest, static_channels
 from .rig import RigError
 from .snapshots import snapshot_of
 
@@ -146,43 +146,6 @@ def sampling_notice(obj, body_bone, sources=None, writes_body=True):
 # --------------------------------------------------------------------------------------------------
 
 
-def _floats(values):
-    return tuple(round(float(v), 9) for v in np.asarray(values, dtype=np.float64).ravel())
-
-
-def _rna_digest(struct, animated, prefix, deps):
-    """Values of the simple RNA properties of ``struct`` (constraint settings), animated ones left out;
-    pointers to objects are named and collected in ``deps``."""
-    out = []
-    for prop in struct.bl_rna.properties:
-        ident = prop.identifier
-        if ident == "rna_type" or prefix + ident in animated:
-            continue
-        try:
-            value = getattr(struct, ident)
-        except (AttributeError, RuntimeError):
-            continue
-        kind = prop.type
-        if kind == "POINTER":
-            if isinstance(value, bpy.types.ID):
-                if isinstance(value, bpy.types.Object):
-                    deps.append(value)
-                value = value.name
-            elif value is not None:
-                continue
-        elif kind == "COLLECTION":
-            value = len(value)
-        elif kind == "FLOAT":
-            value = _floats(value) if getattr(prop, "is_array", False) or not isinstance(value, float) else round(
-                value, 9)
-        elif kind == "ENUM" and getattr(prop, "is_enum_flag", False):
-            value = tuple(sorted(value))
-        elif getattr(prop, "is_array", False):
-            value = tuple(np.asarray(value).ravel().tolist())
-        out.append((ident, value))
-    return tuple(out)
-
-
 def _action_fcurves(action, slot=None):
     if action is None:
         return []
@@ -230,7 +193,7 @@ def anim_digest(id_, deps, keep=None):
         for strip in track.strips:
             curves = [f for f in _action_fcurves(strip.action) if keep(f.data_path)]
             animated |= {f.data_path for f in curves}
-            strips.append((strip.name, strip.action.name if strip.action else None, _floats(
+            strips.append((strip.name, strip.action.name if strip.action else None, floats_key(
                 (strip.frame_start, strip.frame_end, strip.action_frame_start, strip.action_frame_end,
                  strip.influence, strip.repeat, strip.scale, strip.blend_in, strip.blend_out)),
                 strip.blend_type, strip.extrapolation, strip.mute, strip.use_reverse,
@@ -282,17 +245,17 @@ def _object_digest(obj, seen, depth, keep=None, extra=(), digested=()):
     seen.add(obj.name)
     deps = []
     anim, animated = anim_digest(obj, deps, keep)
-    statics = tuple((p, _floats(getattr(obj, p))) for p in _OBJECT_PROPS if p not in animated and p not in digested)
-    constraints = tuple(_rna_digest(c, animated, f'constraints["{c.name}"].', deps) for c in obj.constraints)
+    statics = tuple((p, floats_key(getattr(obj, p))) for p in _OBJECT_PROPS if p not in animated and p not in digested)
+    constraints = tuple(rna_digest(c, animated, f'constraints["{c.name}"].', deps) for c in obj.constraints)
     bone_constraints = []
     for name in extra:
         pose_bone = obj.pose.bones[name]
         prefix = f'pose.bones["{name}"].constraints'
-        bone_constraints.append((name, tuple(_rna_digest(c, animated, f'{prefix}["{c.name}"].', deps)
+        bone_constraints.append((name, tuple(rna_digest(c, animated, f'{prefix}["{c.name}"].', deps)
                                              for c in pose_bone.constraints)))
     parent = None
     if obj.parent is not None:
-        parent = (obj.parent_type, obj.parent_bone, _floats(obj.matrix_parent_inverse),
+        parent = (obj.parent_type, obj.parent_bone, floats_key(obj.matrix_parent_inverse),
                   _object_digest(obj.parent, seen, depth + 1))
     data = _data_digest(obj.data, deps) if obj.type in ("CURVE", "MESH") and depth > 0 else None
     others = tuple(_object_digest(d, seen, depth + 1) for d in {d.name: d for d in deps}.values())

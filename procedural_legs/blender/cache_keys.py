@@ -3,9 +3,12 @@ channels, the object's parents), compared on every frame the preview shows."""
 
 import zlib
 
+import bpy
 import numpy as np
 
 from . import pose, user_channels
+
+_EASED = 2  # keyframe interpolations above BEZIER (SINE ... ELASTIC) also read easing, back, amplitude, period
 
 
 def fcurve_digest(fcurves):
@@ -15,14 +18,62 @@ def fcurve_digest(fcurves):
         count = len(points)
         values = np.empty(count * 6, dtype=np.float32)
         interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
+        eased = 0
         if count:
             points.foreach_get("co", values[: count * 2])
             points.foreach_get("handle_left", values[count * 2: count * 4])
             points.foreach_get("handle_right", values[count * 4:])
             points.foreach_get("interpolation", interpolation)
+            if interpolation.max() > _EASED:  # rare: only then pay the four more reads
+                easing = np.empty(count * 4, dtype=np.float32)
+                for i, name in enumerate(("back", "amplitude", "period")):
+                    points.foreach_get(name, easing[count * i: count * (i + 1)])
+                kinds = np.empty(count, dtype=np.int32)
+                points.foreach_get("easing", kinds)
+                easing[count * 3:] = kinds
+                eased = zlib.crc32(easing.tobytes())
+        modifiers = tuple(rna_digest(m, (), "", []) for m in fcurve.modifiers) if len(fcurve.modifiers) else ()
         parts.append((fcurve.data_path, fcurve.array_index, fcurve.mute, zlib.crc32(values.tobytes()),
-                      zlib.crc32(interpolation.tobytes()), fcurve.extrapolation, len(fcurve.modifiers)))
+                      zlib.crc32(interpolation.tobytes()), eased, fcurve.extrapolation, modifiers))
     return tuple(parts)
+
+
+def floats_key(values):
+    return tuple(round(float(v), 9) for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def rna_digest(struct, animated, prefix, deps):
+    """Values of the simple RNA properties of ``struct`` (a constraint's or an F-curve modifier's settings), animated
+    ones left out;
+    pointers to objects are named and collected in ``deps``."""
+    out = []
+    for prop in struct.bl_rna.properties:
+        ident = prop.identifier
+        if ident == "rna_type" or prefix + ident in animated:
+            continue
+        try:
+            value = getattr(struct, ident)
+        except (AttributeError, RuntimeError):
+            continue
+        kind = prop.type
+        if kind == "POINTER":
+            if isinstance(value, bpy.types.ID):
+                if isinstance(value, bpy.types.Object):
+                    deps.append(value)
+                value = value.name
+            elif value is not None:
+                continue
+        elif kind == "COLLECTION":
+            value = len(value)
+        elif kind == "FLOAT":
+            value = floats_key(value) if getattr(prop, "is_array", False) or not isinstance(value, float) else round(
+                value, 9)
+        elif kind == "ENUM" and getattr(prop, "is_enum_flag", False):
+            value = tuple(sorted(value))
+        elif getattr(prop, "is_array", False):
+            value = tuple(np.asarray(value).ravel().tolist())
+        out.append((ident, value))
+    return tuple(out)
 
 
 def rounded_key(matrix):

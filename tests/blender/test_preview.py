@@ -109,7 +109,8 @@ def _states(obj):
 
 
 @pytest.mark.parametrize("trigger", ["setting", "environment", "environment_modifier", "animation", "frame_start",
-                                     "fps", "rest_pose", "rest_pose_head"])
+                                     "fps", "rest_pose", "rest_pose_head", "key_easing", "key_back",
+                                     "fcurve_modifier"])
 def test_cache_is_invalidated_by_each_trigger(trigger):
     ground_obj = plane()
     s = scene()
@@ -118,6 +119,12 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     body.keyframe_insert("location", index=1, frame=START)
     body.location.y = 1.0
     body.keyframe_insert("location", index=1, frame=END)
+    fcurve = next(f for f in user_channels.action_fcurves(obj)
+                  if f.data_path.endswith("location") and f.array_index == 1)
+    if trigger in ("key_easing", "key_back"):  # an eased key whose easing settings change below
+        fcurve.keyframe_points[0].interpolation = "BACK"
+    elif trigger == "fcurve_modifier":  # a modifier whose settings change below
+        fcurve.modifiers.new("NOISE").strength = 0.0
     obj.procedural_legs.live_preview = True
     for f in range(START, 21):
         s.frame_set(f)
@@ -131,10 +138,14 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     elif trigger == "environment_modifier":
         ground_obj.modifiers.new("Lift", "DISPLACE").strength = 0.05  # same transform, moved vertices
     elif trigger == "animation":
-        fcurve = next(f for f in user_channels.action_fcurves(obj)
-                      if f.data_path.endswith("location") and f.array_index == 1)
         fcurve.keyframe_points[-1].co.y = 2.0
         fcurve.update()
+    elif trigger == "key_easing":
+        fcurve.keyframe_points[0].easing = "EASE_IN"
+    elif trigger == "key_back":
+        fcurve.keyframe_points[0].back = 4.0
+    elif trigger == "fcurve_modifier":
+        fcurve.modifiers[0].strength = 0.3
     elif trigger == "frame_start":
         s.frame_start = 5
     elif trigger == "fps":
