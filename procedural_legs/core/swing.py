@@ -110,6 +110,20 @@ def position(start: np.ndarray, target: np.ndarray, progress: np.ndarray, height
     return np.array([point(*row) for row in rows], dtype=float).reshape(n, 3)
 
 
+def path(start: np.ndarray, target: np.ndarray, apex: np.ndarray, codes: np.ndarray, up: np.ndarray,
+         count: int) -> np.ndarray:
+    """Points (N,count+1,3) of each swing's path (``point``'s curve, by its path parameter s = k / count: start,
+    ..., target) from ``start`` (N,3) to ``target`` (N,3) rising ``apex`` (N,) along ``up`` (N,3), and (N,count+1)
+    how high each point is over the start -> target segment (``apex * arc(s)``)."""
+    s = np.linspace(0.0, 1.0, count + 1)
+    start = np.asarray(start, dtype=float)
+    lift = np.asarray(apex, dtype=float)[:, None] * arc(np.broadcast_to(s, (len(start), count + 1)),
+                                                        np.asarray(codes)[:, None])
+    points = (start[:, None, :] + (np.asarray(target, dtype=float) - start)[:, None, :] * travel(s)[None, :, None]
+              + np.asarray(up, dtype=float)[:, None, :] * lift[:, :, None])
+    return points, lift
+
+
 def sample_params(count: int) -> np.ndarray:
     """Path parameters (count,) of the clearance samples: their ``travel`` is evenly spaced, k / (count+1)."""
     h = np.arange(1, count + 1) / (count + 1.0)

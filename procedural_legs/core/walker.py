@@ -724,15 +724,17 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
 
 def _footholds(config: WalkerConfig, idx: np.ndarray, aim: np.ndarray, rest_w: np.ndarray,
                hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-               start: np.ndarray | None = None, height: np.ndarray | None = None):
+               start: np.ndarray | None = None, height: np.ndarray | None = None,
+               leaving: np.ndarray | None = None):
     """``_footholds_gen`` of one rig run on its own (see there; ``rest_w``: the rest points of all its legs)."""
     return _run_casts([_footholds_gen(_search_of(config), idx, aim, rest_w[idx], hip_landing, ground, rest_landing,
-                                      start, height)])[0]
+                                      start, height, leaving=leaving)])[0]
 
 
 def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray,
                    hip_landing: np.ndarray, ground: Ground, rest_landing: np.ndarray | None = None,
-                   start: np.ndarray | None = None, height: np.ndarray | None = None, fan: bool = True):
+                   start: np.ndarray | None = None, height: np.ndarray | None = None, fan: bool = True,
+                   leaving: np.ndarray | None = None):
     """Footholds for lifting legs ``idx`` (rows of ``search``'s per-leg arrays): aims (m,3), their rest points (m,3),
     hips at landing (m,3), rest points at landing (m,3) or None, swing starts (m,3) or None (no swing: init).
     Returns (ok (m,), points (m,3), normals (m,3), apex (m,): the swing apex clearing the ground on the way, see
@@ -756,9 +758,11 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
 
     A climbing rig's search (``fan``) first casts from each hip at landing toward its aim: a surface hit on the
     way (a wall ahead, the ceiling once on the wall) is the foothold where it is hit, within the slope limit and
-    the reach; the other legs search as above (``_reach_toward``)."""
+    the reach; the other legs search as above (``_reach_toward``). With ``leaving`` (m,3), the normals of the
+    surfaces the feet lift from, each swing found is then checked along its own path (``_swing_over``)."""
     if search.climb and fan:
-        return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height))
+        return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height,
+                                         leaving))
     stance = None
     if rest_landing is not None:
         # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
@@ -829,13 +833,14 @@ _REACH_MARGIN = 0.01  # m: a surface hit this much short of the aim, from the hi
 
 def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: np.ndarray, hip_landing: np.ndarray,
                   ground: Ground, rest_landing: np.ndarray | None, start: np.ndarray | None,
-                  height: np.ndarray | None):
+                  height: np.ndarray | None, leaving: np.ndarray | None = None):
     """A climbing rig's foothold search (``_footholds_gen``'s ``fan``): two casts from each hip at landing, one
     toward its aim, one toward the point a reach (the leg's) above it and a reach beyond: a surface hit on the first
     more than ``_REACH_MARGIN`` short of the aim, else one hit on the second (a wall just past the aim), facing the
     hip, within the slope limit and the reach radius, and with ``leg_clearance`` clear of the environment on the line
     to the hip and on the leg's last segment toward its knee (``_knee_ends``, ``_chord_clear``), is the foothold
-    (apex: the step height); the other legs search as a rig on the ground does."""
+    (apex: the step height); the other legs search as a rig on the ground does. With swing ``start`` and
+    ``leaving`` normals, every swing found then passes ``_swing_over``."""
     m = len(idx)
     ok, pts, nrm = np.zeros(m, bool), np.zeros((m, 3)), np.zeros((m, 3))
     apex = np.array(search.step_height[idx], dtype=float)
@@ -885,7 +890,65 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
                                           hip_landing[rest_rows], ground, part(rest_landing), part(start),
                                           part(height), fan=False)
         ok[rest_rows], pts[rest_rows], nrm[rest_rows], apex[rest_rows] = found
+    if start is not None and leaving is not None and ok.any():
+        ok, apex = yield from _swing_over(search, idx, ok, pts, nrm, apex, start, leaving, ground)
     return ok, pts, nrm, apex
+
+
+_PATH_CHORDS = 16  # a climbing swing's path is checked as this many lines (``_swing_over``)
+_PATH_APEXES = np.arange(1, 9) / 8.0  # shares of the way from its apex to max_apex a cut swing tries
+
+
+def _swing_over(search: _SearchLegs, idx: np.ndarray, ok: np.ndarray, pts: np.ndarray, nrm: np.ndarray,
+                apex: np.ndarray, start: np.ndarray, leaving: np.ndarray, ground: Ground):
+    """A climbing rig's swings checked along the path they take: each found foothold (``ok``; ``pts``, ``nrm``) is
+    swung to from ``start`` rising along ``surface.swing_up`` of ``leaving`` and ``nrm`` (the search's casts along
+    the swing look along the frame's down: over an edge, where the frame has turned part of the way, that is not
+    the way the swing rises), its ``apex`` first raised to pass a convex edge between the two surfaces
+    (``surface.convex_apex``); then the path (``swing.path``, ``_PATH_CHORDS`` lines), lowered by up to
+    ``clearance_margin`` along the way it rises, must not hit the environment (``_lines_hit``; the foot's touch at
+    either end is no hit): a swing from a box's top down to the floor past its far face, or across a step, rises
+    until it passes the edge, at the lowest of ``_PATH_APEXES`` of the way to ``max_apex`` that clears (one more
+    round of casts); one no apex up to ``max_apex`` clears is refused (the leg stays planted). Returns (ok, apex)."""
+    rows = np.flatnonzero(ok)
+    legs, st, tg, n0, n1 = idx[rows], start[rows], pts[rows], leaving[rows], nrm[rows]
+    up = surface_mod.swing_up(n0, n1)
+    codes, cap = search.swing_curve[legs], search.max_apex[legs]
+    over = surface_mod.convex_apex(st, tg, n0, n1, up, codes, search.clearance_margin,
+                                   _CONVEX_SLACK * search.step_height[legs])
+    a = np.minimum(np.maximum(apex[rows], over), np.maximum(cap, apex[rows]))
+    cut = yield from _path_cut(search, st, tg, a, up, codes, ground)
+    ok, apex = ok.copy(), np.array(apex, dtype=float, copy=True)
+    if cut.any():
+        c = np.flatnonzero(cut)
+        k = len(_PATH_APEXES)
+        tries = a[c, None] + np.maximum(cap[c] - a[c], 0.0)[:, None] * _PATH_APEXES[None, :]
+        again = yield from _path_cut(search, np.repeat(st[c], k, axis=0), np.repeat(tg[c], k, axis=0),
+                                     tries.ravel(), np.repeat(up[c], k, axis=0), np.repeat(codes[c], k), ground)
+        clear = ~again.reshape(len(c), k)
+        some = clear.any(axis=1)
+        a[c] = np.where(some, tries[np.arange(len(c)), np.argmax(clear, axis=1)], a[c])
+        ok[rows[c[~some]]] = False
+    apex[rows] = a
+    return ok, apex
+
+
+_PATH_TOUCH = 1e-3  # m: a hit this close to a swing's start or target is the foot on its surface (``_path_cut``)
+
+
+def _path_cut(search: _SearchLegs, start: np.ndarray, target: np.ndarray, apex: np.ndarray, up: np.ndarray,
+              codes: np.ndarray, ground: Ground):
+    """(N,) whether each swing's path (``swing.path``) lowered along ``up`` by its height over the start -> target
+    segment, at most ``clearance_margin``, hits the environment anywhere but within ``_PATH_TOUCH`` of its ends
+    (one round of casts, ``_lines_hit``)."""
+    points, lift = swing.path(start, target, apex, codes, up, _PATH_CHORDS)
+    low = points - up[:, None, :] * np.minimum(lift, search.clearance_margin)[:, :, None]
+    hit, at = yield from _lines_hit(low[:, :-1].reshape(-1, 3), low[:, 1:].reshape(-1, 3), ground,
+                                    search.cast_length)
+    k = _PATH_CHORDS
+    off = np.minimum(np.linalg.norm(at - np.repeat(start, k, axis=0), axis=1),
+                     np.linalg.norm(at - np.repeat(target, k, axis=0), axis=1))
+    return (hit & (off > _PATH_TOUCH)).reshape(-1, k).any(axis=1)
 
 
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
@@ -1106,27 +1169,37 @@ _CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance ca
 def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: list, ground: Ground, cast: float):
     """``good`` with the candidates whose line from just above the foothold to any of ``ends`` ((N,3) each, NaN
     rows: none; the hip at landing, where it will be when the foot lifts again, the leg's last segment at both)
-    hits the environment refused (one round of casts, only for the good ones; a generator like ``_probe``). Every
-    ray is cast ``cast`` metres, the hits past its end dropped: the ground sees the same query for a candidate
-    whatever else is cast with it (a heightfield marches a ray in steps of the call's longest ray)."""
+    hits the environment refused (``_lines_hit``: one round of casts, only for the good ones)."""
     rows = np.flatnonzero(good)
     if not len(rows):
         return good
     start = pts[rows] + _CHORD_LIFT * nrm[rows]
     rows, origins, ends = (np.concatenate(a) for a in zip(*((rows, start, e[rows]) for e in ends), strict=True))
-    span = ends - origins
-    length = np.sqrt(np.einsum("ij,ij->i", span, span))
-    length = np.where(np.isfinite(length), length, 0.0)
-    rows, origins, span, length = (a[length > 1e-9] for a in (rows, origins, span, length))
-    if not len(rows):
-        return good
-    (hit, pts, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], np.full(len(rows), cast))]
-    hit = hit & (np.einsum("ij,ij->i", pts - origins, span) < length * length)
+    hit, _ = yield from _lines_hit(origins, ends, ground, cast)
     if not hit.any():
         return good
     good = good.copy()
     good[rows[hit]] = False
     return good
+
+
+def _lines_hit(origins: np.ndarray, ends: np.ndarray, ground: Ground, cast: float):
+    """Which lines from ``origins`` (N,3) to ``ends`` (N,3) (NaN or zero length: none) hit the environment before
+    their end, and where: (hit (N,), points (N,3)), one round of casts (a generator like ``_probe``). Every ray is
+    cast ``cast`` metres, the hits past its line's end dropped: the ground sees the same query for a line whatever
+    else is cast with it (a heightfield marches a ray in steps of the call's longest ray)."""
+    span = ends - origins
+    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    length = np.where(np.isfinite(length), length, 0.0)
+    rows = np.flatnonzero(length > 1e-9)
+    hit, at = np.zeros(len(origins), bool), np.zeros((len(origins), 3))
+    if not len(rows):
+        return hit, at
+    o, d = origins[rows], span[rows]
+    (h, p, _), = yield [(ground, ("chord", cast), o, d / length[rows, None], np.full(len(rows), cast))]
+    hit[rows] = h & (np.einsum("ij,ij->i", p - o, d) < length[rows] * length[rows])
+    at[rows] = p
+    return hit, at
 
 
 def _run_casts(gens: list) -> list:
@@ -1475,7 +1548,8 @@ def _advanced(progress: float, share: float) -> float:
 
 def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float):
     """One rig's frame, a generator the driver (``_step_rigs``) advances: it yields its lift request (None, or
-    (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts), lists) and
+    (lifting legs, aims, their rest points, hips at landing, rest points at landing, swing starts, the body's offset
+    at their rest points, the normals of the surfaces they lift from), lists) and
     receives the footholds found ((ok, points, normals, apex) lists; None without a request); it returns the new
     state without IK (joints and ik_status None) and what the IK needs: (final body, feet (L,3), planted flags, the
     spine's bend or None).
@@ -1515,7 +1589,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     else:
         rest_lift = [rest_w[i] for i in idx]
         ok, pts, nrm, apx = yield (idx, aims, rest_lift, hip_landing, rest_landing, [feet_now[i] for i in idx],
-                                   [state.body_height + u for u in body_mod.tilt_rise(s_tilt, origin, rest_lift)])
+                                   [state.body_height + u for u in body_mod.tilt_rise(s_tilt, origin, rest_lift)],
+                                   [s_normals[i] for i in idx])
         if not all(ok):
             for i, found in zip(idx, ok, strict=True):
                 if not found:
@@ -1536,18 +1611,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                 _with_rows(a, lifted, rows) for a, rows in ((swing_start, ss), (swing_target, tg), (duration, du),
                                                            (apex, ap), (normals, nr), (steps, sp)))
             if up is not None:  # a climbing rig's swings rise away from the surface left and the one landed on
+                # (high enough to pass the edges on the way: the search's ``_swing_over``)
                 up = np.array(up, copy=True)
                 up[lifted] = surface_mod.swing_up(state.normals[lifted], normals[lifted])
                 up.setflags(write=False)
-                # and high enough to pass outside a convex edge between them (a box's top edge)
-                over = surface_mod.convex_apex(swing_start[lifted], swing_target[lifted], state.normals[lifted],
-                                               normals[lifted], up[lifted], cfg.swing_curve[lifted],
-                                               cfg.clearance_margin, _CONVEX_SLACK * cfg.step_height[lifted])
-                if (over > apex[lifted]).any():
-                    apex = np.array(apex, copy=True)
-                    apex[lifted] = np.minimum(np.maximum(apex[lifted], over), cfg.max_apex[lifted])
-                    apex.setflags(write=False)
-                    ap = apex.tolist()
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
@@ -1616,18 +1683,19 @@ def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
     for rigs in groups.values():
         cfg = b.configs[rigs[0]]
         if len(rigs) == 1:
-            legs, aims, rest, hip_landing, rest_landing, start, height = lifts[rigs[0]]
+            legs, aims, rest, hip_landing, rest_landing, start, height, leaving = lifts[rigs[0]]
             search = _search_of(cfg)
         else:
             parts = [lifts[r] for r in rigs]
             legs = [b.starts[r] + i for r, part in zip(rigs, parts, strict=True) for i in part[0]]
-            aims, rest, hip_landing, rest_landing, start, height = ([row for part in parts for row in part[j]]
-                                                                    for j in range(1, 7))
+            aims, rest, hip_landing, rest_landing, start, height, leaving = (
+                [row for part in parts for row in part[j]] for j in range(1, 8))
             search = _search_legs(b, cfg)
         members.append(rigs)
         gens.append(_footholds_gen(search, np.array(legs, dtype=np.intp), np.array(aims), np.array(rest),
                                    np.array(hip_landing), grounds[rigs[0]], np.array(rest_landing),
-                                   start=np.array(start), height=np.array(height)))
+                                   start=np.array(start), height=np.array(height),
+                                   leaving=np.array(leaving) if search.climb else None))
     for rigs, found in zip(members, _run_casts(gens), strict=True):
         ok, pts, nrm, apx = (a.tolist() for a in found)
         if len(rigs) == 1:

@@ -9,6 +9,7 @@ import pytest
 import rigs
 
 from procedural_legs.core import metrics, surface, swing, terrain, walker
+from procedural_legs.core import transforms as tf
 
 DT = 1 / 30
 
@@ -202,3 +203,38 @@ def test_climbing_knees_solved_later_match_step(up_the_wall):
         assert (status == states[f].ik_status).all()
     one = walker.solve_joints([cfg], unsolved[:1])[0][0]  # one state: the per-state path
     np.testing.assert_allclose(one, states[111].joints, rtol=0, atol=1e-9)
+
+
+def test_a_swing_from_a_box_top_down_past_its_far_face_rises_over_the_edge():
+    """A foot stepping from a box's top down to the floor just past its far face (top and floor parallel: no convex
+    edge between the two surfaces, ``convex_apex`` 0), searched in the surface frame of a body going over the edge
+    (turned 18 degrees down the far face): its swing rises along the two surfaces' normals, not the frame's up the
+    casts along the swing look down, and its path passes over the edge by the clearance margin. (Before,
+    ``_swing_over``'s check of the path, the walk over the box cut the edge 6.4 mm deep on one frame.)"""
+    cfg, g = climber(), box_on_the_floor()
+    frame = tf.compose(tf.rotation_from_vector([-0.3133, 0.0, 0.0]), [0.0, -0.32, 1.5])
+    ground = surface.FrameGround(g, frame)
+    back = tf.inverse_rigid(frame)
+
+    def seen(*points):
+        return tf.apply(back, np.array(points, dtype=float))
+
+    leg = np.array([5])
+    start = seen([0.67, 2.65, 0.5])  # on the top, 5 cm before the far face (y = 2.7)
+    rest_w = np.zeros((cfg.legs, 3))
+    rest_w[5] = seen([0.76, 2.72, 0.54])[0]
+    leaving = tf.apply_vectors(back, np.array([[0.0, 0.0, 1.0]]))
+    ok, pts, nrm, apex = walker._footholds(cfg, leg, seen([0.76, 2.88, 0.49]), rest_w, seen([0.16, 2.95, 0.76]),
+                                           ground, seen([0.76, 2.79, 0.52]), start=start, height=np.zeros(1),
+                                           leaving=leaving)
+    assert ok[0]
+    target, normal = tf.apply(frame, pts)[0], tf.apply_vectors(frame, nrm)[0]
+    assert target[1] > 2.7 and abs(target[2]) < 1e-9 and normal[2] > 0.999, "on the floor past the far face"
+    up = surface.swing_up(leaving, nrm)
+    s = np.linspace(0.0, 1.0, 401)
+    path = swing.position(np.repeat(start, len(s), axis=0), np.repeat(pts, len(s), axis=0), s, np.full(len(s), apex[0]),
+                          np.full(len(s), cfg.swing_curve[5]), np.repeat(up, len(s), axis=0))
+    world = tf.apply(frame, path)
+    assert _depth(g, world).max() == 0.0, "the foot never inside the box"
+    edge = np.flatnonzero((world[:-1, 1] < 2.7) & (world[1:, 1] >= 2.7))  # where it passes over the edge
+    assert len(edge) == 1 and world[edge[0]:edge[0] + 2, 2].min() > 0.5 + 0.99 * cfg.clearance_margin
