@@ -865,6 +865,7 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
             hips = np.concatenate([hip_landing[rows]] * 2)
             rest_l = np.concatenate([(rest if rest_landing is None else rest_landing)[rows]] * 2)
             knees = _knee_ends(np.tile(search.knee[idx[rows]], (2, 1)), p, q, hips, rest_l)
+            good = yield from _lip_clear(good, p, q, hips, ground, search.clearance_margin)
             good = yield from _chord_clear(good, p, q, [hips, knees], ground, search.cast_length)
         took = np.zeros(k, bool)
         for j in (0, 1):
@@ -949,6 +950,35 @@ def _path_cut(search: _SearchLegs, start: np.ndarray, target: np.ndarray, apex: 
     off = np.minimum(np.linalg.norm(at - np.repeat(start, k, axis=0), axis=1),
                      np.linalg.norm(at - np.repeat(target, k, axis=0), axis=1))
     return (hit & (off > _PATH_TOUCH)).reshape(-1, k).any(axis=1)
+
+
+def _lip_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, ground: Ground, margin: float):
+    """``good`` with the footholds (``pts``, normals ``nrm``) whose surface does not go on ``margin`` toward the hip
+    (``hips``, across the surface) refused: a ray from ``margin`` over the surface there back along the normal must meet
+    a surface turned less than 20 degrees from the foothold's within ``margin`` / 2 of that point. A foothold a fan
+    cast finds on a box's face just under its top edge (the hip over the top) is refused: the leg reaching down over
+    the lip would touch the edge. One round of casts, only for the good ones (a generator like ``_probe``)."""
+    rows = np.flatnonzero(good)
+    if not len(rows):
+        return good
+    p, q = pts[rows], nrm[rows]
+    way = hips[rows] - p
+    way -= q * np.einsum("ij,ij->i", way, q)[:, None]
+    size = np.sqrt(np.einsum("ij,ij->i", way, way))
+    some = size > 1e-9
+    rows, p, q, way, size = rows[some], p[some], q[some], way[some], size[some]
+    if not len(rows):
+        return good
+    on = p + way * (margin / size)[:, None]
+    (hit, at, n), = yield [(ground, ("lip", 2.0 * margin), on + margin * q, -q, np.full(len(rows), 2.0 * margin))]
+    off = at - on
+    fine = (hit & (np.sqrt(np.einsum("ij,ij->i", off, off)) <= 0.5 * margin)
+            & (np.einsum("ij,ij->i", n, q) > surface_mod._TURNED))
+    if fine.all():
+        return good
+    good = good.copy()
+    good[rows[~fine]] = False
+    return good
 
 
 def _first_good(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, valid: np.ndarray, k: int,
@@ -1409,13 +1439,20 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
 
 def _knee_normals(state: WalkerState) -> np.ndarray:
     """The normals a climbing rig's knees bend away from (``surface.knee_poles``): a planted foot's surface's, and
-    for a foot in the air from the way its swing rises at lift-off (away from the surface it left and the one it
-    lands on: off a box's edge it goes over) to its landing surface's, along its progress. A ground rig's state: its
-    normals (unused)."""
+    for a foot in the air, along its progress, from the surface it left (at lift-off, as while it stood there) to the
+    way its swing rises half way (away from the surface it left and the one it lands on: off a box's edge it goes
+    over) and on to its landing surface's. The surface left is the landing normal mirrored about the way the swing
+    rises (``surface.swing_up`` is their unit sum). Before, the knee turned at once to the way the swing rises when
+    the foot lifted: a foot lifting from a box's face to its top swung its knee over the top edge, the leg's last
+    segment through it. A ground rig's state: its normals (unused)."""
     if state.swing_up is None or state.planted.all():
         return state.normals
+    up, landing = state.swing_up, state.normals
+    left = 2.0 * np.einsum("ij,ij->i", up, landing)[:, None] * up - landing
     p = np.clip(state.progress, 0.0, 1.0)[:, None]
-    return (1.0 - p) * state.swing_up + p * state.normals
+    first = np.minimum(2.0 * p, 1.0)
+    second = np.maximum(2.0 * p - 1.0, 0.0)
+    return np.where(p < 0.5, (1.0 - first) * left + first * up, (1.0 - second) * up + second * landing)
 
 
 def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float) -> WalkerState:

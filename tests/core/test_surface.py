@@ -238,3 +238,29 @@ def test_a_swing_from_a_box_top_down_past_its_far_face_rises_over_the_edge():
     assert _depth(g, world).max() == 0.0, "the foot never inside the box"
     edge = np.flatnonzero((world[:-1, 1] < 2.7) & (world[1:, 1] >= 2.7))  # where it passes over the edge
     assert len(edge) == 1 and world[edge[0]:edge[0] + 2, 2].min() > 0.5 + 0.99 * cfg.clearance_margin
+
+
+def test_a_lifting_knee_turns_from_the_surface_left():
+    """A climbing foot's knee pole normal (``walker._knee_normals``) is the surface it left at lift-off (as while it
+    stood there), the way its swing rises half way, the landing surface's at landing: from a box's face (-y) to its top
+    (+z), the knee does not swing over the top edge the moment the foot lifts."""
+    face, top = np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    up = surface.swing_up(face[None], top[None])[0]
+    s = walker.init_state(climber(), rigs.body(), terrain.flat())
+    n = len(s.feet)
+    for p, want in ((0.0, face), (0.5, up), (1.0 - 1e-9, top), (0.25, 0.5 * (face + up))):
+        state = dataclasses.replace(s, progress=np.full(n, p), normals=np.tile(top, (n, 1)),
+                                    swing_up=np.tile(up, (n, 1)))
+        np.testing.assert_allclose(walker._knee_normals(state)[0], want, atol=1e-6)
+
+
+def test_a_foothold_on_a_face_just_under_its_top_edge_is_refused():
+    """``walker._lip_clear``: a foothold whose surface does not go on ``margin`` toward the hip (a box's face 1 mm
+    under its top edge, the hip over the top) is refused; 5 cm under it, kept."""
+    g = box_on_the_floor()  # the box's near face at y = 1.5, its top at z = 0.5
+    pts = np.array([[0.0, 1.5, 0.499], [0.0, 1.5, 0.45]])
+    nrm = np.array([[0.0, -1.0, 0.0], [0.0, -1.0, 0.0]])
+    hips = np.array([[0.0, 1.7, 0.8], [0.0, 1.7, 0.8]])
+    gen = walker._lip_clear(np.ones(2, bool), pts, nrm, hips, g, 0.02)
+    good = walker._run_casts([gen])[0]
+    assert good.tolist() == [False, True]
