@@ -1889,8 +1889,14 @@ def solve_joints(configs: Sequence[WalkerConfig] | WalkerBatch, states: Sequence
 
 
 def with_joints(state: WalkerState, joints: np.ndarray, ik_status: np.ndarray) -> WalkerState:
-    """``state`` with its solved chains (from ``solve_joints``) attached."""
-    return dataclasses.replace(state, joints=_frozen(joints), ik_status=_frozen(ik_status, np.int8))
+    """``state`` with its solved chains (from ``solve_joints``) attached: a shallow copy of the frozen state with
+    the two fields set (``dataclasses.replace`` runs ``__init__`` through every field, 4x the cost; a state has no
+    ``__post_init__``)."""
+    new = object.__new__(WalkerState)
+    fields = vars(new)
+    fields.update(vars(state))
+    fields["joints"], fields["ik_status"] = _frozen(joints), _frozen(ik_status, np.int8)
+    return new
 
 
 def velocities(body_matrices: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
