@@ -135,19 +135,21 @@ class ChainWriter:
             self._static_channels = (snapshot, *user_channels(obj, snapshot, self.bone_names, frame, animated))
         return self._static_channels[1:]
 
-    def rotations(self, joints_armature, root_parent_matrices, locations, scales, orientations=None):
+    def rotations(self, joints_armature, root_parent_matrices, locations, scales, orientations=None, tips=True):
         """Same as ``rotations_batched`` with mathutils, one bone at a time: for the handful of bones of a
         rig, a few mathutils calls per bone cost far less than numpy's fixed cost per call.
         ``root_parent_matrices``: numpy matrices or mathutils Matrices.
 
         ``orientations``: {bone name: 3x3 Matrix} armature-space orientations to give those bones instead of
-        aiming them at the next joint (foot alignment)."""
+        aiming them at the next joint (foot alignment). ``tips`` False: the tip bones' pose matrices are left out
+        of the matrices returned (no bone of the chain is posed under them; ``apply`` needs the rotations only)."""
         quats = {}
         matrices = {}
         joints_all = np.asarray(joints_armature, dtype=np.float64).tolist()  # Vector() of a list is cheap
         for leg, rows in enumerate(self.scalar):
             parent = to_matrix(root_parent_matrices[leg])
             joints = joints_all[leg]
+            last = len(rows) - 1
             for k, (name, offset, local_next, connected) in enumerate(rows):
                 base = parent @ offset
                 scale = tuple(scales[name])  # (the same object for a tuple)
@@ -163,11 +165,13 @@ class ChainWriter:
                     have = local_next if unit else Vector((local_next.x * scale[0], local_next.y * scale[1],
                                                            local_next.z * scale[2]))
                     q = have.rotation_difference(want)
+                quats[name] = q[:]  # a tuple
+                if k == last and not tips:
+                    break
                 local = q.to_matrix()
                 if not unit:
                     local = local @ Matrix.Diagonal(scale)  # columns times the bone's own scale
                 pose_matrix = base @ local.to_4x4()
-                quats[name] = q[:]  # a tuple
                 matrices[name] = pose_matrix
                 parent = pose_matrix
         return quats, matrices
@@ -712,7 +716,7 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
         orientations = foot_orientations(obj, writer, object_world, body_world, foot_normals)
     if foot_rotations is not None:
         orientations = {**(orientations or {}), **foot_bone_orientations(writer, object_world, foot_rotations)}
-    quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations)
+    quats, _ = writer.rotations(joints_arm, parents, locations, scales, orientations, tips=False)
     # The legs first: ``write`` checks their values before writing any, and the body's were checked above, so
     # a non-finite pose leaves the rig as it was (the legs were computed from ``overrides``, not the channels).
     writer.write(obj, quats)  # tags the object for update
