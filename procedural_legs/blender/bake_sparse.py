@@ -46,8 +46,10 @@ def fit(frames, values, tolerances, breaks=None, legs=()):
     (``LegFit``): channels fitted together against their foot's points."""
     channels = list(values)
     number = {c.data_path: i for i, c in enumerate(channels)}
+    quaternions = {c.data_path for c in channels if c.prop == "rotation_quaternion"}
     groups = [keyfit.Points(tuple(number[p] for p in leg.own), {number[p]: j for p, j in leg.jacobians.items()},
-                            leg.tolerance, SHARED_KEYS) for leg in legs]
+                            leg.tolerance, SHARED_KEYS, tuple(number[p] for p in leg.own if p in quaternions))
+              for leg in legs]
     curves = keyfit.fit_many(frames, [values[c] for c in channels], [tolerances[c.data_path] for c in channels],
                              breaks=None if breaks is None else [breaks.get(c.data_path, ()) for c in channels],
                              groups=groups)

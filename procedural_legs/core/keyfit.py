@@ -85,12 +85,16 @@ class Points:
     sampled value), linear in the channels' errors (the second order term at a 1 mm tolerance is of the order of
     a micrometre). Channels in ``jacobians`` but not in ``channels`` are fitted on their own first (a body the legs
     hang from): their errors then count against the points' tolerance. ``shared`` False: after the shared fit, each
-    channel drops the keys it does not need (``_thin``), the points still within tolerance."""
+    channel drops the keys it does not need (``_thin``), the points still within tolerance. ``quaternions``: the
+    channels of ``channels`` that are rotation quaternions Blender normalises before it turns a bone by them: only
+    the part of their error that turns them counts against their tolerance (``_turn``), their length free within
+    ``LENGTH`` times it."""
 
     channels: tuple
     jacobians: dict
     tolerance: float
     shared: bool = True
+    quaternions: tuple = ()
 
 
 def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks: Sequence | None = None,
@@ -197,6 +201,7 @@ class _Group:
     points: Points
     ctol: np.ndarray  # the own channels' tolerances (inner: float32 storage kept out)
     forced: np.ndarray
+    unit: np.ndarray  # (N,) bool: the own channel is a quaternion Blender normalises (``Points.quaternions``)
 
     @classmethod
     def of(cls, group, columns, tol, inner, forced, breaks, count):
@@ -216,15 +221,17 @@ class _Group:
             np.array([0])
         return cls(own, [c for c in group.jacobians if c not in own], widths, y,
                    np.concatenate(jac, axis=2) if jac else np.zeros((count, 0, 0)), group,
-                   np.array([inner[c] for c in own]), group_forced)
+                   np.array([inner[c] for c in own]), group_forced,
+                   np.array([c in group.quaternions for c in own], dtype=bool))
 
 
 class _GroupArrays:
     """Every group padded to the same shape for batched segment fits: values Y (G, F, D); per frame the normal
-    matrix K = J^T J / tol^2 + diag(1 / channel tol^2) (G, F, D, D) and J^T base / tol^2 (G, F, D); the jacobians J
-    (G, F, Q, D), the other channels' point errors base (G, F, Q) and each point's tolerance there (G, F, P):
-    where the upstream channels alone (``allowed``, else ``base``) miss the points' tolerance, the group must not
-    make it worse."""
+    matrix K = J^T J / tol^2 + W (G, F, D, D) and J^T base / tol^2 (G, F, D), W the channels' own weights
+    (1 / channel tol^2; a quaternion's along its sample's direction 1 / LENGTH^2: its length turns nothing); the
+    jacobians J (G, F, Q, D), the other channels' point errors base (G, F, Q) and each point's tolerance there
+    (G, F, P): where the upstream channels alone (``allowed``, else ``base``) miss the points' tolerance, the group
+    must not make it worse; ``along`` (G, F, D) each quaternion's sample direction (0 on the other channels')."""
 
     def __init__(self, groups, base, allowed=None):
         count = len(groups[0].y)
@@ -238,6 +245,7 @@ class _GroupArrays:
         self.weight = np.ones((size, d))  # 1 / tol^2 of each component's channel (padding: 1)
         self.member = np.zeros((size, d, n))  # component -> own channel
         self.ctol = np.ones((size, n))
+        self.along = np.zeros((size, count, d))
         for i, (g, b) in enumerate(zip(groups, base, strict=True)):
             width, rows = g.y.shape[1], g.jac.shape[1]
             self.y[i, :, :width] = g.y
@@ -246,10 +254,21 @@ class _GroupArrays:
             self.weight[i, :width] = np.repeat(1.0 / g.ctol ** 2, g.widths)
             self.member[i, np.arange(width), np.repeat(np.arange(len(g.widths)), g.widths)] = 1.0
             self.ctol[i, :len(g.ctol)] = g.ctol
+            unit = np.repeat(g.unit, g.widths)
+            if unit.any():
+                length = np.sqrt((g.y * g.y) @ self.member[i, :width, :len(g.widths)])
+                self.along[i, :, :width] = np.where(unit, g.y / np.maximum(length @ self.member[i, :width,
+                                                                                             :len(g.widths)].T,
+                                                                           1e-300), 0.0)
         self.tol = np.array([g.points.tolerance for g in groups])
         scaled = self.jac / self.tol[:, None, None, None]
         self.k = np.einsum("gfqd,gfqe->gfde", scaled, scaled)
         self.k[..., np.arange(d), np.arange(d)] += self.weight[:, None, :]
+        # a quaternion's weight along its sample: 1 / LENGTH^2 instead of 1 / tol^2
+        radial = np.sqrt(np.maximum(self.weight - 1.0 / LENGTH ** 2, 0.0))
+        same = np.einsum("gdn,gen->gde", self.member, self.member)[:, None] * radial[:, None, :, None] * \
+            radial[:, None, None, :]
+        self.k -= same * self.along[..., :, None] * self.along[..., None, :]
         self.jb = np.einsum("gfqd,gfq->gfd", scaled, self.base / self.tol[:, None, None])
         upstream = np.zeros_like(self.base)
         for i, b in enumerate(base if allowed is None else allowed):
@@ -269,14 +288,14 @@ class _GroupArrays:
         u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
         gi = g[:, None]
         data = (u, inside, self.y[gi, idx], self.y[g, a], self.y[g, b], self.k[gi, idx], self.jb[gi, idx],
-                self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], g, a)
+                self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], self.along[gi, idx], g, a)
         return _best_fractions(lambda rows, pairs: self._handles(tuple(v[rows] for v in data), pairs), len(seg),
                                1.0 if rescue else None)
 
     def _handles(self, data, pairs):
         """The segments of ``data`` fitted with each pair of handle fractions of ``pairs``, in one batch: (h1, h2,
         error over tolerance, worst frame, a, b), the pairs one after the other."""
-        u, inside, samples, y0, y3, k, jb, jac, base, ptol, g, first = data
+        u, inside, samples, y0, y3, k, jb, jac, base, ptol, along, g, first = data
         weights = [_inner_weights(u, inside, samples, y0, y3, fa, fb) for fa, fb in pairs]
         b1, b2, rest = (np.concatenate(part) for part in zip(*weights, strict=True))  # (P S, W[, D])
         fa = np.repeat([pair[0] for pair in pairs], len(u))[:, None]
@@ -301,10 +320,10 @@ class _GroupArrays:
                                     np.einsum("sw,swd->sd", w2, v[rows]) + ridge[rows] * line2[rows]], axis=1)
             h = _solve_spd(normal, right)
             miss = b1[rows, :, None] * h[:, None, :d] + b2[rows, :, None] * h[:, None, d:] - rest[rows]
-            points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], miss)
+            channel, turned = _turn(miss, along[tile[rows]], self.member[g[rows]][:, None],
+                                    self.ctol[g[rows]][:, None])
+            points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], turned)
             over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile[rows]]
-            channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g[rows]]))
-            channel /= self.ctol[g[rows]][:, None]
             return h, np.where(inside[tile[rows]], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
 
         every = np.arange(len(g))
@@ -327,10 +346,33 @@ class _GroupArrays:
         """(F,) error over tolerance of group ``i`` on every frame with its channels played as ``played`` (F, D)."""
         width = played.shape[1]
         miss = played - self.y[i, :, :width]
-        points = self.base[i] + np.einsum("fqd,fd->fq", self.jac[i, :, :, :width], miss)
+        channel, turned = _turn(miss, self.along[i, :, :width], self.member[i, :width], self.ctol[i])
+        points = self.base[i] + np.einsum("fqd,fd->fq", self.jac[i, :, :, :width], turned)
         over = np.linalg.norm(points.reshape(len(points), -1, 3), axis=2) / self.ptol[i]
-        channel = np.sqrt((miss * miss) @ self.member[i, :width]) / self.ctol[i]
         return np.maximum(over.max(axis=1), channel.max(axis=1))
+
+
+# A quaternion's played length may be off its sample's by this share (it turns nothing: Blender normalises it); the
+# fit uses it as one more freedom of a segment. Measured on bench_bake's terrain walk (1000 frames, 1 mm, bpy 5.0), the
+# legs' joints per own step (mean / max): the whole quaternion held within its tolerance 4.74 / 5.57, its length free
+# within 0.15: 4.43 / 5.10, within 0.25: 4.37 / 5.00 (the played lengths 0.75-1.25).
+LENGTH = 0.25
+
+
+def _turn(miss, along, member, ctol):
+    """Each channel's error ``miss`` (..., D) over its tolerance ``ctol`` (..., N) (``member`` (..., D, N): component
+    -> channel): (..., N) its norm, but for a quaternion (``along`` (..., D): its sample's direction, 0 on other
+    channels) the part that turns it over its played length (the turn's tangent), or its length's error over
+    ``LENGTH`` where that is more; and (..., D) the error as it moves the points: a quaternion's over its played
+    length (to first order, what it turns once normalised)."""
+    total = np.einsum("...d,...dn->...n", miss * miss, member)
+    radial = np.einsum("...d,...dn->...n", miss * along, member)
+    length = np.maximum(1.0 + radial, 0.5)
+    unit = np.einsum("...d,...dn->...n", along * along, member) > 0.5
+    turn = np.sqrt(np.maximum(total - radial * radial, 0.0)) / length
+    error = np.where(unit, np.maximum(turn / ctol, np.abs(radial) / LENGTH), np.sqrt(total) / ctol)
+    share = np.einsum("...n,...dn->...d", np.where(unit, length, 1.0), member)
+    return error, miss / np.where(share > 0.0, share, 1.0)
 
 
 def _solve_spd(a, b):
@@ -417,7 +459,8 @@ def _thin(x, groups, base, out, columns):
                     others.append(b + sum(error_of(g, c, starts[o], width) for o, (c, width) in
                                           enumerate(zip(g.channels, g.widths, strict=True)) if o != j))
                     singles.append(_Group([g.channels[j]], [], [g.widths[j]], columns[g.channels[j]],
-                                          g.jac[:, :, starts[j]:starts[j + 1]], g.points, g.ctol[j:j + 1], g.forced))
+                                          g.jac[:, :, starts[j]:starts[j + 1]], g.points, g.ctol[j:j + 1], g.forced,
+                                          g.unit[j:j + 1]))
                 rows = []
                 for i, ((g, _), single) in enumerate(zip(members, singles, strict=True)):
                     keys = np.searchsorted(x, out[single.channels[0]].frames)

@@ -269,3 +269,44 @@ def test_a_group_that_does_not_move_gets_one_key_per_channel():
     jacobians = _two_link_jacobians(a1, a2)
     curves = keyfit.fit_many(frames, [hip, a1, a2], [3e-4, 0.01, 0.01], groups=[keyfit.Points((1, 2), jacobians, 1e-3)])
     assert [c.keys for c in curves] == [1, 1, 1]
+
+
+def _quaternion_jacobians(a1, a2):
+    """The two-link foot against each angle given as a quaternion about z (w, x, y, z), normalised as Blender
+    normalises a bone's: the angle 2 atan2(z, w) moves with (w, z) as (-2 z, 2 w) / |q|^2, not with the length."""
+    angles = _two_link_jacobians(a1, a2)
+    out = {0: angles[0]}
+    for c, a in ((1, a1[:, 0]), (2, a2[:, 0])):
+        dq = np.zeros((len(a), 4))
+        dq[:, 0], dq[:, 3] = -2.0 * np.sin(0.5 * a), 2.0 * np.cos(0.5 * a)  # d angle / d (w, z) at unit length
+        out[c] = angles[c] * dq[:, None, None, :]
+    return out
+
+
+def test_quaternions_fitted_together_count_only_what_turns_them():
+    """A leg's rotations as quaternions Blender normalises (``Points.quaternions``): only the part of a
+    quaternion's error that turns it counts against its half degree, its length free within ``keyfit.LENGTH``:
+    the foot within 1 mm and each joint within half a degree on every frame once the played quaternions are
+    normalised, with fewer keys than the same fit holding every component (the quaternion's length too)."""
+    frames = np.arange(0.0, 360.0)
+    hip, a1, a2, foot = _two_link_walk(frames)
+
+    def quaternion(a):
+        return np.column_stack([np.cos(0.5 * a[:, 0]), np.zeros((len(a), 2)), np.sin(0.5 * a[:, 0])])
+
+    def angle(q):
+        return 2.0 * np.arctan2(q[:, 3], q[:, 0])[:, None]
+
+    tolerances = [3e-4, keyfit.rotation_tolerance(HALF_DEGREE), keyfit.rotation_tolerance(HALF_DEGREE)]
+    channels = [hip, quaternion(a1), quaternion(a2)]
+    jacobians = _quaternion_jacobians(a1, a2)
+    curves = keyfit.fit_many(frames, channels, tolerances,
+                             groups=[keyfit.Points((1, 2), jacobians, 1e-3, quaternions=(1, 2))])
+    played = [keyfit.evaluate(c, frames) for c in curves]
+    assert np.linalg.norm(_two_link_foot(played[0], angle(played[1]), angle(played[2])) - foot, axis=1).max() <= 1e-3
+    for c, a in ((1, a1), (2, a2)):
+        assert np.abs(angle(played[c]) - a).max() <= HALF_DEGREE
+        length = np.linalg.norm(played[c], axis=1)
+        assert np.abs(length - 1.0).max() <= keyfit.LENGTH
+    held = keyfit.fit_many(frames, channels, tolerances, groups=[keyfit.Points((1, 2), jacobians, 1e-3)])
+    assert curves[1].keys < held[1].keys
