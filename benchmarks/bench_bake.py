@@ -18,8 +18,10 @@ baked by our bake operator (``bpy.ops.procedural_legs.bake``) against ``bpy.ops.
 six-legged armature posed by IK constraints toward keyframed targets (the stepping pattern above), same
 process, interleaved; it prints the speedup (the goal: at least 4x) and the rays our bake casts per frame
 (and per frame per leg), counted in a separate, untimed run. Then the same walk baked with sparse keys
-(``mode="SPARSE"``, 1 mm), each leg's keys shared by its rotations and per rotation: keys per F-curve per step
-(the leg joints' and the body's apart), the largest distance of a baked foot from the live walk on any frame and
+(``mode="SPARSE"``, 1 mm), each leg's keys shared by its rotations and per rotation, the sample hexapod
+(``sample_scenes/hexapod_robot``) and a Rigify-generated quadruped walking through its controls over noise
+ground, each baked the same way: keys per F-curve per step (a leg's channels against its own leg's steps, the
+body's apart; the goal: at most five), the largest distance of a baked foot from the live walk on any frame and
 the bake's seconds.
 
 Each case is built afresh and run ``--repeat`` times (``--repeat-many`` for 50 rigs or more), the three
@@ -43,13 +45,14 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import procedural_legs  # noqa: E402
+from procedural_legs import demo  # noqa: E402
 from procedural_legs.blender import (  # noqa: E402
     action_api,
     bake,
+    bake_keys,
     bake_sparse,
     creatures,
     ops,
-    rig,
     scene_motion,
     scenery,
 )
@@ -171,50 +174,102 @@ def terrain_table(row):
 
 
 def _feet(obj, frames, preview):
-    """(F, L, 3) world feet of ``obj`` on every frame, posed by the live preview or by its action."""
-    tips = [leg.tip_bone for leg in obj.procedural_legs.legs if leg.enabled]
+    """(F, L, 3) world feet of ``obj`` on every frame (the tails of the legs' last bones, which the bake verifies),
+    posed by the live preview or by its action."""
+    tips = [leg.tip for leg in bake_keys.leg_chains(obj)]
     obj.procedural_legs.live_preview = preview
     feet = []
-    for frame in range(1, frames + 1):
+    for frame in frames:
         bpy.context.scene.frame_set(frame)
         feet.append(bake.foot_positions(obj, tips))
     return np.array(feet)
 
 
 def sparse_case(frames, distance, tolerance=None, shared=True):
-    """The terrain walk baked with sparse keys: keys per F-curve per step (steps: the lifts of each leg in the
-    live walk, counted from its feet) and the largest distance of a baked foot from the live walk's on any
-    frame, measured here (preview on, then the baked action) besides the bake's own check. ``shared``: the keys of
-    a leg fitted together at the same frames on all its rotations (``bake_sparse.SHARED_KEYS``), else per rotation."""
-    tolerance = tolerance or bake.DEFAULT_TOLERANCE
+    """The terrain walk baked with sparse keys (``sparse_measure``). ``shared``: the keys of a leg fitted together at
+    the same frames on all its rotations (``bake_sparse.SHARED_KEYS``), else per rotation."""
     bake_sparse.SHARED_KEYS, before = shared, bake_sparse.SHARED_KEYS
-    obj, legs, environment = _terrain_walker(frames, distance)
-    for leg in legs:
-        ops.add_leg(obj, leg.bones[-1], len(leg.bones))
-    obj.procedural_legs.environment = environment
-    live = _feet(obj, frames, preview=True)
-    moving = np.linalg.norm(np.diff(live, axis=0), axis=2) > 1e-4  # (F-1, L): over 0.1 mm a frame
-    leg_steps = (np.diff(moving.astype(np.int8), axis=0) == 1).sum(axis=0) + moving[0]
-    steps = float(np.mean(leg_steps))
-    start = time.perf_counter()
     try:
-        result = bake.bake(obj, 1, frames, mode="SPARSE", tolerance=tolerance)
+        obj, legs, environment = _terrain_walker(frames, distance)
+        for leg in legs:
+            ops.add_leg(obj, leg.bones[-1], len(leg.bones))
+        obj.procedural_legs.environment = environment
+        return {"rig": "terrain hexapod", **sparse_measure(obj, 1, frames, tolerance), "shared": shared}
     finally:
         bake_sparse.SHARED_KEYS = before
+
+
+def sample_sparse_case(name="hexapod_robot", tolerance=None):
+    """A sample scene's walk (``demo.build_sample``) baked with sparse keys (``sparse_measure``)."""
+    sample = demo.build_sample(name)
+    obj = bpy.data.objects[sample.rig]
+    return {"rig": f"sample {name}", **sparse_measure(obj, sample.frame_start, sample.frame_end, tolerance),
+            "shared": bake_sparse.SHARED_KEYS}
+
+
+def rigify_sparse_case(kind="basic_quadruped", tolerance=None, walk=160, stand=40, distance=4.0):
+    """A Rigify-generated ``kind`` (its metarig generated) walking through its controls (Detect Legs' Controls
+    output) ``distance`` m along -Y in ``walk`` frames over animal_walks' noise terrain (``terrain.noise(0.3, 3.0,
+    1)``), then standing ``stand`` frames, baked with sparse keys (``sparse_measure``): the keys are the controls'."""
+    import addon_utils  # Blender's module: importable once bpy is
+
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 1 + walk + stand
+    scene.render.fps = 24
+    environment = scenery.new_collection("Environment")
+    scenery.terrain("Ground", terrain.noise(0.3, 3.0, 1).height_at, size=(5.0, 7.0), resolution=0.05,
+                    center=(0.0, -2.0), collection=environment)
+    getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
+    if bpy.ops.pose.rigify_generate() != {"FINISHED"}:
+        raise RuntimeError(f"rigify_generate failed on the {kind} metarig")
+    obj = bpy.context.object
+    bpy.ops.object.mode_set(mode="OBJECT")
+    ops.detect_legs(obj)
+    obj.procedural_legs.environment = environment
+    keyed = 1 + np.arange(walk + stand + 1)
+    along = np.minimum(keyed - 1, walk) / walk * distance
+    scene_motion.key_transforms(obj, keyed, np.column_stack([0 * along, -along, 0 * along]), np.zeros(len(keyed)))
+    return {"rig": f"rigify {kind} ({obj.procedural_legs.output_mode.lower()})",
+            **sparse_measure(obj, 1, 1 + walk + stand, tolerance), "shared": bake_sparse.SHARED_KEYS}
+
+
+def sparse_measure(obj, first, last, tolerance=None):
+    """``obj``'s walk over frames ``first``..``last`` baked with sparse keys (``mode="SPARSE"``): keys per F-curve
+    per step (steps: the walker's own lifts of each leg over the frames, ``WalkerState.steps``: a foot that lands and
+    lifts again on the next frame steps twice, where its tip never stands still; a leg's channels, its bones' and its
+    target and pole controls', against its own leg's steps, the other channels against the mean) and the largest
+    distance of a baked foot from the live walk's on any frame, measured here (preview on, then the baked action)
+    besides the bake's own check."""
+    tolerance = tolerance or bake.DEFAULT_TOLERANCE
+    frames = range(first, last + 1)
+    live = _feet(obj, frames, preview=True)
+    record = demo.record_walk(obj, bpy.context.scene, first, last)
+    lifts = dict(zip(record.leg_names, record.states[-1].steps - record.states[0].steps, strict=True))
+    legs = bake_keys.leg_chains(obj)
+    leg_steps = np.array([lifts[leg.name] for leg in legs])
+    steps = float(np.mean(leg_steps))
+    leg_of = {}
+    for number, (leg, setting) in enumerate(zip(legs, (s for s in obj.procedural_legs.legs if s.enabled),
+                                                strict=True)):
+        for name in (*leg.bones, setting.target_control, setting.pole_control):
+            if name:
+                leg_of[name] = number
+    start = time.perf_counter()
+    result = bake.bake(obj, first, last, mode="SPARSE", tolerance=tolerance)
     seconds = time.perf_counter() - start
     played = _feet(obj, frames, preview=False)
     curves = action_api.fcurves(action_api.assigned(obj))
     keys = np.array([len(fc.keyframe_points) for fc in curves])
     per_curve = keys / steps
-    # each leg bone's F-curves against the steps of its own leg (the body's and the object's: the mean)
-    leg_of = {name: leg for leg, setting in enumerate(obj.procedural_legs.legs)
-              for name in rig.chain_bone_names(obj, setting.tip_bone, setting.chain_length)}
     own = keys / np.array([leg_steps[leg_of[b]] if (b := _bone_of(fc.data_path)) in leg_of else steps
                            for fc in curves], dtype=np.float64)
     joint = np.array([_bone_of(fc.data_path) in leg_of for fc in curves])
-    return {"frames": frames, "tolerance": tolerance, "shared": shared, "seconds": seconds, "keys": result.keys,
+    others = own[~joint] if (~joint).any() else np.zeros(1)
+    return {"frames": len(frames), "tolerance": tolerance, "seconds": seconds, "keys": result.keys,
             "joints_mean": float(own[joint].mean()), "joints_max": float(own[joint].max()),
-            "others_mean": float(own[~joint].mean()), "others_max": float(own[~joint].max()),
+            "others_mean": float(others.mean()), "others_max": float(others.max()),
             "fcurves": len(per_curve), "steps_per_leg": steps, "steps_of_each_leg": leg_steps.tolist(),
             "keys_per_curve_step": float(per_curve.mean()), "keys_per_curve_step_max": float(per_curve.max()),
             "keys_per_curve_own_step_max": float(own.max()),
@@ -228,24 +283,25 @@ def _bone_of(data_path):
 
 
 def sparse_table(rows):
-    """The sparse rows (``sparse_case``) as a Markdown table."""
+    """The sparse rows (``sparse_measure``) as a Markdown table."""
     rows = rows if isinstance(rows, list) else [rows]
     lines = [
-        f"The same walk baked with sparse keys (tolerance {1000 * rows[0]['tolerance']:g} mm): keys per F-curve per "
-        "step (mean / max over the F-curves; steps: lifts per leg in the live walk; the leg joints' against their own "
-        "leg's steps, the body's and the object's against the mean) and the largest distance of a baked foot from the "
-        "live walk on any frame; a leg's keys shared by its rotations or per rotation", "",
-        "| frames | steps per leg | leg keys | F-curves | keys | keys per F-curve per step (goal <= 5) | "
-        "max per F-curve | leg joints per own step, mean / max | body and object, mean / max | worst F-curve | "
-        "baked vs live, max mm | bake's own check mm | passes | seconds |", "|" + "---|" * 14]
+        f"Walks baked with sparse keys (tolerance {1000 * rows[0]['tolerance']:g} mm): keys per F-curve per step (mean "
+        "/ max over the F-curves; steps: the walker's lifts per leg; a leg's channels (its bones', its controls') "
+        "against their own leg's steps, the body's and the object's against the mean) and the largest distance of a "
+        "baked foot from the live walk on any frame; a leg's keys shared by its rotations or per rotation", "",
+        "| rig | frames | steps per leg | leg keys | F-curves | keys | keys per F-curve per step | max per F-curve | "
+        "leg channels per own step, mean / max (goal <= 5) | body and object, mean / max | worst F-curve | "
+        "baked vs live, max mm | bake's own check mm | passes | seconds (build) |", "|" + "---|" * 15]
     for row in rows:
         lines.append(
-            f"| {row['frames']} | {row['steps_per_leg']:.1f} ({'/'.join(map(str, row['steps_of_each_leg']))}) | "
-            f"{'shared' if row['shared'] else 'per rotation'} | {row['fcurves']} | {row['keys']} | "
-            f"{row['keys_per_curve_step']:.2f} | {row['keys_per_curve_step_max']:.2f} | {row['joints_mean']:.2f} / "
-            f"{row['joints_max']:.2f} | {row['others_mean']:.2f} / {row['others_max']:.2f} | "
-            f"{row['keys_per_curve_own_step_max']:.2f} ({row['worst_curve']}) | {1000 * row['deviation']:.3f} | "
-            f"{1000 * row['bake_check']:.3f} | {row['passes']} | {row['seconds']:.2f} |")
+            f"| {row['rig']} | {row['frames']} | {row['steps_per_leg']:.1f} "
+            f"({'/'.join(map(str, row['steps_of_each_leg']))}) | {'shared' if row['shared'] else 'per rotation'} | "
+            f"{row['fcurves']} | {row['keys']} | {row['keys_per_curve_step']:.2f} | "
+            f"{row['keys_per_curve_step_max']:.2f} | {row['joints_mean']:.2f} / {row['joints_max']:.2f} | "
+            f"{row['others_mean']:.2f} / {row['others_max']:.2f} | {row['keys_per_curve_own_step_max']:.2f} "
+            f"({row['worst_curve']}) | {1000 * row['deviation']:.3f} | {1000 * row['bake_check']:.3f} | "
+            f"{row['passes']} | {row['seconds']:.2f} ({row['phases'].get('build', 0.0):.2f}) |")
     return "\n".join(lines)
 
 
@@ -310,7 +366,7 @@ def main(argv=None):
             print(terrain_table(row))
             print()
             print(sparse_table([sparse_case(args.terrain_frames, args.terrain_distance, shared=shared)
-                                for shared in (True, False)]))
+                                for shared in (True, False)] + [sample_sparse_case(), rigify_sparse_case()]))
             print()
         for count in args.rigs:
             runs = args.repeat if count < 50 else args.repeat_many
