@@ -300,28 +300,36 @@ class _GroupArrays:
         b1, b2, rest = (np.concatenate(part) for part in zip(*weights, strict=True))  # (P S, W[, D])
         fa = np.repeat([pair[0] for pair in pairs], len(u))[:, None]
         fb = np.repeat([pair[1] for pair in pairs], len(u))[:, None]
-        tile = np.tile(np.arange(len(u)), len(pairs))
-        k, y0, y3, g = k[tile], y0[tile], y3[tile], g[tile]
-        v = np.einsum("swde,swe->swd", k, rest) - jb[tile]  # the normal equations' right side per frame
-        d = y0.shape[1]
+        count, width, d = samples.shape
+        tile = np.tile(np.arange(count), len(pairs))
+        y0, y3, g = y0[tile], y3[tile], g[tile]
+        # the normal equations' right side per frame, pair by pair (K is the same for every pair: not copied)
+        v = np.concatenate([np.einsum("swde,swe->swd", k, part) for part in np.split(rest, len(pairs))]) - jb[tile]
+        flat = k.reshape(count, width, d * d)
         ridge = _RIDGE * self.weight[g]
         line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)
 
         def solve(rows, omega):  # the handles of segments ``rows``, their frames weighted by omega; the errors
-            w1, w2, kk = omega * b1[rows], omega * b2[rows], k[rows]
+            w1, w2 = omega * b1[rows], omega * b2[rows]
+            # the three blocks sum_w c_w K_w (c: b1 b1, b1 b2, b2 b2 weighted), one batched product per pair
+            weights = np.stack([w1 * b1[rows], w1 * b2[rows], w2 * b2[rows]], axis=1)  # (R, 3, W)
+            if len(rows) == len(tile):  # every segment with every pair, the pairs one after the other
+                blocks = np.concatenate([np.matmul(part, flat) for part in np.split(weights, len(pairs))])
+            else:
+                blocks = np.matmul(weights, flat[tile[rows]])
+            blocks = blocks.reshape(len(rows), 3, d, d)
             normal = np.empty((len(rows), 2 * d, 2 * d))
-            normal[:, :d, :d] = np.einsum("sw,swde->sde", w1 * b1[rows], kk)
-            normal[:, :d, d:] = np.einsum("sw,swde->sde", w1 * b2[rows], kk)
-            normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
-            normal[:, d:, d:] = np.einsum("sw,swde->sde", w2 * b2[rows], kk)
+            normal[:, :d, :d] = blocks[:, 0]
+            normal[:, :d, d:] = blocks[:, 1]
+            normal[:, d:, :d] = blocks[:, 1].transpose(0, 2, 1)
+            normal[:, d:, d:] = blocks[:, 2]
             diagonal = np.arange(2 * d)
             normal[:, diagonal, diagonal] += np.concatenate([ridge[rows], ridge[rows]], axis=1)
             right = np.concatenate([np.einsum("sw,swd->sd", w1, v[rows]) + ridge[rows] * line1[rows],
                                     np.einsum("sw,swd->sd", w2, v[rows]) + ridge[rows] * line2[rows]], axis=1)
             h = _solve_spd(normal, right)
             miss = b1[rows, :, None] * h[:, None, :d] + b2[rows, :, None] * h[:, None, d:] - rest[rows]
-            channel, turned = _turn(miss, along[tile[rows]], self.member[g[rows]][:, None],
-                                    self.ctol[g[rows]][:, None])
+            channel, turned = _turn(miss, along[tile[rows]], self.member[g[rows]], self.ctol[g[rows]][:, None])
             points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], turned)
             over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile[rows]]
             return h, np.where(inside[tile[rows]], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
@@ -360,18 +368,18 @@ LENGTH = 0.25
 
 
 def _turn(miss, along, member, ctol):
-    """Each channel's error ``miss`` (..., D) over its tolerance ``ctol`` (..., N) (``member`` (..., D, N): component
-    -> channel): (..., N) its norm, but for a quaternion (``along`` (..., D): its sample's direction, 0 on other
-    channels) the part that turns it over its played length (the turn's tangent), or its length's error over
-    ``LENGTH`` where that is more; and (..., D) the error as it moves the points: a quaternion's over its played
-    length (to first order, what it turns once normalised)."""
-    total = np.einsum("...d,...dn->...n", miss * miss, member)
-    radial = np.einsum("...d,...dn->...n", miss * along, member)
+    """Each channel's error ``miss`` (..., W, D) over its tolerance ``ctol`` (..., N) (``member`` (..., D, N):
+    component -> channel): (..., W, N) its norm, but for a quaternion (``along`` (..., W, D): its sample's
+    direction, 0 on other channels) the part that turns it over its played length (the turn's tangent), or its
+    length's error over ``LENGTH`` where that is more; and (..., W, D) the error as it moves the points: a
+    quaternion's over its played length (to first order, what it turns once normalised)."""
+    total = (miss * miss) @ member
+    radial = (miss * along) @ member
     length = np.maximum(1.0 + radial, 0.5)
-    unit = np.einsum("...d,...dn->...n", along * along, member) > 0.5
+    unit = (along * along) @ member > 0.5
     turn = np.sqrt(np.maximum(total - radial * radial, 0.0)) / length
     error = np.where(unit, np.maximum(turn / ctol, np.abs(radial) / LENGTH), np.sqrt(total) / ctol)
-    share = np.einsum("...n,...dn->...d", np.where(unit, length, 1.0), member)
+    share = np.where(unit, length, 1.0) @ np.swapaxes(member, -1, -2)
     return error, miss / np.where(share > 0.0, share, 1.0)
 
 
@@ -599,46 +607,77 @@ def _forced_keys(y: np.ndarray, tol: float, breaks) -> np.ndarray:
     return np.unique(np.concatenate(keys))
 
 
-_TRIES = 4  # segment ends tested per channel and round
-_GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the last segment's length
+_TRIES = 4  # segment ends tested per chain and round
+_GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the length searched so far
 _SPLIT = np.arange(1, _TRIES + 1) / (_TRIES + 1)  # with one: fractions of the open interval
+_FIRST = 4  # frames: the first length searched from a key
+_SPAN = 48  # frames between the starts of the chains searched at once (besides the forced keys)
 
 
 def _fit_keys(x, forced, channels, error) -> dict:
     """From each channel's (or group's) first key, the next key is the farthest frame (up to its next forced key)
     whose segment still fits: ``error`` (S, 3) rows (channel, first, last frame index) -> (S,) the segments' errors
-    over their tolerance (1: just fits). Each round tests four ends per channel: with no failing end known yet 1,
-    2, 4 and 8 times the length of the channel's last segment, then four points inside the interval between the
-    farthest end that fits and the nearest that does not, until they are neighbours; every channel advances
-    in lockstep, one batched fit per round. Returns {channel: key indices}."""
+    over their tolerance (1: just fits). Which key follows a key depends on that key alone (``_chains``), so the
+    chain of keys is searched from many frames at once: from every forced key and every ``_SPAN`` frames, each
+    search running to the next such start (the first pass), then from where each stopped until it lands on a key
+    another search already went on from (the second): the keys are then followed from the first frame, the same
+    keys as one search from it alone, in far fewer rounds of batched fits. Returns {channel: key indices}."""
     count = len(x)
     keys = {c: forced[c] for c in channels if len(forced[c]) == 1}
     active = np.array([c for c in channels if len(forced[c]) > 1], dtype=np.int64)
     if not len(active):
         return keys
     n = len(active)
-    is_key = np.zeros((n, count), dtype=bool)
     nxt = np.empty((n, count), dtype=np.int64)  # the first forced key after each frame
+    rows, starts, stops = [], [], []
     for row, c in enumerate(active):
         f = forced[c]
-        is_key[row, f] = True
         nxt[row] = f[np.minimum(np.searchsorted(f, np.arange(count), side="right"), len(f) - 1)]
-    rows = np.arange(n)
-    pos = np.zeros(n, dtype=np.int64)  # the last key placed
+        split = np.union1d(f[:-1], np.arange(0, count - 1, _SPAN))
+        rows.append(np.full(len(split), row))
+        starts.append(split)
+        stops.append(np.append(split[1:], count - 1))
+    follows = np.full((n, count), -1, dtype=np.int64)  # the key after each key found (-1: not searched from)
+    rows, starts, stops = np.concatenate(rows), np.concatenate(starts), np.concatenate(stops)
+    last = _chains(x, active, nxt, follows, rows, starts, stops, None, error)
+    # the second pass: on from every first-pass search's last key until it meets a key searched from already
+    known = follows >= 0
+    again = (last < count - 1) & ~known[rows, last]
+    _chains(x, active, nxt, follows, rows[again], last[again], np.full(int(again.sum()), count - 1), known, error)
+    for row, c in enumerate(active):
+        chain = [0]
+        while chain[-1] < count - 1:
+            chain.append(int(follows[row, chain[-1]]))
+        keys[c] = np.array(chain, dtype=np.int64)
+    return keys
+
+
+def _chains(x, active, nxt, follows, rows, pos, stops, known, error):
+    """Searches (chains) in lockstep, chain i of row ``rows[i]`` (channel ``active[row]``) from frame ``pos[i]``:
+    each round tests four ends per chain, with no failing end known yet ``_FIRST`` frames on, then 1, 1.5, 2 and 3
+    times as far as the farthest that fits, then four points inside the interval between the farthest end that
+    fits and the nearest that does not, until they are neighbours: the next key (so it depends on the key alone),
+    written into ``follows``; a chain stops at ``stops[i]`` or beyond, or on a key ``known`` (rows, frames) to have
+    been searched from. Returns each chain's last key."""
+    count = len(x)
+    pos = np.array(pos, dtype=np.int64)
+    ids = np.arange(len(pos))
     good = pos + 1  # the farthest end known to fit (one frame on always does)
-    bad = np.full(n, -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
-    last = np.full(n, 4, dtype=np.int64)  # the length of the channel's last segment
-    live = np.ones(n, dtype=bool)
+    bad = np.full(len(pos), -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
+    live = pos < np.minimum(stops, count - 1)
     while live.any():
-        r = rows[live]
-        end = nxt[r, pos[r]]
+        r = ids[live]
+        row = rows[r]
+        end = nxt[row, pos[r]]
         lo, hi = good[r], np.where(bad[r] < 0, end + 1, bad[r])
-        grow = pos[r][:, None] + np.ceil(last[r][:, None] * _GROW[None, :]).astype(np.int64)
+        reach = np.maximum(good[r] - pos[r], np.where(good[r] - pos[r] > 1, 1, _FIRST))
+        grow = np.where(good[r] - pos[r] > 1, good[r], pos[r])[:, None] + np.ceil(
+            reach[:, None] * _GROW[None, :]).astype(np.int64)
         inside = lo[:, None] + np.ceil((hi - lo)[:, None] * _SPLIT[None, :]).astype(np.int64)
         test = np.where((bad[r] < 0)[:, None], grow, inside)
         test = np.clip(test, lo[:, None] + 1, np.minimum(hi, end + 1)[:, None] - 1)
         test = np.where(good[r][:, None] >= end[:, None], end[:, None], test)
-        seg = np.stack([np.repeat(active[r], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
+        seg = np.stack([np.repeat(active[row], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
         fits = ((error(seg) <= 1.0) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
         # the nearest failing end, and the farthest fitting one before it
         failing = np.where(fits, np.iinfo(np.int64).max, test).min(axis=1)
@@ -648,15 +687,15 @@ def _fit_keys(x, forced, channels, error) -> dict:
                           np.where(bad[r] < 0, failing, np.minimum(bad[r], failing)), bad[r])
         done = (good[r] >= end) | ((bad[r] >= 0) & (bad[r] - good[r] <= 1))
         placed = r[done]
-        is_key[placed, good[placed]] = True
-        last[placed] = np.maximum(good[placed] - pos[placed], 1)
+        follows[rows[placed], pos[placed]] = good[placed]
         pos[placed] = good[placed]
         good[placed] = pos[placed] + 1
         bad[placed] = -1
-        live[placed] = pos[placed] < count - 1
-    for row, c in enumerate(active):
-        keys[c] = np.flatnonzero(is_key[row])
-    return keys
+        stop = (pos[placed] >= np.minimum(stops[placed], count - 1))
+        if known is not None:
+            stop |= known[rows[placed], pos[placed]]
+        live[placed] = ~stop
+    return pos
 
 
 # The handle lengths a segment may take, as fractions (a, b) of its length for the first key's right handle and the
