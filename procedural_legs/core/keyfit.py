@@ -739,9 +739,11 @@ def _parameter(u, a, b):
 # bench_bake's terrain walk (1000 frames, 1 mm), the legs fitted together: 14,861 keys (none), 14,681 (one round),
 # 14,537 (two; the leg joints 4.97 -> 4.86 keys per F-curve per own step, at most 5.83 -> 5.70), 14,369 (four, the
 # fit twice as slow); the range 2.0 keys as 1.3 does. (Per channel it did not pay: see above; against the foot it
-# does, the foot being what is measured.)
-LAWSON = 2
-_LAWSON_RANGE = 1.3
+# does, the foot being what is measured.) With the quaternions' length free (``LENGTH``), the leg joints' keys per own
+# step at most (terrain walk / sample hexapod, the fit offline): two rounds within 1.3 times 5.00 / 4.75, four within
+# 1.3 4.90, four within 1.6 4.87 / 4.56 (10-15% longer fits), six within 1.6 4.83 / 4.56.
+LAWSON = 4
+_LAWSON_RANGE = 1.6
 _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
 
 

@@ -91,9 +91,10 @@ def _pose_rotations(obj, frames, *, preview):
 def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree():
     """Issue 14 item 2's target on a hexapod walking 240 frames at 0.6 m/s: at most five keys per F-curve per
     step on every F-curve (a leg's joints against its own steps), a lift, an apex and a landing per step. The legs'
-    rotations are fitted together against their feet (each within half a degree), keyed at the same frames:
-    measured 4.5 keys a step at most (the fore legs, the longest stance; 5.6 with each rotation fitted alone within
-    its share of the foot tolerance), 3.5 on average; on bench_bake's rough terrain 5.7 at most, 4.2 on average."""
+    rotations are fitted together against their feet (each within half a degree once Blender normalises it), keyed
+    at the same frames: measured 4.1 keys a step at most (the fore legs, the longest stance; 5.6 with each rotation
+    fitted alone within its share of the foot tolerance), 3.3 on average; on bench_bake's rough terrain the legs'
+    channels 4.9 at most per own step, 4.3 on average, the sample hexapod's 4.6 and 4.2."""
     frames = list(range(1, 241))
     obj = make_rig(frames=(1, 240))
     live = record_feet(obj, frames, preview=True)
@@ -115,7 +116,7 @@ def test_keys_per_fcurve_per_step_and_the_playback_within_1_mm_and_half_a_degree
         assert keys / (steps[leg_of[bone]] if bone in leg_of else steps.mean()) <= 5.0, path
         if bone in leg_of:
             leg_keys.setdefault(leg_of[bone], set()).add(tuple(p.co[0] for p in fcurve.keyframe_points))
-    assert np.mean(per_step) <= 4.0
+    assert np.mean(per_step) <= 3.5
     assert sorted(leg_keys) == list(range(6)) and all(len(frames) == 1 for frames in leg_keys.values())
     played = record_feet(obj, frames, preview=False)
     assert np.linalg.norm(played - live, axis=2).max() <= 0.001
