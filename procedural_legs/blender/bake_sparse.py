@@ -78,8 +78,8 @@ def refit(frames, values, tolerances, curves, failing, legs=()):
 HALF_DEGREE = float(np.radians(0.5))
 # A leg fitted together keys its rotations at the same frames (what animators prefer: a pose per key). False: each
 # rotation then drops the keys it does not need (keyfit.Points.shared). Measured on bench_bake's terrain walk (1000
-# frames, 1 mm): 14,241 keys shared, 14,173 per rotation (0.5% fewer; the leg joints 4.74 -> 4.72 keys per F-curve
-# per own step): the joints of a leg move together.
+# frames, 1 mm, bpy 5.0): 13,065 keys shared, 13,005 per rotation (0.5% fewer; the leg joints 4.28 -> 4.26 keys per
+# F-curve per own step, at most 4.87 either way): the joints of a leg move together.
 SHARED_KEYS = True
 _DELTA = 1e-5  # a channel component's step for the jacobians (central differences)
 _MATCH = 0.02  # of the tolerance: how close the numpy pose must put the feet to where Blender put them

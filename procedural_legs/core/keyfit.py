@@ -289,7 +289,9 @@ class _GroupArrays:
         gi = g[:, None]
         data = (u, inside, self.y[gi, idx], self.y[g, a], self.y[g, b], self.k[gi, idx], self.jb[gi, idx],
                 self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], self.along[gi, idx], g, a)
-        return _best_fractions(lambda rows, pairs: self._handles(tuple(v[rows] for v in data), pairs), len(seg),
+        every = len(seg)  # every segment (the thirds' fit): the data as gathered, not copied again
+        return _best_fractions(lambda rows, pairs: self._handles(data if len(rows) == every else
+                                                                 tuple(v[rows] for v in data), pairs), every,
                                1.0 if rescue else None)
 
     def _handles(self, data, pairs):
