@@ -85,12 +85,16 @@ class Points:
     sampled value), linear in the channels' errors (the second order term at a 1 mm tolerance is of the order of
     a micrometre). Channels in ``jacobians`` but not in ``channels`` are fitted on their own first (a body the legs
     hang from): their errors then count against the points' tolerance. ``shared`` False: after the shared fit, each
-    channel drops the keys it does not need (``_thin``), the points still within tolerance."""
+    channel drops the keys it does not need (``_thin``), the points still within tolerance. ``quaternions``: the
+    channels of ``channels`` that are rotation quaternions Blender normalises before it turns a bone by them: only
+    the part of their error that turns them counts against their tolerance (``_turn``), their length free within
+    ``LENGTH`` times it."""
 
     channels: tuple
     jacobians: dict
     tolerance: float
     shared: bool = True
+    quaternions: tuple = ()
 
 
 def fit_many(frames, channels: Sequence, tolerances: Sequence[float], *, breaks: Sequence | None = None,
@@ -197,6 +201,7 @@ class _Group:
     points: Points
     ctol: np.ndarray  # the own channels' tolerances (inner: float32 storage kept out)
     forced: np.ndarray
+    unit: np.ndarray  # (N,) bool: the own channel is a quaternion Blender normalises (``Points.quaternions``)
 
     @classmethod
     def of(cls, group, columns, tol, inner, forced, breaks, count):
@@ -216,15 +221,17 @@ class _Group:
             np.array([0])
         return cls(own, [c for c in group.jacobians if c not in own], widths, y,
                    np.concatenate(jac, axis=2) if jac else np.zeros((count, 0, 0)), group,
-                   np.array([inner[c] for c in own]), group_forced)
+                   np.array([inner[c] for c in own]), group_forced,
+                   np.array([c in group.quaternions for c in own], dtype=bool))
 
 
 class _GroupArrays:
     """Every group padded to the same shape for batched segment fits: values Y (G, F, D); per frame the normal
-    matrix K = J^T J / tol^2 + diag(1 / channel tol^2) (G, F, D, D) and J^T base / tol^2 (G, F, D); the jacobians J
-    (G, F, Q, D), the other channels' point errors base (G, F, Q) and each point's tolerance there (G, F, P):
-    where the upstream channels alone (``allowed``, else ``base``) miss the points' tolerance, the group must not
-    make it worse."""
+    matrix K = J^T J / tol^2 + W (G, F, D, D) and J^T base / tol^2 (G, F, D), W the channels' own weights
+    (1 / channel tol^2; a quaternion's along its sample's direction 1 / LENGTH^2: its length turns nothing); the
+    jacobians J (G, F, Q, D), the other channels' point errors base (G, F, Q) and each point's tolerance there
+    (G, F, P): where the upstream channels alone (``allowed``, else ``base``) miss the points' tolerance, the group
+    must not make it worse; ``along`` (G, F, D) each quaternion's sample direction (0 on the other channels')."""
 
     def __init__(self, groups, base, allowed=None):
         count = len(groups[0].y)
@@ -238,6 +245,7 @@ class _GroupArrays:
         self.weight = np.ones((size, d))  # 1 / tol^2 of each component's channel (padding: 1)
         self.member = np.zeros((size, d, n))  # component -> own channel
         self.ctol = np.ones((size, n))
+        self.along = np.zeros((size, count, d))
         for i, (g, b) in enumerate(zip(groups, base, strict=True)):
             width, rows = g.y.shape[1], g.jac.shape[1]
             self.y[i, :, :width] = g.y
@@ -246,10 +254,21 @@ class _GroupArrays:
             self.weight[i, :width] = np.repeat(1.0 / g.ctol ** 2, g.widths)
             self.member[i, np.arange(width), np.repeat(np.arange(len(g.widths)), g.widths)] = 1.0
             self.ctol[i, :len(g.ctol)] = g.ctol
+            unit = np.repeat(g.unit, g.widths)
+            if unit.any():
+                length = np.sqrt((g.y * g.y) @ self.member[i, :width, :len(g.widths)])
+                self.along[i, :, :width] = np.where(unit, g.y / np.maximum(length @ self.member[i, :width,
+                                                                                             :len(g.widths)].T,
+                                                                           1e-300), 0.0)
         self.tol = np.array([g.points.tolerance for g in groups])
         scaled = self.jac / self.tol[:, None, None, None]
         self.k = np.einsum("gfqd,gfqe->gfde", scaled, scaled)
         self.k[..., np.arange(d), np.arange(d)] += self.weight[:, None, :]
+        # a quaternion's weight along its sample: 1 / LENGTH^2 instead of 1 / tol^2
+        radial = np.sqrt(np.maximum(self.weight - 1.0 / LENGTH ** 2, 0.0))
+        same = np.einsum("gdn,gen->gde", self.member, self.member)[:, None] * radial[:, None, :, None] * \
+            radial[:, None, None, :]
+        self.k -= same * self.along[..., :, None] * self.along[..., None, :]
         self.jb = np.einsum("gfqd,gfq->gfd", scaled, self.base / self.tol[:, None, None])
         upstream = np.zeros_like(self.base)
         for i, b in enumerate(base if allowed is None else allowed):
@@ -269,42 +288,52 @@ class _GroupArrays:
         u = (x[idx] - x[a][:, None]) / (x[b] - x[a])[:, None]
         gi = g[:, None]
         data = (u, inside, self.y[gi, idx], self.y[g, a], self.y[g, b], self.k[gi, idx], self.jb[gi, idx],
-                self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], g, a)
-        return _best_fractions(lambda rows, pairs: self._handles(tuple(v[rows] for v in data), pairs), len(seg),
+                self.jac[gi, idx], self.base[gi, idx], self.ptol[gi, idx], self.along[gi, idx], g, a)
+        every = len(seg)  # every segment (the thirds' fit): the data as gathered, not copied again
+        return _best_fractions(lambda rows, pairs: self._handles(data if len(rows) == every else
+                                                                 tuple(v[rows] for v in data), pairs), every,
                                1.0 if rescue else None)
 
     def _handles(self, data, pairs):
         """The segments of ``data`` fitted with each pair of handle fractions of ``pairs``, in one batch: (h1, h2,
         error over tolerance, worst frame, a, b), the pairs one after the other."""
-        u, inside, samples, y0, y3, k, jb, jac, base, ptol, g, first = data
+        u, inside, samples, y0, y3, k, jb, jac, base, ptol, along, g, first = data
         weights = [_inner_weights(u, inside, samples, y0, y3, fa, fb) for fa, fb in pairs]
         b1, b2, rest = (np.concatenate(part) for part in zip(*weights, strict=True))  # (P S, W[, D])
         fa = np.repeat([pair[0] for pair in pairs], len(u))[:, None]
         fb = np.repeat([pair[1] for pair in pairs], len(u))[:, None]
-        tile = np.tile(np.arange(len(u)), len(pairs))
-        k, y0, y3, g = k[tile], y0[tile], y3[tile], g[tile]
-        v = np.einsum("swde,swe->swd", k, rest) - jb[tile]  # the normal equations' right side per frame
-        d = y0.shape[1]
+        count, width, d = samples.shape
+        tile = np.tile(np.arange(count), len(pairs))
+        y0, y3, g = y0[tile], y3[tile], g[tile]
+        # the normal equations' right side per frame, pair by pair (K is the same for every pair: not copied)
+        v = np.concatenate([np.einsum("swde,swe->swd", k, part) for part in np.split(rest, len(pairs))]) - jb[tile]
+        flat = k.reshape(count, width, d * d)
         ridge = _RIDGE * self.weight[g]
         line1, line2 = y0 + fa * (y3 - y0), y3 - fb * (y3 - y0)
 
         def solve(rows, omega):  # the handles of segments ``rows``, their frames weighted by omega; the errors
-            w1, w2, kk = omega * b1[rows], omega * b2[rows], k[rows]
+            w1, w2 = omega * b1[rows], omega * b2[rows]
+            # the three blocks sum_w c_w K_w (c: b1 b1, b1 b2, b2 b2 weighted), one batched product per pair
+            weights = np.stack([w1 * b1[rows], w1 * b2[rows], w2 * b2[rows]], axis=1)  # (R, 3, W)
+            if len(rows) == len(tile):  # every segment with every pair, the pairs one after the other
+                blocks = np.concatenate([np.matmul(part, flat) for part in np.split(weights, len(pairs))])
+            else:
+                blocks = np.matmul(weights, flat[tile[rows]])
+            blocks = blocks.reshape(len(rows), 3, d, d)
             normal = np.empty((len(rows), 2 * d, 2 * d))
-            normal[:, :d, :d] = np.einsum("sw,swde->sde", w1 * b1[rows], kk)
-            normal[:, :d, d:] = np.einsum("sw,swde->sde", w1 * b2[rows], kk)
-            normal[:, d:, :d] = normal[:, :d, d:].transpose(0, 2, 1)
-            normal[:, d:, d:] = np.einsum("sw,swde->sde", w2 * b2[rows], kk)
+            normal[:, :d, :d] = blocks[:, 0]
+            normal[:, :d, d:] = blocks[:, 1]
+            normal[:, d:, :d] = blocks[:, 1].transpose(0, 2, 1)
+            normal[:, d:, d:] = blocks[:, 2]
             diagonal = np.arange(2 * d)
             normal[:, diagonal, diagonal] += np.concatenate([ridge[rows], ridge[rows]], axis=1)
             right = np.concatenate([np.einsum("sw,swd->sd", w1, v[rows]) + ridge[rows] * line1[rows],
                                     np.einsum("sw,swd->sd", w2, v[rows]) + ridge[rows] * line2[rows]], axis=1)
             h = _solve_spd(normal, right)
             miss = b1[rows, :, None] * h[:, None, :d] + b2[rows, :, None] * h[:, None, d:] - rest[rows]
-            points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], miss)
+            channel, turned = _turn(miss, along[tile[rows]], self.member[g[rows]], self.ctol[g[rows]][:, None])
+            points = base[tile[rows]] + np.einsum("swqd,swd->swq", jac[tile[rows]], turned)
             over = np.linalg.norm(points.reshape(*points.shape[:2], -1, 3), axis=3) / ptol[tile[rows]]
-            channel = np.sqrt(np.einsum("swd,sdn->swn", miss * miss, self.member[g[rows]]))
-            channel /= self.ctol[g[rows]][:, None]
             return h, np.where(inside[tile[rows]], np.maximum(over.max(axis=2), channel.max(axis=2)), 0.0)
 
         every = np.arange(len(g))
@@ -327,10 +356,33 @@ class _GroupArrays:
         """(F,) error over tolerance of group ``i`` on every frame with its channels played as ``played`` (F, D)."""
         width = played.shape[1]
         miss = played - self.y[i, :, :width]
-        points = self.base[i] + np.einsum("fqd,fd->fq", self.jac[i, :, :, :width], miss)
+        channel, turned = _turn(miss, self.along[i, :, :width], self.member[i, :width], self.ctol[i])
+        points = self.base[i] + np.einsum("fqd,fd->fq", self.jac[i, :, :, :width], turned)
         over = np.linalg.norm(points.reshape(len(points), -1, 3), axis=2) / self.ptol[i]
-        channel = np.sqrt((miss * miss) @ self.member[i, :width]) / self.ctol[i]
         return np.maximum(over.max(axis=1), channel.max(axis=1))
+
+
+# A quaternion's played length may be off its sample's by this share (it turns nothing: Blender normalises it); the
+# fit uses it as one more freedom of a segment. Measured on bench_bake's terrain walk (1000 frames, 1 mm, bpy 5.0), the
+# legs' joints per own step (mean / max): the whole quaternion held within its tolerance 4.74 / 5.57, its length free
+# within 0.15: 4.43 / 5.10, within 0.25: 4.37 / 5.00 (the played lengths 0.75-1.25).
+LENGTH = 0.25
+
+
+def _turn(miss, along, member, ctol):
+    """Each channel's error ``miss`` (..., W, D) over its tolerance ``ctol`` (..., N) (``member`` (..., D, N):
+    component -> channel): (..., W, N) its norm, but for a quaternion (``along`` (..., W, D): its sample's
+    direction, 0 on other channels) the part that turns it over its played length (the turn's tangent), or its
+    length's error over ``LENGTH`` where that is more; and (..., W, D) the error as it moves the points: a
+    quaternion's over its played length (to first order, what it turns once normalised)."""
+    total = (miss * miss) @ member
+    radial = (miss * along) @ member
+    length = np.maximum(1.0 + radial, 0.5)
+    unit = (along * along) @ member > 0.5
+    turn = np.sqrt(np.maximum(total - radial * radial, 0.0)) / length
+    error = np.where(unit, np.maximum(turn / ctol, np.abs(radial) / LENGTH), np.sqrt(total) / ctol)
+    share = np.where(unit, length, 1.0) @ np.swapaxes(member, -1, -2)
+    return error, miss / np.where(share > 0.0, share, 1.0)
 
 
 def _solve_spd(a, b):
@@ -417,7 +469,8 @@ def _thin(x, groups, base, out, columns):
                     others.append(b + sum(error_of(g, c, starts[o], width) for o, (c, width) in
                                           enumerate(zip(g.channels, g.widths, strict=True)) if o != j))
                     singles.append(_Group([g.channels[j]], [], [g.widths[j]], columns[g.channels[j]],
-                                          g.jac[:, :, starts[j]:starts[j + 1]], g.points, g.ctol[j:j + 1], g.forced))
+                                          g.jac[:, :, starts[j]:starts[j + 1]], g.points, g.ctol[j:j + 1], g.forced,
+                                          g.unit[j:j + 1]))
                 rows = []
                 for i, ((g, _), single) in enumerate(zip(members, singles, strict=True)):
                     keys = np.searchsorted(x, out[single.channels[0]].frames)
@@ -556,46 +609,77 @@ def _forced_keys(y: np.ndarray, tol: float, breaks) -> np.ndarray:
     return np.unique(np.concatenate(keys))
 
 
-_TRIES = 4  # segment ends tested per channel and round
-_GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the last segment's length
+_TRIES = 4  # segment ends tested per chain and round
+_GROW = np.array([1, 1.5, 2, 3])  # with no failing end known: multiples of the length searched so far
 _SPLIT = np.arange(1, _TRIES + 1) / (_TRIES + 1)  # with one: fractions of the open interval
+_FIRST = 4  # frames: the first length searched from a key
+_SPAN = 48  # frames between the starts of the chains searched at once (besides the forced keys)
 
 
 def _fit_keys(x, forced, channels, error) -> dict:
     """From each channel's (or group's) first key, the next key is the farthest frame (up to its next forced key)
     whose segment still fits: ``error`` (S, 3) rows (channel, first, last frame index) -> (S,) the segments' errors
-    over their tolerance (1: just fits). Each round tests four ends per channel: with no failing end known yet 1,
-    2, 4 and 8 times the length of the channel's last segment, then four points inside the interval between the
-    farthest end that fits and the nearest that does not, until they are neighbours; every channel advances
-    in lockstep, one batched fit per round. Returns {channel: key indices}."""
+    over their tolerance (1: just fits). Which key follows a key depends on that key alone (``_chains``), so the
+    chain of keys is searched from many frames at once: from every forced key and every ``_SPAN`` frames, each
+    search running to the next such start (the first pass), then from where each stopped until it lands on a key
+    another search already went on from (the second): the keys are then followed from the first frame, the same
+    keys as one search from it alone, in far fewer rounds of batched fits. Returns {channel: key indices}."""
     count = len(x)
     keys = {c: forced[c] for c in channels if len(forced[c]) == 1}
     active = np.array([c for c in channels if len(forced[c]) > 1], dtype=np.int64)
     if not len(active):
         return keys
     n = len(active)
-    is_key = np.zeros((n, count), dtype=bool)
     nxt = np.empty((n, count), dtype=np.int64)  # the first forced key after each frame
+    rows, starts, stops = [], [], []
     for row, c in enumerate(active):
         f = forced[c]
-        is_key[row, f] = True
         nxt[row] = f[np.minimum(np.searchsorted(f, np.arange(count), side="right"), len(f) - 1)]
-    rows = np.arange(n)
-    pos = np.zeros(n, dtype=np.int64)  # the last key placed
+        split = np.union1d(f[:-1], np.arange(0, count - 1, _SPAN))
+        rows.append(np.full(len(split), row))
+        starts.append(split)
+        stops.append(np.append(split[1:], count - 1))
+    follows = np.full((n, count), -1, dtype=np.int64)  # the key after each key found (-1: not searched from)
+    rows, starts, stops = np.concatenate(rows), np.concatenate(starts), np.concatenate(stops)
+    last = _chains(x, active, nxt, follows, rows, starts, stops, None, error)
+    # the second pass: on from every first-pass search's last key until it meets a key searched from already
+    known = follows >= 0
+    again = (last < count - 1) & ~known[rows, last]
+    _chains(x, active, nxt, follows, rows[again], last[again], np.full(int(again.sum()), count - 1), known, error)
+    for row, c in enumerate(active):
+        chain = [0]
+        while chain[-1] < count - 1:
+            chain.append(int(follows[row, chain[-1]]))
+        keys[c] = np.array(chain, dtype=np.int64)
+    return keys
+
+
+def _chains(x, active, nxt, follows, rows, pos, stops, known, error):
+    """Searches (chains) in lockstep, chain i of row ``rows[i]`` (channel ``active[row]``) from frame ``pos[i]``:
+    each round tests four ends per chain, with no failing end known yet ``_FIRST`` frames on, then 1, 1.5, 2 and 3
+    times as far as the farthest that fits, then four points inside the interval between the farthest end that
+    fits and the nearest that does not, until they are neighbours: the next key (so it depends on the key alone),
+    written into ``follows``; a chain stops at ``stops[i]`` or beyond, or on a key ``known`` (rows, frames) to have
+    been searched from. Returns each chain's last key."""
+    count = len(x)
+    pos = np.array(pos, dtype=np.int64)
+    ids = np.arange(len(pos))
     good = pos + 1  # the farthest end known to fit (one frame on always does)
-    bad = np.full(n, -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
-    last = np.full(n, 4, dtype=np.int64)  # the length of the channel's last segment
-    live = np.ones(n, dtype=bool)
+    bad = np.full(len(pos), -1, dtype=np.int64)  # the nearest end known not to fit (-1: none yet)
+    live = pos < np.minimum(stops, count - 1)
     while live.any():
-        r = rows[live]
-        end = nxt[r, pos[r]]
+        r = ids[live]
+        row = rows[r]
+        end = nxt[row, pos[r]]
         lo, hi = good[r], np.where(bad[r] < 0, end + 1, bad[r])
-        grow = pos[r][:, None] + np.ceil(last[r][:, None] * _GROW[None, :]).astype(np.int64)
+        reach = np.maximum(good[r] - pos[r], np.where(good[r] - pos[r] > 1, 1, _FIRST))
+        grow = np.where(good[r] - pos[r] > 1, good[r], pos[r])[:, None] + np.ceil(
+            reach[:, None] * _GROW[None, :]).astype(np.int64)
         inside = lo[:, None] + np.ceil((hi - lo)[:, None] * _SPLIT[None, :]).astype(np.int64)
         test = np.where((bad[r] < 0)[:, None], grow, inside)
         test = np.clip(test, lo[:, None] + 1, np.minimum(hi, end + 1)[:, None] - 1)
         test = np.where(good[r][:, None] >= end[:, None], end[:, None], test)
-        seg = np.stack([np.repeat(active[r], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
+        seg = np.stack([np.repeat(active[row], _TRIES), np.repeat(pos[r], _TRIES), test.ravel()], axis=1)
         fits = ((error(seg) <= 1.0) | (seg[:, 2] - seg[:, 1] <= 1)).reshape(-1, _TRIES)
         # the nearest failing end, and the farthest fitting one before it
         failing = np.where(fits, np.iinfo(np.int64).max, test).min(axis=1)
@@ -605,15 +689,15 @@ def _fit_keys(x, forced, channels, error) -> dict:
                           np.where(bad[r] < 0, failing, np.minimum(bad[r], failing)), bad[r])
         done = (good[r] >= end) | ((bad[r] >= 0) & (bad[r] - good[r] <= 1))
         placed = r[done]
-        is_key[placed, good[placed]] = True
-        last[placed] = np.maximum(good[placed] - pos[placed], 1)
+        follows[rows[placed], pos[placed]] = good[placed]
         pos[placed] = good[placed]
         good[placed] = pos[placed] + 1
         bad[placed] = -1
-        live[placed] = pos[placed] < count - 1
-    for row, c in enumerate(active):
-        keys[c] = np.flatnonzero(is_key[row])
-    return keys
+        stop = (pos[placed] >= np.minimum(stops[placed], count - 1))
+        if known is not None:
+            stop |= known[rows[placed], pos[placed]]
+        live[placed] = ~stop
+    return pos
 
 
 # The handle lengths a segment may take, as fractions (a, b) of its length for the first key's right handle and the
@@ -657,9 +741,11 @@ def _parameter(u, a, b):
 # bench_bake's terrain walk (1000 frames, 1 mm), the legs fitted together: 14,861 keys (none), 14,681 (one round),
 # 14,537 (two; the leg joints 4.97 -> 4.86 keys per F-curve per own step, at most 5.83 -> 5.70), 14,369 (four, the
 # fit twice as slow); the range 2.0 keys as 1.3 does. (Per channel it did not pay: see above; against the foot it
-# does, the foot being what is measured.)
-LAWSON = 2
-_LAWSON_RANGE = 1.3
+# does, the foot being what is measured.) With the quaternions' length free (``LENGTH``), the leg joints' keys per own
+# step at most (terrain walk / sample hexapod, the fit offline): two rounds within 1.3 times 5.00 / 4.75, four within
+# 1.3 4.90, four within 1.6 4.87 / 4.56 (10-15% longer fits), six within 1.6 4.83 / 4.56.
+LAWSON = 4
+_LAWSON_RANGE = 1.6
 _RESCUE = 4.0  # a segment off by more than this many tolerances with thirds is not tried with other handles
 
 
