@@ -422,15 +422,19 @@ def pose_frames(obj, evaluated, writer, snapshot, joints_world, body_world, body
 class SpineWriter:
     """The spine bones a rig's leg groups bend (``RigSetup.spine_bones``, ``core.spine``): each bone of a group turns
     by the group's bend shared equally among them, about the body's across axis (``axis``, armature space) as the
-    bone's rest sees it, on top of the user's own basis."""
+    bone's rest sees it, on top of the user's own basis. ``gains``: per group, each bone's turn per radian of the
+    group's bend (None: 1, the bones themselves bend; Controls output: a control that turns its group by half its own
+    turn gets 2, ``spine_controls``)."""
 
-    def __init__(self, obj, spine_bones, axis):
+    def __init__(self, obj, spine_bones, axis, gains=None):
         bones = obj.data.bones
         a = np.asarray(axis, dtype=np.float64)
         a = a / np.linalg.norm(a)
         self.names = tuple(name for names in spine_bones for name in names)
         self.groups = tuple(g for g, names in enumerate(spine_bones) for _ in names)
-        self.shares = tuple(1.0 / len(names) for names in spine_bones for _ in names)
+        gains = gains or tuple((1.0,) * len(names) for names in spine_bones)
+        self.shares = tuple(gain / len(names) for names, row in zip(spine_bones, gains, strict=True)
+                            for gain in row)
         self.axes = tuple(to_numpy(bones[name].matrix_local)[:3, :3].T @ a for name in self.names)
         self.offsets = tuple(rest_offset(obj, name) for name in self.names)
         self.parents = tuple(bones[name].parent.name for name in self.names)
@@ -700,6 +704,8 @@ def apply(obj, depsgraph, writer, snapshot, joints_world, body_world, body_bone,
                         overrides, foot_rotations)
         if new_basis is not None:
             snapshot.wrote(obj, body_bone, _write_channels(owner_of(obj, body_bone), new_basis))
+        if spine_bases is not None:  # the spine's controls (``spine_controls``)
+            spine[0].write(obj, snapshot, spine_bases)
         return None
     cache = {}
     parents = [posed_matrix(obj, evaluated, p, overrides, cache) for p in writer.root_parents]

@@ -268,7 +268,7 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         name="Bend Spine", default=True,
         description="When the legs hang from different bones of a spine (fore legs on the chest, hind legs on the "
         "pelvis), the spine bones between them pitch so each group of legs carries its own part of the body at its "
-        "feet's height (Bone Rotations output only). Off: the body tilts as one rigid piece",
+        "feet's height (in Controls output through the rig's spine controls). Off: the body tilts as one rigid piece",
         update=_settings_changed,
     )
 

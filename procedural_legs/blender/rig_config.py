@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import fabrik, spine, transforms, walker
-from . import detect, pose_math, rig, user_channels
+from . import detect, pose_math, rig, spine_controls, user_channels
 from .body_motion import body_writable
 from .controls import ControlWriter
 from .rig import RigError
@@ -50,6 +50,8 @@ class RigSetup:
     writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
     output_mode: str = "BONES"  # settings.output_mode: BONES (leg bone rotations) or CONTROLS (the rig's controls)
     spine_bones: tuple = ()  # per leg group of ``config.spine``, the bones bending for it, body side first (() none)
+    spine_gains: tuple = ()  # per group, each of its bones' turn per radian of its bend (() all 1: bone rotations)
+    spine_note: str | None = None  # why the spine stays rigid in Controls output (None: it bends, or has no groups)
 
     @classmethod
     def build(cls, obj):
@@ -125,9 +127,15 @@ class RigSetup:
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
-        groups = ()
-        if writes_body and height_weight > 0.0 and settings.spine_bend and settings.output_mode == "BONES":
+        groups, gains, spine_note = (), (), None
+        if writes_body and height_weight > 0.0 and settings.spine_bend:
             groups = spine_groups(obj, body_bone, [chain[0] for chain in chains])
+            if settings.output_mode == "CONTROLS":  # the bones the rig offers for it (``spine_controls``)
+                found = leg_paths(obj, body_bone, [chain[0] for chain in chains])
+                if found:
+                    paths, keys = found
+                    groups, gains, spine_note = spine_controls.control_groups(
+                        obj, body_bone, keys, {key: group_chain(paths, keys, key) for key in keys}, groups)
         config = walker.WalkerConfig.from_legs(
             specs, gait=settings.gait, duty_factor=settings.duty_factor, max_airborne=settings.max_airborne,
             neighbours=neighbours, limits=limits,
@@ -144,7 +152,7 @@ class RigSetup:
             joints = [[body_point(bones[name].head_local) for name in names] for names in spine_bones]
             config = dataclasses.replace(config, spine=spine.Spine.build(legs, joints, _across(config.forward)))
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body, settings.output_mode, spine_bones)
+                   writes_body, settings.output_mode, spine_bones, gains, spine_note)
 
 
 def _across(forward):
@@ -162,6 +170,13 @@ def spine_groups(obj, body_bone, hips):
     one nearest the body, and a further group's bending bones are those between the group before and its own bone
     (Rigify's quadruped: the hind legs on spine.005, the fore legs on spine.008 through spine.006 and .007). Legs
     that share their parent, all insects, spiders and robots, have one group: no spine."""
+    found = leg_paths(obj, body_bone, hips)
+    return _groups_along_one_chain(*found) if found else ()
+
+
+def leg_paths(obj, body_bone, hips):
+    """``(paths, keys)``: per leg (its chain's first bone ``hips[i]``) the bones from the body to its hip (body side
+    first) and its group's bone (``spine_groups``; None: the body), or () when a leg does not hang below the body."""
     bones = obj.data.bones
     paths = []
     for hip in hips:
@@ -176,12 +191,20 @@ def spine_groups(obj, body_bone, hips):
     for path in paths:
         shared = [name for name in path if sum(name in other for other in paths) >= 2]
         keys.append(shared[-1] if shared else None)
+    return paths, keys
 
-    def chain_to(key):  # the bones from the body to a group's bone
-        if key is None:
-            return []
-        path = paths[keys.index(key)]
-        return path[:path.index(key) + 1]
+
+def group_chain(paths, keys, key):
+    """The bones from the body to a group's bone ``key`` (``leg_paths``; none for the body's own group)."""
+    if key is None:
+        return []
+    path = paths[keys.index(key)]
+    return path[:path.index(key) + 1]
+
+
+def _groups_along_one_chain(paths, keys):
+    def chain_to(key):
+        return group_chain(paths, keys, key)
 
     order = sorted(set(keys), key=lambda k: len(chain_to(k)))
     if len(order) < 2:
@@ -235,18 +258,20 @@ def setup_key(obj):
 def walk_channels(obj):
     """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
     leg bone's rotation (in its rotation mode) and each spine bone's the leg groups bend (``spine_groups``), or in
-    Controls output each leg control's location and rotation and the IK Stretch of the chains they move
-    (``ControlWriter.stretchy``), and the body bone's (or the object's) location, rotation and scale. The bake
-    keys exactly these."""
+    Controls output each leg control's location and rotation, the rotation of the spine's controls
+    (``spine_controls``) and the IK Stretch of the chains they move (``ControlWriter.stretchy``), and the body
+    bone's (or the object's) location, rotation and scale. The bake keys exactly these."""
     setup = RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
+    spine = tuple(n for names in setup.spine_bones for n in names)
     if setup.output_mode == "CONTROLS":  # the controls' location and rotation (``controls``), not the leg bones
         writer = ControlWriter(obj, setup)
         for name in writer.names:
             channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
+        channels += [(name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)) for name in spine]
         return channels + [(name, "ik_stretch") for name in writer.stretchy]  # 0 while the walk drives them
-    for name in (*(n for chain in setup.chains for n in chain), *(n for names in setup.spine_bones for n in names)):
+    for name in (*(n for chain in setup.chains for n in chain), *spine):
         channels.append((name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)))
     return channels

@@ -47,8 +47,8 @@ class Walk:
         self.setup = setup or RigSetup.build(obj)
         self.writer = pose.ChainWriter(obj, self.setup.chains, self.setup.config.foot_bones)
         # the spine bones the leg groups bend (None: a rigid body)
-        self.spine = pose.SpineWriter(obj, self.setup.spine_bones, self.setup.config.spine.axis) \
-            if self.setup.spine_bones else None
+        self.spine = pose.SpineWriter(obj, self.setup.spine_bones, self.setup.config.spine.axis,
+                                      self.setup.spine_gains or None) if self.setup.spine_bones else None
         # Controls output: the leg controls the walk poses instead of the leg bones (None: bone rotations)
         self.controls = ControlWriter(obj, self.setup) if self.setup.output_mode == "CONTROLS" else None
         self.states = {}  # frame -> WalkerState
@@ -80,7 +80,9 @@ class Walk:
         self._static_core = None  # and its core body matrix
         self._static_matrices = None  # and the same UserBody in mathutils Matrices (``user_matrices``)
         self.body_frame_matrix = Matrix(self.setup.body_frame.tolist())  # setup.body_frame for mathutils
-        self.notice = sampling_notice(obj, self.setup.body_bone, self.motion_sources, self.setup.writes_body)
+        self.notice = "; ".join(n for n in (sampling_notice(obj, self.setup.body_bone, self.motion_sources,
+                                                            self.setup.writes_body), self.setup.spine_note) if n) \
+            or None
         self.block = self.AHEAD_FIRST  # frames of the next block simulated ahead
 
     def spine_pose(self, state):

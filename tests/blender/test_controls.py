@@ -29,6 +29,7 @@ from procedural_legs.blender.creatures import BoneSpec
 from procedural_legs.core import walker
 
 WALK, STAND, DISTANCE = 160, 40, 4.0  # animal_walks' walk: 4 m in 160 frames (0.6 m/s at 24 fps)
+SPINE_FK = ("spine_fk.006", "spine_fk.005", "spine_fk.004")  # the Rigify quadruped's spine bends through them
 pytestmark = pytest.mark.usefixtures("rigify")
 
 
@@ -220,7 +221,8 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
     assert np.ptp(points[:, :, 1]) > 3.5  # it really walked
     result = bake.bake(obj)
-    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}  # not the poles Rigify does not use
+    # not the poles Rigify does not use; the spine's FK controls bend it (test_spine_controls)
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso", *SPINE_FK}
     _assert_keyed_unstretched(obj)
     assert all(leg.pole_control for leg in obj.procedural_legs.legs)
     assert result.method == "frame_set"
@@ -234,8 +236,10 @@ def test_rigify_quadruped_walks_through_its_controls_on_flat_ground_live_and_bak
 
 def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_sparse():
     """The noise terrain (+-0.3 m): animal_walks' thresholds (measured on bpy 5.0: under 0.1 mm, sink 2.6 mm, a
-    sole slides 0.1 mm, the DEF feet within 0.13 mm of where the walk lays them); the sparse bake is verified
-    within its 1 mm on every frame."""
+    sole slides 0.5 mm, the DEF feet within 0.40 mm of where the walk lays them: with the spine bent (up to 27
+    degrees through its FK controls) a front leg comes to 98.9 % of its reach on frame 158, where Rigify's paw turns
+    its foot toward the knee of its second IK chain (``GLTF_SHEAR``); 0.12 mm with the spine rigid); the sparse
+    bake is verified within its 1 mm on every frame."""
     obj = _rigify_walking("basic_quadruped", "noise")
     frames, points, air, before, laid = _live(obj, WALK)
     assert _channels(obj) == before
@@ -243,11 +247,11 @@ def test_rigify_quadruped_walks_through_its_controls_on_noise_ground_and_bakes_s
     print("noise live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
     assert found["pair_up"] == 0 and found["down"] >= 2 and found["touching"] >= 2
     assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
-    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
+    assert np.linalg.norm(points - laid, axis=-1).max() < 5e-4
     result = bake.bake(obj, mode="SPARSE")
     print("noise sparse", result.keys, "keys", result.max_foot_error, "m")
     assert result.verified and result.max_foot_error <= 1e-3
-    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso"}
+    assert _keyed_bones(obj) == _controls(obj, poles=False) | {"torso", *SPINE_FK}
     _assert_keyed_unstretched(obj)
     baked = _track(obj, frames)
     assert np.abs(baked - points).max() < 2e-3

@@ -26,14 +26,18 @@ def _height(ground):
     return lambda xy: np.zeros(len(xy))
 
 
-def _walking(kind, ground, spine=True):
-    """The metarig keyed to walk ``DISTANCE`` (up the slope along its surface) then stand, over ``ground``."""
+def _walking(kind, ground, spine=True, make=None):
+    """The metarig (or the armature ``make()`` adds) keyed to walk ``DISTANCE`` (up the slope along its surface) then
+    stand, over ``ground``."""
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 1 + WALK + STAND
     environment = scenery.new_collection("Environment")
     scenery.terrain("Ground", _height(ground), size=(3.0, 5.0), resolution=0.02, center=(0.0, -1.2),
                     collection=environment)
-    getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
+    if make is None:
+        getattr(bpy.ops.object, f"armature_{kind}_metarig_add")()
+    else:
+        make()
     obj = bpy.context.object
     bpy.ops.object.mode_set(mode="OBJECT")
     ops.detect_legs(obj)
