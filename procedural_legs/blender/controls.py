@@ -11,13 +11,22 @@ the body control (``body_control``, the body owner: ``rig.body_bone_name``), as 
 
 The legs do not stretch while the walk drives them: every bone with some IK Stretch in the chain of an IK
 constraint (with Stretch on) that a leg's target control moves (its target follows the control) is given an IK
-Stretch of 0 (``stretchy``, written by ``pose.apply``, given back when the preview stops, keyed by the bake), on
-every frame the walk's leg is within SAFE_REACH of the rig's own reach (``straight``), the rig's value otherwise.
-Blender's IK solver otherwise uses that stretch even with the target within reach: Rigify's legs (IK
-Stretch 0.1 on their MCH bones) scaled by up to 0.9 % as they bent away from rest (by about 3 % of the change in
-the hip-to-target distance, shorter as well as longer), and a baked walk's deform bones then held a shear that a
-glTF or FBX export cannot carry (feet 5.2 mm off in glTF). Rigify's IK Stretch slider does not help: it only
-keeps the target within 103.5 % of the leg's length.
+Stretch of 0 (``stretchy``, written by ``pose.apply``, given back when the preview stops, keyed by the bake) on
+every frame the walk's leg is within the rig's own reach (``straight``: the shortest of those chains that run from
+the leg's hip to its ankle), and the walk's legs never get straighter than SAFE_REACH of that reach
+(``WalkerConfig.max_reach``, set by ``rig_config.RigSetup``: planted feet step or the body comes down, a swing's
+arc is pulled in), so the rig never needs its stretch. Blender's IK solver otherwise uses that stretch even with the
+target within reach: Rigify's legs (IK Stretch 0.1 on their MCH bones) scaled by up to 0.9 % as they bent away
+from rest (by about 3 % of the change in the hip-to-target distance, shorter as well as longer), and a baked
+walk's deform bones then held a shear that a glTF or FBX export cannot carry (feet 5.2 mm off in glTF; 0.98 mm
+with the stretch off but where a leg was within 1 % of straight). Rigify's IK Stretch slider does not help: it
+only keeps the target within 103.5 % of the leg's length. Nor is the reach of the chain to the ankle all: Rigify's
+front paw turns its foot 80 % toward the knee of that chain (0.6664 m against the deform chain's 0.6698 m), and
+the chain of thigh and shin aims at the wrist this puts 0.1325 m from the ankle, which passes the reach of thigh
+and shin (0.5373 m) before the ankle chain is straight: with the foot level from 99.4-99.6 % of its reach, with the
+foot laid on a slope earlier (the noise terrain: the rig's ankle 0.4 mm off its control at 98.5 %, 2.7 mm at 99 %;
+within 0.05 mm at 98 %), hence SAFE_REACH's 2 %. (Its front legs stand at 98.0 % at rest: they straighten no
+further, the cap is never below the rest pose.)
 
 ``ControlWriter`` holds the rest data (names, never bpy references); ``pose.apply`` turns its armature-space
 matrices into the controls' channels.
@@ -27,7 +36,7 @@ import numpy as np
 
 from .pose_math import to_numpy
 
-SAFE_REACH = 0.99  # share of the rig's own reach (``ControlWriter.straight``) within which its legs need no stretch
+SAFE_REACH = 0.98  # share of the rig's own reach (``ControlWriter.straight``) the walk's legs are capped at
 
 
 class ControlWriter:
@@ -73,12 +82,8 @@ class ControlWriter:
                 self.pole_directions.append(None)
                 self.pole_offsets.append(None)
         self.names = tuple(self.targets) + tuple(p for p in self.poles if p)
-        self.stretch_bones, self.straight = [], []
-        followers = _followers(obj)
-        for leg, (chain, target) in enumerate(zip(setup.chains, self.targets, strict=True)):
-            names, reach = _stretchy(obj, _moved_by(followers, target), chain[0], chain[self.ankle_index[leg] - 1])
-            self.stretch_bones.append(names)
-            self.straight.append(reach)
+        self.stretch_bones = [names for names, _ in setup.ik_stretch]
+        self.straight = [reach for _, reach in setup.ik_stretch]
         self.stretchy = tuple(dict.fromkeys(n for names in self.stretch_bones for n in names))
         self.parents = {name: (bones[name].parent.name if bones[name].parent is not None else None)
                         for name in self.names}
@@ -115,13 +120,23 @@ def _used_poles(obj):
             if c.type == "IK" and not c.mute and c.influence > 0.0 and c.pole_target == obj and c.pole_subtarget}
 
 
+def ik_stretch(obj, legs):
+    """Per leg of ``legs`` (its target control, hip bone and ankle bone: the chain from the hip's head to the
+    ankle's tail), ``_stretchy``'s (names, reach): the bones of the rig's IK chains the control moves that have
+    some IK Stretch, and the reach of those chains (``RigSetup.ik_stretch``; SAFE_REACH of it caps the walk's
+    leg: ``WalkerConfig.max_reach``)."""
+    followers = _followers(obj)
+    return tuple(_stretchy(obj, _moved_by(followers, target), hip, ankle) for target, hip, ankle in legs)
+
+
 def _stretchy(obj, moved, hip, ankle):
     """(names, reach) of one leg: the bones with some IK Stretch in the chains of ``obj``'s IK constraints with
     Stretch on whose target is in ``moved`` (the bones that move with the leg's target control, ``_moved_by``;
     muted constraints too: a switch may turn them on), and the shortest length of those chains that run from the
     leg's ``hip`` bone's head to the ``ankle`` bone's tail at rest (inf without one): beyond SAFE_REACH of it the
     walk's leg is too straight for the rig to follow without stretching (Rigify's front paw turns its foot 80 %
-    toward the knee of such a chain, and its wrist then lies beyond the reach of thigh and shin)."""
+    toward the knee of such a chain, and its wrist then lies beyond the reach of thigh and shin: the module's
+    note)."""
     bones = obj.data.bones
     start, end = np.array(bones[hip].head_local), np.array(bones[ankle].tail_local)
     found, reach = [], np.inf

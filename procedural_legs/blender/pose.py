@@ -27,7 +27,6 @@ from typing import NamedTuple
 import numpy as np
 from mathutils import Matrix, Quaternion, Vector
 
-from .controls import SAFE_REACH
 from .pose_math import (
     affine_inverse,
     decompose_bases,
@@ -747,7 +746,7 @@ def _apply_controls(obj, evaluated, controls, snapshot, joints_world, body_world
         snapshot.wrote(obj, name, _write_channels(bones[name], basis, scale=False))
     for leg, names in enumerate(controls.stretch_bones):  # no IK stretch while the walk drives it (``controls``)
         reach = float(np.linalg.norm(joints[leg, controls.ankle_index[leg]] - joints[leg, 0]))
-        bent = reach <= SAFE_REACH * controls.straight[leg]
+        bent = reach <= controls.straight[leg]  # (the walk's legs are capped at SAFE_REACH of it: always)
         for name in names:
             snapshot.record(obj, name)
             value = 0.0 if bent else snapshot.values[name].get("ik_stretch", bones[name].ik_stretch)

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import fabrik, spine, transforms, walker
-from . import detect, pose_math, rig, user_channels
+from . import controls, detect, pose_math, rig, user_channels
 from .body_motion import body_writable
-from .controls import ControlWriter
 from .rig import RigError
 
 LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
@@ -50,6 +49,9 @@ class RigSetup:
     writes_body: bool = True  # False: the body's channels are driven/overridden, no body offset is written
     output_mode: str = "BONES"  # settings.output_mode: BONES (leg bone rotations) or CONTROLS (the rig's controls)
     spine_bones: tuple = ()  # per leg group of ``config.spine``, the bones bending for it, body side first (() none)
+    # Controls output: per used leg (IK Stretch bones, reach) of the rig's IK chains its target control moves
+    # (``controls.ik_stretch``); () in Bone Rotations output
+    ik_stretch: tuple = ()
 
     @classmethod
     def build(cls, obj):
@@ -82,7 +84,7 @@ class RigSetup:
         def body_point(p):
             return scale * (np.asarray(p, dtype=np.float64) - head)
 
-        limits_rows = []
+        limits_rows, ik_legs = [], []
         messages = leg_problem_messages(obj)
         if None in messages:  # walking with these would write NaN into the rig
             raise RigError(messages[None])
@@ -94,6 +96,7 @@ class RigSetup:
                 raise RigError(message)
             chain, foot_bones, foot, rest = _chain_and_foot(obj, leg)
             chains.append(chain.bones + foot_bones)  # the writer's chain: the foot bones get the foot's turn
+            ik_legs.append((leg.target_control, chain.bones[0], chain.bones[-1]))
             indices.append(index)
             pole = body_point(leg.pole_position) if leg.use_pole else None
             specs.append(walker.LegSpec(
@@ -125,6 +128,13 @@ class RigSetup:
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
+        ik_stretch, max_reach = (), None
+        if settings.output_mode == "CONTROLS":
+            # the walk's legs no straighter than the rig's own IK chains follow without stretching (``controls``)
+            ik_stretch = controls.ik_stretch(obj, ik_legs)
+            reach = np.array([r for _, r in ik_stretch], dtype=np.float64)
+            if np.isfinite(reach).any():
+                max_reach = controls.SAFE_REACH * scale * reach
         groups = ()
         if writes_body and height_weight > 0.0 and settings.spine_bend and settings.output_mode == "BONES":
             groups = spine_groups(obj, body_bone, [chain[0] for chain in chains])
@@ -136,7 +146,7 @@ class RigSetup:
             height_weight=height_weight, tilt_weight=tilt_weight,
             smoothing=settings.body_smoothing, slope_limit=settings.slope_limit, surface=settings.surface_mode,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
-            ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs),
+            ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs), max_reach=max_reach,
         )
         spine_bones = ()
         if groups:
@@ -144,7 +154,7 @@ class RigSetup:
             joints = [[body_point(bones[name].head_local) for name in names] for names in spine_bones]
             config = dataclasses.replace(config, spine=spine.Spine.build(legs, joints, _across(config.forward)))
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body, settings.output_mode, spine_bones)
+                   writes_body, settings.output_mode, spine_bones, ik_stretch)
 
 
 def _across(forward):
@@ -243,7 +253,7 @@ def walk_channels(obj):
     owner = obj if body is None else obj.pose.bones[body]
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
     if setup.output_mode == "CONTROLS":  # the controls' location and rotation (``controls``), not the leg bones
-        writer = ControlWriter(obj, setup)
+        writer = controls.ControlWriter(obj, setup)
         for name in writer.names:
             channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
         return channels + [(name, "ik_stretch") for name in writer.stretchy]  # 0 while the walk drives them

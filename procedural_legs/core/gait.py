@@ -359,13 +359,16 @@ class GaitParams:
 
 
 def stretch_radii(total_length: np.ndarray, rest_distance: np.ndarray, stretch_limit: float,
-                  hard_stretch: float) -> tuple[np.ndarray, np.ndarray]:
+                  hard_stretch: float, max_reach: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(R_soft, R_hard) per leg (m): ``stretch_limit`` / ``hard_stretch`` x chain length, raised where the rest
     pose itself stands farther out (R_hard to 2 % past the rest distance, R_soft halfway from the rest
-    distance to R_hard), so standing at rest is never over-stretched."""
+    distance to R_hard), so standing at rest is never over-stretched; R_hard no farther than ``max_reach`` (L,)
+    where given (``WalkerConfig.max_reach``, at least the rest distance)."""
     total = np.asarray(total_length, dtype=float)
     rest_d = np.asarray(rest_distance, dtype=float)
     hard = np.maximum(hard_stretch * total, 1.02 * rest_d)
+    if max_reach is not None:
+        hard = np.minimum(hard, max_reach)
     soft = np.minimum(np.maximum(stretch_limit * total, rest_d + 0.5 * (hard - rest_d)), hard)
     return soft, hard
 

@@ -161,6 +161,12 @@ class WalkerConfig:
     clearance_samples: int = 8
     clearance_margin: float = 0.02  # m above sampled ground along a swing
     max_apex: np.ndarray | None = None  # (L,) cap on the raised apex (default 0.6 x leg length)
+    # (L,) m: the farthest each chain's end may get from its hip, for a rig whose own IK reaches less far than the
+    # chain (Controls output: ``controls.SAFE_REACH`` of the rig's IK chains' reach); None: the chain's length;
+    # raised to the rest distance where the rest pose stands farther out. It caps the planted feet's hard radius
+    # (``gait.stretch_radii``: a forced step, the body coming down), the footholds' search radius, a left-behind
+    # foot's roll (``foot.stretch_pitch``) and the chains' IK targets (``_ik_targets``: a swing's arc).
+    max_reach: np.ndarray | None = None
     forward: tuple[float, float, float] = (0.0, 1.0, 0.0)
     feet: foot_mod.Feet | None = None  # the legs' feet (``foot.rig_feet``), None: no leg has one
     spine: spine_mod.Spine | None = None  # leg groups hung along a bending spine (``spine.py``), None: a rigid body
@@ -208,7 +214,16 @@ class WalkerConfig:
         smin, smax, t_nom = gait.stride_params(self.reach, self.step_duration, self.duty_factor)
         rest_d = _frozen(np.linalg.norm(np.asarray(self.rest) - np.asarray(self.hips), axis=1)) if n else total
         object.__setattr__(self, "rest_distance", rest_d)
-        soft, hard = gait.stretch_radii(total, rest_d, float(self.stretch_limit), float(self.reach_limit))
+        cap = None
+        if self.max_reach is not None:
+            cap = np.asarray(self.max_reach, dtype=float).reshape(n)
+            if not np.all(cap > 0.0):
+                raise ValueError("max_reach must be positive")
+            cap = _frozen(np.maximum(cap, rest_d))  # never nearer than the rest pose stands
+            object.__setattr__(self, "max_reach", cap)
+        soft, hard = gait.stretch_radii(total, rest_d, float(self.stretch_limit), float(self.reach_limit), cap)
+        if cap is not None:
+            radius = np.minimum(radius, hard)
         gp = gait.GaitParams(
             mode=mode, reach=self.reach, step_duration=self.step_duration, neighbours=self.neighbours,
             phase_offsets=np.mod(self.phase_offsets, 1.0), duty=float(self.duty_factor),
@@ -1326,6 +1341,8 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             out[r] = _feet_of(c, states[r], out[r], inputs[r], grounds[r])
             if bodies[r] is not None:
                 bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), _ik_planted(c, out[r]), bodies[r][3])
+        elif c.max_reach is not None and bodies[r] is not None:  # the targets brought within its reach
+            bodies[r] = (bodies[r][0], _ik_targets(c, out[r]), bodies[r][2], bodies[r][3])
     if solve:
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [_knee_normals(s) for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
@@ -1755,8 +1772,10 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     if toes.any():
         rows = legs[toes]
         hips = hips_of(c, new, rows)
-        needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips,
-                                        _STRETCH_REACH * c.total_length[rows])
+        reach = _STRETCH_REACH * c.total_length[rows]
+        if c.max_reach is not None:
+            reach = np.minimum(reach, c.max_reach[rows])
+        needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips, reach)
         pitch = pitch.copy()
         pitch[toes] = np.maximum(pitch[toes], needed)
     every = np.zeros(c.legs)
@@ -1772,16 +1791,27 @@ _STRETCH_REACH = 0.99  # share of its chain's length within which a foot's roll 
 
 
 def _ik_targets(c: WalkerConfig, state: WalkerState) -> np.ndarray:
-    """The chains' targets: ``state.feet``, plus each rolled foot's roll (``foot_pitch``) for a rig with feet."""
+    """The chains' targets: ``state.feet``, plus each rolled foot's roll (``foot_pitch``) for a rig with feet, each
+    brought within ``max_reach`` of its hip (where the config has one) along the line from the hip."""
     pitch = state.foot_pitch
-    if c.feet is None or pitch is None or not pitch.any():
-        return state.feet
-    legs = c.feet.legs
-    legs = legs[pitch[legs] != 0.0]
-    frames = state.foot_frames
-    _, frame, _ = foot_mod.in_air(c.feet, legs, state.progress[legs], frames[legs, 0], frames[legs, 1])
-    targets = np.array(state.feet, copy=True)
-    targets[legs] += foot_mod.roll_offset(c.feet, legs, frame, pitch[legs])
+    targets = state.feet
+    if c.feet is not None and pitch is not None and pitch.any():
+        legs = c.feet.legs
+        legs = legs[pitch[legs] != 0.0]
+        frames = state.foot_frames
+        _, frame, _ = foot_mod.in_air(c.feet, legs, state.progress[legs], frames[legs, 0], frames[legs, 1])
+        targets = np.array(targets, copy=True)
+        targets[legs] += foot_mod.roll_offset(c.feet, legs, frame, pitch[legs])
+    if c.max_reach is None:
+        return targets
+    hips = hips_of(c, state)
+    away = targets - hips
+    distance = np.linalg.norm(away, axis=1)
+    over = distance > c.max_reach
+    if not over.any():
+        return targets
+    targets = np.array(targets, copy=True)
+    targets[over] = hips[over] + away[over] * (c.max_reach[over] / distance[over])[:, None]
     return targets
 
 

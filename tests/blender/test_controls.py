@@ -158,17 +158,16 @@ def _keyed_bones(obj):
 
 def _assert_keyed_unstretched(obj):
     """The bake keys the IK Stretch of every Rigify leg IK chain bone (the MCH ``*_ik`` thighs and shins, the
-    paws' ``*_ik2``, the hind paws' ``*_ik3``) and nothing else of theirs: 0 on every frame but where a leg is
-    within 1 % of straight (there the rig's own 0.1). (``_channels``: the rig's own values are back with the
-    preview off.)"""
+    paws' ``*_ik2``, the hind paws' ``*_ik3``) and nothing else of theirs: 0 on every frame (the walk's legs are
+    capped at SAFE_REACH of the rig's IK reach: never straight enough for the rig's own 0.1). (``_channels``: the
+    rig's own values are back with the preview off.)"""
     curves = [fc for fc in action_api.fcurves(action_api.assigned(obj)) if fc.data_path.endswith("ik_stretch")]
     names = {fc.data_path.split('"')[1] for fc in curves}
     legs = len(obj.procedural_legs.legs)
     assert all(n.startswith("MCH-") and "_ik" in n for n in names) and len(names) == legs * 5, sorted(names)
     scene = bpy.context.scene
     played = np.array([[fc.evaluate(f) for fc in curves] for f in range(scene.frame_start, scene.frame_end + 1)])
-    assert np.all((np.abs(played) < 1e-6) | (np.abs(played - 0.1) < 1e-6))
-    assert (np.abs(played) < 1e-6).mean() > 0.8
+    assert np.all(np.abs(played) < 1e-6)
 
 
 def test_detect_legs_on_a_rigify_rig_proposes_its_four_foot_controls_and_the_controls_output():
@@ -276,21 +275,15 @@ def test_rigify_wolf_and_human_walk_through_their_controls(kind, ground):
     assert np.ptp(points[:, :, 1]) > 3.5
 
 
-GLTF_SHEAR = ("Rigify's front paws cannot follow a walk's leg within 1 % of straight without stretching (the paw "
-              "turns its foot 80 % toward the knee of its second IK chain: the wrist then lies beyond the reach of "
-              "thigh and shin): there the rig's own IK Stretch acts, scales the shins and the DEF shins' local "
-              "transforms hold a shear glTF's TRS cannot carry: feet 0.98 mm off on those frames")
-
-
-@pytest.mark.parametrize("bound", [2e-3, pytest.param(1e-4, marks=pytest.mark.xfail(strict=True, reason=GLTF_SHEAR))])
-def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path, bound):
+def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path):
     """The bake with the exporter's and importer's defaults: the re-import plays the walk (the DEF feet go 1.5 m
-    along it), within ``bound`` of the baked rig on every frame sampled (measured 0.98 mm on bpy 5.0, 5.2 mm
-    before the legs' IK stopped stretching, 0.004 mm with no stretch on any frame). The legs' IK does not stretch
-    while the walk drives it (the bake keys IK Stretch 0 on their chains) unless a leg is within 1 % of straight:
-    Rigify's IK (ik_stretch 0.1 on its MCH bones) scales the leg bones by about 3 % of the change in the hip's
-    distance to the IK target from rest, by up to 0.9 % in a walk, and the DEF shins' local transforms then hold
-    a shear that glTF's TRS cannot carry."""
+    along it), within 0.1 mm of the baked rig on every frame sampled. The legs' IK does not stretch while the walk
+    drives it (the bake keys IK Stretch 0 on their chains), and the walk's legs never get straighter than the
+    rig's IK chains follow without stretching (``WalkerConfig.max_reach``: SAFE_REACH of their reach; Rigify's
+    front paw turns its foot 80 % toward the knee of its second IK chain, 0.6664 m against the DEF chain's
+    0.6698 m): where the rig's own IK Stretch (0.1) acted, its scaled shins held a shear glTF's TRS cannot carry
+    (measured on bpy 5.0: 5.2 mm off with the IK stretching everywhere, 0.98 mm with it on the frames a front leg
+    was within 1 % of straight, 0.004 mm with the reach capped)."""
     obj = _rigify_walking("basic_quadruped", walk=60, distance=1.5, stand=0)
     assert bake.bake(obj).method == "frame_set"
     walk = obj.procedural_legs.bake_action.name
@@ -311,7 +304,10 @@ def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_pat
     assert walk in arm.animation_data.action.name
     played = imported_feet(arm, names, lengths, frames)
     assert np.ptp(played[:, :, 1]) > 1.0
-    assert np.linalg.norm(played - baked, axis=2).max() < bound
+    off = np.linalg.norm(played - baked, axis=2)
+    worst = int(off.max(axis=1).argmax())
+    print("glTF round trip: worst frame", frames[worst], "feet off by", off[worst].max(), "m")
+    assert off.max() < 1e-4
 
 
 # -- a plain IK rig ----------------------------------------------------------------------------------
