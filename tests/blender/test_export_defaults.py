@@ -8,7 +8,23 @@ in the export) every action in the file that keys a bone, FBX every action whose
 rig, both ordered by action name, and the importers play the first: the bake renames its action to come
 first (``bake._sort_first``); before that the re-imports played ``SpiderMotion``, feet 352 mm (glTF) and
 393 mm (FBX) off. FBX still fails: its default simplify (``bake_anim_simplify_factor`` 1.0) moves the feet
-by up to 5.3 mm (with 0.0 the round trip is within 0.1 mm)."""
+by up to 5.3 mm (with 0.0 the round trip is within 0.1 mm), and nothing the bake writes can change that.
+
+What the simplify drops (``AnimationCurveNodeWrapper.simplify`` in io_scene_fbx/fbx_utils.py; measured on bpy
+5.0): on every curve (x, y, z of each bone's Lcl Translation, Lcl Rotation in degrees and Lcl Scaling, the
+bone's local transform under its parent, rest included) a sample is kept only where it differs from the one
+before, or from the last one kept, by more than 1e-3 x max(|a| + |b|, 0.1), and the importer interpolates
+linearly between the kept ones. The thresholds scale with the values, not with the motion: the spider's body
+bone stands at y = -3.700 m under the armature (where the sample's walk goes), threshold 7.4 mm; it stands 24
+frames, then moves off 0.07, 0.56, 1.87, 4.32 mm from rest on frames 26-29: those are dropped with the whole
+hold before them, so the re-import ramps the body from frame 1 to frame 30 and is 6.99 mm off on frame 26 (the
+translations alone simplified: feet 7.0 mm off). The legs' local angles are 50-120 degrees (the rig's bent rest
+pose): leg4_3.L's X rotation, -118.021 degrees while standing, then 0.002-0.39 degrees from it up to frame 31
+(threshold 0.236 degrees), is 0.32 degrees off (the rotations alone simplified: feet 5.38 mm off). The scales
+(1.0) move the feet by 0.0014 mm; all together 5.25 mm (frame 27). The exporter samples the evaluated pose on
+every frame, not the bake's keys, and the values it samples are the walk itself under the user's rig and scene
+(the body's distance from the armature's origin, the legs' rest angles): only the exporter's own option keeps
+every sample."""
 
 import bpy
 import numpy as np
@@ -21,8 +37,10 @@ from procedural_legs.blender import action_api
 SAMPLE = "sample_scenes/spider.blend"
 FRAMES = 41
 
-FBX_SIMPLIFY = ("the FBX exporter's default simplify (bake_anim_simplify_factor 1.0) moves the re-imported feet "
-                "by up to 5.3 mm (issue 14 item 4)")
+FBX_SIMPLIFY = ("the FBX exporter's default simplify (bake_anim_simplify_factor 1.0) drops the samples within "
+                "1e-3 x their magnitude of the last one kept: the body 3.7 m from the armature's origin starting "
+                "from a stand (7.4 mm threshold, 6.99 mm off), leg angles of 118 degrees (0.24 degree threshold, "
+                "0.32 degree off): the re-imported feet 5.25 mm off; not from the bake's keys (the module's note)")
 
 
 def baked_spider():
