@@ -680,7 +680,11 @@ def init_state(config: WalkerConfig, body_matrix: np.ndarray, ground: Ground, ti
     if config.spine is not None:
         heights, final, bend = _spine_of(config, [0.0] * config.spine.groups, m, final, feet.tolist(),
                                          rest_w.tolist(), [True] * n, 1.0, 0.0)
-    res = _solve(config, final, feet, np.ones(n, dtype=bool), bend, normals)  # every foot starts planted: the retry too
+    targets = feet
+    if config.max_reach is not None:
+        targets = _within_reach(config, feet, apply(final, _bent_rest(config, bend)[:, 0]))
+    # every foot starts planted: the retry too
+    res = _solve(config, final, targets, np.ones(n, dtype=bool), bend, normals)
     return WalkerState(
         time=float(time), feet=_frozen(feet), swing_start=_frozen(feet), swing_target=_frozen(feet),
         progress=_frozen(np.ones(n)), swing_duration=_frozen(config.step_duration),
@@ -1804,7 +1808,12 @@ def _ik_targets(c: WalkerConfig, state: WalkerState) -> np.ndarray:
         targets[legs] += foot_mod.roll_offset(c.feet, legs, frame, pitch[legs])
     if c.max_reach is None:
         return targets
-    hips = hips_of(c, state)
+    return _within_reach(c, targets, hips_of(c, state))
+
+
+def _within_reach(c: WalkerConfig, targets: np.ndarray, hips: np.ndarray) -> np.ndarray:
+    """``targets`` (L,3), those farther than ``c.max_reach`` from their ``hips`` brought onto it along the line from
+    the hip (a new array; ``targets`` itself when none is)."""
     away = targets - hips
     distance = np.linalg.norm(away, axis=1)
     over = distance > c.max_reach

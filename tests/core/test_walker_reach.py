@@ -65,13 +65,14 @@ def test_no_chain_ends_beyond_max_reach(kind):
     assert walker.WalkerConfig.max_reach is None  # (off by default: the pinned reference walks)
 
 
-def test_solve_later_with_max_reach_gives_steps_joints():
+def test_solve_later_with_max_reach_gives_steps_and_init_states_joints():
     config, _ = _capped(rigs.hexapod(), 0.3)
     mats = rigs.terrain_following(rigs.straight_path(60, 0.5, DT), GROUND.height_at)
     solved = _walk(config, mats, GROUND)
     unsolved = _walk(config, mats, GROUND, solve=False)
-    joints = walker.solve_joints([config] * (len(unsolved) - 1), unsolved[1:])
-    for a, (j, _) in zip(solved[1:], joints, strict=True):
+    assert np.all(_reaches(config, solved) <= config.max_reach + config.ik_tolerance)
+    joints = walker.solve_joints([config] * len(unsolved), unsolved)  # the first: init_state's, solved there
+    for a, (j, _) in zip(solved, joints, strict=True):
         np.testing.assert_allclose(j, a.joints, rtol=0, atol=1e-9)
 
 
