@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import fabrik, spine, transforms, walker
-from . import detect, pose_math, rig, spine_controls, user_channels
+from . import controls, detect, pose_math, rig, spine_controls, user_channels
 from .body_motion import body_writable
-from .controls import ControlWriter
 from .rig import RigError
 
 LIMIT_KINDS = {"NONE": fabrik.LIMIT_NONE, "HINGE": fabrik.LIMIT_HINGE, "CONE": fabrik.LIMIT_CONE}
@@ -52,6 +51,9 @@ class RigSetup:
     spine_bones: tuple = ()  # per leg group of ``config.spine``, the bones bending for it, body side first (() none)
     spine_gains: tuple = ()  # per group, each of its bones' turn per radian of its bend (() all 1: bone rotations)
     spine_note: str | None = None  # why the spine stays rigid in Controls output (None: it bends, or has no groups)
+    # Controls output: per used leg (IK Stretch bones, reach) of the rig's IK chains its target control moves
+    # (``controls.ik_stretch``); () in Bone Rotations output
+    ik_stretch: tuple = ()
 
     @classmethod
     def build(cls, obj):
@@ -84,7 +86,7 @@ class RigSetup:
         def body_point(p):
             return scale * (np.asarray(p, dtype=np.float64) - head)
 
-        limits_rows = []
+        limits_rows, ik_legs = [], []
         messages = leg_problem_messages(obj)
         if None in messages:  # walking with these would write NaN into the rig
             raise RigError(messages[None])
@@ -96,6 +98,7 @@ class RigSetup:
                 raise RigError(message)
             chain, foot_bones, foot, rest = _chain_and_foot(obj, leg)
             chains.append(chain.bones + foot_bones)  # the writer's chain: the foot bones get the foot's turn
+            ik_legs.append((leg.target_control, chain.bones[0], chain.bones[-1]))
             indices.append(index)
             pole = body_point(leg.pole_position) if leg.use_pole else None
             specs.append(walker.LegSpec(
@@ -127,6 +130,13 @@ class RigSetup:
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
+        ik_stretch, max_reach = (), None
+        if settings.output_mode == "CONTROLS":
+            # the walk's legs no straighter than the rig's own IK chains follow without stretching (``controls``)
+            ik_stretch = controls.ik_stretch(obj, ik_legs)
+            reach = np.array([r for _, r in ik_stretch], dtype=np.float64)
+            if np.isfinite(reach).any():
+                max_reach = controls.SAFE_REACH * scale * reach
         groups, gains, spine_note = (), (), None
         if writes_body and height_weight > 0.0 and settings.spine_bend:
             groups = spine_groups(obj, body_bone, [chain[0] for chain in chains])
@@ -144,7 +154,7 @@ class RigSetup:
             height_weight=height_weight, tilt_weight=tilt_weight,
             smoothing=settings.body_smoothing, slope_limit=settings.slope_limit, surface=settings.surface_mode,
             max_ray_distance=settings.max_ray_distance, ray_height=settings.max_ray_distance,
-            ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs),
+            ik_tolerance=IK_TOLERANCE, clearance_margin=clearance_margin(specs), max_reach=max_reach,
         )
         spine_bones = ()
         if groups:
@@ -152,7 +162,7 @@ class RigSetup:
             joints = [[body_point(bones[name].head_local) for name in names] for names in spine_bones]
             config = dataclasses.replace(config, spine=spine.Spine.build(legs, joints, _across(config.forward)))
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body, settings.output_mode, spine_bones, gains, spine_note)
+                   writes_body, settings.output_mode, spine_bones, gains, spine_note, ik_stretch)
 
 
 def _across(forward):
@@ -267,7 +277,7 @@ def walk_channels(obj):
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
     spine = tuple(n for names in setup.spine_bones for n in names)
     if setup.output_mode == "CONTROLS":  # the controls' location and rotation (``controls``), not the leg bones
-        writer = ControlWriter(obj, setup)
+        writer = controls.ControlWriter(obj, setup)
         for name in writer.names:
             channels += [(name, "location"), (name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode))]
         channels += [(name, user_channels.rotation_path(obj.pose.bones[name].rotation_mode)) for name in spine]
