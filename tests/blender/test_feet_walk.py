@@ -133,8 +133,8 @@ def test_feet_keep_their_rest_shape_on_the_ground(kind):
         xy = np.array([f[i][:, :2] for f in frames])
         sink = max(sink, -float(above.min()))
         slide = max(slide, _touch_and_slide(above, xy, soles[i][0])[1])
-        stepped += int(np.any(above.min(axis=1) > 0.02))
-    assert stepped == legs  # every foot left the ground at some time
+        stepped += int(np.any(above.min(axis=1) > 2 * TOUCH))
+    assert stepped == legs  # every foot left the ground at some time (the bird's 70 mm legs lift it 16 mm)
     assert sink <= 0.003  # no foot point under its rest height (the ground is flat)
     assert slide <= 0.002
     standing = np.array([np.concatenate(f) for f in frames[-STAND // 3:]])
@@ -159,7 +159,7 @@ def _touch_and_slide(above, xy, sole=None):
     return (above <= TOUCH).any(axis=1), slide
 
 
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "cat"])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "cat", "bird"])
 def test_feet_stay_planted_on_rough_ground(kind):
     """Issue 13 item 3 on the noise terrain: the body comes down (and goes up) with the ground, so the planted feet
     stay reached. Must hold (the issue's numbers; animal_walks on bpy 5.0 measured sink 2.6 / 1.4 / 1.7 mm, under
