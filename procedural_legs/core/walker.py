@@ -1338,26 +1338,30 @@ def _velocities_at(v, w, origin, points) -> list:
     return out
 
 
-def _come_down_hips(weight: float, crouch: list, hips: list, feet: list, rest: list, skip: list, height: float) -> list:
+def _come_down_hips(weight: float, crouch: list, hips: list, feet: list, rest: list, skip: list, height: float,
+                    tilt, origin) -> list:
     """The hips (rows [x, y, z]) the planner judges the planted feet's reach from: the hip of each leg not in
-    ``skip`` (the walker passes the feet that landed this frame) lowered by what the body comes down for its foot in
-    a dip, as the foothold search judged that landing (``_in_reach``'s dive): ``height`` (the body's offset) less
-    ``weight`` x the foot's drop below its rest point (``feet``, ``rest``: ankles under the animated body), at least
-    0, at most the leg's ``crouch``. The body has not come down for a foot on the frame it lands (``body.settle``
-    and ``body.keep_in_reach`` take it down from then on), so the planner saw the landed foot past its hard reach
-    and lifted it again at once, over and over, while its partner stayed planted (the human on noise: 30 frames,
-    rolled onto its toes). Only the landing frame: judging every planted foot so (the promise then holds only as far
-    as keep_in_reach's room) let a hexapod's rear foot on a 12 degree slope stretch to 0.985 of its chain (0.98
-    allowed) and a Rigify cat's hind paws go past their reach. The tilt's rise (which the search's dive counts) is
-    left out: a body tilted by feet left behind in a turn then came down 95 mm instead of stepping them. ``hips``
-    itself where no hip is lowered."""
+    ``skip`` (the walker passes the feet that landed this frame) lowered by what the body comes down for its foot, as
+    the foothold search judged that landing (``_in_reach``'s dive): ``height`` (the body's offset) plus what ``tilt``
+    about ``origin`` raises the leg's rest point (``body.tilt_rise``) less ``weight`` x the foot's drop below its rest
+    point (``feet``, ``rest``: ankles under the animated body), at least 0, at most the leg's ``crouch``. The body has
+    not come down for a foot on the frame it lands (``body.settle`` and ``body.keep_in_reach`` take it down from then
+    on), so the planner saw the landed foot past its hard reach and lifted it again at once, over and over, while its
+    partner stayed planted (the human on noise: 30 frames; the horse's pitched body: its left hind re-lifted on
+    landing 4 times while the right hind hung 5-19 mm over the ground). Only the landing frame: judging every planted
+    foot so (the promise then holds only as far as keep_in_reach's room) let a hexapod's rear foot on a 12 degree
+    slope stretch to 0.985 of its chain (0.98 allowed), and, with the tilt's rise, a body tilted by feet left behind
+    in a turn came down 95 mm instead of stepping them. ``hips`` itself where no hip is lowered."""
     if weight == 0.0:
         return hips
     out = hips
+    rise = None
     for i, (a, f, r) in enumerate(zip(skip, feet, rest, strict=True)):
         if a:
             continue
-        d = height - weight * (f[2] - r[2])
+        if rise is None:
+            rise = body_mod.tilt_rise(tilt, origin, rest)
+        d = height + rise[i] - weight * (f[2] - r[2])
         if d > 0.0:
             if out is hips:
                 out = list(hips)
@@ -1434,8 +1438,8 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
         cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
         _come_down_hips(cfg.height_weight, k.crouch, hips_est, feet_plan, rest_w,
-                        [a or p >= 1.0 for a, p in zip(air, s_progress, strict=True)], state.body_height), hip_vel,
-        state.fast)
+                        [a or p >= 1.0 for a, p in zip(air, s_progress, strict=True)], state.body_height, s_tilt,
+                        origin), hip_vel, state.fast)
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
