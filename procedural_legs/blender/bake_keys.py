@@ -20,7 +20,8 @@ DEFAULT_TOLERANCE = 1e-3
 
 ROTATION_PROPERTY = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
 EULER = ("rotation_euler", 3)
-SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
+SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3,
+         "ik_stretch": 1}  # a bone's IK Stretch: Controls output keys it (0) on the legs' IK chains
 OBJECT_GROUP = "Object Transforms"
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
@@ -92,6 +93,7 @@ class LegBones:
     name: str
     bones: tuple  # root first; the last one is the foot
     tip: str
+    points: tuple = ()  # the bones whose tails the foot stands on: the chain's last bone (the ankle) and the foot's
 
 
 def leg_chains(obj):
@@ -105,16 +107,16 @@ def leg_chains(obj):
             chain = rig.read_chain(obj, leg.tip_bone, leg.chain_length)
             # a leg with feet ends at its last foot bone (the walk turns every bone down to the toe), so the
             # verify measures the point the walk places: the whole leg, chain then foot
-            names = chain.bones if not leg.foot_bones else tuple(
-                part for split in detect.foot_split(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
-                for part in split)
+            split = (chain.bones, ()) if not leg.foot_bones else detect.foot_split(
+                obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
+            names = tuple(split[0]) + tuple(split[1])
         except RigError as error:
             raise BakeError(f"Leg '{leg.name}': {error}") from error
         for bone in names:
             if bone in used:
                 raise BakeError(f"Bone '{bone}' belongs to legs '{used[bone]}' and '{leg.name}'")
             used[bone] = leg.name
-        legs.append(LegBones(leg.name, names, names[-1]))
+        legs.append(LegBones(leg.name, names, names[-1], tuple(split[0][-1:]) + tuple(split[1])))
     if not legs:
         raise BakeError(f"'{obj.name}' has no legs to walk with: add legs first")
     return legs
@@ -177,7 +179,7 @@ def capture_static(obj, channels, animated_paths):
     for channel in channels:
         if channel.prop and channel.data_path not in animated_paths:
             owner = obj.pose.bones[channel.bone] if channel.bone else obj
-            result.append([channel.bone, channel.prop, list(getattr(owner, channel.prop))])
+            result.append([channel.bone, channel.prop, np.atleast_1d(getattr(owner, channel.prop)).tolist()])
     return result
 
 
@@ -194,8 +196,8 @@ def apply_static(obj, values):
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in value):
             continue
         owner = obj.pose.bones.get(bone) if bone else obj
-        if owner is not None:
-            setattr(owner, prop, value)
+        if owner is not None and (bone or prop != "ik_stretch"):
+            setattr(owner, prop, value if SIZES[prop] > 1 else value[0])
     obj.update_tag()
 
 

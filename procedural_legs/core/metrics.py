@@ -20,6 +20,9 @@ not measured (reported as NaN). Units: metres; frames are the states' order.
   its chain cannot reach), ``unsolved_planted`` the planted (leg, frame) pairs whose IK status is not
   SOLVED (tip off its foothold by more than the solver's tolerance).
 
+``surface_heights(states)``: the body's height above the nearest surface its planted feet stand on (a climbing
+body's ride height, at concave edges too); ``ride_heights(states, ground)`` measures along the body's down.
+
 ``segment_crossings(states, config, ground)`` (separate: it casts rays) checks every leg segment, joint to
 joint, against the environment: a ray from each joint to the next through the walker's ground query, a hit
 short of the next joint is a crossing (the foot's own touch, within ``tolerance`` of the chain's end, is not).
@@ -30,6 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .surface import surface_gaps
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -224,3 +229,18 @@ def ride_heights(states, ground, distance: float = 5.0) -> np.ndarray:
     hit, pts, _ = ground(origins, down, float(distance))
     return np.where(np.asarray(hit, dtype=bool), np.linalg.norm(np.asarray(pts, dtype=float) - origins, axis=1),
                     np.nan)
+
+
+def surface_heights(states, slack: float = 0.03) -> np.ndarray:
+    """(F,) per state: how high the body's origin is above the nearest of the surfaces its feet stand on or step onto
+    (every leg's foothold: a planted foot's, a foot in the air's swing target, with their normals), by
+    ``surface.surface_gaps``: each foothold's plane, the distance along its normal; on one surface, its ride height
+    over it; at a concave edge, standing on floor and wall, the nearer of the two; over a convex edge, the top of a
+    box and its face, the distance to the edge or to the top. No rays: the footholds and their normals are the
+    state's. ``slack`` (m): how far a foothold lies behind another's plane before they make a convex edge."""
+    out = np.full(len(states), np.nan)
+    for i, s in enumerate(states):
+        if len(s.swing_target):
+            origin = np.asarray(s.body_matrix, dtype=float)[:3, 3]
+            out[i] = surface_gaps(origin, s.swing_target, s.normals, slack)[0].min()
+    return out
