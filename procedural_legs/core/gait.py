@@ -65,6 +65,12 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
       all and overrides the neighbour rule, ``max_airborne`` and the support polygon, the alternative being a
       planted foot its chain cannot reach; it never makes all legs airborne. (If the walker then finds no
       foothold for it, the foot stays planted and out of reach, which its IK status shows: see walker.)
+    - A foot that lands this frame (``landed``, the walker's) is never due on it, and critical only when it is
+      already past its whole chain (``chain_length``, at least R_hard): its stance starts now, where the foothold
+      search judged it in reach with the body come down for it, which the body does from this frame on. Judged
+      as any planted foot, a trotting dog's feet, landing where the hip leaves them within a step, were due on
+      landing a frame before their diagonal's window opened and stepped again out of turn (6 of 16 lifts in
+      diagonal pairs), and landings past R_hard that the body was coming down for were lifted again at once.
 """
 
 from __future__ import annotations
@@ -350,6 +356,7 @@ class GaitParams:
     stretch_soft: np.ndarray | None = None  # (L,) R_soft per leg
     stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
     horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
+    chain_length: np.ndarray | None = None  # (L,) m: each chain's whole length (see ``landed`` in ``plan``)
     partners: np.ndarray | None = None  # (L,) int64: the other leg of each left/right pair (-1: none)
     # the walk-to-trot change-over (``with_changeover``): at or above this speed (m/s) plan as ``fast``, and on as
     # ``fast`` down to ``changeback_speed`` once ``fast`` (the planner's ``fast`` flag)
@@ -463,7 +470,7 @@ def trend(rest_world, feet, reach):
 def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airborne: np.ndarray,
          body_origin: np.ndarray, velocity: np.ndarray, angular_velocity: np.ndarray, dt: float,
          phase: float, cycle: int, lift_cycle: np.ndarray, hips: np.ndarray | None = None,
-         hip_velocity: np.ndarray | None = None, fast: bool = False) -> Plan:
+         hip_velocity: np.ndarray | None = None, fast: bool = False, landed: np.ndarray | None = None) -> Plan:
     """Decide this frame's lifts: ``plan_floats`` (the planner) on arrays, with the diagnostics of a ``Plan``.
 
     rest_world: (L,3) rest points under the animated body; feet: (L,3) planted feet, or swing targets for
@@ -471,7 +478,8 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
     (3,) rad/s (world); phase/cycle/lift_cycle: the gait clock from the previous frame. hips (L,3) and
     hip_velocity (L,3) (world, m and m/s): the chain roots and their velocity, for the over-stretch
     prediction (needs ``params.stretch_soft`` / ``stretch_hard`` / ``horizon``; off when any is None). fast: the
-    previous frame's ``Plan.fast`` (the change-over's hysteresis).
+    previous frame's ``Plan.fast`` (the change-over's hysteresis). landed: (L,) legs whose foot landed this frame
+    (the walker's; see the over-stretch prediction above).
     """
     rest = np.asarray(rest_world, dtype=float).reshape(-1, 3)
     feet = np.asarray(feet, dtype=float).reshape(-1, 3)
@@ -482,7 +490,8 @@ def plan(params: GaitParams, *, rest_world: np.ndarray, feet: np.ndarray, airbor
         params, rest.tolist(), feet.tolist(), np.asarray(airborne, dtype=bool).tolist(), origin.tolist(), v.tolist(),
         w.tolist(), float(dt), float(phase), int(cycle), np.asarray(lift_cycle, dtype=np.int64).tolist(),
         None if hips is None else np.asarray(hips, dtype=float).tolist(),
-        None if hip_velocity is None else np.asarray(hip_velocity, dtype=float).tolist(), bool(fast))
+        None if hip_velocity is None else np.asarray(hip_velocity, dtype=float).tolist(), bool(fast),
+        None if landed is None else np.asarray(landed, dtype=bool).tolist())
     n = len(rest)
     u = horizontal(v + cross(w, rest - origin))
     standing = (float(np.linalg.norm(u, axis=1).max()) if n else 0.0) < params.standing_speed
@@ -528,6 +537,9 @@ class _PlanFloats:
         if self.predict:
             self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
             self.hard = np.asarray(p.stretch_hard, dtype=float).tolist()
+            # a foot landing this frame is lifted again at once only past its whole chain (at least R_hard)
+            self.full = (self.hard if p.chain_length is None
+                         else np.maximum(p.chain_length, p.stretch_hard).astype(float).tolist())
             self.horizon = np.asarray(p.horizon, dtype=float).tolist()
             self.horizon_floor = np.maximum(p.horizon, 1e-9).tolist()
             # legs whose soft radius lies clearly inside the hard one (or on it): a foot that does not leave the
@@ -567,7 +579,7 @@ def _trend_exact(dx: list, dy: list) -> tuple[float, list]:
 
 def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list, body_origin, velocity,
                 angular_velocity, dt: float, phase: float, cycle: int, lift_cycle: list, hips: list | None = None,
-                hip_velocity: list | None = None, fast: bool = False) -> tuple:
+                hip_velocity: list | None = None, fast: bool = False, landed: list | None = None) -> tuple:
     """The planner (see ``plan`` for the arguments, here lists ([x, y, z] rows, bools, ints) and floats): returns
     (lift (L,) bools, target (L,) rows, duration (L,), phase, cycle, lift_cycle (L,) ints, fast), ``plan``'s
     ``Plan`` without its diagnostics."""
@@ -646,15 +658,17 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     if predict:
         due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
         settle = p.settle_threshold
-        for i, (a, x, y, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, horizon, nested) in enumerate(zip(
-                air, dx, dy, hips, feet, hip_velocity, c.soft, c.hard, c.horizon, c.nested, strict=True)):
+        for i, (a, x, y, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, full, horizon, nested) in enumerate(
+                zip(air, dx, dy, hips, feet, hip_velocity, c.soft, c.hard, c.full, c.horizon, c.nested, strict=True)):
             if a or not sqrt(x * x + y * y) > settle:
                 continue  # a step would not move the foot
             ax, ay, az = hx - fx, hy - fy, hz - fz
-            soft_by = leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
-            if not soft_by and nested:
+            new = landed is not None and landed[i]
+            soft_by = not new and leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
+            if not soft_by and nested and not new:
                 continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
-            if leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt):
+            if (leaves_within(ax, ay, az, hvx, hvy, hvz, full, 0.0) if new
+                    else leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt)):
                 critical[i] = True
                 t = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
                 if t == 0.0:  # already past: the farther past, the sooner (a negative time, in hard radii)

@@ -217,6 +217,7 @@ class WalkerConfig:
             standing_speed=float(self.standing_speed), ahead=float(self.ahead),
             stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
             stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)),
+            chain_length=total,
             # animals (legs with feet) keep a left/right pair from lifting together; insects and robots walk as before
             partners=_frozen(gait.default_partners(self.rest, self.forward), np.int64) if n and feet is not None
             else None)
@@ -1386,7 +1387,6 @@ class _RigFloats:
         # body.settle keeps planted feet within the planner's soft radii, body.keep_in_reach within its hard ones
         self.soft_radii = c.gait_params.stretch_soft.tolist()
         self.reach_radii = c.gait_params.stretch_hard.tolist()
-        self.crouch = c.crouch.tolist()
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
 
 
@@ -1439,47 +1439,16 @@ def _velocities_at(v, w, origin, points) -> list:
     return out
 
 
-def _come_down_hips(weight: float, crouch: list, hips: list, feet: list, rest: list, skip: list, height: float,
-                    tilt, origin) -> list:
-    """The hips (rows [x, y, z]) the planner judges the planted feet's reach from: the hip of each leg not in
-    ``skip`` (the walker passes the feet that landed this frame) lowered by what the body comes down for its foot, as
-    the foothold search judged that landing (``_in_reach``'s dive): ``height`` (the body's offset) plus what ``tilt``
-    about ``origin`` raises the leg's rest point (``body.tilt_rise``) less ``weight`` x the foot's drop below its rest
-    point (``feet``, ``rest``: ankles under the animated body), at least 0, at most the leg's ``crouch``. The body has
-    not come down for a foot on the frame it lands (``body.settle`` and ``body.keep_in_reach`` take it down from then
-    on), so the planner saw the landed foot past its hard reach and lifted it again at once, over and over, while its
-    partner stayed planted (the human on noise: 30 frames; the horse's pitched body: its left hind re-lifted on
-    landing 4 times while the right hind hung 5-19 mm over the ground). Only the landing frame: judging every planted
-    foot so (the promise then holds only as far as keep_in_reach's room) let a hexapod's rear foot on a 12 degree
-    slope stretch to 0.985 of its chain (0.98 allowed), and, with the tilt's rise, a body tilted by feet left behind
-    in a turn came down 95 mm instead of stepping them. ``hips`` itself where no hip is lowered."""
-    if weight == 0.0:
-        return hips
-    out = hips
-    rise = None
-    for i, (a, f, r) in enumerate(zip(skip, feet, rest, strict=True)):
-        if a:
-            continue
-        if rise is None:
-            rise = body_mod.tilt_rise(tilt, origin, rest)
-        d = height + rise[i] - weight * (f[2] - r[2])
-        if d > 0.0:
-            if out is hips:
-                out = list(hips)
-            hx, hy, hz = hips[i]
-            out[i] = [hx, hy, hz - min(d, crouch[i])]
-    return out
-
-
 def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-          phase: float, cycle: int, lift_cycle: list, hips_est: list, hips_plan: list, hip_vel: list, fast: bool):
+          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, fast: bool, landed: list):
     """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``, ``fast``: the state's;
-    ``hips_est``: the hips under the body with last frame's offset, ``hips_plan``: those the planner judges the
-    planted feet's reach from, ``_come_down_hips``) and, when it lifts legs, what their foothold search needs:
-    (phase, cycle, fast, the plan's lift cycles (a new list, or None: no lift), lifting legs, their durations, aims,
-    hips at landing and rest points at landing)."""
+    ``hips_est``: the hips under the body with last frame's offset; ``landed``: the legs whose foot landed this frame,
+    see ``gait.plan``) and, when it lifts legs, what their foothold search needs: (phase, cycle, fast, the plan's
+    lift cycles (a new list, or None: no lift), lifting legs, their durations, aims, hips at landing and rest points
+    at landing)."""
     lift, target, duration, phase, cycle, lift_cycle, fast = gait.plan_floats(
-        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_plan, hip_vel, fast)
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast,
+        landed)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
         return phase, cycle, fast, None, idx, [], [], [], []
@@ -1534,16 +1503,15 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                                                                         strict=True)]
     feet_plan = [t if a else f for t, f, a in zip(s_target, feet_now, air, strict=True)]
 
-    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction (the
-    # hips of the feet that landed this frame lowered by what the body comes down for them)
+    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
+    # planted feet but those that landed this frame
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
+    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
-        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est,
-        _come_down_hips(cfg.height_weight, k.crouch, hips_est, feet_plan, rest_w,
-                        [a or p >= 1.0 for a, p in zip(air, s_progress, strict=True)], state.body_height, s_tilt,
-                        origin), hip_vel, state.fast)
+        cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
+        state.fast, landed)
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps

@@ -224,13 +224,13 @@ def _stretch(cfg, p, rest, m, leg, t_soft, behind=0.3, v=0.3):
     return foot
 
 
-def _plan_hips(cfg, p, rest, feet, m, air=None, v=(0, 0.3, 0), **kw):
+def _plan_hips(cfg, p, rest, feet, m, air=None, v=(0, 0.3, 0), landed=None, **kw):
     hips = tf.apply(m, cfg.hips)
     return _plan(p, rest, feet, air=air, v=v, **kw), gait.plan(
         p, rest_world=rest, feet=feet, airborne=np.zeros(6, bool) if air is None else air,
         body_origin=np.array([0, 0, rigs.BODY_HEIGHT], float), velocity=np.array(v, float),
         angular_velocity=np.zeros(3), dt=1 / 30, phase=0.0, cycle=0, lift_cycle=gait.initial_lift_cycle(p),
-        hips=hips, hip_velocity=np.broadcast_to(np.array(v, float), hips.shape), **kw)
+        hips=hips, hip_velocity=np.broadcast_to(np.array(v, float), hips.shape), landed=landed, **kw)
 
 
 def test_a_leg_about_to_overstretch_lifts_before_the_trend_leg():
@@ -247,6 +247,28 @@ def test_a_leg_about_to_overstretch_lifts_before_the_trend_leg():
     # a leg that will only over-stretch in more than its step duration does not
     feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.6)
     assert not _plan_hips(cfg, p, rest, feet, m)[1].lift[L3]
+
+
+def test_a_foot_that_lands_this_frame_is_not_due_and_critical_only_past_its_whole_chain():
+    """A foot landing this frame (``landed``) starts its stance: predicted past its soft radius it waits (a trotting
+    dog's feet, due on landing, stepped again out of turn); past its hard radius but within its chain it stays (the
+    body comes down for it); past its whole chain it steps again at once."""
+    cfg, p, m, rest = _setup()
+    assert (p.chain_length == cfg.total_length).all()
+    landed = np.zeros(6, bool)
+    landed[L3] = True
+    feet = _displaced(rest, cfg.reach, np.zeros(6))
+    feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.1)
+    assert _plan_hips(cfg, p, rest, feet, m)[1].lift[L3]
+    assert not _plan_hips(cfg, p, rest, feet, m, landed=landed)[1].lift.any()
+    hip = tf.apply(m, cfg.hips)[L3]
+    ahead = tf.normalize(np.array([0.0, 0.6, -1.0]))  # ahead of its rest point: no trend, only the stretch lifts it
+    hard, whole = p.stretch_hard[L3], cfg.total_length[L3]
+    assert hard < whole
+    for d, lifts in ((0.5 * (hard + whole), False), (1.01 * whole, True)):
+        feet[L3] = hip + d * ahead
+        assert _plan_hips(cfg, p, rest, feet, m)[1].lift[L3]  # critical, planted
+        assert _plan_hips(cfg, p, rest, feet, m, landed=landed)[1].lift[L3] == lifts
 
 
 def test_neighbours_of_a_waiting_overstretching_leg_stay_down():
