@@ -39,6 +39,9 @@ TOE_OFF = 0.25  # share of the swing during which the heel rises about the plant
 FLAT = 0.8  # share of the swing by which the foot is flat again, ready to land
 ROLL_ANGLE = np.radians(30.0)  # the heel's largest rise about the toes
 TOE_TOLERANCE = 0.003  # m: the roll takes no point in front of the toe line lower than this under its rest height
+TOUCH = 0.004  # m: a sole point within this of its rest height may still touch the ground (3 mm, and 1 mm to spare)
+SLIP = 0.001  # m: the most a roll moves a sole point along the ground while it touches (see ``unslipped``)
+_SLIP_STEP = 1e-3  # rad: the grid ``_slip_windows`` samples the roll on
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,7 @@ class FootModel:
     rest_frame: np.ndarray  # (L, 3, 3): columns forward, side, up of the rest foot frame
     rest_origin: np.ndarray  # (L, 3): the foot frame's origin at rest
     max_pitch: np.ndarray  # (L,): the largest heel-up roll about the toe line (see the module docstring)
+    slip: np.ndarray  # (L, J, 2): the rolls (lo, hi) that would slide a touching sole point (see ``unslipped``)
 
     @property
     def ankle(self):
@@ -106,7 +110,8 @@ def build(points, sole, up=(0.0, 0.0, 1.0), forward=(0.0, 1.0, 0.0)):
     local_sole = np.einsum("lkc,lpk->lpc", frame, sole - origin[:, None])
     # The toe line: the front-most sole point (a human's toe tip may be a little above its heel).
     toe = local_sole[np.arange(legs), np.argmax(local_sole[..., 0], axis=1)]
-    return FootModel(local_points, local_sole, toe, frame, origin, _max_pitch(local_points, local_sole, toe))
+    top = _max_pitch(local_points, local_sole, toe)
+    return FootModel(local_points, local_sole, toe, frame, origin, top, _slip_windows(local_sole, toe, top))
 
 
 def _max_pitch(local_points, local_sole, toe):
@@ -121,6 +126,45 @@ def _max_pitch(local_points, local_sole, toe):
     r = np.hypot(d[..., 0], d[..., 2])
     limit = np.arccos(np.clip(floor / np.maximum(r, 1e-12), -1.0, 1.0)) - np.arctan2(d[..., 0], d[..., 2])
     return np.min(np.where(ahead, np.maximum(limit, 0.0), np.pi / 2), axis=1, initial=np.pi / 2)
+
+
+def _slip_windows(local_sole, toe, top):
+    """(L, J, 2) the open intervals (lo, hi) of rolls in [0, ``top``] at which some sole point still touches (within
+    ``TOUCH`` of its rest height) yet has moved more than ``SLIP`` along the ground, sampled every ``_SLIP_STEP``:
+    lo and hi are samples where no point does; (inf, inf) pads. A point at (forward -a, up b) from the toe rises
+    about a t and moves about b t when rolled by t: a compact paw whose knuckles stand 6 mm over its toe tips, 9 mm
+    behind them, moves them 2.4 mm while they rise their first 3 mm; a sole lying flat (b ~ 0) has no window."""
+    t = np.arange(0.0, np.pi / 2 + _SLIP_STEP, _SLIP_STEP)
+    rolled = _roll(np.repeat(local_sole, len(t), axis=0).reshape(-1, local_sole.shape[1], 3),
+                   np.repeat(toe, len(t), axis=0), np.tile(t, len(toe))).reshape(len(toe), len(t), -1, 3)
+    d = rolled - local_sole[:, None]
+    bad = np.any((d[..., 2] <= TOUCH) & (np.abs(d[..., 0]) > SLIP), axis=-1) & (t <= top[:, None])  # (L, T)
+    windows = []
+    for row in bad:
+        edge = np.flatnonzero(np.diff(row.astype(np.int8)))  # a run of bad samples starts after / ends at an edge
+        starts = edge[~row[edge]]
+        ends = edge[row[edge]] + 1
+        if row[-1]:
+            ends = np.append(ends, len(t) - 1)
+        windows.append([(t[a], t[b]) for a, b in zip(starts, ends, strict=True)])
+    out = np.full((len(toe), max(1, max(len(w) for w in windows)), 2), np.inf)
+    for i, w in enumerate(windows):
+        if w:
+            out[i, :len(w)] = w
+    return out
+
+
+def unslipped(model, pitch):
+    """(L,) ``pitch`` (L,) (a heel-up roll about the toe line, at most ``max_pitch``) moved out of the rolls that
+    would slide a touching sole point (``model.slip``): up to where every such point has risen clear of the ground
+    (the foot rolls through them within one frame), or down to where none has moved yet when that is past
+    ``max_pitch``. A planted foot rolls onto its toes gradually as the body leaves it behind, and a toe-off's first
+    frames roll it a little: a cat's hind paw rolled 0.34 rad had its knuckles 2.8 mm up and 2.5 mm along."""
+    t = _finite(pitch).copy()
+    for lo, hi in np.transpose(model.slip, (1, 2, 0)):
+        inside = (t > lo) & (t < hi)
+        t = np.where(inside, np.where(hi <= model.max_pitch, hi, lo), t)
+    return t
 
 
 def frames(model, normal, forward):
@@ -248,7 +292,8 @@ class Feet:
         """The model's rows of ``legs`` (leg indices, every one with a foot)."""
         r = self.row[np.asarray(legs, dtype=np.int64)]
         m = self.model
-        return FootModel(m.points[r], m.sole[r], m.toe[r], m.rest_frame[r], m.rest_origin[r], m.max_pitch[r])
+        return FootModel(m.points[r], m.sole[r], m.toe[r], m.rest_frame[r], m.rest_origin[r], m.max_pitch[r],
+                         m.slip[r])
 
 
 def rig_feet(feet, up=(0.0, 0.0, 1.0)):

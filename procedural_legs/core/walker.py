@@ -1731,8 +1731,9 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     progress (``foot.in_air``: it waits for the toe-off), and each foot gets its heel-up roll (``foot_pitch``): the
     toe-off's, and, while its toes are down (planted, or rolling up at lift-off), at least what brings its ankle
     within its chain's reach (``foot.stretch_pitch``: a foot the body has left behind rises onto its toes rather
-    than hang over the ground). ``feet`` stay the flat ankles (the body depends only on the planted ones, so it is
-    the frame's own); the chains' targets add the roll (``_ik_targets``)."""
+    than hang over the ground), never a roll that slides a touching sole point (``foot.unslipped``). ``feet`` stay
+    the flat ankles (the body depends only on the planted ones, so it is the frame's own); the chains' targets add
+    the roll (``_ik_targets``)."""
     m = np.asarray(inputs.matrix, dtype=float)
     lifted = np.flatnonzero(new.steps > before.steps)
     frames = before.foot_frames
@@ -1764,7 +1765,7 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
         needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips,
                                         _STRETCH_REACH * c.total_length[rows])
         pitch = pitch.copy()
-        pitch[toes] = np.maximum(pitch[toes], needed)
+        pitch[toes] = foot_mod.unslipped(c.feet.rows(rows), np.maximum(pitch[toes], needed))
     every = np.zeros(c.legs)
     every[legs] = pitch
     if target is new.swing_target and feet is new.feet:

@@ -344,3 +344,30 @@ def test_a_planted_foot_left_behind_rises_onto_its_toes_just_enough_for_its_leg_
     assert np.all((ahead >= 0.0) & (ahead <= model.max_pitch))
     bad = foot.stretch_pitch(feet, legs, frame, np.full((2, 3), np.nan), np.full((2, 3), np.inf), np.full(2, np.nan))
     assert np.isfinite(bad).all()
+
+
+def test_a_roll_never_leaves_a_touching_sole_point_moved_along_the_ground():
+    """``unslipped``: a cat-like paw (knuckles 6 mm over its toe tips, 9 mm behind them, both sole points) rolled
+    a little moves its knuckles along the ground while they still touch; the roll is moved up past those rolls (or
+    down, past ``max_pitch``), so every sole point has either moved at most ``SLIP`` along or risen more than
+    ``TOUCH``. A sole lying flat (the human foot's, the hoof's) has no such rolls: their pitch is kept."""
+    points = np.array([[[0.0, -0.06, 0.05], [0.0, -0.009, 0.006], [0.0, 0.0, 0.0]], HOOF_POINTS])
+    sole = np.array([[[0.0, -0.009, 0.006], [0.003, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, -0.009, 0.006]],
+                     HOOF_SOLE])
+    model = foot.build(points, sole)
+    flat, _, _ = _model()
+    assert np.isfinite(model.slip[0, 0]).all() and np.isinf(model.slip[1]).all() and np.isinf(flat.slip).all()
+    up, heading = np.tile([0.0, 0.0, 1.0], (2, 1)), np.tile([0.0, 1.0, 0.0], (2, 1))
+    moved = 0
+    for pitch in np.linspace(0.0, model.max_pitch[0], 200):
+        kept = foot.unslipped(model, np.full(2, pitch))
+        assert kept[1] == pitch and 0.0 <= kept[0] <= model.max_pitch[0]
+        moved += kept[0] != pitch
+        laid = foot.lay(model, model.rest_origin, up, heading, pitch=kept)[3]
+        d = laid[0] - sole[0]
+        assert np.all((np.abs(d[:, 1]) <= foot.SLIP + 1e-12) | (d[:, 2] > foot.TOUCH)), pitch
+        raw = foot.lay(model, model.rest_origin, up, heading, pitch=np.full(2, pitch))[3][0] - sole[0]
+        slid = (np.abs(raw[:, 1]) > 0.002) & (raw[:, 2] < 0.003)
+        assert not slid.any() or kept[0] != pitch  # (unmoved, the knuckles slid 2 mm while touching)
+    assert moved > 20
+    np.testing.assert_array_equal(foot.unslipped(flat, np.array([0.1, 0.2, 0.3])), [0.1, 0.2, 0.3])
