@@ -71,6 +71,8 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
       as any planted foot, a trotting dog's feet, landing where the hip leaves them within a step, were due on
       landing a frame before their diagonal's window opened and stepped again out of turn (6 of 16 lifts in
       diagonal pairs), and landings past R_hard that the body was coming down for were lifted again at once.
+      Only on rigs with feet (the walker sets ``chain_length`` for them; None: off): a climbing spider whose
+      rear feet waited on a box's top when they landed there stayed up with them, 0.75 m over the floor.
 """
 
 from __future__ import annotations
@@ -356,7 +358,7 @@ class GaitParams:
     stretch_soft: np.ndarray | None = None  # (L,) R_soft per leg
     stretch_hard: np.ndarray | None = None  # (L,) R_hard per leg
     horizon: np.ndarray | None = None  # (L,) s: longest step duration of the leg and its neighbours
-    chain_length: np.ndarray | None = None  # (L,) m: each chain's whole length (see ``landed`` in ``plan``)
+    chain_length: np.ndarray | None = None  # (L,) m: each chain's whole length (``landed`` in ``plan``; None: off)
     partners: np.ndarray | None = None  # (L,) int64: the other leg of each left/right pair (-1: none)
     # the walk-to-trot change-over (``with_changeover``): at or above this speed (m/s) plan as ``fast``, and on as
     # ``fast`` down to ``changeback_speed`` once ``fast`` (the planner's ``fast`` flag)
@@ -537,7 +539,9 @@ class _PlanFloats:
         if self.predict:
             self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
             self.hard = np.asarray(p.stretch_hard, dtype=float).tolist()
-            # a foot landing this frame is lifted again at once only past its whole chain (at least R_hard)
+            # a foot landing this frame is lifted again at once only past its whole chain (at least R_hard); without
+            # ``chain_length`` (insects, robots) it is judged as any planted foot
+            self.landing = p.chain_length is not None
             self.full = (self.hard if p.chain_length is None
                          else np.maximum(p.chain_length, p.stretch_hard).astype(float).tolist())
             self.horizon = np.asarray(p.horizon, dtype=float).tolist()
@@ -663,7 +667,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             if a or not sqrt(x * x + y * y) > settle:
                 continue  # a step would not move the foot
             ax, ay, az = hx - fx, hy - fy, hz - fz
-            new = landed is not None and landed[i]
+            new = landed is not None and c.landing and landed[i]
             soft_by = not new and leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
             if not soft_by and nested and not new:
                 continue  # not due, and then not critical either (the hard radius is farther, dt sooner)

@@ -217,8 +217,9 @@ class WalkerConfig:
             standing_speed=float(self.standing_speed), ahead=float(self.ahead),
             stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
             stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)),
-            chain_length=total,
-            # animals (legs with feet) keep a left/right pair from lifting together; insects and robots walk as before
+            # animals (legs with feet): a foot that lands waits a frame before it is due again (gait.plan's ``landed``),
+            # and keeps a left/right pair from lifting together; insects and robots walk as before
+            chain_length=total if n and feet is not None else None,
             partners=_frozen(gait.default_partners(self.rest, self.forward), np.int64) if n and feet is not None
             else None)
         gp = gait.with_changeover(gp, self.rest, self.hips, self.forward)  # quadrupeds trot at speed

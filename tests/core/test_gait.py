@@ -254,11 +254,13 @@ def test_a_foot_that_lands_this_frame_is_not_due_and_critical_only_past_its_whol
     dog's feet, due on landing, stepped again out of turn); past its hard radius but within its chain it stays (the
     body comes down for it); past its whole chain it steps again at once."""
     cfg, p, m, rest = _setup()
-    assert (p.chain_length == cfg.total_length).all()
+    assert p.chain_length is None  # an insect: off, a landed foot is judged as any planted one
     landed = np.zeros(6, bool)
     landed[L3] = True
     feet = _displaced(rest, cfg.reach, np.zeros(6))
     feet[L3] = _stretch(cfg, p, rest, m, L3, t_soft=0.1)
+    assert _plan_hips(cfg, p, rest, feet, m, landed=landed)[1].lift[L3]
+    p = dataclasses.replace(p, chain_length=cfg.total_length)  # as the walker sets it for a rig with feet
     assert _plan_hips(cfg, p, rest, feet, m)[1].lift[L3]
     assert not _plan_hips(cfg, p, rest, feet, m, landed=landed)[1].lift.any()
     hip = tf.apply(m, cfg.hips)[L3]
