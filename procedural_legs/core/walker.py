@@ -1613,7 +1613,11 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     if any(p < 1.0 and not a for p, a in zip(s_progress, air, strict=True)):  # landed exactly on their targets
         feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
                                                                         strict=True)]
-    feet_plan = [t if a else f for t, f, a in zip(s_target, feet_now, air, strict=True)]
+    # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
+    # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
+    # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
+    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet if cfg.feet is None else feet_now, air,
+                                                  strict=True)]
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
     # planted feet but those that landed this frame
