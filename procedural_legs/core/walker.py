@@ -232,7 +232,9 @@ class WalkerConfig:
             standing_speed=float(self.standing_speed), ahead=float(self.ahead),
             stride_min=smin, stride_max=smax, cycle_time=t_nom, stretch_soft=_frozen(soft),
             stretch_hard=_frozen(hard), horizon=_frozen(gait.step_horizon(self.step_duration, self.neighbours)),
-            # animals (legs with feet) keep a left/right pair from lifting together; insects and robots walk as before
+            # animals (legs with feet): a foot that lands waits a frame before it is due again (gait.plan's ``landed``),
+            # and keeps a left/right pair from lifting together; insects and robots walk as before
+            chain_length=total if n and feet is not None else None,
             partners=_frozen(gait.default_partners(self.rest, self.forward), np.int64) if n and feet is not None
             else None)
         gp = gait.with_changeover(gp, self.rest, self.hips, self.forward)  # quadrupeds trot at speed
@@ -1570,12 +1572,15 @@ def _velocities_at(v, w, origin, points) -> list:
 
 
 def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v, w, dt: float,
-          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, fast: bool):
-    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``, ``fast``: the state's) and,
-    when it lifts legs, what their foothold search needs: (phase, cycle, fast, the plan's lift cycles (a new list,
-    or None: no lift), lifting legs, their durations, aims, hips at landing and rest points at landing)."""
+          phase: float, cycle: int, lift_cycle: list, hips_est: list, hip_vel: list, fast: bool, landed: list):
+    """``gait.plan_floats`` for one rig (lists in; ``phase``, ``cycle``, ``lift_cycle``, ``fast``: the state's;
+    ``hips_est``: the hips under the body with last frame's offset; ``landed``: the legs whose foot landed this frame,
+    see ``gait.plan``) and, when it lifts legs, what their foothold search needs: (phase, cycle, fast, the plan's
+    lift cycles (a new list, or None: no lift), lifting legs, their durations, aims, hips at landing and rest points
+    at landing)."""
     lift, target, duration, phase, cycle, lift_cycle, fast = gait.plan_floats(
-        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast)
+        cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast,
+        landed)
     idx = [i for i, x in enumerate(lift) if x]
     if not idx:
         return phase, cycle, fast, None, idx, [], [], [], []
@@ -1625,19 +1630,25 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
     progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
     air = [p < 1.0 for p in progress]
-    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet, air, strict=True)]
     feet_now = s_feet
     if any(p < 1.0 and not a for p, a in zip(s_progress, air, strict=True)):  # landed exactly on their targets
         feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
                                                                         strict=True)]
+    # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
+    # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
+    # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
+    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet if cfg.feet is None else feet_now, air,
+                                                  strict=True)]
 
-    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction
+    # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
+    # planted feet but those that landed this frame
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
+    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
         cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
-        state.fast)
+        state.fast, landed)
     lift_cycle, swing_start, swing_target = state.lift_cycle, state.swing_start, state.swing_target
     duration, apex, normals, steps = state.swing_duration, state.swing_apex, state.normals, state.steps
     lift_cycle_l, ss, tg, du, ap, nr, sp = s_lift_cycle_l, s_start, s_target, s_duration, s_apex, s_normals, s_steps
@@ -1851,8 +1862,9 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     progress (``foot.in_air``: it waits for the toe-off), and each foot gets its heel-up roll (``foot_pitch``): the
     toe-off's, and, while its toes are down (planted, or rolling up at lift-off), at least what brings its ankle
     within its chain's reach (``foot.stretch_pitch``: a foot the body has left behind rises onto its toes rather
-    than hang over the ground). ``feet`` stay the flat ankles (the body depends only on the planted ones, so it is
-    the frame's own); the chains' targets add the roll (``_ik_targets``)."""
+    than hang over the ground), never a roll that slides a touching sole point (``foot.unslipped``). ``feet`` stay
+    the flat ankles (the body depends only on the planted ones, so it is the frame's own); the chains' targets add
+    the roll (``_ik_targets``)."""
     m = np.asarray(inputs.matrix, dtype=float)
     lifted = np.flatnonzero(new.steps > before.steps)
     frames = before.foot_frames
@@ -1886,7 +1898,7 @@ def _feet_of(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
             reach = np.minimum(reach, c.max_reach[rows])
         needed = foot_mod.stretch_pitch(c.feet, rows, frame[toes], feet[rows], hips, reach)
         pitch = pitch.copy()
-        pitch[toes] = np.maximum(pitch[toes], needed)
+        pitch[toes] = foot_mod.unslipped(c.feet.rows(rows), np.maximum(pitch[toes], needed))
     every = np.zeros(c.legs)
     every[legs] = pitch
     if target is new.swing_target and feet is new.feet:
