@@ -18,6 +18,17 @@ ANY_FLOAT = st.one_of(st.floats(), st.sampled_from([float("nan"), float("inf"), 
                                                      1e6, 1.5e6, -2.0, 0.0, 1e-30, 0.3]))
 
 
+def assign(walk, values):
+    """Set each ((setting, component or None), value) of ``values`` on the rig's settings ``walk``."""
+    for (name, index), value in values:
+        if index is None:
+            setattr(walk, name, value)
+        else:
+            vector = list(getattr(walk, name))
+            vector[index] = value
+            setattr(walk, name, vector)
+
+
 def test_every_float_setting_is_one_the_property_test_varies():
     group = bpy.types.Object.bl_rna.properties["procedural_legs"].fixed_type
     floats = {p.identifier for p in group.properties if p.type == "FLOAT"}
@@ -32,22 +43,12 @@ def test_any_rig_wide_floats_leave_the_pose_finite_and_restore_the_users_channel
     s, obj, _legs = posed_rig()
     before = channels(obj)
     walk = obj.procedural_legs
-
-    def assign():
-        for (name, index), value in values:
-            if index is None:
-                setattr(walk, name, value)
-            else:
-                vector = list(getattr(walk, name))
-                vector[index] = value
-                setattr(walk, name, vector)
-
     if not during:
-        assign()
+        assign(walk, values)
     walk.live_preview = True
     for frame in range(1, 7):
         if during and frame == 3:
-            assign()
+            assign(walk, values)
         s.frame_set(frame)
         assert all_finite(obj)
     refused = problems.value_problems(obj)

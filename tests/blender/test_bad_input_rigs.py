@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_bad_input import channels
-from test_bad_input_props import ANY_FLOAT, FLOAT_SETTINGS
+from test_bad_input_props import ANY_FLOAT, FLOAT_SETTINGS, assign
 from test_controls import _rigify_walking
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_feet_walk import _walking
@@ -77,22 +77,12 @@ def test_any_rig_wide_floats_leave_animal_and_control_rigs_finite_and_restored(b
     obj = build()
     before_channels, before_stretch = _at(obj, 8)
     walk = obj.procedural_legs
-
-    def assign():
-        for (name, index), value in values:
-            if index is None:
-                setattr(walk, name, value)
-            else:
-                vector = list(getattr(walk, name))
-                vector[index] = value
-                setattr(walk, name, vector)
-
     if not during:
-        assign()
+        assign(walk, values)
     walk.live_preview = True
     for frame in range(1, 9):
         if during and frame == 4:
-            assign()
+            assign(walk, values)
         bpy.context.scene.frame_set(frame)
         values_now = [v for row in channels(obj) for part in row[2:] for v in part]
         values_now += [s for _, s in _stretches(obj)]
