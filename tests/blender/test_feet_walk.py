@@ -113,7 +113,7 @@ def _preview_walk(obj, walk):
     return frames, lengths, soles, [points for _, points in soles], air
 
 
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "cat", "bird"])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "basic_human", "horse", "cat", "bird"])
 def test_feet_keep_their_rest_shape_on_the_ground(kind):
     obj = _walking(kind)
     assert all(leg.foot_bones for leg in obj.procedural_legs.legs)
@@ -159,7 +159,7 @@ def _touch_and_slide(above, xy, sole=None):
     return (above <= TOUCH).any(axis=1), slide
 
 
-@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "horse", "cat", "bird"])
+@pytest.mark.parametrize("kind", ["basic_quadruped", "wolf", "human", "basic_human", "horse", "cat", "bird"])
 def test_feet_stay_planted_on_rough_ground(kind):
     """Issue 13 item 3 on the noise terrain: the body comes down (and goes up) with the ground, so the planted feet
     stay reached. Must hold (the issue's numbers; animal_walks on bpy 5.0 measured sink 2.6 / 1.4 / 1.7 mm, under
