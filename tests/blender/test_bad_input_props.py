@@ -29,6 +29,24 @@ def assign(walk, values):
             setattr(walk, name, vector)
 
 
+def play_with_floats(obj, values, during, frames, at, finite):
+    """The preview played over ``frames`` with ``values`` assigned before it starts or (``during``) on frame
+    ``at``: ``finite(obj)`` on every frame; a refused value switched it off with its message; then switched off."""
+    walk = obj.procedural_legs
+    if not during:
+        assign(walk, values)
+    walk.live_preview = True
+    for frame in frames:
+        if during and frame == at:
+            assign(walk, values)
+        bpy.context.scene.frame_set(frame)
+        assert finite(obj)
+    refused = problems.value_problems(obj)
+    if refused:
+        assert not walk.live_preview and preview.status(obj) == refused[0].message
+    walk.live_preview = False
+
+
 def test_every_float_setting_is_one_the_property_test_varies():
     group = bpy.types.Object.bl_rna.properties["procedural_legs"].fixed_type
     floats = {p.identifier for p in group.properties if p.type == "FLOAT"}
@@ -40,20 +58,8 @@ def test_every_float_setting_is_one_the_property_test_varies():
        during=st.booleans())
 def test_any_rig_wide_floats_leave_the_pose_finite_and_restore_the_users_channels(values, during):
     bpy.ops.wm.read_homefile(use_empty=True)
-    s, obj, _legs = posed_rig()
+    _scene, obj, _legs = posed_rig()
     before = channels(obj)
-    walk = obj.procedural_legs
-    if not during:
-        assign(walk, values)
-    walk.live_preview = True
-    for frame in range(1, 7):
-        if during and frame == 3:
-            assign(walk, values)
-        s.frame_set(frame)
-        assert all_finite(obj)
-    refused = problems.value_problems(obj)
-    if refused:
-        assert not walk.live_preview and preview.status(obj) == refused[0].message
-    walk.live_preview = False
+    play_with_floats(obj, values, during, range(1, 7), 3, all_finite)
     assert channels(obj) == before
     assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()

@@ -10,8 +10,8 @@ import bpy
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_bad_input import channels
-from test_bad_input_props import ANY_FLOAT, FLOAT_SETTINGS, assign
+from test_bad_input import all_finite, channels
+from test_bad_input_props import ANY_FLOAT, FLOAT_SETTINGS, play_with_floats
 from test_controls import _rigify_walking
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 from test_feet_walk import _walking
@@ -23,6 +23,11 @@ pytestmark = pytest.mark.usefixtures("rigify")
 
 def _stretches(obj):
     return [(pb.name, pb.ik_stretch) for pb in obj.pose.bones]
+
+
+def _finite(obj):
+    """Every channel (``all_finite``) and every IK Stretch of the rig finite."""
+    return all_finite(obj) and all(math.isfinite(s) for _, s in _stretches(obj))
 
 
 def _at(obj, last):
@@ -76,21 +81,7 @@ def test_any_rig_wide_floats_leave_animal_and_control_rigs_finite_and_restored(b
     bpy.ops.wm.read_homefile(use_empty=True)
     obj = build()
     before_channels, before_stretch = _at(obj, 8)
-    walk = obj.procedural_legs
-    if not during:
-        assign(walk, values)
-    walk.live_preview = True
-    for frame in range(1, 9):
-        if during and frame == 4:
-            assign(walk, values)
-        bpy.context.scene.frame_set(frame)
-        values_now = [v for row in channels(obj) for part in row[2:] for v in part]
-        values_now += [s for _, s in _stretches(obj)]
-        assert all(math.isfinite(v) for v in values_now)
-    refused = problems.value_problems(obj)
-    if refused:
-        assert not walk.live_preview and preview.status(obj) == refused[0].message
-    walk.live_preview = False
+    play_with_floats(obj, values, during, range(1, 9), 4, _finite)
     assert channels(obj) == before_channels
     assert _stretches(obj) == before_stretch
     assert snapshots.SNAPSHOT_PROPERTY not in obj.keys()
@@ -111,8 +102,7 @@ def test_a_non_finite_walk_is_never_written_into_the_spine_controls_or_ik_stretc
     obj.procedural_legs.live_preview = True
     for frame in range(1, 7):
         bpy.context.scene.frame_set(frame)
-        values_now = [v for row in channels(obj) for part in row[2:] for v in part]
-        assert all(math.isfinite(v) for v in values_now + [s for _, s in _stretches(obj)])
+        assert _finite(obj)
     assert not obj.procedural_legs.live_preview and "non-finite" in preview.status(obj)
     assert capsys.readouterr().out.count("switched off") == 1
     assert channels(obj) == before_channels and _stretches(obj) == before_stretch
