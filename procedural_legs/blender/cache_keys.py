@@ -44,8 +44,7 @@ def floats_key(values):
 
 def rna_digest(struct, animated, prefix, deps):
     """Values of the simple RNA properties of ``struct`` (a constraint's or an F-curve modifier's settings), animated
-    ones left out;
-    pointers to objects are named and collected in ``deps``."""
+    ones left out; pointers to objects are named and collected in ``deps``."""
     out = []
     for prop in struct.bl_rna.properties:
         ident = prop.identifier
