@@ -34,13 +34,19 @@ The rules, in order:
    prefixes...) and, for names without a side, by mirrored position (x -> -x). Pairs are numbered front
    (+Y) to back; the side comes from the name, else from x (+X is the creature's left, as in
    ``creatures``).
+9. The rig's weight (its bones' midpoints, weighted by their lengths) should stand over its feet: when it lies
+   outside the feet's support (the convex hull of the legs' points that touch the ground: soles, toes, hooves) by
+   more than ``BALANCE_WARNING`` of a leg's length, the chains found may not be legs (a shark's side fins) and the
+   operator says so (``Detection.balance``).
 """
 
+import dataclasses
 import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.metrics import stability_margin
 from .rig import RigError
 
 GROUND_TOLERANCE = 0.05  # share of the rig's height within which a point touches the ground
@@ -53,6 +59,7 @@ MAX_FOOT = 3
 MAX_DEFORM_CHAIN = 8  # a deform chain with twist segments (the leg setting's own maximum)
 MECHANISM_PREFIXES = ("ORG-", "DEF-", "MCH-")  # Rigify's bones nobody animates
 RIGIFY_BODY = "torso"  # the control of a Rigify-generated rig that carries the body
+BALANCE_WARNING = 0.25  # legs' lengths the rig's weight may lie outside its feet's support before Detect warns
 
 # (regex, side) tried in order on the bone name; group "stem" must remain once the side token is removed.
 _SIDE_PATTERNS = (
@@ -98,6 +105,12 @@ class Detection:
     skipped: list
     ground: float  # world height of the ground the legs reach
     body_control: str = ""  # the rig's control that carries the body (Rigify's torso), if it has one
+    balance: float = 0.0  # the rig's weight inside its feet's support (rule 9), in legs' lengths; < 0 outside
+
+    @property
+    def off_balance(self):
+        """The rig's weight lies so far outside its feet that the legs found may not be legs (rule 9)."""
+        return self.balance < -BALANCE_WARNING
 
 
 def name_side(name):
@@ -132,12 +145,33 @@ def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERA
         return Detection([], [], 0.0)
     names = {b[0] for b in bones}
     if any(n.startswith("DEF-") for n in names) and any(n.startswith("ORG-") for n in names):
-        return _deform_legs(bones, matrix, up, tolerance)
-    if ik_chains:
-        detection = _ik_legs(bones, matrix, up, tolerance, ik_chains)
-        if detection.legs:
-            return detection
-    return _geometric_legs(bones, matrix, up, tolerance, max_chain)
+        detection = _deform_legs(bones, matrix, up, tolerance)
+    else:
+        detection = _ik_legs(bones, matrix, up, tolerance, ik_chains) if ik_chains else None
+        if detection is None or not detection.legs:
+            detection = _geometric_legs(bones, matrix, up, tolerance, max_chain)
+    return dataclasses.replace(detection, balance=_balance(bones, detection.legs, upright_frame(matrix, up),
+                                                                       tolerance))
+
+
+def _balance(bones, legs, frame, tolerance):
+    """Rule 9: the signed distance of the rig's weight inside its feet's support on the ground plane (the convex
+    hull of the legs' points that touch the ground: toes, heels, hooves), divided by the legs' mean length (0
+    without two legs: one foot has no support to judge)."""
+    if len(legs) < 2:
+        return 0.0
+    by_name = {n: (h, t) for n, _, h, t in bones}
+    lengths = np.array([float(np.linalg.norm(t - h)) for _, _, h, t in bones])
+    points = np.array([p for _, _, h, t in bones for p in (h, t)]) @ frame.T
+    touch = points[:, 2].min() + tolerance * np.ptp(points[:, 2])
+    weight = ((points[0::2] + points[1::2]) / 2 * lengths[:, None]).sum(axis=0) / max(lengths.sum(), 1e-12)
+    soles, reach = [], []
+    for leg in legs:
+        leg_points = np.array([p for n in leg.bones + leg.foot_line + leg.below_foot for p in by_name[n]]) @ frame.T
+        low = leg_points[leg_points[:, 2] <= touch]
+        soles.append(low[:, :2] if len(low) else leg_points[np.argmin(leg_points[:, 2]), None, :2])
+        reach.append(sum(float(np.linalg.norm(by_name[n][1] - by_name[n][0])) for n in leg.bones))
+    return stability_margin(np.concatenate(soles), weight[:2]) / max(float(np.mean(reach)), 1e-12)
 
 
 def _deform_legs(bones, matrix, up, tolerance):

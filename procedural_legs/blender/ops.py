@@ -300,7 +300,11 @@ class PROCEDURAL_LEGS_OT_detect_legs(_ArmatureOperator, bpy.types.Operator):
             message += f"; not added: {', '.join(found.tip_bone for found, _ in refused)}"
         if skipped:
             message += f"; skipped: {skipped}"
-        self.report({"INFO"}, message)
+        if detection.off_balance:
+            self.report({"WARNING"}, f"Check the Legs list: the rig's weight lies {-detection.balance:.0%} of a leg's "
+                        f"length outside its feet, so these chains may not be legs (fins?). {message}")
+        else:
+            self.report({"INFO"}, message)
         return {"FINISHED"}
 
 

@@ -36,6 +36,29 @@ def test_pure_insects_find_every_leg_with_its_whole_chain(pairs, bones_per_leg):
     assert found.legs[0].tip_bone == f"leg1_{bones_per_leg}.L"
 
 
+def test_pure_balance_is_how_far_the_rigs_weight_stands_inside_its_feet():
+    """Rule 9: an insect's and a quadruped's weight stand inside their feet; two fins hanging under the front of a
+    long body that trails behind them leave its weight far outside the line between their tips."""
+    bones, _ = creatures.insect_bones(pairs=3, bones_per_leg=3)
+    assert not detect.find_legs(_tuples(bones)).off_balance
+    bones, _ = creatures.quadruped_bones()
+    found = detect.find_legs(_tuples(bones))
+    assert 0.0 < found.balance and not found.off_balance
+    fish = [("body", None, (0, 1.0, 0.5), (0, -2.0, 0.5))] + [
+        (f"fin{i}.{side}", "body" if i == 1 else f"fin1.{side}", head, tail)
+        for side, x in (("L", 1.0), ("R", -1.0))
+        for i, head, tail in ((1, (0.2 * x, 0.8, 0.5), (0.4 * x, 0.8, 0.25)),
+                              (2, (0.4 * x, 0.8, 0.25), (0.6 * x, 0.8, 0.0)))]
+    found = detect.find_legs([(n, p, np.array(h, float), np.array(t, float)) for n, p, h, t in fish])
+    assert [leg.tip_bone for leg in found.legs] == ["fin2.L", "fin2.R"]
+    # the weight: the body's midpoint (y -0.5, length 3) against the fins' (y 0.8): 1.2 m behind the tips' line,
+    # each fin 0.64 m long
+    reach = 2 * float(np.hypot(0.2, 0.25))
+    weight_y = (3.0 * -0.5 + 4 * float(np.hypot(0.2, 0.25)) * 0.8) / (3.0 + 4 * float(np.hypot(0.2, 0.25)))
+    assert found.balance == pytest.approx(-(0.8 - weight_y) / reach)
+    assert found.off_balance
+
+
 def test_pure_quadruped_keeps_toes_with_the_foot_and_skips_tail_and_head():
     bones, legs = creatures.quadruped_bones()
     found = detect.find_legs(_tuples(bones))

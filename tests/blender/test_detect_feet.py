@@ -3,6 +3,7 @@ and IK controls of Rigify-generated rigs, one leg per IK constraint on plain rig
 test_feet_walk)."""
 
 import os
+from types import SimpleNamespace
 
 import addon_utils
 import bpy
@@ -71,6 +72,24 @@ def test_metarig_legs_are_split_into_chain_and_foot(rigify, kind):
         assert left.foot_bones == right.foot_bones == len(foot)
         assert left.target_control == "" and left.pole_control == ""
     assert not [p for p in problems.find_problems(obj) if p.leg_index is not None]
+
+
+@pytest.mark.parametrize("kind", ["shark", "bird", "basic_human", "horse"])
+def test_detect_warns_when_the_rigs_weight_is_far_outside_its_feet(rigify, kind):
+    """Rigify's shark metarig has no legs: its side fins come down lowest, so they are found, and the operator
+    warns that the shark's weight lies far outside them; the creatures with legs get no warning."""
+    obj = metarig(kind)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    reports = []
+    stand_in = SimpleNamespace(replace=True, report=lambda level, message: reports.append((level, message)))
+    assert ops.PROCEDURAL_LEGS_OT_detect_legs.execute(stand_in, bpy.context) == {"FINISHED"}
+    ((level, message),) = reports
+    if kind == "shark":
+        assert level == {"WARNING"} and message.startswith("Check the Legs list: the rig's weight lies 35% ")
+        assert "Found 2 legs (1 mirrored pairs): side_fin.L.001, side_fin.R.001" in message
+    else:
+        assert level == {"INFO"} and message.startswith("Found ")
+    assert len(obj.procedural_legs.legs) == (4 if kind == "horse" else 2)
 
 
 @pytest.mark.parametrize("name", ["hexapod_robot", "spider", "centipede"])
