@@ -24,7 +24,8 @@ The rules, in order:
    ground (at most ``MAX_FOOT`` and leaving ``MIN_CHAIN`` bones above the ankle): a human's foot and toe,
    a dog's toe (digitigrade), a horse's pastern and hoof (unguligrade), none for a spider's tarsus.
 7. A Rigify-generated rig (``ORG-`` and ``DEF-`` bones) walks on its deform skeleton: its legs are found on
-   the ``DEF-`` bones only (twist segments included in the chain), and each records the rig's IK foot
+   the ``DEF-`` bones only (twist segments included in the chain; a paw's third limb bone, which the rig's own IK
+   bends, always in the chain), and each records the rig's IK foot
    control (``foot_ik.L``) and pole (``thigh_ik_target.L``) when they exist; its ``torso`` control carries
    the body. ``ORG-``/``MCH-`` bones and the control bones never become legs. A plain rig with IK
    constraints (``ik_chains``) gets one leg per constraint that comes down to the ground: the constraint's
@@ -145,7 +146,7 @@ def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERA
         return Detection([], [], 0.0)
     names = {b[0] for b in bones}
     if any(n.startswith("DEF-") for n in names) and any(n.startswith("ORG-") for n in names):
-        detection = _deform_legs(bones, matrix, up, tolerance)
+        detection = _deform_legs(bones, matrix, up, tolerance, ik_chains)
     else:
         detection = _ik_legs(bones, matrix, up, tolerance, ik_chains) if ik_chains else None
         if detection is None or not detection.legs:
@@ -174,9 +175,10 @@ def _balance(bones, legs, frame, tolerance):
     return stability_margin(np.concatenate(soles), weight[:2]) / max(float(np.mean(reach)), 1e-12)
 
 
-def _deform_legs(bones, matrix, up, tolerance):
+def _deform_legs(bones, matrix, up, tolerance, ik_chains=()):
     """Rule 7 on a Rigify-generated rig: legs on the DEF- bones, controls named after them."""
     names = {b[0] for b in bones}
+    ik_owners = {owner for owner, _, _, _ in ik_chains}
     deform = [(n, p if p and p.startswith("DEF-") else None, h, t) for n, p, h, t in bones if n.startswith("DEF-")]
     found = _geometric_legs(deform, matrix, up, tolerance, MAX_DEFORM_CHAIN, all_bones=bones, stem=_segment_stem)
     legs = []
@@ -187,8 +189,23 @@ def _deform_legs(bones, matrix, up, tolerance):
         with_heel = [s for s in candidates if _side_suffixed(s, "_heel_ik") in names]
         target = _side_suffixed((with_heel or candidates)[0], "_ik") if candidates else ""
         pole = _side_suffixed(stems[0], "_ik_target") if target else ""
-        legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else ""))
+        legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else "",
+                             foot_bones=min(leg.foot_bones, _paw_foot(stems, ik_owners))))
     return Detection(legs, found.skipped, found.ground, RIGIFY_BODY if RIGIFY_BODY in names else "")
+
+
+def _paw_foot(stems, ik_owners):
+    """Rule 7's foot of a Rigify paw: the bones of the leg's line (``stems``: its DEF bones' stems, hip first) below
+    the paw's third limb bone, which the rig's own IK bends (the IK constraint of a second chain, on
+    ``MCH-forearm_ik2.L``, turns it) and so the walk solves in the chain: the cat's low wrist put its hand in the
+    foot by rule 6, and its deform wrist then stood 12 mm off where the walk laid it. A line without such a
+    constraint: no limit."""
+    for k in range(len(stems) - 1):
+        if stems[k + 1] != stems[k] and "MCH-" + _side_suffixed(stems[k], "_ik2") in ik_owners:
+            third = stems[k + 1]
+            below = [i for i in range(k + 1, len(stems)) if stems[i] != third]
+            return len(stems) - below[0] if below else 0
+    return len(stems)
 
 
 def _ik_legs(bones, matrix, up, tolerance, ik_chains):

@@ -279,6 +279,25 @@ def test_rigify_wolf_and_human_walk_through_their_controls(kind, ground):
     assert np.ptp(points[:, :, 1]) > 3.5
 
 
+def test_rigify_cat_walks_with_its_paws_hands_in_the_chain():
+    """The generated cat's front paws: the rig's own IK bends the hand (the limb's third bone), so Detect Legs puts it
+    in the chain (``detect._paw_foot``) and the DEF feet go where the walk lays them (measured on bpy 5.0: 0.003 mm;
+    with the hand in the foot the DEF wrist was 11.7 mm off). Its soles touch on planted frames but for single frames
+    at lift-off and touchdown (4-15 mm over the ground there: the paw's toe rolls with its control in its own way), so
+    the touch count is not asserted here."""
+    obj = _rigify_walking("cat")
+    hands = [leg for leg in obj.procedural_legs.legs if leg.name.startswith("hand_ik")]
+    assert [leg.foot_bones for leg in hands] == [1, 1]
+    frames, points, air, before, laid = _live(obj, WALK)
+    assert _channels(obj) == before
+    found = _measure(obj, points, air, WALK)
+    print("cat flat live", found, "DEF feet off the walk's", np.linalg.norm(points - laid, axis=-1).max(), "m")
+    assert np.linalg.norm(points - laid, axis=-1).max() < 3e-4
+    assert found["under"] <= 0.003 and found["sink"] <= 0.003 and found["slide"] <= 0.002
+    assert found["pair_up"] == 0 and found["down"] >= 2
+    assert np.ptp(points[:, :, 1]) > 3.5
+
+
 def test_baked_rigify_rig_carries_the_walk_through_a_default_gltf_export(tmp_path):
     """The bake with the exporter's and importer's defaults: the re-import plays the walk (the DEF feet go 1.5 m
     along it), within 0.1 mm of the baked rig on every frame sampled. The legs' IK does not stretch while the walk

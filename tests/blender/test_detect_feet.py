@@ -130,6 +130,7 @@ GENERATED = {  # hind legs first: Rigify's creatures face -Y (see above)
     "basic_quadruped": ["foot_ik.L", "foot_ik.R", "front_foot_ik.L", "front_foot_ik.R"],
     "human": ["foot_ik.L", "foot_ik.R"],
     "horse": ["hind_foot_ik.L", "hind_foot_ik.R", "forefoot_ik.L", "forefoot_ik.R"],
+    "cat": ["foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R"],
 }
 
 
@@ -152,6 +153,11 @@ def test_generated_rigify_rig_walks_on_its_deform_chains_with_its_ik_controls(ri
         assert human_feet == {"foot_ik.L": ["DEF-foot.L", "DEF-toe.L"], "foot_ik.R": ["DEF-foot.R", "DEF-toe.R"]}
     if kind == "basic_quadruped":
         assert human_feet["foot_ik.L"] == ["DEF-toe.L"]
+    if kind == "cat":  # the front paw's hand (its wrist low, a foot bone by rule 6) is bent by the rig's own IK
+        assert human_feet == {"foot_ik.L": ["DEF-r_toe.L"], "foot_ik.R": ["DEF-r_toe.R"],
+                              "hand_ik.L": ["DEF-f_toe.L"], "hand_ik.R": ["DEF-f_toe.R"]}
+        by_geometry = detect.find_legs(detect.bones_of(obj), matrix=[list(r) for r in obj.matrix_world])
+        assert by_geometry.legs[2].foot_bones == 3  # without the rig's IK chains: rule 6 alone
 
 
 def _ik_rig():
