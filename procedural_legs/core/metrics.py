@@ -20,8 +20,9 @@ not measured (reported as NaN). Units: metres; frames are the states' order.
   its chain cannot reach), ``unsolved_planted`` the planted (leg, frame) pairs whose IK status is not
   SOLVED (tip off its foothold by more than the solver's tolerance).
 
-``surface_heights(states)``: the body's height above the nearest surface its planted feet stand on (a climbing
-body's ride height, at concave edges too); ``ride_heights(states, ground)`` measures along the body's down.
+``surface_heights(states, ground)``: the body's height above the nearest surface its feet stand on (a climbing
+body's ride height, at concave and convex edges too; with ``ground``, a surface ends at its edge);
+``ride_heights(states, ground)`` measures along the body's down.
 
 ``segment_crossings(states, config, ground)`` (separate: it casts rays) checks every leg segment, joint to
 joint, against the environment: a ray from each joint to the next through the walker's ground query, a hit
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .surface import surface_gaps
+from .surface import surface_ends, surface_gaps
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -231,16 +232,20 @@ def ride_heights(states, ground, distance: float = 5.0) -> np.ndarray:
                     np.nan)
 
 
-def surface_heights(states, slack: float = 0.03) -> np.ndarray:
+def surface_heights(states, ground=None, slack: float = 0.03) -> np.ndarray:
     """(F,) per state: how high the body's origin is above the nearest of the surfaces its feet stand on or step onto
     (every leg's foothold: a planted foot's, a foot in the air's swing target, with their normals), by
     ``surface.surface_gaps``: each foothold's plane, the distance along its normal; on one surface, its ride height
     over it; at a concave edge, standing on floor and wall, the nearer of the two; over a convex edge, the top of a
-    box and its face, the distance to the edge or to the top. No rays: the footholds and their normals are the
-    state's. ``slack`` (m): how far a foothold lies behind another's plane before they make a convex edge."""
+    box and its face, the distance to the edge or to the top. With ``ground`` (the walker's ground query) a surface
+    ends where it does (``surface.surface_ends``: rays along its normal): a body past a box's top, stepping down to
+    the floor, is as far from the top as from its edge. This is the walk's own rule (``surface.turn``). Without it:
+    no rays, every foothold's plane unbounded. ``slack`` (m): how far a foothold lies behind another's plane before
+    they make a convex edge."""
     out = np.full(len(states), np.nan)
     for i, s in enumerate(states):
         if len(s.swing_target):
             origin = np.asarray(s.body_matrix, dtype=float)[:3, 3]
-            out[i] = surface_gaps(origin, s.swing_target, s.normals, slack)[0].min()
+            ends = None if ground is None else surface_ends(origin, s.swing_target, s.normals, ground, slack)
+            out[i] = surface_gaps(origin, s.swing_target, s.normals, slack, ends)[0].min()
     return out

@@ -174,21 +174,23 @@ def surface_normal(feet: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
     return mean
 
 
-def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, slack: float) -> tuple:
+def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, slack: float,
+                 ends: np.ndarray | None = None) -> tuple:
     """How far ``pivot`` (3,) is from the surface under each foothold ``points`` (N,3) with ``normals`` (N,3), and the
     unit direction away from it: (gaps (N,), directions (N,3)). A foothold's surface is its plane, except across a
     convex edge: where two footholds on surfaces turned more than 20 degrees apart lie behind each other's planes by
     more than ``slack`` together (the top of a box and its face), the two are one solid, whose distance is the larger
     of the two planes' where the pivot is behind one of them (over the top, past the face's plane) and the distance to
     their edge where it is in front of both. At a concave edge (floor and wall: each foothold in front of the other's
-    plane) each plane counts."""
+    plane) each plane counts. ``ends`` ((N,), ``surface_ends``): where each foothold's surface ends toward the pivot
+    (inf: under all of it); past that edge (stepping from a box's top down to the floor beyond it) the surface's
+    distance is the one to its edge: the body goes round it and down."""
     pivot = np.asarray(pivot, dtype=float)
     points = np.asarray(points, dtype=float)
     normals = np.asarray(normals, dtype=float)
     gaps = np.einsum("ij,ij->i", pivot - points, normals)
     ways = normals.copy()
-    behind = np.einsum("ijk,ik->ij", points[None, :, :] - points[:, None, :], normals)  # [i, j]: j over i's plane
-    convex = (behind + behind.T < -slack) & (normals @ normals.T < _TURNED)
+    behind, convex = _edges(points, normals, slack)
     plane = gaps.copy()
     for i in np.flatnonzero(convex.any(axis=1)):
         others = np.flatnonzero(convex[i])
@@ -200,11 +202,83 @@ def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, sla
             gaps[i], ways[i] = size, way / max(size, 1e-300)
         elif b > a:
             gaps[i], ways[i] = b, normals[j]
+    if ends is not None:
+        for i in np.flatnonzero(np.isfinite(ends)):
+            u, size = _toward(pivot, points, normals, behind, slack, i)[1:]
+            beyond = size - float(ends[i])
+            if beyond > 0.0:
+                way = plane[i] * normals[i] + beyond * u
+                gaps[i] = float(np.sqrt(way @ way))
+                ways[i] = way / max(gaps[i], 1e-300)
     return gaps, ways
 
 
+def _edges(points: np.ndarray, normals: np.ndarray, slack: float) -> tuple:
+    """``behind`` (N,N): [i, j] how far foothold j is over i's plane; ``convex`` (N,N): i and j make a convex edge
+    (``surface_gaps``)."""
+    behind = np.einsum("ijk,ik->ij", points[None, :, :] - points[:, None, :], normals)
+    return behind, (behind + behind.T < -slack) & (normals @ normals.T < _TURNED)
+
+
+def _toward(pivot, points, normals, behind, slack, i) -> tuple:
+    """The middle of the footholds on foothold ``i``'s plane (3,), the unit direction in that plane from it toward
+    ``pivot``'s foot on the plane (3,) and the distance there."""
+    level = (np.abs(behind[i]) <= slack) & (normals @ normals[i] > _TURNED)
+    centre = points[level].mean(axis=0)
+    q = pivot - centre
+    q = q - (q @ normals[i]) * normals[i]
+    size = float(np.sqrt(q @ q))
+    return centre, q / max(size, 1e-300), size
+
+
+_END_STEPS = 5  # halvings of the span between the footholds and the pivot's foot that find where a surface ends
+
+
+def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, ground, slack: float) -> np.ndarray:
+    """(N,) where the surface of each foothold ``points`` (N,3) with ``normals`` (N,3) ends toward ``pivot`` (3,):
+    the distance from the middle of the footholds on its plane, along it toward the pivot's foot on it; inf where the
+    pivot is over the surface. Over: a ray through ``ground`` (the walker's ground query) back along the normal, from
+    the pivot (from ``2 slack`` in front of the plane where the pivot is nearer it or behind it), meets a surface no
+    more than ``slack`` past the plane (the plane's, or one nearer). Past a surface's edge (a box's top, the body
+    beyond it, over the floor or already down at its level) it meets none or one farther, and the edge is found
+    between the farthest foothold and the pivot's foot by ``_END_STEPS`` halvings (rays along the normal to the
+    plane). A foothold across a convex edge from another (``surface_gaps`` makes the two one solid): inf, no ray."""
+    pivot = np.asarray(pivot, dtype=float)
+    points, normals = np.asarray(points, dtype=float), np.asarray(normals, dtype=float)
+    gaps = np.einsum("ij,ij->i", pivot - points, normals)
+    out = np.full(len(points), np.inf)
+    behind, convex = _edges(points, normals, slack)
+    ask = np.flatnonzero(~convex.any(axis=1))
+    if not len(ask):
+        return out
+    lift = np.maximum(2.0 * slack - gaps[ask], 0.0)
+    origins = pivot + lift[:, None] * normals[ask]
+    reach = gaps[ask] + lift + slack
+    hit, pts, _ = ground(origins, -normals[ask], float(reach.max()))
+    along = np.einsum("ij,ij->i", origins - np.asarray(pts, dtype=float), normals[ask])
+    past = ask[~(np.asarray(hit, dtype=bool) & (along <= reach))]
+    if not len(past):
+        return out
+    found = [_toward(pivot, points, normals, behind, slack, i) for i in past]
+    centre = np.array([f[0] for f in found])
+    u = np.array([f[1] for f in found])
+    hi = np.array([f[2] for f in found])
+    lo = np.minimum(np.array([((points[(np.abs(behind[i]) <= slack) & (normals @ normals[i] > _TURNED)] - c) @ w).max()
+                              for i, c, w in zip(past, centre, u, strict=True)]), hi)
+    n = normals[past]
+    for _ in range(_END_STEPS):
+        mid = 0.5 * (lo + hi)
+        o = centre + mid[:, None] * u + 2.0 * slack * n
+        hit, pts, _ = ground(o, -n, 3.0 * slack)
+        depth = np.einsum("ij,ij->i", o - np.asarray(pts, dtype=float), n)
+        there = np.asarray(hit, dtype=bool) & (depth >= slack)
+        lo, hi = np.where(there, mid, lo), np.where(there, hi, mid)
+    out[past] = 0.5 * (lo + hi)
+    return out
+
+
 def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constant: float,
-         plane: tuple | None = None) -> np.ndarray:
+         plane: tuple | None = None, ground=None) -> np.ndarray:
     """(4,4) rigid turn about the origin of ``body`` (the animated body in the frame) that brings its up (its z
     axis) toward ``target_up`` by the share ``1 - exp(-dt / time_constant)`` of the angle between them (all of it
     with no time constant) and, with ``plane`` (footholds (N,3), their normals (N,3), the height (m) the body rides
@@ -212,8 +286,9 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
     normal (their mean: at a concave edge the wall ahead pushes the body back as the floor holds it up), then down
     along the target up until the nearest foothold's surface is within ``_FARTHEST`` of the height, and off any
     foothold's surface nearer than ``_NEAREST`` of it, that alone then (the plane's move dropped: holding both would
-    pin the body where it is, at a box's face below its top); distances by ``surface_gaps``. The moves are the
-    pivot's (the turn itself is about the pivot). Identity without a target."""
+    pin the body where it is, at a box's face below its top); distances by ``surface_gaps``, with ``ground`` (the
+    walker's ground query in the frame) the surfaces the pivot is past the edge of ending there (``surface_ends``).
+    The moves are the pivot's (the turn itself is about the pivot). Identity without a target."""
     if target_up is None:
         return np.eye(4)
     share = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
@@ -235,7 +310,8 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
         centre = points.mean(axis=0)
         move = share * (float(height) - float((pivot - centre) @ target_up)) * target_up
         slack = _SLACK * float(height)
-        gap, way = surface_gaps(pivot + move, points, normals, slack)
+        ends = None if ground is None else surface_ends(pivot, points, normals, ground, slack)
+        gap, way = surface_gaps(pivot + move, points, normals, slack, ends)
         nearest = int(np.argmin(gap))
         far = float(gap[nearest]) - _FARTHEST * float(height)
         toward = float(way[nearest] @ target_up)
@@ -243,13 +319,13 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
             # body's up (at a concave edge the plane through the footholds cuts the corner: the body that high over it
             # is farther from the floor and the wall)
             move = move - target_up * (far / toward)
-            gap, way = surface_gaps(pivot + move, points, normals, slack)
+            gap, way = surface_gaps(pivot + move, points, normals, slack, ends)
         near = np.maximum(_NEAREST * float(height) - gap, 0.0)
         if near.any():
             # a surface in the way (a wall ahead, a box's face): that is the height kept, not the plane's (both at
             # once would hold the body where it is: the face's up the way on, the plane's across it)
             move = np.zeros(3)
-            gap, way = surface_gaps(pivot, points, normals, slack)
+            gap, way = surface_gaps(pivot, points, normals, slack, ends)
             near = np.maximum(_NEAREST * float(height) - gap, 0.0)
             move = move + way[np.argmax(near)] * near.max()
     return compose(r, pivot - r @ pivot + move)

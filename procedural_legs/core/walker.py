@@ -1456,7 +1456,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [_knee_normals(s) for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
     for r in b.climbing:
-        out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt)
+        out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt, grounds[r])
     return out
 
 
@@ -1478,7 +1478,8 @@ def _knee_normals(state: WalkerState) -> np.ndarray:
     return np.where(p < 0.5, (1.0 - first) * left + first * up, (1.0 - second) * up + second * landing)
 
 
-def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float) -> WalkerState:
+def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float,
+             ground) -> WalkerState:
     """A climbing rig's state ``new`` (stepped in the surface frame of ``before``, the world state it was stepped
     from) in the world, its frame turned toward the surface under its footholds and that surface moved to the
     animated body's ride height under it (``surface.turn``); feet planted in both keep their world positions bit
@@ -1489,7 +1490,7 @@ def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     m = np.asarray(inputs.matrix, dtype=float)
     ride = float(np.mean((m[:3, 3] - apply(m, c.rest)) @ (m[:3, 2] / np.linalg.norm(m[:3, 2])))) if c.legs else 0.0
     plane = (new.swing_target, new.normals, ride) if c.legs else None
-    turned = frame @ surface_mod.turn(m, target, dt, c.smoothing, plane)
+    turned = frame @ surface_mod.turn(m, target, dt, c.smoothing, plane, ground)
     moved = surface_mod.moved_fields(new, frame)
     kept = planted & before.planted & (new.steps == before.steps)
     if kept.any():

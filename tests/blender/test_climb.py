@@ -79,7 +79,7 @@ def test_spider_walks_up_the_wall_onto_the_ceiling(climb):
     crossing = record.frames[metrics.segment_crossings(record.states, record.config,
                                                        record.height_at.ground).any(axis=1)]
     assert not len(crossing), crossing
-    assert np.abs(metrics.surface_heights(record.states) / 0.3 - 1.0).max() < 0.2
+    assert np.abs(metrics.surface_heights(record.states, record.height_at.ground) / 0.3 - 1.0).max() < 0.2
 
 
 def test_preview_poses_the_climbing_spider():

@@ -93,7 +93,7 @@ def test_climbing_spider_goes_round_the_room(walks):
         feet, normals = s.feet[s.planted], s.normals[s.planted]
         hit, pts, _ = record.height_at.ground(feet + 5e-3 * normals, -normals, 0.02)
         assert np.asarray(hit).all() and np.abs(np.linalg.norm(np.asarray(pts) - feet, axis=1)).max() < 1e-3
-    assert np.abs(metrics.surface_heights(record.states) / 0.3 - 1.0).max() < 0.2
+    assert np.abs(metrics.surface_heights(record.states, record.height_at.ground) / 0.3 - 1.0).max() < 0.2
     m = metrics.measure(record.states, record.config).summary()
     assert m["slide_max"] < demo.MAX_SLIDE and m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0
     assert m["segment_error_max"] < 1e-6 and m["steps_min"] >= 10

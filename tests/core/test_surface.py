@@ -79,7 +79,7 @@ def test_spider_keyed_into_a_wall_walks_up_it_and_across_the_ceiling(up_the_wall
     # 20 % of its ride height above the nearest surface it stands on on every frame
     crossing = np.flatnonzero(metrics.segment_crossings(states, cfg, room).any(axis=1))
     assert not len(crossing), crossing
-    height = metrics.surface_heights(states) / rigs.BODY_HEIGHT
+    height = metrics.surface_heights(states, room) / rigs.BODY_HEIGHT
     assert np.abs(height - 1.0).max() < 0.2
 
 
@@ -147,7 +147,7 @@ def test_spider_climbs_over_a_box():
     feet = np.array([s.feet for s in states])
     assert _depth(g, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside"
     assert not metrics.segment_crossings(states, cfg, g).any()
-    assert np.abs(metrics.surface_heights(states) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
+    assert np.abs(metrics.surface_heights(states, g) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
     m = metrics.measure(states, cfg).summary()
     assert m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0 and m["slide_max"] == 0.0
     assert m["segment_error_max"] < 1e-4
