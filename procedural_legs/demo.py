@@ -312,7 +312,7 @@ def climbing_pictures(output, *, renders=1, width=320, height=180, samples=8):
     order = leg_order(record.leg_names)
     paths = [plots.gait_diagram(record.contacts[:, order], Path(output) / "climbing_spider_gait.png",
                                 leg_names=[record.leg_names[i] for i in order], frames=record.frames, fps=record.fps,
-                                title="Climbing spider: floor, wall, ceiling, wall, floor")]
+                                title="Climbing spider: box, wall, ceiling, wall, floor")]
     if renders > 0:
         up = np.array([s.body_matrix[:3, 2] for s in record.states])
         ceiling = record.frames[up[:, 2] < -0.99]

@@ -1,10 +1,10 @@
-"""Sample scene: a spider climbing (Surface Climb): across the floor, up a wall, across the ceiling, down the far wall
-and across the floor again.
+"""Sample scene: a spider climbing (Surface Climb): across the floor, up a wall, across the ceiling, down the far wall,
+across the floor again and over a box.
 
-A room 3 m wide, 4 m long and 1.6 m high, open on one long side (the camera looks in there). The spider's body bone
-is keyed straight forward at 0.3 m/s: in Surface Climb the keys are its motion on the surface under its feet, so it
-walks to the end wall, up it, along the ceiling, down the other end wall and back across the floor, and stands. (Over
-a box: tests/core/test_surface.py's box; in this room a box across the floor still makes legs cut its edges.)
+A room 3 m wide, 4 m long and 1.6 m high, open on one long side (the camera looks in there), a box 0.5 m high and
+1.2 m deep across its floor. The spider's body bone is keyed straight forward at 0.3 m/s: in Surface Climb the keys are
+its motion on the surface under its feet, so it walks to the end wall, up it, along the ceiling, down the other end
+wall and back across the floor, up the box's face, over its top, down its far face, and stands.
 
 Run with Blender's Python (the bpy module) from the checkout:
 ``python sample_scenes/climbing_spider.py [--output sample_scenes/climbing_spider.blend]``, or
@@ -31,8 +31,9 @@ BODY_BONE = "body"
 SPEED = 0.3  # m/s
 ROOM = (3.0, 4.0, 1.6)  # x (wide), y (long), z (high), m: the floor's centre at the origin
 SLAB = 0.1  # m: the floor's, walls' and ceiling's thickness
-START_Y = 0.8
-WALK_FRAMES = 600  # frames keyed forward: floor, wall, ceiling, far wall, floor
+START_Y = -1.3
+WALK_FRAMES = 716  # frames keyed forward: floor, the box, floor, wall, ceiling, far wall, floor
+BOX = ((0.0, 0.0, 0.25), (3.0, 1.0, 0.5))  # centre, size (m): across the floor, 0.8 m ahead of the spider
 
 
 def room(environment, material):
@@ -45,6 +46,7 @@ def room(environment, material):
         scenery.box(name, (0.0, y, high / 2), (wide, t, high + 2 * t), collection=environment, material=material)
     scenery.box("Side Wall", (wide / 2 + t / 2, 0.0, high / 2), (t, long + 2 * t, high + 2 * t),
                 collection=environment, material=material)
+    scenery.box("Box", *BOX, collection=environment, material=material)
 
 
 def build(*, speed=SPEED):
@@ -78,7 +80,7 @@ def build(*, speed=SPEED):
     sample = scenery.finish_sample(
         NAME, scene, armature, environment, guides, kinds, camera_offset=(-2.6, -1.6, 0.9), moving=("walk",),
         body_bone=BODY_BONE, settle=FPS,
-        description="climbing spider: floor, up a wall, the ceiling, down the far wall, the floor",
+        description="climbing spider: floor, up a wall, the ceiling, down the far wall, the floor, over a box",
     )
     # the room seen from its open side (the chase camera would look through the walls), lit through it
     scene.camera = scenery.camera_looking_at("Room Camera", (-3.6, 0.0, 0.8), (0.0, 0.0, 0.8), lens=16.0,

@@ -113,7 +113,12 @@ def knee_poles(roots: np.ndarray, feet: np.ndarray, normals: np.ndarray, up: np.
     pole) are kept."""
     roots = np.asarray(roots, dtype=float)
     feet = np.asarray(feet, dtype=float)
+    normals = np.asarray(normals, dtype=float)
     way = swing_up(np.broadcast_to(np.asarray(up, dtype=float), roots.shape), normals)
+    # a hip behind its foot's surface (the foot on a box's face under its top edge, the body over the top): the knee
+    # bends straight out of that surface, round the edge
+    behind = np.einsum("ij,ij->i", roots - feet, normals) < 0.0
+    way = np.where(behind[:, None], normals, way)
     span = np.sqrt(np.einsum("ij,ij->i", feet - roots, feet - roots))
     out = 0.5 * (roots + feet) + way * span[:, None]
     if pole is not None:
@@ -231,7 +236,7 @@ def _toward(pivot, points, normals, behind, slack, i) -> tuple:
     return centre, q / max(size, 1e-300), size
 
 
-_END_STEPS = 5  # halvings of the span between the footholds and the pivot's foot that find where a surface ends
+_END_STEPS = 6  # halvings of the span between the footholds and the pivot's foot that find where a surface ends
 
 
 def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, ground, slack: float) -> np.ndarray:
@@ -241,8 +246,9 @@ def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, gro
     the pivot (from ``2 slack`` in front of the plane where the pivot is nearer it or behind it), meets a surface no
     more than ``slack`` past the plane (the plane's, or one nearer). Past a surface's edge (a box's top, the body
     beyond it, over the floor or already down at its level) it meets none or one farther, and the edge is found
-    between the farthest foothold and the pivot's foot by ``_END_STEPS`` halvings (rays along the normal to the
-    plane). A foothold across a convex edge from another (``surface_gaps`` makes the two one solid): inf, no ray."""
+    on the line from the middle of the footholds on that plane to the pivot's foot by ``_END_STEPS`` halvings (rays
+    along the normal to the plane; one search per plane). A foothold across a convex edge from another
+    (``surface_gaps`` makes the two one solid): inf, no ray."""
     pivot = np.asarray(pivot, dtype=float)
     points, normals = np.asarray(points, dtype=float), np.asarray(normals, dtype=float)
     gaps = np.einsum("ij,ij->i", pivot - points, normals)
@@ -259,13 +265,14 @@ def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, gro
     past = ask[~(np.asarray(hit, dtype=bool) & (along <= reach))]
     if not len(past):
         return out
-    found = [_toward(pivot, points, normals, behind, slack, i) for i in past]
-    centre = np.array([f[0] for f in found])
-    u = np.array([f[1] for f in found])
-    hi = np.array([f[2] for f in found])
-    lo = np.minimum(np.array([((points[(np.abs(behind[i]) <= slack) & (normals @ normals[i] > _TURNED)] - c) @ w).max()
-                              for i, c, w in zip(past, centre, u, strict=True)]), hi)
-    n = normals[past]
+    # one search per plane: the footholds on it share their middle and the line from it to the pivot's foot
+    level = (np.abs(behind) <= slack) & (normals @ normals.T > _TURNED)
+    first = np.array([int(np.flatnonzero(level[i] & np.isin(np.arange(len(points)), past))[0]) for i in past])
+    lines = np.unique(first)
+    found = [_toward(pivot, points, normals, behind, slack, i) for i in lines]
+    centre, u = np.array([f[0] for f in found]), np.array([f[1] for f in found])
+    lo, hi = np.zeros(len(lines)), np.array([f[2] for f in found])  # the middle on the surface, the foot past it
+    n = normals[lines]
     for _ in range(_END_STEPS):
         mid = 0.5 * (lo + hi)
         o = centre + mid[:, None] * u + 2.0 * slack * n
@@ -273,7 +280,7 @@ def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, gro
         depth = np.einsum("ij,ij->i", o - np.asarray(pts, dtype=float), n)
         there = np.asarray(hit, dtype=bool) & (depth >= slack)
         lo, hi = np.where(there, mid, lo), np.where(there, hi, mid)
-    out[past] = 0.5 * (lo + hi)
+    out[past] = (0.5 * (lo + hi))[np.searchsorted(lines, first)]
     return out
 
 

@@ -794,7 +794,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
         ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
         stance = (rest_landing, ahead, np.where(moving, search.reach[idx], 0.0))
     dive = None
-    if height is not None and rest_landing is not None:
+    if height is not None and rest_landing is not None and not search.climb:
         w = search.height_weight[idx]
         dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
                 search.crouch[idx])
@@ -912,6 +912,9 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
                                           hip_landing[rest_rows], ground, part(rest_landing), part(start),
                                           part(height), fan=False)
         ok[rest_rows], pts[rest_rows], nrm[rest_rows], apex[rest_rows] = found
+        if search.leg_clearance:  # the lip rule holds for them too (a foot from the floor onto a face under its top)
+            ok[rest_rows] = yield from _lip_clear(ok[rest_rows], pts[rest_rows], nrm[rest_rows], hip_landing[rest_rows],
+                                                  ground, search.clearance_margin)
     if start is not None and leaving is not None and ok.any():
         ok, apex = yield from _swing_over(search, idx, ok, pts, nrm, apex, start, leaving, ground)
     return ok, pts, nrm, apex

@@ -210,7 +210,9 @@ def test_a_swing_from_a_box_top_down_past_its_far_face_rises_over_the_edge():
     edge between the two surfaces, ``convex_apex`` 0), searched in the surface frame of a body going over the edge
     (turned 18 degrees down the far face): its swing rises along the two surfaces' normals, not the frame's up the
     casts along the swing look down, and its path passes over the edge by the clearance margin. (Before,
-    ``_swing_over``'s check of the path, the walk over the box cut the edge 6.4 mm deep on one frame.)"""
+    ``_swing_over``'s check of the path, the walk over the box cut the edge 6.4 mm deep on one frame.) The hip at
+    landing is within reach of that floor: a climbing body does not come down for a foothold below it (no dive in
+    ``_in_reach``), so one 0.97 m from the hip (the leg's reach 0.91 m) is not taken."""
     cfg, g = climber(), box_on_the_floor()
     frame = tf.compose(tf.rotation_from_vector([-0.3133, 0.0, 0.0]), [0.0, -0.32, 1.5])
     ground = surface.FrameGround(g, frame)
@@ -224,7 +226,7 @@ def test_a_swing_from_a_box_top_down_past_its_far_face_rises_over_the_edge():
     rest_w = np.zeros((cfg.legs, 3))
     rest_w[5] = seen([0.76, 2.72, 0.54])[0]
     leaving = tf.apply_vectors(back, np.array([[0.0, 0.0, 1.0]]))
-    ok, pts, nrm, apex = walker._footholds(cfg, leg, seen([0.76, 2.88, 0.49]), rest_w, seen([0.16, 2.95, 0.76]),
+    ok, pts, nrm, apex = walker._footholds(cfg, leg, seen([0.76, 2.88, 0.49]), rest_w, seen([0.36, 2.95, 0.70]),
                                            ground, seen([0.76, 2.79, 0.52]), start=start, height=np.zeros(1),
                                            leaving=leaving)
     assert ok[0]
@@ -264,3 +266,55 @@ def test_a_foothold_on_a_face_just_under_its_top_edge_is_refused():
     gen = walker._lip_clear(np.ones(2, bool), pts, nrm, hips, g, 0.02)
     good = walker._run_casts([gen])[0]
     assert good.tolist() == [False, True]
+
+
+def test_a_surface_ends_at_its_edge():
+    """``surface.surface_ends``: over a box's top the top goes on (inf); past its far edge (y = 2.7) the top ends there,
+    found by rays along its normal between its footholds and the body's foot, and ``surface_gaps`` measures the top
+    from that edge (the body 0.2 m past it and 0.25 m over the top's plane: 0.32 m, not the plane's 0.25)."""
+    g = box_on_the_floor()  # the top z = 0.5, y 1.5 to 2.7
+    pts = np.array([[-0.3, 2.3, 0.5], [0.3, 2.4, 0.5], [0.0, 3.2, 0.0]])
+    nrm = np.array([[0.0, 0.0, 1.0]] * 3)
+    over = surface.surface_ends([0.0, 2.5, 0.8], pts, nrm, g, 0.03)
+    assert np.isinf(over).all()
+    pivot = np.array([0.0, 2.9, 0.75])
+    ends = surface.surface_ends(pivot, pts, nrm, g, 0.03)
+    assert np.isinf(ends[2]), "the floor goes on under the body"
+    centre = pts[:2].mean(axis=0)
+    assert abs(centre[1] + ends[0] - 2.7) < 0.02 and ends[0] == ends[1], "one search for the top's footholds"
+    gaps, ways = surface.surface_gaps(pivot, pts, nrm, 0.03, ends)
+    assert abs(gaps[0] - np.hypot(0.25, 0.2)) < 0.02 and ways[0][1] > 0.5, "from the edge"
+    np.testing.assert_allclose(gaps[2], 0.75)
+    unbounded, _ = surface.surface_gaps(pivot, pts, nrm, 0.03)
+    np.testing.assert_allclose(unbounded[:2], 0.25)
+
+
+def test_spider_steps_down_off_a_box_top():
+    """Stepping from a box's top (3 x 1 x 0.5 m) straight down to the floor beyond it (the climbing sample's box, at
+    24 fps): the body goes round the top's edge and down (before, it rode on at the top's height until the last foot
+    left the top: 0.75 m over the floor, 2.5x its ride height); within 20 % of its ride height above the surface under
+    it on every frame, no leg past its reach, none crossing the box."""
+    cfg, dt = climber(), 1 / 24
+    g = terrain.union(terrain.box((0, 0, -0.1), (4, 8, 0.2)), terrain.box((0, 0, 0.25), (3, 1, 0.5)))
+    mats = rigs.straight_path(300, 0.3, dt, start=(0.0, -1.3))
+    states = walker.simulate(cfg, mats, dt, g)
+    bodies = np.array([s.body_matrix for s in states])
+    assert bodies[:, 2, 3].max() > 0.75 and abs(bodies[-1, 2, 3] - 0.3) < 0.01 and bodies[-1, 1, 3] > 1.0
+    assert np.abs(metrics.surface_heights(states, g) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
+    assert not metrics.segment_crossings(states, cfg, g).any()
+    m = metrics.measure(states, cfg).summary()
+    assert m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0 and m["slide_max"] == 0.0
+    for s in states:
+        assert _off_surface(g, s.feet[s.planted]).max() < 1e-3
+
+
+def test_a_knee_whose_hip_is_behind_its_foots_surface_bends_out_of_it():
+    """``surface.knee_poles``: a foot on a box's face just under its top edge, the hip over the top (behind the face's
+    plane): the pole lies straight out of the face (the knee round the edge, not over it); a foot on a wall ahead,
+    the hip in front of it: along the face's and the body's normals, as before."""
+    up, face = np.array([0.0, 0.0, 1.0]), np.array([[0.0, -1.0, 0.0]])
+    pole = surface.knee_poles(np.array([[0.0, 0.0, 0.8]]), np.array([[0.0, -0.5, 0.49]]), face, up)[0]
+    np.testing.assert_allclose(pole[2], 0.5 * (0.8 + 0.49))
+    assert pole[1] < -0.5
+    ahead = surface.knee_poles(np.array([[0.0, -1.0, 0.3]]), np.array([[0.0, -0.5, 0.4]]), face, up)[0]
+    assert ahead[2] > 0.35 + 0.3 and ahead[1] < -0.75 + 0.0
