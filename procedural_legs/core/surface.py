@@ -21,10 +21,12 @@ which the surface the rig stands on lies level. Each frame of a climbing rig:
    origin and moves that surface to the animated body's ride height under it (its height over its rest points),
    smoothed with the body's time constant, the nearest foothold's surface no farther than 1.1 and none nearer
    than 0.85 of that height (``surface_gaps``: a surface's plane, or over a convex edge the solid of the two,
-   a box's top and face); a surface too near (a wall or a box's face ahead) is the height kept that frame, not the
-   plane's. The body's height and tilt are the frame's alone (the ground rules' height and tilt weights,
-   ``body.settle``, are 0 for a climbing rig: two rules for one height fight at an edge). A swing between two
-   surfaces across a convex edge rises high enough to pass outside it (``convex_apex``).
+   a box's top and face; a surface ends where a ray along its normal stops meeting it, ``surface_ends``: past a box's
+   top, stepping down to the floor, the top's distance is the one to its edge); a surface too near (a wall or a
+   box's face ahead) is the height kept that frame, not the plane's. The body's height and tilt are the frame's
+   alone (the ground rules' height and tilt weights, ``body.settle``, are 0 for a climbing rig: two rules for one
+   height fight at an edge; nor does its foothold search count on the body coming down for a foothold below it). A
+   swing between two surfaces across a convex edge rises high enough to pass outside it (``convex_apex``).
 
 The state handed out is in the world (``in_frame`` with the frame); planted feet keep their world positions
 bit for bit. Nothing here sees bpy.
@@ -109,8 +111,9 @@ def knee_poles(roots: np.ndarray, feet: np.ndarray, normals: np.ndarray, up: np.
     foot and the body's own, the middle of hip ``roots`` (L,3) and foot ``feet`` (L,3) moved by their distance along
     the unit sum of the foothold's normal ``normals`` (L,3) and the body's ``up`` ((3,) or (L,3)); on the body's
     surface that is straight up from the leg, so its knees stay where the upward bias bends them; at a concave edge
-    (a front foot on the wall ahead) the knees turn back off the wall. Rows of ``pole`` that are finite (a leg's own
-    pole) are kept."""
+    (a front foot on the wall ahead) the knees turn back off the wall. A hip behind its foot's surface (a foot on a
+    box's face under its top edge, the body over the top): along that normal alone, round the edge. Rows of ``pole``
+    that are finite (a leg's own pole) are kept."""
     roots = np.asarray(roots, dtype=float)
     feet = np.asarray(feet, dtype=float)
     normals = np.asarray(normals, dtype=float)
