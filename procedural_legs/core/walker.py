@@ -794,7 +794,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
         ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
         stance = (rest_landing, ahead, np.where(moving, search.reach[idx], 0.0))
     dive = None
-    if height is not None and rest_landing is not None:
+    if height is not None and rest_landing is not None and not search.climb:
         w = search.height_weight[idx]
         dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
                 search.crouch[idx])
@@ -912,6 +912,9 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
                                           hip_landing[rest_rows], ground, part(rest_landing), part(start),
                                           part(height), fan=False)
         ok[rest_rows], pts[rest_rows], nrm[rest_rows], apex[rest_rows] = found
+        if search.leg_clearance:  # the lip rule holds for them too (a foot from the floor onto a face under its top)
+            ok[rest_rows] = yield from _lip_clear(ok[rest_rows], pts[rest_rows], nrm[rest_rows], hip_landing[rest_rows],
+                                                  ground, search.clearance_margin)
     if start is not None and leaving is not None and ok.any():
         ok, apex = yield from _swing_over(search, idx, ok, pts, nrm, apex, start, leaving, ground)
     return ok, pts, nrm, apex
@@ -1456,7 +1459,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         for state, (joints, status) in zip(out, _solve_rigs(b, bodies, [_knee_normals(s) for s in out]), strict=True):
             state.__dict__.update(joints=joints, ik_status=status)
     for r in b.climbing:
-        out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt)
+        out[r] = _climbed(b.configs[r], given[r], out[r], inputs[r], dt, grounds[r])
     return out
 
 
@@ -1478,7 +1481,8 @@ def _knee_normals(state: WalkerState) -> np.ndarray:
     return np.where(p < 0.5, (1.0 - first) * left + first * up, (1.0 - second) * up + second * landing)
 
 
-def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float) -> WalkerState:
+def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: BodyInput, dt: float,
+             ground) -> WalkerState:
     """A climbing rig's state ``new`` (stepped in the surface frame of ``before``, the world state it was stepped
     from) in the world, its frame turned toward the surface under its footholds and that surface moved to the
     animated body's ride height under it (``surface.turn``); feet planted in both keep their world positions bit
@@ -1489,7 +1493,7 @@ def _climbed(c: WalkerConfig, before: WalkerState, new: WalkerState, inputs: Bod
     m = np.asarray(inputs.matrix, dtype=float)
     ride = float(np.mean((m[:3, 3] - apply(m, c.rest)) @ (m[:3, 2] / np.linalg.norm(m[:3, 2])))) if c.legs else 0.0
     plane = (new.swing_target, new.normals, ride) if c.legs else None
-    turned = frame @ surface_mod.turn(m, target, dt, c.smoothing, plane)
+    turned = frame @ surface_mod.turn(m, target, dt, c.smoothing, plane, ground)
     moved = surface_mod.moved_fields(new, frame)
     kept = planted & before.planted & (new.steps == before.steps)
     if kept.any():
