@@ -182,9 +182,10 @@ class WalkerConfig:
     height_weights: np.ndarray = field(init=False, repr=False)
     ankle_height: np.ndarray = field(init=False, repr=False)
     crouch: np.ndarray = field(init=False, repr=False)
-    # (L,4) for the leg-clearance check of a foothold: the chain's last interior joint (the knee over the foot) at
-    # rest, from the hip, along (the rest point's horizontal way from the hip, its left, up), and the chain's last
-    # segment length (0: no such joint, or the rest point under the hip)
+    # (L,4) for the leg-clearance check of a foothold: the chain's last joint where it bends at rest (the knee over
+    # the foot; ``_knee_joint``: a bone split into segment bones counts as one), from the hip, along (the rest point's
+    # horizontal way from the hip, its left, up), and its length from there to the chain's end (0: no such joint, or
+    # the rest point under the hip)
     knee: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -1054,8 +1055,28 @@ def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple
     return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
 
 
+_STRAIGHT = 1e-6  # 1 - cos of the largest turn between two segments that still counts as one (a split bone)
+
+
+def _knee_joint(chain: np.ndarray, k: int) -> int:
+    """The index of the last joint of the rest chain ``chain`` (``k`` joints) where it bends: its last interior joint,
+    or the one before where the segments on both sides of it lie on one line (a bone split into segment bones, as
+    Rigify's deform chains are: their joints between halves of one bone bend no more than the bone does); 0 where the
+    whole chain is straight."""
+    j = k - 2
+    while j > 0:
+        after = chain[k - 1] - chain[j]
+        before = chain[j] - chain[j - 1]
+        a, b = float(np.sqrt(after @ after)), float(np.sqrt(before @ before))
+        if a <= 1e-12 or b <= 1e-12 or float(after @ before) < (1.0 - _STRAIGHT) * a * b:
+            return j
+        j -= 1
+    return 0
+
+
 def _rest_knees(c: WalkerConfig) -> np.ndarray:
-    """``WalkerConfig.knee`` of config ``c``."""
+    """``WalkerConfig.knee`` of config ``c``: per leg, the rest chain's last joint where it bends (``_knee_joint``)
+    and the length from it to the chain's end."""
     n = len(c.rest)
     out = np.zeros((n, 4))
     for i in range(n):
@@ -1064,11 +1085,13 @@ def _rest_knees(c: WalkerConfig) -> np.ndarray:
         way = np.asarray(c.rest[i], dtype=float) - hip
         way[2] = 0.0
         size = float(np.sqrt(way @ way))
-        if k < 3 or size <= 1e-9:
+        j = _knee_joint(np.asarray(c.chain_rest[i], dtype=float), k) if k >= 3 else 0
+        if j == 0 or size <= 1e-9:
             continue
         way /= size
-        off = c.chain_rest[i, k - 2] - hip
-        out[i] = off[0] * way[0] + off[1] * way[1], off[1] * way[0] - off[0] * way[1], off[2], c.lengths[i, k - 2]
+        off = c.chain_rest[i, j] - hip
+        length = c.lengths[i, k - 2] if j == k - 2 else float(c.lengths[i, j:k - 1].sum())
+        out[i] = off[0] * way[0] + off[1] * way[1], off[1] * way[0] - off[0] * way[1], off[2], length
     return out
 
 
@@ -1083,6 +1106,10 @@ def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndar
     ok = (size > 1e-9) & (knee[:, 3] > 0.0)
     way = way / np.where(ok, size, 1.0)[:, None]
     at = hips + knee[:, :1] * way + knee[:, 1:2] * np.cross(nrm, way) + knee[:, 2:3] * nrm
+    # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
+    # before the body rises) bends the knee up, it does not sink the knee into the step
+    low = (knee[:, 2] - np.einsum("ij,ij->i", rest - hips, nrm)) - np.einsum("ij,ij->i", at - pts, nrm)
+    at = at + np.maximum(low, 0.0)[:, None] * nrm
     seg = at - pts
     span = np.sqrt(np.einsum("ij,ij->i", seg, seg))
     ok &= span > 1e-9

@@ -63,3 +63,37 @@ def test_a_knee_splayed_back_over_an_edge_refuses_the_foothold(knee_y, refused):
         d = knee[0] - pts[0]
         hit, hp, _ = g((pts[0] + [0.0, 0.0, 2e-3])[None], (d / np.linalg.norm(d))[None], float(np.linalg.norm(d)))
         assert not hit[0], hp
+
+
+def _stepping_leg(split: bool):
+    """A leg (hip 0.6 m up, knee 0.27 m over the rest foot) whose shin is one bone, or two on one line (a deform chain's
+    segment bones, as a Rigify-generated rig's)."""
+    hip, knee, foot = np.array([0.0, 0.0, 0.0]), np.array([0.0, -0.1, -0.33]), np.array([0.0, 0.05, -0.6])
+    joints = [hip, knee, 0.5 * (knee + foot), foot] if split else [hip, knee, foot]
+    return walker.WalkerConfig.from_legs([walker.LegSpec(joints=joints, reach=0.2, step_height=0.05,
+                                                         step_duration=0.25)])
+
+
+def test_a_bone_split_into_segments_keeps_its_knee():
+    """The leg-clearance check's knee is the last joint where the chain bends: a shin split into two segment bones on
+    one line has the knee (and the last segment's length) of the whole shin."""
+    whole, split = _stepping_leg(False), _stepping_leg(True)
+    assert whole.joint_counts[0] == 3 and split.joint_counts[0] == 4
+    np.testing.assert_allclose(split.knee, whole.knee, atol=1e-12)
+    assert whole.knee[0, 3] == pytest.approx(np.hypot(0.15, 0.27))
+
+
+@pytest.mark.parametrize("split", [False, True])
+@pytest.mark.parametrize("height", [0.12, 0.3])
+def test_a_foothold_on_a_step_above_the_rest_knee_is_not_refused(split, height):
+    """The foot's next foothold on top of a step (its edge 10 cm behind it) while the hip is still at its height over
+    the floor: the rest knee laid out from the hip lies 27 cm over the floor, below a 30 cm step's top. The knee
+    bends up over the foothold instead (at least as high over it as it stands over the rest foot), so the leg's last
+    segment does not point into the step and the foothold is taken, for a shin of one bone or two; the same for a
+    12 cm step, under the rest knee."""
+    cfg = _stepping_leg(split)
+    g = terrain.union(terrain.flat(), terrain.box((0.0, 0.5, 0.5 * height), (1.0, 0.8, height)))
+    hips = np.array([[0.0, 0.15, 0.6]])
+    aim = np.array([[0.0, 0.2, 0.0]])
+    ok, pts, _, _ = walker._footholds(cfg, np.array([0]), aim, aim, hips, g, aim)
+    assert ok[0] and np.linalg.norm(pts[0] - [0.0, 0.2, height]) < 1e-9, (ok, pts)
