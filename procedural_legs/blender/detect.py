@@ -24,7 +24,8 @@ The rules, in order:
    ground (at most ``MAX_FOOT`` and leaving ``MIN_CHAIN`` bones above the ankle): a human's foot and toe,
    a dog's toe (digitigrade), a horse's pastern and hoof (unguligrade), none for a spider's tarsus.
 7. A Rigify-generated rig (``ORG-`` and ``DEF-`` bones) walks on its deform skeleton: its legs are found on
-   the ``DEF-`` bones only (twist segments included in the chain), and each records the rig's IK foot
+   the ``DEF-`` bones only (twist segments included in the chain; a paw's third limb bone, which the rig's own IK
+   bends, always in the chain), and each records the rig's IK foot
    control (``foot_ik.L``) and pole (``thigh_ik_target.L``) when they exist; its ``torso`` control carries
    the body. ``ORG-``/``MCH-`` bones and the control bones never become legs. A plain rig with IK
    constraints (``ik_chains``) gets one leg per constraint that comes down to the ground: the constraint's
@@ -34,13 +35,19 @@ The rules, in order:
    prefixes...) and, for names without a side, by mirrored position (x -> -x). Pairs are numbered front
    (+Y) to back; the side comes from the name, else from x (+X is the creature's left, as in
    ``creatures``).
+9. The rig's weight (its bones' midpoints, weighted by their lengths) should stand over its feet: when it lies
+   outside the feet's support (the convex hull of the legs' points that touch the ground: soles, toes, hooves) by
+   more than ``BALANCE_WARNING`` of a leg's length, the chains found may not be legs (a shark's side fins) and the
+   operator says so (``Detection.balance``).
 """
 
+import dataclasses
 import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.metrics import stability_margin
 from .rig import RigError
 
 GROUND_TOLERANCE = 0.05  # share of the rig's height within which a point touches the ground
@@ -53,6 +60,7 @@ MAX_FOOT = 3
 MAX_DEFORM_CHAIN = 8  # a deform chain with twist segments (the leg setting's own maximum)
 MECHANISM_PREFIXES = ("ORG-", "DEF-", "MCH-")  # Rigify's bones nobody animates
 RIGIFY_BODY = "torso"  # the control of a Rigify-generated rig that carries the body
+BALANCE_WARNING = 0.25  # legs' lengths the rig's weight may lie outside its feet's support before Detect warns
 
 # (regex, side) tried in order on the bone name; group "stem" must remain once the side token is removed.
 _SIDE_PATTERNS = (
@@ -98,6 +106,12 @@ class Detection:
     skipped: list
     ground: float  # world height of the ground the legs reach
     body_control: str = ""  # the rig's control that carries the body (Rigify's torso), if it has one
+    balance: float = 0.0  # the rig's weight inside its feet's support (rule 9), in legs' lengths; < 0 outside
+
+    @property
+    def off_balance(self):
+        """The rig's weight lies so far outside its feet that the legs found may not be legs (rule 9)."""
+        return self.balance < -BALANCE_WARNING
 
 
 def name_side(name):
@@ -132,17 +146,39 @@ def find_legs(bones, matrix=None, up=(0.0, 0.0, 1.0), *, tolerance=GROUND_TOLERA
         return Detection([], [], 0.0)
     names = {b[0] for b in bones}
     if any(n.startswith("DEF-") for n in names) and any(n.startswith("ORG-") for n in names):
-        return _deform_legs(bones, matrix, up, tolerance)
-    if ik_chains:
-        detection = _ik_legs(bones, matrix, up, tolerance, ik_chains)
-        if detection.legs:
-            return detection
-    return _geometric_legs(bones, matrix, up, tolerance, max_chain)
+        detection = _deform_legs(bones, matrix, up, tolerance, ik_chains)
+    else:
+        detection = _ik_legs(bones, matrix, up, tolerance, ik_chains) if ik_chains else None
+        if detection is None or not detection.legs:
+            detection = _geometric_legs(bones, matrix, up, tolerance, max_chain)
+    return dataclasses.replace(detection, balance=_balance(bones, detection.legs, upright_frame(matrix, up),
+                                                                       tolerance))
 
 
-def _deform_legs(bones, matrix, up, tolerance):
+def _balance(bones, legs, frame, tolerance):
+    """Rule 9: the signed distance of the rig's weight inside its feet's support on the ground plane (the convex
+    hull of the legs' points that touch the ground: toes, heels, hooves), divided by the legs' mean length (0
+    without two legs: one foot has no support to judge)."""
+    if len(legs) < 2:
+        return 0.0
+    by_name = {n: (h, t) for n, _, h, t in bones}
+    lengths = np.array([float(np.linalg.norm(t - h)) for _, _, h, t in bones])
+    points = np.array([p for _, _, h, t in bones for p in (h, t)]) @ frame.T
+    touch = points[:, 2].min() + tolerance * np.ptp(points[:, 2])
+    weight = ((points[0::2] + points[1::2]) / 2 * lengths[:, None]).sum(axis=0) / max(lengths.sum(), 1e-12)
+    soles, reach = [], []
+    for leg in legs:
+        leg_points = np.array([p for n in leg.bones + leg.foot_line + leg.below_foot for p in by_name[n]]) @ frame.T
+        low = leg_points[leg_points[:, 2] <= touch]
+        soles.append(low[:, :2] if len(low) else leg_points[np.argmin(leg_points[:, 2]), None, :2])
+        reach.append(sum(float(np.linalg.norm(by_name[n][1] - by_name[n][0])) for n in leg.bones))
+    return stability_margin(np.concatenate(soles), weight[:2]) / max(float(np.mean(reach)), 1e-12)
+
+
+def _deform_legs(bones, matrix, up, tolerance, ik_chains=()):
     """Rule 7 on a Rigify-generated rig: legs on the DEF- bones, controls named after them."""
     names = {b[0] for b in bones}
+    ik_owners = {owner for owner, _, _, _ in ik_chains}
     deform = [(n, p if p and p.startswith("DEF-") else None, h, t) for n, p, h, t in bones if n.startswith("DEF-")]
     found = _geometric_legs(deform, matrix, up, tolerance, MAX_DEFORM_CHAIN, all_bones=bones, stem=_segment_stem)
     legs = []
@@ -153,8 +189,23 @@ def _deform_legs(bones, matrix, up, tolerance):
         with_heel = [s for s in candidates if _side_suffixed(s, "_heel_ik") in names]
         target = _side_suffixed((with_heel or candidates)[0], "_ik") if candidates else ""
         pole = _side_suffixed(stems[0], "_ik_target") if target else ""
-        legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else ""))
+        legs.append(_replace(leg, target_control=target, pole_control=pole if pole in names else "",
+                             foot_bones=min(leg.foot_bones, _paw_foot(stems, ik_owners))))
     return Detection(legs, found.skipped, found.ground, RIGIFY_BODY if RIGIFY_BODY in names else "")
+
+
+def _paw_foot(stems, ik_owners):
+    """Rule 7's foot of a Rigify paw: the bones of the leg's line (``stems``: its DEF bones' stems, hip first) below
+    the paw's third limb bone, which the rig's own IK bends (the IK constraint of a second chain, on
+    ``MCH-forearm_ik2.L``, turns it) and so the walk solves in the chain: the cat's low wrist put its hand in the
+    foot by rule 6, and its deform wrist then stood 12 mm off where the walk laid it. A line without such a
+    constraint: no limit."""
+    for k in range(len(stems) - 1):
+        if stems[k + 1] != stems[k] and "MCH-" + _side_suffixed(stems[k], "_ik2") in ik_owners:
+            third = stems[k + 1]
+            below = [i for i in range(k + 1, len(stems)) if stems[i] != third]
+            return len(stems) - below[0] if below else 0
+    return len(stems)
 
 
 def _ik_legs(bones, matrix, up, tolerance, ik_chains):

@@ -3,6 +3,7 @@ and IK controls of Rigify-generated rigs, one leg per IK constraint on plain rig
 test_feet_walk)."""
 
 import os
+from types import SimpleNamespace
 
 import addon_utils
 import bpy
@@ -73,6 +74,24 @@ def test_metarig_legs_are_split_into_chain_and_foot(rigify, kind):
     assert not [p for p in problems.find_problems(obj) if p.leg_index is not None]
 
 
+@pytest.mark.parametrize("kind", ["shark", "bird", "basic_human", "horse"])
+def test_detect_warns_when_the_rigs_weight_is_far_outside_its_feet(rigify, kind):
+    """Rigify's shark metarig has no legs: its side fins come down lowest, so they are found, and the operator
+    warns that the shark's weight lies far outside them; the creatures with legs get no warning."""
+    obj = metarig(kind)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    reports = []
+    stand_in = SimpleNamespace(replace=True, report=lambda level, message: reports.append((level, message)))
+    assert ops.PROCEDURAL_LEGS_OT_detect_legs.execute(stand_in, bpy.context) == {"FINISHED"}
+    ((level, message),) = reports
+    if kind == "shark":
+        assert level == {"WARNING"} and message.startswith("Check the Legs list: the rig's weight lies 35% ")
+        assert "Found 2 legs (1 mirrored pairs): side_fin.L.001, side_fin.R.001" in message
+    else:
+        assert level == {"INFO"} and message.startswith("Found ")
+    assert len(obj.procedural_legs.legs) == (4 if kind == "horse" else 2)
+
+
 @pytest.mark.parametrize("name", ["hexapod_robot", "spider", "centipede"])
 def test_sample_scenes_have_no_foot(name):
     bpy.ops.wm.open_mainfile(filepath=os.path.join(SAMPLES, f"{name}.blend"))
@@ -111,6 +130,7 @@ GENERATED = {  # hind legs first: Rigify's creatures face -Y (see above)
     "basic_quadruped": ["foot_ik.L", "foot_ik.R", "front_foot_ik.L", "front_foot_ik.R"],
     "human": ["foot_ik.L", "foot_ik.R"],
     "horse": ["hind_foot_ik.L", "hind_foot_ik.R", "forefoot_ik.L", "forefoot_ik.R"],
+    "cat": ["foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R"],
 }
 
 
@@ -133,6 +153,11 @@ def test_generated_rigify_rig_walks_on_its_deform_chains_with_its_ik_controls(ri
         assert human_feet == {"foot_ik.L": ["DEF-foot.L", "DEF-toe.L"], "foot_ik.R": ["DEF-foot.R", "DEF-toe.R"]}
     if kind == "basic_quadruped":
         assert human_feet["foot_ik.L"] == ["DEF-toe.L"]
+    if kind == "cat":  # the front paw's hand (its wrist low, a foot bone by rule 6) is bent by the rig's own IK
+        assert human_feet == {"foot_ik.L": ["DEF-r_toe.L"], "foot_ik.R": ["DEF-r_toe.R"],
+                              "hand_ik.L": ["DEF-f_toe.L"], "hand_ik.R": ["DEF-f_toe.R"]}
+        by_geometry = detect.find_legs(detect.bones_of(obj), matrix=[list(r) for r in obj.matrix_world])
+        assert by_geometry.legs[2].foot_bones == 3  # without the rig's IK chains: rule 6 alone
 
 
 def _ik_rig():
