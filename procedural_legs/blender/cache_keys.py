@@ -8,34 +8,55 @@ import numpy as np
 
 from . import pose, user_channels
 
-_EASED = 2  # keyframe interpolations above BEZIER (SINE ... ELASTIC) also read easing, back, amplitude, period
+# Keyframe interpolations (their DNA values, as ``foreach_get`` reads them): above LINEAR (BEZIER and the eased ones)
+# a key's handles shape its segment or its curve's linear extrapolation; above BEZIER (SINE ... ELASTIC) easing, back,
+# amplitude and period shape it too.
+_LINEAR = 1
+_EASED = 2
 
 
 def fcurve_digest(fcurves):
-    parts = []
-    for fcurve in sorted(fcurves, key=lambda f: (f.data_path, f.array_index)):
-        points = fcurve.keyframe_points
-        count = len(points)
-        values = np.empty(count * 6, dtype=np.float32)
-        interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
-        eased = 0
-        if count:
-            points.foreach_get("co", values[: count * 2])
+    """A key of ``fcurves``: per curve (in channel order) its channel, mute and ``curve_digest``."""
+    return tuple((f.data_path, f.array_index, f.mute, *curve_digest(f))
+                 for f in sorted(fcurves, key=lambda f: (f.data_path, f.array_index)))
+
+
+def channels_digest(curves):
+    """``fcurve_digest`` of unmuted curves whose channels the caller has read already: ``curves`` (data path, array
+    index, fcurve) (``user_channels.animated_channels`` gives them), so only their keys and settings are read."""
+    return tuple((path, index, *curve_digest(f)) for path, index, f in sorted(curves, key=lambda c: c[:2]))
+
+
+def curve_digest(fcurve):
+    """What one F-curve's values are made of: its keys (positions, interpolation; the handles where a key is Bezier or
+    eased, the easing fields where one is eased), its extrapolation and its modifiers' settings. A curve whose keys
+    are all constant or linear is evaluated (extrapolated too) from their positions alone, so its handles, which
+    nothing then reads, are left out (two ``foreach_get`` a curve less on every frame)."""
+    points = fcurve.keyframe_points
+    count = len(points)
+    interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
+    eased = 0
+    if count:
+        points.foreach_get("interpolation", interpolation)
+        top = max(interpolation.tolist())  # (numpy's max costs twice as much on a curve's keys)
+        values = np.empty(count * (6 if top > _LINEAR else 2), dtype=np.float32)
+        points.foreach_get("co", values[: count * 2])
+        if top > _LINEAR:
             points.foreach_get("handle_left", values[count * 2: count * 4])
             points.foreach_get("handle_right", values[count * 4:])
-            points.foreach_get("interpolation", interpolation)
-            if interpolation.max() > _EASED:  # rare: only then pay the four more reads
-                easing = np.empty(count * 4, dtype=np.float32)
-                for i, name in enumerate(("back", "amplitude", "period")):
-                    points.foreach_get(name, easing[count * i: count * (i + 1)])
-                kinds = np.empty(count, dtype=np.int32)
-                points.foreach_get("easing", kinds)
-                easing[count * 3:] = kinds
-                eased = zlib.crc32(easing.tobytes())
-        modifiers = tuple(rna_digest(m, (), "", []) for m in fcurve.modifiers) if len(fcurve.modifiers) else ()
-        parts.append((fcurve.data_path, fcurve.array_index, fcurve.mute, zlib.crc32(values.tobytes()),
-                      zlib.crc32(interpolation.tobytes()), eased, fcurve.extrapolation, modifiers))
-    return tuple(parts)
+        if top > _EASED:  # rare: only then pay the four more reads
+            easing = np.empty(count * 4, dtype=np.float32)
+            for i, name in enumerate(("back", "amplitude", "period")):
+                points.foreach_get(name, easing[count * i: count * (i + 1)])
+            kinds = np.empty(count, dtype=np.int32)
+            points.foreach_get("easing", kinds)
+            easing[count * 3:] = kinds
+            eased = zlib.crc32(easing.tobytes())
+        keys = zlib.crc32(values.tobytes())
+    else:
+        keys = 0
+    modifiers = tuple(rna_digest(m, (), "", []) for m in fcurve.modifiers) if len(fcurve.modifiers) else ()
+    return (keys, zlib.crc32(interpolation.tobytes()), eased, fcurve.extrapolation, modifiers)
 
 
 def floats_key(values):

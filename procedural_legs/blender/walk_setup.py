@@ -21,7 +21,7 @@ from ..core import transforms, walker
 from . import ground as ground_mod
 from . import pose, pose_math, user_channels
 from .body_motion import body_motion_sources, motion_key, sampling_notice
-from .cache_keys import fcurve_digest, object_base_key, rounded_key, static_channels
+from .cache_keys import channels_digest, object_base_key, rounded_key, static_channels
 from .controls import ControlWriter
 from .rig import RigError
 from .rig_config import RigSetup
@@ -106,7 +106,7 @@ class Walk:
             prefixes = [f'pose.bones["{n}"].' for n in self._body_chain(obj)]
             for path, curves in animated.items():
                 if not path.startswith("pose.") or any(path.startswith(p) for p in prefixes):
-                    relevant.extend(curves.values())
+                    relevant.extend((path, index, fcurve) for index, fcurve in curves.items())
         base = object_base_key(obj, evaluated)
         parent = None
         if self.setup.body_bone:
@@ -116,7 +116,7 @@ class Walk:
         # Nothing animated moves the body: what it is built from (static channels, parents as evaluated now)
         # is all in this key, so one UserBody serves every frame while the key holds (``user_body``).
         self.body_static = not relevant
-        return (scene.frame_start, scene.render.fps, scene.render.fps_base, fcurve_digest(relevant) if relevant
+        return (scene.frame_start, scene.render.fps, scene.render.fps_base, channels_digest(relevant) if relevant
                 else (), base, parent, statics)
 
     def _body_chain(self, obj):

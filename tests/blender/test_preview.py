@@ -171,6 +171,46 @@ def test_cache_is_invalidated_by_each_trigger(trigger):
     assert all(state is not before.get(f) for f, state in after.items())
 
 
+@pytest.mark.parametrize("interpolation", ["BEZIER", "LINEAR", "SINE"])
+def test_a_key_handle_edit_invalidates_exactly_where_the_handles_shape_the_curve(interpolation):
+    # The body's key digest reads the handles only of curves with a Bezier or eased key (a curve of constant and
+    # linear keys is evaluated and extrapolated from the keys' positions alone): a handle moved on such a curve
+    # starts the walk anew; on a linear one it keeps the cache, and the cached walk is the walk a fresh cache gives.
+    plane()
+    s = scene()
+    obj, _ = hexapod(walk=False)
+    body = obj.pose.bones["body"]
+    for frame, y in ((START, 0.0), (24, 0.5), (END, 1.0)):
+        body.location.y = y
+        body.keyframe_insert("location", index=1, frame=frame)
+    fcurve = next(f for f in user_channels.action_fcurves(obj)
+                  if f.data_path.endswith("location") and f.array_index == 1)
+    fcurve.extrapolation = "LINEAR"
+    for point in fcurve.keyframe_points:
+        point.interpolation = interpolation
+        point.handle_left_type = point.handle_right_type = "FREE"
+    obj.procedural_legs.live_preview = True
+    for f in range(START, 21):
+        s.frame_set(f)
+    old_state = _states(obj)[20]
+    point = fcurve.keyframe_points[1]
+    point.handle_left = (point.co.x - 3.0, point.co.y + 0.4)
+    point.handle_right = (point.co.x + 3.0, point.co.y - 0.4)
+    fcurve.keyframe_points[0].handle_left = (-5.0, -0.3)  # the first key's: the linear extrapolation's slope
+    s.frame_set(20)
+    kept = _states(obj)[20]
+    if interpolation == "LINEAR":
+        assert kept is old_state
+        shown = pose_snapshot(obj)
+        preview.invalidate(obj)
+        s.frame_set(20)
+        assert same_state(_states(obj)[20], old_state)
+        np.testing.assert_allclose(pose_snapshot(obj), shown, atol=1e-9)
+    else:  # read: a new walk (on a Bezier curve a new body path; an eased one's handles shape its extrapolation only)
+        assert kept is not old_state
+        assert not kept.equals(old_state) or interpolation == "SINE"
+
+
 @pytest.mark.parametrize("body", ["bone", "object"])
 def test_an_object_moved_by_its_own_keys_costs_one_step_per_frame(body):
     # Only the object's keys move the body (no preview walk): the next frame is one step from the cached one.
