@@ -190,9 +190,11 @@ def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, sla
     more than ``slack`` together (the top of a box and its face), the two are one solid, whose distance is the larger
     of the two planes' where the pivot is behind one of them (over the top, past the face's plane) and the distance to
     their edge where it is in front of both. At a concave edge (floor and wall: each foothold in front of the other's
-    plane) each plane counts. ``ends`` ((N,), ``surface_ends``): where each foothold's surface ends toward the pivot
-    (inf: under all of it); past that edge (stepping from a box's top down to the floor beyond it) the surface's
-    distance is the one to its edge: the body goes round it and down."""
+    plane) each plane counts. ``ends`` (``surface_ends``' three arrays): where each foothold's surface ends toward the
+    pivot (inf: under all of it), the edge's point and the way across it; past that edge (stepping from a box's top
+    down to the floor beyond it) the surface's distance is the one to its edge line (across it, not along the line
+    the edge was searched on: a foothold off to the side of the body sees the edge slantwise): the body goes round it
+    and down."""
     pivot = np.asarray(pivot, dtype=float)
     points = np.asarray(points, dtype=float)
     normals = np.asarray(normals, dtype=float)
@@ -211,11 +213,12 @@ def surface_gaps(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, sla
         elif b > a:
             gaps[i], ways[i] = b, normals[j]
     if ends is not None:
-        for i in np.flatnonzero(np.isfinite(ends)):
-            u, size = _toward(pivot, points, normals, behind, slack, i)[1:]
-            beyond = size - float(ends[i])
+        along, edges, out = ends
+        for i in np.flatnonzero(np.isfinite(along)):
+            foot = pivot - plane[i] * normals[i]  # the pivot's foot on the plane
+            beyond = float((foot - edges[i]) @ out[i])  # how far past the edge, across it
             if beyond > 0.0:
-                way = plane[i] * normals[i] + beyond * u
+                way = plane[i] * normals[i] + beyond * out[i]
                 gaps[i] = float(np.sqrt(way @ way))
                 ways[i] = way / max(gaps[i], 1e-300)
     return gaps, ways
@@ -242,20 +245,24 @@ def _toward(pivot, points, normals, behind, slack, i) -> tuple:
 _END_STEPS = 6  # halvings of the span between the footholds and the pivot's foot that find where a surface ends
 
 
-def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, ground, slack: float) -> np.ndarray:
-    """(N,) where the surface of each foothold ``points`` (N,3) with ``normals`` (N,3) ends toward ``pivot`` (3,):
-    the distance from the middle of the footholds on its plane, along it toward the pivot's foot on it; inf where the
-    pivot is over the surface. Over: a ray through ``ground`` (the walker's ground query) back along the normal, from
-    the pivot (from ``2 slack`` in front of the plane where the pivot is nearer it or behind it), meets a surface no
-    more than ``slack`` past the plane (the plane's, or one nearer). Past a surface's edge (a box's top, the body
-    beyond it, over the floor or already down at its level) it meets none or one farther, and the edge is found
-    on the line from the middle of the footholds on that plane to the pivot's foot by ``_END_STEPS`` halvings (rays
-    along the normal to the plane; one search per plane). A foothold across a convex edge from another
-    (``surface_gaps`` makes the two one solid): inf, no ray."""
+def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, ground, slack: float) -> tuple:
+    """(ends (N,), edges (N,3), across (N,3)): where the surface of each foothold ``points`` (N,3) with ``normals``
+    (N,3) ends toward ``pivot`` (3,): the distance from the middle of the footholds on its plane, along it toward the
+    pivot's foot on it; inf where the pivot is over the surface. Over: a ray through ``ground`` (the walker's ground
+    query) back along the normal, from the pivot (from ``2 slack`` in front of the plane where the pivot is nearer it
+    or behind it), meets a surface no more than ``slack`` past the plane (the plane's, or one nearer). Past a
+    surface's edge (a box's top, the body beyond it, over the floor or already down at its level) it meets none or one
+    farther, and the edge is found on the line from the middle of the footholds on that plane to the pivot's foot by
+    ``_END_STEPS`` halvings (rays along the normal to the plane; one search per plane): ``edges`` the point found,
+    ``across`` the unit way across the edge in the plane (the in-plane part of the normal of the face a ray from the
+    pivot's foot, ``slack`` behind the plane, meets going back toward the middle: a box's side face under its top's
+    edge; the search line where it meets none). A foothold across a convex edge from another (``surface_gaps`` makes
+    the two one solid): inf, no ray."""
     pivot = np.asarray(pivot, dtype=float)
     points, normals = np.asarray(points, dtype=float), np.asarray(normals, dtype=float)
     gaps = np.einsum("ij,ij->i", pivot - points, normals)
-    out = np.full(len(points), np.inf)
+    ends, edges, across = np.full(len(points), np.inf), points.copy(), np.zeros_like(normals)
+    out = (ends, edges, across)
     behind, convex = _edges(points, normals, slack)
     ask = np.flatnonzero(~convex.any(axis=1))
     if not len(ask):
@@ -283,7 +290,20 @@ def surface_ends(pivot: np.ndarray, points: np.ndarray, normals: np.ndarray, gro
         depth = np.einsum("ij,ij->i", o - np.asarray(pts, dtype=float), n)
         there = np.asarray(hit, dtype=bool) & (depth >= slack)
         lo, hi = np.where(there, mid, lo), np.where(there, hi, mid)
-    out[past] = (0.5 * (lo + hi))[np.searchsorted(lines, first)]
+    end = 0.5 * (lo + hi)
+    edge = centre + end[:, None] * u
+    # the way across the edge: the normal of the surface's side face under it (a box's face below its top), met by a
+    # ray from the pivot's foot, ``slack`` behind the plane, back toward the middle; the search line's where none is
+    size = np.array([f[2] for f in found])
+    foot = centre + size[:, None] * u - slack * n
+    hit, _, face = ground(foot, -u, float((size - end).max()) + slack)
+    face = np.asarray(face, dtype=float)
+    face = face - np.einsum("ij,ij->i", face, n)[:, None] * n
+    norm = np.linalg.norm(face, axis=1)
+    side = np.asarray(hit, dtype=bool) & (norm > 0.5) & (np.einsum("ij,ij->i", face, u) > 0.2 * norm)
+    way = np.where(side[:, None], face / np.maximum(norm, 1e-300)[:, None], u)
+    row = np.searchsorted(lines, first)
+    ends[past], edges[past], across[past] = end[row], edge[row], way[row]
     return out
 
 
@@ -322,13 +342,18 @@ def turn(body: np.ndarray, target_up: np.ndarray | None, dt: float, time_constan
         slack = _SLACK * float(height)
         ends = None if ground is None else surface_ends(pivot, points, normals, ground, slack)
         gap, way = surface_gaps(pivot + move, points, normals, slack, ends)
+        far = gap - _FARTHEST * float(height)
+        toward = way @ target_up
+        down = toward > 0.1
         nearest = int(np.argmin(gap))
-        far = float(gap[nearest]) - _FARTHEST * float(height)
-        toward = float(way[nearest] @ target_up)
-        if far > 0.0 and toward > 0.1:  # the nearest of them no farther than ``_FARTHEST`` of it, down along the
-            # body's up (at a concave edge the plane through the footholds cuts the corner: the body that high over it
-            # is farther from the floor and the wall)
-            move = move - target_up * (far / toward)
+        if down[nearest]:
+            down = np.arange(len(gap)) == nearest
+        if far[nearest] > 0.0 and down.any():  # the nearest of them no farther than ``_FARTHEST`` of it, down along
+            # the body's up (at a concave edge the plane through the footholds cuts the corner: the body that high over
+            # it is farther from the floor and the wall); where the nearest lies across the up (past a box's top, its
+            # edge beside the body: going down brings it no nearer), the least move that brings another there (the
+            # floor under the body)
+            move = move - target_up * float((far[down] / toward[down]).min())
             gap, way = surface_gaps(pivot + move, points, normals, slack, ends)
         near = np.maximum(_NEAREST * float(height) - gap, 0.0)
         if near.any():

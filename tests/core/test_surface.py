@@ -276,12 +276,14 @@ def test_a_surface_ends_at_its_edge():
     pts = np.array([[-0.3, 2.3, 0.5], [0.3, 2.4, 0.5], [0.0, 3.2, 0.0]])
     nrm = np.array([[0.0, 0.0, 1.0]] * 3)
     over = surface.surface_ends([0.0, 2.5, 0.8], pts, nrm, g, 0.03)
-    assert np.isinf(over).all()
+    assert np.isinf(over[0]).all()
     pivot = np.array([0.0, 2.9, 0.75])
     ends = surface.surface_ends(pivot, pts, nrm, g, 0.03)
-    assert np.isinf(ends[2]), "the floor goes on under the body"
+    assert np.isinf(ends[0][2]), "the floor goes on under the body"
     centre = pts[:2].mean(axis=0)
-    assert abs(centre[1] + ends[0] - 2.7) < 0.02 and ends[0] == ends[1], "one search for the top's footholds"
+    assert abs(centre[1] + ends[0][0] - 2.7) < 0.02 and ends[0][0] == ends[0][1], "one search for the top's footholds"
+    assert abs(ends[1][0][1] - 2.7) < 0.02, "the edge's point"
+    np.testing.assert_allclose(ends[2][:2], [[0.0, 1.0, 0.0]] * 2, atol=1e-9)  # across the edge: the far face's normal
     gaps, ways = surface.surface_gaps(pivot, pts, nrm, 0.03, ends)
     assert abs(gaps[0] - np.hypot(0.25, 0.2)) < 0.02 and ways[0][1] > 0.5, "from the edge"
     np.testing.assert_allclose(gaps[2], 0.75)
@@ -289,23 +291,47 @@ def test_a_surface_ends_at_its_edge():
     np.testing.assert_allclose(unbounded[:2], 0.25)
 
 
-def test_spider_steps_down_off_a_box_top():
-    """Stepping from a box's top (3 x 1 x 0.5 m) straight down to the floor beyond it (the climbing sample's box, at
-    24 fps): the body goes round the top's edge and down (before, it rode on at the top's height until the last foot
-    left the top: 0.75 m over the floor, 2.5x its ride height); within 20 % of its ride height above the surface under
-    it on every frame, no leg past its reach, none crossing the box."""
+@pytest.mark.parametrize("depth, height", [(1.0, 0.5), (1.0, 0.4), (1.2, 0.5), (1.2, 0.4)])
+def test_spider_steps_down_off_a_box_top(depth, height):
+    """Stepping from a box's top (3 m wide, ``depth`` deep, ``height`` high: the climbing sample's box and others) down
+    to the floor beyond it, at 24 fps: the body goes round the top's edge and down (before surfaces ended at their
+    edges, it rode on at the top's height until the last foot left the top: 0.75 m over the floor, 2.5x its ride
+    height); within 20 % of its ride height above the surface under it on every frame, no leg past its reach, none
+    crossing the box. The 1.0 x 0.4 m box: 0.78x before the edge's distance was measured across it (a rear foot off
+    to the side saw the edge slantwise) and the body came down past a top's edge beside it (``surface.turn``). On the
+    1.2 m deep boxes a rear foot on the floor stretches to 1.0006 of its reach on one frame as the body climbs the
+    face (as before)."""
     cfg, dt = climber(), 1 / 24
-    g = terrain.union(terrain.box((0, 0, -0.1), (4, 8, 0.2)), terrain.box((0, 0, 0.25), (3, 1, 0.5)))
+    g = terrain.union(terrain.box((0, 0, -0.1), (4, 8, 0.2)), terrain.box((0, 0, height / 2), (3, depth, height)))
     mats = rigs.straight_path(300, 0.3, dt, start=(0.0, -1.3))
     states = walker.simulate(cfg, mats, dt, g)
     bodies = np.array([s.body_matrix for s in states])
-    assert bodies[:, 2, 3].max() > 0.75 and abs(bodies[-1, 2, 3] - 0.3) < 0.01 and bodies[-1, 1, 3] > 1.0
+    assert bodies[:, 2, 3].max() > height + 0.25 and abs(bodies[-1, 2, 3] - 0.3) < 0.01 and bodies[-1, 1, 3] > 1.0
     assert np.abs(metrics.surface_heights(states, g) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
     assert not metrics.segment_crossings(states, cfg, g).any()
     m = metrics.measure(states, cfg).summary()
-    assert m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0 and m["slide_max"] == 0.0
+    assert m["all_legs_up_frames"] == 0 and m["stretch_max"] < 1.001 and m["slide_max"] == 0.0
+    assert m["overstretched_frames"] == 0 or depth > 1.0
+    feet = np.array([s.feet for s in states])
+    assert _depth(g, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside"
     for s in states:
         assert _off_surface(g, s.feet[s.planted]).max() < 1e-3
+
+
+def test_a_body_past_a_box_top_beside_its_edge_comes_down_to_the_floor():
+    """``surface.turn``: past a box's top (y -1 to 0, 0.5 m high), its edge beside the body (the way to it across the
+    body's up), the floor 0.43 m under it (1.43x the ride height; the climbing sample with the box on its way back):
+    the body comes down until the floor is within 1.1 of the ride height (before: going down brought the nearest
+    surface, the edge, no nearer, so the body stayed, and the plane through the footholds lifted it to 0.5 m)."""
+    g = terrain.union(terrain.box((0, 0, -0.1), (4, 8, 0.2)), terrain.box((0, -0.5, 0.25), (3, 1, 0.5)))
+    pts = np.array([[0.8, 0.7, 0.0], [0.85, 0.29, 0.0], [-0.47, 0.94, 0.0], [0.67, -0.26, 0.5], [-0.58, -0.31, 0.5]])
+    nrm = np.tile([0.0, 0.0, 1.0], (5, 1))
+    body = tf.compose(np.eye(3), [0.0, 0.42, 0.43])
+    moved = surface.turn(body, np.array([0.0, 0.0, 1.0]), DT, 0.0, (pts, nrm, 0.3), g) @ body
+    np.testing.assert_allclose(moved[:3, :3], np.eye(3), atol=1e-12)
+    assert abs(moved[2, 3] - 1.1 * 0.3) < 1e-6 and abs(moved[1, 3] - 0.42) < 1e-9
+    gaps, _ = surface.surface_gaps(moved[:3, 3], pts, nrm, 0.03, surface.surface_ends(moved[:3, 3], pts, nrm, g, 0.03))
+    assert 0.85 * 0.3 < gaps.min() <= 1.1 * 0.3 + 1e-6
 
 
 def test_a_knee_whose_hip_is_behind_its_foots_surface_bends_out_of_it():
