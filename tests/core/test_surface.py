@@ -344,3 +344,39 @@ def test_a_knee_whose_hip_is_behind_its_foots_surface_bends_out_of_it():
     assert pole[1] < -0.5
     ahead = surface.knee_poles(np.array([[0.0, -1.0, 0.3]]), np.array([[0.0, -0.5, 0.4]]), face, up)[0]
     assert ahead[2] > 0.35 + 0.3 and ahead[1] < -0.75 + 0.0
+
+
+def sample_room(box):
+    """The climbing sample's room (3 x 4 m, 1.6 m high: floor, ceiling, the two end walls and both side walls as 0.1 m
+    slabs) with a box (centre, size) on its floor."""
+    t = 0.1
+    return terrain.union(terrain.box((0, 0, -t / 2), (3, 4, t)), terrain.box((0, 0, 1.6 + t / 2), (3, 4, t)),
+                         terrain.box((0, 2 + t / 2, 0.8), (3, t, 1.8)), terrain.box((0, -2 - t / 2, 0.8), (3, t, 1.8)),
+                         terrain.box((1.5 + t / 2, 0, 0.8), (t, 4.2, 1.8)),
+                         terrain.box((-1.5 - t / 2, 0, 0.8), (t, 4.2, 1.8)), terrain.box(*box))
+
+
+def test_spider_crosses_a_box_after_the_walls_and_ceiling():
+    """A box met on the way back (the climbing sample's room, the box 3 x 1 x 0.5 m at y -1 to 0, the spider keyed
+    straight forward from y 0.9 at 24 fps): up the end wall, along the ceiling, down the far wall, back across the
+    floor, up the box's face, over its top and down to the floor beyond; the must-holds on every frame. (In the
+    sample's own rig, bpy, the body rode 1.42x over the floor past the box's top before ``surface.turn`` brought it
+    down beside the top's edge.)"""
+    cfg, dt = climber(), 1 / 24
+    g = sample_room(((0.0, -0.5, 0.25), (3.0, 1.0, 0.5)))
+    states = walker.simulate(cfg, rigs.straight_path(720, 0.3, dt, start=(0.0, 0.9)), dt, g)
+    bodies = np.array([s.body_matrix for s in states])
+    assert (bodies[:, :3, 2] @ [0.0, 0.0, -1.0]).max() > 0.99 and bodies[:, 2, 3].max() > 1.25, "on the ceiling"
+    assert (bodies[:, :3, 2] @ [0.0, 1.0, 0.0]).max() > 0.99, "down the far wall"
+    top = (bodies[:, 2, 2] > 0.99) & (np.abs(bodies[:, 2, 3] - 0.8) < 0.02) & (bodies[:, 1, 3] < 0.0)
+    assert top.sum() > 20, "across the box's top"
+    assert abs(bodies[-1, 2, 3] - 0.3) < 0.01 and bodies[-1, 2, 2] > 0.99 and bodies[-1, 1, 3] > 0.4, "down beyond"
+    assert np.abs(metrics.surface_heights(states, g) / rigs.BODY_HEIGHT - 1.0).max() < 0.2
+    assert not metrics.segment_crossings(states, cfg, g).any()
+    feet = np.array([s.feet for s in states])
+    assert _depth(g, feet.reshape(-1, 3)).max() < 1e-3, "no foot 1 mm inside"
+    for s in states:
+        assert _off_surface(g, s.feet[s.planted]).max() < 1e-3
+    m = metrics.measure(states, cfg).summary()
+    assert m["all_legs_up_frames"] == 0 and m["overstretched_frames"] == 0 and m["slide_max"] == 0.0
+    assert m["segment_error_max"] < 1e-4
