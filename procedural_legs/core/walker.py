@@ -63,6 +63,7 @@ from .transforms import (
     apply,
     apply_vectors,
     body_velocities,
+    cross,
     horizontal,
     inverse_rigid,
     memo,
@@ -1108,7 +1109,7 @@ def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndar
     size = np.sqrt(np.einsum("ij,ij->i", way, way))
     ok = (size > 1e-9) & (knee[:, 3] > 0.0)
     way = way / np.where(ok, size, 1.0)[:, None]
-    at = hips + knee[:, :1] * way + knee[:, 1:2] * np.cross(nrm, way) + knee[:, 2:3] * nrm
+    at = hips + knee[:, :1] * way + knee[:, 1:2] * cross(nrm, way) + knee[:, 2:3] * nrm
     # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
     # before the body rises) bends the knee up, it does not sink the knee into the step
     low = (knee[:, 2] - np.einsum("ij,ij->i", rest - hips, nrm)) - np.einsum("ij,ij->i", at - pts, nrm)
@@ -1237,8 +1238,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
             moved = ahead * travel[:, None]
             knee = search.knee[legs]
-            ends += [hips + moved, _knee_ends(knee, pts, nrm, hips, rest_l),
-                     _knee_ends(knee, pts, nrm, hips + moved, rest_l + moved)]
+            hips_later = hips + moved
+            # both knees (at landing, when the foot lifts again) in one call: its rows are computed alike
+            knees = _knee_ends(np.concatenate([knee, knee]), np.concatenate([pts, pts]), np.concatenate([nrm, nrm]),
+                               np.concatenate([hips, hips_later]), np.concatenate([rest_l, rest_l + moved]))
+            ends += [hips_later, knees[:n], knees[n:]]
         good = yield from _chord_clear(good, pts, nrm, ends, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
