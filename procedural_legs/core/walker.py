@@ -1104,15 +1104,16 @@ def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndar
     ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid out around
     the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment from the
     foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
-    way = rest - hips
-    way -= nrm * np.einsum("ij,ij->i", way, nrm)[:, None]
+    rest_off = rest - hips
+    rest_up = np.einsum("ij,ij->i", rest_off, nrm)
+    way = rest_off - nrm * rest_up[:, None]
     size = np.sqrt(np.einsum("ij,ij->i", way, way))
     ok = (size > 1e-9) & (knee[:, 3] > 0.0)
     way = way / np.where(ok, size, 1.0)[:, None]
     at = hips + knee[:, :1] * way + knee[:, 1:2] * cross(nrm, way) + knee[:, 2:3] * nrm
     # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
     # before the body rises) bends the knee up, it does not sink the knee into the step
-    low = (knee[:, 2] - np.einsum("ij,ij->i", rest - hips, nrm)) - np.einsum("ij,ij->i", at - pts, nrm)
+    low = (knee[:, 2] - rest_up) - np.einsum("ij,ij->i", at - pts, nrm)
     at = at + np.maximum(low, 0.0)[:, None] * nrm
     seg = at - pts
     span = np.sqrt(np.einsum("ij,ij->i", seg, seg))
