@@ -1055,7 +1055,7 @@ def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple
     e = pts - hips
     if dive is not None:
         base, w, most = dive if rows is None else (d[rows] for d in dive)
-        e[:, 2] += np.clip(base - w * pts[:, 2], 0.0, most)
+        e[:, 2] += np.minimum(np.maximum(base - w * pts[:, 2], 0.0), most)  # np.clip's values, a ufunc call less
     return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
 
 
@@ -1173,7 +1173,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             toward = np.repeat(hips, ks, axis=0) - sp
             toward[:, 2] = 0.0
             origins = np.concatenate([origins, *(sp + f * toward for f in _UNDER_LEG)])
-            dists = np.tile(dists, 1 + len(_UNDER_LEG))
+            dists = np.concatenate([dists] * (1 + len(_UNDER_LEG)))
         if down is None:
             origins = np.concatenate([cand + rh * UP, origins])
             dists = np.concatenate([np.full(n, search.cast_length), dists])
