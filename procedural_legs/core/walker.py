@@ -63,6 +63,7 @@ from .transforms import (
     apply,
     apply_vectors,
     body_velocities,
+    cross,
     horizontal,
     inverse_rigid,
     memo,
@@ -1054,7 +1055,7 @@ def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple
     e = pts - hips
     if dive is not None:
         base, w, most = dive if rows is None else (d[rows] for d in dive)
-        e[:, 2] += np.clip(base - w * pts[:, 2], 0.0, most)
+        e[:, 2] += np.minimum(np.maximum(base - w * pts[:, 2], 0.0), most)  # np.clip's values, a ufunc call less
     return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
 
 
@@ -1103,15 +1104,16 @@ def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndar
     ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid out around
     the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment from the
     foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
-    way = rest - hips
-    way -= nrm * np.einsum("ij,ij->i", way, nrm)[:, None]
+    rest_off = rest - hips
+    rest_up = np.einsum("ij,ij->i", rest_off, nrm)
+    way = rest_off - nrm * rest_up[:, None]
     size = np.sqrt(np.einsum("ij,ij->i", way, way))
     ok = (size > 1e-9) & (knee[:, 3] > 0.0)
     way = way / np.where(ok, size, 1.0)[:, None]
-    at = hips + knee[:, :1] * way + knee[:, 1:2] * np.cross(nrm, way) + knee[:, 2:3] * nrm
+    at = hips + knee[:, :1] * way + knee[:, 1:2] * cross(nrm, way) + knee[:, 2:3] * nrm
     # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
     # before the body rises) bends the knee up, it does not sink the knee into the step
-    low = (knee[:, 2] - np.einsum("ij,ij->i", rest - hips, nrm)) - np.einsum("ij,ij->i", at - pts, nrm)
+    low = (knee[:, 2] - rest_up) - np.einsum("ij,ij->i", at - pts, nrm)
     at = at + np.maximum(low, 0.0)[:, None] * nrm
     seg = at - pts
     span = np.sqrt(np.einsum("ij,ij->i", seg, seg))
@@ -1171,7 +1173,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             toward = np.repeat(hips, ks, axis=0) - sp
             toward[:, 2] = 0.0
             origins = np.concatenate([origins, *(sp + f * toward for f in _UNDER_LEG)])
-            dists = np.tile(dists, 1 + len(_UNDER_LEG))
+            dists = np.concatenate([dists] * (1 + len(_UNDER_LEG)))
         if down is None:
             origins = np.concatenate([cand + rh * UP, origins])
             dists = np.concatenate([np.full(n, search.cast_length), dists])
@@ -1237,8 +1239,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
             moved = ahead * travel[:, None]
             knee = search.knee[legs]
-            ends += [hips + moved, _knee_ends(knee, pts, nrm, hips, rest_l),
-                     _knee_ends(knee, pts, nrm, hips + moved, rest_l + moved)]
+            hips_later = hips + moved
+            # both knees (at landing, when the foot lifts again) in one call: its rows are computed alike
+            knees = _knee_ends(np.concatenate([knee, knee]), np.concatenate([pts, pts]), np.concatenate([nrm, nrm]),
+                               np.concatenate([hips, hips_later]), np.concatenate([rest_l, rest_l + moved]))
+            ends += [hips_later, knees[:n], knees[n:]]
         good = yield from _chord_clear(good, pts, nrm, ends, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
