@@ -37,6 +37,7 @@ import numpy as np
 from .pose_math import to_numpy
 
 SAFE_REACH = 0.98  # share of the rig's own reach (``ControlWriter.straight``) the walk's legs are capped at
+CROUCH = 0.94  # share of that cap a leg's rest stance stands within: the body rides lower where one stands farther
 
 
 class ControlWriter:

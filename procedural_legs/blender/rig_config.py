@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import fabrik, spine, transforms, walker
+from ..core import body, fabrik, spine, transforms, walker
 from . import controls, detect, pose_math, rig, spine_controls, user_channels
 from .body_motion import body_writable
 from .rig import RigError
@@ -54,6 +54,9 @@ class RigSetup:
     # Controls output: per used leg (IK Stretch bones, reach) of the rig's IK chains its target control moves
     # (``controls.ik_stretch``); () in Bone Rotations output
     ik_stretch: tuple = ()
+    # Controls output: how much lower (m, world) than its rest pose the body rides so that every leg's rest stance
+    # has room to stride under its reach cap (``_crouch``); 0: none
+    crouch: float = 0.0
 
     @classmethod
     def build(cls, obj):
@@ -130,13 +133,16 @@ class RigSetup:
         neighbours = None
         if not settings.respect_neighbours:
             neighbours = np.full((len(specs), 1), -1, dtype=np.int64)
-        ik_stretch, max_reach = (), None
+        ik_stretch, max_reach, crouch = (), None, 0.0
         if settings.output_mode == "CONTROLS":
             # the walk's legs no straighter than the rig's own IK chains follow without stretching (``controls``)
             ik_stretch = controls.ik_stretch(obj, ik_legs)
             reach = np.array([r for _, r in ik_stretch], dtype=np.float64)
             if np.isfinite(reach).any():
                 max_reach = controls.SAFE_REACH * scale * reach
+                crouch = _crouch(specs, max_reach) if writes_body and height_weight > 0.0 else 0.0
+                if crouch > 0.0:
+                    specs = [_lowered(spec, crouch) for spec in specs]
         groups, gains, spine_note = (), (), None
         if writes_body and height_weight > 0.0 and settings.spine_bend:
             groups = spine_groups(obj, body_bone, [chain[0] for chain in chains])
@@ -162,7 +168,26 @@ class RigSetup:
             joints = [[body_point(bones[name].head_local) for name in names] for names in spine_bones]
             config = dataclasses.replace(config, spine=spine.Spine.build(legs, joints, _across(config.forward)))
         return cls(config, tuple(chains), tuple(indices), body_bone, body_frame, scale, setup_key(obj),
-                   writes_body, settings.output_mode, spine_bones, gains, spine_note, ik_stretch)
+                   writes_body, settings.output_mode, spine_bones, gains, spine_note, ik_stretch, crouch)
+
+
+def _crouch(specs, max_reach):
+    """How far (m, body space) the body comes down from its rest pose so that every leg's rest point stands within
+    ``controls.CROUCH`` of its reach cap ``max_reach`` (L,) from its hip: 0 where every leg has that room. A rig whose
+    legs stand at the cap at rest (a Rigify quadruped's fore legs: 98.0 % of their IK reach) could not stride; one
+    height for the whole body, so its rest points' plane (its tilt) stays as it is."""
+    hips = [tuple(float(v) for v in np.asarray(spec.joints, dtype=np.float64)[0]) for spec in specs]
+    rest = [tuple(float(v) for v in np.asarray(spec.rest, dtype=np.float64)) for spec in specs]
+    radii = [float(r) for r in controls.CROUCH * np.asarray(max_reach, dtype=np.float64)]
+    return max(0.0, -body.reach_cap(rest, hips, radii))
+
+
+def _lowered(spec, crouch):
+    """Leg ``spec`` with its rest point and foot raised by ``crouch`` toward its hip (body space): the body, which
+    rides at its feet's height against their rest points, stands that much lower over them."""
+    up = np.array([0.0, 0.0, crouch])
+    foot = None if spec.foot is None else tuple(np.asarray(p, dtype=np.float64) + up for p in spec.foot)
+    return dataclasses.replace(spec, rest=np.asarray(spec.rest, dtype=np.float64) + up, foot=foot)
 
 
 def _across(forward):

@@ -10,6 +10,7 @@ import pytest
 from test_detect_feet import rigify  # noqa: F401 - the fixture
 
 from procedural_legs.blender import bake, ops, preview, rig, rig_config, scene_motion, scenery
+from procedural_legs.core import foot
 
 pytestmark = pytest.mark.usefixtures("rigify")
 WALK, STAND, DISTANCE = 96, 24, 2.4
@@ -60,8 +61,32 @@ def _groups(obj):
     return out
 
 
+def _ground(height, config, state, legs):
+    """(k,) the ground's height under the ankles of planted ``legs`` in ``state``: the ground their soles stand on
+    (``_soles``), carried along its normal to under the ankle (a paw landed on a step's top with its ankle still behind
+    the edge stands on the top; on a plane, the plane's height under the ankle)."""
+    legs = np.asarray(legs, dtype=np.int64)
+    soles = _soles(config, state, legs)
+    ankles, normals = np.asarray(state.feet[legs]), np.asarray(state.normals[legs])
+    away = np.einsum("ij,ij->i", ankles[:, :2] - soles[:, :2], normals[:, :2])
+    return height(soles[:, :2]) - away / normals[:, 2]
+
+
+def _soles(config, state, legs):
+    """(k, 3) the centres of the soles of ``legs`` in ``state`` (their ankles less the foot's offset); the chains'
+    ends for legs without a foot."""
+    legs = np.asarray(legs, dtype=np.int64)
+    out = np.array(state.feet[legs], dtype=np.float64)
+    if config.feet is not None and state.foot_frames is not None:
+        has = config.foot_bones[legs] > 0
+        if has.any():
+            out[has] -= foot.ankle_offset(config.feet.rows(legs[has]), state.foot_frames[legs[has], 1])  # landed
+    return out
+
+
 def _ride(obj, ground):
-    """Per group, its hips' mean height over the mean ground under its planted feet against the same at rest, on the
+    """Per group, its hips' mean height over the mean ground under its planted feet against the same standing (at rest,
+    less the setup's crouch: ``rig_config._crouch``), on the
     frames after the start (``START``) with a foot of it planted and settled (``SETTLED`` frames after its last
     landing), m; the largest bend (deg); the spine bones' rotations per frame."""
     scene = bpy.context.scene
@@ -88,7 +113,8 @@ def _ride(obj, ground):
             down = [i for i in legs if state.planted[i]]
             if down and frame - landed[g] >= SETTLED and frame > START:
                 p = np.array([tuple(obj.pose.bones[n].head) for n in hips]) @ w[:3, :3].T + w[:3, 3]
-                off[g].append(float(p[:, 2].mean() - height(state.feet[down, :2]).mean()) - rest[g])
+                ground = _ground(height, walk.setup.config, state, down).mean()
+                off[g].append(float(p[:, 2].mean() - ground) - rest[g] + walk.setup.crouch)
     obj.procedural_legs.live_preview = False
     return {g: np.array(v) for g, v in off.items()}, bend, np.array(turns)
 

@@ -14,7 +14,7 @@ from test_detect_feet import generated, rigify  # noqa: F401 - the fixture
 from test_spine_bend import WALK, _ride
 from test_spine_bend import _walking as spine_bend_walking
 
-from procedural_legs.blender import action_api, bake, creatures, ops, preview, rig, rig_config
+from procedural_legs.blender import action_api, bake, controls, creatures, ops, preview, rig, rig_config
 from procedural_legs.blender.creatures import BoneSpec
 
 pytestmark = pytest.mark.usefixtures("rigify")
@@ -64,13 +64,25 @@ def test_a_rigify_rig_bends_its_spine_through_its_fk_controls():
     assert rig_config.RigSetup.build(obj).config.spine is None
 
 
-SLOPE = ("up the 12 degree slope the hind hips ride up to 27 mm over their feet's height (the metarig 11 mm): the "
-         "generated rig's fore legs stand at 98.0 % of their IK chains' reach at rest, the reach cap "
-         "(controls.SAFE_REACH) is their rest distance, so they have no room to stride (their soft and hard radii are "
-         "the rest distance) and lift on their own at the hard radius, off the trot's schedule; a hind leg then misses "
-         "its slot (its diagonal partner up, the support rule holds it) and stands 26 frames, its one planted foot far "
-         "behind its hip while the other swings. Before the knee fix it passed (16 mm) because the fore legs' uphill "
-         "footholds were refused and their steps shortened (the fore group settled on one frame only)")
+def test_a_rig_whose_legs_stand_at_their_reach_cap_walks_crouched():
+    """The generated rig's fore legs stand at their reach cap (98 % of their IK reach) at rest: the body rides lower
+    by the least that puts every leg's rest stance within ``controls.CROUCH`` of its cap, its rest points and feet
+    raised that much in body space; Bone Rotations output (no cap) keeps them."""
+    obj = generated("basic_quadruped")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    ops.detect_legs(obj)
+    setup = rig_config.RigSetup.build(obj)
+    config = setup.config
+    share = config.rest_distance / config.max_reach
+    assert 0.03 < setup.crouch < 0.05
+    assert abs(share.max() - controls.CROUCH) < 1e-9
+    obj.procedural_legs.output_mode = "BONES"
+    bones = rig_config.RigSetup.build(obj)
+    assert bones.crouch == 0.0 and bones.config.max_reach is None
+    assert np.allclose(config.rest - bones.config.rest, [0.0, 0.0, setup.crouch], atol=1e-12)
+    assert np.allclose(config.feet.model.rest_origin - bones.config.feet.model.rest_origin, [0.0, 0.0, setup.crouch],
+                       atol=1e-12)
+    assert np.array_equal(config.feet.model.points, bones.config.feet.model.points)
 
 
 def _walked(ground):
@@ -90,7 +102,7 @@ def _walked(ground):
           + ", ".join(f"group {g} {1000 * v:.2f} mm" for g, v in off.items()) + f"; largest bend {bend:.1f} deg; "
           + "each group's hips over its planted feet "
           + ", ".join(f"group {g} {1000 * v.min():+.0f}/{1000 * v.max():+.0f} mm" for g, v in ride.items())
-          + f"; DEF feet {found}")
+          + f"; DEF feet {found}; crouch {1000 * walked.setup.crouch:.1f} mm")
     return off, bend, found, ride
 
 
@@ -109,7 +121,7 @@ def test_each_groups_hips_go_where_the_core_bends_them(ground):
     assert max(off.values()) < 1e-3
 
 
-@pytest.mark.parametrize("ground", [pytest.param("slope", marks=pytest.mark.xfail(strict=True, reason=SLOPE)), "step"])
+@pytest.mark.parametrize("ground", ["slope", "step"])
 def test_each_group_rides_at_its_feet_height_and_the_feet_hold(ground):
     """Each group rides within 20 mm of its feet's height (test_spine_bend's bound for the metarig); the DEF feet keep
     test_controls' thresholds."""
