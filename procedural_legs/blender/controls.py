@@ -25,8 +25,10 @@ front paw turns its foot 80 % toward the knee of that chain (0.6664 m against th
 the chain of thigh and shin aims at the wrist this puts 0.1325 m from the ankle, which passes the reach of thigh
 and shin (0.5373 m) before the ankle chain is straight: with the foot level from 99.4-99.6 % of its reach, with the
 foot laid on a slope earlier (the noise terrain: the rig's ankle 0.4 mm off its control at 98.5 %, 2.7 mm at 99 %;
-within 0.05 mm at 98 %), hence SAFE_REACH's 2 %. (Its front legs stand at 98.0 % at rest: they straighten no
-further, the cap is never below the rest pose.)
+within 0.05 mm at 98 %), hence SAFE_REACH's 2 %. Its front legs stand at 98.0 % at rest, at the cap, with no room
+to stride: where a leg's rest stance is farther than CROUCH of its cap from its hip, the body rides lower by the
+least that brings every leg within it (``rig_config._crouch``: 39.5 mm for the basic quadruped), its rest points and
+feet raised that much toward the hips.
 
 ``ControlWriter`` holds the rest data (names, never bpy references); ``pose.apply`` turns its armature-space
 matrices into the controls' channels.
