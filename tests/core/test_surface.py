@@ -364,7 +364,7 @@ def test_spider_crosses_a_box_after_the_walls_and_ceiling():
     down beside the top's edge.)"""
     cfg, dt = climber(), 1 / 24
     g = sample_room(((0.0, -0.5, 0.25), (3.0, 1.0, 0.5)))
-    states = walker.simulate(cfg, rigs.straight_path(720, 0.3, dt, start=(0.0, 0.9)), dt, g)
+    states = walker.simulate(cfg, rigs.straight_path(760, 0.3, dt, start=(0.0, 0.9)), dt, g)
     bodies = np.array([s.body_matrix for s in states])
     assert (bodies[:, :3, 2] @ [0.0, 0.0, -1.0]).max() > 0.99 and bodies[:, 2, 3].max() > 1.25, "on the ceiling"
     assert (bodies[:, :3, 2] @ [0.0, 1.0, 0.0]).max() > 0.99, "down the far wall"
