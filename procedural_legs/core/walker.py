@@ -1094,7 +1094,7 @@ def _rest_knees(c: WalkerConfig) -> np.ndarray:
             continue
         way /= size
         off = c.chain_rest[i, j] - hip
-        length = c.lengths[i, k - 2] if j == k - 2 else float(c.lengths[i, j:k - 1].sum())
+        length = float(c.lengths[i, j:k - 1].sum())  # from the knee to the chain's end
         out[i] = off[0] * way[0] + off[1] * way[1], off[1] * way[0] - off[0] * way[1], off[2], length
     return out
 
