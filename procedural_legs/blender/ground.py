@@ -18,6 +18,7 @@ it), then down-casts stepping inward toward the body and a little outward past t
 surface within the slope limit wins; none gives a miss, and the core keeps the foot where it is.
 """
 
+import gc
 import itertools
 import math
 import zlib
@@ -204,7 +205,16 @@ def build_tree(objects, depsgraph):
         return None, 0
     v = np.concatenate(vertices)
     t = np.concatenate(triangles)
-    bvh = BVHTree.FromPolygons(v.tolist(), t.tolist(), all_triangles=True)
+    # The tree takes nested lists: some 100k of them for a 40k-triangle terrain, garbage a moment later and holding no
+    # cycles, whose allocation would set off the cyclic collector's passes over every Python object (a full pass
+    # 25-90 ms in a bake's Blender, more with a larger scene): it waits until they are gone.
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        bvh = BVHTree.FromPolygons(v.tolist(), t.tolist(), all_triangles=True)
+    finally:
+        if collecting:
+            gc.enable()
     return bvh, len(t)
 
 
