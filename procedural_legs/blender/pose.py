@@ -42,7 +42,7 @@ from .pose_math import (
     to_numpy,
 )
 from .rig import RigError
-from .user_channels import animated_channels, bone_path, owner_of, rotation_path, user_basis, user_channels
+from .user_channels import animated_channels, bone_path, frame_bases, owner_of, rotation_path, user_basis, user_channels
 
 _SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
 # ``rotation_mode`` as ``foreach_get`` reads it: the DNA value of QUATERNION (ROT_MODE_QUAT).
@@ -582,6 +582,17 @@ class UserBody(NamedTuple):
     base_armature: np.ndarray | None  # body bone only: its armature-space matrix with an identity basis
 
 
+def user_bodies(obj, evaluated, snapshot, body_bone, frames, animated):
+    """The ``user_body`` of each integer frame of ``frames``, the very values it gives frame by frame, in one pass:
+    (the ``UserBody`` of (F,4,4) stacks, one ``UserBody`` a frame of views into them). The bases are the per-frame
+    ones (``frame_bases``), and numpy's product of stacks is the product of each pair of matrices."""
+    stacked = user_body(obj, evaluated, snapshot, body_bone, np.asarray(frames), animated,
+                        bases=frame_bases)
+    stacks = [m is not None and m.ndim == 3 for m in stacked]
+    return stacked, [UserBody(*(m[i] if s else m for m, s in zip(stacked, stacks, strict=True)))
+                     for i in range(len(frames))]
+
+
 def user_body_matrices(user):
     """The ``UserBody`` ``user`` of one frame with mathutils Matrices (``apply`` takes either kind)."""
     return UserBody(*(None if m is None else to_matrix(m) for m in user))
@@ -599,9 +610,10 @@ class BodyCarrier(NamedTuple):
     base: np.ndarray | None  # body bone only: its world matrix with an identity basis
 
 
-def body_carrier(obj, evaluated, snapshot, body_bone, frame, animated):
-    """The ``BodyCarrier`` of ``obj``'s body owner at ``frame`` (an array of frames: (F,4,4) stacks)."""
-    object_basis = user_basis(obj, snapshot, None, frame, animated)
+def body_carrier(obj, evaluated, snapshot, body_bone, frame, animated, bases=user_basis):
+    """The ``BodyCarrier`` of ``obj``'s body owner at ``frame`` (an array of frames: (F,4,4) stacks, the bases made
+    by ``bases``: ``user_basis`` or ``frame_bases``)."""
+    object_basis = bases(obj, snapshot, None, frame, animated)
     object_base = object_base_world(evaluated)
     if isinstance(frame, np.ndarray):
         object_base = np.array(object_base)
@@ -614,16 +626,17 @@ def body_carrier(obj, evaluated, snapshot, body_bone, frame, animated):
     return BodyCarrier(object_basis, object_base, object_world, base_armature, object_world @ base_armature)
 
 
-def user_body(obj, evaluated, snapshot, body_bone, frame, animated, carrier=None):
+def user_body(obj, evaluated, snapshot, body_bone, frame, animated, carrier=None, bases=user_basis):
     """The ``UserBody`` of ``obj``'s body owner (the object for ``body_bone`` None, else that bone) at
     ``frame``: the user's own channels (``user_channel_values``), parents as evaluated now. ``carrier``: the
-    ``body_carrier`` of this ``frame`` when the caller has it already."""
+    ``body_carrier`` of this ``frame`` when the caller has it already. An array of frames: (F,4,4) stacks where
+    the matrices change from frame to frame, their bases made by ``bases`` (``body_carrier``)."""
     if carrier is None:
-        carrier = body_carrier(obj, evaluated, snapshot, body_bone, frame, animated)
+        carrier = body_carrier(obj, evaluated, snapshot, body_bone, frame, animated, bases)
     object_world = carrier.object_world
     if body_bone is None:
         return UserBody(object_world, carrier.object_base, carrier.object_basis, object_world, None)
-    basis = user_basis(obj, snapshot, body_bone, frame, animated)
+    basis = bases(obj, snapshot, body_bone, frame, animated)
     return UserBody(carrier.base @ basis, carrier.base, basis, object_world, carrier.base_armature)
 
 

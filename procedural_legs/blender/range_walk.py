@@ -94,15 +94,11 @@ class RangeWalk:
         obj = bpy.data.objects[self.name]
         evaluated = obj.evaluated_get(depsgraph)
         walk, snapshot, animated, dt = self.walk, self.snapshot, self.animated, self.dt
-        bodies, failed = [], None
         walk.user_memo = {}  # as in ``begin``
-        for frame in range(first, first + count):
-            try:
-                bodies.append(walk.body_matrix(obj, evaluated, snapshot, frame, animated, scene))
-            except Exception as error:  # noqa: BLE001 - raised when the walk reaches that frame
-                failed = error
-                break
-        walk.user_memo = None
+        try:
+            bodies, failed = walk.body_matrices(obj, evaluated, snapshot, range(first, first + count), animated, scene)
+        finally:
+            walk.user_memo = None
         inputs = []
         if bodies:
             try:

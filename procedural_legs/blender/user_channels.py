@@ -4,7 +4,7 @@ frames (their animation where animated, else what the snapshot recorded)."""
 
 import numpy as np
 
-from .pose_math import basis_matrices, basis_matrix, to_numpy
+from .pose_math import basis_matrices, basis_matrix, frame_rows, to_numpy
 
 ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
@@ -110,3 +110,15 @@ def user_basis(obj, snapshot, bone_name, frame, animated):
     array of frames, a (F,4,4) stack."""
     values = user_channel_values(obj, snapshot, bone_name, frame, animated)
     return basis_matrices(len(frame), *values) if isinstance(frame, np.ndarray) else to_numpy(basis_matrix(*values))
+
+
+def frame_bases(obj, snapshot, bone_name, frames, animated):
+    """(F,4,4) stack of the ``user_basis`` of each frame of ``frames`` (an array), the very values it gives frame by
+    frame (each basis made in mathutils, as the walk's body takes it); the channels read once, the animated
+    components evaluated frame by frame. (``user_basis`` of an array of frames builds them in numpy instead.)"""
+    mode, location, rotation, scale = user_channel_values(obj, snapshot, bone_name, frames, animated)
+    count = len(frames)
+    if not any(isinstance(v, np.ndarray) for channel in (location, rotation, scale) for v in channel):
+        return np.repeat(to_numpy(basis_matrix(mode, location, rotation, scale))[None], count, axis=0)
+    rows = (frame_rows(channel, count).tolist() for channel in (location, rotation, scale))
+    return np.array([basis_matrix(mode, *values) for values in zip(*rows, strict=True)], dtype=np.float64)

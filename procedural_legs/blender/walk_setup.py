@@ -191,10 +191,46 @@ class Walk:
         return user
 
     def core_body(self, owner_world):
-        """The core's body matrix (world, rigid) of the body owner's world matrix (4x4 numpy)."""
+        """The core's body matrix (world, rigid) of the body owner's world matrix (4x4 numpy, or an (F,4,4) stack)."""
         m = owner_world @ self.setup.body_frame
-        m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0, keepdims=True)  # rigid (drops residual shear/scale)
+        m[..., :3, :3] /= np.linalg.norm(m[..., :3, :3], axis=-2, keepdims=True)  # rigid (drops residual shear/scale)
         return m
+
+    def _walked(self, m, frames, obj, scene):
+        """``m``, the core body at ``frames`` ((4,4) for one frame, (F,4,4) for F), with the preview walk when on."""
+        settings = obj.procedural_legs
+        if not settings.preview_walk:
+            return m
+        walks = [preview_walk_matrix(settings.preview_velocity, settings.preview_turn_rate,
+                                     (frame - scene.frame_start) / fps(scene), self.setup.scale) for frame in frames]
+        return m @ (walks[0] if m.ndim == 2 else np.stack(walks))
+
+    def body_matrices(self, obj, evaluated, snapshot, frames, animated, scene):
+        """(the ``body_matrix`` of each integer frame of ``frames`` up to the first one that fails, that frame's error
+        or None). A body on the user's channels that changes from frame to frame is sampled for all the frames not
+        cached in one pass (``pose.user_bodies``, one stack of core bodies: the same values), the rest frame by
+        frame."""
+        memo = self.user_memo
+        todo = [] if self.needs_track or self.body_static or self.track is not None else [
+            f for f in frames if f not in self.bodies and (memo is None or f not in memo)]
+        if len(todo) > 1:
+            try:
+                stacked, users = pose.user_bodies(obj, evaluated, snapshot, self.setup.body_bone, todo, animated)
+                cores = self._walked(self.core_body(stacked.world), todo, obj, scene)
+            except Exception:  # noqa: BLE001 - frame by frame below: the list ends at the frame that fails
+                pass
+            else:
+                for frame, user, m in zip(todo, users, cores, strict=True):
+                    if memo is not None:
+                        memo[frame] = user
+                    self.bodies[frame] = m
+        bodies = []
+        for frame in frames:
+            try:
+                bodies.append(self.body_matrix(obj, evaluated, snapshot, frame, animated, scene))
+            except Exception as error:  # noqa: BLE001 - raised when the walk reaches that frame
+                return bodies, error
+        return bodies, None
 
     def body_matrix(self, obj, evaluated, snapshot, frame, animated, scene):
         """The animated body (core body frame, world, rigid) at an integer ``frame``, preview walk included."""
@@ -215,10 +251,7 @@ class Walk:
                 m = self._static_core.copy()
             else:
                 m = self.core_body(user.world)
-        settings = obj.procedural_legs
-        if settings.preview_walk:
-            m = m @ preview_walk_matrix(settings.preview_velocity, settings.preview_turn_rate,
-                                        (frame - scene.frame_start) / fps(scene), self.setup.scale)
+        m = self._walked(m, (frame,), obj, scene)
         self.bodies[frame] = m
         return m
 
@@ -421,14 +454,8 @@ def _run_inputs(run):
     computing it raised: the body matrices (``Walk.body_matrix``, which does not depend on the states: the list
     ends at the first frame whose body fails) and the velocities from each frame's previous one, all the frames'
     in one ``_body_inputs`` (a block of 64 frames: one numpy pass instead of 64 pair by pair)."""
-    bodies, failed = [], None
-    for frame in range(run.frame + 1, run.target + 1):
-        try:
-            bodies.append(run.walk.body_matrix(run.obj, run.evaluated, run.snapshot, frame, run.animated,
-                                               run.scene))
-        except Exception as error:  # noqa: BLE001 - the run stops when it reaches that frame
-            failed = error
-            break
+    bodies, failed = run.walk.body_matrices(run.obj, run.evaluated, run.snapshot, range(run.frame + 1, run.target + 1),
+                                            run.animated, run.scene)
     inputs = _body_inputs([run.previous, *bodies[:-1]], bodies, run.dt) if bodies else []
     if failed is not None:
         inputs.append(failed)
