@@ -588,9 +588,8 @@ def user_bodies(obj, evaluated, snapshot, body_bone, frames, animated):
     ones (``frame_bases``), and numpy's product of stacks is the product of each pair of matrices."""
     stacked = user_body(obj, evaluated, snapshot, body_bone, np.asarray(frames), animated,
                         bases=frame_bases)
-    stacks = [m is not None and m.ndim == 3 for m in stacked]
-    return stacked, [UserBody(*(m[i] if s else m for m, s in zip(stacked, stacks, strict=True)))
-                     for i in range(len(frames))]
+    columns = (list(m) if m is not None and m.ndim == 3 else itertools.repeat(m, len(frames)) for m in stacked)
+    return stacked, list(itertools.starmap(UserBody, zip(*columns, strict=True)))
 
 
 def user_body_matrices(user):

@@ -2,9 +2,11 @@
 values of a bone's (or the object's) location, rotation and scale as the user has them at a frame or over many
 frames (their animation where animated, else what the snapshot recorded)."""
 
+import itertools
+
 import numpy as np
 
-from .pose_math import basis_matrices, basis_matrix, frame_rows, to_numpy
+from .pose_math import basis_matrices, basis_matrix, to_numpy
 
 ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler")
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
@@ -120,5 +122,7 @@ def frame_bases(obj, snapshot, bone_name, frames, animated):
     count = len(frames)
     if not any(isinstance(v, np.ndarray) for channel in (location, rotation, scale) for v in channel):
         return np.repeat(to_numpy(basis_matrix(mode, location, rotation, scale))[None], count, axis=0)
-    rows = (frame_rows(channel, count).tolist() for channel in (location, rotation, scale))
+    rows = (zip(*(v.tolist() if isinstance(v, np.ndarray) else itertools.repeat(v, count) for v in channel),
+                strict=True)
+            for channel in (location, rotation, scale))  # each frame's values, as the floats user_basis takes
     return np.array([basis_matrix(mode, *values) for values in zip(*rows, strict=True)], dtype=np.float64)
