@@ -126,7 +126,16 @@ def targets(params: BodyParams, feet: np.ndarray, rest_world: np.ndarray,
 
 def smooth(current: float, target: float, dt: float, time_constant: float) -> float:
     """One exponential-smoothing step (dt-aware) that snaps onto the target once within 1e-12."""
-    alpha = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / time_constant)
+    return _toward(current, target, _alpha(dt, time_constant))
+
+
+def _alpha(dt: float, time_constant: float) -> float:
+    """``smooth``'s share of the way to the target one frame of ``dt`` covers."""
+    return 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / time_constant)
+
+
+def _toward(current: float, target: float, alpha: float) -> float:
+    """``smooth`` with its ``_alpha``."""
     out = current + alpha * (target - current)
     return target if abs(target - out) <= _SNAP else out
 
@@ -189,16 +198,16 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
     if params.identity:
         return 0.0, (0.0, 0.0, 0.0)
     th, tt = _targets(params, feet, rest, height, tilt)
-    tau = params.time_constant
+    alpha = _alpha(dt, params.time_constant)
     (c0, c1, c2), (t0, t1, t2) = tilt, tt
-    new_tilt = (smooth(c0, t0, dt, tau), smooth(c1, t1, dt, tau), smooth(c2, t2, dt, tau))
+    new_tilt = (_toward(c0, t0, alpha), _toward(c1, t1, alpha), _toward(c2, t2, alpha))
     hw = params.height_weight
     if reach is not None and feet and hw != 0.0:
         hips, radii, origin = reach
         cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
         if hw * cap < th:
             th = hw * max(_lowest(feet, rest, new_tilt, origin), cap)
-    return smooth(height, th, dt, tau), new_tilt
+    return _toward(height, th, alpha), new_tilt
 
 
 def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list, rest: list, radii: list,
@@ -211,11 +220,11 @@ def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list,
     (rows)."""
     if not feet:
         return final
+    excess = -reach_cap(feet, hips, radii)  # (before the room: seldom a foot is beyond reach, and _lowest costs more)
+    if not excess > 0.0:
+        return final
     room = height - min(0.0, params.height_weight * _lowest(feet, rest, tilt, origin))
     if not room > 0.0:
-        return final
-    excess = -reach_cap(feet, hips, radii)
-    if not excess > 0.0:
         return final
     out = np.array(final, copy=True)
     out[2, 3] -= min(excess, room)
