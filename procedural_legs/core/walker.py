@@ -1556,10 +1556,25 @@ class _RigFloats:
         self.soft_radii = c.gait_params.stretch_soft.tolist()
         self.reach_radii = c.gait_params.stretch_hard.tolist()
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
+        self.planted = {}  # tuple of airborne flags -> ``planted_of``
+
+    def planted_of(self, air: list):
+        """The planted legs of the airborne flags ``air`` and their constants: (indices, hips under the body, soft
+        radii, hard radii), made once for each pattern of legs in the air."""
+        key = tuple(air)
+        got = self.planted.get(key)
+        if got is None:
+            if len(self.planted) >= 256:  # (a rig of many legs: only the patterns of late)
+                self.planted.clear()
+            on = [i for i, a in enumerate(air) if not a]
+            got = self.planted[key] = (on, [self.hips[i] for i in on], [self.soft_radii[i] for i in on],
+                                       [self.reach_radii[i] for i in on])
+        return got
 
 
 def _rig_floats(config: WalkerConfig) -> _RigFloats:
-    return memo(config, "_floats", lambda: _RigFloats(config))
+    k = config.__dict__.get("_floats")  # (memo's own look-up, without building its lambda every frame)
+    return memo(config, "_floats", lambda: _RigFloats(config)) if k is None else k
 
 
 # the state arrays ``_rig_frame`` reads as Python lists, in this order
@@ -1666,10 +1681,10 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
     progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
     air = [p < 1.0 for p in progress]
+    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
     feet_now = s_feet
-    if any(p < 1.0 and not a for p, a in zip(s_progress, air, strict=True)):  # landed exactly on their targets
-        feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
-                                                                        strict=True)]
+    if True in landed:  # landed exactly on their targets
+        feet_now = [t if a else f for t, f, a in zip(s_target, s_feet, landed, strict=True)]
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
     # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
@@ -1681,7 +1696,6 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
-    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
         cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
         state.fast, landed)
@@ -1732,22 +1746,18 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
 
     # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
     planted = [not a for a in air]
-    fp = [f for f, p in zip(feet, planted, strict=True) if p]
-    rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    reach = None
-    if fp:
-        reach = ([q for q, p in zip(_apply_list(ml, k.hips), planted, strict=True) if p],
-                 [r for r, p in zip(k.soft_radii, planted, strict=True) if p], origin)
-    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt, reach)
+    on, hips_on, soft_on, hard_on = k.planted_of(air)
+    fp = [feet[i] for i in on]
+    rp = [rest_w[i] for i in on]
+    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt,
+                              (_apply_list(ml, hips_on), soft_on, origin) if on else None)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
     final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
-    if fp:
-        hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
-        final = body_mod.keep_in_reach(k.body_params, final, [q for q, p in zip(hips, planted, strict=True) if p], fp,
-                                       rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h, tilt,
-                                       origin)
+    if on:
+        final = body_mod.keep_in_reach(k.body_params, final, [hips_est[i] for i in on] if settled else _apply_list(
+            final.tolist(), hips_on), fp, rp, hard_on, h, tilt, origin)
     heights = bend = None
     if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
         heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
