@@ -172,7 +172,7 @@ def tilt_rise(tilt, origin, points: list) -> list:
 
 def _turned(tilt, origin, points: list) -> list:
     """``points`` (rows [x, y, z]) turned by the rotation vector ``tilt`` about ``origin`` (three floats each)."""
-    r = _rotation(*tilt)
+    r = _tilt_rotation(tilt)
     if r is None:
         return points
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
@@ -245,6 +245,23 @@ def _rotation(x: float, y: float, z: float):
             (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
 
 
+_last_rotation = (None, None)  # (tilt, _rotation of it): ``_tilt_rotation``'s last
+
+
+def _tilt_rotation(tilt):
+    """``_rotation`` of the rotation vector ``tilt`` (three floats); for a tuple, kept while the same tuple comes again:
+    the walker's frame turns the hips by the tilt ``settle`` gives, its final body by the same tuple, and the next frame
+    its estimate (the same object, so the same floats; a list could have changed since)."""
+    global _last_rotation
+    last = _last_rotation
+    if last[0] is tilt:
+        return last[1]
+    r = _rotation(*tilt)
+    if type(tilt) is tuple:
+        _last_rotation = (tilt, r)
+    return r
+
+
 _IDENTITY4 = np.eye(4)
 _IDENTITY4.setflags(write=False)
 
@@ -256,16 +273,22 @@ def offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
     tx, ty, tz = tilt
     if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
         return m
-    r = _rotation(tx, ty, tz)
+    r = _tilt_rotation(tilt)
     if r is None:
         lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
         lift[2, 3] = height
-        return lift @ m
+        return _product(lift, m)
     px, py, pz = origin
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
-                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
-                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
+    offset = np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz), b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
+                       c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
+    return _product(offset, m)
+
+
+def _product(offset: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``offset @ m`` (4x4 each): for a C-contiguous ``m`` (the walker's body matrices) ``np.dot``, the same BLAS call
+    at half ``@``'s cost; a strided view goes through ``@`` (its own loop: other bits than BLAS)."""
+    return np.dot(offset, m) if m.flags.c_contiguous else offset @ m
 
 
 def offset_matrix(height: float, tilt: np.ndarray, pivot: np.ndarray) -> np.ndarray:

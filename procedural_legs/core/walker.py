@@ -438,9 +438,9 @@ class WalkerState:
 
 # -- helpers ------------------------------------------------------------------------------------------
 
-def _new_state(**fields) -> WalkerState:
+def _new_state(fields: dict) -> WalkerState:
     """``WalkerState(**fields)`` (every field given) without the frozen dataclass's per-field
-    ``object.__setattr__``, a few microseconds of every step."""
+    ``object.__setattr__``, a few microseconds of every step (and without a keyword call's copy of the dict)."""
     state = object.__new__(WalkerState)
     state.__dict__.update(fields)
     return state
@@ -1772,11 +1772,12 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         progress, progress_a = s_progress, state.progress
     else:
         progress_a = _frozen(progress)
-    new = _new_state(
-        time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
-        swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
-        lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
-        ik_status=None, body_matrix=final, foot_frames=None, foot_pitch=None, fast=fast)
+    new = _new_state({
+        "time": state.time + dt, "feet": feet_a, "swing_start": swing_start, "swing_target": swing_target,
+        "progress": progress_a, "swing_duration": duration, "swing_apex": apex, "normals": normals,
+        "phase": float(phase), "cycle": int(cycle), "lift_cycle": lift_cycle, "body_height": float(h),
+        "body_tilt": _frozen(tilt), "joints": None, "steps": steps, "ik_status": None, "body_matrix": final,
+        "foot_frames": None, "foot_pitch": None, "fast": fast})
     if up is not None:
         new.__dict__.update(swing_up=up, surface=state.surface)
     if heights is not None:
