@@ -1400,7 +1400,8 @@ def _solve_key(c: WalkerConfig) -> tuple:
 
 
 def _single_batch(config: WalkerConfig) -> WalkerBatch:
-    return memo(config, "_batch", lambda: WalkerBatch([config]))
+    batch = config.__dict__.get("_batch")  # (memo's own look-up, without building its lambda every step)
+    return memo(config, "_batch", lambda: WalkerBatch([config])) if batch is None else batch
 
 
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground, *,
@@ -1469,6 +1470,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             states[r] = dataclasses.replace(given[r], **surface_mod.moved_fields(given[r], inverse_rigid(frame)))
             grounds[r] = surface_mod.FrameGround(grounds[r], frame)
     frames, lifts, out, bodies = [None] * R, [None] * R, [None] * R, [None] * R
+    lifting = False
     for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
         f = _rig_frame(c, s, x, dt)
         request = f.send(None)
@@ -1476,7 +1478,8 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             out[r], bodies[r] = _finish(f, None)
         else:
             frames[r], lifts[r] = f, request
-    if any(x is not None for x in lifts):
+            lifting = True
+    if lifting:
         for r, found in enumerate(_search_lifts(b, lifts, grounds)):
             if found is not None:
                 out[r], bodies[r] = _finish(frames[r], found)
