@@ -1682,17 +1682,29 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # 1. advance swings
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
-    progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
-    air = [p < 1.0 for p in progress]
-    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
-    feet_now = s_feet
-    if True in landed:  # landed exactly on their targets
-        feet_now = [t if a else f for t, f, a in zip(s_target, s_feet, landed, strict=True)]
+    # (one pass over the legs: progress, in the air, landed this frame, feet now and the planner's feet)
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
     # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
-    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet if cfg.feet is None else feet_now, air,
-                                                  strict=True)]
+    progress, air, landed, feet_plan = [], [], [], []
+    feet_now = s_feet  # feet that landed are exactly on their targets
+    animal = cfg.feet is not None
+    for i, (p, d) in enumerate(zip(s_progress, s_duration, strict=True)):
+        if p < 1.0:
+            p = _advanced(p, dt / d)
+            a = p < 1.0
+            landed.append(not a)
+            if not a:
+                if feet_now is s_feet:
+                    feet_now = list(s_feet)
+                feet_now[i] = s_target[i]
+            feet_plan.append(s_target[i] if a or animal else s_feet[i])
+        else:
+            p, a = 1.0, False
+            landed.append(False)
+            feet_plan.append(s_feet[i])
+        progress.append(p)
+        air.append(a)
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
     # planted feet but those that landed this frame
