@@ -126,7 +126,16 @@ def targets(params: BodyParams, feet: np.ndarray, rest_world: np.ndarray,
 
 def smooth(current: float, target: float, dt: float, time_constant: float) -> float:
     """One exponential-smoothing step (dt-aware) that snaps onto the target once within 1e-12."""
-    alpha = 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / time_constant)
+    return _toward(current, target, _alpha(dt, time_constant))
+
+
+def _alpha(dt: float, time_constant: float) -> float:
+    """``smooth``'s share of the way to the target one frame of ``dt`` covers."""
+    return 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-max(dt, 0.0) / time_constant)
+
+
+def _toward(current: float, target: float, alpha: float) -> float:
+    """``smooth`` with its ``_alpha``."""
     out = current + alpha * (target - current)
     return target if abs(target - out) <= _SNAP else out
 
@@ -163,7 +172,7 @@ def tilt_rise(tilt, origin, points: list) -> list:
 
 def _turned(tilt, origin, points: list) -> list:
     """``points`` (rows [x, y, z]) turned by the rotation vector ``tilt`` about ``origin`` (three floats each)."""
-    r = _rotation(*tilt)
+    r = _tilt_rotation(tilt)
     if r is None:
         return points
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
@@ -189,16 +198,16 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
     if params.identity:
         return 0.0, (0.0, 0.0, 0.0)
     th, tt = _targets(params, feet, rest, height, tilt)
-    tau = params.time_constant
+    alpha = _alpha(dt, params.time_constant)
     (c0, c1, c2), (t0, t1, t2) = tilt, tt
-    new_tilt = (smooth(c0, t0, dt, tau), smooth(c1, t1, dt, tau), smooth(c2, t2, dt, tau))
+    new_tilt = (_toward(c0, t0, alpha), _toward(c1, t1, alpha), _toward(c2, t2, alpha))
     hw = params.height_weight
     if reach is not None and feet and hw != 0.0:
         hips, radii, origin = reach
         cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
         if hw * cap < th:
             th = hw * max(_lowest(feet, rest, new_tilt, origin), cap)
-    return smooth(height, th, dt, tau), new_tilt
+    return _toward(height, th, alpha), new_tilt
 
 
 def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list, rest: list, radii: list,
@@ -211,11 +220,11 @@ def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list,
     (rows)."""
     if not feet:
         return final
+    excess = -reach_cap(feet, hips, radii)  # (before the room: seldom a foot is beyond reach, and _lowest costs more)
+    if not excess > 0.0:
+        return final
     room = height - min(0.0, params.height_weight * _lowest(feet, rest, tilt, origin))
     if not room > 0.0:
-        return final
-    excess = -reach_cap(feet, hips, radii)
-    if not excess > 0.0:
         return final
     out = np.array(final, copy=True)
     out[2, 3] -= min(excess, room)
@@ -236,6 +245,23 @@ def _rotation(x: float, y: float, z: float):
             (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
 
 
+_last_rotation = (None, None)  # (tilt, _rotation of it): ``_tilt_rotation``'s last
+
+
+def _tilt_rotation(tilt):
+    """``_rotation`` of the rotation vector ``tilt`` (three floats); for a tuple, kept while the same tuple comes again:
+    the walker's frame turns the hips by the tilt ``settle`` gives, its final body by the same tuple, and the next frame
+    its estimate (the same object, so the same floats; a list could have changed since)."""
+    global _last_rotation
+    last = _last_rotation
+    if last[0] is tilt:
+        return last[1]
+    r = _rotation(*tilt)
+    if type(tilt) is tuple:
+        _last_rotation = (tilt, r)
+    return r
+
+
 _IDENTITY4 = np.eye(4)
 _IDENTITY4.setflags(write=False)
 
@@ -247,16 +273,22 @@ def offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
     tx, ty, tz = tilt
     if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
         return m
-    r = _rotation(tx, ty, tz)
+    r = _tilt_rotation(tilt)
     if r is None:
         lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
         lift[2, 3] = height
-        return lift @ m
+        return _product(lift, m)
     px, py, pz = origin
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    return np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz),
-                     b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
-                     c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4) @ m
+    offset = np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz), b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
+                       c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
+    return _product(offset, m)
+
+
+def _product(offset: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``offset @ m`` (4x4 each): for a C-contiguous ``m`` (the walker's body matrices) ``np.dot``, the same BLAS call
+    at half ``@``'s cost; a strided view goes through ``@`` (its own loop: other bits than BLAS)."""
+    return np.dot(offset, m) if m.flags.c_contiguous else offset @ m
 
 
 def offset_matrix(height: float, tilt: np.ndarray, pivot: np.ndarray) -> np.ndarray:

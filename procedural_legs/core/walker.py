@@ -438,9 +438,9 @@ class WalkerState:
 
 # -- helpers ------------------------------------------------------------------------------------------
 
-def _new_state(**fields) -> WalkerState:
+def _new_state(fields: dict) -> WalkerState:
     """``WalkerState(**fields)`` (every field given) without the frozen dataclass's per-field
-    ``object.__setattr__``, a few microseconds of every step."""
+    ``object.__setattr__``, a few microseconds of every step (and without a keyword call's copy of the dict)."""
     state = object.__new__(WalkerState)
     state.__dict__.update(fields)
     return state
@@ -1400,7 +1400,8 @@ def _solve_key(c: WalkerConfig) -> tuple:
 
 
 def _single_batch(config: WalkerConfig) -> WalkerBatch:
-    return memo(config, "_batch", lambda: WalkerBatch([config]))
+    batch = config.__dict__.get("_batch")  # (memo's own look-up, without building its lambda every step)
+    return memo(config, "_batch", lambda: WalkerBatch([config])) if batch is None else batch
 
 
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground, *,
@@ -1469,6 +1470,7 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             states[r] = dataclasses.replace(given[r], **surface_mod.moved_fields(given[r], inverse_rigid(frame)))
             grounds[r] = surface_mod.FrameGround(grounds[r], frame)
     frames, lifts, out, bodies = [None] * R, [None] * R, [None] * R, [None] * R
+    lifting = False
     for r, (c, s, x) in enumerate(zip(b.configs, states, inputs, strict=True)):
         f = _rig_frame(c, s, x, dt)
         request = f.send(None)
@@ -1476,7 +1478,8 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
             out[r], bodies[r] = _finish(f, None)
         else:
             frames[r], lifts[r] = f, request
-    if any(x is not None for x in lifts):
+            lifting = True
+    if lifting:
         for r, found in enumerate(_search_lifts(b, lifts, grounds)):
             if found is not None:
                 out[r], bodies[r] = _finish(frames[r], found)
@@ -1556,10 +1559,25 @@ class _RigFloats:
         self.soft_radii = c.gait_params.stretch_soft.tolist()
         self.reach_radii = c.gait_params.stretch_hard.tolist()
         self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
+        self.planted = {}  # tuple of airborne flags -> ``planted_of``
+
+    def planted_of(self, air: list):
+        """The planted legs of the airborne flags ``air`` and their constants: (indices, hips under the body, soft
+        radii, hard radii), made once for each pattern of legs in the air."""
+        key = tuple(air)
+        got = self.planted.get(key)
+        if got is None:
+            if len(self.planted) >= 256:  # (a rig of many legs: only the patterns of late)
+                self.planted.clear()
+            on = [i for i, a in enumerate(air) if not a]
+            got = self.planted[key] = (on, [self.hips[i] for i in on], [self.soft_radii[i] for i in on],
+                                       [self.reach_radii[i] for i in on])
+        return got
 
 
 def _rig_floats(config: WalkerConfig) -> _RigFloats:
-    return memo(config, "_floats", lambda: _RigFloats(config))
+    k = config.__dict__.get("_floats")  # (memo's own look-up, without building its lambda every frame)
+    return memo(config, "_floats", lambda: _RigFloats(config)) if k is None else k
 
 
 # the state arrays ``_rig_frame`` reads as Python lists, in this order
@@ -1664,24 +1682,35 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # 1. advance swings
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
-    progress = [_advanced(p, dt / d) if p < 1.0 else 1.0 for p, d in zip(s_progress, s_duration, strict=True)]
-    air = [p < 1.0 for p in progress]
-    feet_now = s_feet
-    if any(p < 1.0 and not a for p, a in zip(s_progress, air, strict=True)):  # landed exactly on their targets
-        feet_now = [t if p < 1.0 and not a else f for t, f, p, a in zip(s_target, s_feet, s_progress, air,
-                                                                        strict=True)]
+    # (one pass over the legs: progress, in the air, landed this frame, feet now and the planner's feet)
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
     # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
-    feet_plan = [t if a else f for t, f, a in zip(s_target, s_feet if cfg.feet is None else feet_now, air,
-                                                  strict=True)]
+    progress, air, landed, feet_plan = [], [], [], []
+    feet_now = s_feet  # feet that landed are exactly on their targets
+    animal = cfg.feet is not None
+    for i, (p, d) in enumerate(zip(s_progress, s_duration, strict=True)):
+        if p < 1.0:
+            p = _advanced(p, dt / d)
+            a = p < 1.0
+            landed.append(not a)
+            if not a:
+                if feet_now is s_feet:
+                    feet_now = list(s_feet)
+                feet_now[i] = s_target[i]
+            feet_plan.append(s_target[i] if a or animal else s_feet[i])
+        else:
+            p, a = 1.0, False
+            landed.append(False)
+            feet_plan.append(s_feet[i])
+        progress.append(p)
+        air.append(a)
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
     # planted feet but those that landed this frame
     est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
-    landed = [p < 1.0 and not a for a, p in zip(air, s_progress, strict=True)]
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
         cfg, rest_w, feet_plan, air, origin, vl, wl, dt, state.phase, state.cycle, s_lift_cycle_l, hips_est, hip_vel,
         state.fast, landed)
@@ -1732,22 +1761,18 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
 
     # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
     planted = [not a for a in air]
-    fp = [f for f, p in zip(feet, planted, strict=True) if p]
-    rp = [r for r, p in zip(rest_w, planted, strict=True) if p]
-    reach = None
-    if fp:
-        reach = ([q for q, p in zip(_apply_list(ml, k.hips), planted, strict=True) if p],
-                 [r for r, p in zip(k.soft_radii, planted, strict=True) if p], origin)
-    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt, reach)
+    on, hips_on, soft_on, hard_on = k.planted_of(air)
+    fp = [feet[i] for i in on]
+    rp = [rest_w[i] for i in on]
+    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt,
+                              (_apply_list(ml, hips_on), soft_on, origin) if on else None)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
     final = est if settled else body_mod.offset_body(h, tilt, m, origin)
     if final is m:
         final = np.array(final, copy=True)
-    if fp:
-        hips = hips_est if settled else _apply_list(final.tolist(), k.hips)
-        final = body_mod.keep_in_reach(k.body_params, final, [q for q, p in zip(hips, planted, strict=True) if p], fp,
-                                       rp, [r for r, p in zip(k.reach_radii, planted, strict=True) if p], h, tilt,
-                                       origin)
+    if on:
+        final = body_mod.keep_in_reach(k.body_params, final, [hips_est[i] for i in on] if settled else _apply_list(
+            final.tolist(), hips_on), fp, rp, hard_on, h, tilt, origin)
     heights = bend = None
     if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
         heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
@@ -1762,11 +1787,12 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         progress, progress_a = s_progress, state.progress
     else:
         progress_a = _frozen(progress)
-    new = _new_state(
-        time=state.time + dt, feet=feet_a, swing_start=swing_start, swing_target=swing_target, progress=progress_a,
-        swing_duration=duration, swing_apex=apex, normals=normals, phase=float(phase), cycle=int(cycle),
-        lift_cycle=lift_cycle, body_height=float(h), body_tilt=_frozen(tilt), joints=None, steps=steps,
-        ik_status=None, body_matrix=final, foot_frames=None, foot_pitch=None, fast=fast)
+    new = _new_state({
+        "time": state.time + dt, "feet": feet_a, "swing_start": swing_start, "swing_target": swing_target,
+        "progress": progress_a, "swing_duration": duration, "swing_apex": apex, "normals": normals,
+        "phase": float(phase), "cycle": int(cycle), "lift_cycle": lift_cycle, "body_height": float(h),
+        "body_tilt": _frozen(tilt), "joints": None, "steps": steps, "ik_status": None, "body_matrix": final,
+        "foot_frames": None, "foot_pitch": None, "fast": fast})
     if up is not None:
         new.__dict__.update(swing_up=up, surface=state.surface)
     if heights is not None:
