@@ -74,6 +74,8 @@ from .transforms import (
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 _DOWN = np.array([0.0, 0.0, -1.0])
+_dot = fabrik._dot  # row-wise dot products of (N,3) arrays: np.einsum's own numbers, without its Python wrapper
+
 LIMIT_FRAMES = ("BODY", "LEG")
 _RETRY_FRACTIONS = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])  # aim -> rest point
 
@@ -732,16 +734,17 @@ _INWARD = np.array([0.1, 0.2, 0.3, 0.45, 0.6, 0.75])  # aim -> hip (ledge search
 _OUTWARD = np.array([0.1, 0.2])  # aim -> past the aim
 
 
-def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, distance: np.ndarray):
-    """One ground call for rays with per-ray lengths ``distance`` (hits farther away are dropped)."""
+def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, distance: np.ndarray | float):
+    """One ground call for rays with per-ray lengths ``distance`` ((N,), or one float for all; hits farther away
+    are dropped, and those at a non-finite point: a non-finite point makes ``along`` non-finite)."""
     if not len(origins):
         return np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))
-    hit, pts, nrm = ground(origins, directions, float(distance.max()))
+    hit, pts, nrm = ground(origins, directions, distance if type(distance) is float else float(distance.max()))
     hit = np.asarray(hit, dtype=bool)
     pts = np.asarray(pts, dtype=float)
     nrm = np.asarray(nrm, dtype=float)
     along = np.einsum("ij,ij->i", pts - origins, directions)
-    hit = hit & np.isfinite(pts).all(axis=1) & (along <= distance + 1e-12)
+    hit = hit & np.isfinite(along) & (along <= distance + 1e-12)
     return hit, pts, nrm
 
 
@@ -786,20 +789,23 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     if search.climb and fan:
         return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height,
                                          leaving))
-    stance = None
+    stance = dive = None
     if rest_landing is not None:
+        per = search.per_leg[idx]
         # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
         # standing), until the foot is about its reach behind the rest point
-        lead = horizontal(aim - rest_landing)
-        size = np.sqrt(np.einsum("ij,ij->i", lead, lead))
-        moving = size > 1e-6 * search.radius[idx]
-        ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
-        stance = (rest_landing, ahead, np.where(moving, search.reach[idx], 0.0))
-    dive = None
-    if height is not None and rest_landing is not None and not search.climb:
-        w = search.height_weight[idx]
-        dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - search.ankle_height[idx]), w,
-                search.crouch[idx])
+        lead = aim - rest_landing
+        lead[:, 2] = 0.0
+        size = np.sqrt(_dot(lead, lead))
+        moving = size > 1e-6 * per[:, 0]
+        if np.count_nonzero(moving) == len(moving):
+            stance = (rest_landing, lead / size[:, None], per[:, 7])
+        else:
+            ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
+            stance = (rest_landing, ahead, np.where(moving, per[:, 7], 0.0))
+        if height is not None and not search.climb:
+            w = per[:, 8]
+            dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - per[:, 9]), w, per[:, 10])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
                                                                        ground, dive=dive, stance=stance)
     if good.all():
@@ -1104,20 +1110,23 @@ def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndar
     ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid out around
     the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment from the
     foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
+    n = len(knee)
     rest_off = rest - hips
-    rest_up = np.einsum("ij,ij->i", rest_off, nrm)
+    rest_up = _dot(rest_off, nrm)
     way = rest_off - nrm * rest_up[:, None]
-    size = np.sqrt(np.einsum("ij,ij->i", way, way))
+    size = np.sqrt(_dot(way, way))
     ok = (size > 1e-9) & (knee[:, 3] > 0.0)
-    way = way / np.where(ok, size, 1.0)[:, None]
+    way = way / (size if np.count_nonzero(ok) == n else np.where(ok, size, 1.0))[:, None]
     at = hips + knee[:, :1] * way + knee[:, 1:2] * cross(nrm, way) + knee[:, 2:3] * nrm
     # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
     # before the body rises) bends the knee up, it does not sink the knee into the step
-    low = (knee[:, 2] - rest_up) - np.einsum("ij,ij->i", at - pts, nrm)
+    low = (knee[:, 2] - rest_up) - _dot(at - pts, nrm)
     at = at + np.maximum(low, 0.0)[:, None] * nrm
     seg = at - pts
-    span = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+    span = np.sqrt(_dot(seg, seg))
     ok &= span > 1e-9
+    if np.count_nonzero(ok) == n:  # every row has its segment (the usual case)
+        return pts + seg * (knee[:, 3] / span)[:, None]
     end = pts + seg * (knee[:, 3] / np.where(ok, span, 1.0))[:, None]
     return np.where(ok[:, None], end, np.nan)
 
@@ -1159,39 +1168,49 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         legs, hips, st = idx, hip_landing, start
     else:
         legs, hips, st = idx[rows], hip_landing[rows], None if start is None else start[rows]
+    per = search.per_leg[legs]
+    radius, step_height, max_apex, knee = per[:, 0], per[:, 1], per[:, 2], per[:, 3:7]
     rh = search.ray_height
     ks = search.clearance_samples if start is not None else 0
-    # the down-casts (the candidates' unless given, then those along the swings) in one call; the horizontal
-    # casts (short, and not straight down: a heightfield marches them, so their own max_distance keeps that
-    # cheap) in another
-    if ks > 0:
-        sp = swing.sample_points(st, cand, ks).reshape(-1, 3)
-        above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
-        sp[:, 2] += above
-        origins, dists = sp, above + 2.0 * search.max_ray_distance
-        if search.leg_clearance:  # the ground under the leg beside the path: toward the hip at landing
-            toward = np.repeat(hips, ks, axis=0) - sp
-            toward[:, 2] = 0.0
-            origins = np.concatenate([origins, *(sp + f * toward for f in _UNDER_LEG)])
-            dists = np.concatenate([dists] * (1 + len(_UNDER_LEG)))
-        if down is None:
-            origins = np.concatenate([cand + rh * UP, origins])
-            dists = np.concatenate([np.full(n, search.cast_length), dists])
-    elif down is None:
-        origins, dists = cand + rh * UP, np.full(n, search.cast_length)
-    else:
-        origins = None
-    requests = [] if origins is None else [(ground, "down", origins, _down_rays(len(origins)), dists)]
-    side = None
+    # the down-casts (the candidates' unless given, then those along the swings and beside them toward the hip) in
+    # one call, laid out in one array; the horizontal casts (short, and not straight down: a heightfield marches
+    # them, so their own max_distance keeps that cheap) in another
+    requests = []
+    if ks > 0 or down is None:
+        first = n if down is None else 0
+        nk = n * ks
+        under = len(_UNDER_LEG) if ks > 0 and search.leg_clearance else 0
+        origins = np.empty((first + (1 + under) * nk, 3))
+        dists = np.empty(len(origins))
+        if first:
+            origins[:n] = cand
+            origins[:n] += rh * UP
+            dists[:n] = search.cast_length
+        if ks > 0:
+            sp = origins[first:first + nk]
+            sp[:] = swing.sample_points(st, cand, ks).reshape(-1, 3)
+            above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
+            sp[:, 2] += above
+            dists[first:first + nk] = above + 2.0 * search.max_ray_distance
+            if under:  # the ground under the leg beside the path: toward the hip at landing
+                toward = np.repeat(hips, ks, axis=0) - sp
+                toward[:, 2] = 0.0
+                np.add(sp, _UNDER_LEG[:, None, None] * toward, out=origins[first + nk:].reshape(under, nk, 3))
+                dists[first + nk:].reshape(under, nk)[:] = dists[first:first + nk]
+        requests.append((ground, "down", origins, _down_rays(len(origins)), dists))
+    side = None  # the rows cast sideways: None (none), True (all), or their indices
     if search.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
-        span = np.sqrt(np.einsum("ij,ij->i", across, across))
-        side = np.flatnonzero(span > 1e-9)
-        if len(side):
+        span = np.sqrt(_dot(across, across))
+        cast_side = span > 1e-9
+        count = np.count_nonzero(cast_side)
+        if count == n:
+            side = True
+            requests.append((ground, "side", hips, across / span[:, None], span))
+        elif count:
+            side = cast_side.nonzero()[0]
             requests.append((ground, "side", hips[side], across[side] / span[side, None], span[side]))
-        else:
-            side = None
     results = yield requests
     if down is None:
         hit_all, pts_all, nrm_all = results[0]
@@ -1201,44 +1220,49 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         hit, pts, nrm = down
         if ks > 0:
             hit_along, z_along = results[0][0], results[0][1][:, 2]
-    wall = np.zeros(n, dtype=bool)
-    wall_pts = np.zeros((n, 3))
-    wall_nrm = np.zeros((n, 3))
+    if side is True:
+        w_hit, wall_pts, wall_nrm = results[-1]
+        wall = w_hit & (wall_nrm[:, 2] < search.cos_limit)
+    else:
+        wall = np.zeros(n, dtype=bool)
+        wall_pts = np.zeros((n, 3))
+        wall_nrm = np.zeros((n, 3))
+        if side is not None:
+            w_hit, w_pts, w_nrm = results[-1]
+            wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
+            wall_pts[side] = w_pts
+            wall_nrm[side] = w_nrm
+    good = hit & (nrm[:, 2] >= search.cos_limit) & _in_reach(pts, hips, radius, dive, rows)
     if side is not None:
-        w_hit, w_pts, w_nrm = results[-1]
-        wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
-        wall_pts[side] = w_pts
-        wall_nrm[side] = w_nrm
-    good = hit & (nrm[:, 2] >= search.cos_limit) & _in_reach(pts, hips, search.radius[legs], dive, rows)
-    good &= ~wall
-    apex = search.step_height[legs]
+        good &= ~wall
+    apex = step_height
     if ks > 0:
-        heights = np.where(hit_along, z_along, -np.inf).reshape(-1, n, ks)
-        if search.leg_clearance:
+        every = np.count_nonzero(hit_along) == len(hit_along)
+        heights = (z_along.copy() if every else np.where(hit_along, z_along, -np.inf)).reshape(-1, n, ks)
+        if under:
             # a line from the foot to the hip clears ground z at a fraction f of the way toward the hip when the
             # foot is at least (z - f * hip z) / (1 - f) high: that much ground under the path (the leg, its
             # knees up, is above the line)
-            f = _UNDER_LEG[:, None, None]
-            heights = np.concatenate([heights[:1], (heights[1:] - f * hips[None, :, 2:3]) / (1.0 - f)])
+            beside = heights[1:]
+            beside -= _UNDER_LEG[:, None, None] * hips[None, :, 2:3]
+            beside /= _UNDER_LEG_REST
         heights = heights.max(axis=0)
         if search.climb:
             # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
             # behind, higher over the path than any arc could rise) are no obstacle on the way
-            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + search.max_apex[legs, None]
+            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + max_apex[:, None]
             heights = np.where(heights > top, -np.inf, heights)
-        target = np.where(hit[:, None], pts, cand)
+        target = pts if np.count_nonzero(hit) == n else np.where(hit[:, None], pts, cand)
         need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
                                     margin=search.clearance_margin)
-        cap = search.max_apex[legs]
-        good &= need <= cap + 1e-12
-        apex = np.minimum(need, cap)
+        good &= need <= max_apex + 1e-12
+        apex = np.minimum(need, max_apex)
     if search.leg_clearance:
         ends = [hips]
         if stance is not None:
             rest_l, ahead, reach = stance if rows is None else (x[rows] for x in stance)
-            travel = np.maximum(np.einsum("ij,ij->i", cand - rest_l, ahead) + reach, 0.0)
+            travel = np.maximum(_dot(cand - rest_l, ahead) + reach, 0.0)
             moved = ahead * travel[:, None]
-            knee = search.knee[legs]
             hips_later = hips + moved
             # both knees (at landing, when the foot lifts again) in one call: its rows are computed alike
             knees = _knee_ends(np.concatenate([knee, knee]), np.concatenate([pts, pts]), np.concatenate([nrm, nrm]),
@@ -1249,6 +1273,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
 
 
 _UNDER_LEG = np.array([0.15, 0.4])  # the swing's ground samples beside the path: fractions of the way to the hip
+_UNDER_LEG_REST = 1.0 - _UNDER_LEG[:, None, None]  # what is left of the way there
 _CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
 
 
@@ -1256,16 +1281,18 @@ def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: list,
     """``good`` with the candidates whose line from just above the foothold to any of ``ends`` ((N,3) each, NaN
     rows: none; the hip at landing, where it will be when the foot lifts again, the leg's last segment at both)
     hits the environment refused (``_lines_hit``: one round of casts, only for the good ones)."""
-    rows = np.flatnonzero(good)
+    rows = good.nonzero()[0]
     if not len(rows):
         return good
-    start = pts[rows] + _CHORD_LIFT * nrm[rows]
-    rows, origins, ends = (np.concatenate(a) for a in zip(*((rows, start, e[rows]) for e in ends), strict=True))
-    hit, _ = yield from _lines_hit(origins, ends, ground, cast)
-    if not hit.any():
+    if len(rows) == len(good):  # all good (the usual case): their rows as they are
+        start, ends = pts + _CHORD_LIFT * nrm, np.concatenate(ends)
+    else:
+        start, ends = pts[rows] + _CHORD_LIFT * nrm[rows], np.concatenate([e[rows] for e in ends])
+    hit, _ = yield from _lines_hit(np.tile(start, (len(ends) // len(rows), 1)), ends, ground, cast)
+    if not np.count_nonzero(hit):
         return good
     good = good.copy()
-    good[rows[hit]] = False
+    good[np.tile(rows, len(hit) // len(rows))[hit]] = False
     return good
 
 
@@ -1276,14 +1303,18 @@ def _lines_hit(origins: np.ndarray, ends: np.ndarray, ground: Ground, cast: floa
     else is cast with it (a heightfield marches a ray in steps of the call's longest ray)."""
     span = ends - origins
     length = np.sqrt(np.einsum("ij,ij->i", span, span))
-    length = np.where(np.isfinite(length), length, 0.0)
-    rows = np.flatnonzero(length > 1e-9)
+    cast_rows = np.isfinite(length) & (length > 1e-9)
+    count = np.count_nonzero(cast_rows)
+    if count == len(origins):  # every line cast (the usual case): no rows picked out and put back
+        (h, p, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], float(cast))]
+        return h & (np.einsum("ij,ij->i", p - origins, span) < length * length), p
     hit, at = np.zeros(len(origins), bool), np.zeros((len(origins), 3))
-    if not len(rows):
+    if not count:
         return hit, at
-    o, d = origins[rows], span[rows]
-    (h, p, _), = yield [(ground, ("chord", cast), o, d / length[rows, None], np.full(len(rows), cast))]
-    hit[rows] = h & (np.einsum("ij,ij->i", p - o, d) < length[rows] * length[rows])
+    rows = cast_rows.nonzero()[0]
+    o, d, size = origins[rows], span[rows], length[rows]
+    (h, p, _), = yield [(ground, ("chord", cast), o, d / size[:, None], float(cast))]
+    hit[rows] = h & (np.einsum("ij,ij->i", p - o, d) < size * size)
     at[rows] = p
     return hit, at
 
@@ -1320,7 +1351,8 @@ def _run_casts(gens: list) -> list:
                 continue
             hit, pts, nrm = _cast_many(ground, np.concatenate([it[2] for it in items]),
                                        np.concatenate([it[3] for it in items]),
-                                       np.concatenate([it[4] for it in items]))
+                                       np.concatenate([np.full(len(it[2]), it[4]) if type(it[4]) is float else it[4]
+                                                       for it in items]))
             at = 0
             for slot, k, o, _, _ in items:
                 n = len(o)
@@ -1842,6 +1874,10 @@ class _SearchLegs:
         self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
         self.crouch = np.asarray(legs.crouch, dtype=float)
         self.knee = np.asarray(legs.knee, dtype=float)
+        # the per-leg values ``_probe`` and ``_footholds_gen`` read, side by side (one gather for a search's legs):
+        # radius, step height, max apex, knee (4), reach, height weight, ankle height, crouch
+        self.per_leg = np.column_stack([self.radius, self.step_height, self.max_apex, self.knee, self.reach,
+                                        self.height_weight, self.ankle_height, self.crouch])
 
 
 def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
