@@ -307,7 +307,8 @@ class Ground:
             if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
                 nx, ny, nz = -nx, -ny, -nz
             hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
-        return np.array(hit), np.array(points), np.array(normals)
+        found = np.array((points, normals))  # one conversion: (2, n, 3), each half a contiguous (n, 3)
+        return np.array(hit), found[0], found[1]
 
     __call__ = raw
 

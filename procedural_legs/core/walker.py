@@ -743,7 +743,7 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
     hit = np.asarray(hit, dtype=bool)
     pts = np.asarray(pts, dtype=float)
     nrm = np.asarray(nrm, dtype=float)
-    along = np.einsum("ij,ij->i", pts - origins, directions)
+    along = _dot(pts - origins, directions)
     hit = hit & np.isfinite(along) & (along <= distance + 1e-12)
     return hit, pts, nrm
 
@@ -808,7 +808,7 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
             dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - per[:, 9]), w, per[:, 10])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
                                                                        ground, dive=dive, stance=stance)
-    if good.all():
+    if np.count_nonzero(good) == len(good):
         return good, pts, nrm, apex
     ok = good.copy()
     out_p = np.where(good[:, None], pts, 0.0)
@@ -1062,7 +1062,7 @@ def _in_reach(pts: np.ndarray, hips: np.ndarray, radius: np.ndarray, dive: tuple
     if dive is not None:
         base, w, most = dive if rows is None else (d[rows] for d in dive)
         e[:, 2] += np.minimum(np.maximum(base - w * pts[:, 2], 0.0), most)  # np.clip's values, a ufunc call less
-    return np.sqrt(np.einsum("ij,ij->i", e, e)) <= radius
+    return np.sqrt(_dot(e, e)) <= radius
 
 
 _STRAIGHT = 1e-6  # 1 - cos of the largest turn between two segments that still counts as one (a split bone)
@@ -1302,19 +1302,19 @@ def _lines_hit(origins: np.ndarray, ends: np.ndarray, ground: Ground, cast: floa
     cast ``cast`` metres, the hits past its line's end dropped: the ground sees the same query for a line whatever
     else is cast with it (a heightfield marches a ray in steps of the call's longest ray)."""
     span = ends - origins
-    length = np.sqrt(np.einsum("ij,ij->i", span, span))
+    length = np.sqrt(_dot(span, span))
     cast_rows = np.isfinite(length) & (length > 1e-9)
     count = np.count_nonzero(cast_rows)
     if count == len(origins):  # every line cast (the usual case): no rows picked out and put back
         (h, p, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], float(cast))]
-        return h & (np.einsum("ij,ij->i", p - origins, span) < length * length), p
+        return h & (_dot(p - origins, span) < length * length), p
     hit, at = np.zeros(len(origins), bool), np.zeros((len(origins), 3))
     if not count:
         return hit, at
     rows = cast_rows.nonzero()[0]
     o, d, size = origins[rows], span[rows], length[rows]
     (h, p, _), = yield [(ground, ("chord", cast), o, d / size[:, None], float(cast))]
-    hit[rows] = h & (np.einsum("ij,ij->i", p - o, d) < size * size)
+    hit[rows] = h & (_dot(p - o, d) < size * size)
     at[rows] = p
     return hit, at
 
@@ -1829,10 +1829,11 @@ def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
                 [row for part in parts for row in part[j]] for j in range(1, 8))
             search = _search_legs(b, cfg)
         members.append(rigs)
-        gens.append(_footholds_gen(search, np.array(legs, dtype=np.intp), np.array(aims), np.array(rest),
-                                   np.array(hip_landing), grounds[rigs[0]], np.array(rest_landing),
-                                   start=np.array(start), height=np.array(height),
-                                   leaving=np.array(leaving) if search.climb else None))
+        # the lifting legs' point rows in one conversion (each (m,3) block of it a contiguous array)
+        points = np.array([aims, rest, hip_landing, rest_landing, start] + ([leaving] if search.climb else []))
+        gens.append(_footholds_gen(search, np.array(legs, dtype=np.intp), points[0], points[1], points[2],
+                                   grounds[rigs[0]], points[3], start=points[4], height=np.array(height),
+                                   leaving=points[5] if search.climb else None))
     for rigs, found in zip(members, _run_casts(gens), strict=True):
         ok, pts, nrm, apx = (a.tolist() for a in found)
         if len(rigs) == 1:
