@@ -295,18 +295,18 @@ class Ground:
         if directions.shape != origins.shape:  # one direction for every ray
             directions = np.broadcast_to(directions, origins.shape)
         direction_rows = directions.tolist()
-        # Ray by ray on plain floats (BVHTree takes lists): numpy's per-call cost would be most of the time here.
-        ray_cast = self.bvh.ray_cast
-        distance = float(max_distance)
+        # Ray by ray on plain floats (BVHTree takes lists): numpy's per-call cost would be most of the time here. The
+        # casts come out of one map over the rows (no Python step around each), each hit's normal facing its ray.
+        casts = map(self.bvh.ray_cast, origins.tolist(), direction_rows, itertools.repeat(float(max_distance), n))
         hit, points, normals = [False] * n, [_NO_HIT] * n, [_NO_HIT] * n
-        for i, (origin, direction) in enumerate(zip(origins.tolist(), direction_rows, strict=True)):
-            location, normal, _index, _distance = ray_cast(origin, direction, distance)
-            if location is None:
-                continue
-            nx, ny, nz = normal
-            if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
-                nx, ny, nz = -nx, -ny, -nz
-            hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
+        i = 0
+        for (location, normal, _index, _distance), (dx, dy, dz) in zip(casts, direction_rows, strict=True):
+            if location is not None:
+                nx, ny, nz = normal
+                if nx * dx + ny * dy + nz * dz > 0.0:
+                    nx, ny, nz = -nx, -ny, -nz
+                hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
+            i += 1
         found = np.array((points, normals))  # one conversion: (2, n, 3), each half a contiguous (n, 3)
         return np.array(hit), found[0], found[1]
 

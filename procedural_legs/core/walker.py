@@ -1184,7 +1184,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         dists = np.empty(len(origins))
         if first:
             origins[:n] = cand
-            origins[:n] += rh * UP
+            origins[:n] += search.ray_up
             dists[:n] = search.cast_length
         if ks > 0:
             sp = origins[first:first + nk]
@@ -1288,11 +1288,11 @@ def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: list,
         start, ends = pts + _CHORD_LIFT * nrm, np.concatenate(ends)
     else:
         start, ends = pts[rows] + _CHORD_LIFT * nrm[rows], np.concatenate([e[rows] for e in ends])
-    hit, _ = yield from _lines_hit(np.tile(start, (len(ends) // len(rows), 1)), ends, ground, cast)
+    hit, _ = yield from _lines_hit(np.concatenate([start] * (len(ends) // len(rows))), ends, ground, cast)
     if not np.count_nonzero(hit):
         return good
     good = good.copy()
-    good[np.tile(rows, len(hit) // len(rows))[hit]] = False
+    good[np.concatenate([rows] * (len(hit) // len(rows)))[hit]] = False
     return good
 
 
@@ -1812,10 +1812,10 @@ def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
     search settings on the same ground share one search (their legs stacked, one ground call per kind of cast and
     round), all searches driven together. Returns per rig (ok, points, normals, apex) as lists, or None."""
     out = [None] * len(lifts)
-    groups: dict = {}
-    for r, request in enumerate(lifts):
-        if request is not None:
-            groups.setdefault((_search_key(b.configs[r]), id(grounds[r])), []).append(r)
+    live = [r for r, request in enumerate(lifts) if request is not None]
+    groups: dict = {None: live} if len(live) == 1 else {}  # one rig lifting: its search alone
+    for r in live if len(live) > 1 else ():
+        groups.setdefault((_search_key(b.configs[r]), id(grounds[r])), []).append(r)
     members, gens = [], []
     for rigs in groups.values():
         cfg = b.configs[rigs[0]]
@@ -1866,6 +1866,7 @@ class _SearchLegs:
         self.climb = c.surface == surface_mod.CLIMB
         self.cos_limit = float(np.cos(c.slope_limit)) - 1e-12
         self.cast_length = self.ray_height + self.max_ray_distance
+        self.ray_up = self.ray_height * UP  # a candidate's down-cast starts this far over it
         self.radius = np.asarray(legs.search_radius, dtype=float)
         self.reach = np.asarray(legs.reach, dtype=float)
         self.step_height = np.asarray(legs.step_height, dtype=float)
