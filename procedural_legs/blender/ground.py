@@ -307,7 +307,8 @@ class Ground:
                     nx, ny, nz = -nx, -ny, -nz
                 hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
             i += 1
-        found = np.array((points, normals))  # one conversion: (2, n, 3), each half a contiguous (n, 3)
+        # one conversion of the flat floats (np.array would look into every row): (2, n, 3), each half contiguous
+        found = np.fromiter(itertools.chain.from_iterable(points + normals), np.float64, 6 * n).reshape(2, n, 3)
         return np.array(hit), found[0], found[1]
 
     __call__ = raw
