@@ -301,11 +301,10 @@ class Ground:
         hit, points, normals = [False] * n, [_NO_HIT] * n, [_NO_HIT] * n
         i = 0
         for (location, normal, _index, _distance), (dx, dy, dz) in zip(casts, direction_rows, strict=True):
-            if location is not None:
+            if location is not None:  # the Vectors themselves: their floats are read once, below
                 nx, ny, nz = normal
-                if nx * dx + ny * dy + nz * dz > 0.0:
-                    nx, ny, nz = -nx, -ny, -nz
-                hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
+                hit[i], points[i] = True, location
+                normals[i] = (-nx, -ny, -nz) if nx * dx + ny * dy + nz * dz > 0.0 else normal
             i += 1
         # one conversion of the flat floats (np.array would look into every row): (2, n, 3), each half contiguous
         found = np.fromiter(itertools.chain.from_iterable(points + normals), np.float64, 6 * n).reshape(2, n, 3)

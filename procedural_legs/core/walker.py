@@ -1189,11 +1189,11 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         if ks > 0:
             sp = origins[first:first + nk]
             sp[:] = swing.sample_points(st, cand, ks).reshape(-1, 3)
-            above = (np.repeat(np.maximum(st[:, 2], cand[:, 2]), ks) - sp[:, 2]) + rh
+            above = (np.maximum(st[:, 2], cand[:, 2]).repeat(ks) - sp[:, 2]) + rh
             sp[:, 2] += above
             dists[first:first + nk] = above + 2.0 * search.max_ray_distance
             if under:  # the ground under the leg beside the path: toward the hip at landing
-                toward = np.repeat(hips, ks, axis=0) - sp
+                toward = hips.repeat(ks, axis=0) - sp
                 toward[:, 2] = 0.0
                 np.add(sp, _UNDER_LEG[:, None, None] * toward, out=origins[first + nk:].reshape(under, nk, 3))
                 dists[first + nk:].reshape(under, nk)[:] = dists[first:first + nk]
@@ -1246,7 +1246,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             beside = heights[1:]
             beside -= _UNDER_LEG[:, None, None] * hips[None, :, 2:3]
             beside /= _UNDER_LEG_REST
-        heights = heights.max(axis=0)
+        heights = np.maximum.reduce(heights, axis=0)
         if search.climb:
             # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
             # behind, higher over the path than any arc could rise) are no obstacle on the way
@@ -1871,7 +1871,7 @@ class _SearchLegs:
         self.reach = np.asarray(legs.reach, dtype=float)
         self.step_height = np.asarray(legs.step_height, dtype=float)
         self.max_apex = np.asarray(legs.max_apex, dtype=float)
-        self.swing_curve = np.asarray(legs.swing_curve)
+        self.swing_curve = np.asarray(legs.swing_curve, dtype=np.intp)  # the codes as the index type they are used as
         self.height_weight = np.asarray(legs.height_weights, dtype=float)
         self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
         self.crouch = np.asarray(legs.crouch, dtype=float)
