@@ -268,6 +268,10 @@ class Ground:
     where a substituted point would be wrong; the core applies its own slope limit to footholds.
     """
 
+    # A ray's answer is the BVH's nearest hit whatever the call's max_distance past the ray's own length: the core
+    # casts rays of different lengths in one call (and drops each ray's hits past its own length).
+    exact_lengths = True
+
     def __init__(self, bvh, slope_limit=None, body_origin=None):
         self.bvh = bvh
         self.slope_limit = slope_limit

@@ -1319,16 +1319,43 @@ def _lines_hit(origins: np.ndarray, ends: np.ndarray, ground: Ground, cast: floa
     return hit, at
 
 
+def _exact(ground) -> bool:
+    """Whether ``ground`` answers a ray the same whatever the call's max_distance past the ray's own length (a BVH's
+    nearest hit; the ground says so with ``exact_lengths``): then rays of any lengths share one call, each ray's hits
+    past its own length dropped (``_cast_many``). A heightfield, whose marching step follows the call's longest ray,
+    is not."""
+    return getattr(ground, "exact_lengths", False)
+
+
+def _cast_group(ground, rays: list) -> list:
+    """The answers to several queries' rays ((origins, directions, lengths) each) on one ground, in one call."""
+    if len(rays) == 1:
+        return [_cast_many(ground, *rays[0])]
+    hit, pts, nrm = _cast_many(ground, np.concatenate([r[0] for r in rays]), np.concatenate([r[1] for r in rays]),
+                               np.concatenate([np.full(len(r[0]), r[2]) if type(r[2]) is float else r[2]
+                                               for r in rays]))
+    out, at = [], 0
+    for o, _, _ in rays:
+        n = len(o)
+        out.append((hit[at:at + n], pts[at:at + n], nrm[at:at + n]))
+        at += n
+    return out
+
+
 def _run_casts(gens: list) -> list:
     """Drive foothold searches (``_footholds_gen``): each round, the ground queries of every search go out as
-    one call per (ground, kind) (down-casts, horizontal casts), then each search gets its own rows back.
-    Returns the searches' results in order."""
-    if len(gens) == 1:  # one search: its queries go out as they are
+    one call per (ground, kind) (down-casts, horizontal casts; one call per ground where it is ``_exact``), then
+    each search gets its own rows back. Returns the searches' results in order."""
+    if len(gens) == 1:  # one search: its queries go out as they are (on an exact ground, together)
         g = gens[0]
         try:
             requests = g.send(None)
             while True:
-                requests = g.send([_cast_many(ground, o, d, dist) for ground, _, o, d, dist in requests])
+                if len(requests) > 1 and _exact(requests[0][0]) and all(q[0] is requests[0][0] for q in requests):
+                    answers = _cast_group(requests[0][0], [q[2:] for q in requests])
+                else:
+                    answers = [_cast_many(ground, o, d, dist) for ground, _, o, d, dist in requests]
+                requests = g.send(answers)
         except StopIteration as stop:
             return [stop.value]
     out = [None] * len(gens)
@@ -1342,22 +1369,12 @@ def _run_casts(gens: list) -> list:
         groups: dict = {}
         for slot, (_, _, requests) in enumerate(pending):
             for k, (ground, kind, o, d, dist) in enumerate(requests):
-                groups.setdefault((id(ground), kind), (ground, []))[1].append((slot, k, o, d, dist))
+                key = (id(ground), None if _exact(ground) else kind)
+                groups.setdefault(key, (ground, []))[1].append((slot, k, o, d, dist))
         answers = [[None] * len(req) for _, _, req in pending]
         for ground, items in groups.values():
-            if len(items) == 1:
-                slot, k, o, d, dist = items[0]
-                answers[slot][k] = _cast_many(ground, o, d, dist)
-                continue
-            hit, pts, nrm = _cast_many(ground, np.concatenate([it[2] for it in items]),
-                                       np.concatenate([it[3] for it in items]),
-                                       np.concatenate([np.full(len(it[2]), it[4]) if type(it[4]) is float else it[4]
-                                                       for it in items]))
-            at = 0
-            for slot, k, o, _, _ in items:
-                n = len(o)
-                answers[slot][k] = (hit[at:at + n], pts[at:at + n], nrm[at:at + n])
-                at += n
+            for (slot, k, _, _, _), found in zip(items, _cast_group(ground, [it[2:] for it in items]), strict=True):
+                answers[slot][k] = found
         nxt = []
         for (i, g, _), ans in zip(pending, answers, strict=True):
             try:

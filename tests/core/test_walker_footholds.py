@@ -90,3 +90,61 @@ def test_no_ray_for_fallbacks_out_of_reach():
     # fallbacks' down-casts + one full check of the first that lands (with its two leg-clearance casts): far fewer
     # than the 13 fallbacks' full checks (some 360 rays)
     assert g.rays < 70, g.rays
+
+
+class Calls(Counting):
+    """``Counting`` that also counts calls and says whether its ground is exact (``walker._exact``)."""
+
+    def __init__(self, ground, exact):
+        super().__init__(ground)
+        self.calls, self.exact_lengths = 0, exact
+
+    def __call__(self, origins, directions, max_distance):
+        self.calls += 1
+        return super().__call__(origins, directions, max_distance)
+
+
+# boxes only (a floor slab, a low block, a wall): each ray's nearest hit, whatever the call's max_distance
+BOXES = terrain.union(terrain.box((0.0, 1.5, -0.5), (8.0, 8.0, 1.0)), terrain.box((0.3, 1.0, 0.1), (0.6, 0.3, 0.2)),
+                      terrain.box((-0.4, 1.6, 0.25), (0.4, 0.2, 0.5)))
+
+
+def test_an_exact_ground_answers_a_round_in_one_call():
+    """On a ground whose answer to a ray does not depend on the call's max_distance past the ray's own length
+    (``exact_lengths``: boxes here, a BVH in Blender) a round's down-casts, wall casts and leg-clearance lines go out
+    in one call, for one search and for several driven together; the footholds are the same, from the same rays."""
+    rng = np.random.default_rng(7)
+    plain, alone, together = Calls(BOXES, False), Calls(BOXES, True), Calls(BOXES, True)
+    first = Calls(BOXES, False)  # the first search of each pair on its own, as ``alone`` casts it
+    moved = 0
+    for t in range(120):
+        cfg = (rigs.hexapod(), rigs.preview_hexapod())[t % 2]
+        searches = []
+        for _ in range(2):
+            m = tf.compose(tf.rotation_from_vector(rng.normal(size=3) * [0.05, 0.05, 2.0]),
+                           np.array([rng.uniform(-1, 1), rng.uniform(0, 3), 0.3]))
+            rest_w = tf.apply(m, np.asarray(cfg.rest))
+            idx = np.flatnonzero(rng.random(cfg.legs) < 0.4)
+            if not len(idx):
+                idx = np.array([int(rng.integers(0, cfg.legs))])
+            aim = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.2, 0.2, 0.05]
+            hips = tf.apply(m, np.asarray(cfg.hips)[idx]) + rng.normal(size=(len(idx), 3)) * 0.05
+            start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
+            rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
+            searches.append((idx, aim, rest_w, hips, rest_landing, start))
+        want = [walker._footholds(cfg, idx, aim, rest_w, hips, plain, rest_landing, start=start)
+                for idx, aim, rest_w, hips, rest_landing, start in searches]
+        walker._footholds(cfg, *searches[0][:4], first, searches[0][4], start=searches[0][5])
+        one = walker._footholds(cfg, *searches[0][:4], alone, searches[0][4], start=searches[0][5])
+        both = walker._run_casts([walker._footholds_gen(walker._search_of(cfg), idx, aim, rest_w[idx], hips, together,
+                                                        rest_landing, start)
+                                  for idx, aim, rest_w, hips, rest_landing, start in searches])
+        for got, ref in ((one, want[0]), *zip(both, want, strict=True)):
+            for a, b in zip(got, ref, strict=True):
+                assert a.dtype == b.dtype and a.shape == b.shape
+                np.testing.assert_array_equal(a, b)
+        moved += int((want[0][0] & np.any(want[0][1] != searches[0][1], axis=1)).sum())
+    assert moved > 10  # fallbacks were searched too, not only aims
+    assert (alone.rays, together.rays) == (first.rays, plain.rays)
+    assert alone.calls < first.calls and together.calls < plain.calls, (alone.calls, first.calls, together.calls,
+                                                                         plain.calls)
