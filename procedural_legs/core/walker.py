@@ -739,7 +739,8 @@ def _cast_many(ground: Ground, origins: np.ndarray, directions: np.ndarray, dist
     are dropped, and those at a non-finite point: a non-finite point makes ``along`` non-finite)."""
     if not len(origins):
         return np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))
-    hit, pts, nrm = ground(origins, directions, distance if type(distance) is float else float(distance.max()))
+    longest = distance if type(distance) is float else float(np.maximum.reduce(distance))
+    hit, pts, nrm = ground(origins, directions, longest)
     hit = np.asarray(hit, dtype=bool)
     pts = np.asarray(pts, dtype=float)
     nrm = np.asarray(nrm, dtype=float)
