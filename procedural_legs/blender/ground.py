@@ -278,6 +278,10 @@ class Ground:
     where a substituted point would be wrong; the core applies its own slope limit to footholds.
     """
 
+    # A ray's answer is the BVH's nearest hit whatever the call's max_distance past the ray's own length: the core
+    # casts rays of different lengths in one call (and drops each ray's hits past its own length).
+    exact_lengths = True
+
     def __init__(self, bvh, slope_limit=None, body_origin=None):
         self.bvh = bvh
         self.slope_limit = slope_limit
@@ -305,19 +309,20 @@ class Ground:
         if directions.shape != origins.shape:  # one direction for every ray
             directions = np.broadcast_to(directions, origins.shape)
         direction_rows = directions.tolist()
-        # Ray by ray on plain floats (BVHTree takes lists): numpy's per-call cost would be most of the time here.
-        ray_cast = self.bvh.ray_cast
-        distance = float(max_distance)
+        # Ray by ray on plain floats (BVHTree takes lists): numpy's per-call cost would be most of the time here. The
+        # casts come out of one map over the rows (no Python step around each), each hit's normal facing its ray.
+        casts = map(self.bvh.ray_cast, origins.tolist(), direction_rows, itertools.repeat(float(max_distance), n))
         hit, points, normals = [False] * n, [_NO_HIT] * n, [_NO_HIT] * n
-        for i, (origin, direction) in enumerate(zip(origins.tolist(), direction_rows, strict=True)):
-            location, normal, _index, _distance = ray_cast(origin, direction, distance)
-            if location is None:
-                continue
-            nx, ny, nz = normal
-            if nx * direction[0] + ny * direction[1] + nz * direction[2] > 0.0:
-                nx, ny, nz = -nx, -ny, -nz
-            hit[i], points[i], normals[i] = True, location[:], (nx, ny, nz)
-        return np.array(hit), np.array(points), np.array(normals)
+        i = 0
+        for (location, normal, _index, _distance), (dx, dy, dz) in zip(casts, direction_rows, strict=True):
+            if location is not None:  # the Vectors themselves: their floats are read once, below
+                nx, ny, nz = normal
+                hit[i], points[i] = True, location
+                normals[i] = (-nx, -ny, -nz) if nx * dx + ny * dy + nz * dz > 0.0 else normal
+            i += 1
+        # one conversion of the flat floats (np.array would look into every row): (2, n, 3), each half contiguous
+        found = np.fromiter(itertools.chain.from_iterable(points + normals), np.float64, 6 * n).reshape(2, n, 3)
+        return np.array(hit), found[0], found[1]
 
     __call__ = raw
 
