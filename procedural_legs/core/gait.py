@@ -78,6 +78,7 @@ Over-stretch prediction (planted feet never farther from their hip than the chai
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -538,6 +539,7 @@ class _PlanFloats:
             self.neighbours = [nb - w for nb, w in zip(self.neighbours, with_, strict=True)]
             if self.partners is not None:
                 self.partners = [-1 if j in w else j for j, w in zip(self.partners, with_, strict=True)]
+        self._free = {}
         self.predict = p.stretch_soft is not None and p.stretch_hard is not None and p.horizon is not None
         if self.predict:
             self.soft = np.asarray(p.stretch_soft, dtype=float).tolist()
@@ -555,22 +557,41 @@ class _PlanFloats:
                            for s, h, t in zip(self.soft, self.hard, self.horizon, strict=True)]
 
 
+    def free(self, air: list) -> tuple[list, list]:
+        """(per leg whether a neighbour is in the air, the planted legs without one) for the legs in the ``air``
+        (bools), kept for the rig's first ``_FREE_STATES`` air states."""
+        key = tuple(air)
+        hit = self._free.get(key)
+        if hit is None:
+            up = {i for i, a in enumerate(air) if a}
+            nb_air = [not up.isdisjoint(nb) for nb in self.neighbours]
+            hit = nb_air, [i for i, (a, b) in enumerate(zip(air, nb_air, strict=True)) if not a and not b]
+            if len(self._free) < _FREE_STATES:
+                self._free[key] = hit
+        return hit
+
+
+_FREE_STATES = 4096  # air states a rig's ``_PlanFloats.free`` keeps (all of them up to 12 legs)
+
+
 def _plan_floats_params(p: GaitParams) -> _PlanFloats:
     return memo(p, "_floats", lambda: _PlanFloats(p))
 
 
-def _centre_inside_f(points: list, cx: float, cy: float, eps: float = 1e-9) -> bool:
-    """``centre_inside`` for rows [x, y, ...] and the centre (cx, cy); numpy's arctan2 where the widest angular
-    gap is within rounding of the limit."""
+def _angles_f(points: list, cx: float, cy: float) -> list:
+    """The angles of rows [x, y, ...] round the centre (cx, cy) (``_centre_inside_f``'s)."""
+    atan2 = math.atan2
+    return [atan2(q[1] - cy, q[0] - cx) for q in points]
+
+
+def _centre_inside_f(points: list, cx: float, cy: float, eps: float = 1e-9, angles: list | None = None) -> bool:
+    """``centre_inside`` for rows [x, y, ...] and the centre (cx, cy) (``angles``: their ``_angles_f``, when known);
+    numpy's arctan2 where the widest angular gap is within rounding of the limit."""
     if len(points) < 3:
         return False
-    atan2 = math.atan2
-    ang = sorted([atan2(q[1] - cy, q[0] - cx) for q in points])
-    gap = (ang[0] + 2.0 * np.pi) - ang[-1]
-    for a, b in zip(ang, ang[1:], strict=False):
-        if b - a > gap:
-            gap = b - a
-    limit = np.pi - eps
+    ang = sorted(_angles_f(points, cx, cy) if angles is None else angles)
+    gap = max((ang[0] + 2.0 * math.pi) - ang[-1], *map(operator.sub, ang[1:], ang))  # the widest gap
+    limit = math.pi - eps
     if abs(gap - limit) <= _TIE:
         return centre_inside(np.array([q[:2] for q in points]), np.array([cx, cy]), eps)
     return gap < limit
@@ -598,13 +619,14 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     vx, vy = velocity[0], velocity[1]
     wx, wy, wz = angular_velocity
     reach = c.reach
-    # per leg: the rest point's horizontal velocity u and its direction, the displacement d from rest in reaches
-    ux, uy, dirx, diry, dx, dy = [], [], [], [], [], []
+    # per leg: the rest point's horizontal velocity u and its direction, the displacement d from rest in reaches and
+    # its size
+    ux, uy, dirx, diry, dx, dy, d_len = [], [], [], [], [], [], []
     speed = -inf if n else 0.0
     for (rx, ry, rz), f, a in zip(rest_world, feet, reach, strict=True):
-        bx, by, bz = rx - ox, ry - oy, rz - oz
-        x = vx + (wy * bz - wz * by)
-        y = vy + (wz * bx - wx * bz)
+        bz = rz - oz
+        x = vx + (wy * bz - wz * (ry - oy))
+        y = vy + (wz * (rx - ox) - wx * bz)
         s = sqrt(x * x + y * y)
         ux.append(x)
         uy.append(y)
@@ -616,8 +638,11 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             diry.append(0.0)
         if s > speed or s != s:
             speed = s
-        dx.append((rx - f[0]) / a)
-        dy.append((ry - f[1]) / a)
+        x = (rx - f[0]) / a
+        y = (ry - f[1]) / a
+        dx.append(x)
+        dy.append(y)
+        d_len.append(sqrt(x * x + y * y))
     standing = speed < p.standing_speed
     adaptive = p.mode == ADAPTIVE
     fast = adaptive and (speed >= p.changeover_speed or (fast and speed >= p.changeback_speed))
@@ -662,12 +687,13 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     t_soft = t_hard = None
     predict = hips is not None and hip_velocity is not None and c.predict and n > 0
     crit_score_scale = max(dt, 1e-9)
+    crit, due_legs = [], []  # the critical and the due legs
     if predict:
         due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
         settle = p.settle_threshold
-        for i, (a, x, y, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, full, horizon, nested) in enumerate(
-                zip(air, dx, dy, hips, feet, hip_velocity, c.soft, c.hard, c.full, c.horizon, c.nested, strict=True)):
-            if a or not sqrt(x * x + y * y) > settle:
+        for i, (a, dn, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, full, horizon, nested) in enumerate(
+                zip(air, d_len, hips, feet, hip_velocity, c.soft, c.hard, c.full, c.horizon, c.nested, strict=True)):
+            if a or not dn > settle:
                 continue  # a step would not move the foot
             ax, ay, az = hx - fx, hy - fy, hz - fz
             new = landed is not None and c.landing and landed[i]
@@ -677,14 +703,16 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             if (leaves_within(ax, ay, az, hvx, hvy, hvz, full, 0.0) if new
                     else leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt)):
                 critical[i] = True
+                crit.append(i)
                 t = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
                 if t == 0.0:  # already past: the farther past, the sooner (a negative time, in hard radii)
                     t = -(sqrt(ax * ax + ay * ay + az * az) - hard) / hard * crit_score_scale
                 t_hard[i] = t
             elif soft_by:
                 due[i] = True
+                due_legs.append(i)
                 t_soft[i] = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, soft)
-        predict = any(due) or any(critical)
+        predict = bool(crit or due_legs)
     partners = c.partners
     if partners is None:
         max_air_hard = max(n - 1, 1) if n > 1 else n
@@ -699,13 +727,13 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         big_t = big_l = False
         along = lag = None
         if adaptive and not standing:
-            lag = [x * a + y * b for x, y, a, b in zip(dx, dy, dirx, diry, strict=True)]
-            tx = ty = 0.0
-            lag_sum = lag[0]
-            for x, y in zip(dx, dy, strict=True):
+            lag = []
+            tx = ty = lag_sum = 0.0  # (lag_sum's zero only ever compared: its sign does not matter)
+            for x, y, a, b in zip(dx, dy, dirx, diry, strict=True):
                 tx += x
                 ty += y
-            for x in lag[1:]:
+                x = x * a + y * b
+                lag.append(x)
                 lag_sum += x
             t_len = sqrt(tx * tx + ty * ty)  # normalize's length of T (plan's own t_mag is a dot: an ulp off)
             if exact:
@@ -722,8 +750,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                 ntx, nty = (tx / t_len, ty / t_len) if t_len > 1e-12 else (0.0, 0.0)
         out = []
         for i in legs:
-            x, y = dx[i], dy[i]
-            dn = sqrt(x * x + y * y)
+            x, y, dn = dx[i], dy[i], d_len[i]
             behind = x * ux[i] + y * uy[i] >= 0.0
             score, support, rough = -inf, False, False
             if dn > 1.0 and behind:  # emergency
@@ -765,29 +792,31 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     blocked = [False] * n
     neighbours = c.neighbours
     # Until a leg lifts, a round differs from the one before only by the leg that got blocked, which changes no
-    # other leg's score: the rounds reuse the scores (filtered to their legs) and whether the centre is supported.
+    # other leg's score: the rounds reuse the legs that can be ok (but that one), their scores (filtered to their
+    # legs) and the support polygon's angles.
     scored_by_exact = {}
-    planted_inside = None
+    n_air = sum(air)
+    legs = None  # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
+    polygon = None
     for _ in range(n):
-        # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
-        n_air = sum(air)
-        if n_air >= max_air_hard:
-            break
-        full = n_air >= p.max_airborne
-        if full:
-            legs = [i for i in range(n) if critical[i] and not air[i]] if predict else []
-        else:
-            up = {i for i in range(n) if air[i]}
-            nb_air = [not up.isdisjoint(nb) for nb in neighbours] if up else [False] * n
-            legs = [i for i in range(n)
-                    if not air[i] and ((not blocked[i] and not nb_air[i]) or (predict and critical[i]))]
-        if partners is not None:  # never both legs of a pair, not even for a critical step
-            legs = [i for i in legs if partners[i] < 0 or not air[partners[i]]]
+        if legs is None:  # the first round, or a leg lifted
+            if n_air >= max_air_hard:
+                break
+            full = n_air >= p.max_airborne
+            if full:
+                legs = [i for i in crit if not air[i]]
+            else:
+                nb_air, legs = c.free(air)
+                if crit or any(blocked):
+                    legs = [i for i in range(n)
+                            if not air[i] and ((not blocked[i] and not nb_air[i]) or (predict and critical[i]))]
+            if partners is not None:  # never both legs of a pair, not even for a critical step
+                legs = [i for i in legs if partners[i] < 0 or not air[partners[i]]]
         if not legs:
             break
         reserved = slots = None
-        if predict and not full:
-            waiting = [i for i in range(n) if due[i] and not air[i] and not blocked[i]]
+        if due_legs and not full:
+            waiting = [i for i in due_legs if not air[i] and not blocked[i]]
             if waiting:
                 # reserve for them: their planted neighbours stay down, and the free slots stay free
                 reserved = set()
@@ -827,18 +856,33 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             break
         if (p.keep_support and support_k and not (not adaptive and scheduled[k])
                 and not (predict and critical[k])):
-            # the centre must stay inside now and where it will be when the foot lands
-            if planted_inside is None:
-                planted_inside = _centre_inside_f([f for f, a in zip(feet, air, strict=True) if not a], ox, oy)
-            rest = [f for j, (f, a) in enumerate(zip(feet, air, strict=True)) if not a and j != k]
-            sd = c.step_duration[k]
-            if planted_inside and not (_centre_inside_f(rest, ox, oy) and _centre_inside_f(
-                    rest, ox + vx * sd, oy + vy * sd)):
-                blocked[k] = True
-                continue
+            # the centre must stay inside now and where it will be when the foot lands (the planted feet's angles
+            # round the centre now and then, once per air state)
+            if polygon is None:
+                planted = [j for j in range(n) if not air[j]]
+                points = [feet[j] for j in planted]
+                angles = _angles_f(points, ox, oy)
+                polygon = planted, points, angles, _centre_inside_f(points, ox, oy, angles=angles), {}
+            planted, points, angles, planted_inside, later = polygon
+            if planted_inside:
+                j = planted.index(k)
+                rest = points[:j] + points[j + 1:]
+                inside = _centre_inside_f(rest, ox, oy, angles=angles[:j] + angles[j + 1:])
+                if inside:
+                    sd = c.step_duration[k]
+                    cx, cy = ox + vx * sd, oy + vy * sd
+                    angles_then = later.get(sd)
+                    if angles_then is None:
+                        angles_then = later[sd] = _angles_f(points, cx, cy)
+                    inside = _centre_inside_f(rest, cx, cy, angles=angles_then[:j] + angles_then[j + 1:])
+                if not inside:
+                    blocked[k] = True
+                    legs = [i for i in legs if i != k]
+                    continue
         # lift leg k
         scored_by_exact.clear()
-        planted_inside = None
+        legs = polygon = None
+        n_air += 1
         air[k] = True
         lift[k] = True
         rx, ry, rz = rest_world[k]
@@ -857,6 +901,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         target[k] = aim
         dx[k] = (rx - aim[0]) / reach[k]
         dy[k] = (ry - aim[1]) / reach[k]
+        d_len[k] = sqrt(dx[k] * dx[k] + dy[k] * dy[k])
     return lift, target, duration, float(new_phase), int(new_cycle), lift_cycle, fast
 
 

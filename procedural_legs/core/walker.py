@@ -1617,9 +1617,9 @@ def _lift(cfg: WalkerConfig, rest_w: list, feet_plan: list, air: list, origin, v
     lift, target, duration, phase, cycle, lift_cycle, fast = gait.plan_floats(
         cfg.gait_params, rest_w, feet_plan, air, origin, v, w, dt, phase, cycle, lift_cycle, hips_est, hip_vel, fast,
         landed)
+    if True not in lift:
+        return phase, cycle, fast, None, [], [], [], [], []
     idx = [i for i, x in enumerate(lift) if x]
-    if not idx:
-        return phase, cycle, fast, None, idx, [], [], [], []
     rest = [rest_w[i] for i in idx]
     dur, hip_landing, rest_landing = [], [], []
     for i, (rx, ry, rz), (ux, uy, uz) in zip(idx, rest, _velocities_at(v, w, origin, rest), strict=True):
