@@ -120,6 +120,7 @@ class ChainWriter:
                                         for prop in ("location", "scale"))
         # Indices in obj.pose.bones of the chain bones, in ``bone_names`` order (one foreach_set writes them).
         self.bone_indices = np.array([index[name] for name in self.bone_names], dtype=np.int64)
+        self._quat_starts = tuple(4 * index[name] for name in self.bone_names)  # where each one's quaternion starts
         # ``write``'s arrays for every pose bone's rotation mode and quaternion (values: (B,4) over flat's memory).
         flat = np.empty(self.bone_count * 4, dtype=np.float32)
         self._buffers = (np.empty(self.bone_count, dtype=np.int32), flat.reshape(-1, 4), flat)
@@ -270,13 +271,13 @@ class ChainWriter:
             modes = modes[self.bone_indices]
             bones.foreach_get("rotation_quaternion", flat)
             if not np.count_nonzero(modes):  # every chain bone in quaternion mode (the default)
-                # fromiter over the flat values: numpy converts a list of tuples 3x slower
-                chosen = np.fromiter(itertools.chain.from_iterable([quats[name] for name in self.bone_names]),
-                                     np.float32, 4 * len(self.bone_names))
-                if not np.isfinite(chosen).all():
-                    _not_writable(obj, "leg rotation")
-                values[self.bone_indices] = chosen.reshape(-1, 4)
-                bones.foreach_set("rotation_quaternion", flat)
+                _check_quaternions(obj, quats)
+                # The bones' values as Python floats, the chain's spliced in: for a rig's few dozen values a
+                # list costs a third of numpy's conversions and fancy indexing (float32 values either way).
+                listed = flat.tolist()
+                for start, name in zip(self._quat_starts, self.bone_names, strict=True):
+                    listed[start: start + 4] = quats[name]
+                bones.foreach_set("rotation_quaternion", listed)
             else:
                 _check_quaternions(obj, quats)
                 quaternion = modes == _QUATERNION_MODE
