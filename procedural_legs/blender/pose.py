@@ -115,6 +115,7 @@ class ChainWriter:
         self.pose_index = {name: index[name] for name in self.bone_names}
         self.bone_set = frozenset(self.bone_names)
         self._static_channels = None  # (snapshot, locations, scales) of ``user_channels`` without animation
+        self._rows_memo = None  # (locations, scales, rows) of ``_scalar_rows``
         # The F-curve paths ``user_channels`` reads: with none of them animated, it gives what it gives unanimated.
         self._channel_paths = frozenset(bone_path(name, prop) for name in self.bone_names
                                         for prop in ("location", "scale"))
@@ -146,35 +147,53 @@ class ChainWriter:
         quats = {}
         matrices = {}
         joints_all = np.asarray(joints_armature, dtype=np.float64).tolist()  # Vector() of a list is cheap
-        for leg, rows in enumerate(self.scalar):
+        turned = orientations or ()
+        for leg, rows in enumerate(self._scalar_rows(locations, scales)):
             parent = to_matrix(root_parent_matrices[leg])
             joints = joints_all[leg]
             last = len(rows) - 1
-            for k, (name, offset, local_next, connected) in enumerate(rows):
+            for k, (name, offset, have, location, diagonal) in enumerate(rows):
                 base = parent @ offset
-                scale = tuple(scales[name])  # (the same object for a tuple)
-                unit = scale == _UNIT_SCALE  # the usual case: no scaling
-                if not connected:
-                    location = tuple(locations[name])
-                    if location != _NO_LOCATION:
-                        base.translation = base @ Vector(location)  # the head, moved in the parent's axes
-                if orientations is not None and name in orientations:
+                if location is not None:
+                    base.translation = base @ location  # the head, moved in the parent's axes
+                if name in turned:
                     q = (base.to_3x3().normalized().inverted_safe() @ orientations[name]).to_quaternion()
                 else:
                     want = base.inverted_safe() @ Vector(joints[k + 1])  # the joint in the bone's own space
-                    have = local_next if unit else Vector((local_next.x * scale[0], local_next.y * scale[1],
-                                                           local_next.z * scale[2]))
                     q = have.rotation_difference(want)
                 quats[name] = q[:]  # a tuple
                 if k == last and not tips:
                     break
                 local = q.to_matrix()
-                if not unit:
-                    local = local @ Matrix.Diagonal(scale)  # columns times the bone's own scale
+                if diagonal is not None:
+                    local = local @ diagonal  # columns times the bone's own scale
                 pose_matrix = base @ local.to_4x4()
                 matrices[name] = pose_matrix
                 parent = pose_matrix
         return quats, matrices
+
+    def _scalar_rows(self, locations, scales):
+        """``scalar``'s rows with the user's channels folded in, per bone (name, offset, the next joint in the
+        bone's scaled space, the unconnected bone's moved head or None, the scale's diagonal matrix or None):
+        made once while ``user_channels`` gives the same (static) dicts, which hold what they held (kept here, so
+        they cannot be another's)."""
+        memo = self._rows_memo
+        if memo is not None and memo[0] is locations and memo[1] is scales:
+            return memo[2]
+        rows = []
+        for chain_rows in self.scalar:
+            out = []
+            for name, offset, local_next, connected in chain_rows:
+                scale = tuple(scales[name])
+                unit = scale == _UNIT_SCALE  # the usual case: no scaling
+                location = None if connected else tuple(locations[name])
+                have = local_next if unit else Vector((local_next.x * scale[0], local_next.y * scale[1],
+                                                       local_next.z * scale[2]))
+                out.append((name, offset, have, None if location in (None, _NO_LOCATION) else Vector(location),
+                            None if unit else Matrix.Diagonal(scale)))
+            rows.append(out)
+        self._rows_memo = (locations, scales, rows)
+        return rows
 
     def rotations_batched(self, joints_armature, root_parent_matrices, locations, scales, orientations=None):
         """``rotations`` for many poses at once, in numpy (the bake: every frame of a rig in one pass).
