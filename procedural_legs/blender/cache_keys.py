@@ -55,7 +55,8 @@ def curve_digest(fcurve):
         keys = zlib.crc32(values.tobytes())
     else:
         keys = 0
-    modifiers = tuple(rna_digest(m, (), "", []) for m in fcurve.modifiers) if len(fcurve.modifiers) else ()
+    modifiers = fcurve.modifiers
+    modifiers = tuple(rna_digest(m, (), "", []) for m in modifiers) if len(modifiers) else ()
     return (keys, zlib.crc32(interpolation.tobytes()), eased, fcurve.extrapolation, modifiers)
 
 

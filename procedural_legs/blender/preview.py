@@ -355,9 +355,10 @@ def walk_rigs(scene, depsgraph):
         shared = {}
         rigs = [obj for obj in scene.objects if obj.type == "ARMATURE"
                 and getattr(getattr(obj, "procedural_legs", None), "live_preview", False)]
+        frame = scene.frame_current + scene.frame_subframe  # (read once: the same for every rig)
         for obj in rigs:
             try:
-                job = _prepare(obj, scene, depsgraph, shared=shared, rigs=len(rigs))
+                job = _prepare(obj, scene, depsgraph, frame, shared=shared, rigs=len(rigs))
             except Exception as error:  # noqa: BLE001 - reported once, preview off for this rig only
                 _fail(obj, error)
                 continue

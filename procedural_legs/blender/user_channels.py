@@ -12,6 +12,7 @@ ROTATION_PATHS = ("rotation_quaternion", "rotation_axis_angle", "rotation_euler"
 CHANNELS = ("location", *ROTATION_PATHS, "scale")
 
 _ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+_LAYERED = {}  # per Action type (one per Blender build): whether its actions are layered (slots, 4.4+)
 
 
 def rotation_path(mode):
@@ -25,7 +26,10 @@ def action_fcurves(obj):
     action = anim.action if anim is not None else None
     if action is None:
         return []
-    if "slots" in action.bl_rna.properties:
+    layered = _LAYERED.get(type(action))
+    if layered is None:
+        layered = _LAYERED[type(action)] = "slots" in action.bl_rna.properties
+    if layered:
         slot = anim.action_slot
         if slot is None:
             return []

@@ -96,16 +96,17 @@ class Walk:
         parents of the body as evaluated now (analytic path), or the body track it walks on."""
         statics = static_channels(obj, self.setup.body_bone, snapshot, animated)
         self.body_static = False
+        render = scene.render
         if self.needs_track:
             track = self.track
-            return (scene.frame_start, scene.render.fps, scene.render.fps_base,
-                    track.serial if track is not None else None, statics)
+            return (scene.frame_start, render.fps, render.fps_base, track.serial if track is not None else None,
+                    statics)
         evaluated = obj.evaluated_get(depsgraph)
         relevant = []
         if animated:
-            prefixes = [f'pose.bones["{n}"].' for n in self._body_chain(obj)]
+            prefixes = tuple(f'pose.bones["{n}"].' for n in self._body_chain(obj))
             for path, curves in animated.items():
-                if not path.startswith("pose.") or any(path.startswith(p) for p in prefixes):
+                if not path.startswith("pose.") or path.startswith(prefixes):
                     relevant.extend((path, index, fcurve) for index, fcurve in curves.items())
         base = object_base_key(obj, evaluated)
         parent = None
@@ -116,8 +117,8 @@ class Walk:
         # Nothing animated moves the body: what it is built from (static channels, parents as evaluated now)
         # is all in this key, so one UserBody serves every frame while the key holds (``user_body``).
         self.body_static = not relevant
-        return (scene.frame_start, scene.render.fps, scene.render.fps_base, channels_digest(relevant) if relevant
-                else (), base, parent, statics)
+        return (scene.frame_start, render.fps, render.fps_base, channels_digest(relevant) if relevant else (), base,
+                parent, statics)
 
     def _body_chain(self, obj):
         if not self.setup.body_bone:
