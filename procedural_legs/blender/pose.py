@@ -114,6 +114,7 @@ class ChainWriter:
         self.bone_count = len(obj.pose.bones)
         self.pose_index = {name: index[name] for name in self.bone_names}
         self.bone_set = frozenset(self.bone_names)
+        self._joints_needed = max((len(c) for c in self.chains), default=0) + 1  # one past the longest chain
         self._static_channels = None  # (snapshot, locations, scales) of ``user_channels`` without animation
         self._rows_memo = None  # (locations, scales, rows) of ``_scalar_rows``
         # The F-curve paths ``user_channels`` reads: with none of them animated, it gives what it gives unanimated.
@@ -263,7 +264,7 @@ class ChainWriter:
         """``joints`` (..., L, J, 3) with the last joint repeated up to one past the longest chain: the foot
         bones of a chain have no joint to aim at (they are given orientations)."""
         joints = np.asarray(joints, dtype=np.float64)
-        need = max((len(c) for c in self.chains), default=0) + 1
+        need = self._joints_needed
         if joints.shape[-2] >= need:
             return joints
         pad = np.repeat(joints[..., -1:, :], need - joints.shape[-2], axis=-2)
