@@ -242,10 +242,13 @@ class DirectSampler:
                 depsgraph = bpy.context.evaluated_depsgraph_get()
                 _, surface = preview.environment_surface(obj, depsgraph, shared)
                 try:
-                    self.walks.append(range_walk.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface,
-                                                           frame_end=int(self.frames[-1])))
+                    rig = range_walk.RangeWalk(obj, scene, depsgraph, walk, snapshot, surface,
+                                               frame_end=int(self.frames[-1]))
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
+                # the walk, pose_frames and the samples read the user's curves at the same frames: once each
+                rig.animated = user_channels.remembering(rig.animated)
+                self.walks.append(rig)
         finally:
             ground_mod.end_frame()
 

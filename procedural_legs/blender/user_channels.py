@@ -75,13 +75,43 @@ def user_channels(obj, snapshot, bone_names, frame, animated):
     return locations, scales
 
 
+class _Remembered(dict):
+    """{index: fcurve} of one data path that keeps each curve's value at every frame it was evaluated at."""
+
+    def __init__(self, curves):
+        super().__init__(curves)
+        self.seen = {index: {} for index in curves}
+
+
+def remembering(animated):
+    """``animated`` ({data_path: {index: fcurve}}) whose curves ``animated_values`` evaluates once a frame (the
+    same floats again after that): for one bake, whose walk, pose and samples read the same curves at the same
+    frames while nothing can edit them. Not for anything that outlives the edits of a curve (the preview)."""
+    return {path: _Remembered(curves) for path, curves in animated.items()}
+
+
+def _evaluated(fcurve, frames, seen):
+    """[``fcurve.evaluate(f)`` for ``frames``], each frame evaluated once into ``seen`` ({frame: value})."""
+    out = []
+    for frame in frames:
+        value = seen.get(frame)
+        if value is None:
+            value = seen[frame] = fcurve.evaluate(frame)
+        out.append(value)
+    return out
+
+
 def animated_values(values, curves, frame):
-    """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``."""
+    """``values`` (a tuple) with the components ``curves`` ({index: fcurve}) animate evaluated at ``frame``
+    (a frame, or an array of them: then (F,) arrays)."""
     values = list(values)
+    seen = getattr(curves, "seen", None)
+    many = isinstance(frame, np.ndarray)
+    frames = frame.tolist() if many else (frame,)
     for index, fcurve in curves.items():
         if index < len(values):
-            values[index] = (fcurve.evaluate(frame) if not isinstance(frame, np.ndarray)  # frames: (F,) values
-                             else np.array([fcurve.evaluate(f) for f in frame.tolist()]))
+            row = ([fcurve.evaluate(f) for f in frames] if seen is None else _evaluated(fcurve, frames, seen[index]))
+            values[index] = np.array(row) if many else row[0]
     return tuple(values)
 
 
