@@ -92,13 +92,13 @@ def remembering(animated):
 
 def _evaluated(fcurve, frames, seen):
     """[``fcurve.evaluate(f)`` for ``frames``], each frame evaluated once into ``seen`` ({frame: value})."""
-    out = []
-    for frame in frames:
-        value = seen.get(frame)
-        if value is None:
-            value = seen[frame] = fcurve.evaluate(frame)
-        out.append(value)
-    return out
+    try:
+        return [seen[frame] for frame in frames]
+    except KeyError:  # frames not evaluated yet
+        for frame in frames:
+            if frame not in seen:
+                seen[frame] = fcurve.evaluate(frame)
+    return [seen[frame] for frame in frames]
 
 
 def animated_values(values, curves, frame):

@@ -204,3 +204,35 @@ def test_walk_channels_lists_what_the_preview_writes():
     assert ("body", "location") in channels and ("body", "rotation_euler") in channels
     assert (legs[0].bones[0], "rotation_euler") in channels
     assert len(channels) == 3 + sum(len(leg.bones) for leg in legs)
+
+
+def test_remembered_curves_give_the_same_values_and_evaluate_each_frame_once():
+    """``user_channels.remembering`` (the bake's): the floats ``animated_values`` gives with plain curves, for one
+    frame and for arrays of frames, each curve evaluated once a frame however often it is asked."""
+    obj = bpy.data.objects.new("Remembered", None)
+    bpy.context.scene.collection.objects.link(obj)
+    for frame, x, z in ((1, 0.0, 0.3), (20, 2.5, -0.7), (45, 1.1, 0.9)):
+        obj.location = (x, 0.4, z)
+        obj.keyframe_insert("location", frame=frame)
+    plain = user_channels.animated_channels(obj)["location"]
+    calls = []
+
+    class Counting:
+        def __init__(self, fcurve):
+            self.fcurve = fcurve
+
+        def evaluate(self, frame):
+            calls.append(frame)
+            return self.fcurve.evaluate(frame)
+
+    remembered = user_channels.remembering({"location": {i: Counting(fc) for i, fc in plain.items()}})["location"]
+    base = (9.0, 9.0, 9.0, 9.0)  # a 4th component no curve animates stays
+    blocks = (np.arange(1, 30, dtype=np.float64), np.arange(1, 50), 17.5, 17.5, np.arange(25, 40, dtype=np.float64))
+    for frames in blocks:
+        want = user_channels.animated_values(base, plain, frames)
+        got = user_channels.animated_values(base, remembered, frames)
+        assert got[3] == 9.0
+        for a, b in zip(want, got, strict=True):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+        assert all(isinstance(b, np.ndarray) == isinstance(frames, np.ndarray) for b in got[:3])
+    assert len(calls) == 3 * len(set(np.arange(1, 50).tolist()) | {17.5})  # every frame once, per curve
