@@ -793,20 +793,22 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     stance = dive = None
     if rest_landing is not None:
         per = search.per_leg[idx]
+        radius, reach = per[:, _RADIUS], per[:, _REACH]
         # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
         # standing), until the foot is about its reach behind the rest point
         lead = aim - rest_landing
         lead[:, 2] = 0.0
         size = np.sqrt(_dot(lead, lead))
-        moving = size > 1e-6 * per[:, 0]
+        moving = size > 1e-6 * radius
         if np.count_nonzero(moving) == len(moving):
-            stance = (rest_landing, lead / size[:, None], per[:, 7])
+            stance = (rest_landing, lead / size[:, None], reach)
         else:
             ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
-            stance = (rest_landing, ahead, np.where(moving, per[:, 7], 0.0))
+            stance = (rest_landing, ahead, np.where(moving, reach, 0.0))
         if height is not None and not search.climb:
-            w = per[:, 8]
-            dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - per[:, 9]), w, per[:, 10])
+            w = per[:, _HEIGHT_WEIGHT]
+            dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - per[:, _ANKLE_HEIGHT]), w,
+                    per[:, _CROUCH])
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
                                                                        ground, dive=dive, stance=stance)
     if np.count_nonzero(good) == len(good):
@@ -1170,7 +1172,7 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     else:
         legs, hips, st = idx[rows], hip_landing[rows], None if start is None else start[rows]
     per = search.per_leg[legs]
-    radius, step_height, max_apex, knee = per[:, 0], per[:, 1], per[:, 2], per[:, 3:7]
+    radius, step_height, max_apex, knee = per[:, _RADIUS], per[:, _STEP_HEIGHT], per[:, _MAX_APEX], per[:, _KNEE]
     rh = search.ray_height
     ks = search.clearance_samples if start is not None else 0
     # the down-casts (the candidates' unless given, then those along the swings and beside them toward the hip) in
@@ -1450,8 +1452,7 @@ def _solve_key(c: WalkerConfig) -> tuple:
 
 
 def _single_batch(config: WalkerConfig) -> WalkerBatch:
-    batch = config.__dict__.get("_batch")  # (memo's own look-up, without building its lambda every step)
-    return memo(config, "_batch", lambda: WalkerBatch([config])) if batch is None else batch
+    return memo(config, "_batch", lambda: WalkerBatch([config]))
 
 
 def step(config: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: float, ground: Ground, *,
@@ -1626,8 +1627,7 @@ class _RigFloats:
 
 
 def _rig_floats(config: WalkerConfig) -> _RigFloats:
-    k = config.__dict__.get("_floats")  # (memo's own look-up, without building its lambda every frame)
-    return memo(config, "_floats", lambda: _RigFloats(config)) if k is None else k
+    return memo(config, "_floats", lambda: _RigFloats(config))
 
 
 # the state arrays ``_rig_frame`` reads as Python lists, in this order
@@ -1857,9 +1857,12 @@ def _search_lifts(b: WalkerBatch, lifts: list, grounds) -> list:
     round), all searches driven together. Returns per rig (ok, points, normals, apex) as lists, or None."""
     out = [None] * len(lifts)
     live = [r for r, request in enumerate(lifts) if request is not None]
-    groups: dict = {None: live} if len(live) == 1 else {}  # one rig lifting: its search alone
-    for r in live if len(live) > 1 else ():
-        groups.setdefault((_search_key(b.configs[r]), id(grounds[r])), []).append(r)
+    groups: dict = {}
+    if len(live) == 1:  # one rig lifting: its search alone
+        groups[None] = live
+    else:
+        for r in live:
+            groups.setdefault((_search_key(b.configs[r]), id(grounds[r])), []).append(r)
     members, gens = [], []
     for rigs in groups.values():
         cfg = b.configs[rigs[0]]
@@ -1920,10 +1923,15 @@ class _SearchLegs:
         self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
         self.crouch = np.asarray(legs.crouch, dtype=float)
         self.knee = np.asarray(legs.knee, dtype=float)
-        # the per-leg values ``_probe`` and ``_footholds_gen`` read, side by side (one gather for a search's legs):
-        # radius, step height, max apex, knee (4), reach, height weight, ankle height, crouch
+        # the per-leg values ``_probe`` and ``_footholds_gen`` read, side by side (one gather for a search's legs), in
+        # the order of the column indices below the class
         self.per_leg = np.column_stack([self.radius, self.step_height, self.max_apex, self.knee, self.reach,
                                         self.height_weight, self.ankle_height, self.crouch])
+
+
+# the columns of ``_SearchLegs.per_leg``
+_RADIUS, _STEP_HEIGHT, _MAX_APEX, _KNEE = 0, 1, 2, slice(3, 7)
+_REACH, _HEIGHT_WEIGHT, _ANKLE_HEIGHT, _CROUCH = 7, 8, 9, 10
 
 
 def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
