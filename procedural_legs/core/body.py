@@ -16,12 +16,14 @@ snap onto their target once within 1e-12 so a standing body comes to rest bit-fo
 One implementation, in Python floats (a rig's body is a handful of numbers: numpy's per-call cost would be most
 of the work): ``settle`` (the smoothed offset) and ``offset_body`` (the final body matrix) are what the walker
 calls for every rig every frame; ``update``, ``targets``, ``plane_normal`` and ``offset_matrix`` take and give
-arrays.
+arrays. A tilt's rotation (``tilt_rotation``) is computed once by whoever has the tilt and passed on to what turns
+by it (``settle_turned`` gives the new tilt's; ``offset_body``, ``tilt_rise``, ``keep_in_reach`` take it).
 """
 
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,8 +94,8 @@ def _rotvec_between(a, b):
     return (c[0] * k, c[1] * k, c[2] * k)
 
 
-def _targets(params: BodyParams, feet: list, rest: list, height: float, tilt):
-    """``targets`` on rows [x, y, z] (the planted legs) and three tilt floats."""
+def _targets(params: BodyParams, feet: list, rest: list, height: float, tilt, planes=None):
+    """``targets`` on rows [x, y, z] (the planted legs) and three tilt floats (``planes``: ``settle_turned``'s)."""
     hw, tw = params.height_weight, params.tilt_weight
     if not len(feet):
         return height, tuple(tilt)
@@ -104,7 +106,13 @@ def _targets(params: BodyParams, feet: list, rest: list, height: float, tilt):
         th = hw * (th / len(feet))
     tt = tuple(tilt)
     if tw != 0.0:
-        nf = _plane(feet)
+        if planes is None:
+            nf = _plane(feet)
+        else:  # the plane through the same feet rows as last time is last time's
+            kept, nf = planes
+            if kept is None or len(kept) != len(feet) or not all(map(operator.is_, kept, feet)):
+                nf = _plane(feet)
+                planes[:] = (feet, nf)
         nr = _plane(rest)
         if nf is not None and nr is not None:
             c0, c1, c2 = _rotvec_between(nr, nf)
@@ -155,27 +163,27 @@ def reach_cap(feet: list, hips: list, radii: list) -> float:
     return cap
 
 
-def _lowest(feet: list, rest: list, tilt, origin) -> float:
-    """The lowest planted foot's height against its rest point (rows [x, y, z]) under the body tilted by ``tilt``
-    about ``origin`` (``tilt_rise``)."""
-    rise = tilt_rise(tilt, origin, rest)
+def _lowest(feet: list, rest: list, rotation, origin) -> float:
+    """The lowest planted foot's height against its rest point (rows [x, y, z]) under the body tilted by the
+    ``tilt_rotation`` ``rotation`` about ``origin`` (``tilt_rise``)."""
+    rise = tilt_rise(None, origin, rest, rotation)
     return min(f[2] - r[2] - u for f, r, u in zip(feet, rest, rise, strict=True))
 
 
-def tilt_rise(tilt, origin, points: list) -> list:
+def tilt_rise(tilt, origin, points: list, rotation=None) -> list:
     """How much the rotation vector ``tilt`` about ``origin`` (three floats each) raises each of ``points`` (rows
     [x, y, z]): a pitched body carries the hips at one end up by that much, so the drop of a foot under them is
-    measured against its rest point raised by it (``settle``, ``keep_in_reach``, the walker's foothold dive)."""
-    turned = _turned(tilt, origin, points)
+    measured against its rest point raised by it (``settle``, ``keep_in_reach``, the walker's foothold dive).
+    ``rotation``: ``tilt_rotation(tilt)`` when the caller has it (None: computed here)."""
+    turned = _turned(tilt_rotation(tilt) if rotation is None else rotation, origin, points)
     return [0.0] * len(points) if turned is points else [t[2] - p[2] for t, p in zip(turned, points, strict=True)]
 
 
-def _turned(tilt, origin, points: list) -> list:
-    """``points`` (rows [x, y, z]) turned by the rotation vector ``tilt`` about ``origin`` (three floats each)."""
-    r = _tilt_rotation(tilt)
-    if r is None:
+def _turned(rotation, origin, points: list) -> list:
+    """``points`` (rows [x, y, z]) turned by the ``tilt_rotation`` ``rotation`` about ``origin`` (three floats)."""
+    if not rotation:
         return points
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rotation
     px, py, pz = origin
     out = []
     for x, y, z in points:
@@ -185,6 +193,13 @@ def _turned(tilt, origin, points: list) -> list:
 
 
 def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: float, reach=None):
+    """``settle_turned`` without the rotation: (height, tilt as three floats)."""
+    h, t, _ = settle_turned(params, feet, rest, height, tilt, dt, reach)
+    return h, t
+
+
+def settle_turned(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: float, reach=None,
+                  planes=None):
     """The smoothed body offset one frame on: (height, tilt as three floats), from the planted legs' feet and rest
     points (rows [x, y, z]) and last frame's height and tilt (three floats).
 
@@ -194,36 +209,42 @@ def settle(params: BodyParams, feet: list, rest: list, height: float, tilt, dt: 
     others'), the height aims lower, at ``reach_cap`` under this frame's tilt, but never below the lowest planted
     foot's drop, against its rest point under the tilted body (``tilt_rise``: a body pitched nose down on a slope
     carries its hind hips up, and comes down for the hind feet as far as they dropped below those hips): on level
-    ground (every foot as high as its rest point, no tilt) nothing changes; both times ``height_weight``."""
+    ground (every foot as high as its rest point, no tilt) nothing changes; both times ``height_weight``.
+
+    Returns (height, tilt as three floats, ``tilt_rotation`` of that tilt). ``planes``: None, or a list [None, None]
+    the caller keeps for one rig from frame to frame: the plane through ``feet`` is reused while the same rows (the
+    same list objects: a planted foot's row stays while it stands) come again."""
     if params.identity:
-        return 0.0, (0.0, 0.0, 0.0)
-    th, tt = _targets(params, feet, rest, height, tilt)
+        return 0.0, (0.0, 0.0, 0.0), ()
+    th, tt = _targets(params, feet, rest, height, tilt, planes)
     alpha = _alpha(dt, params.time_constant)
     (c0, c1, c2), (t0, t1, t2) = tilt, tt
     new_tilt = (_toward(c0, t0, alpha), _toward(c1, t1, alpha), _toward(c2, t2, alpha))
+    rotation = tilt_rotation(new_tilt)
     hw = params.height_weight
     if reach is not None and feet and hw != 0.0:
         hips, radii, origin = reach
-        cap = reach_cap(feet, _turned(new_tilt, origin, hips), radii)
+        cap = reach_cap(feet, _turned(rotation, origin, hips), radii)
         if hw * cap < th:
-            th = hw * max(_lowest(feet, rest, new_tilt, origin), cap)
-    return _toward(height, th, alpha), new_tilt
+            th = hw * max(_lowest(feet, rest, rotation, origin), cap)
+    return _toward(height, th, alpha), new_tilt, rotation
 
 
 def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list, rest: list, radii: list,
-                  height: float, tilt=(0.0, 0.0, 0.0), origin=(0.0, 0.0, 0.0)) -> np.ndarray:
+                  height: float, tilt=(0.0, 0.0, 0.0), origin=(0.0, 0.0, 0.0), rotation=None) -> np.ndarray:
     """``final`` (the offset body, 4x4) lowered so no planted foot is beyond its radius from its hip (the smoothed
     height must not pull a leg straight), by at most what takes the height offset ``height`` down to
     ``min(0, height_weight x the lowest planted foot's drop)``, against its rest point under the body tilted by
     ``tilt`` about ``origin`` (``tilt_rise``): a body is never pulled below its animated height on level ground.
     ``hips`` under ``final``; ``feet``, ``rest`` (under the animated body), ``hips``, ``radii``: the planted legs'
-    (rows)."""
+    (rows). ``rotation``: ``tilt_rotation(tilt)`` when the caller has it (None: computed here, if needed)."""
     if not feet:
         return final
     excess = -reach_cap(feet, hips, radii)  # (before the room: seldom a foot is beyond reach, and _lowest costs more)
     if not excess > 0.0:
         return final
-    room = height - min(0.0, params.height_weight * _lowest(feet, rest, tilt, origin))
+    low = _lowest(feet, rest, tilt_rotation(tilt) if rotation is None else rotation, origin)
+    room = height - min(0.0, params.height_weight * low)
     if not room > 0.0:
         return final
     out = np.array(final, copy=True)
@@ -231,12 +252,15 @@ def keep_in_reach(params: BodyParams, final: np.ndarray, hips: list, feet: list,
     return out
 
 
-def _rotation(x: float, y: float, z: float):
-    """``transforms.rotation_from_vector`` in floats: rows of the (3,3) rotation, or None for identity."""
+def tilt_rotation(tilt):
+    """``transforms.rotation_from_vector`` of the rotation vector ``tilt`` (three floats) in floats: rows of the (3,3)
+    rotation, or () for none (a zero vector). What turns by a tilt takes it from whoever has the tilt: compute it
+    once for each tilt."""
+    x, y, z = tilt
     theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-12:
         if theta == 0.0:
-            return None
+            return ()
         return ((1.0, -z, y), (z, 1.0, -x), (-y, x, 1.0))
     x, y, z = x / theta, y / theta, z / theta
     s, c = math.sin(theta), 1.0 - math.cos(theta)
@@ -245,36 +269,20 @@ def _rotation(x: float, y: float, z: float):
             (-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)))
 
 
-_last_rotation = (None, None)  # (tilt, _rotation of it): ``_tilt_rotation``'s last
-
-
-def _tilt_rotation(tilt):
-    """``_rotation`` of the rotation vector ``tilt`` (three floats); for a tuple, kept while the same tuple comes again:
-    the walker's frame turns the hips by the tilt ``settle`` gives, its final body by the same tuple, and the next frame
-    its estimate (the same object, so the same floats; a list could have changed since)."""
-    global _last_rotation
-    last = _last_rotation
-    if last[0] is tilt:
-        return last[1]
-    r = _rotation(*tilt)
-    if type(tilt) is tuple:
-        _last_rotation = (tilt, r)
-    return r
-
-
 _IDENTITY4 = np.eye(4)
 _IDENTITY4.setflags(write=False)
 
 
-def offset_body(height: float, tilt, m: np.ndarray, origin) -> np.ndarray:
+def offset_body(height: float, tilt, m: np.ndarray, origin, rotation=None) -> np.ndarray:
     """The offset (rotate by ``tilt`` about ``origin``, then lift by ``height`` along world +Z) applied to the
     animated body ``m`` (4,4): ``m`` itself when the offset is identity. ``tilt`` and ``origin`` (usually m's
-    translation) are three floats each."""
+    translation) are three floats each; ``rotation``: ``tilt_rotation(tilt)`` when the caller has it (None: computed
+    here)."""
     tx, ty, tz = tilt
     if height == 0.0 and tx == 0.0 and ty == 0.0 and tz == 0.0:
         return m
-    r = _tilt_rotation(tilt)
-    if r is None:
+    r = tilt_rotation(tilt) if rotation is None else rotation
+    if not r:
         lift = _IDENTITY4.copy()  # (the quickest way to a new 4x4 array)
         lift[2, 3] = height
         return _product(lift, m)

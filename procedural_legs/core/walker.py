@@ -1609,8 +1609,10 @@ class _RigFloats:
         # body.settle keeps planted feet within the planner's soft radii, body.keep_in_reach within its hard ones
         self.soft_radii = c.gait_params.stretch_soft.tolist()
         self.reach_radii = c.gait_params.stretch_hard.tolist()
-        self.last = None  # (state, its _STATE_LISTS) of the last state ``_rig_frame`` made for this config
+        self.last = None  # (state, its ``_state_lists``) of the last state ``_rig_frame`` made for this config
         self.planted = {}  # tuple of airborne flags -> ``planted_of``
+        self.planes = [None, None]  # body.settle_turned's plane through the planted feet, kept from frame to frame
+        self.turn = (None, None)  # the last tilt (tuple) ``_rig_frame`` made and its ``body.tilt_rotation``
 
     def planted_of(self, air: list):
         """The planted legs of the airborne flags ``air`` and their constants: (indices, hips under the body, soft
@@ -1732,6 +1734,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # 1. advance swings
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
+    s_turn = k.turn[1] if k.turn[0] is s_tilt else body_mod.tilt_rotation(s_tilt)  # (the tilt's rotation, once)
     # (one pass over the legs: progress, in the air, landed this frame, feet now and the planner's feet)
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
@@ -1758,7 +1761,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
     # planted feet but those that landed this frame
-    est = body_mod.offset_body(state.body_height, s_tilt, m, origin)
+    est = body_mod.offset_body(state.body_height, s_tilt, m, origin, s_turn)
     hips_est = _apply_list(ml if est is m else est.tolist(), k.hips)
     hip_vel = _velocities_at(vl, wl, origin, hips_est)
     phase, cycle, fast, plan_lift_cycle, idx, dur, aims, hip_landing, rest_landing = _lift(
@@ -1772,9 +1775,9 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
         yield None
     else:
         rest_lift = [rest_w[i] for i in idx]
+        rise = body_mod.tilt_rise(s_tilt, origin, rest_lift, s_turn)
         ok, pts, nrm, apx = yield (idx, aims, rest_lift, hip_landing, rest_landing, [feet_now[i] for i in idx],
-                                   [state.body_height + u for u in body_mod.tilt_rise(s_tilt, origin, rest_lift)],
-                                   [s_normals[i] for i in idx])
+                                   [state.body_height + u for u in rise], [s_normals[i] for i in idx])
         if not all(ok):
             for i, found in zip(idx, ok, strict=True):
                 if not found:
@@ -1814,15 +1817,15 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     on, hips_on, soft_on, hard_on = k.planted_of(air)
     fp = [feet[i] for i in on]
     rp = [rest_w[i] for i in on]
-    h, tilt = body_mod.settle(k.body_params, fp, rp, state.body_height, s_tilt, dt,
-                              (_apply_list(ml, hips_on), soft_on, origin) if on else None)
+    h, tilt, turn = body_mod.settle_turned(k.body_params, fp, rp, state.body_height, s_tilt, dt,
+                                           (_apply_list(ml, hips_on), soft_on, origin) if on else None, k.planes)
     settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
-    final = est if settled else body_mod.offset_body(h, tilt, m, origin)
+    final = est if settled else body_mod.offset_body(h, tilt, m, origin, turn)
     if final is m:
         final = np.array(final, copy=True)
     if on:
         final = body_mod.keep_in_reach(k.body_params, final, [hips_est[i] for i in on] if settled else _apply_list(
-            final.tolist(), hips_on), fp, rp, hard_on, h, tilt, origin)
+            final.tolist(), hips_on), fp, rp, hard_on, h, tilt, origin, turn)
     heights = bend = None
     if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
         heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
@@ -1848,6 +1851,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     if heights is not None:
         new.__dict__.update(spine_height=_frozen(heights), spine_bend=_frozen(bend))
     k.last = (new, [progress, du, ss, tg, ap, nr, sp, feet, lift_cycle_l, tilt])  # in _STATE_LISTS' order
+    k.turn = (tilt, turn)
     return new, (final, feet_a, planted, bend)
 
 

@@ -141,3 +141,33 @@ def test_a_pitched_body_comes_down_for_the_feet_under_the_end_it_carries_up():
     out = body.keep_in_reach(p, final, one, feet, feet, [0.5], 0.0, tilt, origin)
     assert out[2, 3] == pytest.approx(-np.sin(0.1))
     assert body.keep_in_reach(p, final, one, feet, feet, [0.5], 0.0) is final  # untilted: its drop is 0
+
+
+def test_settle_turned_gives_the_tilts_rotation_and_reuses_the_plane_of_the_same_feet_rows():
+    """``settle_turned`` is ``settle`` plus the rotation of the tilt it gives (``tilt_rotation``, what the offset body
+    turns by); with ``planes`` it keeps the plane through the feet for the next call with the same rows (the same
+    list objects) and fits afresh for other rows: the same numbers either way, bit for bit."""
+    p = body.BodyParams(1.0, 1.0, 0.05)
+    rng = np.random.default_rng(3)
+    rest = (REST + rng.normal(scale=0.02, size=REST.shape)).tolist()
+    hips = [[x, y, z + 0.5] for x, y, z in rest]
+    origin = (0.0, 0.0, 0.5)
+    feet = [[x, y, z + 0.1 * x - 0.05 * y] for x, y, z in rest]
+    planes = [None, None]
+    height, tilt = 0.0, (0.0, 0.0, 0.0)
+    for frame in range(6):
+        if frame == 3:  # a foot moved: new rows, a new plane
+            feet = [list(f) for f in feet]
+            feet[0][2] -= 0.03
+        h, t, r = body.settle_turned(p, feet, rest, height, tilt, 1 / 30, (hips, [0.6] * 5, origin), planes)
+        assert (h, t) == body.settle(p, feet, rest, height, tilt, 1 / 30, (hips, [0.6] * 5, origin))
+        assert r == body.tilt_rotation(t) and planes[0] is feet
+        np.testing.assert_allclose(np.array(r), tf.rotation_from_vector(np.array(t)), atol=1e-15)
+        height, tilt = h, t
+    assert planes[1] == body._plane(feet) and tilt != (0.0, 0.0, 0.0)
+    assert body.tilt_rotation((0.0, 0.0, 0.0)) == ()
+    # what turns by a tilt takes its rotation or computes it: the same numbers
+    m = tf.compose(tf.rotation_from_vector(np.array([0.0, 0.1, 0.3])), np.array([1.0, 2.0, 0.5]))
+    r = body.tilt_rotation(tilt)
+    assert body.offset_body(h, tilt, m, origin, r).tobytes() == body.offset_body(h, tilt, m, origin).tobytes()
+    assert body.tilt_rise(tilt, origin, rest, r) == body.tilt_rise(tilt, origin, rest)
