@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -288,9 +289,14 @@ def offset_body(height: float, tilt, m: np.ndarray, origin, rotation=None) -> np
         return _product(lift, m)
     px, py, pz = origin
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r
-    offset = np.array((a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz), b0, b1, b2, py - (b0 * px + b1 * py + b2 * pz),
-                       c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz) + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
+    # (read-only over the packed bytes, half np.array's cost from a tuple; only multiplied)
+    offset = np.frombuffer(_MATRIX(a0, a1, a2, px - (a0 * px + a1 * py + a2 * pz), b0, b1, b2,
+                                   py - (b0 * px + b1 * py + b2 * pz), c0, c1, c2, pz - (c0 * px + c1 * py + c2 * pz)
+                                   + height, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
     return _product(offset, m)
+
+
+_MATRIX = struct.Struct("16d").pack  # a 4x4 matrix's rows as bytes
 
 
 def _product(offset: np.ndarray, m: np.ndarray) -> np.ndarray:

@@ -1437,6 +1437,8 @@ class WalkerBatch:
         self.knee = cat(lambda c: c.knee).reshape(-1, 4)
         self.search_legs: dict = {}  # _search_key -> _SearchLegs
         self.climbing = [r for r, c in enumerate(cfgs) if c.surface == surface_mod.CLIMB]  # rigs in surface frames
+        # rigs whose frame ends in ``_step_rigs``: the legs' feet (``_feet_of``) or the IK targets within reach
+        self.ending = [r for r, c in enumerate(cfgs) if c.feet is not None or c.max_reach is not None]
         # FABRIK: rigs whose chains can share one solve (same settings and joint count)
         groups: dict = {}
         for r, c in enumerate(cfgs):
@@ -1534,7 +1536,8 @@ def _step_rigs(b: WalkerBatch, states, inputs, dt: float, grounds, solve: bool) 
         for r, found in enumerate(_search_lifts(b, lifts, grounds)):
             if found is not None:
                 out[r], bodies[r] = _finish(frames[r], found)
-    for r, c in enumerate(b.configs):
+    for r in b.ending:
+        c = b.configs[r]
         if c.feet is not None:  # the feet (ankles) of the legs that have one; the body is the frame's own
             out[r] = _feet_of(c, states[r], out[r], inputs[r], grounds[r])
             if bodies[r] is not None:
@@ -1615,16 +1618,16 @@ class _RigFloats:
         self.turn = (None, None)  # the last tilt (tuple) ``_rig_frame`` made and its ``body.tilt_rotation``
 
     def planted_of(self, air: list):
-        """The planted legs of the airborne flags ``air`` and their constants: (indices, hips under the body, soft
-        radii, hard radii), made once for each pattern of legs in the air."""
+        """The planted legs of the airborne flags ``air`` and their constants: (planted flags, indices, hips under the
+        body, soft radii, hard radii), made once for each pattern of legs in the air (shared: never changed)."""
         key = tuple(air)
         got = self.planted.get(key)
         if got is None:
             if len(self.planted) >= 256:  # (a rig of many legs: only the patterns of late)
                 self.planted.clear()
             on = [i for i, a in enumerate(air) if not a]
-            got = self.planted[key] = (on, [self.hips[i] for i in on], [self.soft_radii[i] for i in on],
-                                       [self.reach_radii[i] for i in on])
+            got = self.planted[key] = ([not a for a in air], on, [self.hips[i] for i in on],
+                                       [self.soft_radii[i] for i in on], [self.reach_radii[i] for i in on])
         return got
 
 
@@ -1739,25 +1742,26 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
     # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
-    progress, air, landed, feet_plan = [], [], [], []
+    # (the planted legs' entries as they are, then those of the legs in the air)
+    n = len(s_progress)
+    progress, feet_plan, air, landed = list(s_progress), list(s_feet), [False] * n, [False] * n
     feet_now = s_feet  # feet that landed are exactly on their targets
     animal = cfg.feet is not None
-    for i, (p, d) in enumerate(zip(s_progress, s_duration, strict=True)):
+    for i, p in enumerate(s_progress):
         if p < 1.0:
-            p = _advanced(p, dt / d)
-            a = p < 1.0
-            landed.append(not a)
-            if not a:
+            p = progress[i] = _advanced(p, dt / s_duration[i])
+            if p < 1.0:
+                air[i] = True
+                feet_plan[i] = s_target[i]
+            else:
+                landed[i] = True
                 if feet_now is s_feet:
                     feet_now = list(s_feet)
                 feet_now[i] = s_target[i]
-            feet_plan.append(s_target[i] if a or animal else s_feet[i])
-        else:
-            p, a = 1.0, False
-            landed.append(False)
-            feet_plan.append(s_feet[i])
-        progress.append(p)
-        air.append(a)
+                if animal:
+                    feet_plan[i] = s_target[i]
+        elif p != 1.0:  # (a progress past 1, or NaN: planted)
+            progress[i] = 1.0
 
     # 2. plan; the hips under this frame's body with last frame's offset, for the over-stretch prediction of the
     # planted feet but those that landed this frame
@@ -1805,21 +1809,23 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
+    moved = [i for i, x in enumerate(landed) if x]  # the rows of ``feet`` that are not the state's
     for i, p in enumerate(progress):
         if 0.0 < p < 1.0:
             if feet is feet_now:
                 feet = list(feet_now)
             feet[i] = swing.point(ss[i], tg[i], p, ap[i], k.curves[i]) if up is None else swing.point(
                 ss[i], tg[i], p, ap[i], k.curves[i], up[i].tolist())
+            moved.append(i)
 
     # 4. body offset from the planted feet, lowered again where it would pull a planted foot out of reach
-    planted = [not a for a in air]
-    on, hips_on, soft_on, hard_on = k.planted_of(air)
+    planted, on, hips_on, soft_on, hard_on = k.planted_of(air)
     fp = [feet[i] for i in on]
     rp = [rest_w[i] for i in on]
     h, tilt, turn = body_mod.settle_turned(k.body_params, fp, rp, state.body_height, s_tilt, dt,
                                            (_apply_list(ml, hips_on), soft_on, origin) if on else None, k.planes)
-    settled = _same_offset(h, tilt, state.body_height, s_tilt)  # last frame's offset again: the final body is est
+    # last frame's offset again: the final body is est
+    settled = h == state.body_height and _same_offset(h, tilt, state.body_height, s_tilt)
     final = est if settled else body_mod.offset_body(h, tilt, m, origin, turn)
     if final is m:
         final = np.array(final, copy=True)
@@ -1830,11 +1836,9 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     if cfg.spine is not None:  # each leg group carried by its own legs: the body's lift, the spine's bend
         heights, final, bend = _spine_of(cfg, state.spine_height.tolist(), m, final, feet, rest_w, planted, dt,
                                          k.body_params.time_constant, state.spine_bend.tolist())
-    feet_a = state.feet if feet is s_feet else np.array(feet)
+    feet_a = state.feet if feet is s_feet else _with_rows(state.feet, moved, feet)
 
     # 5. the state, its legs unsolved (the driver attaches the IK); what the IK needs
-    if feet_a is not state.feet:
-        feet_a.setflags(write=False)
     final.setflags(write=False)  # always a new array here (never ``m``)
     if progress == s_progress:
         progress, progress_a = s_progress, state.progress
