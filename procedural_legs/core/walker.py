@@ -1738,14 +1738,15 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
     lists = _state_lists(k, state)
     s_progress, s_duration, s_start, s_target, s_apex, s_normals, s_steps, s_feet, s_lift_cycle_l, s_tilt = lists
     s_turn = k.turn[1] if k.turn[0] is s_tilt else body_mod.tilt_rotation(s_tilt)  # (the tilt's rotation, once)
-    # (one pass over the legs: progress, in the air, landed this frame, feet now and the planner's feet)
+    # (progress, in the air, landed this frame, feet now and the planner's feet: the planted legs' entries as they
+    # are, then one pass over the legs in the air)
     # the planner sees an animal's foot that lands this frame where it lands (the bird's 2-frame swings: else
     # mid-swing, behind its target, so it stepped again at once); insects and robots as before (their last frame's
     # feet: with the landed feet, test_climb's spider walking up a wall tilted 0.21 rad off it on frames 200-250)
-    # (the planted legs' entries as they are, then those of the legs in the air)
     n = len(s_progress)
     progress, feet_plan, air, landed = list(s_progress), list(s_feet), [False] * n, [False] * n
     feet_now = s_feet  # feet that landed are exactly on their targets
+    moved = []  # the rows of the feet that will not be the state's: landed here, swinging below
     animal = cfg.feet is not None
     for i, p in enumerate(s_progress):
         if p < 1.0:
@@ -1758,6 +1759,7 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
                 if feet_now is s_feet:
                     feet_now = list(s_feet)
                 feet_now[i] = s_target[i]
+                moved.append(i)
                 if animal:
                     feet_plan[i] = s_target[i]
         elif p != 1.0:  # (a progress past 1, or NaN: planted)
@@ -1809,7 +1811,6 @@ def _rig_frame(cfg: WalkerConfig, state: WalkerState, inputs: BodyInput, dt: flo
 
     # 3. feet in the air follow their arcs; planted feet are copied bit-for-bit
     feet = feet_now
-    moved = [i for i, x in enumerate(landed) if x]  # the rows of ``feet`` that are not the state's
     for i, p in enumerate(progress):
         if 0.0 < p < 1.0:
             if feet is feet_now:
