@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import struct
 from collections.abc import Callable, Sequence
@@ -63,7 +64,6 @@ from .transforms import (
     apply,
     apply_vectors,
     body_velocities,
-    cross,
     horizontal,
     inverse_rigid,
     memo,
@@ -74,7 +74,8 @@ from .transforms import (
 Ground = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 _DOWN = np.array([0.0, 0.0, -1.0])
-_dot = fabrik._dot  # row-wise dot products of (N,3) arrays: np.einsum's own numbers, without its Python wrapper
+# row-wise dot products of (N,3) arrays: fabrik._dot's numbers (its (N,3) case), called without a Python frame
+_dot = functools.partial(fabrik._einsum, "ij,ij->i")
 
 LIMIT_FRAMES = ("BODY", "LEG")
 _RETRY_FRACTIONS = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])  # aim -> rest point
@@ -790,27 +791,25 @@ def _footholds_gen(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: 
     if search.climb and fan:
         return (yield from _reach_toward(search, idx, aim, rest, hip_landing, ground, rest_landing, start, height,
                                          leaving))
-    stance = dive = None
+    stance = dive = legs = None
     if rest_landing is not None:
-        per = search.per_leg[idx]
-        radius, reach = per[:, _RADIUS], per[:, _REACH]
+        legs = _leg_rows(search, idx)
         # where the body goes while the foot stands: along the aim's lead over the rest point at landing (none
         # standing), until the foot is about its reach behind the rest point
         lead = aim - rest_landing
         lead[:, 2] = 0.0
         size = np.sqrt(_dot(lead, lead))
-        moving = size > 1e-6 * radius
+        moving = size > legs.still
         if np.count_nonzero(moving) == len(moving):
-            stance = (rest_landing, lead / size[:, None], reach)
+            stance = (rest_landing, lead / size[:, None], legs.reach)
         else:
             ahead = np.where(moving[:, None], lead / np.where(moving, size, 1.0)[:, None], 0.0)
-            stance = (rest_landing, ahead, np.where(moving, reach, 0.0))
+            stance = (rest_landing, ahead, np.where(moving, legs.reach, 0.0))
         if height is not None and not search.climb:
-            w = per[:, _HEIGHT_WEIGHT]
-            dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - per[:, _ANKLE_HEIGHT]), w,
-                    per[:, _CROUCH])
+            w = legs.height_weight
+            dive = (np.asarray(height, dtype=float) + w * (rest_landing[:, 2] - legs.ankle_height), w, legs.crouch)
     good, pts, nrm, apex, wall, wall_pts, wall_nrm = yield from _probe(search, idx, aim, None, hip_landing, start,
-                                                                       ground, dive=dive, stance=stance)
+                                                                       ground, dive=dive, stance=stance, per=legs)
     if np.count_nonzero(good) == len(good):
         return good, pts, nrm, apex
     ok = good.copy()
@@ -856,6 +855,7 @@ def _swing_only(search: _SearchLegs) -> _SearchLegs:
     if found is None:
         found = copy.copy(search)
         found.ledge_search = found.leg_clearance = False
+        found.leg_rows = {}  # its rounds' layout differs (no casts beside the swing)
         search._swing_only = found
     return found
 
@@ -898,7 +898,7 @@ def _reach_toward(search: _SearchLegs, idx: np.ndarray, aim: np.ndarray, rest: n
             rest_l = np.concatenate([(rest if rest_landing is None else rest_landing)[rows]] * 2)
             knees = _knee_ends(np.tile(search.knee[idx[rows]], (2, 1)), p, q, hips, rest_l)
             good = yield from _lip_clear(good, p, q, hips, ground, search.clearance_margin)
-            good = yield from _chord_clear(good, p, q, [hips, knees], ground, search.cast_length)
+            good = yield from _chord_clear(good, p, q, np.concatenate([hips, knees]), ground, search.cast_length)
         took = np.zeros(k, bool)
         for j in (0, 1):
             gj, pj, qj = good[j * k:(j + 1) * k] & ~took, p[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
@@ -1108,30 +1108,41 @@ def _rest_knees(c: WalkerConfig) -> np.ndarray:
     return out
 
 
-def _knee_ends(knee: np.ndarray, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """(N,3) where a leg's last segment (``knee``: rows of ``WalkerConfig.knee``) ends, standing on footholds
-    ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid out around
-    the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment from the
-    foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
-    n = len(knee)
+class _Knees:
+    """Rows of ``WalkerConfig.knee`` laid out for ``_knee_ends``: each column spread to the (N,3) rows it scales (no
+    broadcasting a call) and the constants it compares with as rows, made once (a ``_LegRows`` keeps its legs')."""
+
+    __slots__ = ("across", "side", "up", "up_z", "length", "has", "tiny", "one", "zero")
+
+    def __init__(self, knee: np.ndarray):
+        knee = np.asarray(knee, dtype=float)
+        self.across, self.side, self.up = (np.repeat(knee[:, j:j + 1], 3, axis=1) for j in range(3))
+        self.up_z, self.length = knee[:, 2].copy(), knee[:, 3].copy()
+        self.has = self.length > 0.0  # a leg with a knee
+        self.tiny, self.one, self.zero = np.full(len(knee), 1e-9), np.ones(len(knee)), np.zeros(len(knee))
+
+
+def _knee_ends(knee, pts: np.ndarray, nrm: np.ndarray, hips: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """(N,3) where a leg's last segment (``knee``: rows of ``WalkerConfig.knee``, or their ``_Knees``) ends, standing
+    on footholds ``pts`` (normals ``nrm``) with its hip at ``hips`` and its rest point at ``rest``: the rest knee laid
+    out around the hip in the foothold's frame (up its normal, forward the rest point's way from the hip), the segment
+    from the foothold toward it (the IK's first pass from a rest seed, which bends the same way). NaN rows: none."""
+    k = knee if isinstance(knee, _Knees) else _Knees(knee)
     rest_off = rest - hips
     rest_up = _dot(rest_off, nrm)
     way = rest_off - nrm * rest_up[:, None]
     size = np.sqrt(_dot(way, way))
-    ok = (size > 1e-9) & (knee[:, 3] > 0.0)
-    way = way / (size if np.count_nonzero(ok) == n else np.where(ok, size, 1.0))[:, None]
-    at = hips + knee[:, :1] * way + knee[:, 1:2] * cross(nrm, way) + knee[:, 2:3] * nrm
+    ok = (size > k.tiny) & k.has
+    way = way / np.where(ok, size, k.one)[:, None]
+    at = hips + k.across * way + k.side * fabrik._cross(nrm, way) + k.up * nrm
     # never lower over the foothold than the rest knee stands over the rest point: a foothold above it (a step's top
     # before the body rises) bends the knee up, it does not sink the knee into the step
-    low = (knee[:, 2] - rest_up) - _dot(at - pts, nrm)
-    at = at + np.maximum(low, 0.0)[:, None] * nrm
+    low = (k.up_z - rest_up) - _dot(at - pts, nrm)
+    at = at + np.maximum(low, k.zero)[:, None] * nrm
     seg = at - pts
     span = np.sqrt(_dot(seg, seg))
-    ok &= span > 1e-9
-    if np.count_nonzero(ok) == n:  # every row has its segment (the usual case)
-        return pts + seg * (knee[:, 3] / span)[:, None]
-    end = pts + seg * (knee[:, 3] / np.where(ok, span, 1.0))[:, None]
-    return np.where(ok[:, None], end, np.nan)
+    ok &= span > k.tiny
+    return np.where(ok[:, None], pts + seg * (k.length / np.where(ok, span, k.one))[:, None], np.nan)
 
 
 def _down_rays(n: int) -> np.ndarray:
@@ -1143,7 +1154,7 @@ def _down_rays(n: int) -> np.ndarray:
 
 def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndarray, hip_landing: np.ndarray,
            start: np.ndarray | None, ground: Ground, down: tuple | None = None, dive: tuple | None = None,
-           stance: tuple | None = None):
+           stance: tuple | None = None, per: _LegRows | None = None):
     """Check candidate footholds ``cand`` (N,3) of the lifting legs ``idx[rows]`` (``rows`` index
     ``hip_landing`` (m,3) / ``start`` (m,3); None: one candidate per lifting leg), all in one round of ground
     calls:
@@ -1164,6 +1175,8 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
       behind its rest point a foot lifts (its reach)) the line to where the hip will be when the foot lifts
       again is cast too: the hip at landing moved on by the candidate's lead plus that reach.
 
+    ``per``: the candidates' ``_LegRows`` where the caller has them (one candidate per lifting leg).
+
     Returns (good (N,), points (N,3), normals (N,3), apex (N,) m, wall (N,) bool, wall points and wall
     normals (N,3)). A generator like ``_footholds_gen``."""
     n = len(cand)
@@ -1171,77 +1184,78 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         legs, hips, st = idx, hip_landing, start
     else:
         legs, hips, st = idx[rows], hip_landing[rows], None if start is None else start[rows]
-    per = search.per_leg[legs]
-    radius, step_height, max_apex, knee = per[:, _RADIUS], per[:, _STEP_HEIGHT], per[:, _MAX_APEX], per[:, _KNEE]
-    rh = search.ray_height
+    per = _leg_rows(search, legs) if per is None else per
     ks = search.clearance_samples if start is not None else 0
-    # the down-casts (the candidates' unless given, then those along the swings and beside them toward the hip) in
-    # one call, laid out in one array; the horizontal casts (short, and not straight down: a heightfield marches
-    # them, so their own max_distance keeps that cheap) in another
-    requests = []
-    if ks > 0 or down is None:
-        first = n if down is None else 0
-        nk = n * ks
-        under = len(_UNDER_LEG) if ks > 0 and search.leg_clearance else 0
-        origins = np.empty((first + (1 + under) * nk, 3))
-        dists = np.empty(len(origins))
-        if first:
-            origins[:n] = cand
-            origins[:n] += search.ray_up
-            dists[:n] = search.cast_length
-        if ks > 0:
-            sp = origins[first:first + nk]
-            sp[:] = swing.sample_points(st, cand, ks).reshape(-1, 3)
-            above = (np.maximum(st[:, 2], cand[:, 2]).repeat(ks) - sp[:, 2]) + rh
-            sp[:, 2] += above
-            dists[first:first + nk] = above + 2.0 * search.max_ray_distance
-            if under:  # the ground under the leg beside the path: toward the hip at landing
-                toward = hips.repeat(ks, axis=0) - sp
-                toward[:, 2] = 0.0
-                np.add(sp, _UNDER_LEG[:, None, None] * toward, out=origins[first + nk:].reshape(under, nk, 3))
-                dists[first + nk:].reshape(under, nk)[:] = dists[first:first + nk]
-        requests.append((ground, "down", origins, _down_rays(len(origins)), dists))
-    side = None  # the rows cast sideways: None (none), True (all), or their indices
+    # every ray of the round laid out in one array: the down-casts (the candidates' unless given, then those along
+    # the swings and beside them toward the hip), then the horizontal casts from the hips; they go out as one call
+    # on an exact ground, else as two (a heightfield marches the horizontal ones: their own max_distance keeps that
+    # cheap)
+    first = n if down is None else 0
+    nk = n * ks
+    under = len(_UNDER_LEG) if ks > 0 and search.leg_clearance else 0
+    nd = first + (1 + under) * nk
+    total = nd + (n if search.ledge_search else 0)
+    origins, dirs, dists = np.empty((total, 3)), np.empty((total, 3)), np.empty(total)
+    dirs[:nd] = per.down[:nd]
+    if first:
+        np.add(cand, per.ray_up, out=origins[:n])
+        dists[:n] = search.cast_length
+    if ks > 0:
+        sp = origins[first:first + nk]
+        sp[:] = swing.sample_points(st, cand, ks).reshape(-1, 3)
+        above = (np.maximum(st[:, 2], cand[:, 2]).repeat(ks) - sp[:, 2]) + per.ray_height
+        sp[:, 2] += above
+        np.add(above, per.beyond, out=dists[first:first + nk])
+        if under:  # the ground under the leg beside the path: toward the hip at landing
+            toward = hips.repeat(ks, axis=0) - sp
+            toward[:, 2] = 0.0
+            for j, share in enumerate(per.under, 1):
+                np.add(sp, share * toward, out=origins[first + j * nk:first + (j + 1) * nk])
+                dists[first + j * nk:first + (j + 1) * nk] = dists[first:first + nk]
+    side = None  # the rows cast sideways: None (none), True (all), or a mask
     if search.ledge_search:
         across = cand - hips
         across[:, 2] = 0.0
         span = np.sqrt(_dot(across, across))
-        cast_side = span > 1e-9
-        count = np.count_nonzero(cast_side)
-        if count == n:
+        side = span > 1e-9
+        origins[nd:] = hips
+        dists[nd:] = span
+        np.divide(across, np.maximum(span, per.tiny)[:, None], out=dirs[nd:])  # the rows not cast are dropped
+        if np.count_nonzero(side) == n:
             side = True
-            requests.append((ground, "side", hips, across / span[:, None], span))
-        elif count:
-            side = cast_side.nonzero()[0]
-            requests.append((ground, "side", hips[side], across[side] / span[side, None], span[side]))
-    results = yield requests
-    if down is None:
+        else:  # a candidate straight out from its hip casts none
+            keep = np.ones(total, bool)
+            keep[nd:] = side
+            origins, dirs, dists = origins[keep], dirs[keep], dists[keep]
+    parts = [(kind, a, b) for kind, a, b in (("down", 0, nd), ("side", nd, len(origins))) if b > a]
+    if len(parts) == 2 and _exact(ground):
+        parts = [("round", 0, len(origins))]
+    results = yield [(ground, kind, origins[a:b], dirs[a:b], dists[a:b]) for kind, a, b in parts]
+    if len(results) == 1:
         hit_all, pts_all, nrm_all = results[0]
+    elif results:
+        hit_all, pts_all, nrm_all = (np.concatenate(x) for x in zip(*results, strict=True))
+    if down is None:
         hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
-        hit_along, z_along = hit_all[n:], pts_all[n:, 2]
     else:
         hit, pts, nrm = down
-        if ks > 0:
-            hit_along, z_along = results[0][0], results[0][1][:, 2]
     if side is True:
-        w_hit, wall_pts, wall_nrm = results[-1]
-        wall = w_hit & (wall_nrm[:, 2] < search.cos_limit)
+        wall_pts, wall_nrm = pts_all[nd:], nrm_all[nd:]
+        wall = hit_all[nd:] & (wall_nrm[:, 2] < per.cos_limit)
     else:
         wall = np.zeros(n, dtype=bool)
         wall_pts = np.zeros((n, 3))
         wall_nrm = np.zeros((n, 3))
-        if side is not None:
-            w_hit, w_pts, w_nrm = results[-1]
-            wall[side] = w_hit & (w_nrm[:, 2] < search.cos_limit)
-            wall_pts[side] = w_pts
-            wall_nrm[side] = w_nrm
-    good = hit & (nrm[:, 2] >= search.cos_limit) & _in_reach(pts, hips, radius, dive, rows)
+        if side is not None and len(origins) > nd:
+            wall_pts[side] = pts_all[nd:]
+            wall_nrm[side] = nrm_all[nd:]
+            wall[side] = hit_all[nd:] & (nrm_all[nd:, 2] < search.cos_limit)
+    good = hit & (nrm[:, 2] >= per.cos_limit) & _in_reach(pts, hips, per.radius, dive, rows)
     if side is not None:
         good &= ~wall
-    apex = step_height
+    apex = per.step_height
     if ks > 0:
-        every = np.count_nonzero(hit_along) == len(hit_along)
-        heights = (z_along.copy() if every else np.where(hit_along, z_along, -np.inf)).reshape(-1, n, ks)
+        heights = np.where(hit_all[first:nd], pts_all[first:nd, 2], per.no_ground[:nd - first]).reshape(-1, n, ks)
         if under:
             # a line from the foot to the hip clears ground z at a fraction f of the way toward the hip when the
             # foot is at least (z - f * hip z) / (1 - f) high: that much ground under the path (the leg, its
@@ -1249,28 +1263,31 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
             beside = heights[1:]
             beside -= _UNDER_LEG[:, None, None] * hips[None, :, 2:3]
             beside /= _UNDER_LEG_REST
-        heights = np.maximum.reduce(heights, axis=0)
+        heights, *more = heights
+        for h in more:  # the highest of each sample's (np.maximum.reduce's order, without its overhead)
+            heights = np.maximum(heights, h)
         if search.climb:
             # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
             # behind, higher over the path than any arc could rise) are no obstacle on the way
-            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + max_apex[:, None]
+            top = np.maximum(st[:, 2], np.where(hit, pts[:, 2], cand[:, 2]))[:, None] + per.max_apex[:, None]
             heights = np.where(heights > top, -np.inf, heights)
-        target = pts if np.count_nonzero(hit) == n else np.where(hit[:, None], pts, cand)
-        need = swing.clearance_apex(st, target, heights, apex, search.swing_curve[legs],
+        need = swing.clearance_apex(st, np.where(hit[:, None], pts, cand), heights, apex, per.codes,
                                     margin=search.clearance_margin)
-        good &= need <= max_apex + 1e-12
-        apex = np.minimum(need, max_apex)
+        good &= need <= per.apex_cap
+        apex = np.minimum(need, per.max_apex)
     if search.leg_clearance:
-        ends = [hips]
+        ends = hips
         if stance is not None:
             rest_l, ahead, reach = stance if rows is None else (x[rows] for x in stance)
-            travel = np.maximum(_dot(cand - rest_l, ahead) + reach, 0.0)
+            travel = np.maximum(_dot(cand - rest_l, ahead) + reach, per.zero)
             moved = ahead * travel[:, None]
-            hips_later = hips + moved
-            # both knees (at landing, when the foot lifts again) in one call: its rows are computed alike
-            knees = _knee_ends(np.concatenate([knee, knee]), np.concatenate([pts, pts]), np.concatenate([nrm, nrm]),
-                               np.concatenate([hips, hips_later]), np.concatenate([rest_l, rest_l + moved]))
-            ends += [hips_later, knees[:n], knees[n:]]
+            # the leg at landing and when the foot lifts again (the hip moved on by ``moved``), its rows in one array:
+            # both knees in one call
+            hips2, pts2, nrm2, rest2 = np.concatenate([hips, hips, pts, pts, nrm, nrm, rest_l, rest_l]).reshape(
+                4, 2 * n, 3)
+            hips2[n:] += moved
+            rest2[n:] += moved
+            ends = np.concatenate([hips2, _knee_ends(per.knee2, pts2, nrm2, hips2, rest2)])
         good = yield from _chord_clear(good, pts, nrm, ends, ground, search.cast_length)
     return good, pts, nrm, apex, wall, wall_pts, wall_nrm
 
@@ -1280,22 +1297,23 @@ _UNDER_LEG_REST = 1.0 - _UNDER_LEG[:, None, None]  # what is left of the way the
 _CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
 
 
-def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: list, ground: Ground, cast: float):
-    """``good`` with the candidates whose line from just above the foothold to any of ``ends`` ((N,3) each, NaN
-    rows: none; the hip at landing, where it will be when the foot lifts again, the leg's last segment at both)
-    hits the environment refused (``_lines_hit``: one round of casts, only for the good ones)."""
+def _chord_clear(good: np.ndarray, pts: np.ndarray, nrm: np.ndarray, ends: np.ndarray, ground: Ground, cast: float):
+    """``good`` with the candidates whose line from just above the foothold to any of ``ends`` ((k*N,3): k blocks of N
+    rows, NaN rows: none; the hip at landing, where it will be when the foot lifts again, the leg's last segment at
+    both) hits the environment refused (``_lines_hit``: one round of casts, only for the good ones)."""
     rows = good.nonzero()[0]
     if not len(rows):
         return good
-    if len(rows) == len(good):  # all good (the usual case): their rows as they are
-        start, ends = pts + _CHORD_LIFT * nrm, np.concatenate(ends)
-    else:
-        start, ends = pts[rows] + _CHORD_LIFT * nrm[rows], np.concatenate([e[rows] for e in ends])
-    hit, _ = yield from _lines_hit(np.concatenate([start] * (len(ends) // len(rows))), ends, ground, cast)
+    n = len(good)
+    k = len(ends) // n
+    start = pts + _CHORD_LIFT * nrm
+    if len(rows) < n:  # the good ones' rows of every block
+        start, ends = start[rows], ends.reshape(k, n, 3)[:, rows].reshape(-1, 3)
+    hit, _ = yield from _lines_hit(np.concatenate([start] * k), ends, ground, cast)
     if not np.count_nonzero(hit):
         return good
     good = good.copy()
-    good[np.concatenate([rows] * (len(hit) // len(rows)))[hit]] = False
+    good[np.concatenate([rows] * k)[hit]] = False
     return good
 
 
@@ -1307,18 +1325,18 @@ def _lines_hit(origins: np.ndarray, ends: np.ndarray, ground: Ground, cast: floa
     span = ends - origins
     length = np.sqrt(_dot(span, span))
     cast_rows = np.isfinite(length) & (length > 1e-9)
-    count = np.count_nonzero(cast_rows)
-    if count == len(origins):  # every line cast (the usual case): no rows picked out and put back
-        (h, p, _), = yield [(ground, ("chord", cast), origins, span / length[:, None], float(cast))]
-        return h & (_dot(p - origins, span) < length * length), p
+    # the lines cast: every row as it is (the usual case), else the rows picked out and their answers put back
+    rows = None if np.count_nonzero(cast_rows) == len(origins) else cast_rows.nonzero()[0]
+    o, d, size = (origins, span, length) if rows is None else (origins[rows], span[rows], length[rows])
+    if len(o):
+        (h, p, _), = yield [(ground, ("chord", cast), o, d / size[:, None], float(cast))]
+        h = h & (_dot(p - o, d) < size * size)
+    else:
+        h, p = np.zeros(0, bool), np.zeros((0, 3))
+    if rows is None:
+        return h, p
     hit, at = np.zeros(len(origins), bool), np.zeros((len(origins), 3))
-    if not count:
-        return hit, at
-    rows = cast_rows.nonzero()[0]
-    o, d, size = origins[rows], span[rows], length[rows]
-    (h, p, _), = yield [(ground, ("chord", cast), o, d / size[:, None], float(cast))]
-    hit[rows] = h & (_dot(p - o, d) < size * size)
-    at[rows] = p
+    hit[rows], at[rows] = h, p
     return hit, at
 
 
@@ -1927,11 +1945,62 @@ class _SearchLegs:
         # the order of the column indices below the class
         self.per_leg = np.column_stack([self.radius, self.step_height, self.max_apex, self.knee, self.reach,
                                         self.height_weight, self.ankle_height, self.crouch])
+        self.leg_rows: dict = {}  # the legs' bytes -> their ``_LegRows`` (``_leg_rows``)
 
 
 # the columns of ``_SearchLegs.per_leg``
 _RADIUS, _STEP_HEIGHT, _MAX_APEX, _KNEE = 0, 1, 2, slice(3, 7)
 _REACH, _HEIGHT_WEIGHT, _ANKLE_HEIGHT, _CROUCH = 7, 8, 9, 10
+_LEG_ROWS_KEPT = 64  # leg sets whose ``_LegRows`` a search keeps: one rig's few sets, again and again
+_LEG_ROWS_KEPT_LEGS = 24  # ... of at most this many legs (many rigs' stacked sets differ from frame to frame)
+
+
+class _LegRows:
+    """The per-leg values of one set of a search's legs (one row per lifting leg or candidate, in order), gathered
+    once per set and kept by the search (``_leg_rows``): a rig's legs lift in the same few sets again and again, so a
+    search's gathers and the constants derived from them are made once, not every search and round. Read-only."""
+
+    __slots__ = ("radius", "step_height", "max_apex", "knee", "reach", "height_weight", "ankle_height", "crouch",
+                 "codes", "still", "apex_cap", "zero", "tiny", "cos_limit", "ray_up", "down", "ray_height", "beyond",
+                 "no_ground", "under", "knee2")
+
+    def __init__(self, search: _SearchLegs, legs: np.ndarray):
+        per = search.per_leg[legs]
+        self.radius, self.step_height, self.max_apex, self.knee = (per[:, _RADIUS], per[:, _STEP_HEIGHT],
+                                                                   per[:, _MAX_APEX], per[:, _KNEE])
+        self.reach, self.height_weight = per[:, _REACH], per[:, _HEIGHT_WEIGHT]
+        self.ankle_height, self.crouch = per[:, _ANKLE_HEIGHT], per[:, _CROUCH]
+        self.codes = search.swing_curve[legs]
+        self.still = 1e-6 * self.radius  # a lead this short over the rest point at landing: the body stands
+        self.apex_cap = self.max_apex + 1e-12  # the highest apex a swing may need
+        # the search's constants as rows of ``_probe``'s round (same-shaped operands: no broadcasting a call)
+        n, ks = len(legs), search.clearance_samples
+        nk = n * ks
+        under = len(_UNDER_LEG) if ks > 0 and search.leg_clearance else 0
+        self.zero, self.tiny, self.cos_limit = np.zeros(n), np.full(n, 1e-9), np.full(n, search.cos_limit)
+        self.ray_up = np.tile(search.ray_up, (n, 1))
+        self.down = np.tile(_DOWN, (n + (1 + under) * nk, 1))  # the round's down-cast directions
+        self.ray_height, self.beyond = np.full(nk, search.ray_height), np.full(nk, 2.0 * search.max_ray_distance)
+        self.no_ground = np.full((1 + under) * nk, -np.inf)  # a sample's height where its ray hits nothing
+        self.under = [np.full((nk, 3), share) for share in _UNDER_LEG[:under]]
+        for name in self.__slots__[:-2]:
+            getattr(self, name).setflags(write=False)
+        for a in self.under:
+            a.setflags(write=False)
+        self.knee2 = _Knees(np.concatenate([self.knee, self.knee]))  # each leg's knee at landing, when it lifts again
+
+
+def _leg_rows(search: _SearchLegs, legs: np.ndarray) -> _LegRows:
+    """``search``'s ``_LegRows`` of its legs ``legs`` (intp)."""
+    if len(legs) > _LEG_ROWS_KEPT_LEGS:
+        return _LegRows(search, legs)
+    key = legs.tobytes()
+    found = search.leg_rows.get(key)
+    if found is None:
+        if len(search.leg_rows) >= _LEG_ROWS_KEPT:
+            search.leg_rows.clear()
+        found = search.leg_rows[key] = _LegRows(search, legs)
+    return found
 
 
 def _search_legs(b: WalkerBatch, c: WalkerConfig) -> _SearchLegs:
