@@ -1255,17 +1255,19 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
         good &= ~wall
     apex = per.step_height
     if ks > 0:
-        heights = np.where(hit_all[first:nd], pts_all[first:nd, 2], per.no_ground[:nd - first]).reshape(-1, n, ks)
+        heights = np.where(hit_all[first:nd], pts_all[first:nd, 2], per.no_ground[:nd - first])
+        top = heights[:nk]
         if under:
             # a line from the foot to the hip clears ground z at a fraction f of the way toward the hip when the
             # foot is at least (z - f * hip z) / (1 - f) high: that much ground under the path (the leg, its
-            # knees up, is above the line)
-            beside = heights[1:]
-            beside -= _UNDER_LEG[:, None, None] * hips[None, :, 2:3]
-            beside /= _UNDER_LEG_REST
-        heights, *more = heights
-        for h in more:  # the highest of each sample's (np.maximum.reduce's order, without its overhead)
-            heights = np.maximum(heights, h)
+            # knees up, is above the line); each sample takes the highest of its three
+            hip_z = hips[:, 2].repeat(ks)
+            for j, (share, rest) in enumerate(per.under_z, 1):
+                beside = heights[j * nk:(j + 1) * nk]
+                beside -= share * hip_z
+                beside /= rest
+                top = np.maximum(top, beside)
+        heights = top.reshape(n, ks)
         if search.climb:
             # seen from a surface frame turning over an edge, the surface left lies behind the path: its hits (from
             # behind, higher over the path than any arc could rise) are no obstacle on the way
@@ -1293,7 +1295,6 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
 
 
 _UNDER_LEG = np.array([0.15, 0.4])  # the swing's ground samples beside the path: fractions of the way to the hip
-_UNDER_LEG_REST = 1.0 - _UNDER_LEG[:, None, None]  # what is left of the way there
 _CHORD_LIFT = 2e-3  # m above a foothold (along its normal) the leg-clearance cast starts
 
 
@@ -1962,7 +1963,7 @@ class _LegRows:
 
     __slots__ = ("radius", "step_height", "max_apex", "knee", "reach", "height_weight", "ankle_height", "crouch",
                  "codes", "still", "apex_cap", "zero", "tiny", "cos_limit", "ray_up", "down", "ray_height", "beyond",
-                 "no_ground", "under", "knee2")
+                 "no_ground", "under", "under_z", "knee2")
 
     def __init__(self, search: _SearchLegs, legs: np.ndarray):
         per = search.per_leg[legs]
@@ -1983,9 +1984,10 @@ class _LegRows:
         self.ray_height, self.beyond = np.full(nk, search.ray_height), np.full(nk, 2.0 * search.max_ray_distance)
         self.no_ground = np.full((1 + under) * nk, -np.inf)  # a sample's height where its ray hits nothing
         self.under = [np.full((nk, 3), share) for share in _UNDER_LEG[:under]]
-        for name in self.__slots__[:-2]:
+        self.under_z = [(np.full(nk, share), np.full(nk, 1.0 - share)) for share in _UNDER_LEG[:under]]
+        for name in self.__slots__[:-3]:
             getattr(self, name).setflags(write=False)
-        for a in self.under:
+        for a in self.under + [x for pair in self.under_z for x in pair]:
             a.setflags(write=False)
         self.knee2 = _Knees(np.concatenate([self.knee, self.knee]))  # each leg's knee at landing, when it lifts again
 
