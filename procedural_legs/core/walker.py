@@ -1233,8 +1233,9 @@ def _probe(search: _SearchLegs, idx: np.ndarray, cand: np.ndarray, rows: np.ndar
     results = yield [(ground, kind, origins[a:b], dirs[a:b], dists[a:b]) for kind, a, b in parts]
     if len(results) == 1:
         hit_all, pts_all, nrm_all = results[0]
-    elif results:
-        hit_all, pts_all, nrm_all = (np.concatenate(x) for x in zip(*results, strict=True))
+    else:  # two slices (or no ray at all)
+        hit_all, pts_all, nrm_all = ((np.concatenate(x) for x in zip(*results, strict=True)) if results else
+                                     (np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))))
     if down is None:
         hit, pts, nrm = hit_all[:n], pts_all[:n], nrm_all[:n]
     else:
