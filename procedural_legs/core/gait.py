@@ -555,17 +555,19 @@ class _PlanFloats:
             # soft radius within horizon + dt cannot leave the hard one within dt, whatever the rounding
             self.nested = [(s == h or s <= h * (1.0 - 1e-9)) and t >= 0.0
                            for s, h, t in zip(self.soft, self.hard, self.horizon, strict=True)]
+            self.stretch = list(zip(self.soft, self.hard, self.full, self.horizon, self.nested, strict=True))
 
 
-    def free(self, air: list) -> tuple[list, list]:
-        """(per leg whether a neighbour is in the air, the planted legs without one) for the legs in the ``air``
-        (bools), kept for the rig's first ``_FREE_STATES`` air states."""
+    def free(self, air: list) -> tuple[list, list, list]:
+        """(per leg whether a neighbour is in the air, the planted legs without one, the planted legs) for the legs in
+        the ``air`` (bools), kept for the rig's first ``_FREE_STATES`` air states."""
         key = tuple(air)
         hit = self._free.get(key)
         if hit is None:
             up = {i for i, a in enumerate(air) if a}
             nb_air = [not up.isdisjoint(nb) for nb in self.neighbours]
-            hit = nb_air, [i for i, (a, b) in enumerate(zip(air, nb_air, strict=True)) if not a and not b]
+            hit = (nb_air, [i for i, (a, b) in enumerate(zip(air, nb_air, strict=True)) if not a and not b],
+                   [i for i, a in enumerate(air) if not a])
             if len(self._free) < _FREE_STATES:
                 self._free[key] = hit
         return hit
@@ -595,6 +597,20 @@ def _centre_inside_f(points: list, cx: float, cy: float, eps: float = 1e-9, angl
     if abs(gap - limit) <= _TIE:
         return centre_inside(np.array([q[:2] for q in points]), np.array([cx, cy]), eps)
     return gap < limit
+
+
+def _trend_f(dx, dy, dirx, diry) -> tuple[float, float, list, float]:
+    """The trend's sums for displacements dx, dy and directions of motion dirx, diry (per leg): (T's x, T's y, each
+    leg's lag d_i . unit(u_i), the summed lag), summed in leg order."""
+    lag = []
+    tx = ty = lag_sum = 0.0  # (lag_sum's zero only ever compared: its sign does not matter)
+    for x, y, a, b in zip(dx, dy, dirx, diry, strict=True):
+        tx += x
+        ty += y
+        x = x * a + y * b
+        lag.append(x)
+        lag_sum += x
+    return tx, ty, lag, lag_sum
 
 
 def _trend_exact(dx: list, dy: list) -> tuple[float, list]:
@@ -691,17 +707,21 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     if predict:
         due, critical, t_soft, t_hard = [False] * n, [False] * n, [0.0] * n, [0.0] * n
         settle = p.settle_threshold
-        for i, (a, dn, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), soft, hard, full, horizon, nested) in enumerate(
-                zip(air, d_len, hips, feet, hip_velocity, c.soft, c.hard, c.full, c.horizon, c.nested, strict=True)):
+        landing = landed is not None and c.landing
+        for i, (a, dn, (hx, hy, hz), (fx, fy, fz), (hvx, hvy, hvz), (soft, hard, full, horizon, nested)) in enumerate(
+                zip(air, d_len, hips, feet, hip_velocity, c.stretch, strict=True)):
             if a or not dn > settle:
                 continue  # a step would not move the foot
             ax, ay, az = hx - fx, hy - fy, hz - fz
-            new = landed is not None and c.landing and landed[i]
-            soft_by = not new and leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
-            if not soft_by and nested and not new:
-                continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
-            if (leaves_within(ax, ay, az, hvx, hvy, hvz, full, 0.0) if new
-                    else leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt)):
+            if landing and landed[i]:
+                soft_by = False
+                hard_by = leaves_within(ax, ay, az, hvx, hvy, hvz, full, 0.0)
+            else:
+                soft_by = leaves_within(ax, ay, az, hvx, hvy, hvz, soft, horizon + dt)
+                if not soft_by and nested:
+                    continue  # not due, and then not critical either (the hard radius is farther, dt sooner)
+                hard_by = leaves_within(ax, ay, az, hvx, hvy, hvz, hard, dt)
+            if hard_by:
                 critical[i] = True
                 crit.append(i)
                 t = time_to_leave_f(ax, ay, az, hvx, hvy, hvz, hard)
@@ -720,21 +740,19 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         max_air_hard = n // 2
     threshold = p.trend_threshold
     settle = p.settle_threshold
+    moving = adaptive and not standing
+    trend = None  # moving: the trend's sums and each leg's lag (``_trend_f``), until a leg lifts
 
-    def scores(legs: list, exact: bool) -> list | None:
-        """(leg, score, support needed, rough: the score is the float trend's alignment) of ``legs``; None where
-        the float trend is too close to a threshold to call (then ``exact``: numpy's trend)."""
+    def scores(legs: list, exact: bool) -> tuple | None:
+        """(score, support needed, rough: the score is the float trend's alignment), lists by leg, of ``legs``; None
+        where the float trend is too close to a threshold to call (then ``exact``: numpy's trend)."""
+        nonlocal trend
         big_t = big_l = False
         along = lag = None
-        if adaptive and not standing:
-            lag = []
-            tx = ty = lag_sum = 0.0  # (lag_sum's zero only ever compared: its sign does not matter)
-            for x, y, a, b in zip(dx, dy, dirx, diry, strict=True):
-                tx += x
-                ty += y
-                x = x * a + y * b
-                lag.append(x)
-                lag_sum += x
+        if moving:
+            if trend is None:
+                trend = _trend_f(dx, dy, dirx, diry)
+            tx, ty, lag, lag_sum = trend
             t_len = sqrt(tx * tx + ty * ty)  # normalize's length of T (plan's own t_mag is a dot: an ulp off)
             if exact:
                 t_mag, along = _trend_exact(dx, dy)
@@ -748,7 +766,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             big_l = lag_sum > threshold
             if big_t and along is None:
                 ntx, nty = (tx / t_len, ty / t_len) if t_len > 1e-12 else (0.0, 0.0)
-        out = []
+        out_score, out_support, out_rough = [-inf] * n, [False] * n, [False] * n
         for i in legs:
             x, y, dn = dx[i], dy[i], d_len[i]
             behind = x * ux[i] + y * uy[i] >= 0.0
@@ -786,14 +804,14 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                     score, rough = 40.0 - t_hard[i] / crit_score_scale, False
                 elif due[i] and not blocked[i]:
                     score, rough, support = 20.0 + 1.0 / (1.0 + t_soft[i] / c.horizon_floor[i]), False, True
-            out.append((i, score, support, rough))
-        return out
+            out_score[i], out_support[i], out_rough[i] = score, support, rough
+        return out_score, out_support, out_rough
 
     blocked = [False] * n
     neighbours = c.neighbours
     # Until a leg lifts, a round differs from the one before only by the leg that got blocked, which changes no
-    # other leg's score: the rounds reuse the legs that can be ok (but that one), their scores (filtered to their
-    # legs) and the support polygon's angles.
+    # other leg's score: the rounds reuse the legs that can be ok (but that one), their scores and the support
+    # polygon's angles.
     scored_by_exact = {}
     n_air = sum(air)
     legs = None  # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
@@ -806,8 +824,8 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             if full:
                 legs = [i for i in crit if not air[i]]
             else:
-                nb_air, legs = c.free(air)
-                if crit or any(blocked):
+                nb_air, legs, planted = c.free(air)
+                if crit or True in blocked:
                     legs = [i for i in range(n)
                             if not air[i] and ((not blocked[i] and not nb_air[i]) or (predict and critical[i]))]
             if partners is not None:  # never both legs of a pair, not even for a critical step
@@ -820,50 +838,50 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             if waiting:
                 # reserve for them: their planted neighbours stay down, and the free slots stay free
                 reserved = set()
+                slots = p.max_airborne - n_air
                 for i in waiting:
                     reserved.update(neighbours[i])
-                slots = p.max_airborne - n_air - sum(nb_air[i] for i in waiting)
-        k = -1
+                    slots -= nb_air[i]
+        k, best = -1, -inf
         for exact in (False, True):
             scored = scored_by_exact.get(exact)
             if scored is None:  # not scored yet, or too close to call for the legs then (maybe not for these)
                 scored = scored_by_exact[exact] = scores(legs, exact)
-            else:
-                these = set(legs)
-                scored = scored_by_exact[exact] = [x for x in scored if x[0] in these]
-            if scored is None:
-                continue
-            ok = []
-            for i, score, support, rough in scored:
-                if predict and critical[i]:
-                    ok.append((i, score, support, rough))  # critical legs override the neighbour rule
-                elif -inf < score < inf and not full and (reserved is None or due[i] or (
-                        i not in reserved and slots > 0)):
-                    ok.append((i, score, support, rough))
-            if not ok:
+                if scored is None:
+                    continue
+            score_of, support_of, rough_of = scored
+            ok = []  # the legs that may lift, by the first best score
+            any_rough = False
+            for i in legs:
+                score = score_of[i]
+                if (predict and critical[i]) or (  # critical legs override the neighbour rule
+                        -inf < score < inf and not full and (reserved is None or due[i] or (
+                        i not in reserved and slots > 0))):
+                    ok.append(i)
+                    if k < 0 or score > best:
+                        k, best = i, score
+                    if rough_of[i]:
+                        any_rough = True
+            if k < 0:
                 break
-            k, best, support_k, rough_k = ok[0]
-            for i, score, support, rough in ok:
-                if score > best:
-                    k, best, support_k, rough_k = i, score, support, rough
-            if not exact and any(r for _, _, _, r in ok):
+            if not exact and any_rough:
                 tol = _TIE * (1.0 + abs(best))
-                if any(i != k and abs(score - best) <= tol and (rough or rough_k) for i, score, _, rough in ok):
+                rough_k = rough_of[k]
+                if any(i != k and abs(score_of[i] - best) <= tol and (rough_of[i] or rough_k) for i in ok):
                     k = -1
                     continue  # a tie within the float trend's rounding: numpy's trend decides
             break
         if k < 0:
             break
-        if (p.keep_support and support_k and not (not adaptive and scheduled[k])
+        if (p.keep_support and support_of[k] and not (not adaptive and scheduled[k])
                 and not (predict and critical[k])):
             # the centre must stay inside now and where it will be when the foot lands (the planted feet's angles
             # round the centre now and then, once per air state)
             if polygon is None:
-                planted = [j for j in range(n) if not air[j]]
                 points = [feet[j] for j in planted]
                 angles = _angles_f(points, ox, oy)
-                polygon = planted, points, angles, _centre_inside_f(points, ox, oy, angles=angles), {}
-            planted, points, angles, planted_inside, later = polygon
+                polygon = points, angles, _centre_inside_f(points, ox, oy, angles=angles), {}
+            points, angles, planted_inside, later = polygon
             if planted_inside:
                 j = planted.index(k)
                 rest = points[:j] + points[j + 1:]
@@ -876,12 +894,15 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                         angles_then = later[sd] = _angles_f(points, cx, cy)
                     inside = _centre_inside_f(rest, cx, cy, angles=angles_then[:j] + angles_then[j + 1:])
                 if not inside:
+                    if not exact and len(ok) == 1 and not (due_legs and due[k]):
+                        break  # the next round's would be this one's but k (the same float scores, reservations): none
                     blocked[k] = True
-                    legs = [i for i in legs if i != k]
+                    j = legs.index(k)
+                    legs = legs[:j] + legs[j + 1:]
                     continue
         # lift leg k
         scored_by_exact.clear()
-        legs = polygon = None
+        legs = polygon = trend = None
         n_air += 1
         air[k] = True
         lift[k] = True
