@@ -742,71 +742,6 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     settle = p.settle_threshold
     moving = adaptive and not standing
     trend = None  # moving: the trend's sums and each leg's lag (``_trend_f``), until a leg lifts
-
-    def scores(legs: list, exact: bool) -> tuple | None:
-        """(score, support needed, rough: the score is the float trend's alignment), lists by leg, of ``legs``; None
-        where the float trend is too close to a threshold to call (then ``exact``: numpy's trend)."""
-        nonlocal trend
-        big_t = big_l = False
-        along = lag = None
-        if moving:
-            if trend is None:
-                trend = _trend_f(dx, dy, dirx, diry)
-            tx, ty, lag, lag_sum = trend
-            t_len = sqrt(tx * tx + ty * ty)  # normalize's length of T (plan's own t_mag is a dot: an ulp off)
-            if exact:
-                t_mag, along = _trend_exact(dx, dy)
-                lag_sum = float(np.array(lag).sum())
-            elif (abs(t_len - threshold) <= _TIE * (1.0 + t_len)
-                  or abs(lag_sum - threshold) <= _TIE * (1.0 + sum(map(abs, lag)))):
-                return None
-            else:
-                t_mag = t_len
-            big_t = t_mag > threshold
-            big_l = lag_sum > threshold
-            if big_t and along is None:
-                ntx, nty = (tx / t_len, ty / t_len) if t_len > 1e-12 else (0.0, 0.0)
-        out_score, out_support, out_rough = [-inf] * n, [False] * n, [False] * n
-        for i in legs:
-            x, y, dn = dx[i], dy[i], d_len[i]
-            behind = x * ux[i] + y * uy[i] >= 0.0
-            score, support, rough = -inf, False, False
-            if dn > 1.0 and behind:  # emergency
-                score, support = 10.0 + dn, True
-            if standing:
-                if dn > settle:
-                    if score == -inf:
-                        score = dn
-                    support = True
-            elif adaptive:
-                if behind and (big_t or big_l):
-                    along_i = 0.0  # exactly 0 where d_i is (numerically) zero: normalize gives 0
-                    if not big_t:
-                        pass
-                    elif along is not None:
-                        along_i = along[i]
-                    elif dn > 1e-12:
-                        cos = x / dn * ntx + y / dn * nty
-                        if abs(cos) <= _TIE:
-                            return None
-                        along_i = dn * max(0.0, cos)
-                    cand_t = big_t and along_i > 0.0
-                    cand_l = big_l and lag[i] > 0.0
-                    if cand_t or cand_l:
-                        if score == -inf:
-                            score = max(along_i if cand_t else -inf, lag[i] if cand_l else -inf)
-                            rough = cand_t and along is None
-                        support = True
-            elif scheduled[i] and not lift[i] and score == -inf:
-                score = 5.0 + local[i]
-            if predict:
-                if critical[i]:
-                    score, rough = 40.0 - t_hard[i] / crit_score_scale, False
-                elif due[i] and not blocked[i]:
-                    score, rough, support = 20.0 + 1.0 / (1.0 + t_soft[i] / c.horizon_floor[i]), False, True
-            out_score[i], out_support[i], out_rough[i] = score, support, rough
-        return out_score, out_support, out_rough
-
     blocked = [False] * n
     neighbours = c.neighbours
     # Until a leg lifts, a round differs from the one before only by the leg that got blocked, which changes no
@@ -846,7 +781,68 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
         for exact in (False, True):
             scored = scored_by_exact.get(exact)
             if scored is None:  # not scored yet, or too close to call for the legs then (maybe not for these)
-                scored = scored_by_exact[exact] = scores(legs, exact)
+                # the legs' (score, support needed, rough: the score is the float trend's alignment), lists by leg; None
+                # where the float trend is too close to a threshold to call (then ``exact``: numpy's trend)
+                big_t = big_l = close = False
+                along = lag = None
+                if moving:
+                    if trend is None:
+                        trend = _trend_f(dx, dy, dirx, diry)
+                    tx, ty, lag, lag_sum = trend
+                    t_len = sqrt(tx * tx + ty * ty)  # normalize's length of T (plan's own t_mag is a dot: an ulp off)
+                    if exact:
+                        t_mag, along = _trend_exact(dx, dy)
+                        lag_sum = float(np.array(lag).sum())
+                    else:
+                        t_mag = t_len
+                        close = (abs(t_len - threshold) <= _TIE * (1.0 + t_len)
+                                 or abs(lag_sum - threshold) <= _TIE * (1.0 + sum(map(abs, lag))))
+                    big_t = t_mag > threshold
+                    big_l = lag_sum > threshold
+                    if big_t and along is None:
+                        ntx, nty = (tx / t_len, ty / t_len) if t_len > 1e-12 else (0.0, 0.0)
+                if not close:
+                    score_of, support_of, rough_of = [-inf] * n, [False] * n, [False] * n
+                    for i in legs:
+                        x, y, dn = dx[i], dy[i], d_len[i]
+                        behind = x * ux[i] + y * uy[i] >= 0.0
+                        score, support, rough = -inf, False, False
+                        if dn > 1.0 and behind:  # emergency
+                            score, support = 10.0 + dn, True
+                        if standing:
+                            if dn > settle:
+                                if score == -inf:
+                                    score = dn
+                                support = True
+                        elif adaptive:
+                            if behind and (big_t or big_l):
+                                along_i = 0.0  # exactly 0 where d_i is (numerically) zero: normalize gives 0
+                                if not big_t:
+                                    pass
+                                elif along is not None:
+                                    along_i = along[i]
+                                elif dn > 1e-12:
+                                    cos = x / dn * ntx + y / dn * nty
+                                    if abs(cos) <= _TIE:
+                                        close = True
+                                        break
+                                    along_i = dn * max(0.0, cos)
+                                cand_t = big_t and along_i > 0.0
+                                cand_l = big_l and lag[i] > 0.0
+                                if cand_t or cand_l:
+                                    if score == -inf:
+                                        score = max(along_i if cand_t else -inf, lag[i] if cand_l else -inf)
+                                        rough = cand_t and along is None
+                                    support = True
+                        elif scheduled[i] and not lift[i] and score == -inf:
+                            score = 5.0 + local[i]
+                        if predict:
+                            if critical[i]:
+                                score, rough = 40.0 - t_hard[i] / crit_score_scale, False
+                            elif due[i] and not blocked[i]:
+                                score, rough, support = 20.0 + 1.0 / (1.0 + t_soft[i] / c.horizon_floor[i]), False, True
+                        score_of[i], support_of[i], rough_of[i] = score, support, rough
+                scored = scored_by_exact[exact] = None if close else (score_of, support_of, rough_of)
                 if scored is None:
                     continue
             score_of, support_of, rough_of = scored
