@@ -441,16 +441,16 @@ def leaves_within(ax: float, ay: float, az: float, ux: float, uy: float, uz: flo
     r2 = radius * radius
     if not aa < r2:
         return 0.0 <= horizon
-    uu = (ux * ux + uz * uz) + uy * uy
-    if not uu > 1e-18:
-        return math.inf <= horizon
     if horizon >= 0.0:
         bx, by, bz = ax + ux * horizon, ay + uy * horizon, az + uz * horizon
         q = bx * bx + by * by + bz * bz
         if q < r2 * (1.0 - 1e-9):
-            return False
-        if q > r2 * (1.0 + 1e-9):
-            return True
+            return False  # (a foot that does not move stays inside too: no need to ask first)
+    uu = (ux * ux + uz * uz) + uy * uy
+    if not uu > 1e-18:
+        return math.inf <= horizon
+    if horizon >= 0.0 and q > r2 * (1.0 + 1e-9):
+        return True
     return time_to_leave_f(ax, ay, az, ux, uy, uz, radius) <= horizon
 
 
