@@ -751,6 +751,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
     n_air = sum(air)
     legs = None  # the legs that can be ok this round (a superset of plan's ``ok``): only they need scores
     polygon = None
+    fresh = True  # nothing lifted or blocked yet: the due legs are all planted, and all waiting
     for _ in range(n):
         if legs is None:  # the first round, or a leg lifted
             if n_air >= max_air_hard:
@@ -769,7 +770,7 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
             break
         reserved = slots = None
         if due_legs and not full:
-            waiting = [i for i in due_legs if not air[i] and not blocked[i]]
+            waiting = due_legs if fresh else [i for i in due_legs if not air[i] and not blocked[i]]
             if waiting:
                 # reserve for them: their planted neighbours stay down, and the free slots stay free
                 reserved = set()
@@ -893,12 +894,14 @@ def plan_floats(params: GaitParams, rest_world: list, feet: list, airborne: list
                     if not exact and len(ok) == 1 and not (due_legs and due[k]):
                         break  # the next round's would be this one's but k (the same float scores, reservations): none
                     blocked[k] = True
+                    fresh = False
                     j = legs.index(k)
                     legs = legs[:j] + legs[j + 1:]
                     continue
         # lift leg k
         scored_by_exact.clear()
         legs = polygon = trend = None
+        fresh = False
         n_air += 1
         air[k] = True
         lift[k] = True
