@@ -351,9 +351,9 @@ def write_fcurve(fcurve, frames, values, interpolation="LINEAR"):
     co[1::2] = values
     points = fcurve.keyframe_points
     points.foreach_set("co", co)
-    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION[interpolation], dtype=np.int32))
+    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION[interpolation], action_api.KEY_ENUM))
     if interpolation == "BEZIER":
-        handles = np.full(count, action_api.handle_type("AUTO_CLAMPED"), dtype=np.int32)
+        handles = np.full(count, action_api.handle_type("AUTO_CLAMPED"), action_api.KEY_ENUM)
         points.foreach_set("handle_left_type", handles)
         points.foreach_set("handle_right_type", handles)
     points.handles_recalc()  # fcurve.update() without its sort: the keys go in in order
@@ -402,7 +402,7 @@ _KEY_INTS = ("handle_left_type", "handle_right_type", "interpolation", "easing",
 
 
 def read_keys(fcurve):
-    """{property: (K, size) float32 or (K,) int32 array} of every key of ``fcurve``."""
+    """{property: (K, size) float32 or (K,) ``action_api.KEY_ENUM`` array} of every key of ``fcurve``."""
     points = fcurve.keyframe_points
     count = len(points)
     data = {}
@@ -411,7 +411,7 @@ def read_keys(fcurve):
         points.foreach_get(prop, array)
         data[prop] = array.reshape(count, size)
     for prop in _KEY_INTS:
-        array = np.empty(count, dtype=np.int32)
+        array = np.empty(count, dtype=action_api.KEY_ENUM)
         points.foreach_get(prop, array)
         data[prop] = array
     return data

@@ -246,8 +246,8 @@ def write_curve(fcurve, curve, index):
         pairs = np.empty(2 * count, dtype=np.float32)
         pairs[0::2], pairs[1::2] = xs, ys[:, index]
         points.foreach_set(prop, pairs)
-    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION["BEZIER"], dtype=np.int32))
+    points.foreach_set("interpolation", np.full(count, action_api.INTERPOLATION["BEZIER"], action_api.KEY_ENUM))
     types = np.where(curve.aligned[:, index], action_api.handle_type("ALIGNED"),
-                     action_api.handle_type("FREE")).astype(np.int32)
+                     action_api.handle_type("FREE")).astype(action_api.KEY_ENUM)
     points.foreach_set("handle_left_type", types)
     points.foreach_set("handle_right_type", types)

@@ -6,7 +6,7 @@ import zlib
 import bpy
 import numpy as np
 
-from . import pose, user_channels
+from . import action_api, pose, user_channels
 
 # Keyframe interpolations (their DNA values, as ``foreach_get`` reads them): above LINEAR (BEZIER and the eased ones)
 # a key's handles shape its segment or its curve's linear extrapolation; above BEZIER (SINE ... ELASTIC) easing, back,
@@ -34,7 +34,7 @@ def curve_digest(fcurve):
     nothing then reads, are left out (two ``foreach_get`` a curve less on every frame)."""
     points = fcurve.keyframe_points
     count = len(points)
-    interpolation = np.empty(count, dtype=np.int32)  # (read one by one in Python, 1 us a key, on every frame)
+    interpolation = np.empty(count, dtype=action_api.KEY_ENUM)  # on every frame: read as one block, not key by key
     eased = 0
     if count:
         points.foreach_get("interpolation", interpolation)
@@ -48,7 +48,7 @@ def curve_digest(fcurve):
             easing = np.empty(count * 4, dtype=np.float32)
             for i, name in enumerate(("back", "amplitude", "period")):
                 points.foreach_get(name, easing[count * i: count * (i + 1)])
-            kinds = np.empty(count, dtype=np.int32)
+            kinds = np.empty(count, dtype=action_api.KEY_ENUM)
             points.foreach_get("easing", kinds)
             easing[count * 3:] = kinds
             eased = zlib.crc32(easing.tobytes())
