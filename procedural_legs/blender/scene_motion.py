@@ -183,33 +183,18 @@ def key_motion(obj, frame_start, locations, yaws, *, bone=None):
 
 
 def environment_height(collection, xy, *, top=50.0, depsgraph=None):
-    """Height (N,) of the highest surface of ``collection``'s meshes above each xy (NaN where none)."""
+    """Height (N,) of the highest surface of ``collection``'s meshes above each xy (NaN where none): a down-cast
+    into the walk's own tree of them (``ground.build_tree``)."""
     from mathutils import Vector
-    from mathutils.bvhtree import BVHTree
+
+    from . import ground
 
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
-    vertices, triangles = [], []
-    offset = 0
-    for obj in collection.all_objects:
-        if obj.type != "MESH":
-            continue
-        evaluated = obj.evaluated_get(depsgraph)
-        mesh = evaluated.to_mesh()
-        mesh.calc_loop_triangles()
-        co = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
-        mesh.vertices.foreach_get("co", co)
-        co = co.reshape(-1, 3) @ np.array(evaluated.matrix_world)[:3, :3].T + np.array(evaluated.matrix_world)[:3, 3]
-        tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
-        mesh.loop_triangles.foreach_get("vertices", tris)
-        vertices.append(co)
-        triangles.append(tris.reshape(-1, 3) + offset)
-        offset += len(co)
-        evaluated.to_mesh_clear()
+    tree, _ = ground.build_tree([obj for obj in collection.all_objects if obj.type == "MESH"], depsgraph)
     xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
     out = np.full(len(xy), np.nan)
-    if not vertices:
+    if tree is None:
         return out
-    tree = BVHTree.FromPolygons(np.concatenate(vertices).tolist(), np.concatenate(triangles).tolist())
     down = Vector((0.0, 0.0, -1.0))
     for i, (x, y) in enumerate(xy):
         hit = tree.ray_cast(Vector((x, y, top)), down, 2 * top)
@@ -250,7 +235,7 @@ def key_channels(obj, frames, channels, *, group="Object Transforms"):
         fcurve.keyframe_points.add(len(frames))
         co = np.column_stack([frames, np.asarray(values, dtype=np.float64)]).astype(np.float32)
         fcurve.keyframe_points.foreach_set("co", co.ravel())
-        fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), linear, dtype=np.int32))
+        fcurve.keyframe_points.foreach_set("interpolation", np.full(len(frames), linear, action_api.KEY_ENUM))
         fcurve.update()
     return target.action
 
