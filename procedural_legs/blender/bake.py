@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_api, bake_sparse, rig
+from . import action_api, bake_sparse, rig, rig_config
 from .bake_keys import (
     DEFAULT_TOLERANCE,
     EXACT_TOLERANCE,
@@ -302,6 +302,7 @@ class _RigBake:
         self._undo = []  # callables restoring the rig, newest last
         self._created = None
         self.legs = []
+        self.setup = None  # rig_config.RigSetup of the rig, read in ``prepare``
         self.leg_fits = []  # the legs a sparse bake fits together against their feet (bake_sparse.LegFit)
 
     @property
@@ -353,7 +354,9 @@ class _RigBake:
         if (source.action if source else None) != (original.action if original else None):
             action_api.assign(obj, source)
 
-        self.channels = merge_channels(walk_channels(obj, self.legs), animated_channels(obj, source))
+        # The walk's setup, read once: the channels it writes here, the direct path's walk (DirectSampler.start)
+        self.setup = rig_config.RigSetup.build(obj)
+        self.channels = merge_channels(walk_channels(obj, self.legs, self.setup), animated_channels(obj, source))
         animated_paths = {fc.data_path for fc in action_api.fcurves(source) if not fc.mute}
         self.static_values = capture_static(obj, self.channels, animated_paths)
         self.reader = ChannelReader(obj, self.channels)

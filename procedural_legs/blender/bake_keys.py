@@ -145,11 +145,12 @@ def body_bone(obj, legs):
     return rig.common_ancestor(obj, parents) or ""
 
 
-def walk_channels(obj, legs=None):
+def walk_channels(obj, legs=None, setup=None):
     """Every channel the walk writes: each leg bone's location and rotation (in its rotation mode), and
-    the body bone's (or, without one, the object's) location and rotation."""
+    the body bone's (or, without one, the object's) location and rotation (``setup``: ``obj``'s
+    ``rig_config.RigSetup`` when the caller has it)."""
     try:  # the preview's own list, when it provides one, is the authority
-        channels = rig_config.walk_channels(obj)
+        channels = rig_config.walk_channels(obj, setup)
     except (ImportError, AttributeError):
         channels = None
     if channels is not None:

@@ -232,7 +232,7 @@ class DirectSampler:
             for rig_bake in self.rigs:
                 obj = rig_bake.obj
                 try:
-                    walk = walk_setup.Walk(obj)
+                    walk = walk_setup.Walk(obj, rig_bake.setup)
                 except RigError as error:
                     raise BakeError(f"'{obj.name}': {error}") from error
                 snapshot = snapshots.Snapshot()  # the user's values, as the preview records them before writing
@@ -263,7 +263,7 @@ class DirectSampler:
                 except Exception as error:
                     raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                     f"{_failure(error)}") from error
-        states = range_walk.walk_to(self.walks, self.scene, bpy.context.evaluated_depsgraph_get(), frame, solve=False)
+        states = range_walk.walk_to(self.walks, self.scene, None, frame, solve=False)
         for rig_bake, rig_states, walk, state in zip(self.rigs, self.states, self.walks, states, strict=True):
             if state is None:
                 raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "

@@ -58,6 +58,7 @@ class RangeWalk:
         """Put the walk at the latest cached frame at or before integer ``frame`` (the start state when none;
         ``Walk.run_to``), the scene's start frame for earlier frames."""
         obj = bpy.data.objects[self.name]
+        depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
         walk = self.walk
         frame = max(int(frame), scene.frame_start)
         walk.user_memo = {}  # one UserBody per frame, as during one of the preview's frame changes
@@ -92,7 +93,7 @@ class RangeWalk:
         first = self.frame + 1
         count = self.AHEAD if self.frame_end is None else min(self.AHEAD, max(1, self.frame_end - self.frame))
         obj = bpy.data.objects[self.name]
-        evaluated = obj.evaluated_get(depsgraph)
+        evaluated = obj.evaluated_get(depsgraph or bpy.context.evaluated_depsgraph_get())
         walk, snapshot, animated, dt = self.walk, self.snapshot, self.animated, self.dt
         walk.user_memo = {}  # as in ``begin``
         try:
@@ -118,7 +119,9 @@ def walk_to(walks, scene, depsgraph, frame, *, solve=True):
     their states at ``frame`` (frames before the scene's start hold the start state). Each frame is one
     ``walker.step_many`` for every rig still short of it, as ``advance`` steps them (the same states), with none
     of its per-frame bookkeeping: the states are not cached in the walks. A rig whose walk fails gets ``error``
-    and None for a state (and stays stopped); the others go on. ``solve=False``: no IK (``advance``)."""
+    and None for a state (and stays stopped); the others go on. ``solve=False``: no IK (``advance``).
+    ``depsgraph`` None: the context's evaluated depsgraph, got where a walk reads it (``begin`` and each block of
+    body inputs: once in 64 frames, not on every frame)."""
     target = max(int(frame), scene.frame_start)
     for each in walks:
         if each.error is None and (each.frame is None or each.frame > target):

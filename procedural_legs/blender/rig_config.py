@@ -290,13 +290,14 @@ def setup_key(obj):
     return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
 
 
-def walk_channels(obj):
-    """Every channel the preview writes on ``obj``, as (bone name, property) with "" for the object: each
+def walk_channels(obj, setup=None):
+    """Every channel the preview writes on ``obj`` (``setup``: its ``RigSetup`` when the caller has it), as (bone name,
+    property) with "" for the object: each
     leg bone's rotation (in its rotation mode) and each spine bone's the leg groups bend (``spine_groups``), or in
     Controls output each leg control's location and rotation, the rotation of the spine's controls
     (``spine_controls``) and the IK Stretch of the chains they move (``ControlWriter.stretchy``), and the body
     bone's (or the object's) location, rotation and scale. The bake keys exactly these."""
-    setup = RigSetup.build(obj)
+    setup = setup or RigSetup.build(obj)
     body = setup.body_bone
     owner = obj if body is None else obj.pose.bones[body]
     channels = [(body or "", prop) for prop in ("location", user_channels.rotation_path(owner.rotation_mode), "scale")]
