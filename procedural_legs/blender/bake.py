@@ -285,6 +285,8 @@ class BakeJob:
 def _check_finite_keys(obj, frames, values):
     """Raise BakeError, before any action is made, when a computed channel value is not finite (or would not fit
     Blender's float32 keys): a bake never writes a NaN key."""
+    if values and (np.abs(np.concatenate(list(values.values()), axis=1)) < 3.0e38).all():
+        return  # every value finite and within float32 (NaN compares False): all channels at once, the usual case
     for channel, column in values.items():
         bad = ~(np.isfinite(column) & (np.abs(column) < 3.0e38)).all(axis=1)
         if bad.any():
