@@ -213,7 +213,7 @@ class BakeJob:
         for number, frame in enumerate(frames.tolist()):
             self.driver.pose(frame)
             if sampler is not None:
-                sampler.step(number, frame)
+                sampler.step(number, frame, scene)
             if posed:
                 depsgraph = bpy.context.evaluated_depsgraph_get()
                 for rig_bake in posed:

@@ -216,6 +216,9 @@ class DirectSampler:
         self.frames = np.asarray(frames, dtype=np.int64)
         self.walks = []
         self.states = [[None] * len(self.frames) for _ in self.rigs]
+        from . import preview
+
+        self._preview = preview  # its test hook is read on every frame (imported when used, as elsewhere here)
 
     @property
     def scene(self):
@@ -252,18 +255,18 @@ class DirectSampler:
         finally:
             ground_mod.end_frame()
 
-    def step(self, number, frame):
-        """Walk every rig to ``frame`` (the ``number``-th frame of the bake)."""
-        from . import preview
-
-        if preview.fault_hook is not None:  # the preview's test hook: called before each rig is walked
+    def step(self, number, frame, scene=None):
+        """Walk every rig to ``frame`` (the ``number``-th frame of the bake; ``scene``: the bake's scene, the job's
+        own reference of it on every frame, else looked up by name)."""
+        fault_hook = self._preview.fault_hook
+        if fault_hook is not None:  # the preview's test hook: called before each rig is walked
             for rig_bake in self.rigs:
                 try:
-                    preview.fault_hook(rig_bake.obj)
+                    fault_hook(rig_bake.obj)
                 except Exception as error:
                     raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
                                     f"{_failure(error)}") from error
-        states = range_walk.walk_to(self.walks, self.scene, None, frame, solve=False)
+        states = range_walk.walk_to(self.walks, scene or self.scene, None, frame, solve=False)
         for rig_bake, rig_states, walk, state in zip(self.rigs, self.states, self.walks, states, strict=True):
             if state is None:
                 raise BakeError(f"'{rig_bake.obj_name}': the walk failed at frame {frame}: "
