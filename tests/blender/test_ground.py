@@ -193,3 +193,18 @@ def test_foothold_behind_a_wall_lands_in_front_of_it():
     # A foothold on top of the wall is a fine surface when searched from above it.
     hit, points, _ = foothold(g, [[1.0, 0.0]], top=2.0)
     assert hit[0] and points[0, 2] == pytest.approx(1.0)
+
+
+def test_mesh_triangles_are_blenders_own_triangulation_in_its_order():
+    """``ground.mesh_triangles`` (read through the corners) gives each loop triangle's vertices, as
+    ``loop_triangles``' own ``vertices`` do, for quads, an n-gon and triangles in one mesh."""
+    mesh = bpy.data.meshes.new("Mixed")
+    ring = [(math.cos(a), math.sin(a), 0.3 * math.sin(3 * a)) for a in np.linspace(0.0, 2 * math.pi, 7)[:-1]]
+    verts = ring + [(3, 0, 0), (4, 0, 0.2), (4, 1, 0), (3, 1, 0.4), (5, 0, 0)]
+    mesh.from_pydata(verts, [], [tuple(range(6)), (6, 7, 8, 9), (7, 10, 8)])
+    mesh.calc_loop_triangles()
+    want = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", want)
+    got = ground.mesh_triangles(mesh)
+    assert got.shape == (4 + 2 + 1, 3)
+    np.testing.assert_array_equal(got, want.reshape(-1, 3))

@@ -92,6 +92,18 @@ def test_no_ray_for_fallbacks_out_of_reach():
     assert g.rays < 70, g.rays
 
 
+def test_a_search_of_no_legs_finds_no_footholds_and_casts_nothing():
+    """No lifting legs (swing starts given, so the round would cast along the swings): empty answers, no ray."""
+    cfg = rigs.hexapod()
+    g = Counting(terrain.flat())
+    rest_w = np.asarray(cfg.rest, dtype=float)
+    none = np.zeros((0, 3))
+    ok, pts, nrm, apex = walker._footholds(cfg, np.zeros(0, np.intp), none, rest_w, none, g, none, start=none)
+    assert ok.shape == (0,) and ok.dtype == bool
+    assert pts.shape == nrm.shape == (0, 3) and apex.shape == (0,)
+    assert g.rays == 0
+
+
 class Calls(Counting):
     """``Counting`` that also counts calls and says whether its ground is exact (``walker._exact``)."""
 
