@@ -9,7 +9,7 @@ which the surface the rig stands on lies level. Each frame of a climbing rig:
    (``FrameGround``): every rule of the ground walk (rays along the frame's down, the slope limit against its
    up, walls, ledges, swing clearance, the body's height and tilt from the planted feet, the IK's upward bias)
    then holds against the surface, on top of the user's animated motion, which is the motion in that frame;
-2. the foothold search also casts from the hip toward each aim (``walker._footholds_gen``): a surface in
+2. the foothold search also casts from the hip toward each aim (``footholds._footholds_gen``): a surface in
    between (a wall ahead, the ceiling above once on the wall) is taken where the ray hits it, when the slope
    limit (against the frame's up: set it above 90 degrees to climb a wall from the floor) and the reach allow;
    each foothold keeps its normal, and a foot swings along the sum of the normals of the surface it leaves and

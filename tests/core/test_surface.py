@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import rigs
 
-from procedural_legs.core import metrics, surface, swing, terrain, walker
+from procedural_legs.core import footholds, metrics, surface, swing, terrain, walker
 from procedural_legs.core import transforms as tf
 
 DT = 1 / 30
@@ -226,7 +226,7 @@ def test_a_swing_from_a_box_top_down_past_its_far_face_rises_over_the_edge():
     rest_w = np.zeros((cfg.legs, 3))
     rest_w[5] = seen([0.76, 2.72, 0.54])[0]
     leaving = tf.apply_vectors(back, np.array([[0.0, 0.0, 1.0]]))
-    ok, pts, nrm, apex = walker._footholds(cfg, leg, seen([0.76, 2.88, 0.49]), rest_w, seen([0.36, 2.95, 0.70]),
+    ok, pts, nrm, apex = footholds._footholds(cfg, leg, seen([0.76, 2.88, 0.49]), rest_w, seen([0.36, 2.95, 0.70]),
                                            ground, seen([0.76, 2.79, 0.52]), start=start, height=np.zeros(1),
                                            leaving=leaving)
     assert ok[0]
@@ -257,14 +257,14 @@ def test_a_lifting_knee_turns_from_the_surface_left():
 
 
 def test_a_foothold_on_a_face_just_under_its_top_edge_is_refused():
-    """``walker._lip_clear``: a foothold whose surface does not go on ``margin`` toward the hip (a box's face 1 mm
+    """``footholds._lip_clear``: a foothold whose surface does not go on ``margin`` toward the hip (a box's face 1 mm
     under its top edge, the hip over the top) is refused; 5 cm under it, kept."""
     g = box_on_the_floor()  # the box's near face at y = 1.5, its top at z = 0.5
     pts = np.array([[0.0, 1.5, 0.499], [0.0, 1.5, 0.45]])
     nrm = np.array([[0.0, -1.0, 0.0], [0.0, -1.0, 0.0]])
     hips = np.array([[0.0, 1.7, 0.8], [0.0, 1.7, 0.8]])
-    gen = walker._lip_clear(np.ones(2, bool), pts, nrm, hips, g, 0.02)
-    good = walker._run_casts([gen])[0]
+    gen = footholds._lip_clear(np.ones(2, bool), pts, nrm, hips, g, 0.02)
+    good = footholds._run_casts([gen])[0]
     assert good.tolist() == [False, True]
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import rigs
 
-from procedural_legs.core import metrics, terrain, walker
+from procedural_legs.core import footholds, metrics, terrain, walker
 
 DT = 1 / 30
 FRAMES = 300
@@ -55,11 +55,11 @@ def test_a_knee_splayed_back_over_an_edge_refuses_the_foothold(knee_y, refused):
     rest_w = np.asarray(cfg.rest) + m[:3, 3]
     hips = np.asarray(cfg.hips) + m[:3, 3]
     idx = np.array([0])
-    ok, pts, _, _ = walker._footholds(cfg, idx, rest_w, rest_w, hips, g, rest_w)
+    ok, pts, _, _ = footholds._footholds(cfg, idx, rest_w, rest_w, hips, g, rest_w)
     at_aim = bool(ok[0]) and np.linalg.norm(pts[0] - rest_w[0]) < 1e-9
     assert at_aim != refused, (ok, pts, rest_w)
     if refused and ok[0]:  # the foothold it takes instead: its last segment toward the knee clears the step
-        knee = walker._knee_ends(cfg.knee[idx], pts, np.array([[0.0, 0.0, 1.0]]), hips, rest_w)
+        knee = footholds._knee_ends(cfg.knee[idx], pts, np.array([[0.0, 0.0, 1.0]]), hips, rest_w)
         d = knee[0] - pts[0]
         hit, hp, _ = g((pts[0] + [0.0, 0.0, 2e-3])[None], (d / np.linalg.norm(d))[None], float(np.linalg.norm(d)))
         assert not hit[0], hp
@@ -95,5 +95,5 @@ def test_a_foothold_on_a_step_above_the_rest_knee_is_not_refused(split, height):
     g = terrain.union(terrain.flat(), terrain.box((0.0, 0.5, 0.5 * height), (1.0, 0.8, height)))
     hips = np.array([[0.0, 0.15, 0.6]])
     aim = np.array([[0.0, 0.2, 0.0]])
-    ok, pts, _, _ = walker._footholds(cfg, np.array([0]), aim, aim, hips, g, aim)
+    ok, pts, _, _ = footholds._footholds(cfg, np.array([0]), aim, aim, hips, g, aim)
     assert ok[0] and np.linalg.norm(pts[0] - [0.0, 0.2, height]) < 1e-9, (ok, pts)

@@ -1,11 +1,11 @@
-"""The foothold search casts only what it needs (``walker._first_good``) and picks exactly what checking every
+"""The foothold search casts only what it needs (``footholds._first_good``) and picks exactly what checking every
 fallback candidate in full would pick: the first good one in the search's order."""
 
 import numpy as np
 import pytest
 import rigs
 
-from procedural_legs.core import terrain, walker
+from procedural_legs.core import footholds, terrain
 from procedural_legs.core import transforms as tf
 
 GROUNDS = {"noise": terrain.noise(0.06, 1.5, seed=2), "steps": terrain.steps(0.08, 0.45, (0, 1), start=0.6),
@@ -30,7 +30,7 @@ def _every_candidate(config, idx, cand, rows, valid, k, hip_landing, start, grou
     good, pts, nrm, apex = np.zeros(n, bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
     sel = np.flatnonzero(valid)
     if len(sel):
-        g, p, q, a, *_ = yield from walker._probe(config, idx, cand[sel], rows[sel], hip_landing, start, ground,
+        g, p, q, a, *_ = yield from footholds._probe(config, idx, cand[sel], rows[sel], hip_landing, start, ground,
                                                   dive=dive, stance=stance)
         good[sel], pts[sel], nrm[sel], apex[sel] = g, p, q, a
     good = good.reshape(-1, k)
@@ -61,10 +61,10 @@ def test_search_picks_what_checking_every_candidate_picks_with_fewer_rays(ground
         start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
         rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
         height = heights.uniform(-0.05, 0.1, len(idx)) if t % 2 else None
-        got = walker._footholds(cfg, idx, aim, rest_w, hips, staged, rest_landing, start=start, height=height)
+        got = footholds._footholds(cfg, idx, aim, rest_w, hips, staged, rest_landing, start=start, height=height)
         with monkeypatch.context() as patch:
-            patch.setattr(walker, "_first_good", _every_candidate)
-            want = walker._footholds(cfg, idx, aim, rest_w, hips, full, rest_landing, start=start, height=height)
+            patch.setattr(footholds, "_first_good", _every_candidate)
+            want = footholds._footholds(cfg, idx, aim, rest_w, hips, full, rest_landing, start=start, height=height)
         for a, b in zip(got, want, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape
             np.testing.assert_array_equal(a, b)
@@ -83,7 +83,7 @@ def test_no_ray_for_fallbacks_out_of_reach():
     idx = np.array([0])
     hips = tf.apply(m, np.asarray(cfg.hips)[idx])
     aim = hips + [[0.0, 5.0, -rigs.BODY_HEIGHT]]  # 5 m ahead: no foothold there is in reach
-    ok, pts, _, _ = walker._footholds(cfg, idx, aim, rest_w, hips, g, rest_w[idx], start=rest_w[idx])
+    ok, pts, _, _ = footholds._footholds(cfg, idx, aim, rest_w, hips, g, rest_w[idx], start=rest_w[idx])
     assert ok[0]  # the shortened step or the rest point
     assert np.linalg.norm(pts[0] - hips[0]) <= cfg.reach_limit * cfg.total_length[0]
     # the aim's full check (1 down + 8 along the swing and 16 beside it under the leg + 1 wall) + the in-reach
@@ -98,14 +98,14 @@ def test_a_search_of_no_legs_finds_no_footholds_and_casts_nothing():
     g = Counting(terrain.flat())
     rest_w = np.asarray(cfg.rest, dtype=float)
     none = np.zeros((0, 3))
-    ok, pts, nrm, apex = walker._footholds(cfg, np.zeros(0, np.intp), none, rest_w, none, g, none, start=none)
+    ok, pts, nrm, apex = footholds._footholds(cfg, np.zeros(0, np.intp), none, rest_w, none, g, none, start=none)
     assert ok.shape == (0,) and ok.dtype == bool
     assert pts.shape == nrm.shape == (0, 3) and apex.shape == (0,)
     assert g.rays == 0
 
 
 class Calls(Counting):
-    """``Counting`` that also counts calls and says whether its ground is exact (``walker._exact``)."""
+    """``Counting`` that also counts calls and says whether its ground is exact (``footholds._exact``)."""
 
     def __init__(self, ground, exact):
         super().__init__(ground)
@@ -144,13 +144,13 @@ def test_an_exact_ground_answers_a_round_in_one_call():
             start = rest_w[idx] + rng.normal(size=(len(idx), 3)) * [0.1, 0.1, 0.02]
             rest_landing = rest_w[idx] + rng.normal(size=(len(idx), 3)) * 0.05
             searches.append((idx, aim, rest_w, hips, rest_landing, start))
-        want = [walker._footholds(cfg, idx, aim, rest_w, hips, plain, rest_landing, start=start)
+        want = [footholds._footholds(cfg, idx, aim, rest_w, hips, plain, rest_landing, start=start)
                 for idx, aim, rest_w, hips, rest_landing, start in searches]
-        walker._footholds(cfg, *searches[0][:4], first, searches[0][4], start=searches[0][5])
-        one = walker._footholds(cfg, *searches[0][:4], alone, searches[0][4], start=searches[0][5])
-        both = walker._run_casts([walker._footholds_gen(walker._search_of(cfg), idx, aim, rest_w[idx], hips, together,
-                                                        rest_landing, start)
-                                  for idx, aim, rest_w, hips, rest_landing, start in searches])
+        footholds._footholds(cfg, *searches[0][:4], first, searches[0][4], start=searches[0][5])
+        one = footholds._footholds(cfg, *searches[0][:4], alone, searches[0][4], start=searches[0][5])
+        both = footholds._run_casts([footholds._footholds_gen(footholds._search_of(cfg), idx, aim, rest_w[idx], hips,
+                                                             together, rest_landing, start)
+                                     for idx, aim, rest_w, hips, rest_landing, start in searches])
         for got, ref in ((one, want[0]), *zip(both, want, strict=True)):
             for a, b in zip(got, ref, strict=True):
                 assert a.dtype == b.dtype and a.shape == b.shape
