@@ -750,16 +750,9 @@ class _SearchLegs:
         self.ankle_height = np.asarray(legs.ankle_height, dtype=float)
         self.crouch = np.asarray(legs.crouch, dtype=float)
         self.knee = np.asarray(legs.knee, dtype=float)
-        # the per-leg values ``_probe`` and ``_footholds_gen`` read, side by side (one gather for a search's legs), in
-        # the order of the column indices below the class
-        self.per_leg = np.column_stack([self.radius, self.step_height, self.max_apex, self.knee, self.reach,
-                                        self.height_weight, self.ankle_height, self.crouch])
         self.leg_rows: dict = {}  # the legs' bytes -> their ``_LegRows`` (``_leg_rows``)
 
 
-# the columns of ``_SearchLegs.per_leg``
-_RADIUS, _STEP_HEIGHT, _MAX_APEX, _KNEE = 0, 1, 2, slice(3, 7)
-_REACH, _HEIGHT_WEIGHT, _ANKLE_HEIGHT, _CROUCH = 7, 8, 9, 10
 _LEG_ROWS_KEPT = 64  # leg sets whose ``_LegRows`` a search keeps: one rig's few sets, again and again
 _LEG_ROWS_KEPT_LEGS = 24  # ... of at most this many legs (many rigs' stacked sets differ from frame to frame)
 
@@ -774,11 +767,8 @@ class _LegRows:
                  "no_ground", "under", "under_z", "knee2")
 
     def __init__(self, search: _SearchLegs, legs: np.ndarray):
-        per = search.per_leg[legs]
-        self.radius, self.step_height, self.max_apex, self.knee = (per[:, _RADIUS], per[:, _STEP_HEIGHT],
-                                                                   per[:, _MAX_APEX], per[:, _KNEE])
-        self.reach, self.height_weight = per[:, _REACH], per[:, _HEIGHT_WEIGHT]
-        self.ankle_height, self.crouch = per[:, _ANKLE_HEIGHT], per[:, _CROUCH]
+        for name in ("radius", "step_height", "max_apex", "knee", "reach", "height_weight", "ankle_height", "crouch"):
+            setattr(self, name, getattr(search, name)[legs])
         self.codes = search.swing_curve[legs]
         self.still = 1e-6 * self.radius  # a lead this short over the rest point at landing: the body stands
         self.apex_cap = self.max_apex + 1e-12  # the highest apex a swing may need
