@@ -497,9 +497,9 @@ def foot_split(obj, tip_bone, chain_length, foot_bones):
 
 
 def foot_rest(obj, tip_bone, chain_length, foot_bones):
-    """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, +Z up): ``foot_split``'s
-    names; ``points`` (len(foot) + 1, 3) the ankle (the chain's end) and each foot bone's tail; ``sole``
-    (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes; for the
+    """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, up its ``upright_frame``'s up):
+    ``foot_split``'s names; ``points`` (len(foot) + 1, 3) the ankle (the chain's end) and each foot bone's tail;
+    ``sole`` (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes; for the
     deform bones of a Rigify-generated rig, those below their ORG- twins too: the heel) that lie within
     ``SOLE_HEIGHT`` of the hip's height above the lowest of them. Without foot bones ``points`` and ``sole``
     are None. Raises RigError when the foot leaves no chain above it."""
@@ -516,9 +516,11 @@ def foot_rest(obj, tip_bone, chain_length, foot_bones):
     below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot] + [
         d.name for twin in twins for d in twin.children_recursive]
     candidates = np.array([tuple(p) for n in dict.fromkeys(below) for p in (bones[n].head_local, bones[n].tail_local)])
-    lowest = float(candidates[:, 2].min())
-    hip = float(bones[chain[0]].head_local[2]) - lowest
-    sole = candidates[candidates[:, 2] <= lowest + max(SOLE_HEIGHT * hip, 1e-6)]
+    up = upright_frame(obj.matrix_world)[2]  # the armature's +Z, or a Y-up import's +Y
+    heights = candidates @ up
+    lowest = float(heights.min())
+    hip = float(np.asarray(bones[chain[0]].head_local) @ up) - lowest
+    sole = candidates[heights <= lowest + max(SOLE_HEIGHT * hip, 1e-6)]
     return chain, foot, points, sole
 
 

@@ -30,9 +30,10 @@ class _ArmatureOperator:
 
 
 def leg_defaults(armature, chain):
-    """Rest position, reach, step height and side for a new leg from its chain's rest pose."""
+    """Rest position, reach, step height and side for a new leg from its chain's rest pose (the rest position in
+    the armature's space, the lengths in world units, as the walk reads them: ``rig.world_scale``)."""
     tip = chain.joints[-1]
-    leg_length = float(chain.lengths.sum())
+    leg_length = float(chain.lengths.sum()) * rig.world_scale(armature)
     side = "LEFT" if tip[0] > 1e-4 else "RIGHT" if tip[0] < -1e-4 else "CENTER"
     return {
         "rest_position": tuple(tip),
@@ -78,7 +79,9 @@ def _similar_step_durations(armature, legs):
     if not feet:
         return
     hips = [rig.read_chain(armature, leg.tip_bone, leg.chain_length).joints[0] for leg in feet]
-    duration = gait.similar_step_duration(gait.leg_length([tuple(leg.rest_position) for leg in feet], hips))
+    up = detect.upright_frame(armature.matrix_world)[2]
+    height = gait.leg_length([tuple(leg.rest_position) for leg in feet], hips, up) * rig.world_scale(armature)
+    duration = gait.similar_step_duration(height)
     for leg in feet:
         leg.step_duration = max(duration, 0.01)
 

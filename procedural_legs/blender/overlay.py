@@ -22,25 +22,6 @@ def circle_lines(center, radius, segments=CIRCLE_SEGMENTS):
     return np.repeat(ring, 2, axis=0)[1:-1]
 
 
-def rest_geometry(obj):
-    """World-space points and line-list vertices for the rest positions and reach circles of ``obj``."""
-    settings = obj.procedural_legs
-    matrix = np.array(obj.matrix_world, dtype=np.float64)
-    points, lines = [], []
-    for leg in settings.legs:
-        if not leg.enabled:
-            continue
-        rest = matrix[:3, :3] @ np.array(leg.rest_position) + matrix[:3, 3]
-        if settings.show_rest:
-            points.append(rest)
-        if settings.show_reach:
-            lines.append(circle_lines(rest, leg.reach))
-    return {
-        "points": np.array(points, dtype=np.float32).reshape(-1, 3),
-        "lines": (np.concatenate(lines) if lines else np.zeros((0, 3))).astype(np.float32),
-    }
-
-
 # name -> (primitive, RGBA); drawn in this order.
 STYLE = {
     "support": ("LINES", (1.0, 0.9, 0.2, 0.6)),
@@ -121,7 +102,9 @@ def build_batches(obj, data=None):
     if settings.show_rest and rests:
         coords["rest"] = to_world([p for p, _ in rests])
     if settings.show_reach and rests:
-        coords["reach"] = to_world(np.concatenate([circle_lines(p, r) for p, r in rests]))
+        # world units about the world's up, as the walk measures a foot's stray (``gait``: horizontal, m)
+        centres = to_world([p for p, _ in rests])
+        coords["reach"] = np.concatenate([circle_lines(c, r) for c, (_, r) in zip(centres, rests, strict=True)])
     if data:
         if settings.show_footholds and data.get("footholds") is not None:
             coords["footholds"] = _points(data["footholds"])

@@ -23,6 +23,7 @@ UNREACHABLE = "UNREACHABLE"  # the rest position is farther from the hip than th
 NOT_FINITE = "NOT_FINITE"  # a setting is NaN, infinite or absurdly large (FloatProperty limits clamp inf to
 # 3.4e38 and let NaN through)
 DEGENERATE = "DEGENERATE"  # the object's or a bone's matrix is singular or not finite (a scale of 0...)
+NON_UNIFORM = "NON_UNIFORM"  # the object's world matrix scales its axes unequally or shears them (walks in world units)
 NO_CONTROL = "NO_CONTROL"  # Controls output: a leg has no target control, or a control is part of a leg
 NO_ENVIRONMENT = "NO_ENVIRONMENT"  # no mesh for the feet to stand on
 NO_LEGS = "NO_LEGS"
@@ -37,6 +38,10 @@ LARGEST_SETTING = 1e6
 # product of its axes' lengths), cannot be inverted reliably; a tiny but uniform scale (a rig in millimetres) can.
 _SHORTEST_AXIS = 1e-9
 _FLATTEST = 1e-6
+# The armature object's world matrix may scale its axes by factors this far apart (relative) at most: a leg bone
+# turning under a scale of (1, 2, 1) changes its world length (the walk's legs are rigid in world units), while
+# float32 rounding and a rotating parent's wobble stay near 1e-7.
+_UNEVEN = 1e-4
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,14 @@ def matrix_problems(obj):
         scale = ", ".join(f"{v:g}" for v in obj.scale)
         return [Problem(None, f"Object '{obj.name}' has a zero or broken scale (its scale is ({scale}), or a "
                         "parent's is): the legs cannot be posed", DEGENERATE)]
+    axes = np.array(obj.matrix_world, dtype=np.float64)[:3, :3]
+    gram = axes.T @ axes  # s^2 I for a uniform scale with any rotation or mirror
+    square = np.trace(gram) / 3.0
+    if np.abs(gram - square * np.eye(3)).max() > 2.0 * _UNEVEN * square:
+        scale = ", ".join(f"{v:g}" for v in obj.matrix_world.to_scale())
+        return [Problem(None, f"Object '{obj.name}' has a non-uniform scale ({scale}; its own or a parent's): its "
+                        "legs would change length as they turn; apply the scale (Ctrl A > Scale) or scale every "
+                        "axis alike", NON_UNIFORM)]
     settings = obj.procedural_legs
     bones, pose_bones = obj.data.bones, obj.pose.bones if obj.pose is not None else None
     names = []
@@ -119,7 +132,8 @@ def matrix_problems(obj):
 
 def value_problems(obj):
     """The rig-wide problems of values the walk cannot be computed with (``NOT_FINITE`` settings,
-    ``DEGENERATE`` matrices): the live preview refuses the rig with these, as the bake does."""
+    ``DEGENERATE`` matrices, a ``NON_UNIFORM`` object scale): the live preview refuses the rig with these, as the
+    bake does."""
     found = []
     bad = _not_finite(obj.procedural_legs)
     if bad:

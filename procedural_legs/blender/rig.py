@@ -12,6 +12,15 @@ import numpy as np
 MIN_BONE_LENGTH = 1e-6
 
 
+def world_scale(obj):
+    """The armature object's world scale as one number: the cube root of its world matrix's |determinant|, to 6
+    significant digits (the matrix is float32 and, on a rotating body, its determinant wobbles by ~1e-7 from frame
+    to frame: what is built from it must not depend on the frame). The core walks in world units: the legs' rest
+    space times this."""
+    world = np.array(obj.matrix_world, dtype=np.float64)
+    return float(f"{abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0):.6g}") or 1.0
+
+
 class RigError(ValueError):
     """A leg setup that cannot work; the message is shown to the user as is."""
 

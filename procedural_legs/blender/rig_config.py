@@ -27,12 +27,13 @@ IK_TOLERANCE = 1e-5
 def leg_problem_messages(obj):
     """{leg index: the rig editor's first message for that leg} (``problems.find_problems``, checked once), and
     under None the first rig-wide problem of values no walk can be computed with (NaN, infinite or absurd
-    settings, a zero scale: ``problems.value_problems``)."""
+    settings, a zero or non-uniform scale: ``problems.value_problems``)."""
     from . import problems
 
     messages = {}
     for problem in problems.find_problems(obj):
-        if problem.leg_index is not None or problem.code in (problems.NOT_FINITE, problems.DEGENERATE):
+        if problem.leg_index is not None or problem.code in (problems.NOT_FINITE, problems.DEGENERATE,
+                                                             problems.NON_UNIFORM):
             messages.setdefault(problem.leg_index, problem.message)
     return messages
 
@@ -79,20 +80,23 @@ class RigSetup:
                 except RigError:
                     pass
         head = np.mean(roots, axis=0) if roots else rest_body[:3, 3].copy()
-        world = np.array(obj.matrix_world, dtype=np.float64)
-        # Rounded: the world matrix is float32 and, on a rotating body (a path, keys), its determinant
-        # wobbles by ~1e-7 from frame to frame; the walk must not depend on the frame it was built on.
-        scale = float(f"{abs(np.linalg.det(world[:3, :3])) ** (1.0 / 3.0):.6g}") or 1.0
-        body_frame = pose_math.inverse(rest_body) @ transforms.translation(head) @ np.diag([1 / scale] * 3 + [1.0])
-        to_body_rotation = np.eye(3)  # body space axes are the armature's rest axes
+        messages = leg_problem_messages(obj)
+        if None in messages:  # walking with these would write NaN into the rig (or not invert its matrix)
+            raise RigError(messages[None])
+        scale = rig.world_scale(obj)
+        # Body space axes are the armature's rest axes turned upright (``detect.upright_frame``: +Z the armature axis
+        # nearest the world's up; the identity for a Z-up rig): an FBX import's Y-up armature under its object's
+        # 90 degree turn walks with its knees bending up, not toward its back.
+        to_body_rotation = detect.upright_frame(obj.matrix_world)
+        upright = np.eye(4)
+        upright[:3, :3] = to_body_rotation.T
+        body_frame = (pose_math.inverse(rest_body) @ transforms.translation(head) @ upright
+                      @ np.diag([1 / scale] * 3 + [1.0]))
 
         def body_point(p):
-            return scale * (np.asarray(p, dtype=np.float64) - head)
+            return scale * ((np.asarray(p, dtype=np.float64) - head) @ to_body_rotation.T)
 
         limits_rows, ik_legs = [], []
-        messages = leg_problem_messages(obj)
-        if None in messages:  # walking with these would write NaN into the rig
-            raise RigError(messages[None])
         for index, leg in enumerate(settings.legs):
             if not leg.enabled:
                 continue

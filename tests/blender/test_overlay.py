@@ -50,7 +50,7 @@ def test_each_batch_toggles(rig, toggle, name):
     assert name not in batches and len(batches) == 4
 
 
-def test_reach_circles_follow_the_scaled_rotated_object_and_the_posed_body(rig):
+def test_reach_circles_follow_the_scaled_rotated_object_and_the_posed_body_in_world_units(rig):
     rig.location, rig.rotation_euler, rig.scale = (1.0, 2.0, 0.5), (0.0, 0.0, 0.8), (2.0, 2.0, 2.0)
     rig.pose.bones["body"].location = (0.0, 0.0, 0.1)  # the body bone moves away from its rest
     bpy.context.view_layer.update()
@@ -61,7 +61,8 @@ def test_reach_circles_follow_the_scaled_rotated_object_and_the_posed_body(rig):
     assert np.allclose(batches["rest"].coords[0], expected[:3], atol=1e-5)
     ring = batches["reach"].coords[: 2 * overlay.CIRCLE_SEGMENTS]
     radii = np.linalg.norm(ring - expected[:3], axis=1)
-    assert np.allclose(radii, 2.0 * leg.reach, atol=1e-5)  # reach is in the rig's (scaled) space
+    # reach is in world units about the world's up, as the walk measures it (the object's scale of 2 left out)
+    assert np.allclose(radii, leg.reach, atol=1e-5) and np.allclose(ring[:, 2], expected[2], atol=1e-6)
 
 
 def test_walk_data_comes_from_the_preview_and_none_skips_it(rig, monkeypatch):
