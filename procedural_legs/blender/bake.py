@@ -510,6 +510,8 @@ class _RigBake:
             return {c.data_path: chosen for c in channels}, None
         # REDUCE, SPARSE: a first guess per channel from how far a value error moves a foot, verified later
         scale = float(np.max(np.abs(np.array(obj.matrix_world.to_scale())))) or 1.0
+        parent = np.array(obj.matrix_world, dtype=np.float64) @ np.linalg.inv(np.array(obj.matrix_basis))
+        object_scale = float(np.linalg.norm(parent[:3, :3], axis=0).max()) or 1.0  # the object's own location's
         longest = max(float(rig.read_chain(obj, leg.tip, len(leg.bones)).lengths.sum()) for leg in legs)
         span = max(longest, self._body_span(obj, legs)) * scale
         if self.mode == "SPARSE":
@@ -519,14 +521,14 @@ class _RigBake:
                 for i, bone in enumerate(chain.bones):
                     levers[bone] = max(levers.get(bone, 0.0), float(chain.lengths[i:].sum()) * scale)
             tolerances, self.leg_fits = bake_sparse.plan(obj, legs, values, self.feet, self.tolerance, span, scale,
-                                                         levers)
+                                                         levers, object_scale)
             return bake_sparse.fit(frames, values, tolerances, legs=self.leg_fits), tolerances
         keys, tolerances = {}, {}
         for channel in channels:
             if channel.prop.startswith("rotation"):
                 tolerance = self.guess * self.tolerance / span
             elif channel.prop in {"location", "scale"}:
-                tolerance = self.guess * self.tolerance / scale
+                tolerance = self.guess * self.tolerance / bake_sparse.location_scale(channel, scale, object_scale)
             else:
                 tolerance = 1e-6
             keys[channel.data_path] = reduce_keys(values[channel], tolerance)

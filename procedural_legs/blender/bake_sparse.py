@@ -17,12 +17,19 @@ from . import action_api, pose_math, user_channels
 SHARE = 0.6
 
 
-def channel_tolerances(channels, foot_tolerance, span, scale, levers=None):
+def location_scale(channel, scale, object_scale):
+    """How far a foot moves for an error of 1 in a location or scale ``channel``: a bone's by the armature object's
+    world ``scale``, the object's own location by its parent's (``object_scale``: 1 without a parent; an FBX import's
+    object, scaled 0.01, moves its feet a metre for a metre of its location)."""
+    return object_scale if not channel.bone and channel.prop == "location" else scale
+
+
+def channel_tolerances(channels, foot_tolerance, span, scale, levers=None, object_scale=1.0):
     """{data_path: norm tolerance} for ``channels`` (bake Channels): a rotation turns a foot up to its
     bone's lever away (``levers``: {bone: metres}, a leg bone's chain length from it to its foot; else
     ``span``, the whole rig's reach) (quaternion: a norm error d turns it by at most 2 asin(d); Euler and
     axis-angle: by at most sqrt(3) d and 2 d), a location or scale moves it by the error times the object's
-    ``scale``; other properties (custom ones the user animates) keep 1e-6."""
+    ``scale`` (``location_scale``); other properties (custom ones the user animates) keep 1e-6."""
     out = {}
     for channel in channels:
         prop = channel.prop
@@ -34,7 +41,7 @@ def channel_tolerances(channels, foot_tolerance, span, scale, levers=None):
         elif prop == "rotation_axis_angle":
             tol = 0.5 * foot_tolerance / lever
         elif prop in {"location", "scale"}:
-            tol = foot_tolerance / scale
+            tol = foot_tolerance / location_scale(channel, scale, object_scale)
         else:
             tol = 1e-6
         out[channel.data_path] = tol
@@ -85,7 +92,7 @@ _DELTA = 1e-5  # a channel component's step for the jacobians (central differenc
 _MATCH = 0.02  # of the tolerance: how close the numpy pose must put the feet to where Blender put them
 
 
-def plan(obj, legs, values, feet, tolerance, span, scale, levers):
+def plan(obj, legs, values, feet, tolerance, span, scale, levers, object_scale=1.0):
     """(tolerances, leg fits) of a sparse bake of ``values`` ({Channel: (F, size)}) sampled with the feet at ``feet``
     (F, L, 3): every channel takes ``SHARE`` of the foot tolerance (``channel_tolerances``) but those of the legs
     ``leg_fits`` accepts, fitted together against their feet (which takes what the channels they hang from, the
@@ -94,7 +101,7 @@ def plan(obj, legs, values, feet, tolerance, span, scale, levers):
     0.2 -> 15,326 keys, 0.45 -> 15,050, 0.6 -> 14,861 (the legs' keys 5.01 -> 4.97 per F-curve per own step);
     0.8 -> 14,701 but the feet 1.27 mm off (where the body alone misses, the legs may only not make it worse)."""
     fits = leg_fits(obj, legs, values, feet, tolerance)
-    tolerances = channel_tolerances(values, SHARE * tolerance, span, scale, levers)
+    tolerances = channel_tolerances(values, SHARE * tolerance, span, scale, levers, object_scale)
     if fits:
         grouped = {path for leg in fits for path in leg.own}
         tolerances.update(channel_tolerances([c for c in values if c.data_path in grouped], HALF_DEGREE, 1.0, 1.0))

@@ -13,6 +13,7 @@ import pytest
 from mathutils import Euler, Matrix, Vector
 from pose_probe import pose_snapshot
 
+from procedural_legs.blender import bake as bake_mod
 from procedural_legs.blender import creatures, preview, problems, rig_config, scenery
 from procedural_legs.core import terrain
 
@@ -54,9 +55,9 @@ def rig(kind="HEXAPOD", transform=None, name="Rig"):
     return obj, legs
 
 
-def key_object_walk(obj, offset, turn=0.0):
+def key_object_walk(obj, offset, turn=0.0, eased=False):
     """The object keyed from where it stands to ``offset`` (world, m) and ``turn`` (radians about Z) further over
-    START..END, linearly."""
+    START..END, linearly (``eased``: Blender's default Bezier keys, easing in and out)."""
     location, rotation = obj.location.copy(), obj.rotation_euler.copy()
     obj.keyframe_insert("location", frame=START)
     obj.keyframe_insert("rotation_euler", frame=START)
@@ -65,7 +66,8 @@ def key_object_walk(obj, offset, turn=0.0):
     obj.keyframe_insert("location", frame=END)
     obj.keyframe_insert("rotation_euler", frame=END)
     obj.location, obj.rotation_euler = location, rotation
-    linear(obj)
+    if not eased:
+        linear(obj)
 
 
 def linear(obj):
@@ -277,3 +279,25 @@ def test_a_scale_uneven_by_float_rounding_only_is_no_problem():
     obj.rotation_euler = (0.3, -0.2, 1.1)
     bpy.context.view_layer.update()
     assert not [p for p in problems.find_problems(obj) if p.code == problems.NON_UNIFORM]
+
+
+@pytest.mark.parametrize("mode", ["REDUCE", "SPARSE"])
+@pytest.mark.parametrize("transform", ["fbx", "scale100"])
+def test_a_fitted_bake_of_a_rig_keyed_by_its_scaled_object_keeps_few_keys(transform, mode):
+    # The object's own location moves its feet by its parent's scale (1 here), not its own: an FBX import's
+    # object scaled 0.01 took a first tolerance 100 times too loose for its eased keys, failed the check and keyed
+    # every frame in Reduced; scaled 100 it took one 100 times too tight.
+    s = scene()
+    plane()
+    obj, legs = rig("HEXAPOD", transform)
+    key_object_walk(obj, (0.0, 1.2, 0.0), eased=True)
+    bones, *_ = play(s, obj, legs)
+    result = bake_mod.bake(obj, START, END, mode=mode, tolerance=1e-3)
+    assert result.verified and result.max_foot_error <= 1e-3
+    assert len(result.attempts) <= 3
+    assert result.keys < 0.8 * result.fcurves * result.frames
+    names = [pb.name for pb in obj.pose.bones]
+    tips = [names.index(leg.bones[-1]) for leg in legs]
+    for f in range(START, END + 1):
+        s.frame_set(f)
+        assert np.linalg.norm(world_bones(obj)[tips, 1] - bones[f][tips, 1], axis=1).max() <= 1e-3
