@@ -88,7 +88,7 @@ def build_batches(obj, data=None):
     settings = obj.procedural_legs
     if data is None:
         data = overlay_data(obj)
-    from . import rig
+    from . import detect, rig
 
     matrix = np.array(obj.matrix_world, dtype=np.float64) @ rig.body_offset_matrix(obj)
 
@@ -102,9 +102,10 @@ def build_batches(obj, data=None):
     if settings.show_rest and rests:
         coords["rest"] = to_world([p for p, _ in rests])
     if settings.show_reach and rests:
-        # world units about the world's up, as the walk measures a foot's stray (``gait``: horizontal, m)
-        centres = to_world([p for p, _ in rests])
-        coords["reach"] = np.concatenate([circle_lines(c, r) for c, (_, r) in zip(centres, rests, strict=True)])
+        # world units (as the walk reads them) across the body's up (its upright frame's: an FBX import's Y-up
+        # armature is no exception), carried by the body as the rest points are
+        across = detect.upright_frame(obj.matrix_world) / rig.world_scale(obj)
+        coords["reach"] = to_world(np.concatenate([p + circle_lines(np.zeros(3), r) @ across for p, r in rests]))
     if data:
         if settings.show_footholds and data.get("footholds") is not None:
             coords["footholds"] = _points(data["footholds"])

@@ -5,6 +5,7 @@ import math
 import bpy
 import numpy as np
 import pytest
+from mathutils import Euler, Matrix, Vector
 
 from procedural_legs.blender import creatures, ops, overlay, preview
 
@@ -61,8 +62,25 @@ def test_reach_circles_follow_the_scaled_rotated_object_and_the_posed_body_in_wo
     assert np.allclose(batches["rest"].coords[0], expected[:3], atol=1e-5)
     ring = batches["reach"].coords[: 2 * overlay.CIRCLE_SEGMENTS]
     radii = np.linalg.norm(ring - expected[:3], axis=1)
-    # reach is in world units about the world's up, as the walk measures it (the object's scale of 2 left out)
+    # reach is in world units, as the walk reads it (the object's scale of 2 left out), across the body's up
     assert np.allclose(radii, leg.reach, atol=1e-5) and np.allclose(ring[:, 2], expected[2], atol=1e-6)
+
+
+def test_the_reach_circle_of_an_fbx_import_lies_on_the_ground(rig):
+    # A Y-up armature in centimetres under a 90 degree turn about X and a scale of 0.01 (its data the inverse):
+    # the circle is the reach in metres, flat on the ground, as on its untransformed twin.
+    leg = rig.procedural_legs.legs[0]
+    before = overlay.build_batches(rig, None)["reach"].coords
+    matrix = Euler((math.pi / 2, 0.0, 0.0)).to_matrix().to_4x4() @ Matrix.Diagonal((0.01, 0.01, 0.01, 1.0))
+    rig.data.transform(matrix.inverted())
+    rig.matrix_world = matrix
+    leg.rest_position = matrix.inverted() @ Vector(leg.rest_position)
+    bpy.context.view_layer.update()
+    after = overlay.build_batches(rig, None)["reach"].coords
+    ring = after[: 2 * overlay.CIRCLE_SEGMENTS]
+    assert np.allclose(np.linalg.norm(ring - ring.mean(axis=0), axis=1), leg.reach, atol=1e-5)
+    assert np.ptp(ring[:, 2]) < 1e-5
+    assert np.allclose(after[: len(ring)], before[: len(ring)], atol=1e-5)
 
 
 def test_walk_data_comes_from_the_preview_and_none_skips_it(rig, monkeypatch):
