@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_api, bake_sparse, rig, rig_config
+from . import action_api, bake_sparse, pose, rig, rig_config
 from .bake_keys import (
     DEFAULT_TOLERANCE,
     EXACT_TOLERANCE,
@@ -510,8 +510,8 @@ class _RigBake:
             return {c.data_path: chosen for c in channels}, None
         # REDUCE, SPARSE: a first guess per channel from how far a value error moves a foot, verified later
         scale = float(np.max(np.abs(np.array(obj.matrix_world.to_scale())))) or 1.0
-        parent = np.array(obj.matrix_world, dtype=np.float64) @ np.linalg.inv(np.array(obj.matrix_basis))
-        object_scale = float(np.linalg.norm(parent[:3, :3], axis=0).max()) or 1.0  # the object's own location's
+        parent = pose.object_base_world(obj)  # what carries the object's own location (its parent)
+        object_scale = float(np.linalg.norm(parent[:3, :3], axis=0).max()) or 1.0
         longest = max(float(rig.read_chain(obj, leg.tip, len(leg.bones)).lengths.sum()) for leg in legs)
         span = max(longest, self._body_span(obj, legs)) * scale
         if self.mode == "SPARSE":
