@@ -388,17 +388,20 @@ def _geometric_legs(bones, matrix, up, tolerance, max_chain, all_bones=None, ste
     return Detection(result, skipped, ground)
 
 
-def upright_frame(matrix=None, up=(0.0, 0.0, 1.0)):
-    """3x3 rotation from armature space to the rig's upright frame (rows: left, forward, up).
-
-    Up is the armature axis nearest to world ``up`` once the object's ``matrix`` is applied: an armature
-    built Y-up and rotated 90 degrees (an FBX import) stands on its feet, and one tilted on a slope keeps
-    its own up. Left and forward follow from the smallest turn that takes that axis to +Z."""
+def nearest_up_axis(matrix=None, up=(0.0, 0.0, 1.0)):
+    """The name (``props.UP_AXES``) of the armature axis nearest to world ``up`` once the object's ``matrix`` is
+    applied: "Y" for an armature built Y-up and rotated 90 degrees (an FBX import); "Z" for one tilted on a slope."""
     m = np.eye(4) if matrix is None else np.asarray(matrix, dtype=np.float64)
     direction = np.linalg.solve(m[:3, :3], np.asarray(up, dtype=np.float64))
     axis = int(np.argmax(np.abs(direction)))
+    return ("-" if direction[axis] < 0.0 else "") + "XYZ"[axis]
+
+
+def upright_rotation(up_axis):
+    """3x3 rotation from armature space to the upright frame of a rig standing on its ``up_axis`` (a ``props.UP_AXES``
+    name; rows: left, forward, up). Left and forward follow from the smallest turn that takes that axis to +Z."""
     u = np.zeros(3)
-    u[axis] = np.sign(direction[axis]) or 1.0
+    u["XYZ".index(up_axis[-1])] = -1.0 if up_axis.startswith("-") else 1.0
     z = np.array([0.0, 0.0, 1.0])
     c = float(u @ z)
     if c > 1.0 - 1e-9:
@@ -408,6 +411,18 @@ def upright_frame(matrix=None, up=(0.0, 0.0, 1.0)):
     v = np.cross(u, z)
     k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
     return np.eye(3) + k + k @ k / (1.0 + c)
+
+
+def upright_frame(matrix=None, up=(0.0, 0.0, 1.0)):
+    """3x3 rotation from armature space to the rig's upright frame where it stands now (``nearest_up_axis``):
+    what Detect Legs measures heights along."""
+    return upright_rotation(nearest_up_axis(matrix, up))
+
+
+def rig_upright(obj):
+    """The upright frame the walk uses for ``obj``: its stored ``up_axis`` (set when its first leg is added, from
+    where it stood then), so the walk never depends on the frame it was set up on (a rig keyed to roll over)."""
+    return upright_rotation(obj.procedural_legs.up_axis)
 
 
 def _pair(legs, by_name, span, frame):
@@ -497,7 +512,7 @@ def foot_split(obj, tip_bone, chain_length, foot_bones):
 
 
 def foot_rest(obj, tip_bone, chain_length, foot_bones):
-    """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, up its ``upright_frame``'s up):
+    """``(chain, foot, points, sole)`` of a leg of ``obj`` at rest (armature space, up its ``rig_upright``'s up):
     ``foot_split``'s names; ``points`` (len(foot) + 1, 3) the ankle (the chain's end) and each foot bone's tail;
     ``sole`` (S, 3) the heads and tails of the foot bones and of every bone below them (a heel, a paw's toes; for the
     deform bones of a Rigify-generated rig, those below their ORG- twins too: the heel) that lie within
@@ -516,7 +531,7 @@ def foot_rest(obj, tip_bone, chain_length, foot_bones):
     below = list(foot) + [d.name for n in foot for d in bones[n].children_recursive if d.name not in foot] + [
         d.name for twin in twins for d in twin.children_recursive]
     candidates = np.array([tuple(p) for n in dict.fromkeys(below) for p in (bones[n].head_local, bones[n].tail_local)])
-    up = upright_frame(obj.matrix_world)[2]  # the armature's +Z, or a Y-up import's +Y
+    up = rig_upright(obj)[2]  # the armature's +Z, or a Y-up import's +Y
     heights = candidates @ up
     lowest = float(heights.min())
     hip = float(np.asarray(bones[chain[0]].head_local) @ up) - lowest

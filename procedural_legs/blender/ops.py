@@ -60,6 +60,8 @@ def add_leg(armature, tip_bone, chain_length, foot_bones=0):
         shared = other.intersection(chain.bones)
         if shared:
             raise RigError(f"Bone '{sorted(shared)[0]}' already belongs to leg '{leg.name}'")
+    if not settings.legs:  # the rig's first leg: it stands on the axis that is up where it stands now
+        settings.up_axis = detect.nearest_up_axis(armature.matrix_world)
     leg = settings.legs.add()
     leg.name = tip_bone
     leg.tip_bone = tip_bone
@@ -79,7 +81,7 @@ def _similar_step_durations(armature, legs):
     if not feet:
         return
     hips = [rig.read_chain(armature, leg.tip_bone, leg.chain_length).joints[0] for leg in feet]
-    up = detect.upright_frame(armature.matrix_world)[2]
+    up = detect.rig_upright(armature)[2]
     height = gait.leg_length([tuple(leg.rest_position) for leg in feet], hips, up) * rig.world_scale(armature)
     duration = gait.similar_step_duration(height)
     for leg in feet:

@@ -104,7 +104,7 @@ def build_batches(obj, data=None):
     if settings.show_reach and rests:
         # world units (as the walk reads them) across the body's up (its upright frame's: an FBX import's Y-up
         # armature is no exception), carried by the body as the rest points are
-        across = detect.upright_frame(obj.matrix_world) / rig.world_scale(obj)
+        across = detect.rig_upright(obj) / rig.world_scale(obj)
         coords["reach"] = to_world(np.concatenate([p + circle_lines(np.zeros(3), r) @ across for p, r in rests]))
     if data:
         if settings.show_footholds and data.get("footholds") is not None:

@@ -227,6 +227,10 @@ OUTPUT_MODE_ITEMS = (
 )
 
 
+# The armature axes a rig may stand on (its Up Axis), named as Blender's exporters name their axes.
+UP_AXES = ("Z", "Y", "X", "-Z", "-Y", "-X")
+
+
 class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
     """Everything the walk needs, stored on the armature object."""
 
@@ -237,6 +241,14 @@ class PROCEDURAL_LEGS_PG_settings(bpy.types.PropertyGroup):
         name="Body Bone",
         description="Bone that carries the legs; empty: the common ancestor of the leg roots, else the object",
         update=_settings_changed,
+    )
+    up_axis: EnumProperty(
+        name="Up Axis", default="Z", update=_settings_changed,
+        items=[(axis, axis, f"The armature's {axis} axis points up when the rig stands on its feet")
+               for axis in UP_AXES],
+        description="The armature's axis that points up when the rig stands on its feet: the walk's body space and "
+        "heights are measured along it. Set when the first leg is added (Detect Legs, Add Leg) from how the rig "
+        "stands then: Y for an armature imported Y-up under a 90 degree turn (FBX), Z for most rigs",
     )
     output_mode: EnumProperty(
         name="Output", items=OUTPUT_MODE_ITEMS, default="BONES", update=_settings_changed,

@@ -84,10 +84,11 @@ class RigSetup:
         if None in messages:  # walking with these would write NaN into the rig (or not invert its matrix)
             raise RigError(messages[None])
         scale = rig.world_scale(obj)
-        # Body space axes are the armature's rest axes turned upright (``detect.upright_frame``: +Z the armature axis
-        # nearest the world's up; the identity for a Z-up rig): an FBX import's Y-up armature under its object's
-        # 90 degree turn walks with its knees bending up, not toward its back.
-        to_body_rotation = detect.upright_frame(obj.matrix_world)
+        # Body space axes are the armature's rest axes turned upright (``detect.rig_upright``: +Z the rig's Up Axis,
+        # the armature axis that was nearest the world's up when its first leg was added; the identity for a Z-up
+        # rig): an FBX import's Y-up armature under its object's 90 degree turn walks with its knees bending up, not
+        # toward its back.
+        to_body_rotation = detect.rig_upright(obj)
         upright = np.eye(4)
         upright[:3, :3] = to_body_rotation.T
         body_frame = (pose_math.inverse(rest_body) @ transforms.translation(head) @ upright

@@ -118,6 +118,7 @@ class PROCEDURAL_LEGS_PT_walk(_LegsPanel, bpy.types.Panel):
         if settings.output_mode == "CONTROLS":
             layout.prop_search(settings, "body_control", context.object.data, "bones")
         layout.prop_search(settings, "body_bone", context.object.data, "bones")
+        layout.prop(settings, "up_axis")
         for name in ("body_height_weight", "body_tilt_weight", "body_smoothing", "spine_bend"):
             layout.prop(settings, name)
         layout.prop(settings, "environment")

@@ -75,6 +75,7 @@ def test_the_reach_circle_of_an_fbx_import_lies_on_the_ground(rig):
     rig.data.transform(matrix.inverted())
     rig.matrix_world = matrix
     leg.rest_position = matrix.inverted() @ Vector(leg.rest_position)
+    rig.procedural_legs.up_axis = "Y"  # what Detect Legs sets on the import (this rig was set up before it)
     bpy.context.view_layer.update()
     after = overlay.build_batches(rig, None)["reach"].coords
     ring = after[: 2 * overlay.CIRCLE_SEGMENTS]

@@ -14,7 +14,7 @@ from mathutils import Euler, Matrix, Vector
 from pose_probe import pose_snapshot
 
 from procedural_legs.blender import bake as bake_mod
-from procedural_legs.blender import creatures, preview, problems, rig_config, scenery
+from procedural_legs.blender import creatures, ops, preview, problems, rig_config, scenery
 from procedural_legs.core import terrain
 
 START, END = 1, 60
@@ -162,6 +162,46 @@ def test_a_transformed_rig_is_set_up_as_its_untransformed_twin(kind, transform):
         np.testing.assert_allclose(ours.spine.axis, its.spine.axis, rtol=0, atol=1e-6)
         for a, b in zip(ours.spine.joints, its.spine.joints, strict=True):
             np.testing.assert_allclose(np.reshape(a, (-1, 3)), np.reshape(b, (-1, 3)), rtol=0, atol=1e-5)
+
+
+def test_the_rig_keeps_the_up_axis_it_stood_on_when_its_first_leg_was_added():
+    # The walk's upright frame is the rig's stored Up Axis, not where the object happens to stand when the walk is
+    # set up: a rig keyed to roll over (or a file reopened on a frame where it lies on its back) walks the same.
+    obj, _ = rig("HEXAPOD", "fbx")
+    twin, _ = rig(name="Twin")
+    assert obj.procedural_legs.up_axis == "Y" and twin.procedural_legs.up_axis == "Z"
+    before = rig_config.RigSetup.build(obj)
+    obj.rotation_euler.x += math.pi  # on its back: the armature's -Y is up now
+    bpy.context.view_layer.update()
+    after = rig_config.RigSetup.build(obj)
+    for name in ("rest", "hips", "chain_rest", "pole"):
+        np.testing.assert_array_equal(getattr(after.config, name), getattr(before.config, name), err_msg=name)
+    np.testing.assert_array_equal(after.body_frame, before.body_frame)
+    first = obj.procedural_legs.legs[0]  # a leg added to the rig's others keeps their axis
+    tip, length, feet = first.tip_bone, first.chain_length, first.foot_bones
+    obj.procedural_legs.legs.remove(0)
+    ops.add_leg(obj, tip, length, feet)
+    assert obj.procedural_legs.up_axis == "Y"
+    # Detect Legs starts the rig afresh: it stands on -Y now
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.procedural_legs.detect_legs() == {"FINISHED"}
+    assert obj.procedural_legs.up_axis == "-Y"
+
+
+def test_the_up_axis_is_a_setting_the_preview_follows():
+    s = scene()
+    plane()
+    obj, _ = rig("HEXAPOD", "fbx")
+    obj.procedural_legs.live_preview = True
+    s.frame_set(START)
+    s.frame_set(START + 1)
+    upright = world_bones(obj)
+    obj.procedural_legs.up_axis = "Z"  # wrong for this rig: its legs stand out sideways in the walk's body space
+    s.frame_set(START + 1)
+    assert np.abs(world_bones(obj) - upright).max() > 1e-3
+    obj.procedural_legs.up_axis = "Y"
+    s.frame_set(START + 1)
+    np.testing.assert_allclose(world_bones(obj), upright, rtol=0, atol=1e-9)
 
 
 # -- walking ------------------------------------------------------------------------------------------
