@@ -1,6 +1,9 @@
 """Operators: ``bpy.ops.procedural_legs.*``. Each reports what it did, or why not, and supports undo."""
 
+import math
+
 import bpy
+import numpy as np
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from ..core import gait
@@ -29,17 +32,50 @@ class _ArmatureOperator:
         return True
 
 
-def leg_defaults(armature, chain):
-    """Rest position, reach, step height and side for a new leg from its chain's rest pose."""
+def leg_defaults(armature, chain, solved=None):
+    """Rest position, reach, step height and side for a new leg from its chain's rest pose, and a pole for a leg
+    that hangs down with its knee bent (``_rest_pole``; ``solved``: how many of the chain's bones the solver bends,
+    the ones above its foot, default all)."""
     tip = chain.joints[-1]
     leg_length = float(chain.lengths.sum())
     side = "LEFT" if tip[0] > 1e-4 else "RIGHT" if tip[0] < -1e-4 else "CENTER"
-    return {
+    defaults = {
         "rest_position": tuple(tip),
         "reach": max(0.001, 0.35 * leg_length),
         "step_height": 0.25 * leg_length,
         "side": side,
     }
+    pole = _rest_pole(chain.joints[: (len(chain.bones) if solved is None else solved) + 1])
+    if pole is not None:
+        defaults.update(use_pole=True, pole_position=tuple(pole))
+    return defaults
+
+
+# A leg whose hip-to-ankle line is within this angle of straight down hangs (an animal's, a biped's, a game rig's):
+# the solver's upward bias lifts its knee along the leg, which picks no side, so its knee bends toward a pole.
+_HANGING = math.radians(45.0)
+_BENT = 0.02  # a knee this far off the hip-to-ankle line at rest, per metre of leg, says which way it bends
+
+
+def _rest_pole(joints):
+    """Armature-space pole of a chain (hip to ankle) that hangs down with its interior joints bent to one side at
+    rest: a leg's length off their mean on that side, so the knees bend as they do at rest (without it a nearly
+    straight knee flips to bend backwards as the foot passes under the hip); None for any other chain."""
+    joints = np.asarray(joints, dtype=np.float64)
+    if len(joints) < 3:
+        return None
+    axis = joints[-1] - joints[0]
+    span = float(np.linalg.norm(axis))
+    length = float(np.linalg.norm(np.diff(joints, axis=0), axis=1).sum())
+    if span < 1e-9 or -axis[2] / span < math.cos(_HANGING):
+        return None
+    axis /= span
+    offsets = joints[1:-1] - joints[0]
+    offsets -= np.outer(offsets @ axis, axis)
+    bend = offsets.mean(axis=0)
+    if np.linalg.norm(bend) < _BENT * length:
+        return None
+    return joints[1:-1].mean(axis=0) + bend / np.linalg.norm(bend) * length
 
 
 def add_leg(armature, tip_bone, chain_length, foot_bones=0):
@@ -64,7 +100,8 @@ def add_leg(armature, tip_bone, chain_length, foot_bones=0):
     leg.tip_bone = tip_bone
     leg.chain_length = chain_length
     leg.foot_bones = foot_bones
-    for key, value in leg_defaults(armature, chain).items():
+    solved = len(detect.foot_split(armature, tip_bone, chain_length, foot_bones)[0]) if foot_bones else None
+    for key, value in leg_defaults(armature, chain, solved).items():
         setattr(leg, key, value)
     settings.active_leg_index = len(settings.legs) - 1
     return leg

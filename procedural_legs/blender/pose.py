@@ -41,7 +41,7 @@ from .pose_math import (
     to_matrix,
     to_numpy,
 )
-from .rig import RigError
+from .rig import RigError, active_constraints
 from .user_channels import animated_channels, bone_path, frame_bases, owner_of, rotation_path, user_basis, user_channels
 
 _SIZES = {"location": 3, "rotation_quaternion": 4, "rotation_axis_angle": 4, "rotation_euler": 3, "scale": 3}
@@ -62,7 +62,9 @@ class ChainWriter:
     ``chains``: one tuple of bone names (root first) per leg, as in ``rig.chain_bone_names``. The joints
     of leg ``l`` are each bone's head then the tip bone's tail (``rig.read_chain``'s layout); for bones
     whose child starts away from their tail (unconnected), the bone is turned so that the child's head
-    lands on the next joint.
+    lands on the next joint. A bone that does not inherit its parent's rotation (Inherit Rotation off) starts
+    from its rest orientation (scaled by its parent's pose scale) at the head its parent's pose carries, as
+    Blender poses it.
     """
 
     def __init__(self, obj, chains, foot_bones=None):
@@ -99,6 +101,9 @@ class ChainWriter:
                 "names": names,
                 "pose_index": np.array([index[n] for n in names], dtype=np.int64),
                 "connected": np.array([bones[n].use_connect for n in names]),
+                # Inherit Rotation off: the rest orientation of each such bone (NaN for the others)
+                "hinge": np.array([to_numpy(bones[n].matrix_local)[:3, :3] if not bones[n].use_inherit_rotation
+                                   else np.full((3, 3), np.nan) for n in names]),
             })
         self.root_parents = tuple(bones[c[0]].parent.name if bones[c[0]].parent else None for c in self.chains)
         # The same rest data per leg as mathutils values, for the scalar path.
@@ -108,8 +113,9 @@ class ChainWriter:
             for k, name in enumerate(chain):
                 level = self.levels[k]
                 i = int(np.flatnonzero(level["legs"] == self.chains.index(chain))[0])
+                hinge = level["hinge"][i]
                 rows.append((name, Matrix(level["offset"][i].tolist()), Vector(level["next"][i]),
-                             bool(level["connected"][i])))
+                             bool(level["connected"][i]), None if np.isnan(hinge[0, 0]) else Matrix(hinge.tolist())))
             self.scalar.append(rows)
         self.bone_count = len(obj.pose.bones)
         self.pose_index = {name: index[name] for name in self.bone_names}
@@ -153,8 +159,12 @@ class ChainWriter:
             parent = to_matrix(root_parent_matrices[leg])
             joints = joints_all[leg]
             last = len(rows) - 1
-            for k, (name, offset, have, location, diagonal) in enumerate(rows):
+            for k, (name, offset, have, location, diagonal, hinge) in enumerate(rows):
                 base = parent @ offset
+                if hinge is not None:  # its rest orientation, its head where the parent's pose carries it
+                    head = base.translation
+                    base = (Matrix.Diagonal(parent.to_3x3().to_scale()) @ hinge).to_4x4()
+                    base.translation = head
                 if location is not None:
                     base.translation = base @ location  # the head, moved in the parent's axes
                 if name in turned:
@@ -184,14 +194,14 @@ class ChainWriter:
         rows = []
         for chain_rows in self.scalar:
             out = []
-            for name, offset, local_next, connected in chain_rows:
+            for name, offset, local_next, connected, hinge in chain_rows:
                 scale = tuple(scales[name])
                 unit = scale == _UNIT_SCALE  # the usual case: no scaling
                 location = None if connected else tuple(locations[name])
                 have = local_next if unit else Vector((local_next.x * scale[0], local_next.y * scale[1],
                                                        local_next.z * scale[2]))
                 out.append((name, offset, have, None if location in (None, _NO_LOCATION) else Vector(location),
-                            None if unit else Matrix.Diagonal(scale)))
+                            None if unit else Matrix.Diagonal(scale), hinge))
             rows.append(out)
         self._rows_memo = (locations, scales, rows)
         return rows
@@ -230,6 +240,10 @@ class ChainWriter:
             scale = per_pose(scales, names, (3,))
             unit = bool((scale == 1.0).all())  # the usual case: no scaling (then the products by 1 are left out)
             base = (parent if every_leg else parent[:, legs]) @ level["offset"]  # the bone with basis = identity
+            hinged = ~np.isnan(level["hinge"][:, 0, 0])
+            if hinged.any():  # Inherit Rotation off: the rest orientation times the parent's pose scale
+                parents = (parent if every_leg else parent[:, legs])[:, hinged, :3, :3]
+                base[:, hinged, :3, :3] = np.linalg.norm(parents, axis=-2)[..., :, None] * level["hinge"][hinged]
             if loc.any():
                 base[..., :3, 3] += (base[..., :3, :3] @ loc[..., None])[..., 0]
             rotation = base[..., :3, :3]
@@ -575,11 +589,6 @@ def posed_matrix(obj, evaluated, bone_name, overrides, cache):
 # --------------------------------------------------------------------------------------------------
 # One rig, one frame
 # --------------------------------------------------------------------------------------------------
-
-
-def active_constraints(owner):
-    """The constraints of an object or pose bone that act (not muted, some influence)."""
-    return [c for c in owner.constraints if not c.mute and c.influence > 0.0]
 
 
 def object_base_world(evaluated):

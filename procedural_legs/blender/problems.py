@@ -24,6 +24,7 @@ NOT_FINITE = "NOT_FINITE"  # a setting is NaN, infinite or absurdly large (Float
 # 3.4e38 and let NaN through)
 DEGENERATE = "DEGENERATE"  # the object's or a bone's matrix is singular or not finite (a scale of 0...)
 NO_CONTROL = "NO_CONTROL"  # Controls output: a leg has no target control, or a control is part of a leg
+OVERRIDDEN = "OVERRIDDEN"  # Bone Rotations output: a constraint (the rig's own IK...) sets a leg bone's rotation
 NO_ENVIRONMENT = "NO_ENVIRONMENT"  # no mesh for the feet to stand on
 NO_LEGS = "NO_LEGS"
 NOT_ARMATURE = "NOT_ARMATURE"
@@ -222,6 +223,16 @@ def _leg_problems(obj, index, leg, body, used):
                                  NOT_ATTACHED))
     if obj.procedural_legs.output_mode == "CONTROLS":
         found += _control_problems(obj, index, name, leg)
+    else:
+        overridden = rig.overriding_constraint(obj, [n for part in detect.foot_split(
+            obj, leg.tip_bone, leg.chain_length, leg.foot_bones) for n in part])
+        if overridden:
+            bone, constraint = overridden
+            what = "the rig's IK" if constraint.type == "IK" else f"its {constraint.type.replace('_', ' ').title()}"
+            found.append(Problem(index, f"Leg '{name}': {what} constraint '{constraint.name}' sets the rotation of "
+                                 f"bone '{bone}', so the walk's bone rotations never show: use Rig Controls output "
+                                 "(Walk panel) to walk through the rig's controls, or mute the constraint",
+                                 OVERRIDDEN))
     length = float(chain.lengths.sum())
     distance = float(np.linalg.norm(np.array(leg.rest_position) - chain.joints[0]))
     if math.isfinite(distance) and distance > length * (1.0 + _REACH_SLACK) + 1e-9:

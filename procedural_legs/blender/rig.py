@@ -10,6 +10,35 @@ import numpy as np
 
 # Bones shorter than this (in armature space) cannot carry a direction.
 MIN_BONE_LENGTH = 1e-6
+# Constraints that set a bone's rotation whatever its channels say (Copy Rotation and Copy Transforms when they
+# replace it): the rotations Bone Rotations output writes into such a bone never show.
+_OVERRIDING = frozenset({"IK", "COPY_ROTATION", "COPY_TRANSFORMS", "DAMPED_TRACK", "TRACK_TO", "LOCKED_TRACK"})
+
+
+def active_constraints(owner):
+    """The constraints of an object or pose bone that act (not muted, some influence)."""
+    return [c for c in owner.constraints if not c.mute and c.influence > 0.0]
+
+
+def overriding_constraint(armature, names):
+    """``(bone, constraint)`` of the first acting constraint of ``armature`` that sets the rotation of one of the
+    bones ``names`` (an IK constraint on one of them or on a bone below within its chain count, or one of
+    ``_OVERRIDING`` on one of them replacing its rotation), or None."""
+    names = set(names)
+    for pose_bone in armature.pose.bones:
+        for constraint in active_constraints(pose_bone):
+            if constraint.type == "IK":
+                covered, bone = [], pose_bone
+                while bone is not None and (constraint.chain_count == 0 or len(covered) < constraint.chain_count):
+                    covered.append(bone.name)
+                    bone = bone.parent
+                hit = next((n for n in covered if n in names), None)
+                if hit is not None and (constraint.target is not None or constraint.pole_target is not None):
+                    return hit, constraint
+            elif (pose_bone.name in names and constraint.type in _OVERRIDING
+                  and getattr(constraint, "mix_mode", "REPLACE") == "REPLACE"):
+                return pose_bone.name, constraint
+    return None
 
 
 class RigError(ValueError):

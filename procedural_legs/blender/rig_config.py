@@ -268,11 +268,14 @@ def clearance_margin(specs):
 def _chain_and_foot(obj, leg):
     """``(chain, foot bone names, (points, sole) or None, rest)`` of a leg setting: the FABRIK chain (hip to
     ankle), its foot (``detect.foot_rest``, armature space) and the chain's rest target: the leg's rest
-    position, which marks the tip bone's tail, carried to the ankle."""
+    position, which marks the tip bone's tail, carried to the ankle. The ankle is the first foot bone's head
+    (``points[0]``), where the writer aims the chain's last bone as it aims every bone at its child's head: on a
+    foot not connected to its shin (a gap between them) the shin's tail is not the ankle."""
     if not leg.foot_bones:
         return rig.read_chain(obj, leg.tip_bone, leg.chain_length), (), None, leg.rest_position
     names, foot, points, sole = detect.foot_rest(obj, leg.tip_bone, leg.chain_length, leg.foot_bones)
     chain = rig.read_chain(obj, names[-1], len(names))
+    chain = dataclasses.replace(chain, joints=np.vstack([chain.joints[:-1], points[:1]]))
     tip_tail = np.array(obj.data.bones[leg.tip_bone].tail_local, dtype=np.float64)
     return chain, tuple(foot), (points, sole), np.array(leg.rest_position) + chain.joints[-1] - tip_tail
 

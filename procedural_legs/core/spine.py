@@ -39,6 +39,9 @@ _ITERATIONS = 8  # secant steps of a group's bend (its rise is nearly linear in 
 _EXACT = 1e-9  # m: a rise this small is none (flat ground at ride height bends nothing)
 _WINDUP = 1e-6  # m: a group's hips held this far below its height target take their height as the target
 HOLD = 1e-5  # rad: a bend this close to last frame's keeps last frame's (``settle``)
+# m per rad: a group's hips that rise less than this with its bend sit on its joints' axis (a centipede's segment
+# carrying its legs at its head): no bend raises them, so it bends nothing (the secant would divide noise by noise)
+_LEVER = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,6 +167,8 @@ def _bend_for(final, base, joints, axis, hips, rise: float, bound: float) -> flo
     a, fa = 0.0, -rise
     b = math.copysign(1e-3, rise)  # a small angle shows which way is up
     fb = f(b)
+    if abs(fb - fa) < _LEVER * abs(b):
+        return 0.0
     for _ in range(_ITERATIONS):
         if fb == fa:
             break

@@ -436,8 +436,8 @@ def test_controls_output_without_a_target_control_is_a_problem_the_walk_refuses(
     settings.live_preview = False
     bpy.context.scene.frame_set(bpy.context.scene.frame_end)
     assert _channels(obj) == before
-    settings.output_mode = "BONES"  # bone rotations need no control
-    assert [p for p in problems.find_problems(obj) if p.leg_index is not None] == []
+    settings.output_mode = "BONES"  # bone rotations need no control, but the rig's IK overrides them
+    assert {p.code for p in problems.find_problems(obj) if p.leg_index is not None} == {problems.OVERRIDDEN}
 
 
 def _plain_ik_walking(walk=48, distance=1.2, stand=12):
