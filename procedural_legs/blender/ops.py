@@ -82,6 +82,9 @@ def add_leg(armature, tip_bone, chain_length, foot_bones=0):
     """Add a leg to ``armature``'s settings; returns it, or raises RigError with the reason.
     ``foot_bones``: how many of its last bones are its foot (``detect.foot_split``)."""
     settings = armature.procedural_legs
+    if chain_length < detect.MIN_CHAIN:  # (the setting's minimum would take the bone above into the leg)
+        raise RigError(f"A leg needs at least {detect.MIN_CHAIN} bones, not {chain_length}: one bone cannot bend to "
+                       "put its foot on the ground")
     chain = rig.read_chain(armature, tip_bone, chain_length)
     if not 0 <= foot_bones <= 3:
         raise RigError(f"Foot bones must be 0 to 3, not {foot_bones}")

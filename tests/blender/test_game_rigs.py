@@ -342,3 +342,37 @@ def test_centipede_of_twenty_legs_hung_at_its_segments_heads_stands_on_its_feet(
     segments = [i for i, b in enumerate(obj.pose.bones) if b.name.startswith("seg")]
     assert np.abs(played[:, segments, :, 2] - 0.12).max() < 0.01  # the segments ride at their height
     _check_bake(obj, frames, played, {})
+
+
+def test_legs_of_six_bones_walk_and_a_leg_of_one_bone_is_refused_clearly():
+    """Six-bone legs: Detect Legs takes their last five (its longest chain), Add Leg all six, and both walk; a leg of
+    one bone is refused with a clear ERROR (before: Add Leg's chain length 1 became 2, the body bone taken into every
+    leg, and the walk refused the rig for a bone shared by its legs)."""
+    _ground()
+    specs = [BoneSpec("root", (0, 0, 0), (0, 0.2, 0)), BoneSpec("body", (0, -0.3, 0.5), (0, 0.3, 0.5), "root")]
+    points = [(0.08, 0.5), (0.18, 0.58), (0.3, 0.6), (0.4, 0.5), (0.47, 0.35), (0.52, 0.18), (0.55, 0.0)]
+    for i, y in enumerate((0.25, 0.0, -0.25)):
+        for side, sx in (("L", 1), ("R", -1)):
+            parent = "body"
+            for k in range(6):
+                name = f"leg{i}_{k}.{side}"
+                specs.append(BoneSpec(name, (points[k][0] * sx, y, points[k][1]),
+                                      (points[k + 1][0] * sx, y, points[k + 1][1]), parent, k % 2 == 0 and k > 0))
+                parent = name
+    specs.append(BoneSpec("stub", (0, 0.3, 0.5), (0, 0.4, 0.0), "body"))  # a one-bone leg
+    obj = build_armature("Six", specs)
+    _key_walk(obj, 60, 0.9)
+    _detect(obj)
+    assert {leg.chain_length for leg in obj.procedural_legs.legs} == {5}
+    obj.procedural_legs.legs.clear()
+    bpy.context.view_layer.objects.active = obj
+    for leg in (f"leg{i}_5.{side}" for i in range(3) for side in "LR"):
+        assert bpy.ops.procedural_legs.add_leg(tip_bone=leg, chain_length=6) == {"FINISHED"}
+    with pytest.raises(RuntimeError, match="A leg needs at least 2 bones, not 1"):
+        bpy.ops.procedural_legs.add_leg(tip_bone="stub", chain_length=1)
+    assert [leg.chain_length for leg in obj.procedural_legs.legs] == [6] * 6
+    frames = list(range(1, 61))
+    # at rest every hip and foot tip where it stands (FABRIK moves the middle joints by up to 7.3 mm)
+    played = _check_walk(obj, frames, rest_points=np.array([(b.name.endswith(("_0.L", "_0.R")), b.name.endswith(
+        ("_5.L", "_5.R"))) for b in obj.pose.bones]))
+    _check_bake(obj, frames, played, {b.name: b.rotation_mode for b in obj.pose.bones if b.name.startswith("leg")})
