@@ -161,12 +161,12 @@ class ChainWriter:
             last = len(rows) - 1
             for k, (name, offset, have, location, diagonal, hinge) in enumerate(rows):
                 base = parent @ offset
+                if location is not None:
+                    base.translation = base @ location  # the head, moved in the parent's axes
                 if hinge is not None:  # its rest orientation, its head where the parent's pose carries it
                     head = base.translation
                     base = (Matrix.Diagonal(parent.to_3x3().to_scale()) @ hinge).to_4x4()
                     base.translation = head
-                if location is not None:
-                    base.translation = base @ location  # the head, moved in the parent's axes
                 if name in turned:
                     q = (base.to_3x3().normalized().inverted_safe() @ orientations[name]).to_quaternion()
                 else:
@@ -240,12 +240,13 @@ class ChainWriter:
             scale = per_pose(scales, names, (3,))
             unit = bool((scale == 1.0).all())  # the usual case: no scaling (then the products by 1 are left out)
             base = (parent if every_leg else parent[:, legs]) @ level["offset"]  # the bone with basis = identity
-            hinged = ~np.isnan(level["hinge"][:, 0, 0])
-            if hinged.any():  # Inherit Rotation off: the rest orientation times the parent's pose scale
-                parents = (parent if every_leg else parent[:, legs])[:, hinged, :3, :3]
-                base[:, hinged, :3, :3] = np.linalg.norm(parents, axis=-2)[..., :, None] * level["hinge"][hinged]
             if loc.any():
                 base[..., :3, 3] += (base[..., :3, :3] @ loc[..., None])[..., 0]
+            hinged = ~np.isnan(level["hinge"][:, 0, 0])
+            if hinged.any():  # Inherit Rotation off: the rest orientation times the parent's pose scale (the head
+                # and its location stay in the parent's pose axes, as Blender's loc_mat)
+                parents = (parent if every_leg else parent[:, legs])[:, hinged, :3, :3]
+                base[:, hinged, :3, :3] = np.linalg.norm(parents, axis=-2)[..., :, None] * level["hinge"][hinged]
             rotation = base[..., :3, :3]
             # Both directions in the bone's own (unrotated) space.
             ahead = joints[:, :, k + 1] if every_leg else joints[:, legs, k + 1]  # the joint each bone aims at

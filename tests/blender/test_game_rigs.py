@@ -172,7 +172,7 @@ def test_quadruped_with_unconnected_rolled_bones_stands_on_its_feet(hinge):
 def test_spider_with_gaps_rolls_and_a_bone_not_inheriting_rotation_walks_on_its_feet():
     """The spider's third bone of one leg does not inherit its parent's rotation: its foot touches the ground like
     the others (before: it never came closer than 3.4 mm), and the batched kinematics (the bake's) poses it as the
-    preview's does."""
+    preview's does, with a location of the user's on it too."""
     _ground()
     obj = _spider(0.01)
     obj.data.bones["leg1_2.L"].use_inherit_rotation = False
@@ -191,7 +191,8 @@ def test_spider_with_gaps_rolls_and_a_bone_not_inheriting_rotation_walks_on_its_
     bpy.context.scene.frame_set(30)
     joints = np.array(walk.states[30].joints) @ np.linalg.inv(np.array(obj.matrix_world))[:3, :3].T
     joints += np.linalg.inv(np.array(obj.matrix_world))[:3, 3]
-    locations = {name: (0.0, 0.0, 0.0) for name in writer.bone_names}  # no leg bone moved or scaled by the user
+    locations = {name: (0.0, 0.0, 0.0) for name in writer.bone_names}
+    locations["leg1_2.L"] = (0.004, 0.002, -0.003)  # a user's location (in the parent's pose axes) on that bone
     scales = {name: (1.0, 1.0, 1.0) for name in writer.bone_names}
     parents = [np.array(obj.pose.bones[p].matrix) for p in writer.root_parents]
     quats, _ = writer.rotations(joints, parents, locations, scales)
