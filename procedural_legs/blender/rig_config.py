@@ -282,15 +282,17 @@ def _chain_and_foot(obj, leg):
 
 def setup_key(obj):
     """Cheap per-frame check of what the setup reads besides the settings: the rest pose (bones' heads,
-    tails and rest matrices), the object's scale, the number of legs."""
+    tails and rest matrices, which bones inherit their parent's rotation), the object's scale, the number of legs."""
     bones = obj.data.bones
     count = len(bones)
     rest = np.empty(count * 22, dtype=np.float32)
     bones.foreach_get("head_local", rest[: count * 3])  # (matrix_local's translation is the head only within float32
     bones.foreach_get("tail_local", rest[count * 3: count * 6])  # rounding of its own computation)
     bones.foreach_get("matrix_local", rest[count * 6:])
+    inherit = np.empty(count, dtype=bool)  # the writer poses a bone not inheriting its parent's rotation apart
+    bones.foreach_get("use_inherit_rotation", inherit)
     scale = tuple(float(f"{v:.6g}") for v in obj.matrix_world.to_scale())
-    return (count, zlib.crc32(rest), scale, len(obj.procedural_legs.legs))
+    return (count, zlib.crc32(rest), zlib.crc32(inherit), scale, len(obj.procedural_legs.legs))
 
 
 def walk_channels(obj, setup=None):

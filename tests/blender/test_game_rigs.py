@@ -377,3 +377,22 @@ def test_legs_of_six_bones_walk_and_a_leg_of_one_bone_is_refused_clearly():
     played = _check_walk(obj, frames, rest_points=np.array([(b.name.endswith(("_0.L", "_0.R")), b.name.endswith(
         ("_5.L", "_5.R"))) for b in obj.pose.bones]))
     _check_bake(obj, frames, played, {b.name: b.rotation_mode for b in obj.pose.bones if b.name.startswith("leg")})
+
+
+def test_switching_inherit_rotation_off_during_the_preview_rebuilds_its_walk():
+    """The rig's Walk is rebuilt when a leg bone's Inherit Rotation changes (rig_config.setup_key): the frames after
+    pose as a preview started with it off does (before: the old writer's pose, a foot 44 mm off)."""
+    _ground()
+    obj = _spider(0.01)
+    _key_walk(obj, 40, 0.6)
+    _detect(obj)
+    obj.procedural_legs.live_preview = True
+    scene = bpy.context.scene
+    scene.frame_set(5)
+    obj.data.bones["leg1_2.L"].use_inherit_rotation = False
+    for frame in range(6, 30):
+        scene.frame_set(frame)
+    toggled = _points(obj)
+    preview.invalidate(obj)
+    scene.frame_set(29)
+    assert np.abs(_points(obj) - toggled).max() < 1e-6
