@@ -77,6 +77,11 @@ def test_a_rig_whose_legs_stand_at_their_reach_cap_walks_crouched():
     assert 0.03 < setup.crouch < 0.05
     assert abs(share.max() - controls.CROUCH) < 1e-9
     obj.procedural_legs.output_mode = "BONES"
+    with pytest.raises(rig.RigError, match="Copy Transforms constraint .* sets the rotation of bone 'DEF-"):
+        rig_config.RigSetup.build(obj)  # the DEF bones copy the rig's: bone rotations would never show
+    for pose_bone in obj.pose.bones:  # the same legs with the rig's constraints muted
+        for constraint in pose_bone.constraints:
+            constraint.mute = True
     bones = rig_config.RigSetup.build(obj)
     assert bones.crouch == 0.0 and bones.config.max_reach is None
     assert np.allclose(config.rest - bones.config.rest, [0.0, 0.0, setup.crouch], atol=1e-12)
