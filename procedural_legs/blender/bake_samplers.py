@@ -91,7 +91,9 @@ def _object_moves(obj):
 
 def _ground_moves(obj, depsgraph):
     """Why the ground under ``obj``'s feet may change over the frames (None: it is the same on every frame)."""
-    for env in ground_mod.environment_objects(obj, depsgraph):
+    objects = ground_mod.environment_objects(obj, depsgraph)
+    instanced = [placed for _name, placed, above in ground_mod.placed(objects, depsgraph) if above is not None]
+    for env in [*objects, *instanced]:
         reason = _object_moves(env)
         if reason:
             return f"the ground '{env.name}' {reason}"

@@ -84,13 +84,52 @@ def walking_rigs(scene):
     return [o for o in scene.objects if o.type == "ARMATURE" and len(o.procedural_legs.legs)]
 
 
+def instanced_collection(obj):
+    """The collection ``obj`` (an Empty) shows as a collection instance, or None."""
+    if obj.type != "EMPTY" or obj.instance_type != "COLLECTION":
+        return None
+    return obj.instance_collection
+
+
+def is_surface(obj):
+    """True when ``obj`` has geometry the feet can stand on: a mesh-like object, or an Empty instancing a
+    collection that has one (nested instances too)."""
+    return any(True for _ in placements(obj, None))
+
+
+def placements(obj, depsgraph, above=None, path=()):
+    """(name, object, world matrix or None) of each surface ``obj`` puts in the scene: itself at its own
+    ``matrix_world`` (None), or for a collection instance every geometry object of its collection (nested
+    instances included) where the instance shows it: the instancer's world matrix (times ``above``, the
+    instancers' around it, a 4x4 array) moved by the collection's instance offset, times the object's own.
+    ``path``: (instancer name, collection name) of the instances around it (a collection instancing itself
+    ends there)."""
+    collection = instanced_collection(obj)
+    if collection is None:
+        if obj.type in _GEOMETRY_TYPES:
+            yield ("/".join([*(i for i, _ in path), obj.name]), obj, above)
+        return
+    if any(name == collection.name for _, name in path):
+        return
+    evaluated = obj.evaluated_get(depsgraph) if depsgraph is not None else obj
+    m = np.array(evaluated.matrix_world, dtype=np.float64)
+    if above is not None:
+        m = above @ m
+    m[:3, 3] -= m[:3, :3] @ np.array(collection.instance_offset, dtype=np.float64)
+    for child in sorted(collection.all_objects, key=lambda o: o.name):
+        yield from placements(child, depsgraph, m, (*path, (obj.name, collection.name)))
+
+
 def environment_objects(rig, depsgraph):
-    """Original objects whose surfaces the feet of ``rig`` stand on, sorted by name."""
+    """Original objects whose surfaces the feet of ``rig`` stand on (mesh-like objects and collection
+    instances, ``placements``), sorted by name."""
     settings = rig.procedural_legs
     if settings.environment is not None:
-        candidates = [o for o in settings.environment.all_objects if o.type in _GEOMETRY_TYPES]
+        candidates = [o for o in settings.environment.all_objects
+                      if o.type in _GEOMETRY_TYPES or instanced_collection(o) is not None]
     else:
-        candidates = [o.original for o in depsgraph.objects if o.type in _GEOMETRY_TYPES]
+        candidates = [o.original for o in depsgraph.objects
+                      if o.type in _GEOMETRY_TYPES or (o.type == "EMPTY" and instanced_collection(o) is not None)]
     rig_names = None  # found only when needed: this runs every frame
     result = {}
     for obj in candidates:
@@ -135,22 +174,29 @@ def _vertex_array(mesh):
     return co.reshape(count, 3)
 
 
-def _object_signature(obj, depsgraph):
+def _world_matrix(evaluated, above):
+    """The world matrix of a placement (``placements``): the object's own, or under its instancers'."""
+    if above is None:
+        return evaluated.matrix_world
+    return above @ np.array(evaluated.matrix_world, dtype=np.float64)
+
+
+def _object_signature(name, obj, above, depsgraph):
     evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
     try:
         # The float32 values as they are (a tuple compares -0.0 equal to 0.0; numpy's round costs 5 us a matrix).
-        matrix = tuple(itertools.chain.from_iterable(evaluated.matrix_world))
+        matrix = tuple(itertools.chain.from_iterable(_world_matrix(evaluated, above)))
         if mesh is None:
-            return (obj.name, matrix, 0, 0, 0)
+            return (name, matrix, 0, 0, 0)
         count = len(mesh.vertices)
         if count <= _FULL_HASH_VERTICES:
-            digest = _vertex_digest(obj.name, _vertex_array(mesh).tobytes())
+            digest = _vertex_digest(name, _vertex_array(mesh).tobytes())
         else:
             step = max(1, count // 4096)
             digest = zlib.crc32(
                 np.array([tuple(mesh.vertices[i].co) for i in range(0, count, step)], np.float32).tobytes()
             )
-        return (obj.name, matrix, count, len(mesh.polygons), digest)
+        return (name, matrix, count, len(mesh.polygons), digest)
     finally:
         if owned:
             evaluated.to_mesh_clear()
@@ -171,7 +217,12 @@ def _vertex_digest(name, data):
 
 def environment_signature(objects, depsgraph):
     """A hashable value that changes when the environment's meshes or transforms change."""
-    return tuple(_object_signature(obj, depsgraph) for obj in objects)
+    return tuple(_object_signature(*placement, depsgraph) for placement in placed(objects, depsgraph))
+
+
+def placed(objects, depsgraph):
+    """Every placement (``placements``) of ``objects``."""
+    return itertools.chain.from_iterable(placements(obj, depsgraph) for obj in objects)
 
 
 def mesh_triangles(mesh):
@@ -191,14 +242,14 @@ def mesh_triangles(mesh):
     return vertex_of[corners].reshape(-1, 3)
 
 
-def _world_triangles(obj, depsgraph):
-    """(vertices (V,3) world, triangles (T,3) int) of one environment object."""
+def _world_triangles(obj, above, depsgraph):
+    """(vertices (V,3) world, triangles (T,3) int) of one placement of an environment object."""
     evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
     try:
         if mesh is None or len(mesh.vertices) == 0:
             return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
         co = _vertex_array(mesh).astype(np.float64)
-        m = np.array(evaluated.matrix_world, dtype=np.float64)
+        m = np.array(_world_matrix(evaluated, above), dtype=np.float64)
         world = co @ m[:3, :3].T + m[:3, 3]
         return world, mesh_triangles(mesh)
     finally:
@@ -209,8 +260,8 @@ def _world_triangles(obj, depsgraph):
 def build_tree(objects, depsgraph):
     """A BVHTree over the world-space triangles of ``objects`` (None when there are none)."""
     vertices, triangles, offset = [], [], 0
-    for obj in objects:
-        v, t = _world_triangles(obj, depsgraph)
+    for _name, obj, above in placed(objects, depsgraph):
+        v, t = _world_triangles(obj, above, depsgraph)
         if len(t):
             vertices.append(v)
             triangles.append(t + offset)

@@ -142,13 +142,13 @@ def value_problems(obj):
     return found + matrix_problems(obj)
 
 
-def _geometry_types():
+def _is_surface(obj):
     try:
         from . import ground
 
-        return ground._GEOMETRY_TYPES
+        return ground.is_surface(obj)
     except (ImportError, AttributeError):
-        return {"MESH"}
+        return obj.type == "MESH"
 
 
 def _belongs_to(obj, rig_names):
@@ -169,7 +169,6 @@ def environment_objects(obj, view_layer=None):
     """Objects the feet of ``obj`` may stand on: the meshes of ``settings.environment``, or (when it is
     empty) every visible mesh of the view layer that is not part of a walking rig."""
     settings = obj.procedural_legs
-    types = _geometry_types()
     rig_names = {obj.name}
     if settings.environment is not None:
         candidates = list(settings.environment.all_objects)
@@ -179,7 +178,7 @@ def environment_objects(obj, view_layer=None):
         objects = bpy.context.scene.objects
         candidates = [o for o in objects if o.visible_get(view_layer=view_layer)]
         rig_names |= {o.name for o in objects if o.type == "ARMATURE" and len(o.procedural_legs.legs)}
-    return [o for o in candidates if o.type in types and not _belongs_to(o, rig_names)]
+    return [o for o in candidates if _is_surface(o) and not _belongs_to(o, rig_names)]
 
 
 def _ancestors(bone):
