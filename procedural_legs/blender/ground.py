@@ -5,8 +5,9 @@ The walk core asks the ground through a plain function (``procedural_legs.core``
     ground(origins (N,3), directions (N,3) unit, max_distance) -> hit (N,) bool, points (N,3), normals (N,3)
 
 ``Ground`` is that function over a ``mathutils.bvhtree.BVHTree``. The tree is built from the evaluated
-meshes (modifiers applied) of the rig's environment: ``settings.environment`` when set, else every
-mesh the depsgraph shows that is not part of any walking rig (the armature itself, its children, meshes
+meshes (modifiers applied; collection instances where they show their objects, ``placements``) of the rig's
+environment: ``settings.environment`` when set, else every mesh the depsgraph shows that is not part of any
+walking rig (the armature itself, its children, meshes
 skinned to it or parented to its bones). Trees are cached by the environment's content signature (object
 names, world matrices, evaluated vertex/face counts and a hash of the evaluated vertices), so a tree is
 built once and rebuilt only when the environment changes; rigs sharing an environment share one tree.
@@ -159,6 +160,20 @@ def _evaluated_mesh(obj, depsgraph):
     except RuntimeError:
         return evaluated, None, False
     return evaluated, mesh, True
+
+
+def has_faces(objects, depsgraph):
+    """True when a placement (``placements``) of ``objects`` has a face once evaluated: a curve without Extrude,
+    Bevel or Fill (a path), a text without characters or a mesh of loose edges gives the feet nothing to stand on."""
+    for _name, obj, _above in placed(objects, depsgraph):
+        evaluated, mesh, owned = _evaluated_mesh(obj, depsgraph)
+        try:
+            if mesh is not None and len(mesh.polygons):
+                return True
+        finally:
+            if owned:
+                evaluated.to_mesh_clear()
+    return False
 
 
 def _vertex_array(mesh):

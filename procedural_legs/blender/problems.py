@@ -151,6 +151,14 @@ def _is_surface(obj):
         return obj.type == "MESH"
 
 
+def _has_faces(objects):
+    try:
+        from . import ground
+    except ImportError:
+        return True
+    return ground.has_faces(objects, bpy.context.evaluated_depsgraph_get())
+
+
 def _belongs_to(obj, rig_names):
     try:
         from . import ground
@@ -291,10 +299,15 @@ def find_problems(obj, view_layer=None):
         found.append(Problem(None, f"{label} '{named}' is missing (renamed or deleted?)", MISSING_BONE))
     if not settings.legs:
         found.append(Problem(None, "No legs yet: detect them or add them from selected bones", NO_LEGS))
-    elif not environment_objects(obj, view_layer):
+    else:
+        objects = environment_objects(obj, view_layer)
         where = (f"Collection '{settings.environment.name}' has" if settings.environment is not None
                  else "The scene has")
-        found.append(Problem(None, f"{where} no visible mesh for the feet to stand on", NO_ENVIRONMENT))
+        if not objects:
+            found.append(Problem(None, f"{where} no visible mesh for the feet to stand on", NO_ENVIRONMENT))
+        elif not _has_faces(objects):
+            found.append(Problem(None, f"{where} no faces for the feet to stand on (its curves or texts have no "
+                                 "Extrude, Bevel or Fill, its meshes no faces)", NO_ENVIRONMENT))
     body = rig.body_bone_name(obj)
     used = {}
     for index, leg in enumerate(settings.legs):

@@ -120,3 +120,36 @@ def test_an_environment_collection_holding_only_a_collection_instance_is_walked_
     env.objects.unlink(bpy.data.objects["FloorInst"])
     instance("EmptyInst", empty_kit, parent_collection=env)
     assert [p.code for p in problems.find_problems(obj)] == [problems.NO_ENVIRONMENT]
+
+
+def test_an_environment_of_curves_and_texts_without_faces_is_a_problem_and_a_filled_text_is_ground():
+    env = bpy.data.collections.new("Env")
+    bpy.context.scene.collection.children.link(env)
+    path = bpy.data.curves.new("Path", "CURVE")  # a 3D path (as Follow Path uses): edges, no faces
+    path.dimensions = "3D"
+    spline = path.splines.new("POLY")
+    spline.points.add(1)
+    spline.points[1].co = (0.0, 5.0, 0.0, 1.0)
+    env.objects.link(bpy.data.objects.new("Path", path))
+    env.objects.link(bpy.data.objects.new("Marker", None))
+    edges = bpy.data.meshes.new("Edges")
+    edges.from_pydata([(-1, 0, 0), (1, 0, 0)], [(0, 1)], [])
+    env.objects.link(bpy.data.objects.new("Edges", edges))
+    obj, _legs = hexapod()
+    obj.procedural_legs.environment = env
+    found = problems.find_problems(obj)
+    assert [p.code for p in found] == [problems.NO_ENVIRONMENT]
+    assert "no faces for the feet to stand on" in found[0].message
+    bpy.context.view_layer.objects.active = obj
+    with pytest.raises(RuntimeError, match="no faces for the feet to stand on"):
+        bpy.ops.procedural_legs.bake(frame_start=1, frame_end=10)
+    # A text's characters are filled: ground where they are.
+    text = bpy.data.curves.new("Word", "FONT")
+    text.body, text.size = "H", 2.0
+    word = bpy.data.objects.new("Word", text)
+    word.location.z = 0.1
+    env.objects.link(word)
+    assert problems.find_problems(obj) == []
+    _, g = ground.ground_for(obj, depsgraph())
+    hit, points, _ = cast_down(g, [[0.2, 0.7]])
+    assert hit[0] and points[0, 2] == pytest.approx(0.1, abs=1e-6)
