@@ -153,3 +153,26 @@ def test_an_environment_of_curves_and_texts_without_faces_is_a_problem_and_a_fil
     _, g = ground.ground_for(obj, depsgraph())
     hit, points, _ = cast_down(g, [[0.2, 0.7]])
     assert hit[0] and points[0, 2] == pytest.approx(0.1, abs=1e-6)
+
+
+def test_modifiers_unapplied_transforms_and_linked_duplicates_are_ground_as_shown():
+    """Array, Displace and Subdivision under an unapplied scale and rotation, a linked duplicate, and an object
+    disabled in viewports (not in the viewport's depsgraph: not ground)."""
+    tile = plane("Tile", size=1.0)
+    tile.scale, tile.rotation_euler.z = (2.0, 2.0, 2.0), math.pi / 2  # 2 m square, turned a quarter
+    array = tile.modifiers.new("Array", "ARRAY")  # along the tile's local x: the world's y after the turn
+    array.count = 4
+    tile.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    displace = tile.modifiers.new("Displace", "DISPLACE")  # no texture: every vertex along its normal
+    displace.strength, displace.mid_level = 0.15, 0.0  # local: 0.3 m in the world under the scale
+    twin = bpy.data.objects.new("Twin", tile.data)  # a linked duplicate, without the modifiers
+    bpy.context.scene.collection.objects.link(twin)
+    twin.location = (5.0, 0.0, 0.4)
+    off = plane("Off", size=40.0, z=1.0)
+    off.hide_viewport = True
+    obj, _legs = hexapod()
+    assert [o.name for o in ground.environment_objects(obj, depsgraph())] == ["Tile", "Twin"]
+    _, g = ground.ground_for(obj, depsgraph())
+    hit, points, _ = cast_down(g, [[0.0, 0.0], [0.0, 6.5], [0.0, 7.5], [5.0, 0.5], [5.0, 1.5]])
+    assert hit.tolist() == [True, True, False, True, False]
+    np.testing.assert_allclose(points[[0, 1, 3], 2], [0.3, 0.3, 0.4], atol=1e-5)
