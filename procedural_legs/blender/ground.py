@@ -237,7 +237,11 @@ def environment_signature(objects, depsgraph):
 
 def placed(objects, depsgraph):
     """Every placement (``placements``) of ``objects``."""
-    return itertools.chain.from_iterable(placements(obj, depsgraph) for obj in objects)
+    for obj in objects:
+        if obj.type in _GEOMETRY_TYPES:  # (what placements gives it, without its calls: this runs every frame)
+            yield obj.name, obj, None
+        else:
+            yield from placements(obj, depsgraph)
 
 
 def mesh_triangles(mesh):
