@@ -176,3 +176,24 @@ def test_modifiers_unapplied_transforms_and_linked_duplicates_are_ground_as_show
     hit, points, _ = cast_down(g, [[0.0, 0.0], [0.0, 6.5], [0.0, 7.5], [5.0, 0.5], [5.0, 1.5]])
     assert hit.tolist() == [True, True, False, True, False]
     np.testing.assert_allclose(points[[0, 1, 3], 2], [0.3, 0.3, 0.4], atol=1e-5)
+
+
+def test_an_environment_collection_holding_the_rig_and_its_meshes_stands_on_the_rest_only():
+    env = bpy.data.collections.new("Everything")
+    bpy.context.scene.collection.children.link(env)
+    plane("Floor", z=0.05, collection=env)
+    obj, legs = hexapod()
+    env.objects.link(obj)
+    shell = scenery.bone_parented_mesh("Shell", obj, "body", np.array([(-1, -1, 0), (1, -1, 0), (1, 1, 0),
+                                                                          (-1, 1, 0)]) * 0.6, [(0, 1, 2, 3)],
+                                       collection=env)
+    skin = plane("Skin", size=3.0, z=0.2, collection=env)
+    skin.modifiers.new("Armature", "ARMATURE").object = obj
+    obj.procedural_legs.environment = env
+    assert [o.name for o in ground.environment_objects(obj, depsgraph())] == ["Floor"]
+    assert shell.name in env.objects and problems.find_problems(obj) == []
+    obj.procedural_legs.live_preview = True
+    for frame in FRAMES:
+        bpy.context.scene.frame_set(frame)
+        z = tip_world(obj, legs)[:, 2]
+        assert preview.status(obj) is None and z.min() > 0.05 - 1e-5 and np.isclose(z, 0.05, atol=1e-5).sum() >= 3
