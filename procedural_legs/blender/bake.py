@@ -54,6 +54,7 @@ from .bake_keys import (
     merge_channels,
     reduce_keys,
     splice_keys,
+    users_curves,
     walk_channels,
     write_keys,
 )
@@ -358,7 +359,10 @@ class _RigBake:
 
         # The walk's setup, read once: the channels it writes here, the direct path's walk (DirectSampler.start)
         self.setup = rig_config.RigSetup.build(obj)
-        self.channels = merge_channels(walk_channels(obj, self.legs, self.setup), animated_channels(obj, source))
+        # The walk's channels are sampled; the user's keys on every other channel go into the bake as they are.
+        walked = walk_channels(obj, self.legs, self.setup)
+        self.copies, sampled = users_curves(source, {c.data_path for c in walked})
+        self.channels = merge_channels(walked, [c for c in animated_channels(obj, source) if c.data_path in sampled])
         animated_paths = {fc.data_path for fc in action_api.fcurves(source) if not fc.mute}
         self.static_values = capture_static(obj, self.channels, animated_paths)
         self.reader = ChannelReader(obj, self.channels)
@@ -439,12 +443,14 @@ class _RigBake:
             curves = {(fc.data_path, fc.array_index): fc for fc in action_api.fcurves(target)}
             start, end = float(frames[0]), float(frames[-1])
             added = 0
+            copied = {(copy.data_path, copy.index) for copy in self.copies}
             for source in action_api.fcurves(created):
                 fcurve = curves.get((source.data_path, source.array_index))
                 if fcurve is None:
                     group = source.group.name if source.group is not None else ""
                     fcurve = action_api.new_fcurve(target, source.data_path, source.array_index, group)
-                key_ends(source, start, end)
+                if (source.data_path, source.array_index) not in copied:  # the user's keys go in as they are
+                    key_ends(source, start, end)
                 added += splice_keys(fcurve, start, end, source)[1]
         finally:
             action_api.remove_action(created)
@@ -592,7 +598,8 @@ class _RigBake:
 
     def _build(self, obj, frames, values, keys):
         name = self.action_name or f"{obj.name}Walk"
-        self._created = bake_channels(obj, frames, values, name=name, keys=keys, interpolation=self.interpolation)
+        self._created = bake_channels(obj, frames, values, name=name, keys=keys, interpolation=self.interpolation,
+                                      copies=self.copies)
 
     def _rebuild(self, frames, values, keys):
         """Replace the keys of the installed (still ours) action in place."""

@@ -369,17 +369,21 @@ def write_keys(fcurve, frames, column, chosen, index, interpolation):
         write_fcurve(fcurve, frames[chosen], column[chosen, index], interpolation)
 
 
-def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None):
+def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpolation="LINEAR", groups=None,
+                  copies=()):
     """Write per-frame channel values into a NEW action for ``obj`` and return its ``action_api.Target``.
 
     ``frames``: (F,) increasing frame numbers. ``channel_values``: {data_path or Channel: (F, size) array};
     bone transform paths (``pose.bones["B"].rotation_quaternion``) are grouped by bone. ``keys``: optional
-    {data_path: increasing frame indices to key, or a keyfit.KeyCurve} (default: every frame). The action is
-    not assigned: the caller decides (``install``); on any error it is removed again, so nothing is left
-    half-written."""
+    {data_path: increasing frame indices to key, or a keyfit.KeyCurve} (default: every frame). ``copies``:
+    ``CurveCopy``s of F-curves to write as they are (the user's keys on channels the walk does not write). The
+    action is not assigned: the caller decides (``install``); on any error it is removed again, so nothing is
+    left half-written."""
     frames = np.asarray(frames, dtype=np.float64)
     target = action_api.new_action(name or f"{obj.name}Walk", id_type="OBJECT", id_name=obj.name)
     try:
+        for copy in copies:
+            copy.write(target)
         for key, values in channel_values.items():
             channel = key if isinstance(key, Channel) else Channel.from_path(obj, key) or Channel(key, 1)
             values = np.asarray(values, dtype=np.float64).reshape(len(frames), -1)
@@ -388,6 +392,11 @@ def bake_channels(obj, frames, channel_values, *, name=None, keys=None, interpol
             for index in range(values.shape[1]):
                 fcurve = action_api.new_fcurve(target, channel.data_path, index, group)
                 write_keys(fcurve, frames, values, chosen, index, interpolation)
+        action = target.action
+        if len(frames) and tuple(action.frame_range) != (frames[0], frames[-1]):
+            # the user's keys reach past the baked frames: the action's range (the exporters' clip) stays those
+            action.use_frame_range = True
+            action.frame_start, action.frame_end = frames[0], frames[-1]
     except BaseException:
         action_api.remove_action(target)
         raise
@@ -460,6 +469,39 @@ def key_ends(fcurve, frame_start, frame_end):
         merged = {prop: np.concatenate([values, *(row[prop] for row in rows)]) for prop, values in data.items()}
         order = np.argsort(merged["co"][:, 0], kind="stable")
         _write_keys(fcurve, {prop: values[order] for prop, values in merged.items()})
+
+
+@dataclass(frozen=True)
+class CurveCopy:
+    """One F-curve as it plays (its keys as stored, ``read_keys``, and its extrapolation), to write into another
+    action unchanged: the bake carries the user's keys on the channels the walk does not write this way, so they
+    play exactly as in the user's action (between the bake's keys, past its frame range, held or eased)."""
+
+    data_path: str
+    index: int
+    group: str
+    extrapolation: str
+    keys: dict
+
+    @classmethod
+    def of(cls, fcurve):
+        group = fcurve.group.name if fcurve.group is not None else ""
+        return cls(fcurve.data_path, fcurve.array_index, group, fcurve.extrapolation, read_keys(fcurve))
+
+    def write(self, target):
+        fcurve = action_api.new_fcurve(target, self.data_path, self.index, self.group)
+        fcurve.extrapolation = self.extrapolation
+        _write_keys(fcurve, self.keys)
+        return fcurve
+
+
+def users_curves(target, written):
+    """``CurveCopy``s of the F-curves of ``target`` (the user's action) to carry into a bake as they are: not muted,
+    on a path not in ``written`` (the walk's), without modifiers (a channel with a modifier is sampled as it plays
+    instead: the paths of ``sampled``). Returns (copies, sampled paths)."""
+    curves = [fc for fc in action_api.fcurves(target) if not fc.mute and fc.data_path not in written]
+    sampled = {fc.data_path for fc in curves if len(fc.modifiers)}
+    return [CurveCopy.of(fc) for fc in curves if fc.data_path not in sampled], sampled
 
 
 def _write_keys(fcurve, data):

@@ -51,8 +51,9 @@ def test_every_frame_bake_replays_the_preview_within_a_tenth_of_a_millimetre():
     curves = {(fc.data_path, fc.array_index): fc for fc in action_fcurves(obj)}
     assert ('pose.bones["leg1_1.L"].rotation_quaternion', 3) in curves
     assert ('pose.bones["body"].location', 2) in curves
-    assert ('["tag"]', 0) in curves  # the user's own animation goes on playing
-    assert all(len(fc.keyframe_points) == len(FRAMES) for fc in curves.values())
+    assert ('["tag"]', 0) in curves  # the user's own animation goes on playing, as the user keyed it
+    assert [tuple(p.co) for p in curves[('["tag"]', 0)].keyframe_points] == [(1.0, 0.0), (60.0, 1.0)]
+    assert all(len(fc.keyframe_points) == len(FRAMES) for key, fc in curves.items() if key != ('["tag"]', 0))
     assert curves[('pose.bones["body"].location', 2)].group.name == "body"
 
 
@@ -120,6 +121,8 @@ def test_keys_every_n_frames():
     obj = make_rig()
     run_bake(key_mode="STEP", step=5)
     for fcurve in action_fcurves(obj):
+        if fcurve.data_path == '["tag"]':  # the user's own keys (1 and 60), carried as they are
+            continue
         frames = [p.co[0] for p in fcurve.keyframe_points]
         assert frames == [*range(1, 60, 5), 60]
 
@@ -219,8 +222,8 @@ def test_frame_range_argument_and_current_frame_kept():
     bpy.context.scene.frame_set(7)
     run_bake(frame_start=10, frame_end=20)
     assert bpy.context.scene.frame_current == 7
-    frames = sorted({p.co[0] for fc in action_fcurves(obj) for p in fc.keyframe_points})
-    assert frames == list(range(10, 21))
+    frames = sorted({p.co[0] for fc in action_fcurves(obj) for p in fc.keyframe_points if fc.data_path != '["tag"]'})
+    assert frames == list(range(10, 21))  # the walk's keys; the user's own (1 and 60) go on as they are
 
 
 def _state(obj):
@@ -371,7 +374,7 @@ def test_reduction_that_cannot_converge_falls_back_to_every_frame(monkeypatch):
     result = bake.bake(obj, mode="REDUCE")
     assert len(result.attempts) == 9 and result.attempts[0] > 0.001
     assert result.verified and result.max_foot_error < bake_keys.EXACT_TOLERANCE
-    assert result.keys == result.fcurves * 30
+    assert result.keys == (result.fcurves - 1) * 30 + 2  # the user's curve: their 2 keys
 
 
 def test_many_rigs_bake_in_one_pass_all_or_nothing():

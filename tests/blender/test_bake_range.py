@@ -18,6 +18,13 @@ def _keys(obj):
     return {(fc.data_path, fc.array_index): bake_keys.read_keys(fc) for fc in action_fcurves(obj)}
 
 
+USERS = ('["tag"]', 0)  # the user's own curve (make_rig's): the bake carries it as it is, not keyed a frame
+
+
+def _walk(keys):
+    return {curve: data for curve, data in keys.items() if curve != USERS}
+
+
 def _split(keys, inside):
     """The keys of each curve outside A..B (inside=False) or inside it."""
     result = {}
@@ -33,6 +40,10 @@ def _assert_bit_identical(before, after):
     for curve, data in before.items():
         for prop, values in data.items():
             assert values.tobytes() == after[curve][prop].tobytes(), (curve, prop)
+
+
+def _keys_equal(first, second):
+    return first.keys() == second.keys() and all(first[p].tobytes() == second[p].tobytes() for p in first)
 
 
 def _baked_rig():
@@ -72,13 +83,14 @@ def test_a_range_baked_into_the_bake_gives_a_full_bakes_keys_and_keeps_the_other
     after = _keys(obj)
     _assert_bit_identical(_split(before, inside=False), _split(after, inside=False))
     inside, expected = _split(after, inside=True), _split(full, inside=True)
-    for curve, data in inside.items():
+    assert _keys_equal(inside[USERS], expected[USERS])  # the user's keys inside as they are (the spoiling undone)
+    for curve, data in _walk(inside).items():
         assert np.array_equal(data["co"][:, 0], np.arange(A, B + 1)), curve  # one key a frame, A and B new
         assert np.abs(data["co"][:, 1] - expected[curve]["co"][:, 1]).max() <= 1e-6, curve
     # the rig plays the same walk as the full bake on every frame of the range
-    assert np.abs(np.array([fc.evaluate(55.0) for fc in action_fcurves(obj)]) -
-                  np.array([full[(fc.data_path, fc.array_index)]["co"][54, 1] for fc in action_fcurves(obj)])
-                  ).max() <= 1e-6
+    walked = [fc for fc in action_fcurves(obj) if (fc.data_path, fc.array_index) != USERS]
+    assert np.abs(np.array([fc.evaluate(55.0) for fc in walked]) -
+                  np.array([full[(fc.data_path, fc.array_index)]["co"][54, 1] for fc in walked])).max() <= 1e-6
 
 
 def test_a_sparse_range_keeps_the_keys_outside_and_replaces_those_inside():
@@ -90,7 +102,7 @@ def test_a_sparse_range_keeps_the_keys_outside_and_replaces_those_inside():
     inside = _split(after, inside=True)
     assert 0 < result.keys == sum(len(d["co"]) for d in inside.values()) < sum(
         len(d["co"]) for d in _split(before, inside=True).values())
-    assert all(d["co"][0, 0] == A and d["co"][-1, 0] == B for d in inside.values())  # keys at A and B
+    assert all(d["co"][0, 0] == A and d["co"][-1, 0] == B for d in _walk(inside).values())  # keys at A and B
 
 
 def test_clear_range_removes_the_keys_inside_and_keeps_the_others_bit_for_bit():
@@ -100,7 +112,7 @@ def test_clear_range_removes_the_keys_inside_and_keeps_the_others_bit_for_bit():
     after = _keys(obj)
     assert all(len(d["co"]) == 0 for d in _split(after, inside=True).values())
     _assert_bit_identical(_split(before, inside=False), _split(after, inside=False))
-    assert all(len(d["co"]) == 120 - (B - A + 1) for d in after.values())
+    assert all(len(d["co"]) == 120 - (B - A + 1) for d in _walk(after).values())
 
 
 def test_range_bake_and_clear_refuse_the_users_own_action_and_change_nothing():
@@ -176,7 +188,7 @@ def test_a_bake_on_an_nla_track_takes_a_range_too():
     assert bpy.ops.procedural_legs.bake(frame_start=A, frame_end=B, into_bake=True) == {"FINISHED"}
     after = keys()
     _assert_bit_identical(_split(before, inside=False), _split(after, inside=False))
-    for curve, data in _split(after, inside=True).items():
+    for curve, data in _walk(_split(after, inside=True)).items():
         assert np.abs(data["co"][:, 1] - _split(before, inside=True)[curve]["co"][:, 1]).max() <= 1e-6, curve
     assert obj.animation_data.action is None and len(obj.animation_data.nla_tracks) == 1
     assert obj.procedural_legs.bake_action == baked and obj.procedural_legs.bake_nla_track

@@ -29,6 +29,8 @@ def test_sparse_keys_keep_the_feet_within_the_tolerance_on_every_frame(tolerance
     curves = action_fcurves(obj)
     assert result.keys == keys_of(obj) < 0.25 * len(curves) * len(FRAMES)
     for fcurve in curves:
+        if fcurve.data_path == '["tag"]':  # the user's own curve, carried as they keyed it (linear)
+            continue
         points = fcurve.keyframe_points
         assert {p.interpolation for p in points} == {"BEZIER"}
         values = np.array([[*p.co, *p.handle_left, *p.handle_right] for p in points])
@@ -69,8 +71,8 @@ def test_the_command_line_bakes_sparse_keys(tmp_path):
     assert code == 0, err
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "rig_baked.blend"))
     obj = bpy.data.objects["Hexapod"]
-    points = [p for fc in action_fcurves(obj) for p in fc.keyframe_points]
-    assert points and {p.interpolation for p in points} == {"BEZIER"}
+    points = [p for fc in action_fcurves(obj) for p in fc.keyframe_points if fc.data_path != '["tag"]']
+    assert points and {p.interpolation for p in points} == {"BEZIER"}  # the walk's; the user's curve is linear
     assert len(points) < 0.5 * len(action_fcurves(obj)) * 40
     code, _, err = run_cli("bake", source, "--sparse", "0", "--overwrite")
     assert code != 0 and "--sparse needs a tolerance above 0" in err
