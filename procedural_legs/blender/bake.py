@@ -716,8 +716,10 @@ def bake_range(obj, frame_start, frame_end, *, scene=None, **options):
 
 
 def clear_range(obj, frame_start, frame_end):
-    """Remove every key at frames ``frame_start``..``frame_end`` from ``obj``'s own bake (``baked_target``), keys
-    outside unchanged bit for bit; returns the number of keys removed; raises BakeError (nothing changed)."""
+    """Remove the walk's keys at frames ``frame_start``..``frame_end`` from ``obj``'s own bake (``baked_target``),
+    keys outside unchanged bit for bit, the user's own curves the bake carries (``users_curves``) untouched (every
+    curve's when the rig's setup cannot be read); returns the number of keys removed; raises BakeError (nothing
+    changed)."""
     if obj is None or obj.type != "ARMATURE":
         raise BakeError("Select an armature")
     if obj.library is not None or not obj.is_editable:
@@ -725,7 +727,12 @@ def clear_range(obj, frame_start, frame_end):
     if frame_end < frame_start:
         raise BakeError(f"Empty frame range {frame_start}-{frame_end}: the end comes before the start")
     target = baked_target(obj)
-    removed = sum(splice_keys(fc, float(frame_start), float(frame_end))[0] for fc in action_api.fcurves(target))
+    try:
+        walked = {c.data_path for c in walk_channels(obj)}
+    except rig.RigError:
+        walked = None
+    removed = sum(splice_keys(fc, float(frame_start), float(frame_end))[0] for fc in action_api.fcurves(target)
+                  if walked is None or fc.data_path in walked)
     obj.update_tag()
     return removed
 

@@ -78,3 +78,25 @@ def test_the_bake_keys_the_walk_and_carries_the_users_other_keys_bit_for_bit(mod
     assert bpy.ops.procedural_legs.restore_action() == {"FINISHED"}
     assert action_api.assigned(obj).action == user.action
     assert {key: _keys(fc) for key, fc in _curves(user).items()} == before
+
+
+def test_clear_range_and_a_range_bake_leave_the_users_keys_in_the_bake_as_they_are():
+    obj = make_rig("QUADRUPED", walk="ACTION")
+    user = _users_keys_on_the_rest_of_the_rig(obj)
+    carried = {key for key in _curves(user) if key[0].startswith(('pose.bones["tail1"]', 'pose.bones["head"]'))}
+    assert bpy.ops.procedural_legs.bake() == {"FINISHED"}
+    baked = action_api.assigned(obj)
+    before = {key: _keys(fc) for key, fc in _curves(baked).items()}
+
+    assert bpy.ops.procedural_legs.clear_baked_range(frame_start=10, frame_end=40) == {"FINISHED"}
+    after = {key: _keys(fc) for key, fc in _curves(baked).items()}
+    assert all(after[key] == before[key] for key in carried)  # the tail's keys at 12 and 31, the head's at 17, 33
+    walk_paths = {bake_keys.Channel.of_bone(*c).data_path if c[0] else bake_keys.Channel.of_object(c[1]).data_path
+                  for c in rig_config.walk_channels(obj)}
+    for key, (_, data) in after.items():
+        if key[0] in walk_paths:  # the walk's keys there are gone
+            assert not any(10 <= x <= 40 for x, _ in data["co"]), key
+
+    assert bpy.ops.procedural_legs.bake(frame_start=10, frame_end=40, into_bake=True) == {"FINISHED"}
+    again = {key: _keys(fc) for key, fc in _curves(baked).items()}
+    assert all(again[key] == before[key] for key in carried)
