@@ -11,7 +11,7 @@ from ..core import walker
 from . import body_motion, pose, pose_math, range_walk, snapshots, user_channels, walk_setup
 from . import ground as ground_mod
 from .bake_keys import BakeError, body_bone, user_values
-from .rig import RigError
+from .rig import RigError, active_constraints
 
 
 class FrameSetDriver:
@@ -70,7 +70,7 @@ def _object_moves(obj):
     """Why ``obj`` (an environment object or what one depends on) may move over the frames, or None."""
     if body_motion.id_animated(obj):
         return "is animated"
-    if pose.active_constraints(obj):
+    if active_constraints(obj):
         return "has constraints"
     if body_motion.parent_moves(obj):
         return "has an animated parent"
@@ -165,7 +165,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
     if hanging:  # the preview poses such a leg from the other one's pose of the frame before
         return f"a leg hangs from bone '{sorted(hanging)[0]}' of another leg"
     for name in chain_bones + ([body] if body else []) + carriers:
-        if pose.active_constraints(obj.pose.bones[name]):
+        if active_constraints(obj.pose.bones[name]):
             return f"bone '{name}' has constraints"
         bone = obj.data.bones[name]
         if not (bone.use_inherit_rotation and bone.inherit_scale == "FULL" and bone.use_local_location
@@ -174,7 +174,7 @@ def direct_refusal(obj, legs, scene, depsgraph, frame_start, frame_end):
     if not body and body_motion.body_writable(obj, None):
         # The preview puts its offset under the object's constraints as if they were parents; the direct path
         # needs them to be exactly that (a Child Of leaving channels out is not).
-        for constraint in pose.active_constraints(obj):
+        for constraint in active_constraints(obj):
             if constraint.type == "CHILD_OF" and not all(getattr(constraint, f"use_{kind}_{axis}")
                                                          for kind in ("location", "rotation", "scale")
                                                          for axis in "xyz"):

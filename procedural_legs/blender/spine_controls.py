@@ -28,7 +28,7 @@ rigid, and ``control_groups`` says why (the Preview panel shows it with the walk
 
 import numpy as np
 
-from .pose import active_constraints
+from .rig import active_constraints
 
 MIN_SHARE = 0.25  # a handle turning its group by less than this share of its own turn is none
 _COPIES = ("COPY_TRANSFORMS", "COPY_ROTATION")
